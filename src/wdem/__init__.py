@@ -1,0 +1,25 @@
+"""wdem: the discrete element method on NVIDIA Warp.
+
+Loose (and, in later versions, bonded) spheres with the LS-DYNA DEM feature set,
+on CPU and CUDA. Build a :class:`Scene`, compile it with :meth:`Scene.build`, step
+the returned :class:`Simulation`.
+
+    import wdem
+    mat = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
+    contact = wdem.ContactModel(ndamp=0.7, tdamp=0.4, fric=0.41, fricr=0.001)
+    scene = wdem.Scene(gravity=(0.0, 0.0, -9.81), contact=contact)
+    scene.add_spheres(positions, radii, material=mat)
+    scene.add_plane(point=(0, 0, 0), normal=(0, 0, 1))
+    sim = scene.build(device="cpu")
+    sim.run(duration=0.1)
+"""
+
+from .materials import Material
+from .models import ContactModel
+from .scene import Plane, Scene
+from .simulation import Simulation
+from .timestep import critical_time_step
+
+__version__ = "0.1.0"
+
+__all__ = ["ContactModel", "Material", "Plane", "Scene", "Simulation", "critical_time_step", "__version__"]

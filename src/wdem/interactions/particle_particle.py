@@ -1,0 +1,162 @@
+r"""Particle-particle contact: the LS-DYNA ``*CONTROL_DISCRETE_ELEMENT`` model (paper 2.2).
+
+Notation for a contact between sphere i and sphere j (all per contact):
+
+- ``n = (x_i - x_j) / |x_i - x_j|``, the unit normal pointing from j to i.
+- overlap (paper eq. 2) ``d = r_i + r_j - |x_i - x_j|`` [length], > 0 in contact.
+- normal stiffness (eq. 3) [force/length]:
+  ``K_n = NORMK (k_i r_i)(k_j r_j) / (k_i r_i + k_j r_j)`` for NORMK > 0, with the bulk
+  modulus ``k = E / (3 (1 - 2 nu))``; ``K_n = |NORMK|`` for NORMK < 0.
+- tangential stiffness ``K_t = SHEARK K_n``.
+- effective mass ``m* = m_i m_j / (m_i + m_j)`` [mass]; a fixed sphere has infinite
+  mass, so ``m*`` is the moving sphere's mass.
+- damping (eq. 5) ``D_n = 2 NDAMP sqrt(m* K_n)``, ``D_t = 2 TDAMP sqrt(m* K_t)``
+  [force time/length].
+- relative velocity of the contact points
+  ``v_rel = v_i - v_j - (r_i w_i + r_j w_j) x n`` [length/time],
+  normal part ``v_n = v_rel . n`` (the overlap rate is ``-v_n``), tangential part
+  ``v_t = v_rel - v_n n``.
+
+Normal force on i (eqs. 3, 4): ``F_n = K_n d - D_n v_n`` along ``n``. With
+``ContactModel.clamp_normal = True`` (default) ``F_n = max(F_n, 0)``: the dashpot
+never pulls the spheres together, the contact ends when the force reaches zero
+(slightly before the overlap does). With ``clamp_normal = False`` the linear
+spring-dashpot acts for the whole overlap, and the restitution coefficient is the
+textbook ``e = exp(-pi z / sqrt(1 - z^2))`` with ``z = NDAMP``.
+
+Tangential force (eq. 6, Cundall-Strack spring with history): the spring ``xi``
+[length] of each contact is first rotated into the current tangent plane
+(projected and rescaled to its old length), then incremented by ``v_t dt``. The
+trial force ``F_t = -K_t xi - D_t v_t`` is capped at ``FRIC F_n``; on slip the
+force is rescaled to the cap and the spring reset consistently,
+``xi = -(F_t + D_t v_t) / K_t``. The friction force acts at the contact point on the
+perimeter: torque on i ``T_i = (-r_i n) x F_t``. FRIC = 0 compiles none of this
+(3 DOF per sphere).
+
+Rolling resistance (FRICR > 0): a torque on i opposing the relative rolling spin
+``w_r = (w_i - w_j) - ((w_i - w_j) . n) n`` with magnitude ``FRICR F_n R*``,
+``R* = r_i r_j / (r_i + r_j)`` [length], limited so that it cannot reverse ``w_r`` within
+one step: ``|M| <= |w_r| / (dt (1/I_i + 1/I_j))`` (constant-torque model, type A of
+Ai et al. 2011).
+
+Every term is odd under the exchange i <-> j, so each of the two directed copies of
+a contact (one in each sphere's neighbour row) computes the exact opposite force:
+momentum is conserved and the per-sphere gather needs no atomics.
+"""
+
+
+from functools import lru_cache
+
+import warp as wp
+
+from ..particles import ParticleTypes
+
+__all__ = ["contact_params_struct", "make_contact_functions"]
+
+
+@lru_cache(maxsize=None)
+def contact_params_struct(F) -> type:
+    """Runtime contact parameters (changing them needs no recompilation)."""
+    name = f"ContactParams_{'f32' if F is wp.float32 else 'f64'}"
+    cls = type(
+        name,
+        (),
+        {
+            "__annotations__": {
+                "normk": F,  # NORMK > 0 scale, or |NORMK| absolute stiffness [force/length]
+                "sheark": F,  # SHEARK [-]
+                "ndamp": F,  # NDAMP [-]
+                "tdamp": F,  # TDAMP [-]
+                "fric": F,  # FRIC [-]
+                "fricr": F,  # FRICR [-]
+            }
+        },
+    )
+    cls.__qualname__ = name
+    cls.__module__ = __name__
+    return wp.struct(cls)
+
+
+@lru_cache(maxsize=None)
+def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool, rolling: bool):
+    """Build the Warp functions of one contact-law specialisation.
+
+    Returns an object with attributes:
+
+    - ``stiffness(kr_i, kr_j, prm) -> K_n`` (pair; ``kr_j`` < 0 marks an infinite sphere)
+    - ``central(n, d, v_rel, m_eff, kn, prm) -> F_n``: normal force magnitude on i
+    - ``frictional(n, d, v_rel, w_rel, m_eff, kn, r_eff, inv_i_sum, xi, prm, dt)
+      -> (force_i, friction_force, rolling_torque_i, xi_new)`` (rotational scenes only)
+    """
+    F = types.F
+    V = types.V
+    Params = contact_params_struct(F)
+    zero = F(0.0)
+    two = F(2.0)
+
+    @wp.func
+    def stiffness(kr_i: F, kr_j: F, prm: Params):
+        if wp.static(normk_absolute):
+            return prm.normk
+        else:
+            return prm.normk * (kr_i * kr_j) / (kr_i + kr_j)
+
+    @wp.func
+    def stiffness_wall(kr_i: F, prm: Params):
+        # the wall as a sphere of infinite radius: k r_j -> infinity
+        if wp.static(normk_absolute):
+            return prm.normk
+        else:
+            return prm.normk * kr_i
+
+    @wp.func
+    def normal_force(n: V, d: F, v_rel: V, m_eff: F, kn: F, prm: Params):
+        vn = wp.dot(v_rel, n)
+        fn = kn * d - two * prm.ndamp * wp.sqrt(m_eff * kn) * vn
+        if wp.static(clamp):
+            fn = wp.max(fn, zero)
+        return fn
+
+    @wp.func
+    def frictional(
+        n: V, d: F, v_rel: V, w_rel: V, m_eff: F, kn: F, r_eff: F, inv_i_sum: F, xi: V, prm: Params, dt: F
+    ):
+        fn = normal_force(n, d, v_rel, m_eff, kn, prm)
+        vt = v_rel - wp.dot(v_rel, n) * n
+        # keep the spring in the current tangent plane, with its length
+        h = xi - wp.dot(xi, n) * n
+        l_old = wp.length(xi)
+        l_new = wp.length(h)
+        if l_new > zero:
+            h = h * (l_old / l_new)
+        h = h + vt * dt
+        kt = prm.sheark * kn
+        dt_damp = two * prm.tdamp * wp.sqrt(m_eff * kt)
+        ft = -kt * h - dt_damp * vt
+        ft_len = wp.length(ft)
+        ft_max = prm.fric * fn
+        if ft_len > ft_max:
+            if ft_len > zero:
+                ft = ft * (ft_max / ft_len)
+            h = -(ft + dt_damp * vt) / kt
+        torque = V(zero, zero, zero)
+        if wp.static(rolling):
+            wr = w_rel - wp.dot(w_rel, n) * n
+            wr_len = wp.length(wr)
+            if wr_len > zero:
+                m = prm.fricr * fn * r_eff
+                m_cap = wr_len / (dt * inv_i_sum)
+                m = wp.min(m, m_cap)
+                torque = wr * (-m / wr_len)
+        return fn * n + ft, ft, torque, h
+
+    class _Funcs:
+        pass
+
+    funcs = _Funcs()
+    funcs.Params = Params
+    funcs.stiffness = stiffness
+    funcs.stiffness_wall = stiffness_wall
+    funcs.normal_force = normal_force
+    funcs.frictional = frictional
+    return funcs

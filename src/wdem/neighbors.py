@@ -1,0 +1,198 @@
+"""Candidate-pair lists from Warp's hash grid, with contact history carried across rebuilds.
+
+Layout (CSR, JAX-MD style fixed capacity with an overflow flag): sphere i's row of
+candidate neighbours ``j`` is ``nbr[off[i] : off[i] + cnt[i]]``; every contact appears
+twice, once in each sphere's row (directed pairs), so the force pass is a per-sphere
+gather with no atomics. Rows of fixed spheres are empty: fixed spheres feel no force.
+A pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin`` at build time.
+
+When tangential history is on, each row is sorted by ``j`` and each new entry takes
+the spring of the same pair in the previous list (merge of two sorted rows), so
+contact history survives a rebuild; new pairs start with a zero spring.
+
+The list stays valid while no sphere has moved more than ``skin / 2`` since the
+build (two spheres then closed a gap of at most ``skin``): the step kernel flags a
+rebuild as soon as one has (safe mode).
+
+Overflow: if the rows need more than the capacity, nothing is written past it, the
+``OVERFLOW`` and ``HALT`` status words are set and the step counter is rolled back;
+the host grows the buffers and redoes the step (see ``Simulation``).
+"""
+
+
+from functools import lru_cache
+
+import warp as wp
+
+from .particles import ParticleTypes
+
+__all__ = ["Status", "make_neighbor_kernels"]
+
+
+class Status:
+    """Indices into the int32 status array shared by the pipeline's kernels."""
+
+    REBUILD = 0  # 1: rebuild the lists before the next force pass
+    HALT = 1  # 1: stop stepping (overflow or non-finite state); set only between launches
+    OVERFLOW = 2  # 1: the pair list needed more than its capacity
+    NEEDED = 3  # entries the last build needed
+    STEPS = 4  # steps completed on the device
+    NAN_INDEX = 5  # smallest index of a sphere with a non-finite state (N when none)
+    BUILDS = 6  # number of list builds
+    SIZE = 8
+
+
+@lru_cache(maxsize=None)
+def make_neighbor_kernels(types: ParticleTypes, history: bool):
+    """Kernels that build the candidate-pair lists for one specialisation."""
+    F = types.F
+    V = types.V
+    State = types.State
+    Props = types.Props
+    zero = F(0.0)
+    HistV = V
+
+    @wp.kernel(module="unique")
+    def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
+        i = wp.tid()
+        xref[i] = state[i].x
+
+    @wp.kernel(module="unique")
+    def count_pairs(
+        grid: wp.uint64,
+        xref: wp.array(dtype=V),
+        props: wp.array(dtype=Props),
+        r_max: F,
+        skin: F,
+        cnt: wp.array(dtype=wp.int32),
+    ):
+        i = wp.tid()
+        pi = props[i]
+        c = int(0)
+        if pi.inv_mass > zero:
+            xi = xref[i]
+            query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
+            j = int(0)
+            while wp.hash_grid_query_next(query, j):
+                if j != i:
+                    reach = pi.radius + props[j].radius + skin
+                    d = xi - xref[j]
+                    if wp.dot(d, d) < reach * reach:
+                        c += 1
+        cnt[i] = c
+
+    @wp.kernel(module="unique")
+    def finalize_count(
+        off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), n: int, capacity: int,
+        status: wp.array(dtype=wp.int32),
+    ):
+        total = off[n - 1] + cnt[n - 1]
+        status[Status.NEEDED] = total
+        status[Status.BUILDS] = status[Status.BUILDS] + 1
+        if total > capacity:
+            if status[Status.OVERFLOW] == 0:
+                status[Status.STEPS] = status[Status.STEPS] - 1
+            status[Status.OVERFLOW] = 1
+            status[Status.HALT] = 1
+        else:
+            status[Status.REBUILD] = 0
+
+    if history:
+
+        @wp.kernel(module="unique")
+        def fill_pairs(
+            grid: wp.uint64,
+            xref: wp.array(dtype=V),
+            props: wp.array(dtype=Props),
+            r_max: F,
+            skin: F,
+            off: wp.array(dtype=wp.int32),
+            cnt: wp.array(dtype=wp.int32),
+            status: wp.array(dtype=wp.int32),
+            nbr: wp.array(dtype=wp.int32),
+            hist: wp.array(dtype=HistV),
+            old_off: wp.array(dtype=wp.int32),
+            old_cnt: wp.array(dtype=wp.int32),
+            old_nbr: wp.array(dtype=wp.int32),
+            old_hist: wp.array(dtype=HistV),
+        ):
+            i = wp.tid()
+            if status[Status.OVERFLOW] != 0:
+                return
+            pi = props[i]
+            if pi.inv_mass == zero:
+                return
+            start = off[i]
+            xi = xref[i]
+            k = start
+            query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
+            j = int(0)
+            while wp.hash_grid_query_next(query, j):
+                if j != i:
+                    reach = pi.radius + props[j].radius + skin
+                    d = xi - xref[j]
+                    if wp.dot(d, d) < reach * reach:
+                        nbr[k] = j
+                        k += 1
+            end = k
+            # insertion sort of the row by neighbour id (rows are short)
+            for a in range(start + 1, end):
+                key = nbr[a]
+                b = a - 1
+                while b >= start and nbr[b] > key:
+                    nbr[b + 1] = nbr[b]
+                    b -= 1
+                nbr[b + 1] = key
+            # carry the springs over from the previous (sorted) row
+            o = old_off[i]
+            o_end = o + old_cnt[i]
+            for a in range(start, end):
+                key = nbr[a]
+                while o < o_end and old_nbr[o] < key:
+                    o += 1
+                h = HistV(zero, zero, zero)
+                if o < o_end and old_nbr[o] == key:
+                    h = old_hist[o]
+                hist[a] = h
+
+    else:
+
+        @wp.kernel(module="unique")
+        def fill_pairs(
+            grid: wp.uint64,
+            xref: wp.array(dtype=V),
+            props: wp.array(dtype=Props),
+            r_max: F,
+            skin: F,
+            off: wp.array(dtype=wp.int32),
+            cnt: wp.array(dtype=wp.int32),
+            status: wp.array(dtype=wp.int32),
+            nbr: wp.array(dtype=wp.int32),
+        ):
+            i = wp.tid()
+            if status[Status.OVERFLOW] != 0:
+                return
+            pi = props[i]
+            if pi.inv_mass == zero:
+                return
+            xi = xref[i]
+            k = off[i]
+            query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
+            j = int(0)
+            while wp.hash_grid_query_next(query, j):
+                if j != i:
+                    reach = pi.radius + props[j].radius + skin
+                    d = xi - xref[j]
+                    if wp.dot(d, d) < reach * reach:
+                        nbr[k] = j
+                        k += 1
+
+    class _Kernels:
+        pass
+
+    ks = _Kernels()
+    ks.gather_positions = gather_positions
+    ks.count_pairs = count_pairs
+    ks.finalize_count = finalize_count
+    ks.fill_pairs = fill_pairs
+    return ks

@@ -1,0 +1,87 @@
+"""Particle state layout: array-of-structures device arrays (``wp.struct``).
+
+Two structs per precision and degree-of-freedom set:
+
+- ``State`` (double-buffered, rewritten every step): position ``x`` [length],
+  velocity ``v`` [length/time] and, for rotational scenes (FRIC > 0), angular
+  velocity ``w`` [1/time]. A central-force scene (FRIC = 0) has no ``w`` at all.
+- ``Props`` (constant): radius [length], inverse mass [1/mass] (0 for fixed
+  spheres, which then act with infinite mass), inverse moment of inertia
+  [1/(mass length^2)] (rotational scenes only), and ``kr = kappa r``
+  [force/length], the sphere's stiffness scale of paper eq. 3.
+
+Masses and inertias follow paper eq. 1 unless given explicitly (SPEC 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import warp as wp
+
+__all__ = ["ParticleTypes", "particle_types", "pack_particles"]
+
+PRECISIONS = {"float32": wp.float32, "float64": wp.float64}
+
+
+@dataclass(frozen=True)
+class ParticleTypes:
+    """Warp types of one specialisation: scalar ``F``, vector ``V``, structs ``State`` and ``Props``."""
+
+    precision: str
+    rotational: bool
+    F: type
+    V: type
+    State: type
+    Props: type
+
+    @property
+    def np_float(self):
+        return np.float32 if self.precision == "float32" else np.float64
+
+
+def _make_struct(name: str, fields: dict) -> type:
+    cls = type(name, (), {"__annotations__": dict(fields)})
+    cls.__qualname__ = name
+    cls.__module__ = __name__
+    return wp.struct(cls)
+
+
+@lru_cache(maxsize=None)
+def particle_types(precision: str, rotational: bool) -> ParticleTypes:
+    """The (cached) Warp types for a precision ("float32"/"float64") and DOF set."""
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
+    F = PRECISIONS[precision]
+    V = wp.types.vector(3, F)
+    tag = f"{'f32' if F is wp.float32 else 'f64'}_{'rot' if rotational else 'pt'}"
+    state_fields = {"x": V, "v": V}
+    props_fields = {"radius": F, "inv_mass": F}
+    if rotational:
+        state_fields["w"] = V
+        props_fields["inv_inertia"] = F
+    props_fields["kr"] = F
+    State = _make_struct(f"ParticleState_{tag}", state_fields)
+    Props = _make_struct(f"ParticleProps_{tag}", props_fields)
+    return ParticleTypes(precision, rotational, F, V, State, Props)
+
+
+def pack_particles(types: ParticleTypes, spheres: dict[str, np.ndarray], device) -> tuple[wp.array, wp.array]:
+    """Host sphere arrays (see :meth:`wdem.Scene.sphere_arrays`) -> device ``State`` and ``Props`` arrays."""
+    n = spheres["position"].shape[0]
+    state_np = np.zeros(n, dtype=types.State.numpy_dtype())
+    props_np = np.zeros(n, dtype=types.Props.numpy_dtype())
+    fixed = spheres["fixed"]
+    state_np["x"] = spheres["position"]
+    state_np["v"] = np.where(fixed[:, None], 0.0, spheres["velocity"])
+    props_np["radius"] = spheres["radius"]
+    props_np["inv_mass"] = np.where(fixed, 0.0, 1.0 / spheres["mass"])
+    props_np["kr"] = spheres["kappa"] * spheres["radius"]
+    if types.rotational:
+        state_np["w"] = np.where(fixed[:, None], 0.0, spheres["angular_velocity"])
+        props_np["inv_inertia"] = np.where(fixed, 0.0, 1.0 / spheres["inertia"])
+    state = wp.array(state_np, dtype=types.State, device=device)
+    props = wp.array(props_np, dtype=types.Props, device=device)
+    return state, props

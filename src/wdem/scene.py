@@ -1,0 +1,261 @@
+"""The scene description: pure Python and numpy, validated, device-independent.
+
+A :class:`Scene` collects spheres, walls and the contact model. ``Scene.build``
+compiles it into a :class:`wdem.simulation.Simulation` holding device arrays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .materials import Material
+from .models import ContactModel
+
+__all__ = ["Scene", "Plane"]
+
+
+def _as_array(name: str, value, shape_tail: tuple[int, ...], n: int | None, dtype=np.float64) -> np.ndarray:
+    """Convert to a float array of shape (n, *shape_tail), naming the first bad entry."""
+    try:
+        arr = np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected numbers of shape (N, {', '.join(map(str, shape_tail))})") from None
+    if shape_tail and arr.ndim == len(shape_tail) and n is None:
+        arr = arr.reshape((1, *shape_tail)) if arr.shape == shape_tail else arr
+    if arr.ndim != 1 + len(shape_tail) or arr.shape[1:] != shape_tail or (n is not None and arr.shape[0] != n):
+        want = f"({n if n is not None else 'N'}{''.join(', ' + str(s) for s in shape_tail)})"
+        raise ValueError(f"{name}: expected shape {want}, got {arr.shape}")
+    if np.issubdtype(arr.dtype, np.floating):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            idx = int(np.argwhere(bad)[0][0])
+            raise ValueError(f"{name}[{idx}] is not finite: {arr[idx]!r}")
+    return arr
+
+
+@dataclass(frozen=True)
+class Plane:
+    """An analytic, infinite, static wall: the half-space ``(x - point) . normal < 0`` is solid.
+
+    Spheres touch it as a sphere of infinite radius (paper 2.3): normal stiffness
+    ``NORMK kappa r`` (or ``|NORMK|``), damping and friction from the scene's
+    contact model.
+    """
+
+    point: tuple[float, float, float]
+    normal: tuple[float, float, float]
+
+
+class Scene:
+    """A DEM scene: spheres, walls and the interaction models.
+
+    Args:
+        gravity: body acceleration [length/time^2].
+        contact: the particle-particle contact model (``*CONTROL_DISCRETE_ELEMENT``).
+    """
+
+    def __init__(self, gravity=(0.0, 0.0, -9.81), contact: ContactModel | None = None) -> None:
+        g = _as_array("Scene.gravity", gravity, (3,), None)[0]
+        self.gravity = tuple(float(x) for x in g)
+        if contact is None:
+            contact = ContactModel()
+        if not isinstance(contact, ContactModel):
+            raise TypeError(f"Scene.contact must be a wdem.ContactModel, got {type(contact).__name__}")
+        self.contact = contact
+        self._pos: list[np.ndarray] = []
+        self._vel: list[np.ndarray] = []
+        self._ang: list[np.ndarray] = []
+        self._rad: list[np.ndarray] = []
+        self._mass: list[np.ndarray] = []
+        self._inertia: list[np.ndarray] = []
+        self._fixed: list[np.ndarray] = []
+        self._mat_index: list[np.ndarray] = []
+        self.materials: list[Material] = []
+        self.planes: list[Plane] = []
+        self._count = 0
+
+    # ------------------------------------------------------------------ spheres
+    @property
+    def num_spheres(self) -> int:
+        return self._count
+
+    def add_spheres(
+        self,
+        positions,
+        radii,
+        material: Material,
+        velocities=None,
+        angular_velocities=None,
+        fixed=None,
+        mass=None,
+        inertia=None,
+        volume_form: bool = False,
+    ) -> np.ndarray:
+        """Add spheres (``*ELEMENT_DISCRETE_SPHERE``) and return their ids.
+
+        Args:
+            positions: (N, 3) centres [length].
+            radii: (N,) or a scalar, radii [length], > 0.
+            material: the spheres' :class:`~wdem.Material`.
+            velocities: (N, 3) initial velocities [length/time]; default zero.
+            angular_velocities: (N, 3) initial spins [1/time]; default zero. Ignored
+                (must be zero) in a central-force scene (``fric = 0``).
+            fixed: (N,) bool mask of spheres held in place (supports, anvils): they
+                never move and act on others with infinite mass.
+            mass: (N,) explicit masses [mass]; default ``4/3 pi r^3 rho`` (eq. 1).
+            inertia: (N,) explicit moments of inertia [mass length^2]; default ``2/5 M r^2``.
+            volume_form: ``*ELEMENT_DISCRETE_SPHERE_VOLUME``: the given ``mass`` and
+                ``inertia`` are for density 1 and are multiplied by ``material.density``.
+
+        Returns:
+            int64 array of the new spheres' ids (indices into the simulation's arrays).
+        """
+        if not isinstance(material, Material):
+            raise TypeError(f"add_spheres: material must be a wdem.Material, got {type(material).__name__}")
+        pos = _as_array("add_spheres positions", positions, (3,), None)
+        n = pos.shape[0]
+        if n == 0:
+            raise ValueError("add_spheres: positions is empty")
+        rad = np.asarray(radii, dtype=np.float64)
+        if rad.ndim == 0:
+            rad = np.full(n, float(rad))
+        rad = _as_array("add_spheres radii", rad, (), n)
+        bad = np.flatnonzero(rad <= 0.0)
+        if bad.size:
+            raise ValueError(f"add_spheres radii[{bad[0]}] = {rad[bad[0]]!r}: radii must be > 0")
+        vel = np.zeros((n, 3)) if velocities is None else _as_array("add_spheres velocities", velocities, (3,), n)
+        ang = (
+            np.zeros((n, 3))
+            if angular_velocities is None
+            else _as_array("add_spheres angular_velocities", angular_velocities, (3,), n)
+        )
+        if not self.contact.rotational and np.any(ang != 0.0):
+            raise ValueError(
+                "add_spheres: angular_velocities given, but the contact model has fric=0 (a central force "
+                "system without rotational degrees of freedom); set fric > 0 to model spin"
+            )
+        fix = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed)
+        if fix.shape != (n,) or fix.dtype != bool:
+            raise ValueError(f"add_spheres fixed: expected a bool mask of shape ({n},), got {fix.dtype} {fix.shape}")
+        moving_fixed = np.flatnonzero(fix & (np.any(vel != 0, axis=1) | np.any(ang != 0, axis=1)))
+        if moving_fixed.size:
+            raise ValueError(
+                f"add_spheres: sphere {moving_fixed[0]} is fixed but has a nonzero velocity; fixed spheres do not move"
+            )
+        rho = material.density
+        if volume_form and mass is None:
+            raise ValueError("add_spheres(volume_form=True) needs mass= (and inertia=) given for density 1")
+        if mass is None:
+            m = 4.0 / 3.0 * math.pi * rad**3 * rho
+        else:
+            m = _as_array("add_spheres mass", np.broadcast_to(np.asarray(mass, dtype=np.float64), (n,)), (), n)
+            bad = np.flatnonzero(m <= 0.0)
+            if bad.size:
+                raise ValueError(f"add_spheres mass[{bad[0]}] = {m[bad[0]]!r}: masses must be > 0")
+            if volume_form:
+                m = m * rho
+        if inertia is None:
+            inert = 0.4 * m * rad**2
+        else:
+            inert = _as_array(
+                "add_spheres inertia", np.broadcast_to(np.asarray(inertia, dtype=np.float64), (n,)), (), n
+            )
+            bad = np.flatnonzero(inert <= 0.0)
+            if bad.size:
+                raise ValueError(f"add_spheres inertia[{bad[0]}] = {inert[bad[0]]!r}: inertias must be > 0")
+            if volume_form:
+                inert = inert * rho
+        if material not in self.materials:
+            self.materials.append(material)
+        mi = self.materials.index(material)
+        self._pos.append(pos.copy())
+        self._vel.append(vel.copy())
+        self._ang.append(ang.copy())
+        self._rad.append(rad.copy())
+        self._mass.append(np.array(m, dtype=np.float64))
+        self._inertia.append(np.array(inert, dtype=np.float64))
+        self._fixed.append(fix.copy())
+        self._mat_index.append(np.full(n, mi, dtype=np.int32))
+        ids = np.arange(self._count, self._count + n, dtype=np.int64)
+        self._count += n
+        return ids
+
+    def sphere_arrays(self) -> dict[str, np.ndarray]:
+        """All spheres as numpy arrays (float64): position, velocity, angular_velocity,
+        radius, mass, inertia, fixed, material, kappa (bulk modulus per sphere)."""
+        if self._count == 0:
+            raise ValueError("the scene has no spheres: call Scene.add_spheres first")
+        mat = np.concatenate(self._mat_index)
+        kappa = np.array([m.bulk_modulus for m in self.materials])[mat]
+        return {
+            "position": np.concatenate(self._pos),
+            "velocity": np.concatenate(self._vel),
+            "angular_velocity": np.concatenate(self._ang),
+            "radius": np.concatenate(self._rad),
+            "mass": np.concatenate(self._mass),
+            "inertia": np.concatenate(self._inertia),
+            "fixed": np.concatenate(self._fixed),
+            "material": mat,
+            "kappa": kappa,
+        }
+
+    # ------------------------------------------------------------------- walls
+    def add_plane(self, point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0)) -> int:
+        """Add an infinite static plane wall; ``normal`` points into the space the spheres occupy.
+
+        Contact uses the scene's contact model with the wall as a sphere of infinite
+        radius (paper 2.3). Returns the plane's index.
+        """
+        p = _as_array("add_plane point", point, (3,), None)[0]
+        nrm = _as_array("add_plane normal", normal, (3,), None)[0]
+        ln = float(np.linalg.norm(nrm))
+        if ln < 1e-12:
+            raise ValueError(f"add_plane: normal {tuple(nrm)} has zero length")
+        self.planes.append(Plane(tuple(float(x) for x in p), tuple(float(x) for x in nrm / ln)))
+        return len(self.planes) - 1
+
+    # ------------------------------------------------------------------- build
+    def build(
+        self,
+        device: str = "cpu",
+        dt: float | None = None,
+        bsort: int | None = None,
+        precision: str = "float32",
+        skin: float | None = None,
+        safe: bool = True,
+        dt_safety: float = 0.1,
+        use_graph: bool | None = None,
+    ):
+        """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
+
+        Args:
+            device: Warp device, ``"cpu"`` or ``"cuda:0"``.
+            dt: time step [time]; None picks ``dt_safety`` times the critical step
+                estimate (:func:`wdem.timestep.critical_time_step`). A larger user dt warns.
+            bsort: neighbour-list rebuild interval in steps (LS-DYNA's BSORT). None: rebuild
+                only when needed (a sphere moved more than half the skin).
+            precision: ``"float32"`` (default) or ``"float64"``.
+            skin: extra search distance of the candidate-pair lists [length]; None: 0.2 x
+                the median radius.
+            safe: rebuild early when any sphere has moved more than half the skin since the
+                last build, so that no contact is ever missed (default on). With
+                ``safe=False`` lists are rebuilt exactly every ``bsort`` steps.
+            dt_safety: fraction of the critical step used when ``dt`` is None.
+            use_graph: capture the step loop in a CUDA graph (default: on for CUDA devices).
+        """
+        from .simulation import Simulation
+
+        return Simulation(
+            self,
+            device=device,
+            dt=dt,
+            bsort=bsort,
+            precision=precision,
+            skin=skin,
+            safe=safe,
+            dt_safety=dt_safety,
+            use_graph=use_graph,
+        )

@@ -1,0 +1,434 @@
+"""The compiled simulation: device arrays and the step pipeline.
+
+Per step, on the device and without host synchronisation:
+
+1. ``pre_step`` (one thread): step counter, periodic rebuild flag (BSORT), halt on a
+   non-finite state.
+2. ``capture_if(REBUILD)``: rebuild the candidate-pair lists (:mod:`wdem.neighbors`):
+   hash grid, count, scan, fill with history carried over.
+3. ``step``: per-sphere force gather and integration, ``src -> dst`` (:mod:`wdem.step`).
+
+On CUDA the loop is captured into a CUDA graph (conditional nodes for step 2) and
+replayed; the host looks at the small status array only every ``check_interval``
+steps, to grow a list that overflowed (the steps it could not take are redone) or
+to stop with the step and sphere index of a non-finite state.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+
+import numpy as np
+import warp as wp
+
+from .neighbors import Status, make_neighbor_kernels
+from .particles import pack_particles, particle_types
+from .interactions.particle_particle import contact_params_struct
+from .step import StepConfig, make_step_kernels
+from .timestep import critical_time_step
+
+__all__ = ["Simulation"]
+
+log = logging.getLogger("wdem")
+
+
+class Simulation:
+    """A scene compiled onto a Warp device. Create with :meth:`wdem.Scene.build`.
+
+    Attributes:
+        dt: time step [time].
+        dt_critical: critical time-step estimate [time].
+        skin: neighbour-list skin [length].
+        bsort: periodic rebuild interval in steps (0: only when needed).
+        device: the Warp device.
+        rotational: whether spheres carry rotational DOF (FRIC > 0).
+    """
+
+    check_interval = 1000  # steps between host looks at the status array
+    graph_steps = 20  # steps per captured CUDA graph (even)
+
+    def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
+                 dt_safety=0.1, use_graph=None) -> None:
+        wp.init()
+        self.device = wp.get_device(device)
+        contact = scene.contact
+        self.contact = contact
+        self.precision = precision
+        self.rotational = contact.rotational
+        self.types = particle_types(precision, self.rotational)
+        spheres = scene.sphere_arrays()
+        self.n = n = spheres["position"].shape[0]
+        self._fixed = spheres["fixed"].copy()
+        self._radius = spheres["radius"].copy()
+        self._mass = spheres["mass"].copy()
+        self._inertia = spheres["inertia"].copy()
+        self._material = spheres["material"].copy()
+        self.materials = list(scene.materials)
+
+        # ---- time step
+        self.dt_critical = critical_time_step(spheres, contact)
+        if not 0.0 < dt_safety <= 1.0:
+            raise ValueError(f"dt_safety must lie in (0, 1], got {dt_safety!r}")
+        if dt is None:
+            if not math.isfinite(self.dt_critical):
+                raise ValueError("every sphere is fixed: nothing moves, give dt explicitly")
+            dt = dt_safety * self.dt_critical
+        else:
+            dt = float(dt)
+            if not math.isfinite(dt) or dt <= 0.0:
+                raise ValueError(f"dt must be finite and > 0, got {dt!r}")
+            if dt > self.dt_critical:
+                warnings.warn(
+                    f"dt = {dt:.4g} exceeds the critical time-step estimate {self.dt_critical:.4g}: the explicit "
+                    "scheme may be unstable; use a smaller dt or dt=None for the automatic choice",
+                    stacklevel=3,
+                )
+        self.dt = dt
+        log.info("wdem: %d spheres, dt = %.4g (critical estimate %.4g)", n, dt, self.dt_critical)
+
+        # ---- neighbour search parameters
+        r = self._radius
+        if skin is None:
+            skin = 0.2 * float(np.median(r))
+        skin = float(skin)
+        if not math.isfinite(skin) or skin <= 0.0:
+            raise ValueError(f"skin must be finite and > 0, got {skin!r}")
+        self.skin = skin
+        if bsort is None:
+            bsort = 0
+        bsort = int(bsort)
+        if bsort < 0:
+            raise ValueError(f"bsort must be >= 1 (or None for automatic), got {bsort}")
+        if not safe and bsort == 0:
+            raise ValueError("safe=False needs an explicit bsort (the rebuild interval in steps)")
+        self.bsort = bsort
+        self.safe = bool(safe)
+        self._r_max = float(r.max())
+
+        # ---- device data
+        F = self.types.F
+        V = self.types.V
+        self._np_float = self.types.np_float
+        with wp.ScopedDevice(self.device):
+            s0, self.props = pack_particles(self.types, spheres, self.device)
+            self._bufs = [s0, wp.empty_like(s0)]
+            wp.copy(self._bufs[1], s0)
+            self._steps = 0
+            self.status = wp.zeros(Status.SIZE, dtype=wp.int32)
+            st = np.zeros(Status.SIZE, dtype=np.int32)
+            st[Status.NAN_INDEX] = n
+            st[Status.REBUILD] = 1
+            self.status.assign(st)
+            self.xref = wp.zeros(n, dtype=V)
+            self.off = wp.zeros(n, dtype=wp.int32)
+            self.cnt = wp.zeros(n, dtype=wp.int32)
+            self._history = self.rotational
+            planes = scene.planes
+            self.n_planes = len(planes)
+            pp = np.array([p.point for p in planes], dtype=self._np_float).reshape(-1, 3)
+            pn = np.array([p.normal for p in planes], dtype=self._np_float).reshape(-1, 3)
+            if self.n_planes == 0:
+                pp = np.zeros((1, 3), self._np_float)
+                pn = np.zeros((1, 3), self._np_float)
+            self.plane_p = wp.array(pp, dtype=V)
+            self.plane_n = wp.array(pn, dtype=V)
+            self.plane_hist = wp.zeros(max(1, n * self.n_planes) if self.rotational else 1, dtype=V)
+            self._f_ext = None
+            self._dummy_v = wp.zeros(1, dtype=V)
+
+            Params = contact_params_struct(F)
+            prm = Params()
+            prm.normk = F(abs(contact.normk))
+            prm.sheark = F(contact.sheark)
+            prm.ndamp = F(contact.ndamp)
+            prm.tdamp = F(contact.tdamp)
+            prm.fric = F(contact.fric)
+            prm.fricr = F(contact.fricr)
+            self._params = prm
+            self._gravity = V(*scene.gravity)
+            self._dt_w = F(dt)
+            self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
+
+            self._nk = make_neighbor_kernels(self.types, self._history)
+            self._grid_dims = self._choose_grid_dims(spheres["position"])
+            self.grid = wp.HashGrid(*self._grid_dims, device=self.device, dtype=F)
+            self.grid.reserve(n)
+            self._cell = 2.0 * self._r_max + skin
+
+            # size the pair list from a first count
+            wp.launch(self._nk.gather_positions, n, [s0, self.xref])
+            self.grid.build(self.xref, self._cell)
+            wp.launch(self._nk.count_pairs, n, [self.grid.id, self.xref, self.props, F(self._r_max), F(skin), self.cnt])
+            needed = int(self.cnt.numpy().sum())
+            self._allocate_lists(max(64, int(needed * 1.5) + n))
+
+        self._external = False
+        self._compile()
+        self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
+        self._graph = None
+        self._check_status()
+
+    # ----------------------------------------------------------------- set-up
+    def _choose_grid_dims(self, pos: np.ndarray) -> tuple[int, int, int]:
+        cell = 2.0 * self._r_max + self.skin
+        ext = np.maximum(pos.max(axis=0) - pos.min(axis=0), cell)
+        dims = np.clip(np.ceil(ext / cell).astype(np.int64) + 2, 4, 2048)
+        limit = max(4096, 2 * self.n)
+        while int(np.prod(dims)) > limit and dims.max() > 4:
+            k = int(np.argmax(dims))
+            dims[k] = max(4, dims[k] // 2)
+        return int(dims[0]), int(dims[1]), int(dims[2])
+
+    def _allocate_lists(self, capacity: int, keep: bool = False) -> None:
+        V = self.types.V
+        old = getattr(self, "nbr", None)
+        self.capacity = int(capacity)
+        with wp.ScopedDevice(self.device):
+            self.nbr = wp.zeros(self.capacity, dtype=wp.int32)
+            if self._history:
+                prev_nbr, prev_hist = getattr(self, "old_nbr", None), getattr(self, "old_hist", None)
+                self.hist = wp.zeros(self.capacity, dtype=V)
+                if keep and prev_nbr is not None:
+                    # the backup taken at the start of the failed rebuild is the last valid list
+                    wp.copy(self.nbr, prev_nbr, count=prev_nbr.shape[0])
+                    wp.copy(self.hist, prev_hist, count=prev_hist.shape[0])
+                    wp.copy(self.off, self.old_off)
+                    wp.copy(self.cnt, self.old_cnt)
+                else:
+                    self.old_off = wp.zeros(self.n, dtype=wp.int32)
+                    self.old_cnt = wp.zeros(self.n, dtype=wp.int32)
+                self.old_nbr = wp.zeros(self.capacity, dtype=wp.int32)
+                self.old_hist = wp.zeros(self.capacity, dtype=V)
+            else:
+                self.hist = self._dummy_v
+        del old
+        log.debug("wdem: pair-list capacity %d", self.capacity)
+
+    def _compile(self) -> None:
+        cfg = StepConfig(
+            types=self.types,
+            normk_absolute=self.contact.normk < 0,
+            clamp=self.contact.clamp_normal,
+            rolling=self.contact.rolling,
+            n_planes=self.n_planes,
+            external_force=self._external,
+        )
+        self._pre_step, self._step_kernel = make_step_kernels(cfg)
+
+    # -------------------------------------------------------------- pipeline
+    def _rebuild(self, src) -> None:
+        nk = self._nk
+        F = self.types.F
+        n = self.n
+        wp.launch(nk.gather_positions, n, [src, self.xref], device=self.device)
+        self.grid.build(self.xref, self._cell)
+        if self._history:
+            wp.copy(self.old_off, self.off)
+            wp.copy(self.old_cnt, self.cnt)
+            wp.copy(self.old_nbr, self.nbr)
+            wp.copy(self.old_hist, self.hist)
+        r_max, skin = F(self._r_max), F(self.skin)
+        wp.launch(nk.count_pairs, n, [self.grid.id, self.xref, self.props, r_max, skin, self.cnt], device=self.device)
+        wp.utils.array_scan(self.cnt, self.off, inclusive=False)
+        wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status], device=self.device)
+        args = [self.grid.id, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
+        if self._history:
+            args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
+        wp.launch(nk.fill_pairs, n, args, device=self.device)
+
+    def _launch_one(self, parity: int) -> None:
+        src, dst = self._bufs[parity], self._bufs[1 - parity]
+        wp.launch(self._pre_step, 1, [self.status, self.n, self.bsort], device=self.device)
+        wp.capture_if(self.status, on_true=lambda: self._rebuild(src))
+        f_ext = self._f_ext if self._external else self._dummy_v
+        wp.launch(
+            self._step_kernel,
+            self.n,
+            [src, dst, self.props, self.off, self.cnt, self.nbr, self.hist, self.plane_p, self.plane_n,
+             self.plane_hist, f_ext, self.xref, self._params, self._gravity, self._dt_w, self._half_skin_sq,
+             self.status],
+            device=self.device,
+        )
+
+    def _capture(self) -> None:
+        # make sure every module is loaded before capture
+        with wp.ScopedCapture(device=self.device, force_module_load=True) as cap:
+            for k in range(self.graph_steps):
+                self._launch_one(k % 2)
+        self._graph = cap.graph
+
+    def _launch(self, nsteps: int) -> None:
+        """Launch ``nsteps`` steps starting from parity ``self._steps % 2`` (no host sync)."""
+        parity = self._steps % 2
+        k = 0
+        if self.use_graph and nsteps >= self.graph_steps:
+            if parity == 1:
+                self._launch_one(1)
+                k += 1
+            if self._graph is None:
+                self._capture()
+            while nsteps - k >= self.graph_steps:
+                wp.capture_launch(self._graph)
+                k += self.graph_steps
+            parity = 0
+        while k < nsteps:
+            self._launch_one((self._steps + k) % 2)
+            k += 1
+
+    def _check_status(self) -> int:
+        """Read the status words; handle overflow (returns steps to redo) and non-finite states."""
+        st = self.status.numpy()
+        done = int(st[Status.STEPS])
+        if st[Status.NAN_INDEX] < self.n:
+            idx = int(st[Status.NAN_INDEX])
+            self._steps = done
+            raise FloatingPointError(
+                f"wdem: non-finite state at step {done} (t = {done * self.dt:.6g}) for sphere {idx}; "
+                f"dt = {self.dt:.4g} against a critical estimate of {self.dt_critical:.4g}: reduce dt, or check "
+                "the input (initial overlaps, stiffness)"
+            )
+        redo = 0
+        if st[Status.OVERFLOW]:
+            needed = int(st[Status.NEEDED])
+            redo = self._steps - done
+            self._steps = done
+            log.info("wdem: pair list grows from %d to %d entries", self.capacity, int(needed * 1.3) + 64)
+            self._allocate_lists(int(needed * 1.3) + 64, keep=True)
+            st[Status.OVERFLOW] = 0
+            st[Status.HALT] = 0
+            st[Status.REBUILD] = 1
+            self.status.assign(st)
+            self._graph = None
+        elif done != self._steps:
+            raise RuntimeError(f"wdem: internal error: device ran {done} steps, host expected {self._steps}")
+        return redo
+
+    # ----------------------------------------------------------------- public
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` time steps."""
+        n = int(n)
+        if n < 0:
+            raise ValueError(f"step: n must be >= 0, got {n}")
+        remaining = n
+        while remaining > 0:
+            chunk = min(remaining, self.check_interval)
+            self._launch(chunk)
+            self._steps += chunk
+            remaining -= chunk
+            remaining += self._check_status()
+
+    def run(self, duration: float, progress: bool = False) -> None:
+        """Advance by ``duration`` [time] (rounded to whole steps), optionally with a tqdm bar."""
+        duration = float(duration)
+        if not math.isfinite(duration) or duration < 0.0:
+            raise ValueError(f"run: duration must be finite and >= 0, got {duration!r}")
+        total = int(round(duration / self.dt))
+        if not progress:
+            self.step(total)
+            return
+        from tqdm.auto import tqdm
+
+        chunk = max(1, min(self.check_interval, total // 100 or 1))
+        with tqdm(total=total, unit="step", desc="wdem") as bar:
+            done = 0
+            while done < total:
+                k = min(chunk, total - done)
+                self.step(k)
+                done += k
+                bar.update(k)
+
+    @property
+    def time(self) -> float:
+        """Simulated time [time]."""
+        return self._steps * self.dt
+
+    @property
+    def steps(self) -> int:
+        """Steps taken."""
+        return self._steps
+
+    @property
+    def state(self) -> wp.array:
+        """The current ``State`` device array (zero-copy). Buffers alternate every step:
+        fetch this again after stepping."""
+        return self._bufs[self._steps % 2]
+
+    def _state_numpy(self) -> np.ndarray:
+        return self.state.numpy()
+
+    def positions(self) -> np.ndarray:
+        """Sphere centres, (N, 3) numpy [length]."""
+        return np.array(self._state_numpy()["x"], dtype=self._np_float)
+
+    def velocities(self) -> np.ndarray:
+        """Velocities, (N, 3) numpy [length/time] (at the half step, as in central differences)."""
+        return np.array(self._state_numpy()["v"], dtype=self._np_float)
+
+    def angular_velocities(self) -> np.ndarray:
+        """Angular velocities, (N, 3) numpy [1/time]; zeros in a central-force scene (FRIC = 0)."""
+        if not self.rotational:
+            return np.zeros((self.n, 3), dtype=self._np_float)
+        return np.array(self._state_numpy()["w"], dtype=self._np_float)
+
+    def radii(self) -> np.ndarray:
+        """Radii, (N,) numpy [length]."""
+        return self._radius.copy()
+
+    def masses(self) -> np.ndarray:
+        """Masses, (N,) numpy [mass] (of fixed spheres too, although they act as infinite)."""
+        return self._mass.copy()
+
+    def inertias(self) -> np.ndarray:
+        """Moments of inertia, (N,) numpy [mass length^2]."""
+        return self._inertia.copy()
+
+    def fixed(self) -> np.ndarray:
+        """Bool mask of fixed spheres."""
+        return self._fixed.copy()
+
+    def kinetic_energy(self) -> float:
+        """Translational plus rotational kinetic energy of the free spheres [energy] (float64)."""
+        st = self._state_numpy()
+        free = ~self._fixed
+        v = np.asarray(st["v"], dtype=np.float64)[free]
+        e = 0.5 * float(np.sum(self._mass[free] * np.sum(v * v, axis=1)))
+        if self.rotational:
+            w = np.asarray(st["w"], dtype=np.float64)[free]
+            e += 0.5 * float(np.sum(self._inertia[free] * np.sum(w * w, axis=1)))
+        return e
+
+    @property
+    def external_forces(self) -> wp.array:
+        """Per-sphere external force, a (N,) device array of vec3 [force] (zero-copy, writable from
+        Warp code between steps). First access switches the feature on (one recompilation)."""
+        if self._f_ext is None:
+            self._f_ext = wp.zeros(self.n, dtype=self.types.V, device=self.device)
+        if not self._external:
+            self._external = True
+            self._compile()
+            self._graph = None
+        return self._f_ext
+
+    def set_external_forces(self, forces) -> None:
+        """Set the per-sphere external force [force]: a (N, 3) array, kept until changed."""
+        arr = np.asarray(forces, dtype=self._np_float)
+        if arr.shape != (self.n, 3):
+            raise ValueError(f"set_external_forces: expected shape ({self.n}, 3), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"set_external_forces: row {int(np.argwhere(~np.isfinite(arr))[0][0])} is not finite")
+        self.external_forces.assign(arr)
+
+    def pair_list_size(self) -> int:
+        """Entries in use in the candidate-pair list (directed pairs)."""
+        return int(self.status.numpy()[Status.NEEDED])
+
+    def device_bytes(self) -> int:
+        """Bytes of device memory held by the simulation's arrays (excluding the hash grid's cells)."""
+        arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.nbr, self.plane_hist, self.status]
+        if self._history:
+            arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]
+        if self._f_ext is not None:
+            arrays.append(self._f_ext)
+        return int(sum(a.capacity for a in arrays))
