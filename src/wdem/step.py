@@ -125,8 +125,10 @@ def make_step_kernels(cfg: StepConfig):
                     m_eff = one / (p.inv_mass + pj.inv_mass)
                     v_rel = s.v - sj.v - wp.cross(p.radius * s.w + pj.radius * sj.w, nrm)
                     r_eff = p.radius * pj.radius / reach
+                    inv_m_t = (p.inv_mass + pj.inv_mass + p.radius * p.radius * p.inv_inertia
+                               + pj.radius * pj.radius * pj.inv_inertia)
                     fij, ft, troll, h = cf.frictional(
-                        nrm, d, v_rel, s.w - sj.w, m_eff, kn, r_eff, p.inv_inertia + pj.inv_inertia,
+                        nrm, d, v_rel, s.w - sj.w, m_eff, inv_m_t, kn, r_eff, p.inv_inertia + pj.inv_inertia,
                         hist[k], prm, dt,
                     )
                     hist[k] = h
@@ -202,10 +204,10 @@ def make_step_kernels(cfg: StepConfig):
                     nrm = dx / dist
                     kn = cf.stiffness(p.kr, pj.kr, prm)
                     m_eff = one / (p.inv_mass + pj.inv_mass)
-                    fn = cf.normal_force(nrm, reach - dist, s.v - sj.v, m_eff, kn, prm)
+                    fn = cf.normal_force(nrm, reach - dist, s.v - sj.v, m_eff, kn, prm, dt)
                     f += fn * nrm
             for q in range(wp.static(n_planes)):
-                f += pf.central(s.x, s.v, p.radius, p.inv_mass, p.kr, plane_p[q], plane_n[q], prm)
+                f += pf.central(s.x, s.v, p.radius, p.inv_mass, p.kr, plane_p[q], plane_n[q], prm, dt)
             if wp.static(ext):
                 f += f_ext[i]
             v = s.v + dt * (f * p.inv_mass + gravity)

@@ -3,9 +3,11 @@ r"""Critical time step of the explicit scheme.
 For a single linear spring-dashpot contact of stiffness ``K`` between masses with
 effective mass ``m*`` the central-difference scheme is stable for
 
-    dt < dt_crit = (2 / omega) (sqrt(1 + z^2) - z),    omega = sqrt(K / m*)
+    dt < dt_crit = 2 / omega,    omega = sqrt(K / m*)
 
-(z the damping ratio; Belytschko's bound for damped systems). The estimate takes
+at any damping ratio, because wdem's dashpots are semi-implicit (see
+:mod:`wdem.interactions.particle_particle`; an explicit half-step dashpot would lower
+the bound to Belytschko's ``(2 / omega)(sqrt(1 + z^2) - z)``). The estimate takes
 the stiffest, lightest contact any sphere can make:
 
 - the normal mode: ``K_n`` of eq. 3 is largest against a wall (``NORMK k r``) where
@@ -49,6 +51,4 @@ def critical_time_step(spheres: dict[str, np.ndarray], contact: ContactModel) ->
         # tangential mode of the contact point: 1/m + r^2/I (= 7/(2m) for a solid sphere)
         factor = np.max(contact.sheark * (1.0 + m * r**2 / inertia))
         omega_sq = omega_sq * max(1.0, float(factor))
-    omega = math.sqrt(float(omega_sq))
-    z = max(contact.ndamp, contact.tdamp if contact.rotational else 0.0)
-    return 2.0 / omega * (math.sqrt(1.0 + z * z) - z)
+    return 2.0 / math.sqrt(float(omega_sq))

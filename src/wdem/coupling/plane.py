@@ -38,12 +38,12 @@ def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool
     zero = F(0.0)
 
     @wp.func
-    def central(x: V, v: V, r: F, inv_m: F, kr: F, p: V, n: V, prm: Params):
+    def central(x: V, v: V, r: F, inv_m: F, kr: F, p: V, n: V, prm: Params, dt: F):
         d = r - wp.dot(x - p, n)
         f = V(zero, zero, zero)
         if d > zero:
             kn = cf.stiffness_wall(kr, prm)
-            fn = cf.normal_force(n, d, v, F(1.0) / inv_m, kn, prm)
+            fn = cf.normal_force(n, d, v, F(1.0) / inv_m, kn, prm, dt)
             f = fn * n
         return f
 
@@ -58,7 +58,9 @@ def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool
         if d > zero:
             kn = cf.stiffness_wall(kr, prm)
             v_rel = v - wp.cross(r * w, n)
-            f, ft, troll, h = cf.frictional(n, d, v_rel, w, F(1.0) / inv_m, kn, r, inv_i, xi, prm, dt)
+            f, ft, troll, h = cf.frictional(
+                n, d, v_rel, w, F(1.0) / inv_m, inv_m + r * r * inv_i, kn, r, inv_i, xi, prm, dt
+            )
             t = wp.cross(-r * n, ft) + troll
         return f, t, h
 

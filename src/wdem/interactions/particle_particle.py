@@ -17,7 +17,13 @@ Notation for a contact between sphere i and sphere j (all per contact):
   normal part ``v_n = v_rel . n`` (the overlap rate is ``-v_n``), tangential part
   ``v_t = v_rel - v_n n``.
 
-Normal force on i (eqs. 3, 4): ``F_n = K_n d - D_n v_n`` along ``n``. With
+Normal force on i (eqs. 3, 4): ``F_n = K_n d - D_n v_n`` along ``n``. The
+integrator keeps velocities at half steps; the dashpot is evaluated semi-implicitly
+with the velocity at the full step, ``v_n = (v_n^{-1/2} + h K_n d / (2 m*)) / (1 + h D_n / (2 m*))``
+(``h`` the time step): the exact midpoint value for an isolated contact, second-order
+accurate, and it keeps the explicit scheme stable up to ``dt = 2 / omega`` at any
+damping ratio (the plain half-step dashpot is first-order and lowers the limit to
+``(2 / omega)(sqrt(1 + z^2) - z)``). With
 ``ContactModel.clamp_normal = True`` (default) ``F_n = max(F_n, 0)``: the dashpot
 never pulls the spheres together, the contact ends when the force reaches zero
 (slightly before the overlap does). With ``clamp_normal = False`` the linear
@@ -27,7 +33,9 @@ textbook ``e = exp(-pi z / sqrt(1 - z^2))`` with ``z = NDAMP``.
 Tangential force (eq. 6, Cundall-Strack spring with history): the spring ``xi``
 [length] of each contact is first rotated into the current tangent plane
 (projected and rescaled to its old length), then incremented by ``v_t dt``. The
-trial force ``F_t = -K_t xi - D_t v_t`` is capped at ``FRIC F_n``; on slip the
+trial force ``F_t = -K_t xi - D_t v_t`` is capped at ``FRIC F_n``, its dashpot again
+semi-implicit with the contact point's tangential mobility
+``1/m_t = 1/m_i + 1/m_j + r_i^2/I_i + r_j^2/I_j``; on slip the
 force is rescaled to the cap and the spring reset consistently,
 ``xi = -(F_t + D_t v_t) / K_t``. The friction force acts at the contact point on the
 perimeter: torque on i ``T_i = (-r_i n) x F_t``. FRIC = 0 compiles none of this
@@ -84,14 +92,16 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
     Returns an object with attributes:
 
     - ``stiffness(kr_i, kr_j, prm) -> K_n`` (pair; ``kr_j`` < 0 marks an infinite sphere)
-    - ``central(n, d, v_rel, m_eff, kn, prm) -> F_n``: normal force magnitude on i
-    - ``frictional(n, d, v_rel, w_rel, m_eff, kn, r_eff, inv_i_sum, xi, prm, dt)
+    - ``normal_force(n, d, v_rel, m_eff, kn, prm, dt) -> F_n``: normal force magnitude on i
+    - ``frictional(n, d, v_rel, w_rel, m_eff, inv_m_t, kn, r_eff, inv_i_sum, xi, prm, dt)
       -> (force_i, friction_force, rolling_torque_i, xi_new)`` (rotational scenes only)
     """
     F = types.F
     V = types.V
     Params = contact_params_struct(F)
     zero = F(0.0)
+    half = F(0.5)
+    one = F(1.0)
     two = F(2.0)
 
     @wp.func
@@ -110,18 +120,22 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
             return prm.normk * kr_i
 
     @wp.func
-    def normal_force(n: V, d: F, v_rel: V, m_eff: F, kn: F, prm: Params):
-        vn = wp.dot(v_rel, n)
-        fn = kn * d - two * prm.ndamp * wp.sqrt(m_eff * kn) * vn
+    def normal_force(n: V, d: F, v_rel: V, m_eff: F, kn: F, prm: Params, dt: F):
+        # semi-implicit dashpot: the normal velocity at the full step, v_n + dt/2 a_n
+        dn = two * prm.ndamp * wp.sqrt(m_eff * kn)
+        a = half * dt / m_eff
+        vn = (wp.dot(v_rel, n) + a * kn * d) / (one + a * dn)
+        fn = kn * d - dn * vn
         if wp.static(clamp):
             fn = wp.max(fn, zero)
         return fn
 
     @wp.func
     def frictional(
-        n: V, d: F, v_rel: V, w_rel: V, m_eff: F, kn: F, r_eff: F, inv_i_sum: F, xi: V, prm: Params, dt: F
+        n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m_t: F, kn: F, r_eff: F, inv_i_sum: F, xi: V, prm: Params,
+        dt: F,
     ):
-        fn = normal_force(n, d, v_rel, m_eff, kn, prm)
+        fn = normal_force(n, d, v_rel, m_eff, kn, prm, dt)
         vt = v_rel - wp.dot(v_rel, n) * n
         # keep the spring in the current tangent plane, with its length
         h = xi - wp.dot(xi, n) * n
@@ -132,13 +146,16 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
         h = h + vt * dt
         kt = prm.sheark * kn
         dt_damp = two * prm.tdamp * wp.sqrt(m_eff * kt)
-        ft = -kt * h - dt_damp * vt
+        # semi-implicit dashpot with the contact point's tangential mobility inv_m_t
+        a = half * dt * inv_m_t
+        vt_full = (vt - a * kt * h) / (one + a * dt_damp)
+        ft = -kt * h - dt_damp * vt_full
         ft_len = wp.length(ft)
         ft_max = prm.fric * fn
         if ft_len > ft_max:
             if ft_len > zero:
                 ft = ft * (ft_max / ft_len)
-            h = -(ft + dt_damp * vt) / kt
+            h = -(ft + dt_damp * vt_full) / kt
         torque = V(zero, zero, zero)
         if wp.static(rolling):
             wr = w_rel - wp.dot(w_rel, n) * n

@@ -1,0 +1,83 @@
+"""Particle-steps per second on a settled bed (SPEC 9, issue 2/3).
+
+    python benchmarks/throughput.py --device cpu --side 30
+    python benchmarks/throughput.py --device cuda:0 --side 100      # 1M spheres
+
+The bed (see bed.py) settles first (not timed), then ``--steps`` steps are timed
+``--repeat`` times with friction, tangential history and (``--fricr``) rolling
+resistance on; the median is reported with the contacts per sphere and the
+device bytes per sphere.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import numpy as np  # noqa: E402
+import warp as wp  # noqa: E402
+
+from bed import bed_scene, contacts_per_sphere, settled_bed  # noqa: E402
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--side", type=int, default=30, help="SIDE^3 spheres")
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--settle", type=float, default=0.4, help="settling time [s] before timing")
+    ap.add_argument("--precision", default="float32")
+    ap.add_argument("--fricr", type=float, default=0.01)
+    ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
+    args = ap.parse_args(argv)
+
+    wp.config.quiet = True
+    t0 = time.perf_counter()
+    x, rad, box, v, w = settled_bed(args.side, device=args.device, settle_time=args.settle, fricr=args.fricr)
+    t_settle = time.perf_counter() - t0
+    scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr)
+    sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
+    sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
+    wp.synchronize_device(sim.device)
+    rates = []
+    for _ in range(args.repeat):
+        b0 = int(sim.status.numpy()[6])
+        t = time.perf_counter()
+        sim.step(args.steps)
+        wp.synchronize_device(sim.device)
+        dt = time.perf_counter() - t
+        rates.append(sim.n * args.steps / dt)
+    builds = int(sim.status.numpy()[6]) - b0
+    res = {
+        "device": str(sim.device),
+        "device_name": sim.device.name,
+        "n": sim.n,
+        "steps": args.steps,
+        "precision": args.precision,
+        "fricr": args.fricr,
+        "particle_steps_per_s": statistics.median(rates),
+        "rates": rates,
+        "contacts_per_sphere": contacts_per_sphere(sim.positions().astype(np.float64), rad),
+        "pair_entries_per_sphere": sim.pair_list_size() / sim.n,
+        "rebuilds_in_last_repeat": builds,
+        "device_bytes_per_sphere": sim.device_bytes() / sim.n,
+        "settle_wall_s": t_settle,
+    }
+    print(json.dumps(res, indent=1))
+    print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
+          f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere")
+    if args.json:
+        with open(args.json, "a") as f:
+            f.write(json.dumps(res) + "\n")
+    return res
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,51 @@
+"""Paper Fig. 2: a sphere dropped from 1 m onto a fixed sphere, for several NDAMP
+(issue 2 acceptance 2).
+
+Reference: the first three apex heights from the 1-D ODE of the same force law
+(clamped linear spring-dashpot, eq. 3-5, the fixed sphere acting with infinite mass so
+m* = m) with gravity during flight and contact (helpers.drop_apexes, scipy rtol 1e-11).
+Tolerance 2% (the issue's). Each contact is resolved with 100 steps: h3 ~ e^6 magnifies
+the per-contact error of e six-fold, and at 50 steps per contact h3 is off by ~3%
+(benchmarks/RESULTS.md has the convergence). Heights are read every 20 steps, where near
+the apex they change by < g (20 dt)^2 / 8 ~ 1e-7 m.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import wdem
+from helpers import drop_apexes
+
+R = 0.05  # [m]
+G = 9.81
+MAT = wdem.Material(density=2500.0, youngs_modulus=1.5e10, poisson_ratio=0.3)
+
+
+@pytest.mark.parametrize("ndamp", [0.1, 0.3, 0.5])
+def test_drop_bounce_heights(ndamp):
+    contact = wdem.ContactModel(ndamp=ndamp)  # NORMK = 0.01 default
+    scene = wdem.Scene(gravity=(0.0, 0.0, -G), contact=contact)
+    gap0 = 1.0
+    scene.add_spheres([[0, 0, 0], [0, 0, 2 * R + gap0]], R, material=MAT, fixed=np.array([True, False]))
+    m = 4.0 / 3.0 * math.pi * R**3 * MAT.density
+    kn = contact.normk * (MAT.bulk_modulus * R) ** 2 / (2 * MAT.bulk_modulus * R)
+    t_c = math.pi * math.sqrt(m / kn)
+    ref = drop_apexes(kn, m, ndamp, gap0, G, 3)
+    sim = scene.build(dt=t_c / 100)
+    apexes = []
+    z_prev = sim.positions()[1, 2] - 2 * R
+    rising = False
+    while len(apexes) < 3 and sim.time < 5.0:
+        sim.step(20)
+        z = sim.positions()[1, 2] - 2 * R
+        if z > z_prev:
+            rising = True
+        elif rising and z < z_prev:
+            apexes.append(z_prev)
+            rising = False
+        z_prev = z
+    assert len(apexes) == 3, apexes
+    np.testing.assert_allclose(apexes, ref, rtol=0.02)
+    assert sim.positions()[0].tolist() == [0.0, 0.0, 0.0]  # the fixed sphere never moved
