@@ -94,6 +94,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
                 status[Status.STEPS] = status[Status.STEPS] - 1
             status[Status.OVERFLOW] = 1
             status[Status.HALT] = 1
+            status[Status.REBUILD] = 0  # no further rebuild until the host has grown the list
         else:
             status[Status.REBUILD] = 0
 

@@ -66,10 +66,10 @@ def make_step_kernels(cfg: StepConfig):
     @wp.kernel(module="unique")
     def pre_step(status: wp.array(dtype=wp.int32), n: int, bsort: int):
         # one thread: book-keeping between two steps (no other kernel runs meanwhile)
-        if status[Status.HALT] != 0:
-            return
-        if status[Status.NAN_INDEX] < n:
+        if status[Status.HALT] != 0 or status[Status.NAN_INDEX] < n:
+            # halted: no rebuild either (it would overwrite the last valid list)
             status[Status.HALT] = 1
+            status[Status.REBUILD] = 0
             return
         s = status[Status.STEPS]
         if bsort > 0:
