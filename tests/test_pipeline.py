@@ -1,0 +1,169 @@
+"""The neighbour-list pipeline: completeness, growth on overflow, determinism,
+float64, external forces, non-finite states (issue 2)."""
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+import wdem
+from conftest import requires_cuda
+
+MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
+
+
+def agitated_box(n_side=8, fric=0.4, seed=0, speed=0.5, precision="float32", bsort=None, safe=True,
+                 device="cpu"):
+    """A dense, shaken box: spheres of 3-5 mm, random velocities, gravity, six planes."""
+    rng = np.random.default_rng(seed)
+    pitch = 0.0105
+    g = (np.arange(n_side) + 0.5) * pitch
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    r = rng.uniform(0.003, 0.005, len(x))
+    v = rng.normal(0, speed, x.shape)
+    contact = wdem.ContactModel(ndamp=0.2, tdamp=0.2 if fric else 0.0, fric=fric, fricr=0.01 if fric else 0.0,
+                                normk=0.1)
+    scene = wdem.Scene(contact=contact)
+    scene.add_spheres(x, r, material=MAT, velocities=v)
+    L = n_side * pitch
+    for ax in range(3):
+        for pt, sgn in ((0.0, 1.0), (L, -1.0)):
+            p = np.zeros(3)
+            p[ax] = pt
+            nrm = np.zeros(3)
+            nrm[ax] = sgn
+            scene.add_plane(p, nrm)
+    return scene.build(precision=precision, bsort=bsort, safe=safe, device=device)
+
+
+def touching_pairs(x, r):
+    tree = cKDTree(x)
+    pairs = tree.query_pairs(2 * r.max(), output_type="ndarray")
+    d = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)
+    return pairs[d < r[pairs[:, 0]] + r[pairs[:, 1]]]
+
+
+def listed(sim, i, j):
+    off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
+    return j in nbr[off[i]: off[i] + cnt[i]]
+
+
+def test_no_contact_is_missed_between_rebuilds():
+    """Safe mode: every touching pair is in both spheres' rows at every step (brute-force KD-tree check)."""
+    sim = agitated_box(speed=1.0)
+    for _ in range(150):
+        sim.step(1)
+        x = sim.positions().astype(np.float64)
+        for i, j in touching_pairs(x, sim.radii()):
+            assert listed(sim, i, j) and listed(sim, j, i), (sim.steps, i, j)
+    assert sim.status.numpy()[6] > 3  # several rebuilds happened on the way
+
+
+def test_rows_hold_candidates_within_skin_only():
+    sim = agitated_box()
+    sim.step(10)
+    x = sim.xref.numpy().astype(np.float64)
+    r = sim.radii()
+    off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
+    for i in range(0, sim.n, 37):
+        row = nbr[off[i]: off[i] + cnt[i]]
+        d = np.linalg.norm(x[row] - x[i], axis=1)
+        assert np.all(d < r[row] + r[i] + sim.skin * (1 + 1e-5))
+        assert len(set(row.tolist())) == len(row) and i not in row
+        assert np.all(np.diff(row) > 0)  # sorted (history merge relies on it)
+
+
+def test_list_grows_on_overflow_without_losing_steps():
+    """A pair list sized too small grows; the result equals a run that never overflowed."""
+    ref = agitated_box(seed=2)
+    ref.step(300)
+    sim = agitated_box(seed=2)
+    sim._allocate_lists(16)  # force an overflow at the next rebuild
+    sim.status.assign(np.array([1, 0, 0, 0, 0, sim.n, 0, 0], dtype=np.int32))
+    sim.step(300)
+    assert sim.capacity > 16
+    assert sim.steps == 300
+    np.testing.assert_array_equal(sim.positions(), ref.positions())
+    np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
+
+
+def test_history_survives_rebuild():
+    """A sphere resting on another under a sideways load keeps its tangential spring across
+    rebuilds: with BSORT = 1 (rebuild every step) the result equals BSORT = None."""
+    results = []
+    for bsort in (None, 1):
+        contact = wdem.ContactModel(ndamp=0.5, tdamp=0.5, fric=0.5, normk=0.1)
+        scene = wdem.Scene(gravity=(0, 0, -9.81), contact=contact)
+        scene.add_spheres([[0, 0, 0], [0.002, 0, 0.0099]], 0.005, material=MAT, fixed=np.array([True, False]))
+        sim = scene.build(bsort=bsort)
+        sim.step(3000)
+        results.append(sim.positions())
+        if bsort == 1:
+            assert sim.status.numpy()[6] >= 3000
+    np.testing.assert_array_equal(results[0], results[1])
+
+
+def test_determinism_cpu():
+    a = agitated_box(seed=4)
+    b = agitated_box(seed=4)
+    a.step(400)
+    b.step(400)
+    for fa, fb in ((a.positions, b.positions), (a.velocities, b.velocities),
+                   (a.angular_velocities, b.angular_velocities)):
+        assert np.array_equal(fa(), fb())
+
+
+def test_float64_matches_float32():
+    a = agitated_box(seed=6, precision="float32")
+    b = agitated_box(seed=6, precision="float64")
+    assert b.positions().dtype == np.float64
+    a.step(50)
+    b.step(50)
+    np.testing.assert_allclose(a.positions(), b.positions(), atol=1e-5)
+
+
+def test_external_force_acts():
+    """A constant external force F on a free sphere: x(t) = x0 + F t^2 / (2 m) (leapfrog is exact
+    for constant force up to the half-step offset x0 + F dt t / (2m))."""
+    scene = wdem.Scene(gravity=(0, 0, 0), contact=wdem.ContactModel())
+    scene.add_spheres([[0, 0, 0]], 0.01, material=MAT)
+    sim = scene.build(dt=1e-4, precision="float64")
+    m = sim.masses()[0]
+    sim.set_external_forces([[1e-3, 0, 0]])
+    sim.step(1000)
+    t = sim.time
+    a = 1e-3 / m
+    assert sim.positions()[0, 0] == pytest.approx(0.5 * a * t * t + 0.5 * a * sim.dt * t, rel=1e-9)
+    assert isinstance(sim.external_forces, type(sim.state))  # a device array, zero-copy
+
+
+def test_nan_stops_with_step_and_index():
+    scene = wdem.Scene(gravity=(0, 0, 0), contact=wdem.ContactModel())
+    scene.add_spheres([[0, 0, 0], [1, 0, 0]], 0.01, material=MAT)
+    sim = scene.build(dt=1e-4)
+    sim.step(5)
+    forces = np.zeros((2, 3))
+    forces[1, 0] = np.finfo(np.float32).max
+    sim.set_external_forces(forces)
+    sim.external_forces.assign(np.array([[0, 0, 0], [np.inf, 0, 0]], dtype=np.float32))
+    with pytest.raises(FloatingPointError, match=r"step 6 .*sphere 1"):
+        sim.step(10)
+
+
+@requires_cuda
+def test_cpu_and_cuda_agree():
+    a = agitated_box(seed=8, device="cpu")
+    b = agitated_box(seed=8, device="cuda:0")
+    a.step(100)
+    b.step(100)
+    np.testing.assert_allclose(a.positions(), b.positions(), atol=1e-5)
+    np.testing.assert_allclose(a.velocities(), b.velocities(), atol=1e-3 * 0.5)
+
+
+@requires_cuda
+def test_determinism_cuda():
+    a = agitated_box(seed=9, device="cuda:0")
+    b = agitated_box(seed=9, device="cuda:0")
+    a.step(400)
+    b.step(400)
+    assert np.array_equal(a.positions(), b.positions())
+    assert np.array_equal(a.angular_velocities(), b.angular_velocities())
