@@ -98,43 +98,43 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
         else:
             status[Status.REBUILD] = 0
 
-    if history:
-
-        @wp.kernel(module="unique")
-        def fill_pairs(
-            grid: wp.uint64,
-            xref: wp.array(dtype=V),
-            props: wp.array(dtype=Props),
-            r_max: F,
-            skin: F,
-            off: wp.array(dtype=wp.int32),
-            cnt: wp.array(dtype=wp.int32),
-            status: wp.array(dtype=wp.int32),
-            nbr: wp.array(dtype=wp.int32),
-            hist: wp.array(dtype=HistV),
-            old_off: wp.array(dtype=wp.int32),
-            old_cnt: wp.array(dtype=wp.int32),
-            old_nbr: wp.array(dtype=wp.int32),
-            old_hist: wp.array(dtype=HistV),
-        ):
-            i = wp.tid()
-            if status[Status.OVERFLOW] != 0:
-                return
-            pi = props[i]
-            if pi.inv_mass == zero:
-                return
-            start = off[i]
-            xi = xref[i]
-            k = start
-            query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
-            j = int(0)
-            while wp.hash_grid_query_next(query, j):
-                if j != i:
-                    reach = pi.radius + props[j].radius + skin
-                    d = xi - xref[j]
-                    if wp.dot(d, d) < reach * reach:
-                        nbr[k] = j
-                        k += 1
+    @wp.kernel(module="unique")
+    def fill_pairs(
+        grid: wp.uint64,
+        xref: wp.array(dtype=V),
+        props: wp.array(dtype=Props),
+        r_max: F,
+        skin: F,
+        off: wp.array(dtype=wp.int32),
+        cnt: wp.array(dtype=wp.int32),
+        status: wp.array(dtype=wp.int32),
+        nbr: wp.array(dtype=wp.int32),
+        hist: wp.array(dtype=HistV),
+        old_off: wp.array(dtype=wp.int32),
+        old_cnt: wp.array(dtype=wp.int32),
+        old_nbr: wp.array(dtype=wp.int32),
+        old_hist: wp.array(dtype=HistV),
+    ):
+        # without history the last five arrays are unused placeholders
+        i = wp.tid()
+        if status[Status.OVERFLOW] != 0:
+            return
+        pi = props[i]
+        if pi.inv_mass == zero:
+            return
+        start = off[i]
+        xi = xref[i]
+        k = start
+        query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
+        j = int(0)
+        while wp.hash_grid_query_next(query, j):
+            if j != i:
+                reach = pi.radius + props[j].radius + skin
+                d = xi - xref[j]
+                if wp.dot(d, d) < reach * reach:
+                    nbr[k] = j
+                    k += 1
+        if wp.static(history):
             end = k
             # insertion sort of the row by neighbour id (rows are short)
             for a in range(start + 1, end):
@@ -155,38 +155,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
                 if o < o_end and old_nbr[o] == key:
                     h = old_hist[o]
                 hist[a] = h
-
-    else:
-
-        @wp.kernel(module="unique")
-        def fill_pairs(
-            grid: wp.uint64,
-            xref: wp.array(dtype=V),
-            props: wp.array(dtype=Props),
-            r_max: F,
-            skin: F,
-            off: wp.array(dtype=wp.int32),
-            cnt: wp.array(dtype=wp.int32),
-            status: wp.array(dtype=wp.int32),
-            nbr: wp.array(dtype=wp.int32),
-        ):
-            i = wp.tid()
-            if status[Status.OVERFLOW] != 0:
-                return
-            pi = props[i]
-            if pi.inv_mass == zero:
-                return
-            xi = xref[i]
-            k = off[i]
-            query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
-            j = int(0)
-            while wp.hash_grid_query_next(query, j):
-                if j != i:
-                    reach = pi.radius + props[j].radius + skin
-                    d = xi - xref[j]
-                    if wp.dot(d, d) < reach * reach:
-                        nbr[k] = j
-                        k += 1
 
     class _Kernels:
         pass

@@ -236,6 +236,8 @@ class Simulation:
         args = [self.grid.id, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
         if self._history:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
+        else:
+            args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
         wp.launch(nk.fill_pairs, n, args, device=self.device)
 
     def _launch_one(self, parity: int) -> None:

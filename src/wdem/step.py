@@ -77,52 +77,51 @@ def make_step_kernels(cfg: StepConfig):
                 status[Status.REBUILD] = 1
         status[Status.STEPS] = s + 1
 
-    if rot:
-
-        @wp.kernel(module="unique")
-        def step(
-            src: wp.array(dtype=State),
-            dst: wp.array(dtype=State),
-            props: wp.array(dtype=Props),
-            off: wp.array(dtype=wp.int32),
-            cnt: wp.array(dtype=wp.int32),
-            nbr: wp.array(dtype=wp.int32),
-            hist: wp.array(dtype=V),
-            plane_p: wp.array(dtype=V),
-            plane_n: wp.array(dtype=V),
-            plane_hist: wp.array(dtype=V),
-            f_ext: wp.array(dtype=V),
-            xref: wp.array(dtype=V),
-            prm: Params,
-            gravity: V,
-            dt: F,
-            half_skin_sq: F,
-            status: wp.array(dtype=wp.int32),
-        ):
-            i = wp.tid()
-            if status[Status.HALT] != 0:
-                return
-            s = src[i]
-            p = props[i]
-            if p.inv_mass == zero:
-                dst[i] = s
-                return
-            f = V(zero, zero, zero)
-            t = V(zero, zero, zero)
-            start = off[i]
-            for k in range(start, start + cnt[i]):
-                j = nbr[k]
-                sj = src[j]
-                pj = props[j]
-                dx = s.x - sj.x
-                reach = p.radius + pj.radius
-                dist_sq = wp.dot(dx, dx)
-                if dist_sq < reach * reach:
-                    dist = wp.sqrt(dist_sq)
-                    nrm = dx / dist
-                    d = reach - dist
-                    kn = cf.stiffness(p.kr, pj.kr, prm)
-                    m_eff = one / (p.inv_mass + pj.inv_mass)
+    @wp.kernel(module="unique")
+    def step(
+        src: wp.array(dtype=State),
+        dst: wp.array(dtype=State),
+        props: wp.array(dtype=Props),
+        off: wp.array(dtype=wp.int32),
+        cnt: wp.array(dtype=wp.int32),
+        nbr: wp.array(dtype=wp.int32),
+        hist: wp.array(dtype=V),
+        plane_p: wp.array(dtype=V),
+        plane_n: wp.array(dtype=V),
+        plane_hist: wp.array(dtype=V),
+        f_ext: wp.array(dtype=V),
+        xref: wp.array(dtype=V),
+        prm: Params,
+        gravity: V,
+        dt: F,
+        half_skin_sq: F,
+        status: wp.array(dtype=wp.int32),
+    ):
+        i = wp.tid()
+        if status[Status.HALT] != 0:
+            return
+        s = src[i]
+        p = props[i]
+        if p.inv_mass == zero:
+            dst[i] = s
+            return
+        f = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        start = off[i]
+        for k in range(start, start + cnt[i]):
+            j = nbr[k]
+            sj = src[j]
+            pj = props[j]
+            dx = s.x - sj.x
+            reach = p.radius + pj.radius
+            dist_sq = wp.dot(dx, dx)
+            if dist_sq < reach * reach:
+                dist = wp.sqrt(dist_sq)
+                nrm = dx / dist
+                d = reach - dist
+                kn = cf.stiffness(p.kr, pj.kr, prm)
+                m_eff = one / (p.inv_mass + pj.inv_mass)
+                if wp.static(rot):
                     v_rel = s.v - sj.v - wp.cross(p.radius * s.w + pj.radius * sj.w, nrm)
                     r_eff = p.radius * pj.radius / reach
                     inv_m_t = (p.inv_mass + pj.inv_mass + p.radius * p.radius * p.inv_inertia
@@ -135,8 +134,11 @@ def make_step_kernels(cfg: StepConfig):
                     f += fij
                     t += wp.cross(-p.radius * nrm, ft) + troll
                 else:
-                    hist[k] = V(zero, zero, zero)
-            for q in range(wp.static(n_planes)):
+                    f += cf.normal_force(nrm, d, s.v - sj.v, m_eff, kn, prm, dt) * nrm
+            elif wp.static(rot):
+                hist[k] = V(zero, zero, zero)
+        for q in range(wp.static(n_planes)):
+            if wp.static(rot):
                 fq, tq, hq = pf.frictional(
                     s.x, s.v, s.w, p.radius, p.inv_mass, p.inv_inertia, p.kr, plane_p[q], plane_n[q],
                     plane_hist[i * wp.static(n_planes) + q], prm, dt,
@@ -144,82 +146,25 @@ def make_step_kernels(cfg: StepConfig):
                 plane_hist[i * wp.static(n_planes) + q] = hq
                 f += fq
                 t += tq
-            if wp.static(ext):
-                f += f_ext[i]
-            v = s.v + dt * (f * p.inv_mass + gravity)
-            x = s.x + dt * v
-            w = s.w + dt * (t * p.inv_inertia)
-            out = State()
-            out.x = x
-            out.v = v
-            out.w = w
-            dst[i] = out
-            moved = x - xref[i]
-            if wp.dot(moved, moved) > half_skin_sq:
-                status[Status.REBUILD] = 1
-            if not (wp.isfinite(x) and wp.isfinite(v) and wp.isfinite(w)):
-                wp.atomic_min(status, Status.NAN_INDEX, i)
-
-    else:
-
-        @wp.kernel(module="unique")
-        def step(
-            src: wp.array(dtype=State),
-            dst: wp.array(dtype=State),
-            props: wp.array(dtype=Props),
-            off: wp.array(dtype=wp.int32),
-            cnt: wp.array(dtype=wp.int32),
-            nbr: wp.array(dtype=wp.int32),
-            hist: wp.array(dtype=V),
-            plane_p: wp.array(dtype=V),
-            plane_n: wp.array(dtype=V),
-            plane_hist: wp.array(dtype=V),
-            f_ext: wp.array(dtype=V),
-            xref: wp.array(dtype=V),
-            prm: Params,
-            gravity: V,
-            dt: F,
-            half_skin_sq: F,
-            status: wp.array(dtype=wp.int32),
-        ):
-            i = wp.tid()
-            if status[Status.HALT] != 0:
-                return
-            s = src[i]
-            p = props[i]
-            if p.inv_mass == zero:
-                dst[i] = s
-                return
-            f = V(zero, zero, zero)
-            start = off[i]
-            for k in range(start, start + cnt[i]):
-                j = nbr[k]
-                sj = src[j]
-                pj = props[j]
-                dx = s.x - sj.x
-                reach = p.radius + pj.radius
-                dist_sq = wp.dot(dx, dx)
-                if dist_sq < reach * reach:
-                    dist = wp.sqrt(dist_sq)
-                    nrm = dx / dist
-                    kn = cf.stiffness(p.kr, pj.kr, prm)
-                    m_eff = one / (p.inv_mass + pj.inv_mass)
-                    fn = cf.normal_force(nrm, reach - dist, s.v - sj.v, m_eff, kn, prm, dt)
-                    f += fn * nrm
-            for q in range(wp.static(n_planes)):
+            else:
                 f += pf.central(s.x, s.v, p.radius, p.inv_mass, p.kr, plane_p[q], plane_n[q], prm, dt)
-            if wp.static(ext):
-                f += f_ext[i]
-            v = s.v + dt * (f * p.inv_mass + gravity)
-            x = s.x + dt * v
-            out = State()
-            out.x = x
-            out.v = v
-            dst[i] = out
-            moved = x - xref[i]
-            if wp.dot(moved, moved) > half_skin_sq:
-                status[Status.REBUILD] = 1
-            if not (wp.isfinite(x) and wp.isfinite(v)):
-                wp.atomic_min(status, Status.NAN_INDEX, i)
+        if wp.static(ext):
+            f += f_ext[i]
+        v = s.v + dt * (f * p.inv_mass + gravity)
+        x = s.x + dt * v
+        out = State()
+        out.x = x
+        out.v = v
+        finite = wp.isfinite(x) and wp.isfinite(v)
+        if wp.static(rot):
+            w = s.w + dt * (t * p.inv_inertia)
+            out.w = w
+            finite = finite and wp.isfinite(w)
+        dst[i] = out
+        moved = x - xref[i]
+        if wp.dot(moved, moved) > half_skin_sq:
+            status[Status.REBUILD] = 1
+        if not finite:
+            wp.atomic_min(status, Status.NAN_INDEX, i)
 
     return pre_step, step
