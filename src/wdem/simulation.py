@@ -162,7 +162,7 @@ class Simulation:
             self.grid.build(self.xref, self._cell)
             wp.launch(self._nk.count_pairs, n, [self.grid.id, self.xref, self.props, F(self._r_max), F(skin), self.cnt])
             needed = int(self.cnt.numpy().sum())
-            self._allocate_lists(max(64, int(needed * 1.5) + n))
+            self._allocate_lists(max(64, int(needed * 1.25) + 32))
 
         self._external = False
         self._compile()
