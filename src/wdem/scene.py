@@ -234,7 +234,9 @@ class Scene:
         Args:
             device: Warp device, ``"cpu"`` or ``"cuda:0"``.
             dt: time step [time]; None picks ``dt_safety`` times the critical step
-                estimate (:func:`wdem.timestep.critical_time_step`). A larger user dt warns.
+                estimate (:func:`wdem.timestep.critical_time_step`), and at most the step in
+                which the fastest initial sphere moves 10% of the smallest radius. A user dt
+                above the estimate, or moving a sphere more than half a radius, warns.
             bsort: neighbour-list rebuild interval in steps (LS-DYNA's BSORT). None: rebuild
                 only when needed (a sphere moved more than half the skin).
             precision: ``"float32"`` (default) or ``"float64"``.

@@ -25,6 +25,7 @@ import warp as wp
 
 from .neighbors import Status, make_neighbor_kernels
 from .particles import pack_particles, particle_types
+from .relax import make_relax_kernels
 from .interactions.particle_particle import contact_params_struct
 from .step import StepConfig, make_step_kernels
 from .timestep import critical_time_step
@@ -71,10 +72,15 @@ class Simulation:
         self.dt_critical = critical_time_step(spheres, contact)
         if not 0.0 < dt_safety <= 1.0:
             raise ValueError(f"dt_safety must lie in (0, 1], got {dt_safety!r}")
+        v0 = float(np.sqrt((spheres["velocity"] ** 2).sum(axis=1)).max())
+        r_min = float(spheres["radius"].min())
         if dt is None:
             if not math.isfinite(self.dt_critical):
                 raise ValueError("every sphere is fixed: nothing moves, give dt explicitly")
             dt = dt_safety * self.dt_critical
+            if v0 > 0.0:
+                # no sphere moves more than 10% of the smallest radius per step at its initial speed
+                dt = min(dt, 0.1 * r_min / v0)
         else:
             dt = float(dt)
             if not math.isfinite(dt) or dt <= 0.0:
@@ -83,6 +89,12 @@ class Simulation:
                 warnings.warn(
                     f"dt = {dt:.4g} exceeds the critical time-step estimate {self.dt_critical:.4g}: the explicit "
                     "scheme may be unstable; use a smaller dt or dt=None for the automatic choice",
+                    stacklevel=3,
+                )
+            if v0 * dt > 0.5 * r_min:
+                warnings.warn(
+                    f"dt = {dt:.4g}: the fastest sphere ({v0:.4g} [length/time]) moves {v0 * dt / r_min:.2f} of the "
+                    "smallest radius per step; contacts may be resolved poorly (tunnelling); reduce dt",
                     stacklevel=3,
                 )
         self.dt = dt
@@ -150,6 +162,7 @@ class Simulation:
             self._gravity = V(*scene.gravity)
             self._dt_w = F(dt)
             self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
+            self._v_cap = F(0.0)
 
             self._nk = make_neighbor_kernels(self.types, self._history)
             self._grid_dims = self._choose_grid_dims(spheres["position"])
@@ -163,6 +176,7 @@ class Simulation:
             wp.launch(self._nk.count_pairs, n, [self.grid.id, self.xref, self.props, F(self._r_max), F(skin), self.cnt])
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.25) + 32))
+            self._rebuild(s0)  # a complete list from the start (cleared REBUILD flag)
 
         self._external = False
         self._compile()
@@ -206,7 +220,7 @@ class Simulation:
         del old
         log.debug("wdem: pair-list capacity %d", self.capacity)
 
-    def _compile(self) -> None:
+    def _compile(self, speed_cap: bool = False) -> None:
         cfg = StepConfig(
             types=self.types,
             normk_absolute=self.contact.normk < 0,
@@ -214,6 +228,7 @@ class Simulation:
             rolling=self.contact.rolling,
             n_planes=self.n_planes,
             external_force=self._external,
+            speed_cap=speed_cap,
         )
         self._pre_step, self._step_kernel = make_step_kernels(cfg)
 
@@ -250,7 +265,7 @@ class Simulation:
             self.n,
             [src, dst, self.props, self.off, self.cnt, self.nbr, self.hist, self.plane_p, self.plane_n,
              self.plane_hist, f_ext, self.xref, self._params, self._gravity, self._dt_w, self._half_skin_sq,
-             self.status],
+             self.status, self._v_cap],
             device=self.device,
         )
 
@@ -340,6 +355,71 @@ class Simulation:
                 self.step(k)
                 done += k
                 bar.update(k)
+
+    def max_overlap(self) -> float:
+        """Deepest current overlap, sphere-sphere or sphere-plane, as a fraction of the smaller radius."""
+        _, kernel = make_relax_kernels(self.types, self.n_planes)
+        out = wp.zeros(self.n, dtype=self.types.F, device=self.device)
+        wp.launch(kernel, self.n, [self.state, self.props, self.off, self.cnt, self.nbr, self.plane_p, self.plane_n,
+                                   out], device=self.device)
+        return float(out.numpy().max())
+
+    def resolve_overlaps(self, tolerance: float = 0.01, max_speed: float | None = None, max_steps: int = 200000,
+                         check_every: int = 50) -> int:
+        """Push overlapping spheres apart gently before a run (see :mod:`wdem.relax`).
+
+        Args:
+            tolerance: stop when the deepest overlap is below this fraction of the smaller radius.
+            max_speed: speed cap during relaxation [length/time]; default ``0.01 r_min / dt``
+                (a sphere moves at most 1% of the smallest radius per step).
+            max_steps: give up (RuntimeError) after this many steps.
+            check_every: steps between overlap checks.
+
+        Returns the number of relaxation steps. Afterwards velocities and spins are zero,
+        contact history is cleared and the clock is back at t = 0.
+        """
+        if self._steps != 0:
+            raise RuntimeError("resolve_overlaps: call it before the first step")
+        if not tolerance > 0.0:
+            raise ValueError(f"resolve_overlaps: tolerance must be > 0, got {tolerance!r}")
+        cap, _ = make_relax_kernels(self.types, self.n_planes)
+        F, V = self.types.F, self.types.V
+        v_max = float(max_speed) if max_speed is not None else 0.01 * float(self._radius.min()) / self.dt
+        gravity, self._gravity = self._gravity, V(0.0, 0.0, 0.0)
+        self._graph = None
+        use_graph, self.use_graph = self.use_graph, False
+        self._v_cap = F(v_max)
+        self._compile(speed_cap=True)
+        done = 0
+        try:
+            while self.max_overlap() > tolerance:
+                if done >= max_steps:
+                    raise RuntimeError(
+                        f"resolve_overlaps: deepest overlap still {self.max_overlap():.3g} radii after {done} steps; "
+                        "raise max_steps or max_speed, or start from a less overlapping configuration"
+                    )
+                self.step(check_every)
+                done += check_every
+        finally:
+            self._gravity = gravity
+            self.use_graph = use_graph
+            self._v_cap = F(0.0)
+            self._compile()
+        # back to rest at t = 0, with the state in buffer 0
+        wp.launch(cap, self.n, [self.state, self.props, F(0.0), 1], device=self.device)
+        if self._steps % 2:
+            wp.copy(self._bufs[0], self._bufs[1])
+        if self._history:
+            self.hist.zero_()
+            self.plane_hist.zero_()
+        st = self.status.numpy()
+        st[Status.STEPS] = 0
+        st[Status.REBUILD] = 1
+        self.status.assign(st)
+        self._steps = 0
+        self._graph = None
+        log.info("wdem: overlaps resolved in %d steps", done)
+        return done
 
     @property
     def time(self) -> float:

@@ -44,6 +44,7 @@ class StepConfig:
     rolling: bool
     n_planes: int
     external_force: bool
+    speed_cap: bool = False  # cap speeds at v_cap (overlap relaxation only)
 
 
 @lru_cache(maxsize=None)
@@ -96,6 +97,7 @@ def make_step_kernels(cfg: StepConfig):
         dt: F,
         half_skin_sq: F,
         status: wp.array(dtype=wp.int32),
+        v_cap: F,
     ):
         i = wp.tid()
         if status[Status.HALT] != 0:
@@ -151,6 +153,10 @@ def make_step_kernels(cfg: StepConfig):
         if wp.static(ext):
             f += f_ext[i]
         v = s.v + dt * (f * p.inv_mass + gravity)
+        if wp.static(cfg.speed_cap):
+            speed = wp.length(v)
+            if speed > v_cap:
+                v = v * (v_cap / speed)
         x = s.x + dt * v
         out = State()
         out.x = x
@@ -158,6 +164,10 @@ def make_step_kernels(cfg: StepConfig):
         finite = wp.isfinite(x) and wp.isfinite(v)
         if wp.static(rot):
             w = s.w + dt * (t * p.inv_inertia)
+            if wp.static(cfg.speed_cap):
+                spin = wp.length(w) * p.radius
+                if spin > v_cap:
+                    w = w * (v_cap / spin)
             out.w = w
             finite = finite and wp.isfinite(w)
         dst[i] = out

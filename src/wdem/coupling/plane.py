@@ -10,7 +10,7 @@ The contact law is the particle-particle law of
 - effective mass ``m* = m_i``, effective rolling radius ``R* = r_i``,
 - contact-point velocity ``v_rel = v_i - r_i w_i x n`` (the wall is at rest),
 - tangential spring with history per (sphere, plane) pair, Coulomb cap FRIC,
-  friction torque ``(-r_i n) x F_t``, rolling resistance FRICR.
+  friction torque ``(-r_i n) x F_t``, rolling (and twisting) resistance FRICR on ``w_i``.
 
 A sphere whose centre has passed behind the plane still feels the half-space
 (``d > r_i``), so it is pushed back rather than released.

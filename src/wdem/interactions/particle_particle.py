@@ -41,11 +41,13 @@ force is rescaled to the cap and the spring reset consistently,
 perimeter: torque on i ``T_i = (-r_i n) x F_t``. FRIC = 0 compiles none of this
 (3 DOF per sphere).
 
-Rolling resistance (FRICR > 0): a torque on i opposing the relative rolling spin
-``w_r = (w_i - w_j) - ((w_i - w_j) . n) n`` with magnitude ``FRICR F_n R*``,
-``R* = r_i r_j / (r_i + r_j)`` [length], limited so that it cannot reverse ``w_r`` within
-one step: ``|M| <= |w_r| / (dt (1/I_i + 1/I_j))`` (constant-torque model, type A of
-Ai et al. 2011).
+Rolling resistance (FRICR > 0): a torque on i opposing the relative spin
+``w_r = w_i - w_j`` with magnitude ``FRICR F_n R*``, ``R* = r_i r_j / (r_i + r_j)``
+[length], limited so that it cannot reverse ``w_r`` within one step:
+``|M| <= |w_r| / (dt (1/I_i + 1/I_j))`` (constant-torque model, type A of Ai et al.
+2011). ``w_r`` includes the twisting part along ``n`` (as EDEM's standard rolling
+friction does): Coulomb friction cannot stop a sphere spinning about its contact
+normal, and without this such a sphere on a floor spins for ever.
 
 Every term is odd under the exchange i <-> j, so each of the two directed copies of
 a contact (one in each sphere's neighbour row) computes the exact opposite force:
@@ -158,7 +160,7 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
             h = -(ft + dt_damp * vt_full) / kt
         torque = V(zero, zero, zero)
         if wp.static(rolling):
-            wr = w_rel - wp.dot(w_rel, n) * n
+            wr = w_rel  # rolling and twisting (see the module notes)
             wr_len = wp.length(wr)
             if wr_len > zero:
                 m = prm.fricr * fn * r_eff

@@ -1,0 +1,76 @@
+"""Gentle resolution of initial overlaps (spheres generated overlapping, e.g. by a
+packing tool, would otherwise be shot apart by the penalty springs).
+
+:meth:`wdem.Simulation.resolve_overlaps` steps the normal pipeline with gravity off and
+caps every sphere's speed in each step at ``max_speed`` [length/time] (spin at
+``max_speed / r``): the stored elastic energy ``1/2 Kn d^2`` is removed by the cap
+instead of turning into velocity, so spheres creep apart at most ``max_speed dt`` per
+step. It stops once the deepest overlap (sphere-sphere and sphere-plane) is below
+``tolerance`` times the smaller radius, then zeroes all velocities and spins and
+resets the clock to t = 0. Contact history is cleared at the end too.
+"""
+
+from functools import lru_cache
+
+import warp as wp
+
+from .particles import ParticleTypes
+
+__all__ = ["make_relax_kernels"]
+
+
+@lru_cache(maxsize=None)
+def make_relax_kernels(types: ParticleTypes, n_planes: int):
+    F = types.F
+    V = types.V
+    State = types.State
+    Props = types.Props
+    rot = types.rotational
+    zero = F(0.0)
+
+    @wp.kernel(module="unique")
+    def cap_speed(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_max: F, zero_all: int):
+        i = wp.tid()
+        s = state[i]
+        r = props[i].radius
+        speed = wp.length(s.v)
+        if zero_all != 0:
+            s.v = V(zero, zero, zero)
+        elif speed > v_max:
+            s.v = s.v * (v_max / speed)
+        if wp.static(rot):
+            spin = wp.length(s.w) * r
+            if zero_all != 0:
+                s.w = V(zero, zero, zero)
+            elif spin > v_max:
+                s.w = s.w * (v_max / spin)
+        state[i] = s
+
+    @wp.kernel(module="unique")
+    def max_overlap(
+        state: wp.array(dtype=State),
+        props: wp.array(dtype=Props),
+        off: wp.array(dtype=wp.int32),
+        cnt: wp.array(dtype=wp.int32),
+        nbr: wp.array(dtype=wp.int32),
+        plane_p: wp.array(dtype=V),
+        plane_n: wp.array(dtype=V),
+        out: wp.array(dtype=F),
+    ):
+        # deepest overlap of sphere i as a fraction of the smaller radius of the pair
+        i = wp.tid()
+        xi = state[i].x
+        ri = props[i].radius
+        worst = zero
+        start = off[i]
+        for k in range(start, start + cnt[i]):
+            j = nbr[k]
+            rj = props[j].radius
+            d = ri + rj - wp.length(xi - state[j].x)
+            worst = wp.max(worst, d / wp.min(ri, rj))
+        for q in range(wp.static(n_planes)):
+            d = ri - wp.dot(xi - plane_p[q], plane_n[q])
+            worst = wp.max(worst, d / ri)
+        out[i] = worst
+
+    return cap_speed, max_overlap
