@@ -3,7 +3,6 @@ float64, external forces, non-finite states (issue 2)."""
 
 import numpy as np
 import pytest
-from scipy.spatial import cKDTree
 
 import wdem
 from conftest import requires_cuda
@@ -36,6 +35,8 @@ def agitated_box(n_side=8, fric=0.4, seed=0, speed=0.5, precision="float32", bso
 
 
 def touching_pairs(x, r):
+    from scipy.spatial import cKDTree
+
     tree = cKDTree(x)
     pairs = tree.query_pairs(2 * r.max(), output_type="ndarray")
     d = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)

@@ -1,6 +1,6 @@
 """Candidate-pair lists from Warp's hash grid, with contact history carried across rebuilds.
 
-Layout (CSR, JAX-MD style fixed capacity with an overflow flag): sphere i's row of
+Layout (rows in one fixed-capacity buffer, JAX-MD style, with an overflow flag): sphere i's row of
 candidate neighbours ``j`` is ``nbr[off[i] : off[i] + cnt[i]]``; every contact appears
 twice, once in each sphere's row (directed pairs), so the force pass is a per-sphere
 gather with no atomics. Rows of fixed spheres are empty: fixed spheres feel no force.
@@ -82,12 +82,23 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
         cnt[i] = c
 
     @wp.kernel(module="unique")
+    def reset_total(status: wp.array(dtype=wp.int32)):
+        status[Status.NEEDED] = 0
+
+    @wp.kernel(module="unique")
+    def assign_rows(cnt: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), off: wp.array(dtype=wp.int32)):
+        # rows are placed by an atomic counter (no temporary memory, so it runs inside a CUDA graph's
+        # conditional node); where a row lies does not change the physics: each row is sorted and
+        # its sphere sums its contacts in that order, so results stay bitwise deterministic
+        i = wp.tid()
+        off[i] = wp.atomic_add(status, Status.NEEDED, cnt[i])
+
+    @wp.kernel(module="unique")
     def finalize_count(
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), n: int, capacity: int,
         status: wp.array(dtype=wp.int32),
     ):
-        total = off[n - 1] + cnt[n - 1]
-        status[Status.NEEDED] = total
+        total = status[Status.NEEDED]
         status[Status.BUILDS] = status[Status.BUILDS] + 1
         if total > capacity:
             if status[Status.OVERFLOW] == 0:
@@ -163,5 +174,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
     ks.gather_positions = gather_positions
     ks.count_pairs = count_pairs
     ks.finalize_count = finalize_count
+    ks.reset_total = reset_total
+    ks.assign_rows = assign_rows
     ks.fill_pairs = fill_pairs
     return ks

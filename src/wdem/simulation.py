@@ -246,7 +246,8 @@ class Simulation:
             wp.copy(self.old_hist, self.hist)
         r_max, skin = F(self._r_max), F(self.skin)
         wp.launch(nk.count_pairs, n, [self.grid.id, self.xref, self.props, r_max, skin, self.cnt], device=self.device)
-        wp.utils.array_scan(self.cnt, self.off, inclusive=False)
+        wp.launch(nk.reset_total, 1, [self.status], device=self.device)
+        wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
         wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status], device=self.device)
         args = [self.grid.id, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
         if self._history:

@@ -128,9 +128,11 @@ def make_step_kernels(cfg: StepConfig):
                     r_eff = p.radius * pj.radius / reach
                     inv_m_t = (p.inv_mass + pj.inv_mass + p.radius * p.radius * p.inv_inertia
                                + pj.radius * pj.radius * pj.inv_inertia)
+                    # the rolling-torque limiter is shared among the contacts of either sphere
+                    n_share = F(wp.max(wp.max(cnt[i], cnt[j]), 1) + wp.static(n_planes))
                     fij, ft, troll, h = cf.frictional(
-                        nrm, d, v_rel, s.w - sj.w, m_eff, inv_m_t, kn, r_eff, p.inv_inertia + pj.inv_inertia,
-                        hist[k], prm, dt,
+                        nrm, d, v_rel, s.w - sj.w, m_eff, inv_m_t, kn, r_eff,
+                        (p.inv_inertia + pj.inv_inertia) * n_share, hist[k], prm, dt,
                     )
                     hist[k] = h
                     f += fij
@@ -142,8 +144,8 @@ def make_step_kernels(cfg: StepConfig):
         for q in range(wp.static(n_planes)):
             if wp.static(rot):
                 fq, tq, hq = pf.frictional(
-                    s.x, s.v, s.w, p.radius, p.inv_mass, p.inv_inertia, p.kr, plane_p[q], plane_n[q],
-                    plane_hist[i * wp.static(n_planes) + q], prm, dt,
+                    s.x, s.v, s.w, p.radius, p.inv_mass, p.inv_inertia, p.inv_inertia * F(cnt[i] + wp.static(n_planes)), p.kr,
+                    plane_p[q], plane_n[q], plane_hist[i * wp.static(n_planes) + q], prm, dt,
                 )
                 plane_hist[i * wp.static(n_planes) + q] = hq
                 f += fq

@@ -49,8 +49,9 @@ def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool
 
     @wp.func
     def frictional(
-        x: V, v: V, w: V, r: F, inv_m: F, inv_i: F, kr: F, p: V, n: V, xi: V, prm: Params, dt: F
+        x: V, v: V, w: V, r: F, inv_m: F, inv_i: F, inv_i_share: F, kr: F, p: V, n: V, xi: V, prm: Params, dt: F
     ):
+        # inv_i_share: 1/I times the number of contacts sharing the rolling-torque limiter
         d = r - wp.dot(x - p, n)
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
@@ -59,7 +60,7 @@ def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool
             kn = cf.stiffness_wall(kr, prm)
             v_rel = v - wp.cross(r * w, n)
             f, ft, troll, h = cf.frictional(
-                n, d, v_rel, w, F(1.0) / inv_m, inv_m + r * r * inv_i, kn, r, inv_i, xi, prm, dt
+                n, d, v_rel, w, F(1.0) / inv_m, inv_m + r * r * inv_i, kn, r, inv_i_share, xi, prm, dt
             )
             t = wp.cross(-r * n, ft) + troll
         return f, t, h
