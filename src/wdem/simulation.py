@@ -286,7 +286,16 @@ class Simulation:
                 self._launch_one(1)
                 k += 1
             if self._graph is None:
-                self._capture()
+                try:
+                    self._capture()
+                except RuntimeError as exc:  # e.g. a driver without conditional graph nodes
+                    log.warning("wdem: CUDA graph capture failed (%s); stepping without graphs", exc)
+                    self.use_graph = False
+                    self._graph = None
+                    while k < nsteps:
+                        self._launch_one((self._steps + k) % 2)
+                        k += 1
+                    return
             while nsteps - k >= self.graph_steps:
                 wp.capture_launch(self._graph)
                 k += self.graph_steps
