@@ -11,7 +11,7 @@ MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
 
 
 def agitated_box(n_side=8, fric=0.4, seed=0, speed=0.5, precision="float32", bsort=None, safe=True,
-                 device="cpu"):
+                 device="cpu", half_list=None):
     """A dense, shaken box: spheres of 3-5 mm, random velocities, gravity, six planes."""
     rng = np.random.default_rng(seed)
     pitch = 0.0105
@@ -31,7 +31,7 @@ def agitated_box(n_side=8, fric=0.4, seed=0, speed=0.5, precision="float32", bso
             nrm = np.zeros(3)
             nrm[ax] = sgn
             scene.add_plane(p, nrm)
-    return scene.build(precision=precision, bsort=bsort, safe=safe, device=device)
+    return scene.build(precision=precision, bsort=bsort, safe=safe, device=device, half_list=half_list)
 
 
 def touching_pairs(x, r):
@@ -48,19 +48,26 @@ def listed(sim, i, j):
     return j in nbr[off[i]: off[i] + cnt[i]]
 
 
-def test_no_contact_is_missed_between_rebuilds():
-    """Safe mode: every touching pair is in both spheres' rows at every step (brute-force KD-tree check)."""
-    sim = agitated_box(speed=1.0)
+@pytest.mark.parametrize("half_list", [True, False])
+def test_no_contact_is_missed_between_rebuilds(half_list):
+    """Safe mode: every touching pair is listed at every step (brute-force KD-tree check): in both
+    spheres' rows for full lists, in the lower index's row for half lists."""
+    sim = agitated_box(speed=1.0, half_list=half_list)
     for _ in range(150):
         sim.step(1)
         x = sim.positions().astype(np.float64)
         for i, j in touching_pairs(x, sim.radii()):
-            assert listed(sim, i, j) and listed(sim, j, i), (sim.steps, i, j)
+            i, j = min(i, j), max(i, j)
+            if half_list:
+                assert listed(sim, i, j) and not listed(sim, j, i), (sim.steps, i, j)
+            else:
+                assert listed(sim, i, j) and listed(sim, j, i), (sim.steps, i, j)
     assert sim.status.numpy()[6] > 3  # several rebuilds happened on the way
 
 
-def test_rows_hold_candidates_within_skin_only():
-    sim = agitated_box()
+@pytest.mark.parametrize("half_list", [True, False])
+def test_rows_hold_candidates_within_skin_only(half_list):
+    sim = agitated_box(half_list=half_list)
     sim.step(10)
     x = sim.xref.numpy().astype(np.float64)
     r = sim.radii()
@@ -71,6 +78,8 @@ def test_rows_hold_candidates_within_skin_only():
         assert np.all(d < r[row] + r[i] + sim.skin * (1 + 1e-5))
         assert len(set(row.tolist())) == len(row) and i not in row
         assert np.all(np.diff(row) > 0)  # sorted (history merge relies on it)
+        if half_list:
+            assert np.all(row > i)
 
 
 def test_list_grows_on_overflow_without_losing_steps():
@@ -111,6 +120,17 @@ def test_determinism_cpu():
     for fa, fb in ((a.positions, b.positions), (a.velocities, b.velocities),
                    (a.angular_velocities, b.angular_velocities)):
         assert np.array_equal(fa(), fb())
+
+
+def test_half_list_matches_full_list():
+    """The two schedules compute the same forces (summed in another order): float64 states agree
+    to rounding after 200 steps of an agitated box with friction and rolling."""
+    a = agitated_box(seed=5, precision="float64", half_list=True)
+    b = agitated_box(seed=5, precision="float64", half_list=False)
+    a.step(200)
+    b.step(200)
+    np.testing.assert_allclose(a.positions(), b.positions(), atol=1e-9)
+    np.testing.assert_allclose(a.angular_velocities(), b.angular_velocities(), atol=1e-5)
 
 
 def test_float64_matches_float32():

@@ -1,9 +1,11 @@
 """Candidate-pair lists from Warp's hash grid, with contact history carried across rebuilds.
 
 Layout (rows in one fixed-capacity buffer, JAX-MD style, with an overflow flag): sphere i's row of
-candidate neighbours ``j`` is ``nbr[off[i] : off[i] + cnt[i]]``; every contact appears
-twice, once in each sphere's row (directed pairs), so the force pass is a per-sphere
-gather with no atomics. Rows of fixed spheres are empty: fixed spheres feel no force.
+candidate neighbours ``j`` is ``nbr[off[i] : off[i] + cnt[i]]``. Full lists (CUDA): every
+contact appears twice, once in each sphere's row (directed pairs), so the force pass is
+a per-sphere gather with no atomics; rows of fixed spheres are empty. Half lists (CPU):
+a pair is only in the row of its lower index (none if both are fixed), computed once.
+``deg[i]`` counts sphere i's candidates in both directions.
 A pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin`` at build time.
 
 When tangential history is on, each row is sorted by ``j`` and each new entry takes
@@ -43,14 +45,24 @@ class Status:
 
 
 @lru_cache(maxsize=None)
-def make_neighbor_kernels(types: ParticleTypes, history: bool):
-    """Kernels that build the candidate-pair lists for one specialisation."""
+def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False):
+    """Kernels that build the candidate-pair lists for one specialisation.
+
+    ``half``: each pair only in the row of its lower index (both fixed: in none);
+    otherwise in both rows (rows of fixed spheres empty)."""
     F = types.F
     V = types.V
     State = types.State
     Props = types.Props
     zero = F(0.0)
     HistV = V
+
+    @wp.func
+    def wanted(i: int, j: int, free_i: bool, free_j: bool):
+        if wp.static(half):
+            return j > i and (free_i or free_j)
+        else:
+            return j != i
 
     @wp.kernel(module="unique")
     def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
@@ -69,13 +81,15 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
         i = wp.tid()
         pi = props[i]
         c = int(0)
-        if pi.inv_mass > zero:
+        free_i = pi.inv_mass > zero
+        if free_i or wp.static(half):
             xi = xref[i]
             query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
             j = int(0)
             while wp.hash_grid_query_next(query, j):
-                if j != i:
-                    reach = pi.radius + props[j].radius + skin
+                pj = props[j]
+                if wanted(i, j, free_i, pj.inv_mass > zero):
+                    reach = pi.radius + pj.radius + skin
                     d = xi - xref[j]
                     if wp.dot(d, d) < reach * reach:
                         c += 1
@@ -131,7 +145,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
         if status[Status.OVERFLOW] != 0:
             return
         pi = props[i]
-        if pi.inv_mass == zero:
+        free_i = pi.inv_mass > zero
+        if not (free_i or wp.static(half)):
             return
         start = off[i]
         xi = xref[i]
@@ -139,8 +154,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
         query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
         j = int(0)
         while wp.hash_grid_query_next(query, j):
-            if j != i:
-                reach = pi.radius + props[j].radius + skin
+            pj = props[j]
+            if wanted(i, j, free_i, pj.inv_mass > zero):
+                reach = pi.radius + pj.radius + skin
                 d = xi - xref[j]
                 if wp.dot(d, d) < reach * reach:
                     nbr[k] = j
@@ -167,6 +183,18 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
                     h = old_hist[o]
                 hist[a] = h
 
+    @wp.kernel(module="unique")
+    def degree(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
+               status: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32)):
+        # candidates per sphere counting both directions (half lists: deg zeroed before)
+        i = wp.tid()
+        if status[Status.OVERFLOW] != 0:
+            return
+        start = off[i]
+        wp.atomic_add(deg, i, cnt[i])
+        for k in range(start, start + cnt[i]):
+            wp.atomic_add(deg, nbr[k], 1)
+
     class _Kernels:
         pass
 
@@ -175,6 +203,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool):
     ks.count_pairs = count_pairs
     ks.finalize_count = finalize_count
     ks.reset_total = reset_total
+    ks.degree = degree
     ks.assign_rows = assign_rows
     ks.fill_pairs = fill_pairs
     return ks

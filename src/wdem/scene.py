@@ -228,6 +228,7 @@ class Scene:
         safe: bool = True,
         dt_safety: float = 0.1,
         use_graph: bool | None = None,
+        half_list: bool | None = None,
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -247,6 +248,9 @@ class Scene:
                 ``safe=False`` lists are rebuilt exactly every ``bsort`` steps.
             dt_safety: fraction of the critical step used when ``dt`` is None.
             use_graph: capture the step loop in a CUDA graph (default: on for CUDA devices).
+            half_list: compute each contact once from a half neighbour list and scatter the
+                forces (default on the CPU), or gather per sphere from full lists (default on
+                CUDA: deterministic without atomics). Same physics either way.
         """
         from .simulation import Simulation
 
@@ -260,4 +264,5 @@ class Scene:
             safe=safe,
             dt_safety=dt_safety,
             use_graph=use_graph,
+            half_list=half_list,
         )

@@ -51,9 +51,10 @@ class Simulation:
     graph_steps = 20  # steps per captured CUDA graph (even)
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
-                 dt_safety=0.1, use_graph=None) -> None:
+                 dt_safety=0.1, use_graph=None, half_list=None) -> None:
         wp.init()
         self.device = wp.get_device(device)
+        self.half_list = self.device.is_cpu if half_list is None else bool(half_list)
         contact = scene.contact
         self.contact = contact
         self.precision = precision
@@ -164,7 +165,10 @@ class Simulation:
             self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
             self._v_cap = F(0.0)
 
-            self._nk = make_neighbor_kernels(self.types, self._history)
+            self._nk = make_neighbor_kernels(self.types, self._history, self.half_list)
+            self.deg = wp.zeros(n, dtype=wp.int32) if self.half_list else self.cnt
+            self._f_acc = wp.zeros(n if self.half_list else 1, dtype=V)
+            self._t_acc = wp.zeros(n if (self.half_list and self.rotational) else 1, dtype=V)
             self._grid_dims = self._choose_grid_dims(spheres["position"])
             self.grid = wp.HashGrid(*self._grid_dims, device=self.device, dtype=F)
             self.grid.reserve(n)
@@ -229,8 +233,9 @@ class Simulation:
             n_planes=self.n_planes,
             external_force=self._external,
             speed_cap=speed_cap,
+            half_list=self.half_list,
         )
-        self._pre_step, self._step_kernel = make_step_kernels(cfg)
+        self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
 
     # -------------------------------------------------------------- pipeline
     def _rebuild(self, src) -> None:
@@ -255,6 +260,9 @@ class Simulation:
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
         wp.launch(nk.fill_pairs, n, args, device=self.device)
+        if self.half_list:
+            self.deg.zero_()
+            wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
 
     def _launch_one(self, parity: int) -> None:
         src, dst = self._bufs[parity], self._bufs[1 - parity]
@@ -264,11 +272,19 @@ class Simulation:
         wp.launch(
             self._step_kernel,
             self.n,
-            [src, dst, self.props, self.off, self.cnt, self.nbr, self.hist, self.plane_p, self.plane_n,
+            [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.hist, self.plane_p, self.plane_n,
              self.plane_hist, f_ext, self.xref, self._params, self._gravity, self._dt_w, self._half_skin_sq,
-             self.status, self._v_cap],
+             self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
         )
+        if self._integrate_kernel is not None:
+            wp.launch(
+                self._integrate_kernel,
+                self.n,
+                [src, dst, self.props, self._f_acc, self._t_acc, f_ext, self.xref, self._gravity, self._dt_w,
+                 self._half_skin_sq, self.status, self._v_cap],
+                device=self.device,
+            )
 
     def _capture(self) -> None:
         # make sure every module is loaded before capture
@@ -518,7 +534,10 @@ class Simulation:
 
     def device_bytes(self) -> int:
         """Bytes of device memory held by the simulation's arrays (excluding the hash grid's cells)."""
-        arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.nbr, self.plane_hist, self.status]
+        arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.nbr, self.plane_hist, self.status,
+                  self._f_acc, self._t_acc]
+        if self.half_list:
+            arrays.append(self.deg)
         if self._history:
             arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]
         if self._f_ext is not None:

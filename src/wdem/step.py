@@ -1,9 +1,16 @@
-"""The specialised step kernel: gather contact forces per sphere, then integrate.
+"""The specialised step kernels: contact forces and integration.
 
-One thread per sphere reads the state of step n (``src``), sums the forces and
-torques of its neighbour row and of the planes, and writes its own state of step
-n + 1 (``dst``): buffers ping-pong, so one launch is a whole step and no atomics
-are needed (deterministic).
+Two schedules of the same physics (``StepConfig.half_list``):
+
+- gather (default on CUDA): one thread per sphere reads the state of step n
+  (``src``), sums the forces and torques of its full neighbour row (every contact
+  is in both spheres' rows) and of the planes, and writes its own state of step
+  n + 1 (``dst``): buffers ping-pong, one launch is a whole step, no atomics
+  (deterministic).
+- half list (default on the CPU, where Warp runs kernels on one thread): each
+  contact is in the row of its lower-index sphere only and is computed once; the
+  pair kernel adds the force to both spheres' accumulators, then an integration
+  kernel advances every sphere. Half the contact arithmetic, serial, deterministic.
 
 Integration is the explicit central-difference (leapfrog / symplectic Euler)
 scheme LS-DYNA uses, with the velocity living at half steps:
@@ -45,11 +52,14 @@ class StepConfig:
     n_planes: int
     external_force: bool
     speed_cap: bool = False  # cap speeds at v_cap (overlap relaxation only)
+    half_list: bool = False  # half neighbour list with scatter (CPU) instead of the gather
 
 
 @lru_cache(maxsize=None)
 def make_step_kernels(cfg: StepConfig):
-    """Return ``(pre_step, step)`` kernels for ``cfg``."""
+    """Return ``(pre_step, step, integrate)``: for the gather schedule ``step`` is the whole
+    step and ``integrate`` is None; for the half list ``step`` computes the pair forces into
+    accumulators and ``integrate`` advances the spheres."""
     types = cfg.types
     F = types.F
     V = types.V
@@ -78,73 +88,51 @@ def make_step_kernels(cfg: StepConfig):
                 status[Status.REBUILD] = 1
         status[Status.STEPS] = s + 1
 
-    @wp.kernel(module="unique")
-    def step(
-        src: wp.array(dtype=State),
-        dst: wp.array(dtype=State),
-        props: wp.array(dtype=Props),
-        off: wp.array(dtype=wp.int32),
-        cnt: wp.array(dtype=wp.int32),
-        nbr: wp.array(dtype=wp.int32),
-        hist: wp.array(dtype=V),
-        plane_p: wp.array(dtype=V),
-        plane_n: wp.array(dtype=V),
-        plane_hist: wp.array(dtype=V),
-        f_ext: wp.array(dtype=V),
-        xref: wp.array(dtype=V),
-        prm: Params,
-        gravity: V,
-        dt: F,
-        half_skin_sq: F,
-        status: wp.array(dtype=wp.int32),
-        v_cap: F,
+    @wp.func
+    def pair(s: State, p: Props, sj: State, pj: Props, h: V, n_share: F, prm: Params, dt: F):
+        """Contact of sphere i (s, p) with j: force on i, torques on i and j, new spring."""
+        f = V(zero, zero, zero)
+        ti = V(zero, zero, zero)
+        tj = V(zero, zero, zero)
+        hn = V(zero, zero, zero)
+        dx = s.x - sj.x
+        reach = p.radius + pj.radius
+        dist_sq = wp.dot(dx, dx)
+        if dist_sq < reach * reach:
+            dist = wp.sqrt(dist_sq)
+            nrm = dx / dist
+            d = reach - dist
+            kn = cf.stiffness(p.kr, pj.kr, prm)
+            m_eff = one / (p.inv_mass + pj.inv_mass)
+            if wp.static(rot):
+                v_rel = s.v - sj.v - wp.cross(p.radius * s.w + pj.radius * sj.w, nrm)
+                r_eff = p.radius * pj.radius / reach
+                inv_m_t = (p.inv_mass + pj.inv_mass + p.radius * p.radius * p.inv_inertia
+                           + pj.radius * pj.radius * pj.inv_inertia)
+                fij, ft, troll, h_new = cf.frictional(
+                    nrm, d, v_rel, s.w - sj.w, m_eff, inv_m_t, kn, r_eff,
+                    (p.inv_inertia + pj.inv_inertia) * n_share, h, prm, dt,
+                )
+                f = fij
+                lever = wp.cross(nrm, ft)
+                ti = -p.radius * lever + troll
+                tj = -pj.radius * lever - troll
+                hn = h_new
+            else:
+                f = cf.normal_force(nrm, d, s.v - sj.v, m_eff, kn, prm, dt) * nrm
+        return f, ti, tj, hn
+
+    @wp.func
+    def planes(
+        i: int, s: State, p: Props, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
+        plane_hist: wp.array(dtype=V), n_share: F, prm: Params, dt: F,
     ):
-        i = wp.tid()
-        if status[Status.HALT] != 0:
-            return
-        s = src[i]
-        p = props[i]
-        if p.inv_mass == zero:
-            dst[i] = s
-            return
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
-        start = off[i]
-        for k in range(start, start + cnt[i]):
-            j = nbr[k]
-            sj = src[j]
-            pj = props[j]
-            dx = s.x - sj.x
-            reach = p.radius + pj.radius
-            dist_sq = wp.dot(dx, dx)
-            if dist_sq < reach * reach:
-                dist = wp.sqrt(dist_sq)
-                nrm = dx / dist
-                d = reach - dist
-                kn = cf.stiffness(p.kr, pj.kr, prm)
-                m_eff = one / (p.inv_mass + pj.inv_mass)
-                if wp.static(rot):
-                    v_rel = s.v - sj.v - wp.cross(p.radius * s.w + pj.radius * sj.w, nrm)
-                    r_eff = p.radius * pj.radius / reach
-                    inv_m_t = (p.inv_mass + pj.inv_mass + p.radius * p.radius * p.inv_inertia
-                               + pj.radius * pj.radius * pj.inv_inertia)
-                    # the rolling-torque limiter is shared among the contacts of either sphere
-                    n_share = F(wp.max(wp.max(cnt[i], cnt[j]), 1) + wp.static(n_planes))
-                    fij, ft, troll, h = cf.frictional(
-                        nrm, d, v_rel, s.w - sj.w, m_eff, inv_m_t, kn, r_eff,
-                        (p.inv_inertia + pj.inv_inertia) * n_share, hist[k], prm, dt,
-                    )
-                    hist[k] = h
-                    f += fij
-                    t += wp.cross(-p.radius * nrm, ft) + troll
-                else:
-                    f += cf.normal_force(nrm, d, s.v - sj.v, m_eff, kn, prm, dt) * nrm
-            elif wp.static(rot):
-                hist[k] = V(zero, zero, zero)
         for q in range(wp.static(n_planes)):
             if wp.static(rot):
                 fq, tq, hq = pf.frictional(
-                    s.x, s.v, s.w, p.radius, p.inv_mass, p.inv_inertia, p.inv_inertia * F(cnt[i] + wp.static(n_planes)), p.kr,
+                    s.x, s.v, s.w, p.radius, p.inv_mass, p.inv_inertia, p.inv_inertia * n_share, p.kr,
                     plane_p[q], plane_n[q], plane_hist[i * wp.static(n_planes) + q], prm, dt,
                 )
                 plane_hist[i * wp.static(n_planes) + q] = hq
@@ -152,8 +140,14 @@ def make_step_kernels(cfg: StepConfig):
                 t += tq
             else:
                 f += pf.central(s.x, s.v, p.radius, p.inv_mass, p.kr, plane_p[q], plane_n[q], prm, dt)
-        if wp.static(ext):
-            f += f_ext[i]
+        return f, t
+
+    @wp.func
+    def advance(
+        i: int, s: State, p: Props, f: V, t: V, dst: wp.array(dtype=State), xref: wp.array(dtype=V),
+        gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
+    ):
+        """Leapfrog update of sphere i from its total force and torque; flags and checks."""
         v = s.v + dt * (f * p.inv_mass + gravity)
         if wp.static(cfg.speed_cap):
             speed = wp.length(v)
@@ -179,4 +173,143 @@ def make_step_kernels(cfg: StepConfig):
         if not finite:
             wp.atomic_min(status, Status.NAN_INDEX, i)
 
-    return pre_step, step
+    if not cfg.half_list:
+
+        @wp.kernel(module="unique")
+        def step(
+            src: wp.array(dtype=State),
+            dst: wp.array(dtype=State),
+            props: wp.array(dtype=Props),
+            off: wp.array(dtype=wp.int32),
+            cnt: wp.array(dtype=wp.int32),
+            deg: wp.array(dtype=wp.int32),
+            nbr: wp.array(dtype=wp.int32),
+            hist: wp.array(dtype=V),
+            plane_p: wp.array(dtype=V),
+            plane_n: wp.array(dtype=V),
+            plane_hist: wp.array(dtype=V),
+            f_ext: wp.array(dtype=V),
+            xref: wp.array(dtype=V),
+            prm: Params,
+            gravity: V,
+            dt: F,
+            half_skin_sq: F,
+            status: wp.array(dtype=wp.int32),
+            v_cap: F,
+            f_acc: wp.array(dtype=V),
+            t_acc: wp.array(dtype=V),
+        ):
+            i = wp.tid()
+            if status[Status.HALT] != 0:
+                return
+            s = src[i]
+            p = props[i]
+            if p.inv_mass == zero:
+                dst[i] = s
+                return
+            f = V(zero, zero, zero)
+            t = V(zero, zero, zero)
+            start = off[i]
+            for k in range(start, start + cnt[i]):
+                j = nbr[k]
+                # the rolling-torque limiter is shared among the contacts of either sphere
+                n_share = F(wp.max(wp.max(deg[i], deg[j]), 1) + wp.static(n_planes))
+                fij, ti, tj, h = pair(s, p, src[j], props[j], hist[k], n_share, prm, dt)
+                if wp.static(rot):
+                    hist[k] = h
+                f += fij
+                t += ti
+            fq, tq = planes(i, s, p, plane_p, plane_n, plane_hist, F(deg[i] + wp.static(n_planes)), prm, dt)
+            f += fq
+            t += tq
+            if wp.static(ext):
+                f += f_ext[i]
+            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+
+        return pre_step, step, None
+
+    @wp.kernel(module="unique")
+    def step(
+        src: wp.array(dtype=State),
+        dst: wp.array(dtype=State),
+        props: wp.array(dtype=Props),
+        off: wp.array(dtype=wp.int32),
+        cnt: wp.array(dtype=wp.int32),
+        deg: wp.array(dtype=wp.int32),
+        nbr: wp.array(dtype=wp.int32),
+        hist: wp.array(dtype=V),
+        plane_p: wp.array(dtype=V),
+        plane_n: wp.array(dtype=V),
+        plane_hist: wp.array(dtype=V),
+        f_ext: wp.array(dtype=V),
+        xref: wp.array(dtype=V),
+        prm: Params,
+        gravity: V,
+        dt: F,
+        half_skin_sq: F,
+        status: wp.array(dtype=wp.int32),
+        v_cap: F,
+        f_acc: wp.array(dtype=V),
+        t_acc: wp.array(dtype=V),
+    ):
+        # half list: pair forces into the accumulators (f_acc, t_acc zero on entry)
+        i = wp.tid()
+        if status[Status.HALT] != 0:
+            return
+        s = src[i]
+        p = props[i]
+        f = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        start = off[i]
+        for k in range(start, start + cnt[i]):
+            j = nbr[k]
+            n_share = F(wp.max(wp.max(deg[i], deg[j]), 1) + wp.static(n_planes))
+            fij, ti, tj, h = pair(s, p, src[j], props[j], hist[k], n_share, prm, dt)
+            if wp.static(rot):
+                hist[k] = h
+                wp.atomic_add(t_acc, j, tj)
+            wp.atomic_add(f_acc, j, -fij)
+            f += fij
+            t += ti
+        if p.inv_mass > zero:
+            fq, tq = planes(i, s, p, plane_p, plane_n, plane_hist, F(deg[i] + wp.static(n_planes)), prm, dt)
+            f += fq
+            t += tq
+        wp.atomic_add(f_acc, i, f)
+        if wp.static(rot):
+            wp.atomic_add(t_acc, i, t)
+
+    @wp.kernel(module="unique")
+    def integrate(
+        src: wp.array(dtype=State),
+        dst: wp.array(dtype=State),
+        props: wp.array(dtype=Props),
+        f_acc: wp.array(dtype=V),
+        t_acc: wp.array(dtype=V),
+        f_ext: wp.array(dtype=V),
+        xref: wp.array(dtype=V),
+        gravity: V,
+        dt: F,
+        half_skin_sq: F,
+        status: wp.array(dtype=wp.int32),
+        v_cap: F,
+    ):
+        i = wp.tid()
+        if status[Status.HALT] != 0:
+            return
+        s = src[i]
+        p = props[i]
+        f = f_acc[i]
+        f_acc[i] = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        if wp.static(rot):
+            t = t_acc[i]
+            t_acc[i] = V(zero, zero, zero)
+        if p.inv_mass == zero:
+            dst[i] = s
+            return
+        if wp.static(ext):
+            f += f_ext[i]
+        advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+
+    return pre_step, step, integrate
