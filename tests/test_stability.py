@@ -234,11 +234,11 @@ def test_resting_pile_no_creep_no_jitter_1e5_steps():
 
 
 @pytest.mark.xfail(strict=True, reason=(
-    "known defect: the constant-torque rolling resistance limits each contact's torque so that it "
-    "cannot reverse the relative spin, but a sphere with several contacts gets several such torques "
-    "and overshoots: at FRICR = 0.1 141 of 150 resting spheres move at > 1e-5 m/s and single spheres "
-    "are kicked to 0.07 m/s (KE x 240); at FRICR = 0.01, 23 of 150; at 0, 5. Needs a per-sphere limiter "
-    "or the EPSD rolling model"))
+    "known defect: the constant-torque rolling resistance cannot hold a resting sphere exactly. Its "
+    "limiter (the torque may not reverse the relative spin within a step) is shared among a sphere's "
+    "candidate contacts; per contact it overshot (141 of 150 resting spheres above 1e-5 m/s, kicks to "
+    "0.07 m/s), shared it holds too little (about 65 of 150 above 1e-5 m/s, single spins creeping from "
+    "0.14 to 0.2 rad/s over 1.5 s at FRICR = 0.1). Needs the EPSD rolling model"))
 def test_rolling_resistance_pile_at_rest():
     """FRICR = 0.1 (the constant-torque model, whose torque limiter must not make resting spheres
     rock back and forth): the pile neither creeps nor jitters (criteria as above), and no sphere

@@ -165,4 +165,4 @@ def test_large_dt_warns():
         sim = s.build(dt=2 * dt_crit)
     assert sim.dt == 2 * dt_crit
     auto = s.build()
-    assert auto.dt == pytest.approx(0.1 * dt_crit)
+    assert auto.dt == pytest.approx(0.2 * dt_crit)

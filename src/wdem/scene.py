@@ -226,7 +226,7 @@ class Scene:
         precision: str = "float32",
         skin: float | None = None,
         safe: bool = True,
-        dt_safety: float = 0.1,
+        dt_safety: float = 0.2,
         use_graph: bool | None = None,
         half_list: bool | None = None,
     ):

@@ -51,7 +51,7 @@ class Simulation:
     graph_steps = 20  # steps per captured CUDA graph (even)
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
-                 dt_safety=0.1, use_graph=None, half_list=None) -> None:
+                 dt_safety=0.2, use_graph=None, half_list=None) -> None:
         wp.init()
         self.device = wp.get_device(device)
         self.half_list = self.device.is_cpu if half_list is None else bool(half_list)

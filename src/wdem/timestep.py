@@ -3,12 +3,12 @@ r"""Critical time step of the explicit scheme.
 For a single linear spring-dashpot contact of stiffness ``K`` between masses with
 effective mass ``m*`` the central-difference scheme is stable for
 
-    dt < dt_crit = 2 / omega,    omega = sqrt(K / m*)
+    dt < 2 / omega,    omega = sqrt(K / m*)
 
 at any damping ratio, because wdem's dashpots are semi-implicit (see
 :mod:`wdem.interactions.particle_particle`; an explicit half-step dashpot would lower
-the bound to Belytschko's ``(2 / omega)(sqrt(1 + z^2) - z)``). The estimate takes
-the stiffest, lightest contact any sphere can make:
+the bound to Belytschko's ``(2 / omega)(sqrt(1 + z^2) - z)``). The stiffest, lightest
+contact any sphere can make sets ``omega``:
 
 - the normal mode: ``K_n`` of eq. 3 is largest against a wall (``NORMK k r``) where
   ``m* = m``; between two equal spheres ``K_n`` and ``m*`` both halve, so the same
@@ -18,9 +18,17 @@ the stiffest, lightest contact any sphere can make:
   mass is ``1/m + r^2/I = 7 / (2m)`` for a solid sphere, so
   ``omega_t^2 = (7/2) SHEARK omega_n^2`` (equal to ``omega_n^2`` at SHEARK = 2/7).
 
-The automatic step is ``dt_safety x dt_crit`` (default 0.1; several contacts per
-sphere stiffen it, and accuracy, not only stability, needs many steps per contact:
-see ``benchmarks/RESULTS.md``).
+In a packed bed a sphere has several contacts and its neighbours move too: the
+highest mode of a chain of spheres already has ``omega = 2 sqrt(K / m) = sqrt(2)
+omega_n``, and a dense frictional box (``tests/test_stability.py``) becomes unstable
+between 0.5 and 0.6 of the single-contact bound. The estimate returned is therefore
+
+    dt_crit = 1 / omega      (half the single-contact bound)
+
+and ``dt = 0.9 dt_crit`` is stable on that dense box. The automatic step is
+``dt_safety x dt_crit`` (default 0.2, i.e. about 31 steps per contact duration
+``pi / omega``: accuracy, not only stability, needs many steps per contact: see
+``benchmarks/RESULTS.md``).
 """
 
 from __future__ import annotations
@@ -51,4 +59,4 @@ def critical_time_step(spheres: dict[str, np.ndarray], contact: ContactModel) ->
         # tangential mode of the contact point: 1/m + r^2/I (= 7/(2m) for a solid sphere)
         factor = np.max(contact.sheark * (1.0 + m * r**2 / inertia))
         omega_sq = omega_sq * max(1.0, float(factor))
-    return 2.0 / math.sqrt(float(omega_sq))
+    return 1.0 / math.sqrt(float(omega_sq))
