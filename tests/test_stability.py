@@ -178,7 +178,7 @@ def test_fast_impact_on_bed_does_not_tunnel():
     assert deepest < 0.6, deepest
 
 
-def resting_pile(fricr, seed=3):
+def resting_pile(fricr, seed=3, rolling="constant"):
     """150 spheres poured into a box onto a floor carpeted by fixed spheres (a rough base, so that
     the bed cannot slide as a block), settled."""
     rng = np.random.default_rng(seed)
@@ -189,7 +189,8 @@ def resting_pile(fricr, seed=3):
     radii = rng.uniform(0.8, 1.0, 150) * r
     side = 16 * r
     loose = rsa(radii, (0, 0, 3 * r), (side, side, 0.07), rng)
-    scene = wdem.Scene(contact=wdem.ContactModel(ndamp=0.7, tdamp=0.4, fric=0.5, fricr=fricr, normk=0.1))
+    scene = wdem.Scene(contact=wdem.ContactModel(ndamp=0.7, tdamp=0.4, fric=0.5, fricr=fricr, normk=0.1,
+                                                 rolling=rolling))
     scene.add_spheres(base, r, material=MAT, fixed=np.ones(len(base), dtype=bool))
     scene.add_spheres(loose, radii, material=MAT)
     boxed(scene, (0, 0, 0), (side, side, 0))
@@ -238,7 +239,8 @@ def test_resting_pile_no_creep_no_jitter_1e5_steps():
     "limiter (the torque may not reverse the relative spin within a step) is shared among a sphere's "
     "candidate contacts; per contact it overshot (141 of 150 resting spheres above 1e-5 m/s, kicks to "
     "0.07 m/s), shared it holds too little (about 65 of 150 above 1e-5 m/s, single spins creeping from "
-    "0.14 to 0.2 rad/s over 1.5 s at FRICR = 0.1). Needs the EPSD rolling model"))
+    "0.14 to 0.2 rad/s over 1.5 s at FRICR = 0.1). The EPSD model (rolling=\"epsd\") holds it: "
+    "test_epsd_rolling_pile_at_rest"))
 def test_rolling_resistance_pile_at_rest():
     """FRICR = 0.1 (the constant-torque model, whose torque limiter must not make resting spheres
     rock back and forth): the pile neither creeps nor jitters (criteria as above), and no sphere
@@ -278,3 +280,12 @@ def test_dt_at_0_9_of_the_estimate():
         sim.step(100)
         assert np.all(np.isfinite(sim.positions()))
         assert energy() < e0 * 1.01
+
+
+@pytest.mark.parametrize("fricr", [0.1, 0.3])
+def test_epsd_rolling_pile_at_rest(fricr):
+    """The EPSD rolling model (a rolling spring per contact) holds a resting pile: no creep, no
+    jitter (criteria of check_pile_at_rest), and spins below 0.01 rad/s at the end."""
+    sim, peak = resting_pile(fricr=fricr, rolling="epsd")
+    check_pile_at_rest(sim, peak, 20000)
+    assert np.max(np.abs(sim.angular_velocities())) < 1e-2

@@ -41,6 +41,8 @@ def test_bulk_modulus():
         ({"normk": 0.0}, "normk"),
         ({"sheark": 0.0}, "sheark"),
         ({"ndamp": math.nan}, "ndamp"),
+        ({"rolling": "spring"}, "rolling"),
+        ({"rolling_damping": 2.0}, "rolling_damping"),
     ],
 )
 def test_contact_rejects(kwargs, match):

@@ -43,6 +43,10 @@ class ContactModel:
         gamma: GAMMA, liquid surface tension [force/length] (CAP = 1).
         capvol: CAPVOL, liquid-bridge volume factor [-] (eq. 7).
         capang: CAPANG, contact angle [radians] (eqs. 8, 9).
+        rolling: rolling-resistance model: ``"constant"`` (a constant torque FRICR F_n R*
+            opposing the relative spin, limited so as not to reverse it) or ``"epsd"``
+            (elastic-plastic spring-dashpot, which holds resting piles still).
+        rolling_damping: EPSD rolling damping ratio [-], in [0, 1].
         clamp_normal: if True (default) the total normal force spring + dashpot is
             clamped at zero: the dashpot never pulls spheres together. If False the
             linear spring-dashpot acts for as long as the spheres overlap.
@@ -63,6 +67,8 @@ class ContactModel:
     capvol: float = 0.0
     capang: float = 0.0
     clamp_normal: bool = True
+    rolling: str = "constant"
+    rolling_damping: float = 0.3
     frics: float | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
@@ -73,9 +79,12 @@ class ContactModel:
                 raise ValueError(f"{c}: give fric or its alias frics, not both ({self.fric!r} vs {self.frics!r})")
             self.fric = frics
             self.frics = None
-        for name in ("ndamp", "tdamp", "fric", "fricr", "normk", "sheark", "gamma", "capvol", "capang"):
+        for name in ("ndamp", "tdamp", "fric", "fricr", "normk", "sheark", "gamma", "capvol", "capang",
+                     "rolling_damping"):
             setattr(self, name, _num(c, name, getattr(self, name)))
-        for name in ("ndamp", "tdamp"):
+        if self.rolling not in ("constant", "epsd"):
+            raise ValueError(f"{c}.rolling must be 'constant' or 'epsd', got {self.rolling!r}")
+        for name in ("ndamp", "tdamp", "rolling_damping"):
             v = getattr(self, name)
             if not 0.0 <= v <= 1.0:
                 raise ValueError(f"{c}.{name} is a ratio of critical damping and must lie in [0, 1], got {v!r}")
@@ -106,6 +115,11 @@ class ContactModel:
         return self.fric > 0.0
 
     @property
-    def rolling(self) -> bool:
-        """True when the rolling-resistance torque is computed (FRIC > 0 and FRICR > 0)."""
+    def has_rolling(self) -> bool:
+        """True when a rolling-resistance torque is computed (FRIC > 0 and FRICR > 0)."""
         return self.fric > 0.0 and self.fricr > 0.0
+
+    @property
+    def epsd(self) -> bool:
+        """True when the EPSD rolling model (with its per-contact rolling spring) is compiled."""
+        return self.has_rolling and self.rolling == "epsd"

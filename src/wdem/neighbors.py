@@ -45,7 +45,7 @@ class Status:
 
 
 @lru_cache(maxsize=None)
-def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False):
+def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -55,7 +55,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     State = types.State
     Props = types.Props
     zero = F(0.0)
-    HistV = V
+    HistV = V if hist_type is None else hist_type
 
     @wp.func
     def wanted(i: int, j: int, free_i: bool, free_j: bool):
@@ -178,7 +178,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 key = nbr[a]
                 while o < o_end and old_nbr[o] < key:
                     o += 1
-                h = HistV(zero, zero, zero)
+                h = HistV()
                 if o < o_end and old_nbr[o] == key:
                     h = old_hist[o]
                 hist[a] = h

@@ -26,7 +26,7 @@ import warp as wp
 from .neighbors import Status, make_neighbor_kernels
 from .particles import pack_particles, particle_types
 from .relax import make_relax_kernels
-from .interactions.particle_particle import contact_params_struct
+from .interactions.particle_particle import contact_params_struct, history_type
 from .step import StepConfig, make_step_kernels
 from .timestep import critical_time_step
 
@@ -138,6 +138,8 @@ class Simulation:
             self.off = wp.zeros(n, dtype=wp.int32)
             self.cnt = wp.zeros(n, dtype=wp.int32)
             self._history = self.rotational
+            self._H = history_type(self.types, contact.epsd)
+            H = self._H
             planes = scene.planes
             self.n_planes = len(planes)
             pp = np.array([p.point for p in planes], dtype=self._np_float).reshape(-1, 3)
@@ -147,7 +149,7 @@ class Simulation:
                 pn = np.zeros((1, 3), self._np_float)
             self.plane_p = wp.array(pp, dtype=V)
             self.plane_n = wp.array(pn, dtype=V)
-            self.plane_hist = wp.zeros(max(1, n * self.n_planes) if self.rotational else 1, dtype=V)
+            self.plane_hist = wp.zeros(max(1, n * self.n_planes) if self.rotational else 1, dtype=H)
             self._f_ext = None
             self._dummy_v = wp.zeros(1, dtype=V)
 
@@ -159,13 +161,14 @@ class Simulation:
             prm.tdamp = F(contact.tdamp)
             prm.fric = F(contact.fric)
             prm.fricr = F(contact.fricr)
+            prm.rdamp = F(contact.rolling_damping)
             self._params = prm
             self._gravity = V(*scene.gravity)
             self._dt_w = F(dt)
             self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
             self._v_cap = F(0.0)
 
-            self._nk = make_neighbor_kernels(self.types, self._history, self.half_list)
+            self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H)
             self.deg = wp.zeros(n, dtype=wp.int32) if self.half_list else self.cnt
             self._f_acc = wp.zeros(n if self.half_list else 1, dtype=V)
             self._t_acc = wp.zeros(n if (self.half_list and self.rotational) else 1, dtype=V)
@@ -207,7 +210,7 @@ class Simulation:
             self.nbr = wp.zeros(self.capacity, dtype=wp.int32)
             if self._history:
                 prev_nbr, prev_hist = getattr(self, "old_nbr", None), getattr(self, "old_hist", None)
-                self.hist = wp.zeros(self.capacity, dtype=V)
+                self.hist = wp.zeros(self.capacity, dtype=self._H)
                 if keep and prev_nbr is not None:
                     # the backup taken at the start of the failed rebuild is the last valid list
                     wp.copy(self.nbr, prev_nbr, count=prev_nbr.shape[0])
@@ -218,7 +221,7 @@ class Simulation:
                     self.old_off = wp.zeros(self.n, dtype=wp.int32)
                     self.old_cnt = wp.zeros(self.n, dtype=wp.int32)
                 self.old_nbr = wp.zeros(self.capacity, dtype=wp.int32)
-                self.old_hist = wp.zeros(self.capacity, dtype=V)
+                self.old_hist = wp.zeros(self.capacity, dtype=self._H)
             else:
                 self.hist = self._dummy_v
         del old
@@ -229,7 +232,8 @@ class Simulation:
             types=self.types,
             normk_absolute=self.contact.normk < 0,
             clamp=self.contact.clamp_normal,
-            rolling=self.contact.rolling,
+            rolling=self.contact.has_rolling,
+            epsd=self.contact.epsd,
             n_planes=self.n_planes,
             external_force=self._external,
             speed_cap=speed_cap,

@@ -53,6 +53,7 @@ class StepConfig:
     external_force: bool
     speed_cap: bool = False  # cap speeds at v_cap (overlap relaxation only)
     half_list: bool = False  # half neighbour list with scatter (CPU) instead of the gather
+    epsd: bool = False  # EPSD rolling model (rolling spring in the contact history)
 
 
 @lru_cache(maxsize=None)
@@ -66,9 +67,10 @@ def make_step_kernels(cfg: StepConfig):
     State = types.State
     Props = types.Props
     rot = types.rotational
-    cf = make_contact_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling)
-    pf = make_plane_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling)
+    cf = make_contact_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling, cfg.epsd)
+    pf = make_plane_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling, cfg.epsd)
     Params = cf.Params
+    H = cf.H
     n_planes = cfg.n_planes
     ext = cfg.external_force
     zero = F(0.0)
@@ -89,12 +91,12 @@ def make_step_kernels(cfg: StepConfig):
         status[Status.STEPS] = s + 1
 
     @wp.func
-    def pair(s: State, p: Props, sj: State, pj: Props, h: V, n_share: F, prm: Params, dt: F):
+    def pair(s: State, p: Props, sj: State, pj: Props, h: H, n_share: F, prm: Params, dt: F):
         """Contact of sphere i (s, p) with j: force on i, torques on i and j, new spring."""
         f = V(zero, zero, zero)
         ti = V(zero, zero, zero)
         tj = V(zero, zero, zero)
-        hn = V(zero, zero, zero)
+        hn = H()
         dx = s.x - sj.x
         reach = p.radius + pj.radius
         dist_sq = wp.dot(dx, dx)
@@ -125,7 +127,7 @@ def make_step_kernels(cfg: StepConfig):
     @wp.func
     def planes(
         i: int, s: State, p: Props, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
-        plane_hist: wp.array(dtype=V), n_share: F, prm: Params, dt: F,
+        plane_hist: wp.array(dtype=H), n_share: F, prm: Params, dt: F,
     ):
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
@@ -184,10 +186,10 @@ def make_step_kernels(cfg: StepConfig):
             cnt: wp.array(dtype=wp.int32),
             deg: wp.array(dtype=wp.int32),
             nbr: wp.array(dtype=wp.int32),
-            hist: wp.array(dtype=V),
+            hist: wp.array(dtype=H),
             plane_p: wp.array(dtype=V),
             plane_n: wp.array(dtype=V),
-            plane_hist: wp.array(dtype=V),
+            plane_hist: wp.array(dtype=H),
             f_ext: wp.array(dtype=V),
             xref: wp.array(dtype=V),
             prm: Params,
@@ -237,10 +239,10 @@ def make_step_kernels(cfg: StepConfig):
         cnt: wp.array(dtype=wp.int32),
         deg: wp.array(dtype=wp.int32),
         nbr: wp.array(dtype=wp.int32),
-        hist: wp.array(dtype=V),
+        hist: wp.array(dtype=H),
         plane_p: wp.array(dtype=V),
         plane_n: wp.array(dtype=V),
-        plane_hist: wp.array(dtype=V),
+        plane_hist: wp.array(dtype=H),
         f_ext: wp.array(dtype=V),
         xref: wp.array(dtype=V),
         prm: Params,

@@ -28,13 +28,15 @@ __all__ = ["make_plane_functions"]
 
 
 @lru_cache(maxsize=None)
-def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool, rolling: bool):
+def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool, rolling: bool,
+                         epsd: bool = False):
     """Warp functions for sphere-plane contact: ``central(...) -> force`` and, for
     rotational scenes, ``frictional(...) -> (force, torque, xi_new)``."""
     F = types.F
     V = types.V
-    cf = make_contact_functions(types, normk_absolute, clamp, rolling)
+    cf = make_contact_functions(types, normk_absolute, clamp, rolling, epsd)
     Params = cf.Params
+    H = cf.H
     zero = F(0.0)
 
     @wp.func
@@ -49,13 +51,13 @@ def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool
 
     @wp.func
     def frictional(
-        x: V, v: V, w: V, r: F, inv_m: F, inv_i: F, inv_i_share: F, kr: F, p: V, n: V, xi: V, prm: Params, dt: F
+        x: V, v: V, w: V, r: F, inv_m: F, inv_i: F, inv_i_share: F, kr: F, p: V, n: V, xi: H, prm: Params, dt: F
     ):
         # inv_i_share: 1/I times the number of contacts sharing the rolling-torque limiter
         d = r - wp.dot(x - p, n)
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
-        h = V(zero, zero, zero)
+        h = H()
         if d > zero:
             kn = cf.stiffness_wall(kr, prm)
             v_rel = v - wp.cross(r * w, n)

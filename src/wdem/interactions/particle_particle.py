@@ -47,7 +47,18 @@ Rolling resistance (FRICR > 0): a torque on i opposing the relative spin
 ``|M| <= |w_r| / (dt (1/I_i + 1/I_j))`` (constant-torque model, type A of Ai et al.
 2011). ``w_r`` includes the twisting part along ``n`` (as EDEM's standard rolling
 friction does): Coulomb friction cannot stop a sphere spinning about its contact
-normal, and without this such a sphere on a floor spins for ever.
+normal, and without this such a sphere on a floor spins for ever. The limiter is
+shared among a sphere's candidate contacts (``1/I`` is scaled by their number).
+The constant-torque model cannot hold a sphere exactly at rest (it lets resting
+piles jitter or creep slowly, worst at large FRICR).
+
+EPSD rolling resistance (``ContactModel(rolling="epsd")``, Ai et al. 2011 model C,
+as LIGGGHTS' ``epsd2``): a rolling spring torque ``M_r`` kept per contact,
+``M_r <- M_r - k_r w_r dt`` with ``k_r = 2.25 K_n (FRICR R*)^2`` [force length],
+capped at ``|M_r| <= FRICR F_n R*``; below the cap a dashpot
+``-C_r w_r``, ``C_r = 2 ROLLING_DAMPING sqrt(I* k_r)``, with the pair's rotational
+inertia ``I* = 1 / (1/I_i + 1/I_j)`` (shared among the contacts as above). A
+resting sphere then sits in an elastic well and piles come to rest.
 
 Every term is odd under the exchange i <-> j, so each of the two directed copies of
 a contact (one in each sphere's neighbour row) computes the exact opposite force:
@@ -79,6 +90,7 @@ def contact_params_struct(F) -> type:
                 "tdamp": F,  # TDAMP [-]
                 "fric": F,  # FRIC [-]
                 "fricr": F,  # FRICR [-]
+                "rdamp": F,  # EPSD rolling damping ratio [-]
             }
         },
     )
@@ -88,18 +100,34 @@ def contact_params_struct(F) -> type:
 
 
 @lru_cache(maxsize=None)
-def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool, rolling: bool):
+def history_type(types: ParticleTypes, epsd: bool):
+    """Per-contact history: the tangential spring (vec3 [length]) or, with the EPSD rolling
+    model, a struct of it and the rolling spring torque ``mr`` [force length]."""
+    if not epsd:
+        return types.V
+    name = f"ContactHistory_{'f32' if types.F is wp.float32 else 'f64'}"
+    cls = type(name, (), {"__annotations__": {"xi": types.V, "mr": types.V}})
+    cls.__qualname__ = name
+    cls.__module__ = __name__
+    return wp.struct(cls)
+
+
+@lru_cache(maxsize=None)
+def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool, rolling: bool,
+                           epsd: bool = False):
     """Build the Warp functions of one contact-law specialisation.
 
     Returns an object with attributes:
 
     - ``stiffness(kr_i, kr_j, prm) -> K_n`` (pair; ``kr_j`` < 0 marks an infinite sphere)
     - ``normal_force(n, d, v_rel, m_eff, kn, prm, dt) -> F_n``: normal force magnitude on i
-    - ``frictional(n, d, v_rel, w_rel, m_eff, inv_m_t, kn, r_eff, inv_i_sum, xi, prm, dt)
-      -> (force_i, friction_force, rolling_torque_i, xi_new)`` (rotational scenes only)
+    - ``frictional(n, d, v_rel, w_rel, m_eff, inv_m_t, kn, r_eff, inv_i_sum, h, prm, dt)
+      -> (force_i, friction_force, rolling_torque_i, h_new)`` (rotational scenes only), ``h`` of
+      :func:`history_type`.
     """
     F = types.F
     V = types.V
+    H = history_type(types, epsd)
     Params = contact_params_struct(F)
     zero = F(0.0)
     half = F(0.5)
@@ -134,9 +162,14 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
 
     @wp.func
     def frictional(
-        n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m_t: F, kn: F, r_eff: F, inv_i_sum: F, xi: V, prm: Params,
+        n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m_t: F, kn: F, r_eff: F, inv_i_sum: F, hist: H, prm: Params,
         dt: F,
     ):
+        xi = V(zero, zero, zero)
+        if wp.static(epsd):
+            xi = hist.xi
+        else:
+            xi = hist
         fn = normal_force(n, d, v_rel, m_eff, kn, prm, dt)
         vt = v_rel - wp.dot(v_rel, n) * n
         # keep the spring in the current tangent plane, with its length
@@ -159,21 +192,40 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
                 ft = ft * (ft_max / ft_len)
             h = -(ft + dt_damp * vt_full) / kt
         torque = V(zero, zero, zero)
-        if wp.static(rolling):
-            wr = w_rel  # rolling and twisting (see the module notes)
-            wr_len = wp.length(wr)
-            if wr_len > zero:
-                m = prm.fricr * fn * r_eff
-                m_cap = wr_len / (dt * inv_i_sum)
-                m = wp.min(m, m_cap)
-                torque = wr * (-m / wr_len)
-        return fn * n + ft, ft, torque, h
+        h_out = H()
+        if wp.static(epsd):
+            # elastic-plastic spring-dashpot rolling resistance (Ai et al. 2011, model C)
+            m_max = prm.fricr * fn * r_eff
+            kr = F(2.25) * kn * (prm.fricr * r_eff) * (prm.fricr * r_eff)
+            mr = hist.mr - kr * w_rel * dt
+            mr_len = wp.length(mr)
+            cr = two * prm.rdamp * wp.sqrt(kr / inv_i_sum)
+            if mr_len > m_max:
+                if mr_len > zero:
+                    mr = mr * (m_max / mr_len)
+                torque = mr  # full mobilisation: no damping (plastic rolling)
+            else:
+                torque = mr - cr * w_rel
+            h_out.xi = h
+            h_out.mr = mr
+        else:
+            if wp.static(rolling):
+                wr = w_rel  # rolling and twisting (see the module notes)
+                wr_len = wp.length(wr)
+                if wr_len > zero:
+                    m = prm.fricr * fn * r_eff
+                    m_cap = wr_len / (dt * inv_i_sum)
+                    m = wp.min(m, m_cap)
+                    torque = wr * (-m / wr_len)
+            h_out = h
+        return fn * n + ft, ft, torque, h_out
 
     class _Funcs:
         pass
 
     funcs = _Funcs()
     funcs.Params = Params
+    funcs.H = H
     funcs.stiffness = stiffness
     funcs.stiffness_wall = stiffness_wall
     funcs.normal_force = normal_force
