@@ -4,10 +4,11 @@
 Reference: the first three apex heights from the 1-D ODE of the same force law
 (clamped linear spring-dashpot, eq. 3-5, the fixed sphere acting with infinite mass so
 m* = m) with gravity during flight and contact (helpers.drop_apexes, scipy rtol 1e-11).
-Tolerance 2% (the issue's). Each contact is resolved with 100 steps: h3 ~ e^6 magnifies
-the per-contact error of e six-fold, and at 50 steps per contact h3 is off by ~3%
-(benchmarks/RESULTS.md has the convergence). Heights are read every 20 steps, where near
-the apex they change by < g (20 dt)^2 / 8 ~ 1e-7 m.
+Tolerance 2% (the issue's). Each contact is resolved with 400 steps: h3 ~ e^6 magnifies
+the per-contact error of e six-fold, the error is first order in dt and depends on where
+touch-down falls within a step; at 100 steps per contact h3 is off by up to 3.4% over
+touch-down phases (benchmarks/speed_vs_error.md). Heights are read every 80 steps, where
+near the apex they change by < g (80 dt)^2 / 8 ~ 2e-8 m.
 """
 
 import math
@@ -33,12 +34,12 @@ def test_drop_bounce_heights(ndamp):
     kn = contact.normk * (MAT.bulk_modulus * R) ** 2 / (2 * MAT.bulk_modulus * R)
     t_c = math.pi * math.sqrt(m / kn)
     ref = drop_apexes(kn, m, ndamp, gap0, G, 3)
-    sim = scene.build(dt=t_c / 100)
+    sim = scene.build(dt=t_c / 400)
     apexes = []
     z_prev = sim.positions()[1, 2] - 2 * R
     rising = False
     while len(apexes) < 3 and sim.time < 5.0:
-        sim.step(20)
+        sim.step(80)
         z = sim.positions()[1, 2] - 2 * R
         if z > z_prev:
             rising = True

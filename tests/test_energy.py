@@ -5,9 +5,10 @@ E = sum 1/2 m v^2 + sum_contacts 1/2 Kn d^2 is constant up to the integrator's
 bounded (non-secular) error. Velocities are at half steps; the kinetic energy is
 evaluated with v_n = (v_{n-1/2} + v_{n+1/2}) / 2 from two consecutive steps.
 Criterion: drift |E(t) - E(0)| / E(0) < 0.5% over 20000 steps (the issue's), at
-dt = 0.1 of the critical-step estimate (63 steps per contact). The error of each
-collision is O((omega dt)^2) of its energy and does not cancel exactly: measured drift
-after 20000 steps is 0.5% at 0.2 of the estimate (the default), 0.04% at 0.1, 0.01% at 0.05.
+dt = 0.1 of the critical-step estimate (31 steps per contact). The error of each
+collision is O((omega dt)^2) of its energy and does not cancel exactly; the drift of this
+chaotic gas varies with the trajectory: 0.1-0.7% at 0.2 of the estimate (the default),
+about 0.1% at 0.1 (benchmarks/speed_vs_error.md).
 """
 
 import math

@@ -4,10 +4,13 @@ Reference: the linear spring-dashpot normal law of wdem.interactions.particle_pa
 - clamped (default): restitution and force duration from the ODE m* x'' = -max(Kn x + Dn x', 0)
   solved with scipy (rtol 1e-11);
 - unclamped: e = exp(-pi z / sqrt(1 - z^2)) and duration pi / omega_d.
-Tolerances: the issue's 1% (restitution) and 2% (duration); the contact is resolved with
-400 steps and the duration is measured to one step (0.25%). The semi-implicit dashpot
-is second-order accurate; with the plain half-step dashpot the unclamped law at
-z = 0.9 (e = 1.5e-3, |ln e| = 6.5) was 11% off at this resolution.
+Tolerances: the issue's 1% (restitution) and 2% (duration); the duration is measured to
+one step. The dashpot makes the error first order in dt (the velocity it sees lags half a
+step, and the force jumps at touch-down, wherever that falls within a step), and ln e
+is proportional to the damping, so the relative error of e grows like |ln e|: 400 steps
+per contact reach 1% for z <= 0.3 (0.7 for the clamped law); the unclamped law at
+z = 0.7 (e = 0.046) needs 2000, at z = 0.9 (e = 1.5e-3, |ln e| = 6.5) 10000; the clamped
+law at z = 0.9 needs 1000 (benchmarks/speed_vs_error.md has the convergence).
 """
 
 import math
@@ -51,17 +54,18 @@ def collide(ndamp, clamp=True, fric=0.0, precision="float32", device="cpu", spin
     return sim, kn, m_eff, -(v[0, 0] - v[1, 0]) / (2 * V0), changing * sim.dt
 
 
-@pytest.mark.parametrize("ndamp", [0.0, 0.1, 0.3, 0.7, 0.9])
-def test_restitution_clamped_matches_ode(ndamp):
-    sim, kn, m_eff, e, duration = collide(ndamp, clamp=True)
+@pytest.mark.parametrize("ndamp,steps_per_contact", [(0.0, 400), (0.1, 400), (0.3, 400), (0.7, 400), (0.9, 1000)])
+def test_restitution_clamped_matches_ode(ndamp, steps_per_contact):
+    sim, kn, m_eff, e, duration = collide(ndamp, clamp=True, steps_per_contact=steps_per_contact)
     e_ref, t_ref = spring_dashpot_impact(kn, m_eff, ndamp, 2 * V0, clamp=True)
     assert e == pytest.approx(e_ref, rel=0.01), (e, e_ref)
     assert duration == pytest.approx(t_ref, rel=0.02), (duration, t_ref)
 
 
-@pytest.mark.parametrize("ndamp", [0.0, 0.1, 0.3, 0.7, 0.9])
-def test_restitution_unclamped_matches_analytic(ndamp):
-    sim, kn, m_eff, e, duration = collide(ndamp, clamp=False)
+@pytest.mark.parametrize("ndamp,steps_per_contact", [(0.0, 400), (0.1, 400), (0.3, 400), (0.7, 2000), (0.9, 10000)])
+def test_restitution_unclamped_matches_analytic(ndamp, steps_per_contact):
+    sim, kn, m_eff, e, duration = collide(ndamp, clamp=False, steps_per_contact=steps_per_contact,
+                                          precision="float64")
     e_ref = linear_restitution(ndamp)
     omega_d = math.sqrt(kn / m_eff) * math.sqrt(1 - ndamp**2)
     assert e == pytest.approx(e_ref, rel=0.01, abs=1e-4), (e, e_ref)

@@ -26,9 +26,11 @@ between 0.5 and 0.6 of the single-contact bound. The estimate returned is theref
     dt_crit = 1 / omega      (half the single-contact bound)
 
 and ``dt = 0.9 dt_crit`` is stable on that dense box. The automatic step is
-``dt_safety x dt_crit`` (default 0.2, i.e. about 31 steps per contact duration
-``pi / omega``: accuracy, not only stability, needs many steps per contact: see
-``benchmarks/RESULTS.md``).
+``dt_safety x dt_crit`` (default 0.2, i.e. about 16 steps per contact duration
+``pi / omega`` of the stiffest contact). That keeps conserved quantities within ~0.2%
+(second order), but damped impacts and resting forces converge at first order and are
+a few % off there: runs that need single damped impacts or resting contact forces to
+1% should use ``dt_safety`` of about 0.01 (``benchmarks/speed_vs_error.md``).
 """
 
 from __future__ import annotations

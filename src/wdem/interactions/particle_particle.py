@@ -18,12 +18,15 @@ Notation for a contact between sphere i and sphere j (all per contact):
   ``v_t = v_rel - v_n n``.
 
 Normal force on i (eqs. 3, 4): ``F_n = K_n d - D_n v_n`` along ``n``. The
-integrator keeps velocities at half steps; the dashpot is evaluated semi-implicitly
-with the velocity at the full step, ``v_n = (v_n^{-1/2} + h K_n d / (2 m*)) / (1 + h D_n / (2 m*))``
-(``h`` the time step): the exact midpoint value for an isolated contact, second-order
-accurate, and it keeps the explicit scheme stable up to ``dt = 2 / omega`` at any
-damping ratio (the plain half-step dashpot is first-order and lowers the limit to
-``(2 / omega)(sqrt(1 + z^2) - z)``). With
+integrator keeps velocities at half steps; the dashpot is evaluated semi-implicitly,
+with the dashpot's own deceleration over the half step taken implicitly:
+``v_n = v_n^{-1/2} / (1 + h D_n / (2 m*))`` (``h`` the time step). This keeps the
+explicit scheme stable beyond ``dt = 1.3 / omega`` up to NDAMP = 0.9 (the plain
+half-step dashpot drops to Belytschko's ``(2 / omega)(sqrt(1 + z^2) - z)``, 0.89 / omega
+at z = 0.9) and adds no force at rest. (Predicting the full-step velocity from the
+contact's spring force as well would be second order for an isolated contact, but it
+subtracts ``NDAMP omega dt`` of the spring force from a resting contact: 12% too much
+overlap at NDAMP = 0.7 and the default step.) With
 ``ContactModel.clamp_normal = True`` (default) ``F_n = max(F_n, 0)``: the dashpot
 never pulls the spheres together, the contact ends when the force reaches zero
 (slightly before the overlap does). With ``clamp_normal = False`` the linear
@@ -34,8 +37,8 @@ Tangential force (eq. 6, Cundall-Strack spring with history): the spring ``xi``
 [length] of each contact is first rotated into the current tangent plane
 (projected and rescaled to its old length), then incremented by ``v_t dt``. The
 trial force ``F_t = -K_t xi - D_t v_t`` is capped at ``FRIC F_n``, its dashpot again
-semi-implicit with the contact point's tangential mobility
-``1/m_t = 1/m_i + 1/m_j + r_i^2/I_i + r_j^2/I_j``; on slip the
+semi-implicit, ``v_t / (1 + h D_t / (2 m_t))``, with the contact point's tangential
+mobility ``1/m_t = 1/m_i + 1/m_j + r_i^2/I_i + r_j^2/I_j``; on slip the
 force is rescaled to the cap and the spring reset consistently,
 ``xi = -(F_t + D_t v_t) / K_t``. The friction force acts at the contact point on the
 perimeter: torque on i ``T_i = (-r_i n) x F_t``. FRIC = 0 compiles none of this
@@ -151,10 +154,11 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
 
     @wp.func
     def normal_force(n: V, d: F, v_rel: V, m_eff: F, kn: F, prm: Params, dt: F):
-        # semi-implicit dashpot: the normal velocity at the full step, v_n + dt/2 a_n
+        # semi-implicit dashpot: the normal velocity at the full step, with the dashpot's own
+        # deceleration over the half step taken implicitly (no bias at rest)
         dn = two * prm.ndamp * wp.sqrt(m_eff * kn)
         a = half * dt / m_eff
-        vn = (wp.dot(v_rel, n) + a * kn * d) / (one + a * dn)
+        vn = wp.dot(v_rel, n) / (one + a * dn)
         fn = kn * d - dn * vn
         if wp.static(clamp):
             fn = wp.max(fn, zero)
@@ -183,7 +187,7 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
         dt_damp = two * prm.tdamp * wp.sqrt(m_eff * kt)
         # semi-implicit dashpot with the contact point's tangential mobility inv_m_t
         a = half * dt * inv_m_t
-        vt_full = (vt - a * kt * h) / (one + a * dt_damp)
+        vt_full = vt / (one + a * dt_damp)
         ft = -kt * h - dt_damp * vt_full
         ft_len = wp.length(ft)
         ft_max = prm.fric * fn
