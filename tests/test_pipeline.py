@@ -82,11 +82,12 @@ def test_rows_hold_candidates_within_skin_only(half_list):
             assert np.all(row > i)
 
 
-def test_list_grows_on_overflow_without_losing_steps():
+@pytest.mark.parametrize("half_list", [True, False])
+def test_list_grows_on_overflow_without_losing_steps(half_list):
     """A pair list sized too small grows; the result equals a run that never overflowed."""
-    ref = agitated_box(seed=2)
+    ref = agitated_box(seed=2, half_list=half_list)
     ref.step(300)
-    sim = agitated_box(seed=2)
+    sim = agitated_box(seed=2, half_list=half_list)
     sim._allocate_lists(16)  # force an overflow at the next rebuild
     sim.status.assign(np.array([1, 0, 0, 0, 0, sim.n, 0, 0], dtype=np.int32))
     sim.step(300)
@@ -112,9 +113,10 @@ def test_history_survives_rebuild():
     np.testing.assert_array_equal(results[0], results[1])
 
 
-def test_determinism_cpu():
-    a = agitated_box(seed=4)
-    b = agitated_box(seed=4)
+@pytest.mark.parametrize("half_list", [True, False])
+def test_determinism_cpu(half_list):
+    a = agitated_box(seed=4, half_list=half_list)
+    b = agitated_box(seed=4, half_list=half_list)
     a.step(400)
     b.step(400)
     for fa, fb in ((a.positions, b.positions), (a.velocities, b.velocities),

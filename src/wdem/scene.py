@@ -249,8 +249,8 @@ class Scene:
             dt_safety: fraction of the critical step used when ``dt`` is None.
             use_graph: capture the step loop in a CUDA graph (default: on for CUDA devices).
             half_list: compute each contact once from a half neighbour list and scatter the
-                forces (default on the CPU), or gather per sphere from full lists (default on
-                CUDA: deterministic without atomics). Same physics either way.
+                forces (default on the CPU from 1000 spheres), or gather per sphere from full
+                lists (default on CUDA: deterministic without atomics). Same physics either way.
         """
         from .simulation import Simulation
 

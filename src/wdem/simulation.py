@@ -54,7 +54,9 @@ class Simulation:
                  dt_safety=0.2, use_graph=None, half_list=None) -> None:
         wp.init()
         self.device = wp.get_device(device)
-        self.half_list = self.device.is_cpu if half_list is None else bool(half_list)
+        n_spheres = scene.num_spheres
+        # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
+        self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
         contact = scene.contact
         self.contact = contact
         self.precision = precision
