@@ -190,3 +190,19 @@ def test_determinism_cuda():
     b.step(400)
     assert np.array_equal(a.positions(), b.positions())
     assert np.array_equal(a.angular_velocities(), b.angular_velocities())
+
+
+def test_graph_replay_matches_direct_launches():
+    """The captured step loop (capture_if for the rebuild, ping-pong buffers, 20 steps per graph)
+    replays exactly what direct launches do. Warp captures on the CPU too, so this checks the
+    capture logic the CUDA path uses; 50 steps also cover the odd-parity entry and the tail."""
+    a = agitated_box(seed=12, half_list=False)
+    b = agitated_box(seed=12, half_list=False)
+    b.use_graph = True
+    a.step(1)
+    b.step(1)  # odd parity before the first graph
+    a.step(49)
+    b.step(49)
+    assert b._graph is not None
+    assert np.array_equal(a.positions(), b.positions())
+    assert np.array_equal(a.angular_velocities(), b.angular_velocities())
