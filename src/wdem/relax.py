@@ -29,21 +29,12 @@ def make_relax_kernels(types: ParticleTypes, n_planes: int):
     zero = F(0.0)
 
     @wp.kernel(module="unique")
-    def cap_speed(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_max: F, zero_all: int):
+    def come_to_rest(state: wp.array(dtype=State)):
         i = wp.tid()
         s = state[i]
-        r = props[i].radius
-        speed = wp.length(s.v)
-        if zero_all != 0:
-            s.v = V(zero, zero, zero)
-        elif speed > v_max:
-            s.v = s.v * (v_max / speed)
+        s.v = V(zero, zero, zero)
         if wp.static(rot):
-            spin = wp.length(s.w) * r
-            if zero_all != 0:
-                s.w = V(zero, zero, zero)
-            elif spin > v_max:
-                s.w = s.w * (v_max / spin)
+            s.w = V(zero, zero, zero)
         state[i] = s
 
     @wp.kernel(module="unique")
@@ -73,4 +64,4 @@ def make_relax_kernels(types: ParticleTypes, n_planes: int):
             worst = wp.max(worst, d / ri)
         out[i] = worst
 
-    return cap_speed, max_overlap
+    return come_to_rest, max_overlap

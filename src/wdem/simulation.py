@@ -414,7 +414,7 @@ class Simulation:
             raise RuntimeError("resolve_overlaps: call it before the first step")
         if not tolerance > 0.0:
             raise ValueError(f"resolve_overlaps: tolerance must be > 0, got {tolerance!r}")
-        cap, _ = make_relax_kernels(self.types, self.n_planes)
+        rest, _ = make_relax_kernels(self.types, self.n_planes)
         F, V = self.types.F, self.types.V
         v_max = float(max_speed) if max_speed is not None else 0.01 * float(self._radius.min()) / self.dt
         gravity, self._gravity = self._gravity, V(0.0, 0.0, 0.0)
@@ -438,7 +438,7 @@ class Simulation:
             self._v_cap = F(0.0)
             self._compile()
         # back to rest at t = 0, with the state in buffer 0
-        wp.launch(cap, self.n, [self.state, self.props, F(0.0), 1], device=self.device)
+        wp.launch(rest, self.n, [self.state], device=self.device)
         if self._steps % 2:
             wp.copy(self._bufs[0], self._bufs[1])
         if self._history:
