@@ -175,60 +175,7 @@ def make_step_kernels(cfg: StepConfig):
         if not finite:
             wp.atomic_min(status, Status.NAN_INDEX, i)
 
-    if not cfg.half_list:
-
-        @wp.kernel(module="unique")
-        def step(
-            src: wp.array(dtype=State),
-            dst: wp.array(dtype=State),
-            props: wp.array(dtype=Props),
-            off: wp.array(dtype=wp.int32),
-            cnt: wp.array(dtype=wp.int32),
-            deg: wp.array(dtype=wp.int32),
-            nbr: wp.array(dtype=wp.int32),
-            hist: wp.array(dtype=H),
-            plane_p: wp.array(dtype=V),
-            plane_n: wp.array(dtype=V),
-            plane_hist: wp.array(dtype=H),
-            f_ext: wp.array(dtype=V),
-            xref: wp.array(dtype=V),
-            prm: Params,
-            gravity: V,
-            dt: F,
-            half_skin_sq: F,
-            status: wp.array(dtype=wp.int32),
-            v_cap: F,
-            f_acc: wp.array(dtype=V),
-            t_acc: wp.array(dtype=V),
-        ):
-            i = wp.tid()
-            if status[Status.HALT] != 0:
-                return
-            s = src[i]
-            p = props[i]
-            if p.inv_mass == zero:
-                dst[i] = s
-                return
-            f = V(zero, zero, zero)
-            t = V(zero, zero, zero)
-            start = off[i]
-            for k in range(start, start + cnt[i]):
-                j = nbr[k]
-                # the rolling-torque limiter is shared among the contacts of either sphere
-                n_share = F(wp.max(wp.max(deg[i], deg[j]), 1) + wp.static(n_planes))
-                fij, ti, tj, h = pair(s, p, src[j], props[j], hist[k], n_share, prm, dt)
-                if wp.static(rot):
-                    hist[k] = h
-                f += fij
-                t += ti
-            fq, tq = planes(i, s, p, plane_p, plane_n, plane_hist, F(deg[i] + wp.static(n_planes)), prm, dt)
-            f += fq
-            t += tq
-            if wp.static(ext):
-                f += f_ext[i]
-            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
-
-        return pre_step, step, None
+    half = cfg.half_list
 
     @wp.kernel(module="unique")
     def step(
@@ -254,32 +201,49 @@ def make_step_kernels(cfg: StepConfig):
         f_acc: wp.array(dtype=V),
         t_acc: wp.array(dtype=V),
     ):
-        # half list: pair forces into the accumulators (f_acc, t_acc zero on entry)
+        # gather: the whole step for sphere i; half list: pair forces into f_acc, t_acc (zero on
+        # entry), integration in the next kernel
         i = wp.tid()
         if status[Status.HALT] != 0:
             return
         s = src[i]
         p = props[i]
+        free = p.inv_mass > zero
+        if wp.static(not half):
+            if not free:
+                dst[i] = s
+                return
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
         start = off[i]
         for k in range(start, start + cnt[i]):
             j = nbr[k]
+            # the rolling-torque limiter is shared among the contacts of either sphere
             n_share = F(wp.max(wp.max(deg[i], deg[j]), 1) + wp.static(n_planes))
             fij, ti, tj, h = pair(s, p, src[j], props[j], hist[k], n_share, prm, dt)
             if wp.static(rot):
                 hist[k] = h
-                wp.atomic_add(t_acc, j, tj)
-            wp.atomic_add(f_acc, j, -fij)
+            if wp.static(half):
+                wp.atomic_add(f_acc, j, -fij)
+                if wp.static(rot):
+                    wp.atomic_add(t_acc, j, tj)
             f += fij
             t += ti
-        if p.inv_mass > zero:
+        if free:
             fq, tq = planes(i, s, p, plane_p, plane_n, plane_hist, F(deg[i] + wp.static(n_planes)), prm, dt)
             f += fq
             t += tq
-        wp.atomic_add(f_acc, i, f)
-        if wp.static(rot):
-            wp.atomic_add(t_acc, i, t)
+        if wp.static(half):
+            wp.atomic_add(f_acc, i, f)
+            if wp.static(rot):
+                wp.atomic_add(t_acc, i, t)
+        else:
+            if wp.static(ext):
+                f += f_ext[i]
+            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+
+    if not half:
+        return pre_step, step, None
 
     @wp.kernel(module="unique")
     def integrate(
