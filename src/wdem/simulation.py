@@ -5,8 +5,9 @@ Per step, on the device and without host synchronisation:
 1. ``pre_step`` (one thread): step counter, periodic rebuild flag (BSORT), halt on a
    non-finite state.
 2. ``capture_if(REBUILD)``: rebuild the candidate-pair lists (:mod:`wdem.neighbors`):
-   hash grid, count, scan, fill with history carried over.
-3. ``step``: per-sphere force gather and integration, ``src -> dst`` (:mod:`wdem.step`).
+   hash grid, count, row placement (atomic counter), fill with history carried over.
+3. ``step``: forces and integration, ``src -> dst`` (:mod:`wdem.step`): a per-sphere gather
+   over full lists (CUDA), or a pair pass over half lists plus ``integrate`` (CPU).
 
 On CUDA the loop is captured into a CUDA graph (conditional nodes for step 2) and
 replayed; the host looks at the small status array only every ``check_interval``
