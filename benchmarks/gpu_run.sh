@@ -1,12 +1,22 @@
 #!/usr/bin/env bash
-# The H100 runs recorded in benchmarks/RESULTS.md. Run from the project root on a CUDA host
-# with warp-lang importable; results go to ${OUT:-out}/.
+# The GPU runs recorded in benchmarks/RESULTS.md, in one go (about 5-8 minutes on an H100).
+# Run from the project root on a CUDA host with warp-lang importable (pytest optional);
+# results go to ${OUT:-out}/. Compare with the CPU afterwards:
+#   python benchmarks/cpu_vs_cuda.py --device cpu --out cpu.npz
+#   python benchmarks/cpu_vs_cuda.py --compare cpu.npz out/cuda.npz
 set -u
 out=${OUT:-out}; mkdir -p "$out"
 export PYTHONPATH=src:${PYTHONPATH:-}
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
-python3 benchmarks/cpu_vs_cuda.py --device cuda:0 --out "$out/cuda.npz" 2>&1 | tee "$out/cpu_vs_cuda.log"
-for side in ${SIDES:-50 100}; do
-  python3 benchmarks/throughput.py --device cuda:0 --side "$side" --steps ${STEPS:-1000} --json "$out/throughput.jsonl" 2>&1 | tail -3
+if python3 -c "import pytest" 2>/dev/null; then
+  (cd tests && timeout 120 python3 -m pytest -q test_pipeline.py -k cuda 2>&1 | tail -5) | tee "$out/pytest_cuda.log"
+fi
+timeout 120 python3 benchmarks/cpu_vs_cuda.py --device cuda:0 --out "$out/cuda.npz" 2>&1 | grep -v '^Module' | tee "$out/cpu_vs_cuda.log"
+for side in ${SIDES:-100 50 200}; do
+  timeout 240 python3 benchmarks/throughput.py --device cuda:0 --side "$side" --steps ${STEPS:-1000} \
+    --json "$out/throughput.jsonl" 2>&1 | tail -1
 done
+if [ -n "${STUDY:-}" ]; then
+  timeout 300 python3 benchmarks/speed_vs_error.py --device cuda:0 --quick --out "$out/speed_vs_error_cuda" 2>&1 | tail -3
+fi
