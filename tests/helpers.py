@@ -89,3 +89,17 @@ def pair_energy(x: np.ndarray, r: np.ndarray, kn_of_pair, planes=()) -> float:
         m = d > 0
         e += 0.5 * float(np.sum(kn_wall[m] * d[m] ** 2))
     return e
+
+
+def add_closed_box(scene, side: float):
+    """Six inward-facing planes bounding the cube [0, side]^3; returns their (point, normal) pairs."""
+    planes = []
+    for ax in range(3):
+        for pt, sign in ((0.0, 1.0), (side, -1.0)):
+            p = np.zeros(3)
+            p[ax] = pt
+            n = np.zeros(3)
+            n[ax] = sign
+            scene.add_plane(p, n)
+            planes.append((p, n))
+    return planes

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 import wdem
-from helpers import pair_energy
+from helpers import add_closed_box, pair_energy
 
 R = 0.005
 L = 0.1  # box side [m]
@@ -46,15 +46,7 @@ def test_elastic_gas_energy_drift():
     contact = wdem.ContactModel(ndamp=0.0, fric=0.0)
     scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=contact)
     scene.add_spheres(x, R, material=MAT, velocities=v)
-    planes = []
-    for ax in range(3):
-        for side_pt, sign in ((0.0, 1.0), (L, -1.0)):
-            p = np.zeros(3)
-            p[ax] = side_pt
-            n = np.zeros(3)
-            n[ax] = sign
-            scene.add_plane(p, n)
-            planes.append((p, n))
+    planes = add_closed_box(scene, L)
     sim = scene.build(precision="float64", dt_safety=0.1)
     assert sim.n >= 500
     kn_pair = contact.normk * MAT.bulk_modulus * R / 2.0

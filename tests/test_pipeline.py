@@ -6,6 +6,7 @@ import pytest
 
 import wdem
 from conftest import requires_cuda
+from helpers import add_closed_box
 
 MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
 
@@ -23,14 +24,7 @@ def agitated_box(n_side=8, fric=0.4, seed=0, speed=0.5, precision="float32", bso
                                 normk=0.1)
     scene = wdem.Scene(contact=contact)
     scene.add_spheres(x, r, material=MAT, velocities=v)
-    L = n_side * pitch
-    for ax in range(3):
-        for pt, sgn in ((0.0, 1.0), (L, -1.0)):
-            p = np.zeros(3)
-            p[ax] = pt
-            nrm = np.zeros(3)
-            nrm[ax] = sgn
-            scene.add_plane(p, nrm)
+    add_closed_box(scene, n_side * pitch)
     return scene.build(precision=precision, bsort=bsort, safe=safe, device=device, half_list=half_list)
 
 
@@ -113,10 +107,15 @@ def test_history_survives_rebuild():
     np.testing.assert_array_equal(results[0], results[1])
 
 
-@pytest.mark.parametrize("half_list", [True, False])
-def test_determinism_cpu(half_list):
-    a = agitated_box(seed=4, half_list=half_list)
-    b = agitated_box(seed=4, half_list=half_list)
+@pytest.mark.parametrize("device, half_list", [
+    ("cpu", True), ("cpu", False),
+    pytest.param("cuda:0", False, marks=requires_cuda),
+])
+def test_determinism(device, half_list):
+    """The same scene run twice on the same device gives bitwise identical states (no atomics in
+    the gather; the CPU runs serially)."""
+    a = agitated_box(seed=4, half_list=half_list, device=device)
+    b = agitated_box(seed=4, half_list=half_list, device=device)
     a.step(400)
     b.step(400)
     for fa, fb in ((a.positions, b.positions), (a.velocities, b.velocities),
@@ -174,22 +173,16 @@ def test_nan_stops_with_step_and_index():
 
 @requires_cuda
 def test_cpu_and_cuda_agree():
+    """The same scene on the CPU (half lists) and CUDA (full-list gather, CUDA graphs): 100 float32
+    steps of an agitated frictional box. Reference: the CPU run. Tolerance: 1e-5 m on positions of
+    ~0.08 m (1e-4 relative: float32 rounding, summed in another order, grown over 100 steps of
+    colliding spheres) and 5e-4 m/s on velocities of ~0.5 m/s."""
     a = agitated_box(seed=8, device="cpu")
     b = agitated_box(seed=8, device="cuda:0")
     a.step(100)
     b.step(100)
     np.testing.assert_allclose(a.positions(), b.positions(), atol=1e-5)
-    np.testing.assert_allclose(a.velocities(), b.velocities(), atol=1e-3 * 0.5)
-
-
-@requires_cuda
-def test_determinism_cuda():
-    a = agitated_box(seed=9, device="cuda:0")
-    b = agitated_box(seed=9, device="cuda:0")
-    a.step(400)
-    b.step(400)
-    assert np.array_equal(a.positions(), b.positions())
-    assert np.array_equal(a.angular_velocities(), b.angular_velocities())
+    np.testing.assert_allclose(a.velocities(), b.velocities(), atol=5e-4)
 
 
 def test_graph_replay_matches_direct_launches():

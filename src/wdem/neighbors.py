@@ -23,6 +23,7 @@ the host grows the buffers and redoes the step (see ``Simulation``).
 
 
 from functools import lru_cache
+from types import SimpleNamespace
 
 import warp as wp
 
@@ -58,11 +59,19 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     HistV = V if hist_type is None else hist_type
 
     @wp.func
-    def wanted(i: int, j: int, free_i: bool, free_j: bool):
+    def candidate(i: int, j: int, free_i: bool, ri: F, xi: V, props: wp.array(dtype=Props),
+                  xref: wp.array(dtype=V), skin: F):
+        """Does the pair (i, j) belong in sphere i's row (within reach + skin, list kind)?"""
+        pj = props[j]
+        wanted = j != i
         if wp.static(half):
-            return j > i and (free_i or free_j)
-        else:
-            return j != i
+            wanted = j > i and (free_i or pj.inv_mass > zero)
+        result = False
+        if wanted:
+            reach = ri + pj.radius + skin
+            d = xi - xref[j]
+            result = wp.dot(d, d) < reach * reach
+        return result
 
     @wp.kernel(module="unique")
     def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
@@ -87,12 +96,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
             j = int(0)
             while wp.hash_grid_query_next(query, j):
-                pj = props[j]
-                if wanted(i, j, free_i, pj.inv_mass > zero):
-                    reach = pi.radius + pj.radius + skin
-                    d = xi - xref[j]
-                    if wp.dot(d, d) < reach * reach:
-                        c += 1
+                if candidate(i, j, free_i, pi.radius, xi, props, xref, skin):
+                    c += 1
         cnt[i] = c
 
     @wp.kernel(module="unique")
@@ -119,9 +124,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 status[Status.STEPS] = status[Status.STEPS] - 1
             status[Status.OVERFLOW] = 1
             status[Status.HALT] = 1
-            status[Status.REBUILD] = 0  # no further rebuild until the host has grown the list
-        else:
-            status[Status.REBUILD] = 0
+        # built (or, on overflow, no further rebuild until the host has grown the list)
+        status[Status.REBUILD] = 0
 
     @wp.kernel(module="unique")
     def fill_pairs(
@@ -154,13 +158,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
         j = int(0)
         while wp.hash_grid_query_next(query, j):
-            pj = props[j]
-            if wanted(i, j, free_i, pj.inv_mass > zero):
-                reach = pi.radius + pj.radius + skin
-                d = xi - xref[j]
-                if wp.dot(d, d) < reach * reach:
-                    nbr[k] = j
-                    k += 1
+            if candidate(i, j, free_i, pi.radius, xi, props, xref, skin):
+                nbr[k] = j
+                k += 1
         if wp.static(history):
             end = k
             # insertion sort of the row by neighbour id (rows are short)
@@ -195,10 +195,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         for k in range(start, start + cnt[i]):
             wp.atomic_add(deg, nbr[k], 1)
 
-    class _Kernels:
-        pass
-
-    ks = _Kernels()
+    ks = SimpleNamespace()
     ks.gather_positions = gather_positions
     ks.count_pairs = count_pairs
     ks.finalize_count = finalize_count

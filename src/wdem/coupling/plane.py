@@ -18,6 +18,7 @@ A sphere whose centre has passed behind the plane still feels the half-space
 
 
 from functools import lru_cache
+from types import SimpleNamespace
 
 import warp as wp
 
@@ -67,10 +68,7 @@ def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool
             t = wp.cross(-r * n, ft) + troll
         return f, t, h
 
-    class _Funcs:
-        pass
-
-    funcs = _Funcs()
+    funcs = SimpleNamespace()
     funcs.central = central
     funcs.frictional = frictional
     return funcs

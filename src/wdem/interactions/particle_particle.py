@@ -70,6 +70,7 @@ momentum is conserved and the per-sphere gather needs no atomics.
 
 
 from functools import lru_cache
+from types import SimpleNamespace
 
 import warp as wp
 
@@ -224,10 +225,7 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
             h_out = h
         return fn * n + ft, ft, torque, h_out
 
-    class _Funcs:
-        pass
-
-    funcs = _Funcs()
+    funcs = SimpleNamespace()
     funcs.Params = Params
     funcs.H = H
     funcs.stiffness = stiffness
