@@ -14,12 +14,15 @@ the returned :class:`Simulation`.
     sim.run(duration=0.1)
 """
 
+from .curves import Curve
 from .materials import Material
 from .models import ContactModel
 from .scene import Plane, Scene
 from .simulation import Simulation
+from .structures import RigidMotion, SurfaceCoupling
 from .timestep import critical_time_step
 
 __version__ = "0.1.0"
 
-__all__ = ["ContactModel", "Material", "Plane", "Scene", "Simulation", "critical_time_step", "__version__"]
+__all__ = ["ContactModel", "Curve", "Material", "Plane", "RigidMotion", "Scene", "Simulation", "SurfaceCoupling",
+           "critical_time_step", "__version__"]

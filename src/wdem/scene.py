@@ -75,6 +75,8 @@ class Scene:
         self._mat_index: list[np.ndarray] = []
         self.materials: list[Material] = []
         self.planes: list[Plane] = []
+        self.meshes: list = []  # wdem.structures.MeshWall
+        self.beams: list = []  # wdem.structures.BeamSet
         self._count = 0
 
     # ------------------------------------------------------------------ spheres
@@ -217,6 +219,43 @@ class Scene:
         self.planes.append(Plane(tuple(float(x) for x in p), tuple(float(x) for x in nrm / ln)))
         return len(self.planes) - 1
 
+    def add_mesh(self, mesh, coupling=None, motion=None, deformable: bool = False, name: str = "") -> int:
+        """Add a triangle-mesh wall (``*DEFINE_DE_TO_SURFACE_COUPLING``); shells are two-sided.
+
+        Args:
+            mesh: a ``trimesh.Trimesh``, a path trimesh can load, or a ``(vertices (n, 3),
+                faces (m, 3))`` tuple [length]. Degenerate triangles are removed with a warning.
+            coupling: a :class:`wdem.SurfaceCoupling` (default: frictionless, undamped).
+            motion: a :class:`wdem.RigidMotion` (translation, rotation about an axis), or None
+                for a static wall.
+            deformable: the user moves the vertices between steps with
+                :meth:`Simulation.set_wall_vertices` (an outside structural solver).
+            name: a label for messages and output.
+
+        Returns the wall's index (as used by ``Simulation.wall_load`` and friends). Physics:
+        :mod:`wdem.coupling.mesh`.
+        """
+        from .structures import MeshWall
+
+        self.meshes.append(MeshWall.from_mesh(mesh, coupling, motion, deformable, name))
+        return len(self.meshes) - 1
+
+    def add_beams(self, points, segments, radius, coupling=None, name: str = "") -> int:
+        """Add static beam segments (capsules), ``*DEFINE_DE_TO_BEAM_COUPLING``.
+
+        Args:
+            points: (n, 3) beam nodes [length].
+            segments: (m, 2) node index pairs.
+            radius: beam radius [length], one value or one per segment.
+            coupling: a :class:`wdem.SurfaceCoupling` (penalty from the sphere, as for meshes).
+
+        Returns the index of this beam set (as used by ``Simulation.beam_load``).
+        """
+        from .structures import BeamSet
+
+        self.beams.append(BeamSet.create(points, segments, radius, coupling, name))
+        return len(self.beams) - 1
+
     # ------------------------------------------------------------------- build
     def build(
         self,
@@ -229,6 +268,7 @@ class Scene:
         dt_safety: float = 0.2,
         use_graph: bool | None = None,
         half_list: bool | None = None,
+        record_wall_forces: bool = False,
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -251,6 +291,8 @@ class Scene:
             half_list: compute each contact once from a half neighbour list and scatter the
                 forces (default on the CPU from 1000 spheres), or gather per sphere from full
                 lists (default on CUDA: deterministic without atomics). Same physics either way.
+            record_wall_forces: keep each sphere's total mesh-wall force and torque of the last
+                step (``sim.walls.rec_f``, ``rec_t``; 24 B per sphere; for checks and output).
         """
         from .simulation import Simulation
 
@@ -265,4 +307,5 @@ class Scene:
             dt_safety=dt_safety,
             use_graph=use_graph,
             half_list=half_list,
+            record_wall_forces=record_wall_forces,
         )

@@ -52,7 +52,7 @@ class Simulation:
     graph_steps = 20  # steps per captured CUDA graph (even)
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
-                 dt_safety=0.2, use_graph=None, half_list=None) -> None:
+                 dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False) -> None:
         wp.init()
         self.device = wp.get_device(device)
         n_spheres = scene.num_spheres
@@ -173,8 +173,11 @@ class Simulation:
 
             self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H)
             self.deg = wp.zeros(n, dtype=wp.int32) if self.half_list else self.cnt
-            self._f_acc = wp.zeros(n if self.half_list else 1, dtype=V)
-            self._t_acc = wp.zeros(n if (self.half_list and self.rotational) else 1, dtype=V)
+            # per-sphere force/torque accumulators: the half-list pair pass and the force providers
+            # (walls, bonds) add into them; the step kernel consumes and clears them
+            accumulate = self.half_list or bool(scene.meshes or scene.beams)
+            self._f_acc = wp.zeros(n if accumulate else 1, dtype=V)
+            self._t_acc = wp.zeros(n if (accumulate and self.rotational) else 1, dtype=V)
             self._grid_dims = self._choose_grid_dims(spheres["position"])
             self.grid = wp.HashGrid(*self._grid_dims, device=self.device, dtype=F)
             self.grid.reserve(n)
@@ -186,6 +189,14 @@ class Simulation:
             wp.launch(self._nk.count_pairs, n, [self.grid.id, self.xref, self.props, F(self._r_max), F(skin), self.cnt])
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.25) + 32))
+            # force providers: kernels of other interaction families run before the step kernel
+            self._providers = []
+            self.walls = None
+            if scene.meshes or scene.beams:
+                from .coupling.walls import WallSystem
+
+                self.walls = WallSystem(self, scene.meshes, scene.beams, record=record_wall_forces)
+                self._providers.append(self.walls)
             self._rebuild(s0)  # a complete list from the start (cleared REBUILD flag)
 
         self._external = False
@@ -241,6 +252,7 @@ class Simulation:
             external_force=self._external,
             speed_cap=speed_cap,
             half_list=self.half_list,
+            extra_forces=bool(self._providers),
         )
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
 
@@ -270,11 +282,15 @@ class Simulation:
         if self.half_list:
             self.deg.zero_()
             wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
+        for prov in self._providers:
+            prov.rebuild(src)
 
     def _launch_one(self, parity: int) -> None:
         src, dst = self._bufs[parity], self._bufs[1 - parity]
         wp.launch(self._pre_step, 1, [self.status, self.n, self.bsort], device=self.device)
         wp.capture_if(self.status, on_true=lambda: self._rebuild(src))
+        for prov in self._providers:
+            prov.apply(src)
         f_ext = self._f_ext if self._external else self._dummy_v
         wp.launch(
             self._step_kernel,
@@ -304,6 +320,14 @@ class Simulation:
         """Launch ``nsteps`` steps starting from parity ``self._steps % 2`` (no host sync)."""
         parity = self._steps % 2
         k = 0
+        host = [p for p in self._providers if getattr(p, "needs_host", False)]
+        if host:
+            # a Python callable drives a wall: the host updates it before every step (no graph)
+            for k in range(nsteps):
+                for p in host:
+                    p.host_step(self._steps + k)
+                self._launch_one((self._steps + k) % 2)
+            return
         if self.use_graph and nsteps >= self.graph_steps:
             if parity == 1:
                 self._launch_one(1)
@@ -549,4 +573,37 @@ class Simulation:
             arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]
         if self._f_ext is not None:
             arrays.append(self._f_ext)
-        return int(sum(a.capacity for a in arrays))
+        extra = sum(p.device_bytes() for p in self._providers)
+        return int(sum(a.capacity for a in arrays)) + int(extra)
+
+    # ------------------------------------------------------------ mesh walls
+    def _walls(self):
+        if self.walls is None:
+            raise ValueError("the scene has no mesh walls or beams (Scene.add_mesh, Scene.add_beams)")
+        return self.walls
+
+    def wall_load(self, k: int, point=None):
+        """Total force [force] and torque [force length] about ``point`` (default the origin) of
+        the spheres on mesh wall ``k`` during the last step, as a :class:`wdem.coupling.walls.WallLoad`
+        (silo wall loads, drum torque)."""
+        return self._walls().load(k, point)
+
+    def beam_load(self, k: int, point=None):
+        """Like :meth:`wall_load` for beam set ``k`` (:meth:`wdem.Scene.add_beams`)."""
+        w = self._walls()
+        return w.load(w.n_meshes + int(k), point)
+
+    def wall_vertex_forces(self, k: int) -> np.ndarray:
+        """Per-vertex reaction forces of the spheres on mesh wall ``k`` during the last step,
+        (n_vertices, 3) numpy [force], world axes (they sum to ``wall_load(k).force``)."""
+        return self._walls().vertex_forces(k)
+
+    def wall_vertices(self, k: int) -> np.ndarray:
+        """World vertex positions of mesh wall ``k`` at the time of the last step's forces [length]."""
+        return self._walls().vertex_positions(k)
+
+    def set_wall_vertices(self, k: int, points, velocities=None) -> None:
+        """Deform mesh wall ``k`` (added with ``deformable=True``): new world vertex positions
+        [length] and velocities [length/time] (default zero), kept until changed. Call between
+        steps, e.g. from a structural solver coupling loop."""
+        self._walls().set_vertices(k, points, velocities)

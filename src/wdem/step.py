@@ -54,6 +54,7 @@ class StepConfig:
     speed_cap: bool = False  # cap speeds at v_cap (overlap relaxation only)
     half_list: bool = False  # half neighbour list with scatter (CPU) instead of the gather
     epsd: bool = False  # EPSD rolling model (rolling spring in the contact history)
+    extra_forces: bool = False  # force providers (walls, bonds) add into f_acc / t_acc before the step
 
 
 @lru_cache(maxsize=None)
@@ -211,6 +212,10 @@ def make_step_kernels(cfg: StepConfig):
         free = p.inv_mass > zero
         if wp.static(not half):
             if not free:
+                if wp.static(cfg.extra_forces):
+                    f_acc[i] = V(zero, zero, zero)
+                    if wp.static(rot):
+                        t_acc[i] = V(zero, zero, zero)
                 dst[i] = s
                 return
         f = V(zero, zero, zero)
@@ -240,6 +245,13 @@ def make_step_kernels(cfg: StepConfig):
         else:
             if wp.static(ext):
                 f += f_ext[i]
+            if wp.static(cfg.extra_forces):
+                # walls, bonds: computed by their own kernels before this one
+                f += f_acc[i]
+                f_acc[i] = V(zero, zero, zero)
+                if wp.static(rot):
+                    t += t_acc[i]
+                    t_acc[i] = V(zero, zero, zero)
             advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
 
     if not half:

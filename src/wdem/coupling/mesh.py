@@ -1,0 +1,513 @@
+r"""Sphere-to-structure contact: triangle meshes and beams (paper 2.3, SPEC 3).
+
+``*DEFINE_DE_TO_SURFACE_COUPLING`` / ``*DEFINE_DE_TO_BEAM_COUPLING`` /
+``*CONTACT_AUTOMATIC_NODES_TO_SURFACE`` for sphere i of radius ``r`` against a wall.
+
+**Contact search.** For each wall near the sphere (a per-sphere bit mask refreshed with
+the particle lists; moving and deformable walls are searched every step), the
+candidate triangles are those whose bounding boxes meet the sphere's (a ``wp.Mesh`` BVH
+query, so the cost scales with the spheres near walls, not particles x triangles). On
+each candidate the closest point ``c_k`` [length] is found (face, edge or vertex region,
+Ericson's *Real-Time Collision Detection* 5.1.5), with distance ``s_k = |x - c_k|``.
+Shells are two-sided: the normal ``n_k = (x - c_k) / s_k`` points from the wall to the
+sphere's centre. A candidate is a contact when ``s_k < r``.
+
+**One contact per smooth patch.** Candidate k is dropped when a closer candidate a
+(ties broken by triangle index) has ``(c_k - c_a) . n_a <= tol``: ``c_k`` lies on or
+behind the tangent plane of a's contact. Every point of triangle a lies in that plane,
+so a sphere on a shared edge or vertex of coplanar (or convexly folded) triangles gets
+exactly one contact, while a concave corner (floor and side wall) keeps both.
+``tol = 1e-4 r``.
+
+**Force law** (the wall as a sphere of infinite radius and mass):
+
+- overlap ``d = r - s`` [length] (beams: ``d = r + r_b - s``, with ``c`` on the axis),
+- normal stiffness ``K_n = SFP NORMK k_i r_i`` (``SFP |NORMK|`` for NORMK < 0)
+  [force/length], ``K_t = SHEARK K_n``; damping ``2 DAMP sqrt(m_i K)`` on both (DAMP a
+  ratio of critical), with the semi-implicit dashpots and the Coulomb-capped tangential
+  spring of :mod:`wdem.interactions.particle_particle`,
+- wall velocity at the contact point ``v_w = V + Omega x (c - o(t))`` for rigid motion,
+  the barycentric interpolation of vertex velocities for a deformed mesh, plus the
+  tangential part of the belt velocity (LCVX/Y/Z),
+- ``"perimeter"`` mode: the contact point is ``c`` on the surface, at lever
+  ``l = |x - c| = r - d`` from the centre; relative velocity
+  ``v_rel = v_i + w_i x (c - x) - v_w``; friction FRICS at ``c`` (torque
+  ``(c - x) x F_t``); rolling resistance FRICD, a torque of magnitude
+  ``FRICD |F_n| r`` against ``w_i - Omega`` that cannot reverse it within a step,
+- ``"node_to_surface"`` mode: ``v_rel = v_i - v_w`` at the centre, no torque,
+  ``mu = FD + (FS - FD) exp(-DC |v_t|)``.
+
+**Reactions.** The force ``-F`` on the wall is split over the triangle's vertices with
+the barycentric weights of ``c`` (over a segment's two end points for beams), so the
+per-vertex forces [force] sum to the wall's total and their moments about any point sum
+to the moment of the contact forces. Rolling-resistance couples go into a per-wall
+couple [force length]. Both are per step (the last step), in world axes; float atomics
+make their last bits order-dependent on the GPU.
+
+**History.** Each sphere keeps up to three wall contacts (wall index, normal, tangential
+spring). A new contact takes the spring of the old contact of the same wall whose normal
+is within 45 degrees, so it survives the change of closest triangle while a sphere rolls
+over a tessellated surface.
+"""
+
+
+from functools import lru_cache
+from types import SimpleNamespace
+
+import warp as wp
+
+from ..interactions.particle_particle import make_contact_functions
+from ..neighbors import Status
+from ..particles import ParticleTypes
+
+__all__ = ["make_wall_types", "make_wall_kernels", "HISTORY_SLOTS"]
+
+HISTORY_SLOTS = 3  # wall contacts remembered per sphere
+
+
+def _struct(name: str, fields: dict) -> type:
+    cls = type(name, (), {"__annotations__": fields})
+    cls.__qualname__ = name
+    cls.__module__ = __name__
+    return wp.struct(cls)
+
+
+@lru_cache(maxsize=None)
+def make_wall_types(F):
+    """Device structs of one precision: ``Pose``, ``Motion``, ``WallParams``, ``WallHist``."""
+    V = wp.types.vector(3, F)
+    Q = wp.types.quaternion(F)
+    tag = "f32" if F is wp.float32 else "f64"
+    t = SimpleNamespace()
+    t.Pose = _struct(f"WallPose_{tag}", {
+        "q": Q,  # rotation since t = 0
+        "shift": V,  # translation D(t) [length]
+        "center": V,  # rotation centre at t = 0 [length]
+        "vel": V,  # translation velocity [length/time]
+        "omega": V,  # angular velocity vector [1/time]
+    })
+    t.Motion = _struct(f"WallMotion_{tag}", {
+        "t_off": wp.int32, "t_len": wp.int32,  # translation curve knots (len 0: none)
+        "r_off": wp.int32, "r_len": wp.int32,  # angular-velocity curve knots (value in .x)
+        "axis": V, "center": V,
+        "d0": V,  # integral of the translation curve at t = 0 (subtracted)
+        "th0": F,  # integral of the angular-velocity curve at t = 0
+        "b_off": wp.int32, "b_len": wp.int32,  # belt-velocity curve knots (len 0: none)
+    })
+    t.WallParams = _struct(f"WallParams_{tag}", {
+        "kn": F,  # SFP NORMK (scale) or SFP |NORMK| (absolute)
+        "sheark": F, "damp": F, "fric_s": F, "fric_d": F, "decay": F,
+        "node": wp.int32,  # 1: node-to-surface mode
+        "always": wp.int32,  # 1: searched every step (moving or deformable)
+        "deform": wp.int32,  # 1: wall velocity from the mesh's vertex velocities
+        "voff": wp.int32,  # first vertex in the global vertex-force array
+        "belt": V,  # current belt velocity [length/time]
+    })
+    t.WallHist = _struct(f"WallHist_{tag}", {"xi": V, "nrm": V, "wall": wp.int32})
+    return t
+
+
+@lru_cache(maxsize=None)
+def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int, has_meshes: bool,
+                      has_beams: bool, friction: bool, record: bool):
+    """Kernels of one specialisation: ``update_motion``, ``near``, ``contacts`` (see module notes)."""
+    F = types.F
+    V = types.V
+    State = types.State
+    Props = types.Props
+    rot = types.rotational
+    wt = make_wall_types(F)
+    Pose, Motion, WallParams, WallHist = wt.Pose, wt.Motion, wt.WallParams, wt.WallHist
+    cf = make_contact_functions(types, True, True, True, False)
+    Params = cf.Params
+    K = HISTORY_SLOTS
+    M3 = wp.mat33f if F is wp.float32 else wp.mat33d  # K = 3 remembered springs, one per row
+    zero = F(0.0)
+    one = F(1.0)
+    half = F(0.5)
+
+    @wp.func
+    def curve(off: int, n: int, t: F, kt: wp.array(dtype=F), kv: wp.array(dtype=V), kc: wp.array(dtype=V)):
+        """Value and integral from the first knot of a piecewise-linear end-constant curve."""
+        val = kv[off]
+        integ = kv[off] * (t - kt[off])
+        last = off + n - 1
+        if t >= kt[last]:
+            val = kv[last]
+            integ = kc[last] + kv[last] * (t - kt[last])
+        elif t > kt[off]:
+            for k in range(off, last):
+                if t < kt[k + 1]:
+                    tau = t - kt[k]
+                    slope = (kv[k + 1] - kv[k]) / (kt[k + 1] - kt[k])
+                    val = kv[k] + slope * tau
+                    integ = kc[k] + kv[k] * tau + half * tau * tau * slope
+                    break
+        return val, integ
+
+    @wp.kernel(module="unique")
+    def update_motion(status: wp.array(dtype=wp.int32), dt: F, motions: wp.array(dtype=Motion),
+                      kt: wp.array(dtype=F), kv: wp.array(dtype=V), kc: wp.array(dtype=V),
+                      poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams)):
+        # one thread per wall: pose and velocities at the time of the state being stepped
+        w = wp.tid()
+        m = motions[w]
+        t = F(status[Status.STEPS] - 1) * dt
+        p = poses[w]
+        if m.t_len > 0:
+            v, d = curve(m.t_off, m.t_len, t, kt, kv, kc)
+            p.vel = v
+            p.shift = d - m.d0
+        if m.r_len > 0:
+            om, th = curve(m.r_off, m.r_len, t, kt, kv, kc)
+            p.omega = om[0] * m.axis
+            p.q = wp.quat_from_axis_angle(m.axis, th[0] - m.th0)
+        poses[w] = p
+        if m.b_len > 0:
+            b, unused = curve(m.b_off, m.b_len, t, kt, kv, kc)
+            q = prms[w]
+            q.belt = b
+            prms[w] = q
+
+    @wp.func
+    def to_local(p: Pose, x: V):
+        return wp.quat_rotate_inv(p.q, x - p.shift - p.center) + p.center
+
+    @wp.func
+    def to_world(p: Pose, c: V):
+        return wp.quat_rotate(p.q, c - p.center) + p.center + p.shift
+
+    @wp.func
+    def closest_on_triangle(x: V, a: V, b: V, c: V):
+        """Closest point of triangle abc to x and its barycentric weights (wa, wb, wc)."""
+        ab = b - a
+        ac = c - a
+        ap = x - a
+        d1 = wp.dot(ab, ap)
+        d2 = wp.dot(ac, ap)
+        if d1 <= zero and d2 <= zero:
+            return a, V(one, zero, zero)
+        bp = x - b
+        d3 = wp.dot(ab, bp)
+        d4 = wp.dot(ac, bp)
+        if d3 >= zero and d4 <= d3:
+            return b, V(zero, one, zero)
+        vc = d1 * d4 - d3 * d2
+        if vc <= zero and d1 >= zero and d3 <= zero:
+            s = d1 / (d1 - d3)
+            return a + s * ab, V(one - s, s, zero)
+        cp = x - c
+        d5 = wp.dot(ab, cp)
+        d6 = wp.dot(ac, cp)
+        if d6 >= zero and d5 <= d6:
+            return c, V(zero, zero, one)
+        vb = d5 * d2 - d1 * d6
+        if vb <= zero and d2 >= zero and d6 <= zero:
+            s = d2 / (d2 - d6)
+            return a + s * ac, V(one - s, zero, s)
+        va = d3 * d6 - d5 * d4
+        if va <= zero and (d4 - d3) >= zero and (d5 - d6) >= zero:
+            s = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            return b + s * (c - b), V(zero, one - s, s)
+        den = one / (va + vb + vc)
+        sv = vb * den
+        sw = vc * den
+        return a + sv * ab + sw * ac, V(one - sv - sw, sv, sw)
+
+    @wp.func
+    def tri(mid: wp.uint64, face: int):
+        i0 = wp.mesh_get_index(mid, 3 * face + 0)
+        i1 = wp.mesh_get_index(mid, 3 * face + 1)
+        i2 = wp.mesh_get_index(mid, 3 * face + 2)
+        # mesh_get_point takes a face-vertex index (a position in the index buffer)
+        return (i0, i1, i2, V(wp.mesh_get_point(mid, 3 * face + 0)), V(wp.mesh_get_point(mid, 3 * face + 1)),
+                V(wp.mesh_get_point(mid, 3 * face + 2)))
+
+    @wp.func
+    def contact_normal(x: V, c: V, s: F, fallback: V):
+        if s > zero:
+            return (x - c) / s
+        return fallback
+
+    @wp.func
+    def closest_on_segment(x: V, a: V, b: V):
+        ab = b - a
+        u = wp.clamp(wp.dot(x - a, ab) / wp.dot(ab, ab), zero, one)
+        return a + u * ab, u
+
+    @wp.func
+    def force_law(
+        s: State, p: Props, c: V, nrm: V, d: F, v_wall: V, om_wall: V, wp_: WallParams, xi: V, share: F, dt: F
+    ):
+        """Force and torque on the sphere, the new spring and the couple on the wall."""
+        kn = wp_.kn
+        if wp.static(not normk_absolute):
+            kn = wp_.kn * p.kr
+        m = one / p.inv_mass
+        prm = Params()
+        prm.sheark = wp_.sheark
+        prm.ndamp = wp_.damp
+        prm.tdamp = wp_.damp
+        prm.fric = wp_.fric_s
+        prm.fricr = zero
+        prm.rdamp = zero
+        f = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        couple = V(zero, zero, zero)
+        xi_new = V(zero, zero, zero)
+        if wp.static(friction):
+            lever = c - s.x
+            v_rel = s.v - v_wall
+            inv_m_t = p.inv_mass
+            w_rel = V(zero, zero, zero)
+            perimeter = wp_.node == 0 and wp.static(rot)
+            if perimeter:
+                if wp.static(rot):
+                    v_rel = v_rel + wp.cross(s.w, lever)
+                    inv_m_t = p.inv_mass + wp.dot(lever, lever) * p.inv_inertia
+                    w_rel = s.w - om_wall
+                    prm.fricr = wp_.fric_d
+            else:
+                vt = v_rel - wp.dot(v_rel, nrm) * nrm
+                prm.fric = wp_.fric_d + (wp_.fric_s - wp_.fric_d) * wp.exp(-wp_.decay * wp.length(vt))
+            inv_i = zero
+            if wp.static(rot):
+                inv_i = p.inv_inertia * share
+            fc, ft, troll, h = cf.frictional(nrm, d, v_rel, w_rel, m, inv_m_t, kn, p.radius, inv_i, xi, prm, dt)
+            f = fc
+            xi_new = h
+            if perimeter:
+                t = wp.cross(lever, ft) + troll
+                couple = -troll
+        else:
+            f = cf.normal_force(nrm, d, s.v - v_wall, m, kn, prm, dt) * nrm
+        return f, t, xi_new, couple
+
+    @wp.func
+    def take_history(w: int, nrm: V, old_x: M3, old_n: M3, old_w: wp.vec3i):
+        xi = V(zero, zero, zero)
+        slot = int(-1)
+        for q in range(K):
+            if old_w[q] == w and slot < 0:
+                if wp.dot(old_n[q], nrm) > F(0.7071):
+                    slot = q
+        if slot >= 0:
+            xi = old_x[slot]
+        return xi, slot
+
+    tie_rel = F(1e-6)
+    tol_rel = F(1e-4)
+
+    @wp.kernel(module="unique")
+    def near(
+        xref: wp.array(dtype=V), props: wp.array(dtype=Props), skin: F, n_meshes: int,
+        mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
+        beam_bvh: wp.uint64, beam_r_max: F, mask: wp.array(dtype=wp.int32),
+    ):
+        # bit w: sphere i is within r + skin of static wall w (bit 31: near a beam)
+        i = wp.tid()
+        r = props[i].radius
+        bits = int(0)
+        if wp.static(has_meshes):
+            for w in range(n_meshes):
+                if prms[w].always == 0:
+                    xl = to_local(poses[w], xref[i])
+                    q = wp.mesh_query_point_no_sign(mesh_ids[w], wp.vec3f(xl), wp.float32(r + skin))
+                    if q.result:
+                        bits = bits | (1 << w)
+        if wp.static(has_beams):
+            reach = wp.vec3f(wp.float32(r + skin + beam_r_max), wp.float32(r + skin + beam_r_max),
+                             wp.float32(r + skin + beam_r_max))
+            xf = wp.vec3f(xref[i])
+            bq = wp.bvh_query_aabb(beam_bvh, xf - reach, xf + reach)
+            b = int(0)
+            if wp.bvh_query_next(bq, b):
+                bits = bits | (1 << 31)
+        mask[i] = bits
+
+    @wp.kernel(module="unique")
+    def contacts(
+        src: wp.array(dtype=State), props: wp.array(dtype=Props), status: wp.array(dtype=wp.int32),
+        deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), n_meshes: int,
+        mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
+        beam_bvh: wp.uint64, beam_pts: wp.array(dtype=V), beam_seg: wp.array(dtype=wp.vec2i),
+        beam_rad: wp.array(dtype=F), beam_wall: wp.array(dtype=wp.int32), beam_r_max: F,
+        hist: wp.array(dtype=WallHist), vert_force: wp.array(dtype=V), couples: wp.array(dtype=V),
+        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), rec_f: wp.array(dtype=V), rec_t: wp.array(dtype=V),
+        dt: F,
+    ):
+        i = wp.tid()
+        if status[Status.HALT] != 0:
+            return
+        p = props[i]
+        bits = mask[i]
+        if p.inv_mass == zero:
+            return
+        s = src[i]
+        r = p.radius
+        tie = tie_rel * r
+        tol = tol_rel * r
+        share = F(deg[i] + wp.static(n_planes + K))
+        old_x = M3()
+        old_n = M3()
+        old_w = wp.vec3i(-1, -1, -1)
+        if wp.static(friction):
+            for q in range(K):
+                h = hist[i * K + q]
+                old_x[q] = h.xi
+                old_n[q] = h.nrm
+                old_w[q] = h.wall
+        n_new = int(0)
+        f = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        if wp.static(has_meshes):
+            for w in range(n_meshes):
+                wpr = prms[w]
+                if wpr.always == 0 and (bits & (1 << w)) == 0:
+                    continue
+                pose = poses[w]
+                mid = mesh_ids[w]
+                xl = to_local(pose, s.x)
+                ext = wp.vec3f(wp.float32(r), wp.float32(r), wp.float32(r))
+                xf = wp.vec3f(xl)
+                qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
+                face = int(0)
+                while wp.mesh_query_aabb_next(qa, face):
+                    i0, i1, i2, a, b, c = tri(mid, face)
+                    cl, bary = closest_on_triangle(xl, a, b, c)
+                    dist = wp.length(xl - cl)
+                    if dist >= r:
+                        continue
+                    fn = wp.normalize(wp.cross(b - a, c - a))
+                    if wp.dot(xl - cl, fn) < zero:
+                        fn = -fn
+                    nl = contact_normal(xl, cl, dist, fn)
+                    # one contact per smooth patch: is there a closer contact whose plane holds cl?
+                    dominated = bool(False)
+                    qb = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
+                    g = int(0)
+                    while wp.mesh_query_aabb_next(qb, g):
+                        if g == face:
+                            continue
+                        j0, j1, j2, a2, b2, c2 = tri(mid, g)
+                        cl2, bary2 = closest_on_triangle(xl, a2, b2, c2)
+                        d2 = wp.length(xl - cl2)
+                        if d2 >= r:
+                            continue
+                        if d2 < dist - tie or (wp.abs(d2 - dist) <= tie and g < face):
+                            fn2 = wp.normalize(wp.cross(b2 - a2, c2 - a2))
+                            if wp.dot(xl - cl2, fn2) < zero:
+                                fn2 = -fn2
+                            n2 = contact_normal(xl, cl2, d2, fn2)
+                            if wp.dot(cl - cl2, n2) <= tol:
+                                dominated = True
+                                break
+                    if dominated:
+                        continue
+                    # world frame
+                    cw = to_world(pose, cl)
+                    nrm = wp.quat_rotate(pose.q, nl)
+                    v_wall = pose.vel + wp.cross(pose.omega, cw - pose.center - pose.shift)
+                    if wpr.deform != 0:
+                        v_wall = (bary[0] * V(wp.mesh_get_velocity(mid, 3 * face + 0))
+                                  + bary[1] * V(wp.mesh_get_velocity(mid, 3 * face + 1))
+                                  + bary[2] * V(wp.mesh_get_velocity(mid, 3 * face + 2)))
+                    belt = wpr.belt
+                    v_wall = v_wall + belt - wp.dot(belt, nrm) * nrm
+                    xi, slot = take_history(w, nrm, old_x, old_n, old_w)
+                    if slot >= 0:
+                        old_w[slot] = -2
+                    fk, tk, xk, ck = force_law(s, p, cw, nrm, r - dist, v_wall, pose.omega, wpr, xi, share, dt)
+                    f += fk
+                    t += tk
+                    if wp.static(friction):
+                        if n_new < K:
+                            hn = WallHist()
+                            hn.xi = xk
+                            hn.nrm = nrm
+                            hn.wall = w
+                            hist[i * K + n_new] = hn
+                            n_new += 1
+                    vo = wpr.voff
+                    wp.atomic_add(vert_force, vo + i0, -bary[0] * fk)
+                    wp.atomic_add(vert_force, vo + i1, -bary[1] * fk)
+                    wp.atomic_add(vert_force, vo + i2, -bary[2] * fk)
+                    if wp.static(rot and friction):
+                        if wpr.fric_d > zero:
+                            wp.atomic_add(couples, w, ck)
+        if wp.static(has_beams):
+            if (bits & (1 << 31)) != 0:
+                ext = wp.vec3f(wp.float32(r + beam_r_max), wp.float32(r + beam_r_max), wp.float32(r + beam_r_max))
+                xf = wp.vec3f(s.x)
+                qa = wp.bvh_query_aabb(beam_bvh, xf - ext, xf + ext)
+                e = int(0)
+                while wp.bvh_query_next(qa, e):
+                    sg = beam_seg[e]
+                    rb = beam_rad[e]
+                    cl, u = closest_on_segment(s.x, beam_pts[sg[0]], beam_pts[sg[1]])
+                    dist = wp.length(s.x - cl)
+                    if dist >= r + rb or dist <= zero:
+                        continue
+                    w = beam_wall[e]
+                    nrm = (s.x - cl) / dist
+                    dominated = bool(False)
+                    qb = wp.bvh_query_aabb(beam_bvh, xf - ext, xf + ext)
+                    g = int(0)
+                    while wp.bvh_query_next(qb, g):
+                        if g == e or beam_wall[g] != w:
+                            continue
+                        sg2 = beam_seg[g]
+                        cl2, u2 = closest_on_segment(s.x, beam_pts[sg2[0]], beam_pts[sg2[1]])
+                        d2 = wp.length(s.x - cl2) - beam_rad[g]
+                        de = dist - rb
+                        if d2 >= r or d2 + beam_rad[g] <= zero:
+                            continue
+                        if d2 < de - tie or (wp.abs(d2 - de) <= tie and g < e):
+                            n2 = (s.x - cl2) / (d2 + beam_rad[g])
+                            if wp.dot((cl + rb * nrm) - (cl2 + beam_rad[g] * n2), n2) <= tol:
+                                dominated = True
+                                break
+                    if dominated:
+                        continue
+                    wpr = prms[w]
+                    cs = cl + rb * nrm  # contact point on the capsule's surface
+                    v_wall = wpr.belt - wp.dot(wpr.belt, nrm) * nrm
+                    xi, slot = take_history(w, nrm, old_x, old_n, old_w)
+                    if slot >= 0:
+                        old_w[slot] = -2
+                    fk, tk, xk, ck = force_law(s, p, cs, nrm, r + rb - dist, v_wall, V(zero, zero, zero), wpr, xi,
+                                               share, dt)
+                    f += fk
+                    t += tk
+                    if wp.static(friction):
+                        if n_new < K:
+                            hn = WallHist()
+                            hn.xi = xk
+                            hn.nrm = nrm
+                            hn.wall = w
+                            hist[i * K + n_new] = hn
+                            n_new += 1
+                    vo = wpr.voff
+                    wp.atomic_add(vert_force, vo + sg[0], -(one - u) * fk)
+                    wp.atomic_add(vert_force, vo + sg[1], -u * fk)
+                    if wp.static(rot and friction):
+                        if wpr.fric_d > zero:
+                            wp.atomic_add(couples, w, ck)
+        if wp.static(friction):
+            for q in range(n_new, K):
+                hn = WallHist()
+                hn.wall = -1
+                hist[i * K + q] = hn
+        f_acc[i] = f_acc[i] + f
+        if wp.static(rot):
+            t_acc[i] = t_acc[i] + t
+        if wp.static(record):
+            rec_f[i] = f
+            rec_t[i] = t
+
+    out = SimpleNamespace()
+    out.update_motion = update_motion
+    out.near = near
+    out.contacts = contacts
+    out.types = wt
+    return out

@@ -1,0 +1,362 @@
+"""Device-side bookkeeping of a scene's mesh walls and beams.
+
+:class:`WallSystem` owns the ``wp.Mesh`` objects, the beam BVH, the wall poses and
+parameters, the per-sphere wall-contact history and the per-vertex reaction forces,
+and plugs into the step pipeline of :class:`wdem.Simulation` as a force provider:
+
+- ``rebuild(src)`` runs inside the list-rebuild branch: which spheres are near which
+  static wall;
+- ``apply(src)`` runs before the step kernel every step: wall poses from their motion
+  curves (one thread per wall), then the contact kernel adds the wall forces and torques
+  to the simulation's per-sphere accumulators.
+
+Physics: :mod:`wdem.coupling.mesh`.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import warp as wp
+
+from ..curves import Curve
+from .mesh import HISTORY_SLOTS, make_wall_kernels, make_wall_types
+
+__all__ = ["WallSystem", "WallLoad"]
+
+log = logging.getLogger("wdem")
+
+
+class WallLoad:
+    """Total reaction on a wall during the last step: ``force`` [force] and ``torque``
+    [force length] about ``point`` [length], world axes."""
+
+    def __init__(self, force: np.ndarray, torque: np.ndarray, point: np.ndarray) -> None:
+        self.force = force
+        self.torque = torque
+        self.point = point
+
+    def __repr__(self) -> str:
+        return f"WallLoad(force={self.force}, torque={self.torque}, point={self.point})"
+
+
+class WallSystem:
+    """Mesh walls and beams of a compiled simulation (created by :class:`wdem.Simulation`)."""
+
+    max_meshes = 31
+
+    def __init__(self, sim, meshes, beams, record: bool = False) -> None:
+        self.sim = sim
+        types = sim.types
+        F, V = types.F, types.V
+        self.F, self.V = F, V
+        npf = sim._np_float
+        self.meshes = list(meshes)
+        self.beams = list(beams)
+        if len(self.meshes) > self.max_meshes:
+            raise ValueError(f"at most {self.max_meshes} mesh walls per scene, got {len(self.meshes)}: merge static "
+                             "meshes that share a coupling into one")
+        self.n_meshes = len(self.meshes)
+        self.n_walls = self.n_meshes + len(self.beams)
+        contact = sim.contact
+        self.friction = any(w.coupling.fric_s > 0.0 or w.coupling.fric_d > 0.0
+                            for w in [*self.meshes, *self.beams])
+        self.record = bool(record)
+        wt = make_wall_types(F)
+        self._wt = wt
+        self.kernels = make_wall_kernels(types, contact.normk < 0, sim.n_planes, self.n_meshes > 0,
+                                         len(self.beams) > 0, self.friction, self.record)
+        dev = sim.device
+        n = sim.n
+        self._host_motion = []  # walls with a Python callable: (index, motion)
+        with wp.ScopedDevice(dev):
+            # meshes in their rest frame (rigid motion is applied to the spheres' query points)
+            self._wp_meshes = []
+            voff = []
+            nv = 0
+            for w in self.meshes:
+                pts = wp.array(w.vertices.astype(np.float32), dtype=wp.vec3)
+                vel = wp.zeros(w.vertices.shape[0], dtype=wp.vec3)
+                idx = wp.array(w.faces.reshape(-1).astype(np.int32), dtype=wp.int32)
+                self._wp_meshes.append(wp.Mesh(points=pts, indices=idx, velocities=vel, support_winding_number=False))
+                voff.append(nv)
+                nv += w.vertices.shape[0]
+            for b in self.beams:
+                voff.append(nv)
+                nv += b.points.shape[0]
+            self._voff = voff
+            self._nv = nv
+            ids = [m.id for m in self._wp_meshes] or [0]
+            self.mesh_ids = wp.array(np.array(ids, dtype=np.uint64), dtype=wp.uint64)
+            # beams: one BVH over all segments (each knows its wall)
+            self._r_beam_max = 0.0
+            if self.beams:
+                pts, seg, rad, wall = [], [], [], []
+                off = 0
+                for k, b in enumerate(self.beams):
+                    pts.append(b.points)
+                    seg.append(b.segments + off)
+                    rad.append(b.radius)
+                    wall.append(np.full(b.segments.shape[0], self.n_meshes + k, np.int32))
+                    off += b.points.shape[0]
+                pts, seg, rad, wall = (np.concatenate(pts), np.concatenate(seg), np.concatenate(rad),
+                                       np.concatenate(wall))
+                lo = np.minimum(pts[seg[:, 0]], pts[seg[:, 1]]) - rad[:, None]
+                hi = np.maximum(pts[seg[:, 0]], pts[seg[:, 1]]) + rad[:, None]
+                self._bvh_lo = wp.array(lo.astype(np.float32), dtype=wp.vec3)
+                self._bvh_hi = wp.array(hi.astype(np.float32), dtype=wp.vec3)
+                self._bvh = wp.Bvh(self._bvh_lo, self._bvh_hi)
+                self.beam_bvh = self._bvh.id
+                self.beam_pts = wp.array(pts.astype(npf), dtype=V)
+                self.beam_seg = wp.array(seg.astype(np.int32), dtype=wp.vec2i)
+                self.beam_rad = wp.array(rad.astype(npf), dtype=F)
+                self.beam_wall = wp.array(wall, dtype=wp.int32)
+                self._r_beam_max = float(rad.max())
+                self._beam_points_host = pts
+            else:
+                self.beam_bvh = wp.uint64(0)
+                self.beam_pts = wp.zeros(1, dtype=V)
+                self.beam_seg = wp.zeros(1, dtype=wp.vec2i)
+                self.beam_rad = wp.zeros(1, dtype=F)
+                self.beam_wall = wp.zeros(1, dtype=wp.int32)
+
+            # parameters, motion curves, poses
+            knots_t, knots_v, knots_c = [], [], []
+
+            def add_curve(c) -> tuple[int, int]:
+                if c is None:
+                    return 0, 0
+                if not isinstance(c, Curve):
+                    val = np.atleast_1d(np.asarray(c, dtype=np.float64))
+                    c = Curve([0.0], [val if val.size == 3 else [val[0], 0.0, 0.0]])
+                vals = c.values if c.dim == 3 else np.hstack([c.values, np.zeros((c.values.shape[0], 2))])
+                cum = c.cumulative()
+                cum = cum if c.dim == 3 else np.hstack([cum, np.zeros((cum.shape[0], 2))])
+                off = len(knots_t)
+                knots_t.extend(c.times.tolist())
+                knots_v.extend(vals.tolist())
+                knots_c.extend(cum.tolist())
+                return off, c.times.size
+
+            prms, motions, poses = [], [], []
+            walls = [*self.meshes, *self.beams]
+            for k, w in enumerate(walls):
+                cp = w.coupling
+                q = wt.WallParams()
+                q.kn = F(cp.sfp * abs(contact.normk))
+                q.sheark = F(contact.sheark)
+                q.damp = F(cp.damp)
+                q.fric_s = F(cp.fric_s)
+                q.fric_d = F(cp.fric_d)
+                q.decay = F(cp.decay)
+                q.node = 1 if cp.node_to_surface else 0
+                motion = getattr(w, "motion", None)
+                deformable = getattr(w, "deformable", False)
+                q.always = 1 if (motion is not None or deformable) else 0
+                q.deform = 1 if deformable else 0
+                q.voff = voff[k]
+                belt = cp.belt_velocity
+                m = wt.Motion()
+                m.b_off, m.b_len = 0, 0
+                if isinstance(belt, Curve):
+                    m.b_off, m.b_len = add_curve(belt)
+                    q.belt = V(*belt(0.0))
+                elif belt is not None:
+                    q.belt = V(*belt)
+                m.axis = V(0.0, 0.0, 1.0)
+                m.center = V(0.0, 0.0, 0.0)
+                pose = wt.Pose()
+                pose.q = wp.types.quaternion(F)(0.0, 0.0, 0.0, 1.0)
+                if motion is not None:
+                    m.axis = V(*motion.axis)
+                    m.center = V(*motion.center)
+                    pose.center = V(*motion.center)
+                    if motion.function is not None:
+                        self._host_motion.append((k, motion))
+                        vel, om = motion.function(0.0)
+                        m.t_off, m.t_len = add_curve(np.asarray(vel, dtype=np.float64))
+                        m.r_off, m.r_len = add_curve(float(om))
+                        self._host_pose = {k: (np.zeros(3), 0.0, np.asarray(vel, float), float(om))}
+                    else:
+                        m.t_off, m.t_len = add_curve(motion.velocity)
+                        m.r_off, m.r_len = add_curve(motion.angular_velocity)
+                        d0, th0 = _integral_at_zero(motion)
+                        m.d0 = V(*d0)
+                        m.th0 = F(th0)
+                prms.append(q)
+                motions.append(m)
+                poses.append(pose)
+            if not knots_t:
+                knots_t, knots_v, knots_c = [0.0], [[0.0, 0.0, 0.0]], [[0.0, 0.0, 0.0]]
+            self.kt = wp.array(np.asarray(knots_t, dtype=npf), dtype=F)
+            self.kv = wp.array(np.asarray(knots_v, dtype=npf), dtype=V)
+            self.kc = wp.array(np.asarray(knots_c, dtype=npf), dtype=V)
+            self.prms = wp.array(prms, dtype=wt.WallParams)
+            self.motions = wp.array(motions, dtype=wt.Motion)
+            self.poses = wp.array(poses, dtype=wt.Pose)
+            self._moving = any(getattr(w, "motion", None) is not None or isinstance(w.coupling.belt_velocity, Curve)
+                               for w in walls)
+            self.mask = wp.zeros(n, dtype=wp.int32)
+            self.hist = wp.zeros(n * HISTORY_SLOTS if self.friction else 1, dtype=wt.WallHist)
+            if self.friction:
+                h = self.hist.numpy()
+                h["wall"] = -1
+                self.hist.assign(h)
+            self.vert_force = wp.zeros(max(1, nv), dtype=V)
+            self.couples = wp.zeros(max(1, self.n_walls), dtype=V)
+            self.rec_f = wp.zeros(n if self.record else 1, dtype=V)
+            self.rec_t = wp.zeros(n if self.record else 1, dtype=V)
+            # a first pose evaluation (t = 0)
+            if self._moving:
+                wp.launch(self.kernels.update_motion, self.n_walls,
+                          [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms])
+
+    # ------------------------------------------------------------- pipeline
+    @property
+    def needs_host(self) -> bool:
+        """Whether a Python callable drives a wall (the host updates it every step, no graph)."""
+        return bool(self._host_motion)
+
+    def host_step(self, step: int) -> None:
+        """Before step ``step``: integrate the callable motions to the step's time (midpoint rule)
+        and load them as one-knot curves."""
+        dt = self.sim.dt
+        t = step * dt
+        kt = self.kt.numpy()
+        kv = self.kv.numpy()
+        kc = self.kc.numpy()
+        ms = self.motions.numpy()
+        for k, motion in self._host_motion:
+            d, th, vel, om = self._host_pose[k]
+            vel_new, om_new = motion.function(t)
+            vel_new = np.asarray(vel_new, dtype=np.float64)
+            if step > 0:
+                d = d + 0.5 * dt * (vel + vel_new)
+                th = th + 0.5 * dt * (om + float(om_new))
+            self._host_pose[k] = (d, th, vel_new, float(om_new))
+            m = ms[k]
+            to, ro = int(m["t_off"]), int(m["r_off"])
+            kt[to], kv[to], kc[to] = t, vel_new, 0.0
+            kt[ro], kv[ro], kc[ro] = t, (float(om_new), 0.0, 0.0), 0.0
+            m["d0"] = -d
+            m["th0"] = -th
+        self.kt.assign(kt)
+        self.kv.assign(kv)
+        self.kc.assign(kc)
+        self.motions.assign(ms)
+
+    def rebuild(self, src) -> None:
+        sim = self.sim
+        wp.launch(self.kernels.near, sim.n,
+                  [sim.xref, sim.props, self.F(sim.skin), self.n_meshes, self.mesh_ids, self.poses, self.prms,
+                   self.beam_bvh, self.F(self._r_beam_max), self.mask], device=sim.device)
+
+    def apply(self, src) -> None:
+        sim = self.sim
+        if self._moving:
+            wp.launch(self.kernels.update_motion, self.n_walls,
+                      [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms],
+                      device=sim.device)
+        self.vert_force.zero_()
+        self.couples.zero_()
+        wp.launch(self.kernels.contacts, sim.n,
+                  [src, sim.props, sim.status, sim.deg, self.mask, self.n_meshes, self.mesh_ids, self.poses, self.prms,
+                   self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
+                   self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim._f_acc, sim._t_acc,
+                   self.rec_f, self.rec_t, sim._dt_w], device=sim.device)
+
+    def arrays(self) -> dict:
+        """Device arrays that determine the next steps (for snapshots) or take memory."""
+        return {"wall_mask": self.mask, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
+                "wall_kt": self.kt, "wall_kv": self.kv, "wall_kc": self.kc, "wall_motions": self.motions,
+                "wall_vert_force": self.vert_force, "wall_couples": self.couples}
+
+    # ---------------------------------------------------------------- output
+    def _check(self, k: int) -> int:
+        k = int(k)
+        if not 0 <= k < self.n_walls:
+            raise IndexError(f"wall index {k} out of range: the scene has {self.n_walls} mesh walls and beam sets")
+        return k
+
+    def _nverts(self, k: int) -> int:
+        walls = [*self.meshes, *self.beams]
+        w = walls[k]
+        return w.vertices.shape[0] if k < self.n_meshes else w.points.shape[0]
+
+    def vertex_forces(self, k: int) -> np.ndarray:
+        """Per-vertex reaction forces on wall ``k`` during the last step, (n_vertices, 3) [force]."""
+        k = self._check(k)
+        o = self._voff[k]
+        return np.array(self.vert_force.numpy()[o:o + self._nverts(k)], dtype=np.float64)
+
+    def vertex_positions(self, k: int) -> np.ndarray:
+        """World positions of wall ``k``'s vertices at the time of the last step's forces [length]."""
+        k = self._check(k)
+        if k >= self.n_meshes:
+            return self.beams[k - self.n_meshes].points.copy()
+        w = self.meshes[k]
+        if w.deformable:
+            return np.array(self._wp_meshes[k].points.numpy(), dtype=np.float64)
+        pose = self.poses.numpy()[k]
+        q = np.asarray(pose["q"], dtype=np.float64)
+        c = np.asarray(pose["center"], dtype=np.float64)
+        return _rotate(q, w.vertices - c) + c + np.asarray(pose["shift"], dtype=np.float64)
+
+    def load(self, k: int, point=None) -> WallLoad:
+        """Total force and torque (about ``point``, default the origin) of the spheres on wall ``k``."""
+        k = self._check(k)
+        fv = self.vertex_forces(k)
+        pts = self.vertex_positions(k)
+        o = np.zeros(3) if point is None else np.asarray(point, dtype=np.float64)
+        force = fv.sum(axis=0)
+        torque = np.cross(pts - o, fv).sum(axis=0) + np.asarray(self.couples.numpy()[k], dtype=np.float64)
+        return WallLoad(force, torque, o)
+
+    def set_vertices(self, k: int, points, velocities=None) -> None:
+        """Move the vertices of deformable mesh wall ``k`` (world positions [length]) and set their
+        velocities [length/time] (default zero); the BVH is refitted. Call between steps."""
+        k = self._check(k)
+        if k >= self.n_meshes or not self.meshes[k].deformable:
+            raise ValueError(f"wall {k} was not added with deformable=True")
+        m = self._wp_meshes[k]
+        nv = self.meshes[k].vertices.shape[0]
+        p = np.asarray(points, dtype=np.float64)
+        if p.shape != (nv, 3) or not np.all(np.isfinite(p)):
+            raise ValueError(f"set_wall_vertices: points must be finite with shape ({nv}, 3), got {p.shape}")
+        m.points.assign(p.astype(np.float32))
+        if velocities is None:
+            m.velocities.zero_()
+        else:
+            v = np.asarray(velocities, dtype=np.float64)
+            if v.shape != (nv, 3) or not np.all(np.isfinite(v)):
+                raise ValueError(f"set_wall_vertices: velocities must be finite with shape ({nv}, 3)")
+            m.velocities.assign(v.astype(np.float32))
+        m.refit()
+
+    def device_bytes(self) -> int:
+        arrays = list(self.arrays().values()) + [self.rec_f, self.rec_t]
+        return int(sum(a.capacity for a in arrays))
+
+
+def _integral_at_zero(motion) -> tuple[np.ndarray, float]:
+    """Integrals from the first knot to t = 0 of the motion curves (so that D(0) = 0, theta(0) = 0)."""
+    v, w = motion.velocity, motion.angular_velocity
+    d0 = _from_first(v, 0.0) if isinstance(v, Curve) else np.zeros(3)  # a constant is one knot at t = 0
+    th0 = float(_from_first(w, 0.0)[0]) if isinstance(w, Curve) else 0.0
+    return np.asarray(d0, dtype=np.float64).reshape(3), th0
+
+
+def _from_first(c: Curve, t: float) -> np.ndarray:
+    """``int_{t_0}^t c`` per component, as the device evaluates it."""
+    from ..curves import _integral
+
+    return np.array([_integral(c.times, c.values[:, k], t) for k in range(c.dim)])
+
+
+def _rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate rows of v by the unit quaternion q = (x, y, z, w)."""
+    u, s = q[:3], q[3]
+    t = 2.0 * np.cross(u, v)
+    return v + s * t + np.cross(u, t)
+
