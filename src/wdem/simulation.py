@@ -393,25 +393,128 @@ class Simulation:
             remaining -= chunk
             remaining += self._check_status()
 
-    def run(self, duration: float, progress: bool = False) -> None:
-        """Advance by ``duration`` [time] (rounded to whole steps), optionally with a tqdm bar."""
+    def run(self, duration: float, progress: bool = False, callbacks: list | tuple = (), every: int | None = None,
+            output: object = None, output_every: int | None = None) -> None:
+        """Advance by ``duration`` [time] (rounded to whole steps), with an optional progress bar,
+        callbacks and output frames.
+
+        Args:
+            duration: simulated time to advance [time], rounded to whole steps.
+            progress: show a tqdm progress bar (in steps).
+            callbacks: functions ``fn(sim)``, each called every ``every`` steps, or pairs
+                ``(k, fn)``, called every ``k`` steps. A callback returning ``True`` ends the run
+                at that step (the remaining steps are not taken).
+            every: interval in steps of the callbacks given without one, and of the output when
+                ``output_every`` is None.
+            output: an object with ``write_frame(sim)`` (:class:`wdem.io.UsdWriter`,
+                :class:`wdem.io.VtkWriter`, ...; the caller closes it), or a path whose suffix
+                picks the writer (``.usdc``/``.usd``/``.usda``: USD; ``.pvd`` or a folder: VTK),
+                opened and closed by this call (:func:`wdem.io.open_writer`).
+            output_every: steps between output frames (default ``every``).
+
+        Intervals count absolute steps: an interval ``k`` fires whenever ``sim.steps`` reaches a
+        multiple of ``k``, and at the start if the run begins at step 0, so the initial state is
+        recorded once and consecutive runs neither repeat nor skip a frame; an output opened
+        from a path also gets the state at the start. At one step the callbacks run in order,
+        then the output.
+        """
         duration = float(duration)
         if not math.isfinite(duration) or duration < 0.0:
             raise ValueError(f"run: duration must be finite and >= 0, got {duration!r}")
         total = int(round(duration / self.dt))
-        if not progress:
-            self.step(total)
-            return
-        from tqdm.auto import tqdm
 
-        chunk = max(1, min(self.check_interval, total // 100 or 1))
-        with tqdm(total=total, unit="step", desc="wdem") as bar:
-            done = 0
-            while done < total:
-                k = min(chunk, total - done)
-                self.step(k)
-                done += k
-                bar.update(k)
+        def interval(k, what: str) -> int:
+            if k is None:
+                raise ValueError(f"run: {what} needs an interval in steps: pass every= (or output_every=)")
+            if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 1:
+                raise ValueError(f"run: the interval of {what} must be an integer >= 1, got {k!r}")
+            return int(k)
+
+        events = []  # (interval, fn(sim)); the output last
+        for cb in callbacks:
+            if callable(cb):
+                k, fn = every, cb
+            elif isinstance(cb, (tuple, list)) and len(cb) == 2 and callable(cb[1]):
+                k, fn = cb
+            else:
+                raise TypeError(f"run: a callback must be fn(sim) or a pair (k, fn(sim)), got {cb!r}")
+            events.append((interval(k, f"callback {getattr(fn, '__name__', fn)!r}"), fn))
+        writer, owned = None, False
+        if output is not None:
+            k_out = interval(output_every if output_every is not None else every, "the output")
+            if callable(getattr(output, "write_frame", None)):
+                writer = output
+            elif isinstance(output, str) or hasattr(output, "__fspath__"):
+                from .io import open_writer
+
+                writer, owned = open_writer(output, self), True
+            else:
+                raise TypeError(f"run: output must have a write_frame(sim) method or be a path, got {output!r}")
+
+            def write(sim) -> None:  # never ends the run, whatever write_frame returns
+                writer.write_frame(sim)
+
+            events.append((k_out, write))
+
+        def fire() -> bool:
+            s, stop = self._steps, False
+            for k, fn in events:
+                if s % k == 0 and fn(self) is True:
+                    stop = True
+            return stop
+
+        bar = None
+        try:
+            if progress:
+                from tqdm.auto import tqdm
+
+                bar = tqdm(total=total, unit="step", desc="wdem")
+            bar_chunk = max(1, min(self.check_interval, total // 100 or 1)) if progress else total
+            end = self._steps + total
+            stop = False
+            if self._steps == 0:
+                stop = fire()
+            elif owned:
+                writer.write_frame(self)  # a new file starts with the state at the start of the run
+            while self._steps < end and not stop:
+                s = self._steps
+                nxt = min([end, s + bar_chunk] + [(s // k + 1) * k for k, _ in events])
+                self.step(nxt - s)
+                if bar is not None:
+                    bar.update(nxt - s)
+                stop = fire()
+        finally:
+            if bar is not None:
+                bar.close()
+            if owned:
+                writer.close()
+
+    def _checkpoint_arrays(self) -> dict[str, wp.array]:
+        """The device arrays that, with ``steps`` and ``capacity``, determine every later step.
+
+        :mod:`wdem.io.snapshot` saves and restores exactly these (name -> array): a feature that
+        adds device state registers its arrays here (a force provider through its ``arrays()``).
+        Pair-list arrays have ``capacity`` entries: restore into them after
+        ``_allocate_lists(capacity)``, and fetch this dict again after any re-allocation.
+        Everything else (properties, planes, parameters, dt) follows from the scene and the
+        build arguments.
+        """
+        arrays = {"state0": self._bufs[0], "state1": self._bufs[1], "status": self.status, "xref": self.xref,
+                  "off": self.off, "cnt": self.cnt, "nbr": self.nbr, "f_acc": self._f_acc, "t_acc": self._t_acc,
+                  "plane_hist": self.plane_hist}
+        if self.half_list:
+            arrays["deg"] = self.deg
+        if self._history:
+            arrays.update(hist=self.hist, old_off=self.old_off, old_cnt=self.old_cnt, old_nbr=self.old_nbr,
+                          old_hist=self.old_hist)
+        if self._f_ext is not None:
+            arrays["f_ext"] = self._f_ext
+        for prov in self._providers:  # walls, bonds: their own state, by unique names
+            for name, arr in prov.arrays().items():
+                if name in arrays:
+                    raise RuntimeError(f"wdem: checkpoint array name {name!r} used twice")
+                arrays[name] = arr
+        return arrays
 
     def max_overlap(self) -> float:
         """Deepest current overlap, sphere-sphere or sphere-plane, as a fraction of the smaller radius."""
