@@ -1,0 +1,41 @@
+"""Outputs: USD point instancers, VTK particle files, restartable snapshots.
+
+- :class:`UsdWriter` (:mod:`wdem.io.usd`): a ``.usdc`` stage with one PointInstancer,
+  time-sampled, chunked into value clips for long runs; mesh walls as ``UsdGeom.Mesh``.
+  Needs ``usd-core``.
+- :class:`VtkWriter` (:mod:`wdem.io.vtk`): ``.vtu`` files per frame and a ``.pvd`` index for
+  ParaView. Needs ``meshio``.
+- :func:`save_snapshot`, :func:`load_snapshot` (:mod:`wdem.io.snapshot`): ``.npz`` restart files.
+
+Both writers take frames with :meth:`write_frame(sim) <UsdWriter.write_frame>` or from arrays
+with ``write(time, positions, radii, ...)``, and are what ``Simulation.run(output=...)``
+calls. The optional dependencies are imported only when a writer is created.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from .snapshot import load_snapshot, save_snapshot
+from .usd import UsdWriter
+from .vtk import VtkWriter
+
+__all__ = ["UsdWriter", "VtkWriter", "load_snapshot", "open_writer", "save_snapshot"]
+
+USD_SUFFIXES = (".usd", ".usdc", ".usda")
+
+
+def open_writer(path: str | os.PathLike, sim, **kwargs) -> UsdWriter | VtkWriter:
+    """A writer for ``sim`` chosen by the path: ``.usd``/``.usdc``/``.usda``: :class:`UsdWriter`;
+    ``.pvd``: :class:`VtkWriter` in that file's folder with its stem as prefix; anything else:
+    a :class:`VtkWriter` into that folder. ``kwargs`` go to the writer."""
+    p = Path(path)
+    if p.suffix in USD_SUFFIXES:
+        return UsdWriter.from_simulation(p, sim, **kwargs)
+    if p.suffix == ".pvd":
+        kwargs.setdefault("prefix", p.stem)
+        return VtkWriter.from_simulation(p.parent, sim, **kwargs)
+    if p.suffix:
+        raise ValueError(f"open_writer: unknown output type {p.suffix!r} (use .usdc, .usd, .usda, .pvd or a folder)")
+    return VtkWriter.from_simulation(p, sim, **kwargs)

@@ -1,0 +1,126 @@
+"""Restartable snapshots: every device array that determines the next steps, in one ``.npz``.
+
+A snapshot holds the arrays that :meth:`wdem.Simulation._checkpoint_arrays` names (both
+particle-state buffers, the status words, the neighbour lists with their contact history
+and backups, wall contact history, force accumulators, external forces when switched on),
+the step count and the pair-list capacity. Loading it into a simulation built from the same
+scene with the same build arguments continues bit for bit like the uninterrupted run on the
+same device (the step kernels are deterministic there).
+
+Constant data (sphere properties, planes, contact parameters, dt) come from the scene and the
+build and are not restored: they are stored only to check, on loading, that the target
+simulation is built the same way (same sphere properties and planes, sphere count, precision,
+rotational DOF, dt, skin, rebuild interval, list schedule); a mismatch raises ``ValueError``.
+
+The file is a plain numpy ``.npz``: ``array__<name>`` entries (Warp structs as numpy structured
+arrays, vectors as (N, 3)), ``check__<name>`` arrays and ``meta__<name>`` scalars, readable
+without pickle. A feature that adds device state registers its arrays in
+``_checkpoint_arrays``; this module then saves and restores them without change.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+__all__ = ["save_snapshot", "load_snapshot", "FORMAT_VERSION"]
+
+log = logging.getLogger("wdem.io")
+
+FORMAT_VERSION = 1
+
+
+def _build_meta(sim) -> dict[str, np.ndarray]:
+    """What identifies the build: must match between the saved and the loading simulation."""
+    return {
+        "n": np.int64(sim.n),
+        "precision": np.str_(sim.precision),
+        "rotational": np.bool_(sim.rotational),
+        "half_list": np.bool_(sim.half_list),
+        "n_planes": np.int64(sim.n_planes),
+        "dt": np.float64(sim.dt),
+        "skin": np.float64(sim.skin),
+        "bsort": np.int64(sim.bsort),
+        "safe": np.bool_(sim.safe),
+    }
+
+
+def _check_arrays(sim) -> dict[str, np.ndarray]:
+    """Constant device data that must be equal (the same scene)."""
+    return {"props": sim.props.numpy(), "plane_p": sim.plane_p.numpy(), "plane_n": sim.plane_n.numpy()}
+
+
+def save_snapshot(sim, path: str | os.PathLike, compressed: bool = False) -> Path:
+    """Write a restartable snapshot of ``sim`` to ``path`` (``.npz`` appended if missing).
+
+    Call it between steps (any time outside :meth:`Simulation.step`). Returns the file written.
+    """
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    entries: dict[str, np.ndarray] = {
+        "meta__format": np.int64(FORMAT_VERSION),
+        "meta__steps": np.int64(sim.steps),
+        "meta__capacity": np.int64(sim.capacity),
+    }
+    entries.update({f"meta__{k}": v for k, v in _build_meta(sim).items()})
+    entries.update({f"check__{k}": v for k, v in _check_arrays(sim).items()})
+    for name, arr in sim._checkpoint_arrays().items():
+        entries[f"array__{name}"] = arr.numpy()
+    (np.savez_compressed if compressed else np.savez)(path, **entries)
+    log.info("wdem: snapshot of step %d written to %s", sim.steps, path)
+    return path
+
+
+def load_snapshot(sim, path: str | os.PathLike) -> None:
+    """Restore a snapshot into ``sim``, a simulation built from the same scene with the same arguments.
+
+    Re-allocates the pair lists to the saved capacity, switches external forces on if the
+    snapshot has them, copies every checkpoint array, sets the step count and drops a
+    captured CUDA graph. Raises ``ValueError`` if the snapshot does not belong to such a build.
+    """
+    path = Path(path)
+    with np.load(path, allow_pickle=False) as z:
+        keys = set(z.files)
+        version = int(z["meta__format"]) if "meta__format" in keys else None
+        if version != FORMAT_VERSION:
+            raise ValueError(f"load_snapshot({str(path)!r}): unknown snapshot format {version!r}")
+        wrong = []
+        for k, v in _build_meta(sim).items():
+            saved = z[f"meta__{k}"][()]
+            if saved != v:
+                wrong.append(f"{k} {saved!r} (snapshot) != {v!r}")
+        for k, v in _check_arrays(sim).items():
+            saved = z[f"check__{k}"]
+            if saved.dtype != v.dtype or saved.shape != v.shape or saved.tobytes() != v.tobytes():
+                wrong.append(f"{k} differ")
+        if wrong:
+            raise ValueError(f"load_snapshot({str(path)!r}): the simulation is not built like the saved one: "
+                             + "; ".join(wrong))
+        steps = int(z["meta__steps"])
+        capacity = int(z["meta__capacity"])
+        saved_names = {k[len("array__"):] for k in keys if k.startswith("array__")}
+        if capacity != sim.capacity:
+            sim._allocate_lists(capacity)
+        if "f_ext" in saved_names:
+            sim.external_forces  # switches the feature on (allocates and recompiles)
+        arrays = sim._checkpoint_arrays()
+        missing, extra = sorted(set(arrays) - saved_names), sorted(saved_names - set(arrays))
+        if missing or extra:
+            raise ValueError(f"load_snapshot({str(path)!r}): arrays differ: the simulation has {missing} in addition, "
+                             f"the snapshot {extra} (features switched on in only one of them)")
+        for name, dst in arrays.items():
+            data = z[f"array__{name}"]
+            src = wp.array(data, dtype=dst.dtype, device=dst.device)
+            if src.shape != dst.shape:
+                raise ValueError(f"load_snapshot({str(path)!r}): array {name!r} has shape {src.shape}, "
+                                 f"the simulation's {dst.shape}")
+            wp.copy(dst, src)
+    sim._steps = steps
+    sim._graph = None
+    log.info("wdem: snapshot %s loaded (step %d)", path, steps)
