@@ -23,11 +23,13 @@ Format choices:
   of time code, to extrapolate positions for motion blur, which the simulated velocity is
   not. The speed ``|v|`` [length/time] is the per-instance primvar ``primvars:speed``; any
   user array is ``primvars:<name>`` (``vertex`` interpolation: one value per instance).
-* Arrays that rarely change (``ids``, ``protoIndices``, ``scales``) are written at the first
-  frame of each chunk and whenever they change (a different count, or different spheres),
-  with the old value repeated on the frame before a change so that USD's linear
-  interpolation between samples never blends the two. ``positions``, ``extent``,
-  ``orientations`` and primvars are written every frame. Every frame may have its own count.
+* The integer arrays ``ids`` and ``protoIndices`` are written at the first frame of each chunk
+  and whenever they change (a different count, or different spheres); USD holds integer
+  values between samples. Floating-point arrays (``positions``, ``scales``, ``extent``,
+  ``orientations``, primvars) are written every frame: USD interpolates them linearly between
+  samples, which would blur a change and, even between equal samples, move values by a
+  rounding error. While the radii stay the same, every frame's ``scales`` sample shares one
+  array in memory. Every frame may have its own count.
 * Long runs are split into chunks, stitched with USD value clips: each chunk of at most
   ``chunk_frames`` frames (or about ``chunk_bytes`` of array data) is its own ``.usdc`` layer in
   ``<stem>_clips/``, saved and released when full, so the writer's memory stays bounded by one
@@ -252,7 +254,8 @@ class UsdWriter:
         self._times: list[float] = []
         self._chunks: list[tuple[str, int, int]] = []  # (asset path, first frame, last frame)
         self._clipped: dict[str, Any] = {}  # attribute path -> Sdf type, for the manifest
-        self._sparse: dict[str, tuple[np.ndarray, int, int]] = {}  # name -> (value, frame, chunk index)
+        self._sparse: dict[str, tuple[np.ndarray, int]] = {}  # name -> (last value, its chunk index)
+        self._scales = None  # (radii, their Vt scales array), shared by the frames while unchanged
         self._meshes: dict[str, dict] = {}
         self._manifest = None
         self._chunk: _Chunk | None = None
@@ -355,10 +358,11 @@ class UsdWriter:
         else:
             lo = hi = np.zeros(3, dtype=np.float32)
         self._set(path, "extent", frame, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)), 24)
-        self._set_sparse("scales", frame, r, lambda a: Vt.Vec3fArray.FromNumpy(np.repeat(a[:, None], 3, axis=1)),
-                         3)
-        self._set_sparse("ids", frame, idv, Vt.Int64Array.FromNumpy, 1)
-        self._set_sparse("protoIndices", frame, proto, Vt.IntArray.FromNumpy, 1)
+        if self._scales is None or not np.array_equal(self._scales[0], r):
+            self._scales = (r.copy(), Vt.Vec3fArray.FromNumpy(np.repeat(r[:, None], 3, axis=1)))
+        self._set(path, "scales", frame, self._scales[1], 3 * r.nbytes)
+        self._set_sparse("ids", frame, idv, Vt.Int64Array.FromNumpy)
+        self._set_sparse("protoIndices", frame, proto, Vt.IntArray.FromNumpy)
         if quat is not None:
             factory = Vt.QuathArray if self._orient_name == "orientations" else Vt.QuatfArray
             self._set(path, self._orient_name, frame, factory.FromNumpy(quat), quat.nbytes)
@@ -595,15 +599,11 @@ class UsdWriter:
         c.layer.SetTimeSample(spec_path, float(frame), value)
         c.nbytes += int(nbytes)
 
-    def _set_sparse(self, name: str, frame: int, value: np.ndarray, to_vt, bytes_per_item: int) -> None:
-        """Write ``value`` only if it differs from the last written one (or a new chunk began)."""
+    def _set_sparse(self, name: str, frame: int, value: np.ndarray, to_vt) -> None:
+        """Write an integer array only if it differs from its last sample in this chunk."""
         chunk = self._chunk.index
         last = self._sparse.get(name)
-        if last is not None and last[2] == chunk:
-            old, old_frame, _ = last
-            if np.array_equal(old, value):
-                return  # unchanged since its last sample in this chunk
-            if old_frame < frame - 1:  # hold the old value up to the frame before the change
-                self._set(self.instancer_path, name, frame - 1, to_vt(old), old.nbytes * bytes_per_item)
-        self._set(self.instancer_path, name, frame, to_vt(value), value.nbytes * bytes_per_item)
-        self._sparse[name] = (value.copy(), frame, chunk)  # a copy: the caller may reuse its array
+        if last is not None and last[1] == chunk and np.array_equal(last[0], value):
+            return
+        self._set(self.instancer_path, name, frame, to_vt(value), value.nbytes)
+        self._sparse[name] = (value.copy(), chunk)  # a copy: the caller may reuse its array
