@@ -1,0 +1,262 @@
+"""Random dense packing by collective rearrangement (overlap relaxation).
+
+Algorithm (the collective-rearrangement idea of Jodrey & Tory, Phys. Rev. A 32, 2347
+(1985), with the overlaps removed by minimising a soft-sphere penalty energy as in
+jamming studies, O'Hern et al., Phys. Rev. E 68, 011306 (2003)):
+
+1. **Count.** For a target bulk packing fraction ``phi`` and volume fractions ``f_k``
+   of the radii ``r_k`` the class counts are
+
+       N_k = round(f_k * phi * V_w / (4/3 pi r_k^3)),
+
+   where ``V_w`` is the volume at a depth of at least ``alpha r*`` below the surface
+   (``r* = sum_k f_k r_k``), estimated by Monte Carlo from uniform points in the
+   bounding box (``V_w ~ V_box * share of points with s >= alpha r*``, ``s`` the signed
+   distance). The wall layer is less dense than the bulk; ``alpha = 0.6`` (measured with
+   this algorithm in cylinders of 15 to 30 radii: the interior then comes out at
+   ``phi`` within about 0.01) sets how much volume it is not given.
+2. **Seed.** The same points, in random order, give the centres: a sphere of class
+   ``k`` takes the next unused point with ``s >= r_k`` (largest spheres first). The
+   seeds overlap freely.
+3. **Relax.** Jacobi sweeps (:func:`wdem.packing.kernels.relax_step`) move each sphere by
+
+       dx_i = omega * [ sum_j w_ij d_ij n_ij + d_w n_w ] + beta * dx_i(previous sweep),
+
+   ``d_ij = (1 + p)(r_i + r_j) - |x_i - x_j|`` the (padded) overlap, ``n_ij`` the unit
+   vector from ``j`` to ``i``, ``w_ij = r_j^3 / (r_i^3 + r_j^3)`` (the smaller sphere
+   moves more), ``d_w = (1 + p) r_i - s(x_i)`` the overlap with the wall along its inward
+   normal ``n_w``. This is gradient descent on the penalty energy ``E = 1/2 sum d^2``
+   with heavy-ball momentum ``beta``; the momentum of a sphere is dropped whenever it
+   points against the current push (a local restart, as in FIRE). The padding
+   ``p`` aims the spheres slightly apart. Sweeps go on until the deepest overlap is
+   below half of ``overlap_tol`` (of the smaller radius) and the deepest protrusion
+   below half of ``protrusion_tol`` (of the radius), or ``max_sweeps`` is reached.
+   Below jamming (``phi`` < 0.64 for equal spheres, more for mixtures) ``E`` has
+   zero-overlap minima and the sweeps reach one.
+4. **Clean up.** Any sphere still protruding by more than ``protrusion_tol``, or
+   overlapping a higher-indexed sphere by more than ``overlap_tol``, is removed
+   (:func:`wdem.packing.kernels.offenders`); each offending pair loses at least one
+   member, so the result meets both tolerances. Radii are never changed.
+
+Lengths are in the mesh's units [length]; fractions are dimensionless.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from . import kernels
+from .geometry import Surface
+
+__all__ = ["DenseOptions", "pack_dense"]
+
+log = logging.getLogger(__name__)
+
+# the clean-up removes at this share of the tolerances: float32 sweeps, float64 results
+_SAFETY = 0.9
+
+
+@dataclass(frozen=True)
+class DenseOptions:
+    """Settings of :func:`pack_dense`.
+
+    Attributes:
+        packing_fraction: target bulk packing fraction ``phi`` (0 < phi < 0.7).
+        wall_layer: ``alpha``, the depth (in radii) below the surface at which the
+            volume to fill starts.
+        max_sweeps: most relaxation sweeps before the clean-up.
+        omega: step of a sweep (0 < omega <= 1).
+        beta: momentum (0 <= beta < 1).
+        pad: radii are padded by ``1 + pad`` during the sweeps.
+        check_every: sweeps between two overlap measurements.
+        overlap_tol: guaranteed bound on overlap / smaller radius.
+        protrusion_tol: guaranteed bound on protrusion through the surface / radius.
+    """
+
+    packing_fraction: float = 0.62
+    wall_layer: float = 0.6
+    max_sweeps: int = 20000
+    omega: float = 0.5
+    beta: float = 0.8
+    pad: float = 5e-4
+    check_every: int = 25
+    overlap_tol: float = 1e-3
+    protrusion_tol: float = 1e-2
+
+    def __post_init__(self):
+        checks = [
+            ("packing_fraction", 0.0 < self.packing_fraction < 0.7, "in (0, 0.7)"),
+            ("wall_layer", 0.0 <= self.wall_layer <= 2.0, "in [0, 2]"),
+            ("max_sweeps", self.max_sweeps >= 0, ">= 0"),
+            ("omega", 0.0 < self.omega <= 1.0, "in (0, 1]"),
+            ("beta", 0.0 <= self.beta < 1.0, "in [0, 1)"),
+            ("pad", 0.0 <= self.pad < 0.1, "in [0, 0.1)"),
+            ("check_every", self.check_every >= 1, ">= 1"),
+            ("overlap_tol", self.overlap_tol > 0.0, "> 0"),
+            ("protrusion_tol", self.protrusion_tol > 0.0, "> 0"),
+        ]
+        for name, ok, want in checks:
+            if not ok:
+                raise ValueError(f"DenseOptions.{name} must be {want}, got {getattr(self, name)!r}")
+
+
+class _Relaxer:
+    """Device buffers and the sweep loop for a fixed set of spheres."""
+
+    def __init__(self, surface: Surface, x: np.ndarray, r: np.ndarray):
+        dev = surface.device
+        self.surface = surface
+        self.device = dev
+        self.n = len(x)
+        self.r_max = float(r.max())
+        self.x = wp.array(x.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.x_next = wp.empty_like(self.x)
+        self.vel = wp.zeros_like(self.x)
+        self.r = wp.array(r.astype(np.float32), dtype=float, device=dev)
+        self.wall_s = wp.full(self.n, -surface.far, dtype=float, device=dev)  # forces a first query
+        self.wall_x = wp.array(x.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.overlap = wp.empty(self.n, dtype=float, device=dev)
+        self.protrusion = wp.empty(self.n, dtype=float, device=dev)
+        self.stats = wp.empty(2, dtype=float, device=dev)
+        self.flags = wp.empty(self.n, dtype=wp.int32, device=dev)
+        ext = surface.hi - surface.lo
+        cells = np.clip(np.ceil(ext / (2.0 * self.r_max)), 1, 128).astype(int)
+        self.grid = wp.HashGrid(int(cells[0]), int(cells[1]), int(cells[2]), device=dev)
+        self.sweeps = 0
+
+    def sweep(self, scale: float, omega: float, beta: float, count: int) -> None:
+        reach = 2.0 * scale * self.r_max
+        margin = 0.5 * self.r_max
+        for _ in range(count):
+            self.grid.build(self.x, reach)
+            wp.launch(
+                kernels.relax_step,
+                dim=self.n,
+                inputs=[self.grid.id, self.surface.mesh.id, self.x, self.r, scale, reach, omega, beta,
+                        self.surface.far, margin, self.wall_s, self.wall_x, self.vel],
+                outputs=[self.x_next],
+                device=self.device,
+            )
+            self.x, self.x_next = self.x_next, self.x
+        self.sweeps += count
+
+    def measure(self) -> tuple[float, float]:
+        """(deepest overlap / smaller radius, deepest protrusion / radius)."""
+        reach = 2.0 * self.r_max
+        self.grid.build(self.x, reach)
+        self.stats.fill_(-1.0e30)
+        wp.launch(
+            kernels.measure,
+            dim=self.n,
+            inputs=[self.grid.id, self.surface.mesh.id, self.x, self.r, reach, self.surface.far, self.wall_s,
+                    self.wall_x],
+            outputs=[self.overlap, self.protrusion, self.stats],
+            device=self.device,
+        )
+        s = self.stats.numpy()
+        return float(s[0]), float(s[1])
+
+    def offenders(self, overlap_tol: float, protrusion_tol: float) -> np.ndarray:
+        """Boolean mask of the spheres to remove (call right after :meth:`measure`)."""
+        reach = 2.0 * self.r_max
+        wp.launch(
+            kernels.offenders,
+            dim=self.n,
+            inputs=[self.grid.id, self.x, self.r, reach, overlap_tol, self.protrusion, protrusion_tol],
+            outputs=[self.flags],
+            device=self.device,
+        )
+        return self.flags.numpy().astype(bool)
+
+
+def _seed(surface: Surface, radii: np.ndarray, fractions: np.ndarray, phi: float, wall_layer: float,
+          rng: np.random.Generator, pad: float) -> tuple[np.ndarray, np.ndarray]:
+    """Steps 1 and 2: class counts and seed centres (shifted coordinates) and their radii."""
+    lo, hi = surface.lo, surface.hi
+    v_box = float(np.prod(hi - lo))
+    r_eff = float(np.sum(fractions * radii))
+    n_guess = phi * surface.volume / (4.0 / 3.0 * math.pi * r_eff**3)
+    share_guess = max(surface.volume / v_box, 1e-3)
+    m0 = int(min(max(20000, 1.5 * n_guess / share_guess), 2e7))
+    pts = rng.uniform(lo, hi, size=(m0, 3))
+    sd = surface.signed_distance(pts)
+    deepest = float(sd.max())
+    if deepest < radii.max() * (1.0 + pad):
+        raise ValueError(
+            f"radius {radii.max():.6g} is too large for the volume: no sampled point lies that deep inside "
+            f"(deepest found: {deepest:.6g}). Use smaller spheres or a larger body."
+        )
+    v_eroded = v_box * float(np.mean(sd >= wall_layer * r_eff))
+    vol_k = 4.0 / 3.0 * math.pi * radii**3
+    counts = np.rint(fractions * phi * v_eroded / vol_k).astype(np.int64)
+    if counts.sum() == 0:
+        raise ValueError(
+            f"radius {radii.max():.6g} is too large for the volume: not even one sphere fits at packing fraction "
+            f"{phi:g} (eroded volume {v_eroded:.6g}). Use smaller spheres."
+        )
+    for k in np.nonzero((counts == 0) & (fractions > 0))[0]:
+        log.warning("radius %g gets no sphere (its volume share %g is too small for this body)", radii[k], fractions[k])
+    # assign points, largest spheres first, from a random order of the samples
+    xs, rs = [], []
+    used = np.zeros(len(pts), dtype=bool)
+    for k in np.argsort(-radii):
+        need = int(counts[k])
+        while need > 0:
+            ok = np.nonzero(~used & (sd >= radii[k] * (1.0 + pad)))[0]
+            take = ok[:need]
+            used[take] = True
+            xs.append(pts[take])
+            rs.append(np.full(len(take), radii[k]))
+            need -= len(take)
+            if need > 0:  # more samples
+                extra = rng.uniform(lo, hi, size=(max(need * 4, 10000), 3))
+                pts = np.concatenate([pts, extra])
+                sd = np.concatenate([sd, surface.signed_distance(extra)])
+                used = np.concatenate([used, np.zeros(len(extra), dtype=bool)])
+    x = np.concatenate(xs)
+    r = np.concatenate(rs)
+    order = rng.permutation(len(x))
+    log.info("dense packing: %d spheres (%s), eroded volume %.6g of %.6g", len(x),
+             ", ".join(f"{int(c)} x r={rk:g}" for c, rk in zip(counts, radii)), v_eroded, surface.volume)
+    return x[order], r[order]
+
+
+def pack_dense(surface: Surface, radii: np.ndarray, fractions: np.ndarray, rng: np.random.Generator,
+               options: DenseOptions = DenseOptions()) -> tuple[np.ndarray, np.ndarray]:
+    """Random dense packing of ``surface`` (see the module docstring).
+
+    Args:
+        surface: the closed surface on its device.
+        radii: the distinct radii ``r_k`` [length].
+        fractions: their shares of the solid volume (summing to 1).
+        rng: random source of the seeds.
+        options: algorithm settings.
+
+    Returns:
+        centres (N, 3) in the surface's shifted coordinates [length] and radii (N,) [length].
+    """
+    o = options
+    x0, r = _seed(surface, radii, fractions, o.packing_fraction, o.wall_layer, rng, o.pad)
+    rel = _Relaxer(surface, x0, r)
+    scale = 1.0 + o.pad
+    ov, pr = rel.measure()
+    while rel.sweeps < o.max_sweeps and not (ov <= 0.5 * o.overlap_tol and pr <= 0.5 * o.protrusion_tol):
+        rel.sweep(scale, o.omega, o.beta, o.check_every)
+        ov, pr = rel.measure()
+        log.debug("dense packing: %d sweeps, deepest overlap %.3g, protrusion %.3g", rel.sweeps, ov, pr)
+    log.info("dense packing: %d sweeps, deepest overlap %.3g, protrusion %.3g", rel.sweeps, ov, pr)
+    x = rel.x.numpy().astype(np.float64)
+    # remove what still breaks a tolerance (with a margin for float32 rounding)
+    safe_ov, safe_pr = _SAFETY * o.overlap_tol, _SAFETY * o.protrusion_tol
+    if ov > safe_ov or pr > safe_pr:
+        bad = rel.offenders(safe_ov, safe_pr)
+        level = logging.WARNING if bad.sum() > 0.01 * len(x) else logging.INFO
+        log.log(level, "dense packing: removing %d of %d spheres that still overlap or protrude "
+                "(packing_fraction %g may be above jamming)", int(bad.sum()), len(x), o.packing_fraction)
+        x, r = x[~bad], r[~bad]
+    return x, r

@@ -1,0 +1,207 @@
+"""Warp kernels of the sphere packers (float32, coordinates relative to the mesh's
+bounding-box centre so that rounding stays near 1e-7 of the body size).
+
+Signed distance
+    ``s(x) = -sign * |x - c(x)|`` with ``c(x)`` the closest point on the triangle mesh
+    (:func:`warp.mesh_query_point_sign_normal`, angle-weighted pseudo-normal sign);
+    **positive inside**, as in ``trimesh.proximity.signed_distance`` [length].
+
+Relaxation sweep (Jacobi: every sphere reads the old positions, writes new ones)
+    Sphere ``i`` of radius ``a_i = scale * r_i`` (``scale = 1 + p``, a small padding
+    that aims the spheres slightly apart) moves by
+
+        dx_i = omega * [ sum_j w_ij d_ij n_ij  +  d_w n_w ]  +  beta * dx_i(previous)
+
+    with ``d_ij = a_i + a_j - |x_i - x_j|`` (> 0: overlap), ``n_ij`` the unit vector
+    from ``j`` to ``i`` and ``w_ij = a_j^3 / (a_i^3 + a_j^3)`` (the lighter sphere
+    moves more, so a lone pair is exactly separated at ``omega = 1``). The wall term
+    ``d_w = a_i - s(x_i)`` (> 0: the sphere pokes through the surface) pushes along the
+    inward normal ``n_w`` (from the closest surface point towards the centre, or
+    back towards the surface for a centre outside). Without the last term this is
+    gradient descent on the penalty energy ``E = 1/2 sum d^2``; the momentum term
+    ``beta`` is kept only while it points along the current push
+    (``dx_prev . push > 0``), a per-sphere restart.
+
+Wall-distance cache
+    A mesh query costs far more than a neighbour scan, so each sphere keeps the signed
+    distance ``s_k`` it had at its last query and where it was (``x_k``). Since
+    ``s`` is 1-Lipschitz, ``s(x) >= s_k - |x - x_k|``; while that bound exceeds the
+    radius plus a margin the sphere cannot touch the wall and the query is skipped.
+"""
+
+from __future__ import annotations
+
+import warp as wp
+
+__all__ = [
+    "signed_distance",
+    "relax_step",
+    "measure",
+    "offenders",
+]
+
+
+@wp.func
+def _query(mesh: wp.uint64, x: wp.vec3, far: float):
+    """Signed distance (positive inside) and inward unit normal at ``x``."""
+    q = wp.mesh_query_point_sign_normal(mesh, x, far)
+    s = -far
+    n = wp.vec3(0.0, 0.0, 0.0)
+    if q.result:
+        c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        d = x - c
+        dist = wp.length(d)
+        s = -q.sign * dist
+        if dist > 1.0e-9:
+            # from the surface towards x inside, from x back to the surface outside
+            n = -q.sign * d / dist
+        else:
+            n = -wp.mesh_eval_face_normal(mesh, q.face)
+    return s, n
+
+
+@wp.kernel
+def signed_distance(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), far: float, out: wp.array(dtype=float)):
+    """``out[i] = s(x[i])`` [length], positive inside; ``-far`` if no face lies within ``far``."""
+    i = wp.tid()
+    s, n = _query(mesh, x[i], far)
+    out[i] = s
+
+
+@wp.kernel
+def relax_step(
+    grid: wp.uint64,
+    mesh: wp.uint64,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=float),
+    scale: float,
+    reach: float,
+    omega: float,
+    beta: float,
+    far: float,
+    margin: float,
+    wall_s: wp.array(dtype=float),
+    wall_x: wp.array(dtype=wp.vec3),
+    vel: wp.array(dtype=wp.vec3),
+    x_out: wp.array(dtype=wp.vec3),
+):
+    """One Jacobi sweep (see the module docstring). ``scale`` = ``1 + p``, ``reach`` =
+    ``2 scale r_max`` (the hash-grid query radius), ``margin`` [length] the slack of the
+    wall-distance cache, ``vel`` the previous displacements (updated)."""
+    i = wp.tid()
+    xi = x[i]
+    ai = scale * r[i]
+    ai3 = ai * ai * ai
+    dx = wp.vec3(0.0, 0.0, 0.0)
+    query = wp.hash_grid_query(grid, xi, reach)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if j != i:
+            aj = scale * r[j]
+            d = xi - x[j]
+            contact = ai + aj
+            dist2 = wp.dot(d, d)
+            if dist2 < contact * contact:
+                dist = wp.sqrt(dist2)
+                n = wp.vec3(0.0, 0.0, 1.0)
+                if dist > 1.0e-9 * contact:
+                    n = d / dist
+                elif j < i:
+                    n = wp.vec3(0.0, 0.0, -1.0)
+                aj3 = aj * aj * aj
+                dx += (contact - dist) * aj3 / (ai3 + aj3) * n
+    # wall: query again only if the cached bound cannot exclude contact
+    moved = wp.length(xi - wall_x[i])
+    if wall_s[i] - moved < ai + margin:
+        s, nw = _query(mesh, xi, far)
+        wall_s[i] = s
+        wall_x[i] = xi
+        if s < ai:
+            dx += (ai - s) * nw
+    # heavy-ball momentum, dropped where it opposes the current push
+    step = omega * dx
+    v = vel[i]
+    if wp.dot(v, dx) > 0.0:
+        step = step + beta * v
+    vel[i] = step
+    x_out[i] = xi + step
+
+
+@wp.kernel
+def measure(
+    grid: wp.uint64,
+    mesh: wp.uint64,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=float),
+    reach: float,
+    far: float,
+    wall_s: wp.array(dtype=float),
+    wall_x: wp.array(dtype=wp.vec3),
+    overlap: wp.array(dtype=float),
+    protrusion: wp.array(dtype=float),
+    stats: wp.array(dtype=float),
+):
+    """Per sphere: the deepest overlap with a neighbour as a fraction of the smaller
+    radius, ``max_j (r_i + r_j - |x_i - x_j|) / min(r_i, r_j)`` (-1 without contact),
+    and an upper bound of the protrusion through the surface as a fraction of its
+    radius, ``(r_i - s(x_i)) / r_i`` (exact within ``2 r_i`` of the wall; ``reach`` =
+    ``2 r_max``). ``stats[0]``, ``stats[1]``: their maxima over all spheres."""
+    i = wp.tid()
+    xi = x[i]
+    ri = r[i]
+    worst = float(-1.0)
+    query = wp.hash_grid_query(grid, xi, reach)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if j != i:
+            rj = r[j]
+            contact = ri + rj
+            d = xi - x[j]
+            dist2 = wp.dot(d, d)
+            if dist2 < contact * contact:
+                worst = wp.max(worst, (contact - wp.sqrt(dist2)) / wp.min(ri, rj))
+    moved = wp.length(xi - wall_x[i])
+    s = wall_s[i] - moved
+    if s < 2.0 * ri:
+        s, nw = _query(mesh, xi, far)
+        wall_s[i] = s
+        wall_x[i] = xi
+    p = (ri - s) / ri
+    overlap[i] = worst
+    protrusion[i] = p
+    wp.atomic_max(stats, 0, worst)
+    wp.atomic_max(stats, 1, p)
+
+
+@wp.kernel
+def offenders(
+    grid: wp.uint64,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=float),
+    reach: float,
+    overlap_tol: float,
+    protrusion: wp.array(dtype=float),
+    protrusion_tol: float,
+    out: wp.array(dtype=wp.int32),
+):
+    """``out[i] = 1`` where sphere ``i`` must go so that the rest satisfy both
+    tolerances: it protrudes by more than ``protrusion_tol`` of its radius, or it
+    overlaps a sphere ``j > i`` (that does not protrude) by more than
+    ``overlap_tol`` of the smaller radius. Each offending pair loses at least its lower
+    index, so removing the flagged spheres leaves no offending pair."""
+    i = wp.tid()
+    out[i] = 0
+    ri = r[i]
+    if protrusion[i] > protrusion_tol:
+        out[i] = 1
+        return
+    xi = x[i]
+    query = wp.hash_grid_query(grid, xi, reach)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if j > i and protrusion[j] <= protrusion_tol:
+            rj = r[j]
+            d = xi - x[j]
+            lim = ri + rj - overlap_tol * wp.min(ri, rj)
+            if wp.dot(d, d) < lim * lim:
+                out[i] = 1
