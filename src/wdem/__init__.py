@@ -21,6 +21,7 @@ from .scene import Plane, Scene
 from .simulation import Simulation
 from .structures import RigidMotion, SurfaceCoupling
 from .timestep import critical_time_step
+from . import packing
 
 __version__ = "0.1.0"
 
