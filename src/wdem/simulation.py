@@ -73,7 +73,8 @@ class Simulation:
         self.materials = list(scene.materials)
 
         # ---- time step
-        self.dt_critical = critical_time_step(spheres, contact)
+        wall_scale = max([w.coupling.sfp for w in [*scene.meshes, *scene.beams]], default=1.0)
+        self.dt_critical = critical_time_step(spheres, contact, wall_scale)
         if not 0.0 < dt_safety <= 1.0:
             raise ValueError(f"dt_safety must lie in (0, 1], got {dt_safety!r}")
         v0 = float(np.sqrt((spheres["velocity"] ** 2).sum(axis=1)).max())

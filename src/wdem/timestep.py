@@ -44,8 +44,11 @@ from .models import ContactModel
 __all__ = ["critical_time_step"]
 
 
-def critical_time_step(spheres: dict[str, np.ndarray], contact: ContactModel) -> float:
-    """Estimate of the critical time step [time] for the scene's spheres (see module doc)."""
+def critical_time_step(spheres: dict[str, np.ndarray], contact: ContactModel, wall_scale: float = 1.0) -> float:
+    """Estimate of the critical time step [time] for the scene's spheres (see module doc).
+
+    ``wall_scale``: the largest penalty scale SFP of the scene's mesh walls and beams
+    (their normal stiffness is ``SFP`` times a plane's), >= 1 counts."""
     free = ~spheres["fixed"]
     if not free.any():
         return math.inf
@@ -57,6 +60,7 @@ def critical_time_step(spheres: dict[str, np.ndarray], contact: ContactModel) ->
         omega_sq = np.max(contact.normk * kr / m)
     else:
         omega_sq = abs(contact.normk) / (0.5 * float(np.min(m)))
+    omega_sq = omega_sq * max(1.0, float(wall_scale))
     if contact.rotational:
         # tangential mode of the contact point: 1/m + r^2/I (= 7/(2m) for a solid sphere)
         factor = np.max(contact.sheark * (1.0 + m * r**2 / inertia))

@@ -229,6 +229,25 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             return (x - c) / s
         return fallback
 
+    snap = F(1.0 - 5e-7)  # cos(1e-3)
+
+    @wp.func
+    def triangle_contact(x: V, a: V, b: V, c: V):
+        """Closest point, barycentric weights, distance and normal (towards x) for a triangle.
+        A normal within 1e-3 rad of the face normal is snapped to it: on a flat patch the
+        direction from an edge point, rounded in float32 at large coordinates, would tilt."""
+        cl, bary = closest_on_triangle(x, a, b, c)
+        fn = wp.normalize(wp.cross(b - a, c - a))
+        rel = x - cl
+        if wp.dot(rel, fn) < zero:
+            fn = -fn
+        dist = wp.length(rel)
+        nl = contact_normal(x, cl, dist, fn)
+        if wp.dot(nl, fn) > snap:
+            nl = fn
+            dist = wp.dot(x - a, fn)
+        return cl, bary, dist, nl
+
     @wp.func
     def closest_on_segment(x: V, a: V, b: V):
         ab = b - a
@@ -374,14 +393,9 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                 face = int(0)
                 while wp.mesh_query_aabb_next(qa, face):
                     i0, i1, i2, a, b, c = tri(mid, face)
-                    cl, bary = closest_on_triangle(xl, a, b, c)
-                    dist = wp.length(xl - cl)
+                    cl, bary, dist, nl = triangle_contact(xl, a, b, c)
                     if dist >= r:
                         continue
-                    fn = wp.normalize(wp.cross(b - a, c - a))
-                    if wp.dot(xl - cl, fn) < zero:
-                        fn = -fn
-                    nl = contact_normal(xl, cl, dist, fn)
                     # one contact per smooth patch: is there a closer contact whose plane holds cl?
                     dominated = bool(False)
                     qb = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
@@ -390,15 +404,10 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                         if g == face:
                             continue
                         j0, j1, j2, a2, b2, c2 = tri(mid, g)
-                        cl2, bary2 = closest_on_triangle(xl, a2, b2, c2)
-                        d2 = wp.length(xl - cl2)
+                        cl2, bary2, d2, n2 = triangle_contact(xl, a2, b2, c2)
                         if d2 >= r:
                             continue
                         if d2 < dist - tie or (wp.abs(d2 - dist) <= tie and g < face):
-                            fn2 = wp.normalize(wp.cross(b2 - a2, c2 - a2))
-                            if wp.dot(xl - cl2, fn2) < zero:
-                                fn2 = -fn2
-                            n2 = contact_normal(xl, cl2, d2, fn2)
                             if wp.dot(cl - cl2, n2) <= tol:
                                 dominated = True
                                 break

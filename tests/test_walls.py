@@ -1,0 +1,270 @@
+"""Mesh walls, belts, moving and deforming surfaces, beams (issue 4 acceptance 1-7).
+
+References (each test names its own):
+- static equilibrium on a wall: F_n = m g and overlap d = m g / K_n, K_n = SFP NORMK k r
+  (wdem.coupling.mesh), exactly one contact however many triangles share the point;
+- rolling on an incline without slip: a = g sin(theta) / (1 + I / (m l^2)), l the lever of
+  the contact point (l = r - d; 5/7 g sin(theta) for l -> r); sliding: a = g (sin - mu cos);
+- wall restitution: the ODE of the clamped linear spring-dashpot (tests/helpers.py);
+- action and reaction (Newton's third law) between the spheres and the wall's vertices.
+
+All scenes share one contact model and one wall specialisation (friction on, per-sphere
+wall forces recorded) so that the file compiles few kernels.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+import wdem
+from helpers import spring_dashpot_impact
+
+R = 0.01
+MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
+STIFF = wdem.Material(density=2500.0, youngs_modulus=5e8, poisson_ratio=0.3)
+CONTACT = wdem.ContactModel(ndamp=0.7, tdamp=0.4, fric=0.4, fricr=0.0)
+G = 9.81
+
+
+def grid(n: int, half: float, z: float = 0.0):
+    """A flat square [-half, half]^2 at height z of n x n cells, each split into two triangles."""
+    xs = np.linspace(-half, half, n + 1)
+    verts = np.array([[x, y, z] for y in xs for x in xs])
+    faces = []
+    for j in range(n):
+        for i in range(n):
+            a = j * (n + 1) + i
+            b, c, d = a + 1, a + n + 1, a + n + 2
+            faces += [[a, b, d], [a, d, c]]
+    return verts, np.array(faces)
+
+
+def k_wall(mat, r, sfp=1.0):
+    return sfp * CONTACT.normk * mat.bulk_modulus * r
+
+
+def mass(mat, r):
+    return 4.0 / 3.0 * math.pi * r**3 * mat.density
+
+
+@pytest.mark.parametrize("where,cells", [("diagonal", 1), ("vertex", 4)])
+def test_resting_on_shared_edge_and_vertex(where, cells):
+    # 1 cell: the sphere sits on the shared diagonal of the two triangles (off-centre, on x = y);
+    # 4x4 cells: on the grid's centre vertex, shared by six triangles
+    x0 = (0.1, 0.1) if where == "diagonal" else (0.0, 0.0)
+    m = mass(MAT, R)
+    kn = k_wall(MAT, R)
+    d_eq = m * G / kn
+    scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
+    scene.add_spheres([[x0[0], x0[1], R - d_eq]], R, material=MAT)
+    scene.add_mesh(grid(cells, 0.5), coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.7))
+    sim = scene.build(device="cpu", record_wall_forces=True)
+    sim.run(0.15)
+    x1 = sim.positions()[0]
+    sim.run(0.1)
+    x2 = sim.positions()[0]
+    load = sim.wall_load(0)
+    # weight within 0.1% (issue); the overlap tells one contact from several (six contacts would
+    # each carry a sixth: d would be d_eq / 6)
+    assert abs(-load.force[2] / (m * G) - 1.0) < 1e-3
+    d = R - x2[2]
+    assert abs(d / d_eq - 1.0) < 1e-3, f"overlap {d:.6g} vs m g / K_n = {d_eq:.6g}"
+    # no lateral drift: below 1e-6 radius per second over the last 0.1 s (issue)
+    drift = np.linalg.norm(x2[:2] - x1[:2]) / 0.1
+    assert drift < 1e-6 * R
+    assert np.linalg.norm(sim.velocities()[0, :2]) < 1e-6 * R
+    # the per-vertex reactions sum to minus the sphere's wall force
+    rec = sim.walls.rec_f.numpy()[0]
+    np.testing.assert_allclose(sim.wall_vertex_forces(0).sum(axis=0), -rec, rtol=1e-5, atol=1e-9)
+
+
+def incline(theta_deg: float, fric: float, mode: str = "perimeter", mat=STIFF):
+    """A sphere released at rest on a mesh plane tilted by theta about the y axis; returns
+    (measured acceleration along the slope, final angular speed, sim)."""
+    th = math.radians(theta_deg)
+    v, f = grid(2, 1.0)
+    rot = np.array([[math.cos(th), 0.0, math.sin(th)], [0.0, 1.0, 0.0], [-math.sin(th), 0.0, math.cos(th)]])
+    v = v @ rot.T
+    nrm = rot @ np.array([0.0, 0.0, 1.0])
+    down = rot @ np.array([1.0, 0.0, 0.0])  # down the slope (the plane falls towards +x)
+    m = mass(mat, R)
+    d_eq = m * G * math.cos(th) / k_wall(mat, R)
+    scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
+    scene.add_spheres([nrm * (R - d_eq)], R, material=mat)
+    # perimeter: FRICD is rolling resistance (none here); node-to-surface: FD = FS
+    fric_d = fric if mode == "node_to_surface" else 0.0
+    scene.add_mesh((v, f), coupling=wdem.SurfaceCoupling(fric_s=fric, fric_d=fric_d, damp=0.7, mode=mode))
+    sim = scene.build(device="cpu", record_wall_forces=True)
+    sim.run(0.02)  # let the contact settle
+    ts, ss = [], []
+    for _ in range(10):
+        sim.run(0.01)
+        ts.append(sim.time)
+        ss.append(float(sim.positions()[0] @ down))
+    a = 2.0 * np.polyfit(ts, ss, 2)[0]
+    return a, float(np.linalg.norm(sim.angular_velocities()[0])), sim, d_eq
+
+
+def test_incline_rolls_at_five_sevenths():
+    # tan(10 deg) = 0.18 < 7/2 mu = 1.4: rolling without slip. Reference with the model's lever
+    # l = r - d (the contact point on the surface): a = g sin / (1 + 0.4 r^2 / l^2), 0.1% from
+    # 5/7 g sin at this stiffness (d / r = 2.5e-4); 1% is the issue's tolerance
+    a, w, sim, d = incline(10.0, 0.4)
+    ref = 5.0 / 7.0 * G * math.sin(math.radians(10.0))
+    assert abs(a / ref - 1.0) < 0.01, f"a = {a:.5g}, 5/7 g sin = {ref:.5g}"
+    assert w > 0.0
+
+
+def test_incline_slides_when_steep():
+    # tan(30 deg) = 0.577 > 7/2 mu = 0.35: sliding, a = g (sin - mu cos) (Coulomb); 1% (issue)
+    a, w, sim, d = incline(30.0, 0.1)
+    th = math.radians(30.0)
+    ref = G * (math.sin(th) - 0.1 * math.cos(th))
+    assert abs(a / ref - 1.0) < 0.01, f"a = {a:.5g}, g (sin - mu cos) = {ref:.5g}"
+
+
+def test_node_to_surface_never_rolls():
+    # node-to-surface friction acts at the centre: no torque, no spin. At 10 deg with FS = 0.4
+    # (tan < mu) the sphere stays put; at 30 deg with FS = FD = 0.1 it slides at g (sin - mu cos)
+    a, w, sim, d = incline(10.0, 0.4, mode="node_to_surface")
+    assert w == 0.0
+    assert abs(a) < 1e-3 * G
+    a, w, sim, d = incline(30.0, 0.1, mode="node_to_surface")
+    th = math.radians(30.0)
+    assert w == 0.0
+    assert abs(a / (G * (math.sin(th) - 0.1 * math.cos(th))) - 1.0) < 0.01
+
+
+@pytest.mark.parametrize("damp", [0.0, 0.3, 0.7])
+def test_wall_restitution_matches_ode(damp):
+    # normal impact on a mesh (no gravity) at 400 steps per contact: restitution vs the ODE of the
+    # clamped spring-dashpot with K = NORMK k r, c = 2 DAMP sqrt(m K); 1% (issue), the accuracy
+    # tests/test_impact.py establishes for this step count
+    m = mass(MAT, R)
+    kn = k_wall(MAT, R)
+    t_c = math.pi * math.sqrt(m / kn)
+    v0 = 0.5
+    scene = wdem.Scene(gravity=(0, 0, 0), contact=CONTACT)
+    scene.add_spheres([[0.0, 0.0, R + 1e-4]], R, material=MAT, velocities=[[0.0, 0.0, -v0]])
+    scene.add_mesh(grid(2, 0.5), coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=damp))
+    sim = scene.build(device="cpu", dt=t_c / 400, record_wall_forces=True)
+    sim.run(3 * t_c)
+    e = sim.velocities()[0, 2] / v0
+    e_ref, _ = spring_dashpot_impact(kn, m, damp, v0, clamp=True)
+    assert abs(e / e_ref - 1.0) < 0.01, f"e = {e:.5f}, ODE {e_ref:.5f}"
+
+
+@pytest.mark.parametrize("mode", ["perimeter", "node_to_surface"])
+def test_belt_carries_spheres_at_belt_speed(mode):
+    # a static mesh with belt velocity V: friction drags the spheres until their contact point
+    # moves with the belt. With the perimeter law a free sphere first rolls (it would end at
+    # 2/7 V without rolling resistance); FRICD removes the spin, so both modes end at V (1%, issue)
+    V = 0.3
+    pos = [[x, 0.0, R + 0.002] for x in (-0.2, -0.1, 0.0)]
+    scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
+    scene.add_spheres(pos, R, material=MAT)
+    cpl = wdem.SurfaceCoupling(fric_s=0.5, fric_d=0.2 if mode == "perimeter" else 0.5, damp=0.5,
+                               belt_velocity=(V, 0.0, 0.0), mode=mode)
+    scene.add_mesh(grid(4, 1.0), coupling=cpl)
+    sim = scene.build(device="cpu", record_wall_forces=True)
+    x0 = sim.positions()[:, 0]
+    sim.run(0.6)
+    v = sim.velocities()
+    np.testing.assert_allclose(v[:, 0], V, rtol=0.01)
+    assert np.all(np.abs(v[:, 1]) < 1e-3 * V)
+    assert np.all(sim.positions()[:, 0] - x0 > 0.1)  # carried
+
+
+def drum_scene(n_side=4):
+    """Spheres in a closed hexagonal-prism drum (axis y) turning at 2 rad/s."""
+    import trimesh
+
+    drum = trimesh.creation.cylinder(radius=0.1, height=0.06, sections=24)
+    drum.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1, 0, 0]))
+    g = np.linspace(-0.04, 0.04, n_side)
+    pos = np.array([[x, y, z] for x in g for y in (-0.012, 0.012) for z in g - 0.03])
+    scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
+    scene.add_spheres(pos, 0.008, material=MAT)
+    scene.add_mesh(drum, coupling=wdem.SurfaceCoupling(fric_s=0.5, fric_d=0.05, damp=0.3),
+                   motion=wdem.RigidMotion(angular_velocity=2.0, axis=(0, 1, 0), center=(0, 0, 0)))
+    return scene
+
+
+def test_drum_action_equals_reaction():
+    # Newton's third law: the per-vertex reactions on the rotating drum sum to minus the sum of
+    # the wall forces on the spheres, and their moment about the axis to minus the spheres'
+    # (r x F + the contact torques); 1e-5 relative (issue): float32 sums of a few hundred terms
+    pytest.importorskip("trimesh")
+    sim = drum_scene().build(device="cpu", record_wall_forces=True)
+    sim.run(0.3)
+    for _ in range(3):
+        sim.step(37)
+        x = sim.positions()
+        f = sim.walls.rec_f.numpy().astype(np.float64)
+        t = sim.walls.rec_t.numpy().astype(np.float64)
+        # rec_* belong to the state before the last step
+        x_prev = x - sim.dt * sim.velocities()
+        load = sim.wall_load(0, point=(0, 0, 0))
+        f_sph = f.sum(axis=0)
+        t_sph = (np.cross(x_prev, f) + t).sum(axis=0)
+        assert np.linalg.norm(f_sph) > 0.5 * mass(MAT, 0.008) * G * len(x)  # the drum carries them
+        np.testing.assert_allclose(load.force, -f_sph, rtol=1e-5, atol=1e-5 * np.linalg.norm(f_sph))
+        np.testing.assert_allclose(load.torque[1], -t_sph[1], rtol=1e-5, atol=1e-5 * abs(t_sph[1]))
+    # the drum lifts its charge: the bed's centre of mass moves with the rotation (about +y,
+    # a point at -z moves towards -x... so the centre shifts to x < 0)
+    assert sim.positions()[:, 0].mean() < -0.005
+
+
+def test_deforming_mesh_pushes_spheres():
+    # the user raises a deformable floor at 0.05 m/s; the resting sphere rides on it, and the
+    # per-vertex forces sum to minus the sphere's wall force (1e-5)
+    m = mass(MAT, R)
+    d_eq = m * G / k_wall(MAT, R)
+    verts, faces = grid(2, 0.2)
+    scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
+    scene.add_spheres([[0.01, 0.02, R - d_eq]], R, material=MAT)
+    scene.add_mesh((verts, faces), coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.7), deformable=True)
+    sim = scene.build(device="cpu", record_wall_forces=True)
+    sim.run(0.05)
+    u = 0.05
+    z0 = sim.positions()[0, 2]
+    t0 = sim.time
+    vel = np.tile([0.0, 0.0, u], (len(verts), 1))
+    for _ in range(300):
+        lift = u * (sim.time - t0)
+        sim.set_wall_vertices(0, verts + [0.0, 0.0, lift], velocities=vel)
+        sim.step(1)
+    lifted = u * (sim.time - t0)
+    dz = sim.positions()[0, 2] - z0
+    assert abs(dz - lifted) < 0.05 * lifted + 2e-5, f"sphere rose {dz:.4g}, floor {lifted:.4g}"
+    rec = sim.walls.rec_f.numpy()[0]
+    np.testing.assert_allclose(sim.wall_vertex_forces(0).sum(axis=0), -rec, rtol=1e-5, atol=1e-9)
+    assert rec[2] > 0.5 * m * G
+
+
+@pytest.mark.parametrize("offset", [0.0, 0.002, -0.002])
+def test_sphere_on_beam(offset):
+    # a sphere on a horizontal capsule (axis x, radius rb): centred it carries its weight
+    # (F = m g within 0.1%); released off-centre (y = +-2 mm) it rolls off to that side
+    rb = 0.005
+    m = mass(MAT, R)
+    d_eq = m * G / k_wall(MAT, R)
+    pts = np.array([[-0.2, 0.0, 0.0], [0.0, 0.0, 0.0], [0.2, 0.0, 0.0]])
+    segs = np.array([[0, 1], [1, 2]])
+    y = offset
+    z = math.sqrt(max((R + rb - d_eq) ** 2 - y * y, 0.0))
+    scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
+    scene.add_spheres([[0.05, y, z]], R, material=MAT)
+    scene.add_beams(pts, segs, rb, coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.7))
+    sim = scene.build(device="cpu", record_wall_forces=True)
+    if offset == 0.0:
+        sim.run(0.2)
+        load = sim.beam_load(0)
+        assert abs(-load.force[2] / (m * G) - 1.0) < 1e-3
+        assert abs(sim.positions()[0, 1]) < 1e-9
+    else:
+        sim.run(0.4)
+        x = sim.positions()[0]
+        assert np.sign(x[1]) == np.sign(offset) and abs(x[1]) > R + rb
+        assert x[2] < 0.0  # fell past the beam
