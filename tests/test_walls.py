@@ -268,3 +268,59 @@ def test_sphere_on_beam(offset):
         x = sim.positions()[0]
         assert np.sign(x[1]) == np.sign(offset) and abs(x[1]) > R + rb
         assert x[2] < 0.0  # fell past the beam
+
+
+def test_rigid_motion_from_curves_and_callable():
+    # the device evaluates piecewise-linear velocity curves and their exact integral: the wall's
+    # vertices follow p0 + int_0^t v (translation) and the rotation by int_0^t omega; a Python
+    # callable giving the same velocities (trapezoidal rule on the host) agrees to O(dt^2)
+    verts, faces = grid(1, 0.1)
+    vel = wdem.Curve([0.0, 0.05, 0.1], [[0.0, 0.0, 0.0], [0.2, 0.0, 0.1], [0.2, 0.0, 0.1]])
+    om = wdem.Curve([0.0, 0.1], [0.0, 4.0])
+    motions = [
+        wdem.RigidMotion(velocity=vel, angular_velocity=om, axis=(0, 0, 1), center=(0.05, 0, 0)),
+        wdem.RigidMotion(function=lambda t: (vel(t), om(t)), axis=(0, 0, 1), center=(0.05, 0, 0)),
+    ]
+    got = []
+    for motion in motions:
+        scene = wdem.Scene(gravity=(0, 0, 0), contact=CONTACT)
+        scene.add_spheres([[5.0, 5.0, 5.0]], R, material=MAT)
+        scene.add_mesh((verts, faces), coupling=wdem.SurfaceCoupling(fric_s=0.4), motion=motion)
+        sim = scene.build(device="cpu", dt=1e-4, record_wall_forces=True)
+        sim.step(1200)
+        t = (sim.steps - 1) * sim.dt  # the pose of the last step's forces
+        got.append(sim.wall_vertices(0))
+    d, th = motions[0].pose(t)
+    c = np.array([0.05, 0.0, 0.0])
+    rot = np.array([[math.cos(th), -math.sin(th), 0], [math.sin(th), math.cos(th), 0], [0, 0, 1]])
+    ref = (verts - c) @ rot.T + c + d
+    np.testing.assert_allclose(got[0], ref, atol=2e-6)  # float32 pose
+    np.testing.assert_allclose(got[1], ref, atol=1e-5)  # trapezoidal rule, dt = 1e-4
+
+
+def test_mesh_input_validation():
+    verts, faces = grid(1, 0.1)
+    scene = wdem.Scene(contact=CONTACT)
+    with pytest.raises(ValueError, match="empty"):
+        scene.add_mesh((np.zeros((0, 3)), np.zeros((0, 3), int)))
+    bad = verts.copy()
+    bad[1, 2] = np.nan
+    with pytest.raises(ValueError, match="vertex 1 is not finite"):
+        scene.add_mesh((bad, faces))
+    with pytest.raises(ValueError, match="shape"):
+        scene.add_mesh((verts[:, :2], faces))
+    with pytest.raises(ValueError, match="indices"):
+        scene.add_mesh((verts, faces + 10))
+    with pytest.warns(UserWarning, match="degenerate"):
+        scene.add_mesh((verts, np.vstack([faces, [[0, 0, 1]]])))
+    assert scene.meshes[-1].faces.shape == (2, 3)
+    with pytest.raises(ValueError, match="damp"):
+        wdem.SurfaceCoupling(damp=1.5)
+    with pytest.raises(ValueError, match="mode"):
+        wdem.SurfaceCoupling(mode="nodes")
+    with pytest.raises(ValueError, match="strictly increasing"):
+        wdem.Curve([0.0, 0.0], [1.0, 2.0])
+    with pytest.raises(ValueError, match="not both"):
+        scene.add_mesh((verts, faces), motion=wdem.RigidMotion(), deformable=True)
+    with pytest.raises(ValueError, match="radius"):
+        scene.add_beams([[0, 0, 0], [1, 0, 0]], [[0, 1]], -1.0)
