@@ -3,7 +3,10 @@ bounding-box centre so that rounding stays near 1e-7 of the body size).
 
 Signed distance
     ``s(x) = -sign * |x - c(x)|`` with ``c(x)`` the closest point on the triangle mesh
-    (:func:`warp.mesh_query_point_sign_normal`, angle-weighted pseudo-normal sign);
+    and the sign from the generalised winding number
+    (:func:`warp.mesh_query_point_sign_winding_number`; the pseudo-normal sign of
+    :func:`warp.mesh_query_point_sign_normal` is cheaper but misjudges points that are
+    equally far from many faces, such as the centre of a torus' hole);
     **positive inside**, as in ``trimesh.proximity.signed_distance`` [length].
 
 Relaxation sweep (Jacobi: every sphere reads the old positions, writes new ones)
@@ -44,7 +47,7 @@ __all__ = [
 @wp.func
 def _query(mesh: wp.uint64, x: wp.vec3, far: float):
     """Signed distance (positive inside) and inward unit normal at ``x``."""
-    q = wp.mesh_query_point_sign_normal(mesh, x, far)
+    q = wp.mesh_query_point_sign_winding_number(mesh, x, far)
     s = -far
     n = wp.vec3(0.0, 0.0, 0.0)
     if q.result:
