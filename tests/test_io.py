@@ -18,8 +18,11 @@ import wdem
 from helpers import add_closed_box
 from wdem.io import UsdWriter, VtkWriter, load_snapshot, save_snapshot
 
-pxr = pytest.importorskip("pxr")
-from pxr import Sdf, Usd, UsdGeom  # noqa: E402
+try:
+    from pxr import Sdf, Usd, UsdGeom
+except ImportError:  # the snapshot and run tests do not need USD
+    Sdf = Usd = UsdGeom = None
+requires_usd = pytest.mark.skipif(Usd is None, reason="needs usd-core (pxr)")
 
 SPACING = 0.0085  # lattice spacing of the initial spheres [m]
 
@@ -50,6 +53,7 @@ def test_import_does_not_load_pxr_or_meshio():
     assert out.strip().splitlines()[-1] == "[]"
 
 
+@requires_usd
 def test_usd_run_1000_spheres_100_frames(tmp_path):
     """(a) run(output=UsdWriter) of 1000 spheres for 100 frames: pxr reads back one PointInstancer
     with 100 time samples whose positions equal sim.positions() at those steps (float32), and
@@ -93,6 +97,7 @@ def test_usd_run_1000_spheres_100_frames(tmp_path):
     assert len(clip.ListTimeSamplesForPath("/World/particles.scales")) == 100
 
 
+@requires_usd
 def test_usd_changing_count(tmp_path):
     """(b) frames of 10, 50, 30 spheres with ids (then 30 others of another size): at every time
     sample, positions, protoIndices, ids, scales and the primvars have the frame's length and
@@ -131,6 +136,7 @@ def test_usd_changing_count(tmp_path):
     assert attrs["ids"].GetTimeSamples() == [0.0, 1.0, 2.0, 5.0]  # written when they change
 
 
+@requires_usd
 def test_usd_chunks_read_back_through_root(tmp_path):
     """(c) 30 frames in chunks of 10: three clip layers of 10 frames each, and the root layer
     alone gives all 30 frames, including a changing count and an animated mesh wall."""
@@ -252,6 +258,7 @@ def test_vtk_frames_read_back_with_meshio(tmp_path):
     assert meshio.read(out / "lid_000000.vtu").cells_dict["triangle"].tolist() == [[0, 1, 2]]
 
 
+@requires_usd
 def test_run_callbacks_and_path_output(tmp_path):
     """Simulation.run: bare callbacks every `every` steps, (k, fn) pairs, absolute-step intervals
     over consecutive runs, a callback returning True stops the run, and an output path opens
