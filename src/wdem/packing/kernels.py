@@ -145,7 +145,8 @@ def measure(
     stats: wp.array(dtype=float),
 ):
     """Per sphere: the deepest overlap with a neighbour as a fraction of the smaller
-    radius, ``max_j (r_i + r_j - |x_i - x_j|) / min(r_i, r_j)`` (-1 without contact),
+    radius, ``max_j (r_i + r_j - |x_i - x_j|) / min(r_i, r_j)`` over the neighbours
+    closer than ``1.5 (r_i + r_j)`` (negative: a gap; -1 with no such neighbour),
     and an upper bound of the protrusion through the surface as a fraction of its
     radius, ``(r_i - s(x_i)) / r_i`` (exact within ``2 r_i`` of the wall; ``reach`` =
     ``2 r_max``). ``stats[0]``, ``stats[1]``: their maxima over all spheres."""
@@ -161,7 +162,7 @@ def measure(
             contact = ri + rj
             d = xi - x[j]
             dist2 = wp.dot(d, d)
-            if dist2 < contact * contact:
+            if dist2 < 2.25 * contact * contact:  # near neighbours: gaps count too (negative)
                 worst = wp.max(worst, (contact - wp.sqrt(dist2)) / wp.min(ri, rj))
     moved = wp.length(xi - wall_x[i])
     s = wall_s[i] - moved
