@@ -219,6 +219,63 @@ def test_restart_is_bit_for_bit(tmp_path, half_list):
     assert not np.array_equal(a.angular_velocities(), d.angular_velocities())
 
 
+def wall_scene() -> wdem.Scene:
+    """The 200-sphere box with a static floor mesh and a rising, frictional ramp mesh."""
+    scene = box_scene(200)
+    quad = np.array([[0.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.05, 0.05, 0.0], [0.0, 0.05, 0.0]])
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    scene.add_mesh((quad + [0, 0, 0.001], faces), name="floor")
+    ramp = quad + np.array([0.0, 0.0, 0.01]) + np.outer(quad[:, 0], [0.0, 0.0, 0.2])
+    scene.add_mesh((ramp, faces), coupling=wdem.SurfaceCoupling(fric_s=0.4, fric_d=0.05, damp=0.3),
+                   motion=wdem.RigidMotion(velocity=(0.0, 0.0, 0.01)), name="ramp")
+    return scene
+
+
+@requires_usd
+def test_restart_and_output_with_mesh_walls(tmp_path):
+    """Mesh-wall state (contact history, poses) is in the snapshot: a restart continues bit for
+    bit. write_frame writes the simulation's walls: the static floor once, the moving ramp's
+    points every frame, equal to sim.wall_vertices; the same in the VTK output."""
+    meshio = pytest.importorskip("meshio")
+    scene = wall_scene()
+    a = scene.build()
+    a.step(300)
+    b = scene.build()
+    usd = UsdWriter.from_simulation(tmp_path / "walls.usdc", b)
+    vtk = VtkWriter(tmp_path / "vtk")
+    ramp = []
+
+    class Both:
+        @staticmethod
+        def write_frame(s):
+            usd.write_frame(s)
+            vtk.write_frame(s)
+
+    b.run(150 * b.dt, callbacks=[(50, lambda s: ramp.append(s.wall_vertices(1)))], output=Both, output_every=50)
+    usd.close()
+    vtk.close()
+    snap = save_snapshot(b, tmp_path / "b.npz")
+    c = scene.build()
+    load_snapshot(c, snap)
+    c.step(150)
+    for name in ("positions", "velocities", "angular_velocities"):
+        assert np.array_equal(getattr(a, name)(), getattr(c, name)()), name
+    assert np.array_equal(a.wall_vertex_forces(1), c.wall_vertex_forces(1))
+
+    stage = Usd.Stage.Open(str(tmp_path / "walls.usdc"))
+    floor = UsdGeom.Mesh(stage.GetPrimAtPath("/World/walls/floor"))
+    moving = UsdGeom.Mesh(stage.GetPrimAtPath("/World/walls/ramp"))
+    assert floor.GetPointsAttr().GetNumTimeSamples() == 0
+    assert np.array_equal(np.asarray(floor.GetPointsAttr().Get()), b.wall_vertices(0).astype(np.float32))
+    assert moving.GetPointsAttr().GetTimeSamples() == [0.0, 1.0, 2.0, 3.0]
+    for f, pts in enumerate(ramp):
+        assert np.array_equal(np.asarray(moving.GetPointsAttr().Get(f)), pts.astype(np.float32))
+    assert ramp[-1][0, 2] > ramp[0][0, 2]  # it rose
+    assert (tmp_path / "vtk" / "floor.vtu").exists() and not (tmp_path / "vtk" / "floor_000000.vtu").exists()
+    np.testing.assert_array_equal(meshio.read(tmp_path / "vtk" / "ramp_000003.vtu").points, ramp[-1])
+    assert len(ET.parse(tmp_path / "vtk" / "ramp.pvd").getroot().find("Collection")) == 4
+
+
 def test_snapshot_rejects_other_build(tmp_path):
     """A snapshot only loads into a simulation built the same way (same dt, same scene)."""
     scene = box_scene(200)

@@ -126,6 +126,16 @@ def simulation_materials(sim) -> np.ndarray:
     return np.asarray(sim._material, dtype=np.int32)
 
 
+def simulation_walls(sim) -> list[tuple[str, np.ndarray, bool, int]]:
+    """Mesh walls of a simulation: (label, faces (F, 3), moving, index); the vertices are
+    ``sim.wall_vertices(index)``. Moving: a prescribed motion or deformable."""
+    walls = getattr(sim, "walls", None)
+    if walls is None:
+        return []
+    return [(w.name or f"wall_{k}", np.asarray(w.faces), w.motion is not None or bool(w.deformable), k)
+            for k, w in enumerate(walls.meshes)]
+
+
 def material_names(materials: Sequence) -> list[str]:
     """Labels of materials for outputs: ``material.name`` or ``material_<k>``."""
     return [getattr(m, "name", "") or f"material_{k}" for k, m in enumerate(materials)]
@@ -257,6 +267,7 @@ class UsdWriter:
         self._sparse: dict[str, tuple[np.ndarray, int]] = {}  # name -> (last value, its chunk index)
         self._scales = None  # (radii, their Vt scales array), shared by the frames while unchanged
         self._meshes: dict[str, dict] = {}
+        self._sim_walls: dict[int, str] = {}  # simulation wall index -> mesh name
         self._manifest = None
         self._chunk: _Chunk | None = None
         self._closed = False
@@ -289,16 +300,33 @@ class UsdWriter:
         return list(self._times)
 
     # ----------------------------------------------------------------- writing
-    def write_frame(self, sim, *, orientations=None, primvars: Mapping[str, Any] | None = None) -> int:
+    def write_frame(self, sim, *, orientations=None, primvars: Mapping[str, Any] | None = None,
+                    walls: bool = True) -> int:
         """Write the current state of a :class:`wdem.Simulation` as the frame at ``sim.time``.
 
         Positions, radii (as scales), ids, materials (as prototype indices) and the speed
         primvar come from ``sim``; ``orientations`` and ``primvars`` are passed to :meth:`write`.
+        With ``walls``, the simulation's mesh walls are written too (:meth:`write_mesh`, named
+        after the walls): static ones once, moving or deformable ones every frame.
         Returns the frame's time code.
         """
-        return self.write(sim.time, sim.positions(), sim.radii(), ids=simulation_ids(sim),
-                          proto_indices=simulation_materials(sim), orientations=orientations,
-                          velocities=sim.velocities(), primvars=primvars)
+        frame = self.write(sim.time, sim.positions(), sim.radii(), ids=simulation_ids(sim),
+                           proto_indices=simulation_materials(sim), orientations=orientations,
+                           velocities=sim.velocities(), primvars=primvars)
+        if walls:
+            for label, faces, moving, k in simulation_walls(sim):
+                name = self._sim_walls.get(k)
+                if name is None:
+                    taken = set(self._meshes) | set(self._sim_walls.values())
+                    name = base = self._px.Tf.MakeValidIdentifier(label)
+                    j = 1
+                    while name in taken:
+                        name, j = f"{base}_{j}", j + 1
+                    self._sim_walls[k] = name
+                    self.write_mesh(name, sim.wall_vertices(k), faces, time=sim.time if moving else None)
+                elif moving:
+                    self.write_mesh(name, sim.wall_vertices(k), time=sim.time)
+        return frame
 
     def write(
         self,

@@ -124,12 +124,24 @@ class VtkWriter:
         """The time-series index (written by :meth:`close`)."""
         return self.directory / f"{self.prefix}.pvd"
 
-    def write_frame(self, sim, *, point_data: Mapping[str, Any] | None = None) -> Path:
-        """Write the current state of a :class:`wdem.Simulation` as the frame at ``sim.time``."""
-        from .usd import simulation_ids, simulation_materials
+    def write_frame(self, sim, *, point_data: Mapping[str, Any] | None = None, walls: bool = True) -> Path:
+        """Write the current state of a :class:`wdem.Simulation` as the frame at ``sim.time``.
 
-        return self.write(sim.time, sim.positions(), sim.radii(), ids=simulation_ids(sim),
+        With ``walls``, the simulation's mesh walls are written too (:meth:`write_mesh`, named
+        after the walls, ``wall_<k>`` when unnamed): static ones once, moving or deformable
+        ones every frame.
+        """
+        from .usd import simulation_ids, simulation_materials, simulation_walls
+
+        path = self.write(sim.time, sim.positions(), sim.radii(), ids=simulation_ids(sim),
                           velocities=sim.velocities(), materials=simulation_materials(sim), point_data=point_data)
+        if walls:
+            for label, faces, moving, k in simulation_walls(sim):
+                name = label.replace(os.sep, "_")
+                name = f"{name}_wall" if name == self.prefix else name
+                if moving or name not in self._walls:
+                    self.write_mesh(name, sim.wall_vertices(k), faces, time=sim.time if moving else None)
+        return path
 
     def write(self, time: float, positions, radii, *, ids=None, velocities=None, materials=None,
               point_data: Mapping[str, Any] | None = None) -> Path:
