@@ -63,6 +63,9 @@ from ..particles import ParticleTypes
 __all__ = ["make_wall_types", "make_wall_kernels", "HISTORY_SLOTS"]
 
 HISTORY_SLOTS = 3  # wall contacts remembered per sphere
+CACHE_SLOTS = 8  # static-wall candidate triangles cached per sphere at each list rebuild
+LOCAL_FACES = 16  # candidate triangles one sphere examines per wall and step
+FACE_BITS = 26  # a cached candidate packs (wall << FACE_BITS) | face
 
 
 def _struct(name: str, fields: dict) -> type:
@@ -316,29 +319,51 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
 
     tie_rel = F(1e-6)
     tol_rel = F(1e-4)
+    C = CACHE_SLOTS
+    L = LOCAL_FACES
+    Faces = wp.types.vector(length=LOCAL_FACES, dtype=wp.int32)
+    face_mask = (1 << FACE_BITS) - 1
 
     @wp.kernel(module="unique")
     def near(
         xref: wp.array(dtype=V), props: wp.array(dtype=Props), skin: F, n_meshes: int,
         mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
-        beam_bvh: wp.uint64, beam_r_max: F, mask: wp.array(dtype=wp.int32),
+        beam_bvh: wp.uint64, beam_r_max: F, mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
+        ncand: wp.array(dtype=wp.int32),
     ):
-        # bit w: sphere i is within r + skin of static wall w (bit 31: near a beam)
+        # static walls: cache the triangles within r + skin of the sphere (safe mode rebuilds the
+        # lists before a sphere moves skin / 2); ncand = -1: more than the cache holds, query the
+        # BVH every step. Beams: bit 31 of mask marks a sphere near a beam.
         i = wp.tid()
         r = props[i].radius
+        reach = r + skin
         bits = int(0)
+        m = int(0)
         if wp.static(has_meshes):
+            ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
             for w in range(n_meshes):
                 if prms[w].always == 0:
+                    mid = mesh_ids[w]
                     xl = to_local(poses[w], xref[i])
-                    q = wp.mesh_query_point_no_sign(mesh_ids[w], wp.vec3f(xl), wp.float32(r + skin))
-                    if q.result:
-                        bits = bits | (1 << w)
+                    xf = wp.vec3f(xl)
+                    qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
+                    face = int(0)
+                    while wp.mesh_query_aabb_next(qa, face):
+                        i0, i1, i2, a, b, c = tri(mid, face)
+                        cl, bary = closest_on_triangle(xl, a, b, c)
+                        if wp.length(xl - cl) < reach:
+                            if m >= 0 and m < C:
+                                cand[i * C + m] = (w << FACE_BITS) | face
+                                m += 1
+                            else:
+                                m = -1
+                            bits = bits | (1 << w)
+        ncand[i] = m
         if wp.static(has_beams):
-            reach = wp.vec3f(wp.float32(r + skin + beam_r_max), wp.float32(r + skin + beam_r_max),
-                             wp.float32(r + skin + beam_r_max))
+            rb = wp.vec3f(wp.float32(reach + beam_r_max), wp.float32(reach + beam_r_max),
+                          wp.float32(reach + beam_r_max))
             xf = wp.vec3f(xref[i])
-            bq = wp.bvh_query_aabb(beam_bvh, xf - reach, xf + reach)
+            bq = wp.bvh_query_aabb(beam_bvh, xf - rb, xf + rb)
             b = int(0)
             if wp.bvh_query_next(bq, b):
                 bits = bits | (1 << 31)
@@ -347,7 +372,8 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
     @wp.kernel(module="unique")
     def contacts(
         src: wp.array(dtype=State), props: wp.array(dtype=Props), status: wp.array(dtype=wp.int32),
-        deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), n_meshes: int,
+        deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
+        ncand: wp.array(dtype=wp.int32), n_meshes: int,
         mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
         beam_bvh: wp.uint64, beam_pts: wp.array(dtype=V), beam_seg: wp.array(dtype=wp.vec2i),
         beam_rad: wp.array(dtype=F), beam_wall: wp.array(dtype=wp.int32), beam_r_max: F,
@@ -387,20 +413,35 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                 pose = poses[w]
                 mid = mesh_ids[w]
                 xl = to_local(pose, s.x)
-                ext = wp.vec3f(wp.float32(r), wp.float32(r), wp.float32(r))
-                xf = wp.vec3f(xl)
-                qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
-                face = int(0)
-                while wp.mesh_query_aabb_next(qa, face):
+                # this wall's candidate triangles: from the cache, or a BVH query
+                faces = Faces()
+                nf = int(0)
+                nc = ncand[i]
+                if wpr.always == 0 and nc >= 0:
+                    for k in range(nc):
+                        e = cand[i * C + k]
+                        if (e >> FACE_BITS) == w and nf < L:
+                            faces[nf] = e & face_mask
+                            nf += 1
+                else:
+                    ext = wp.vec3f(wp.float32(r), wp.float32(r), wp.float32(r))
+                    xf = wp.vec3f(xl)
+                    qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
+                    g = int(0)
+                    while wp.mesh_query_aabb_next(qa, g):
+                        if nf < L:
+                            faces[nf] = g
+                            nf += 1
+                for k in range(nf):
+                    face = faces[k]
                     i0, i1, i2, a, b, c = tri(mid, face)
                     cl, bary, dist, nl = triangle_contact(xl, a, b, c)
                     if dist >= r:
                         continue
                     # one contact per smooth patch: is there a closer contact whose plane holds cl?
                     dominated = bool(False)
-                    qb = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
-                    g = int(0)
-                    while wp.mesh_query_aabb_next(qb, g):
+                    for k2 in range(nf):
+                        g = faces[k2]
                         if g == face:
                             continue
                         j0, j1, j2, a2, b2, c2 = tri(mid, g)

@@ -21,7 +21,7 @@ import numpy as np
 import warp as wp
 
 from ..curves import Curve
-from .mesh import HISTORY_SLOTS, make_wall_kernels, make_wall_types
+from .mesh import CACHE_SLOTS, HISTORY_SLOTS, make_wall_kernels, make_wall_types
 
 __all__ = ["WallSystem", "WallLoad"]
 
@@ -198,6 +198,10 @@ class WallSystem:
             self._moving = any(getattr(w, "motion", None) is not None or isinstance(w.coupling.belt_velocity, Curve)
                                for w in walls)
             self.mask = wp.zeros(n, dtype=wp.int32)
+            static = any(getattr(w, "motion", None) is None and not getattr(w, "deformable", False)
+                         for w in self.meshes)
+            self.cand = wp.zeros(n * CACHE_SLOTS if static else 1, dtype=wp.int32)
+            self.ncand = wp.zeros(n, dtype=wp.int32)
             self.hist = wp.zeros(n * HISTORY_SLOTS if self.friction else 1, dtype=wt.WallHist)
             if self.friction:
                 h = self.hist.numpy()
@@ -250,7 +254,7 @@ class WallSystem:
         sim = self.sim
         wp.launch(self.kernels.near, sim.n,
                   [sim.xref, sim.props, self.F(sim.skin), self.n_meshes, self.mesh_ids, self.poses, self.prms,
-                   self.beam_bvh, self.F(self._r_beam_max), self.mask], device=sim.device)
+                   self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.ncand], device=sim.device)
 
     def apply(self, src) -> None:
         sim = self.sim
@@ -261,14 +265,14 @@ class WallSystem:
         self.vert_force.zero_()
         self.couples.zero_()
         wp.launch(self.kernels.contacts, sim.n,
-                  [src, sim.props, sim.status, sim.deg, self.mask, self.n_meshes, self.mesh_ids, self.poses, self.prms,
+                  [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.ncand, self.n_meshes, self.mesh_ids, self.poses, self.prms,
                    self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
                    self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim._f_acc, sim._t_acc,
                    self.rec_f, self.rec_t, sim._dt_w], device=sim.device)
 
     def arrays(self) -> dict:
         """Device arrays that determine the next steps (for snapshots) or take memory."""
-        return {"wall_mask": self.mask, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
+        return {"wall_mask": self.mask, "wall_cand": self.cand, "wall_ncand": self.ncand, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
                 "wall_kt": self.kt, "wall_kv": self.kv, "wall_kc": self.kc, "wall_motions": self.motions,
                 "wall_vert_force": self.vert_force, "wall_couples": self.couples}
 
