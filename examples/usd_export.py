@@ -91,7 +91,8 @@ def plot(sim, path: str) -> None:
         ax.set_title(title)
         ax.set_xlabel("x [m]")
         ax.set_ylabel("z [m]" if j == 2 else "y [m]")
-    axes[0].plot([-HALF, -HALF, HALF, HALF], [x[:, 2].max() + 0.01, 0.0, 0.0, x[:, 2].max() + 0.01], color="0.3", lw=1.5)
+    top = x[:, 2].max() + 0.01
+    axes[0].plot([-HALF, -HALF, HALF, HALF], [top, 0.0, 0.0, top], color="0.3", lw=1.5)
     axes[1].plot([-HALF, HALF, HALF, -HALF, -HALF], [-HALF, -HALF, HALF, HALF, -HALF], color="0.3", lw=1.5)
     fig.colorbar(coll, ax=axes, label="speed [m/s]", shrink=0.8)
     fig.suptitle(f"{sim.n} spheres poured into a bin, t = {sim.time:.3f} s")

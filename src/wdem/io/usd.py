@@ -193,7 +193,8 @@ class UsdWriter:
         if up_axis not in ("Y", "Z"):
             raise ValueError(f"UsdWriter: up_axis must be 'Y' or 'Z', got {up_axis!r}")
         if orientation_precision not in ("half", "float"):
-            raise ValueError(f"UsdWriter: orientation_precision must be 'half' or 'float', got {orientation_precision!r}")
+            raise ValueError(
+                f"UsdWriter: orientation_precision must be 'half' or 'float', got {orientation_precision!r}")
         self._orient_name = "orientations" if orientation_precision == "half" else "orientationsf"
 
         if isinstance(prototypes, (int, np.integer)):
@@ -415,7 +416,8 @@ class UsdWriter:
         self._check_open()
         px = self._px
         if not px.Tf.IsValidIdentifier(name):
-            raise ValueError(f"write_mesh: {name!r} is not a valid USD identifier (try {px.Tf.MakeValidIdentifier(name)!r})")
+            raise ValueError(
+                f"write_mesh: {name!r} is not a valid USD identifier (try {px.Tf.MakeValidIdentifier(name)!r})")
         pts = _as_points(f"write_mesh({name!r}) points", points)
         info = self._meshes.get(name)
         prim_path = f"{WORLD}/walls/{name}"

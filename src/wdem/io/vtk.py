@@ -200,7 +200,8 @@ class VtkWriter:
         if self._closed:
             raise RuntimeError(f"VtkWriter({str(self.directory)!r}) is closed")
         if not name or os.sep in name or name == self.prefix:
-            raise ValueError(f"VtkWriter.write_mesh: name must be a plain file name other than the prefix, got {name!r}")
+            raise ValueError(
+                f"VtkWriter.write_mesh: name must be a plain file name other than the prefix, got {name!r}")
         pts = np.ascontiguousarray(points, dtype=np.float64)
         tri = np.ascontiguousarray(faces, dtype=np.int64)
         if pts.ndim != 2 or pts.shape[1] != 3:
