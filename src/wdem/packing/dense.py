@@ -131,7 +131,7 @@ class _Relaxer:
 
     def sweep(self, scale: float, omega: float, beta: float, count: int) -> None:
         reach = 2.0 * scale * self.r_max
-        margin = 0.5 * self.r_max
+        margin = 0.25 * self.r_max
         for _ in range(count):
             self.grid.build(self.x, reach)
             wp.launch(

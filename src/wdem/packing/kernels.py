@@ -29,7 +29,12 @@ Wall-distance cache
     A mesh query costs far more than a neighbour scan, so each sphere keeps the signed
     distance ``s_k`` it had at its last query and where it was (``x_k``). Since
     ``s`` is 1-Lipschitz, ``s(x) >= s_k - |x - x_k|``; while that bound exceeds the
-    radius plus a margin the sphere cannot touch the wall and the query is skipped.
+    radius plus a margin ``m`` the sphere cannot touch the wall and the query is
+    skipped. Otherwise the sweep asks only for faces within ``a_i + 3m`` (pseudo-normal
+    sign, cheap and reliable near the surface); if there is none and the sphere was
+    inside and has moved less than ``a_i + 3m``, it is still inside at a depth of at
+    least ``a_i + 3m`` (and skips the next queries until it has moved ``2m``); if not,
+    a full winding-number query decides.
 """
 
 from __future__ import annotations
@@ -61,6 +66,26 @@ def _query(mesh: wp.uint64, x: wp.vec3, far: float):
         else:
             n = -wp.mesh_eval_face_normal(mesh, q.face)
     return s, n
+
+
+@wp.func
+def _query_near(mesh: wp.uint64, x: wp.vec3, reach: float):
+    """Like :func:`_query` within ``reach`` of the surface only, with the cheaper
+    pseudo-normal sign (reliable this close to the surface); ``found`` is False (and
+    the distance unknown) when no face lies within ``reach``."""
+    q = wp.mesh_query_point_sign_normal(mesh, x, reach)
+    s = float(0.0)
+    n = wp.vec3(0.0, 0.0, 0.0)
+    if q.result:
+        c = wp.mesh_eval_position(mesh, q.face, q.u, q.v)
+        d = x - c
+        dist = wp.length(d)
+        s = -q.sign * dist
+        if dist > 1.0e-9:
+            n = -q.sign * d / dist
+        else:
+            n = -wp.mesh_eval_face_normal(mesh, q.face)
+    return s, n, q.result
 
 
 @wp.kernel
@@ -116,7 +141,14 @@ def relax_step(
     # wall: query again only if the cached bound cannot exclude contact
     moved = wp.length(xi - wall_x[i])
     if wall_s[i] - moved < ai + margin:
-        s, nw = _query(mesh, xi, far)
+        reach_w = ai + 3.0 * margin
+        s, nw, found = _query_near(mesh, xi, reach_w)
+        if not found:
+            if wall_s[i] > 0.0 and moved < reach_w:
+                # was inside, and no surface point on the way (it would lie within reach_w)
+                s = reach_w
+            else:
+                s, nw = _query(mesh, xi, far)
         wall_s[i] = s
         wall_x[i] = xi
         if s < ai:
