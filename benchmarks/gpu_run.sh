@@ -10,13 +10,17 @@ export PYTHONPATH=src:${PYTHONPATH:-}
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
 if python3 -c "import pytest" 2>/dev/null; then
-  (cd tests && timeout 120 python3 -m pytest -q test_pipeline.py -k cuda 2>&1 | tail -5) | tee "$out/pytest_cuda.log"
+  (cd tests && timeout 180 python3 -m pytest -q test_pipeline.py test_walls.py -k cuda 2>&1 | tail -8) | tee "$out/pytest_cuda.log"
 fi
 timeout 120 python3 benchmarks/cpu_vs_cuda.py --device cuda:0 --out "$out/cuda.npz" 2>&1 | grep -v '^Module' | tee "$out/cpu_vs_cuda.log"
 for side in ${SIDES:-100 50 200}; do
   timeout 240 python3 benchmarks/throughput.py --device cuda:0 --side "$side" --steps ${STEPS:-1000} \
     --json "$out/throughput.jsonl" 2>&1 | tail -1
 done
+if [ -n "${SILO:-}" ]; then
+  (cd benchmarks && timeout 240 python3 silo.py --device cuda:0 --n 100000 --triangles 10000 --steps 1000 \
+    --json "$out/silo.jsonl" 2>&1 | tail -1)
+fi
 if [ -n "${STUDY:-}" ]; then
   timeout 300 python3 benchmarks/speed_vs_error.py --device cuda:0 --quick --out "$out/speed_vs_error_cuda" 2>&1 | tail -3
 fi

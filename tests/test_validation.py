@@ -61,11 +61,6 @@ def test_contact_frics_alias():
         wdem.ContactModel(fric=0.2, frics=0.3)
 
 
-def test_capillary_not_yet():
-    with pytest.raises(NotImplementedError, match="cap"):
-        wdem.ContactModel(cap=1, gamma=0.07, capvol=0.1, capang=0.1)
-
-
 def test_fric_zero_with_rolling_warns():
     with pytest.warns(UserWarning, match="central force"):
         wdem.ContactModel(fric=0.0, fricr=0.01)

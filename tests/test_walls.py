@@ -18,7 +18,10 @@ import numpy as np
 import pytest
 
 import wdem
+from conftest import requires_cuda
 from helpers import spring_dashpot_impact
+
+DEVICES = ["cpu", pytest.param("cuda:0", marks=requires_cuda)]
 
 R = 0.01
 MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
@@ -48,8 +51,9 @@ def mass(mat, r):
     return 4.0 / 3.0 * math.pi * r**3 * mat.density
 
 
+@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("where,cells", [("diagonal", 1), ("vertex", 4)])
-def test_resting_on_shared_edge_and_vertex(where, cells):
+def test_resting_on_shared_edge_and_vertex(where, cells, device):
     # 1 cell: the sphere sits on the shared diagonal of the two triangles (off-centre, on x = y);
     # 4x4 cells: on the grid's centre vertex, shared by six triangles
     x0 = (0.1, 0.1) if where == "diagonal" else (0.0, 0.0)
@@ -59,7 +63,7 @@ def test_resting_on_shared_edge_and_vertex(where, cells):
     scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
     scene.add_spheres([[x0[0], x0[1], R - d_eq]], R, material=MAT)
     scene.add_mesh(grid(cells, 0.5), coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.7))
-    sim = scene.build(device="cpu", record_wall_forces=True)
+    sim = scene.build(device=device, record_wall_forces=True)
     sim.run(0.15)
     x1 = sim.positions()[0]
     sim.run(0.1)
@@ -155,8 +159,9 @@ def test_wall_restitution_matches_ode(damp):
     assert abs(e / e_ref - 1.0) < 0.01, f"e = {e:.5f}, ODE {e_ref:.5f}"
 
 
+@pytest.mark.parametrize("device", DEVICES)
 @pytest.mark.parametrize("mode", ["perimeter", "node_to_surface"])
-def test_belt_carries_spheres_at_belt_speed(mode):
+def test_belt_carries_spheres_at_belt_speed(mode, device):
     # a static mesh with belt velocity V: friction drags the spheres until their contact point
     # moves with the belt. With the perimeter law a free sphere first rolls (it would end at
     # 2/7 V without rolling resistance); FRICD removes the spin, so both modes end at V (1%, issue)
@@ -167,7 +172,7 @@ def test_belt_carries_spheres_at_belt_speed(mode):
     cpl = wdem.SurfaceCoupling(fric_s=0.5, fric_d=0.2 if mode == "perimeter" else 0.5, damp=0.5,
                                belt_velocity=(V, 0.0, 0.0), mode=mode)
     scene.add_mesh(grid(4, 1.0), coupling=cpl)
-    sim = scene.build(device="cpu", record_wall_forces=True)
+    sim = scene.build(device=device, record_wall_forces=True)
     x0 = sim.positions()[:, 0]
     sim.run(0.6)
     v = sim.velocities()
@@ -191,12 +196,13 @@ def drum_scene(n_side=4):
     return scene
 
 
-def test_drum_action_equals_reaction():
+@pytest.mark.parametrize("device", DEVICES)
+def test_drum_action_equals_reaction(device):
     # Newton's third law: the per-vertex reactions on the rotating drum sum to minus the sum of
     # the wall forces on the spheres, and their moment about the axis to minus the spheres'
     # (r x F + the contact torques); 1e-5 relative (issue): float32 sums of a few hundred terms
     pytest.importorskip("trimesh")
-    sim = drum_scene().build(device="cpu", record_wall_forces=True)
+    sim = drum_scene().build(device=device, record_wall_forces=True)
     sim.run(0.3)
     for _ in range(3):
         sim.step(37)

@@ -99,9 +99,20 @@ class ContactModel:
         if self.cap not in (0, 1):
             raise ValueError(f"{c}.cap must be 0 or 1, got {self.cap!r}")
         if self.cap == 1:
-            raise NotImplementedError(
-                "ContactModel(cap=1): capillary bridges are not implemented in this version of wdem; use cap=0"
-            )
+            if self.gamma < 0.0:
+                raise ValueError(f"{c}: gamma (surface tension) must be >= 0 with cap=1, got {self.gamma!r}")
+            if self.capvol <= 0.0:
+                raise ValueError(f"{c}: capvol must be > 0 with cap=1 (the liquid-bridge volume factor of eq. 7), "
+                                 f"got {self.capvol!r}")
+            if self.capang < 0.0:
+                raise ValueError(f"{c}: capang (contact angle, radians) must be >= 0, got {self.capang!r}")
+            if self.capang > math.pi / 2:
+                warnings.warn(
+                    f"ContactModel: capang = {self.capang!r} rad is more than pi/2, so cos(capang) < 0 and the "
+                    "bridge would push the spheres apart; it looks like degrees: give radians, e.g. "
+                    f"capang={math.radians(self.capang):.4g} for {self.capang!r} degrees",
+                    stacklevel=3,
+                )
         if self.fric == 0.0 and (self.fricr > 0.0 or self.tdamp > 0.0):
             warnings.warn(
                 "ContactModel: fric=0 makes a central force system (3 DOF per sphere); "
@@ -118,6 +129,19 @@ class ContactModel:
     def has_rolling(self) -> bool:
         """True when a rolling-resistance torque is computed (FRIC > 0 and FRICR > 0)."""
         return self.fric > 0.0 and self.fricr > 0.0
+
+    @property
+    def capillary(self) -> bool:
+        """True when liquid bridges are computed (CAP = 1)."""
+        return self.cap == 1
+
+    def bridge_volume(self, r1, r2):
+        """Liquid-bridge volume (eq. 7) ``4/3 pi (r1^3 + r2^3) CAPVOL / 10`` [length^3]."""
+        return 4.0 / 3.0 * math.pi * (r1**3 + r2**3) * self.capvol / 10.0
+
+    def rupture_distance(self, r1, r2):
+        """Rupture gap (eq. 8) ``s_crit = (1 + CAPANG / 2) V^(1/3)`` [length]."""
+        return (1.0 + 0.5 * self.capang) * self.bridge_volume(r1, r2) ** (1.0 / 3.0)
 
     @property
     def epsd(self) -> bool:

@@ -113,6 +113,10 @@ class Simulation:
         if not math.isfinite(skin) or skin <= 0.0:
             raise ValueError(f"skin must be finite and > 0, got {skin!r}")
         self.skin = skin
+        # wet pairs must stay in the lists up to the rupture gap beyond contact
+        self.capillary = contact.capillary
+        self._s_crit = contact.rupture_distance(float(r.max()), float(r.max())) if self.capillary else 0.0
+        self._list_skin = skin + self._s_crit  # candidate cutoff beyond contact [length]
         if bsort is None:
             bsort = 0
         bsort = int(bsort)
@@ -141,8 +145,8 @@ class Simulation:
             self.xref = wp.zeros(n, dtype=V)
             self.off = wp.zeros(n, dtype=wp.int32)
             self.cnt = wp.zeros(n, dtype=wp.int32)
-            self._history = self.rotational
-            self._H = history_type(self.types, contact.epsd)
+            self._history = self.rotational or self.capillary
+            self._H = history_type(self.types, contact.epsd, self.capillary)
             H = self._H
             planes = scene.planes
             self.n_planes = len(planes)
@@ -153,7 +157,7 @@ class Simulation:
                 pn = np.zeros((1, 3), self._np_float)
             self.plane_p = wp.array(pp, dtype=V)
             self.plane_n = wp.array(pn, dtype=V)
-            self.plane_hist = wp.zeros(max(1, n * self.n_planes) if self.rotational else 1, dtype=H)
+            self.plane_hist = wp.zeros(max(1, n * self.n_planes) if self._history else 1, dtype=H)
             self._f_ext = None
             self._dummy_v = wp.zeros(1, dtype=V)
 
@@ -166,6 +170,10 @@ class Simulation:
             prm.fric = F(contact.fric)
             prm.fricr = F(contact.fricr)
             prm.rdamp = F(contact.rolling_damping)
+            prm.gamma = F(contact.gamma)
+            prm.cos_ang = F(math.cos(contact.capang))
+            prm.vfac = F(4.0 / 3.0 * math.pi * contact.capvol / 10.0)
+            prm.crit = F(1.0 + 0.5 * contact.capang)
             self._params = prm
             self._gravity = V(*scene.gravity)
             self._dt_w = F(dt)
@@ -182,12 +190,12 @@ class Simulation:
             self._grid_dims = self._choose_grid_dims(spheres["position"])
             self.grid = wp.HashGrid(*self._grid_dims, device=self.device, dtype=F)
             self.grid.reserve(n)
-            self._cell = 2.0 * self._r_max + skin
+            self._cell = 2.0 * self._r_max + self._list_skin
 
             # size the pair list from a first count
             wp.launch(self._nk.gather_positions, n, [s0, self.xref])
             self.grid.build(self.xref, self._cell)
-            wp.launch(self._nk.count_pairs, n, [self.grid.id, self.xref, self.props, F(self._r_max), F(skin), self.cnt])
+            wp.launch(self._nk.count_pairs, n, [self.grid.id, self.xref, self.props, F(self._r_max), F(self._list_skin), self.cnt])
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.25) + 32))
             # force providers: kernels of other interaction families run before the step kernel
@@ -208,7 +216,7 @@ class Simulation:
 
     # ----------------------------------------------------------------- set-up
     def _choose_grid_dims(self, pos: np.ndarray) -> tuple[int, int, int]:
-        cell = 2.0 * self._r_max + self.skin
+        cell = 2.0 * self._r_max + self._list_skin
         ext = np.maximum(pos.max(axis=0) - pos.min(axis=0), cell)
         dims = np.clip(np.ceil(ext / cell).astype(np.int64) + 2, 4, 2048)
         limit = max(4096, 2 * self.n)
@@ -254,6 +262,7 @@ class Simulation:
             speed_cap=speed_cap,
             half_list=self.half_list,
             extra_forces=bool(self._providers),
+            cap=self.capillary,
         )
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
 
@@ -269,7 +278,7 @@ class Simulation:
             wp.copy(self.old_cnt, self.cnt)
             wp.copy(self.old_nbr, self.nbr)
             wp.copy(self.old_hist, self.hist)
-        r_max, skin = F(self._r_max), F(self.skin)
+        r_max, skin = F(self._r_max), F(self._list_skin)
         wp.launch(nk.count_pairs, n, [self.grid.id, self.xref, self.props, r_max, skin, self.cnt], device=self.device)
         wp.launch(nk.reset_total, 1, [self.status], device=self.device)
         wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)

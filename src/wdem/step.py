@@ -34,6 +34,7 @@ from functools import lru_cache
 import warp as wp
 
 from .coupling.plane import make_plane_functions
+from .interactions.capillary import make_capillary_functions
 from .interactions.particle_particle import make_contact_functions
 from .neighbors import Status
 from .particles import ParticleTypes
@@ -55,6 +56,7 @@ class StepConfig:
     half_list: bool = False  # half neighbour list with scatter (CPU) instead of the gather
     epsd: bool = False  # EPSD rolling model (rolling spring in the contact history)
     extra_forces: bool = False  # force providers (walls, bonds) add into f_acc / t_acc before the step
+    cap: bool = False  # capillary bridges (CAP = 1): wet flag in the history, attraction up to s_crit
 
 
 @lru_cache(maxsize=None)
@@ -68,8 +70,11 @@ def make_step_kernels(cfg: StepConfig):
     State = types.State
     Props = types.Props
     rot = types.rotational
-    cf = make_contact_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling, cfg.epsd)
-    pf = make_plane_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling, cfg.epsd)
+    cap = cfg.cap
+    cf = make_contact_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling, cfg.epsd, cap)
+    pf = make_plane_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling, cfg.epsd, cap)
+    capf = make_capillary_functions(F)
+    history = rot or cap  # per-contact history is stored
     Params = cf.Params
     H = cf.H
     n_planes = cfg.n_planes
@@ -101,7 +106,8 @@ def make_step_kernels(cfg: StepConfig):
         dx = s.x - sj.x
         reach = p.radius + pj.radius
         dist_sq = wp.dot(dx, dx)
-        if dist_sq < reach * reach:
+        touching = dist_sq < reach * reach
+        if touching:
             dist = wp.sqrt(dist_sq)
             nrm = dx / dist
             d = reach - dist
@@ -123,6 +129,20 @@ def make_step_kernels(cfg: StepConfig):
                 hn = h_new
             else:
                 f = cf.normal_force(nrm, d, s.v - sj.v, m_eff, kn, prm, dt) * nrm
+        if wp.static(cap):
+            # liquid bridge: forms on touch, attracts until the rupture gap (interactions/capillary.py)
+            wet = h.wet
+            if touching:
+                wet = 1
+            if wet != 0:
+                dist = wp.sqrt(dist_sq)
+                fc, alive = capf.pair_force(p.radius, pj.radius, dist - reach, prm.gamma, prm.cos_ang, prm.vfac,
+                                            prm.crit)
+                if alive:
+                    f = f - (fc / dist) * dx
+                else:
+                    wet = 0
+            hn.wet = wet
         return f, ti, tj, hn
 
     @wp.func
@@ -133,16 +153,32 @@ def make_step_kernels(cfg: StepConfig):
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
         for q in range(wp.static(n_planes)):
+            slot = i * wp.static(n_planes) + q
+            hq = H()
             if wp.static(rot):
                 fq, tq, hq = pf.frictional(
                     s.x, s.v, s.w, p.radius, p.inv_mass, p.inv_inertia, p.inv_inertia * n_share, p.kr,
-                    plane_p[q], plane_n[q], plane_hist[i * wp.static(n_planes) + q], prm, dt,
+                    plane_p[q], plane_n[q], plane_hist[slot], prm, dt,
                 )
-                plane_hist[i * wp.static(n_planes) + q] = hq
                 f += fq
                 t += tq
             else:
                 f += pf.central(s.x, s.v, p.radius, p.inv_mass, p.kr, plane_p[q], plane_n[q], prm, dt)
+            if wp.static(cap):
+                # wet wall: r_bar = 2 r, the sphere's own bridge volume
+                gap = wp.dot(s.x - plane_p[q], plane_n[q]) - p.radius
+                wet = plane_hist[slot].wet
+                if gap < zero:
+                    wet = 1
+                if wet != 0:
+                    fc, alive = capf.wall_force(p.radius, gap, prm.gamma, prm.cos_ang, prm.vfac, prm.crit)
+                    if alive:
+                        f -= fc * plane_n[q]
+                    else:
+                        wet = 0
+                hq.wet = wet
+            if wp.static(history):
+                plane_hist[slot] = hq
         return f, t
 
     @wp.func
@@ -226,7 +262,7 @@ def make_step_kernels(cfg: StepConfig):
             # the rolling-torque limiter is shared among the contacts of either sphere
             n_share = F(wp.max(wp.max(deg[i], deg[j]), 1) + wp.static(n_planes))
             fij, ti, tj, h = pair(s, p, src[j], props[j], hist[k], n_share, prm, dt)
-            if wp.static(rot):
+            if wp.static(history):
                 hist[k] = h
             if wp.static(half):
                 wp.atomic_add(f_acc, j, -fij)

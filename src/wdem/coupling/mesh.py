@@ -56,6 +56,7 @@ from types import SimpleNamespace
 
 import warp as wp
 
+from ..interactions.capillary import make_capillary_functions
 from ..interactions.particle_particle import make_contact_functions
 from ..neighbors import Status
 from ..particles import ParticleTypes
@@ -106,13 +107,13 @@ def make_wall_types(F):
         "voff": wp.int32,  # first vertex in the global vertex-force array
         "belt": V,  # current belt velocity [length/time]
     })
-    t.WallHist = _struct(f"WallHist_{tag}", {"xi": V, "nrm": V, "wall": wp.int32})
+    t.WallHist = _struct(f"WallHist_{tag}", {"xi": V, "nrm": V, "wall": wp.int32, "wet": wp.int32})
     return t
 
 
 @lru_cache(maxsize=None)
 def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int, has_meshes: bool,
-                      has_beams: bool, friction: bool, record: bool):
+                      has_beams: bool, friction: bool, record: bool, cap: bool = False):
     """Kernels of one specialisation: ``update_motion``, ``near``, ``contacts`` (see module notes)."""
     F = types.F
     V = types.V
@@ -123,6 +124,8 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
     Pose, Motion, WallParams, WallHist = wt.Pose, wt.Motion, wt.WallParams, wt.WallHist
     cf = make_contact_functions(types, True, True, True, False)
     Params = cf.Params
+    capf = make_capillary_functions(F)
+    hist_on = friction or cap  # wall-contact slots are kept
     K = HISTORY_SLOTS
     M3 = wp.mat33f if F is wp.float32 else wp.mat33d  # K = 3 remembered springs, one per row
     zero = F(0.0)
@@ -329,14 +332,14 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         xref: wp.array(dtype=V), props: wp.array(dtype=Props), skin: F, n_meshes: int,
         mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
         beam_bvh: wp.uint64, beam_r_max: F, mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
-        ncand: wp.array(dtype=wp.int32),
+        ncand: wp.array(dtype=wp.int32), extra: F,
     ):
         # static walls: cache the triangles within r + skin of the sphere (safe mode rebuilds the
         # lists before a sphere moves skin / 2); ncand = -1: more than the cache holds, query the
         # BVH every step. Beams: bit 31 of mask marks a sphere near a beam.
         i = wp.tid()
         r = props[i].radius
-        reach = r + skin
+        reach = r + skin + extra
         bits = int(0)
         m = int(0)
         if wp.static(has_meshes):
@@ -379,7 +382,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         beam_rad: wp.array(dtype=F), beam_wall: wp.array(dtype=wp.int32), beam_r_max: F,
         hist: wp.array(dtype=WallHist), vert_force: wp.array(dtype=V), couples: wp.array(dtype=V),
         f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), rec_f: wp.array(dtype=V), rec_t: wp.array(dtype=V),
-        dt: F,
+        dt: F, cprm: Params, extra: F,
     ):
         i = wp.tid()
         if status[Status.HALT] != 0:
@@ -396,12 +399,15 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         old_x = M3()
         old_n = M3()
         old_w = wp.vec3i(-1, -1, -1)
-        if wp.static(friction):
+        old_wet = wp.vec3i(0, 0, 0)
+        if wp.static(hist_on):
             for q in range(K):
                 h = hist[i * K + q]
                 old_x[q] = h.xi
                 old_n[q] = h.nrm
                 old_w[q] = h.wall
+                old_wet[q] = h.wet
+        reach = r + extra  # mechanical contact below r, a liquid bridge up to r + s_crit
         n_new = int(0)
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
@@ -424,7 +430,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                             faces[nf] = e & face_mask
                             nf += 1
                 else:
-                    ext = wp.vec3f(wp.float32(r), wp.float32(r), wp.float32(r))
+                    ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
                     xf = wp.vec3f(xl)
                     qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
                     g = int(0)
@@ -436,7 +442,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     face = faces[k]
                     i0, i1, i2, a, b, c = tri(mid, face)
                     cl, bary, dist, nl = triangle_contact(xl, a, b, c)
-                    if dist >= r:
+                    if dist >= reach:
                         continue
                     # one contact per smooth patch: is there a closer contact whose plane holds cl?
                     dominated = bool(False)
@@ -446,7 +452,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                             continue
                         j0, j1, j2, a2, b2, c2 = tri(mid, g)
                         cl2, bary2, d2, n2 = triangle_contact(xl, a2, b2, c2)
-                        if d2 >= r:
+                        if d2 >= reach:
                             continue
                         if d2 < dist - tie or (wp.abs(d2 - dist) <= tie and g < face):
                             if wp.dot(cl - cl2, n2) <= tol:
@@ -465,17 +471,38 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     belt = wpr.belt
                     v_wall = v_wall + belt - wp.dot(belt, nrm) * nrm
                     xi, slot = take_history(w, nrm, old_x, old_n, old_w)
+                    wet = int(0)
                     if slot >= 0:
                         old_w[slot] = -2
-                    fk, tk, xk, ck = force_law(s, p, cw, nrm, r - dist, v_wall, pose.omega, wpr, xi, share, dt)
+                        wet = old_wet[slot]
+                    touching = dist < r
+                    fk = V(zero, zero, zero)
+                    tk = V(zero, zero, zero)
+                    xk = V(zero, zero, zero)
+                    ck = V(zero, zero, zero)
+                    if touching:
+                        fk, tk, xk, ck = force_law(s, p, cw, nrm, r - dist, v_wall, pose.omega, wpr, xi, share, dt)
+                    if wp.static(cap):
+                        # wet wall (interactions/capillary.py): forms on touch, lives to s_crit
+                        if touching:
+                            wet = 1
+                        if wet != 0:
+                            fcap, alive = capf.wall_force(r, dist - r, cprm.gamma, cprm.cos_ang, cprm.vfac, cprm.crit)
+                            if alive:
+                                fk = fk - fcap * nrm
+                            else:
+                                wet = 0
+                    if not touching and wet == 0:
+                        continue
                     f += fk
                     t += tk
-                    if wp.static(friction):
+                    if wp.static(hist_on):
                         if n_new < K:
                             hn = WallHist()
                             hn.xi = xk
                             hn.nrm = nrm
                             hn.wall = w
+                            hn.wet = wet
                             hist[i * K + n_new] = hn
                             n_new += 1
                     vo = wpr.voff
@@ -529,7 +556,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                                                share, dt)
                     f += fk
                     t += tk
-                    if wp.static(friction):
+                    if wp.static(hist_on):
                         if n_new < K:
                             hn = WallHist()
                             hn.xi = xk
@@ -543,7 +570,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     if wp.static(rot and friction):
                         if wpr.fric_d > zero:
                             wp.atomic_add(couples, w, ck)
-        if wp.static(friction):
+        if wp.static(hist_on):
             for q in range(n_new, K):
                 hn = WallHist()
                 hn.wall = -1

@@ -30,12 +30,12 @@ __all__ = ["make_plane_functions"]
 
 @lru_cache(maxsize=None)
 def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool, rolling: bool,
-                         epsd: bool = False):
+                         epsd: bool = False, cap: bool = False):
     """Warp functions for sphere-plane contact: ``central(...) -> force`` and, for
     rotational scenes, ``frictional(...) -> (force, torque, xi_new)``."""
     F = types.F
     V = types.V
-    cf = make_contact_functions(types, normk_absolute, clamp, rolling, epsd)
+    cf = make_contact_functions(types, normk_absolute, clamp, rolling, epsd, cap)
     Params = cf.Params
     H = cf.H
     zero = F(0.0)

@@ -63,10 +63,14 @@ class WallSystem:
         self.friction = any(w.coupling.fric_s > 0.0 or w.coupling.fric_d > 0.0
                             for w in [*self.meshes, *self.beams])
         self.record = bool(record)
+        self.cap = contact.capillary
+        # liquid bridges reach s_crit beyond contact (the sphere's own bridge volume, r_max)
+        self._extra = (contact.rupture_distance(sim._r_max, 0.0) if self.cap else 0.0)
+        self.hist_on = self.friction or self.cap
         wt = make_wall_types(F)
         self._wt = wt
         self.kernels = make_wall_kernels(types, contact.normk < 0, sim.n_planes, self.n_meshes > 0,
-                                         len(self.beams) > 0, self.friction, self.record)
+                                         len(self.beams) > 0, self.friction, self.record, self.cap)
         dev = sim.device
         n = sim.n
         self._host_motion = []  # walls with a Python callable: (index, motion)
@@ -202,8 +206,8 @@ class WallSystem:
                          for w in self.meshes)
             self.cand = wp.zeros(n * CACHE_SLOTS if static else 1, dtype=wp.int32)
             self.ncand = wp.zeros(n, dtype=wp.int32)
-            self.hist = wp.zeros(n * HISTORY_SLOTS if self.friction else 1, dtype=wt.WallHist)
-            if self.friction:
+            self.hist = wp.zeros(n * HISTORY_SLOTS if self.hist_on else 1, dtype=wt.WallHist)
+            if self.hist_on:
                 h = self.hist.numpy()
                 h["wall"] = -1
                 self.hist.assign(h)
@@ -254,7 +258,7 @@ class WallSystem:
         sim = self.sim
         wp.launch(self.kernels.near, sim.n,
                   [sim.xref, sim.props, self.F(sim.skin), self.n_meshes, self.mesh_ids, self.poses, self.prms,
-                   self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.ncand], device=sim.device)
+                   self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.ncand, self.F(self._extra)], device=sim.device)
 
     def apply(self, src) -> None:
         sim = self.sim
@@ -268,7 +272,7 @@ class WallSystem:
                   [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.ncand, self.n_meshes, self.mesh_ids, self.poses, self.prms,
                    self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
                    self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim._f_acc, sim._t_acc,
-                   self.rec_f, self.rec_t, sim._dt_w], device=sim.device)
+                   self.rec_f, self.rec_t, sim._dt_w, sim._params, self.F(self._extra)], device=sim.device)
 
     def arrays(self) -> dict:
         """Device arrays that determine the next steps (for snapshots) or take memory."""

@@ -95,6 +95,10 @@ def contact_params_struct(F) -> type:
                 "fric": F,  # FRIC [-]
                 "fricr": F,  # FRICR [-]
                 "rdamp": F,  # EPSD rolling damping ratio [-]
+                "gamma": F,  # GAMMA, surface tension [force/length] (CAP = 1)
+                "cos_ang": F,  # cos(CAPANG) [-]
+                "vfac": F,  # 4/3 pi CAPVOL / 10 [-] (bridge volume per r^3, eq. 7)
+                "crit": F,  # 1 + CAPANG / 2 [-] (rupture gap per V^(1/3), eq. 8)
             }
         },
     )
@@ -104,13 +108,21 @@ def contact_params_struct(F) -> type:
 
 
 @lru_cache(maxsize=None)
-def history_type(types: ParticleTypes, epsd: bool):
-    """Per-contact history: the tangential spring (vec3 [length]) or, with the EPSD rolling
-    model, a struct of it and the rolling spring torque ``mr`` [force length]."""
-    if not epsd:
+def history_type(types: ParticleTypes, epsd: bool, cap: bool = False):
+    """Per-contact history: the tangential spring (vec3 [length]) alone, or a struct of what
+    the scene needs: ``xi`` (the spring, rotational scenes), ``mr`` (the EPSD rolling spring
+    torque [force length]) and ``wet`` (1 while a liquid bridge lives, CAP = 1)."""
+    if not epsd and not cap:
         return types.V
-    name = f"ContactHistory_{'f32' if types.F is wp.float32 else 'f64'}"
-    cls = type(name, (), {"__annotations__": {"xi": types.V, "mr": types.V}})
+    fields = {}
+    if types.rotational:
+        fields["xi"] = types.V
+    if epsd:
+        fields["mr"] = types.V
+    if cap:
+        fields["wet"] = wp.int32
+    name = "ContactHistory_" + "_".join(fields) + ("_f32" if types.F is wp.float32 else "_f64")
+    cls = type(name, (), {"__annotations__": fields})
     cls.__qualname__ = name
     cls.__module__ = __name__
     return wp.struct(cls)
@@ -118,7 +130,7 @@ def history_type(types: ParticleTypes, epsd: bool):
 
 @lru_cache(maxsize=None)
 def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool, rolling: bool,
-                           epsd: bool = False):
+                           epsd: bool = False, cap: bool = False):
     """Build the Warp functions of one contact-law specialisation.
 
     Returns an object with attributes:
@@ -131,7 +143,8 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
     """
     F = types.F
     V = types.V
-    H = history_type(types, epsd)
+    H = history_type(types, epsd, cap)
+    struct_h = H is not V
     Params = contact_params_struct(F)
     zero = F(0.0)
     half = F(0.5)
@@ -171,7 +184,7 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
         dt: F,
     ):
         xi = V(zero, zero, zero)
-        if wp.static(epsd):
+        if wp.static(struct_h):
             xi = hist.xi
         else:
             xi = hist
@@ -222,7 +235,10 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
                     m_cap = wr_len / (dt * inv_i_sum)
                     m = wp.min(m, m_cap)
                     torque = wr * (-m / wr_len)
-            h_out = h
+            if wp.static(struct_h):
+                h_out.xi = h
+            else:
+                h_out = h
         return fn * n + ft, ft, torque, h_out
 
     funcs = SimpleNamespace()
