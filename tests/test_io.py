@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 import wdem
+from conftest import requires_cuda
 from helpers import add_closed_box
 from wdem.io import UsdWriter, VtkWriter, load_snapshot, save_snapshot
 
@@ -177,16 +178,19 @@ def test_usd_chunks_read_back_through_root(tmp_path):
     assert instancer(stage).GetPositionsAttr().GetTimeSamples() == [float(f) for f in range(30)]
 
 
-@pytest.mark.parametrize("half_list", [False, True], ids=["gather", "half-list+external"])
-def test_restart_is_bit_for_bit(tmp_path, half_list):
+@pytest.mark.parametrize("device,half_list", [("cpu", False), ("cpu", True),
+                                              pytest.param("cuda:0", False, marks=requires_cuda)],
+                         ids=["gather", "half-list+external", "cuda-graph"])
+def test_restart_is_bit_for_bit(tmp_path, device, half_list):
     """(d) 300 steps straight equal 150 steps, snapshot, a new simulation from the same scene,
-    load, 150 steps: positions, velocities and spins exactly equal. A restart that drops the
-    contact history (the same snapshot with it cleared) differs: the history matters here."""
+    load, 150 steps: positions, velocities and spins exactly equal (on CUDA with graph replay,
+    whose captured graph the load drops). A restart that drops the contact history (the same
+    snapshot with it cleared) differs: the history matters here."""
     scene = box_scene(200)
     forces = np.random.default_rng(4).normal(0.0, 1e-4, (200, 3))
 
     def build():
-        sim = scene.build(half_list=half_list)
+        sim = scene.build(device=device, half_list=half_list)
         assert sim.rotational and sim.half_list == half_list
         return sim
 
