@@ -28,7 +28,9 @@ jamming studies, O'Hern et al., Phys. Rev. E 68, 011306 (2003)):
    normal ``n_w``. This is gradient descent on the penalty energy ``E = 1/2 sum d^2``
    with heavy-ball momentum ``beta``; the momentum of a sphere is dropped whenever it
    points against the current push (a local restart, as in FIRE). The padding
-   ``p`` aims the spheres slightly apart. Sweeps go on until the deepest overlap is
+   ``p`` aims the spheres slightly apart. Each sweep scans Verlet candidate lists
+   (skin 0.3 ``r_max``, rebuilt from Warp's hash grid once a sphere has drifted half
+   the skin) and queries the mesh only near the wall. Sweeps go on until the deepest overlap is
    below half of ``overlap_tol`` (of the smaller radius) and the deepest protrusion
    below half of ``protrusion_tol`` (of the radius), or ``max_sweeps`` is reached.
    Below jamming (``phi`` < 0.64 for equal spheres, more for mixtures) ``E`` has
@@ -127,22 +129,49 @@ class _Relaxer:
         ext = surface.hi - surface.lo
         cells = np.clip(np.ceil(ext / (2.0 * self.r_max)), 1, 128).astype(int)
         self.grid = wp.HashGrid(int(cells[0]), int(cells[1]), int(cells[2]), device=dev)
+        self.cnt = wp.zeros(self.n, dtype=wp.int32, device=dev)
+        self.off = wp.zeros(self.n, dtype=wp.int32, device=dev)
+        self.nbr = wp.zeros(max(1, 16 * self.n), dtype=wp.int32, device=dev)
+        self.x_ref = wp.empty_like(self.x)
+        self.drift = wp.zeros(1, dtype=float, device=dev)
+        self.skin = 0.0
+        self.stale = True
         self.sweeps = 0
+        self.builds = 0
+
+    def build(self, scale: float, skin: float) -> None:
+        """Candidate rows for radii ``scale r`` and the given skin [length]."""
+        reach = 2.0 * scale * self.r_max + skin
+        self.grid.build(self.x, reach)
+        args = [self.grid.id, self.x, self.r, scale, skin, reach]
+        wp.launch(kernels.count_neighbors, dim=self.n, inputs=args, outputs=[self.cnt], device=self.device)
+        wp.utils.array_scan(self.cnt, self.off, inclusive=False)
+        total = int(self.off.numpy()[-1] + self.cnt.numpy()[-1]) if self.n else 0
+        if total > len(self.nbr):
+            self.nbr = wp.zeros(int(1.25 * total) + 1, dtype=wp.int32, device=self.device)
+        wp.launch(kernels.fill_neighbors, dim=self.n, inputs=args + [self.off], outputs=[self.nbr, self.x_ref],
+                  device=self.device)
+        self.skin = skin
+        self.stale = False
+        self.builds += 1
 
     def sweep(self, scale: float, omega: float, beta: float, count: int) -> None:
-        reach = 2.0 * scale * self.r_max
         margin = 0.25 * self.r_max
+        skin = 0.3 * self.r_max
         for _ in range(count):
-            self.grid.build(self.x, reach)
+            if self.stale:
+                self.build(scale, skin)
+            self.drift.zero_()
             wp.launch(
                 kernels.relax_step,
                 dim=self.n,
-                inputs=[self.grid.id, self.surface.mesh.id, self.x, self.r, scale, reach, omega, beta,
-                        self.surface.far, margin, self.wall_s, self.wall_x, self.vel],
-                outputs=[self.x_next],
+                inputs=[self.surface.mesh.id, self.x, self.r, self.off, self.cnt, self.nbr, self.x_ref, scale, omega,
+                        beta, self.surface.far, margin, self.wall_s, self.wall_x, self.vel],
+                outputs=[self.x_next, self.drift],
                 device=self.device,
             )
             self.x, self.x_next = self.x_next, self.x
+            self.stale = float(self.drift.numpy()[0]) > 0.5 * self.skin
         self.sweeps += count
 
     def measure(self) -> tuple[float, float]:

@@ -9,6 +9,13 @@ Signed distance
     equally far from many faces, such as the centre of a torus' hole);
     **positive inside**, as in ``trimesh.proximity.signed_distance`` [length].
 
+Candidate lists (Verlet lists)
+    Built from Warp's hash grid: sphere ``i``'s row holds every ``j`` with
+    ``|x_i - x_j| < a_i + a_j + skin``. While no sphere has moved more than
+    ``skin / 2`` since the build, no pair outside a row can have come into contact; the
+    sweep reports the largest drift and the host rebuilds the rows when it passes that.
+    (A stale row would only slow the relaxation: overlaps are measured on the hash grid.)
+
 Relaxation sweep (Jacobi: every sphere reads the old positions, writes new ones)
     Sphere ``i`` of radius ``a_i = scale * r_i`` (``scale = 1 + p``, a small padding
     that aims the spheres slightly apart) moves by
@@ -43,6 +50,8 @@ import warp as wp
 
 __all__ = [
     "signed_distance",
+    "count_neighbors",
+    "fill_neighbors",
     "relax_step",
     "measure",
     "offenders",
@@ -97,13 +106,72 @@ def signed_distance(mesh: wp.uint64, x: wp.array(dtype=wp.vec3), far: float, out
 
 
 @wp.kernel
-def relax_step(
+def count_neighbors(
     grid: wp.uint64,
-    mesh: wp.uint64,
     x: wp.array(dtype=wp.vec3),
     r: wp.array(dtype=float),
     scale: float,
+    skin: float,
     reach: float,
+    cnt: wp.array(dtype=wp.int32),
+):
+    """``cnt[i]``: spheres ``j != i`` with ``|x_i - x_j| < scale (r_i + r_j) + skin``
+    (``reach`` = ``2 scale r_max + skin``, the hash-grid query radius)."""
+    i = wp.tid()
+    xi = x[i]
+    ai = scale * r[i]
+    c = int(0)
+    query = wp.hash_grid_query(grid, xi, reach)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if j != i:
+            lim = ai + scale * r[j] + skin
+            d = xi - x[j]
+            if wp.dot(d, d) < lim * lim:
+                c += 1
+    cnt[i] = c
+
+
+@wp.kernel
+def fill_neighbors(
+    grid: wp.uint64,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=float),
+    scale: float,
+    skin: float,
+    reach: float,
+    off: wp.array(dtype=wp.int32),
+    nbr: wp.array(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3),
+):
+    """Write the candidates counted by :func:`count_neighbors` to ``nbr[off[i]:]``
+    and remember the positions of this build in ``x_ref``."""
+    i = wp.tid()
+    xi = x[i]
+    ai = scale * r[i]
+    k = off[i]
+    query = wp.hash_grid_query(grid, xi, reach)
+    j = int(0)
+    while wp.hash_grid_query_next(query, j):
+        if j != i:
+            lim = ai + scale * r[j] + skin
+            d = xi - x[j]
+            if wp.dot(d, d) < lim * lim:
+                nbr[k] = j
+                k += 1
+    x_ref[i] = xi
+
+
+@wp.kernel
+def relax_step(
+    mesh: wp.uint64,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=float),
+    off: wp.array(dtype=wp.int32),
+    cnt: wp.array(dtype=wp.int32),
+    nbr: wp.array(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3),
+    scale: float,
     omega: float,
     beta: float,
     far: float,
@@ -112,32 +180,34 @@ def relax_step(
     wall_x: wp.array(dtype=wp.vec3),
     vel: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
+    drift: wp.array(dtype=float),
 ):
-    """One Jacobi sweep (see the module docstring). ``scale`` = ``1 + p``, ``reach`` =
-    ``2 scale r_max`` (the hash-grid query radius), ``margin`` [length] the slack of the
-    wall-distance cache, ``vel`` the previous displacements (updated)."""
+    """One Jacobi sweep (see the module docstring) over the candidate lists
+    ``nbr[off[i] : off[i] + cnt[i]]`` built at ``x_ref``. ``scale`` = ``1 + p``,
+    ``margin`` [length] the slack of the wall-distance cache, ``vel`` the previous
+    displacements (updated). ``drift[0]``: the largest distance a sphere has moved since
+    the build (the lists hold every contact while it is below half the skin)."""
     i = wp.tid()
     xi = x[i]
     ai = scale * r[i]
     ai3 = ai * ai * ai
     dx = wp.vec3(0.0, 0.0, 0.0)
-    query = wp.hash_grid_query(grid, xi, reach)
-    j = int(0)
-    while wp.hash_grid_query_next(query, j):
-        if j != i:
-            aj = scale * r[j]
-            d = xi - x[j]
-            contact = ai + aj
-            dist2 = wp.dot(d, d)
-            if dist2 < contact * contact:
-                dist = wp.sqrt(dist2)
-                n = wp.vec3(0.0, 0.0, 1.0)
-                if dist > 1.0e-9 * contact:
-                    n = d / dist
-                elif j < i:
-                    n = wp.vec3(0.0, 0.0, -1.0)
-                aj3 = aj * aj * aj
-                dx += (contact - dist) * aj3 / (ai3 + aj3) * n
+    start = off[i]
+    for k in range(start, start + cnt[i]):
+        j = nbr[k]
+        aj = scale * r[j]
+        d = xi - x[j]
+        contact = ai + aj
+        dist2 = wp.dot(d, d)
+        if dist2 < contact * contact:
+            dist = wp.sqrt(dist2)
+            n = wp.vec3(0.0, 0.0, 1.0)
+            if dist > 1.0e-9 * contact:
+                n = d / dist
+            elif j < i:
+                n = wp.vec3(0.0, 0.0, -1.0)
+            aj3 = aj * aj * aj
+            dx += (contact - dist) * aj3 / (ai3 + aj3) * n
     # wall: query again only if the cached bound cannot exclude contact
     moved = wp.length(xi - wall_x[i])
     if wall_s[i] - moved < ai + margin:
@@ -159,7 +229,9 @@ def relax_step(
     if wp.dot(v, dx) > 0.0:
         step = step + beta * v
     vel[i] = step
-    x_out[i] = xi + step
+    xn = xi + step
+    x_out[i] = xn
+    wp.atomic_max(drift, 0, wp.length(xn - x_ref[i]))
 
 
 @wp.kernel
@@ -180,8 +252,9 @@ def measure(
     radius, ``max_j (r_i + r_j - |x_i - x_j|) / min(r_i, r_j)`` over the neighbours
     closer than ``1.5 (r_i + r_j)`` (negative: a gap; -1 with no such neighbour),
     and an upper bound of the protrusion through the surface as a fraction of its
-    radius, ``(r_i - s(x_i)) / r_i`` (exact within ``2 r_i`` of the wall; ``reach`` =
-    ``2 r_max``). ``stats[0]``, ``stats[1]``: their maxima over all spheres."""
+    radius, ``(r_i - s(x_i)) / r_i`` (exact where the cached bound of ``s`` is below
+    ``r_i``, a bound <= 0 elsewhere; ``reach`` = ``2 r_max``). ``stats[0]``,
+    ``stats[1]``: their maxima over all spheres."""
     i = wp.tid()
     xi = x[i]
     ri = r[i]
@@ -198,7 +271,7 @@ def measure(
                 worst = wp.max(worst, (contact - wp.sqrt(dist2)) / wp.min(ri, rj))
     moved = wp.length(xi - wall_x[i])
     s = wall_s[i] - moved
-    if s < 2.0 * ri:
+    if s < ri:
         s, nw = _query(mesh, xi, far)
         wall_s[i] = s
         wall_x[i] = xi
