@@ -167,3 +167,59 @@ def test_capillary_validation():
         wdem.ContactModel(cap=1, gamma=0.07, capvol=0.0)
     with pytest.warns(UserWarning, match="degrees"):
         wdem.ContactModel(cap=1, gamma=0.07, capvol=0.1, capang=10.0)
+
+
+def pile_angle(name: str, nx: int = 10, nz: int = 6, duration: float = 300.0) -> float:
+    """Angle of repose [deg] of a square column of the preset's spheres (r = 1 mm, kg-mm-ms units)
+    collapsed onto a plane: the slope of the heap's outer envelope between 25% and 75% of its
+    height."""
+    from wdem import presets
+
+    p = presets.preset(name)
+    rng = np.random.default_rng(0)
+    a = 2.05
+    g = (np.arange(nx) - (nx - 1) / 2) * a
+    pos = np.array([[x, y, 1.0 + a * k] for k in range(nz) for x in g for y in g])
+    pos += rng.uniform(-0.05, 0.05, pos.shape)
+    rad = rng.uniform(0.9, 1.0, len(pos))
+    scene = wdem.Scene(gravity=presets.GRAVITY, contact=p.contact)
+    scene.add_spheres(pos, rad, material=p.material)
+    scene.add_plane((0, 0, 0), (0, 0, 1))
+    sim = scene.build(device="cpu")
+    sim.run(duration)
+    x = sim.positions()
+    rho = np.hypot(x[:, 0] - x[:, 0].mean(), x[:, 1] - x[:, 1].mean())
+    order = np.argsort(-rho)
+    envelope = np.maximum.accumulate((x[:, 2] + rad)[order])
+    h = envelope.max()
+    sel = (envelope > 0.25 * h) & (envelope < 0.75 * h)
+    slope = np.polyfit(rho[order][sel], envelope[sel], 1)[0]
+    return math.degrees(math.atan(-slope))
+
+
+def test_wet_sand_pile_stands_steeper_than_dry():
+    # the paper's presets (section 4.1): the same column of wet sand (liquid bridges, GAMMA =
+    # 7.2e-8 kN/mm, about 4 times a grain's weight) and of dry sand collapses into a heap; the
+    # bridges hold the wet heap at a larger angle of repose
+    dry = pile_angle("dry_sand")
+    wet = pile_angle("wet_sand")
+    print(f"angle of repose: dry sand {dry:.1f} deg, wet sand {wet:.1f} deg")
+    assert wet > dry + 10.0
+
+
+def test_funnel_example_runs(tmp_path):
+    # issue 5 acceptance 6: the example runs at a tiny size and writes its plot and numbers
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "funnel_study.py"
+    subprocess.run([sys.executable, str(script), "--device", "cpu", "--out", str(tmp_path), "--duration", "60",
+                    "--layers", "3"], check=True, capture_output=True)
+    assert (tmp_path / "funnel_study.png").stat().st_size > 10_000
+    res = json.loads((tmp_path / "funnel_study.json").read_text())
+    assert [r["name"] for r in res] == ["foamed_clay", "dry_sand", "wet_sand", "fresh_concrete", "water"]
+    for r in res:
+        frac = np.asarray(r["discharged_kg"]) / r["total_kg"]
+        assert np.all(np.isfinite(frac)) and np.all(np.diff(frac) >= 0) and 0.0 <= frac[-1] <= 1.0
