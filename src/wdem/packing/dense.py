@@ -12,9 +12,12 @@ jamming studies, O'Hern et al., Phys. Rev. E 68, 011306 (2003)):
    where ``V_w`` is the volume at a depth of at least ``alpha r*`` below the surface
    (``r* = sum_k f_k r_k``), estimated by Monte Carlo from uniform points in the
    bounding box (``V_w ~ V_box * share of points with s >= alpha r*``, ``s`` the signed
-   distance). The wall layer is less dense than the bulk; ``alpha = 0.6`` (measured with
-   this algorithm in cylinders of 15 to 30 radii: the interior then comes out at
-   ``phi`` within about 0.01) sets how much volume it is not given.
+   distance). ``alpha`` sets how much of the wall layer counts as volume to fill: the
+   relaxation presses spheres into a dense first layer at the wall, taking them from the
+   interior, so ``alpha = 1`` (the volume open to centres) leaves the interior about
+   0.03 below ``phi``. ``alpha = 0.45`` was measured with this algorithm in cylinders
+   of 12 and 20 radii (equal spheres, and radii 1.5/1/0.6): the interior then comes out
+   at 0.60 to 0.63 for ``phi = 0.62``.
 2. **Seed.** The same points, in random order, give the centres: a sphere of class
    ``k`` takes the next unused point with ``s >= r_k`` (largest spheres first). The
    seeds overlap freely.
@@ -81,7 +84,7 @@ class DenseOptions:
     """
 
     packing_fraction: float = 0.62
-    wall_layer: float = 0.6
+    wall_layer: float = 0.45
     max_sweeps: int = 20000
     omega: float = 0.5
     beta: float = 0.8
