@@ -72,6 +72,13 @@ Cases, references and units (SI: m, kg, s, N; errors are relative, dimensionless
    weight by friction (Janssen), so the floor alone is no reference; both parts are in the
    JSON, with ``dashpot_bias_model`` (see ``run_bed``).
 
+6. ``capillary`` - a liquid bridge (tests/test_capillary.py): a wet sphere (r = 1 mm, E = 5 MPa,
+   rho = 2500, GAMMA 0.072 N/m, CAPVOL 0.05, CAPANG 0.2 rad) leaves a fixed one from touching at
+   0.2 m/s, no gravity, no damping. Reference: energy, v_exit^2 = v0^2 - 2 W / m, W the integral
+   of the bridge force from 0 to s_crit (helpers ``capillary_force``, scipy quad). Error
+   ``|v - v_ref| / v_ref``. The bridge switches off within the step that crosses s_crit, so the
+   error is first order in dt.
+
 Grids: dt fractions 0.8 ... 0.0125 (full; impact, drop and chung_ooi also 0.00625) / 0.4 ...
 0.05 (quick), float32 and float64, at the default neighbour settings (bsort None, skin 0.2
 median radius); for ``gas`` and ``bed`` also bsort in {None, 10, 50} x skin in {0.05, 0.2, 0.5}
@@ -103,7 +110,7 @@ import warp as wp  # noqa: E402
 
 import wdem  # noqa: E402
 from bed import bed_scene, lattice  # noqa: E402
-from helpers import drop_apexes, pair_energy, spring_dashpot_impact  # noqa: E402
+from helpers import capillary_force, drop_apexes, pair_energy, spring_dashpot_impact  # noqa: E402
 
 G = 9.81
 
@@ -397,6 +404,51 @@ def run_chung_ooi(args, precision, fraction, phases) -> Point:
     return p
 
 
+# --------------------------------------------------------------- 6. capillary
+CAP_R, CAP_V0 = 1e-3, 0.2
+CAP_GAMMA, CAP_VOL, CAP_ANG = 0.072, 0.05, 0.2
+CAP_MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
+
+
+def capillary_scene():
+    """A wet sphere leaving a fixed one at CAP_V0 from touching: the bridge decelerates it until it
+    ruptures at s_crit."""
+    contact = wdem.ContactModel(ndamp=0.0, fric=0.0, cap=1, gamma=CAP_GAMMA, capvol=CAP_VOL, capang=CAP_ANG)
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=contact)
+    scene.add_spheres([[0.0, 0.0, 0.0], [2 * CAP_R - 1e-9, 0.0, 0.0]], CAP_R, material=CAP_MAT,
+                      velocities=[[0, 0, 0], [CAP_V0, 0, 0]], fixed=np.array([True, False]))
+    return scene
+
+
+_CAP_REF: dict = {}
+
+
+def run_capillary(args, precision, fraction) -> Point:
+    from scipy.integrate import quad
+
+    if not _CAP_REF:
+        _, s_crit = capillary_force(CAP_GAMMA, CAP_VOL, CAP_ANG, CAP_R, CAP_R, 0.0)
+        work, _ = quad(lambda s: capillary_force(CAP_GAMMA, CAP_VOL, CAP_ANG, CAP_R, CAP_R, s)[0], 0.0, s_crit,
+                       epsabs=0.0, epsrel=1e-12, limit=200)
+        m = 4.0 / 3.0 * math.pi * CAP_R**3 * CAP_MAT.density
+        _CAP_REF.update(s_crit=s_crit, v_ref=math.sqrt(CAP_V0**2 - 2.0 * work / m), work=work)
+    s_crit, v_ref = _CAP_REF["s_crit"], _CAP_REF["v_ref"]
+    scene = capillary_scene()
+    p = Point("capillary", precision, fraction, variant=f"v0 {CAP_V0:g}")
+
+    def once():
+        st = Stepper(build(capillary_scene(), args, precision, fraction))
+        # well past the rupture: the free flight after it is exact
+        st.step(int(math.ceil(3.0 * s_crit / v_ref / st.sim.dt)) + 2)
+        v = float(st.sim.velocities()[1, 0])
+        gap = float(st.sim.positions()[1, 0]) - 2 * CAP_R
+        return st, abs(v - v_ref) / v_ref, {"v": v, "v_ref": v_ref, "ruptured": gap > s_crit}
+
+    p = measure(once, p)
+    p.steps_per_contact = (s_crit / v_ref) / p.dt if p.status == "ok" else float("nan")
+    return p
+
+
 # ---------------------------------------------------------------------- 4. gas
 GAS_R, GAS_L, GAS_SIDE = 0.005, 0.1, 8
 GAS_MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
@@ -513,7 +565,7 @@ def run_bed(args, precision, fraction, bsort, skin, settle) -> Point:
 def warm_up(args, precisions) -> None:
     """Build and step every case once per precision: compiles / loads all kernels."""
     scenes = [impact_scene(0.3)[0], drop_scene()[0], chung_ooi_scene()[0], gas_scene()[0],
-              bed_scene(*lattice(BED_SIDE))]
+              bed_scene(*lattice(BED_SIDE)), capillary_scene()]
     for precision in precisions:
         for scene in scenes:
             sim = scene.build(device=args.device, precision=precision, dt_safety=0.1)
@@ -538,6 +590,10 @@ CASES = {
            "(quick: 1.25 s); error max |E / E0 - 1| over 10 samples.",
     "bed": "Settled bed (512 spheres, FRIC 0.5, five planes); reference: weight; error "
            "|floor spring force + side-wall vertical spring friction - W| / W.",
+    "capillary": "A wet sphere (r = 1 mm, GAMMA 0.072 N/m, CAPVOL 0.05, CAPANG 0.2) leaves a fixed one at "
+                 "0.2 m/s from touching; reference: exit speed from energy, v^2 = v0^2 - 2 W / m with W the "
+                 "integral of the bridge force to s_crit (scipy quad); error |v - v_ref| / v_ref. "
+                 "'steps per contact' is steps per s_crit / v_ref.",
 }
 
 
@@ -784,6 +840,8 @@ def main(argv=None) -> list[Point]:
                 jobs.append(lambda prec=prec, f=f: run_gas(args, prec, f, None, DEFAULT_SKIN, grid["gas_duration"]))
             if wanted("bed"):
                 jobs.append(lambda prec=prec, f=f: run_bed(args, prec, f, None, DEFAULT_SKIN, grid["bed_settle"]))
+            if wanted("capillary"):
+                jobs.append(lambda prec=prec, f=f: run_capillary(args, prec, f))
         for f in grid["list_fractions"]:
             for b, s in lists:
                 if "gas" in cases:

@@ -72,6 +72,23 @@ def drop_apexes(k: float, m: float, z: float, gap0: float, g: float, n: int, cla
     return out
 
 
+def capillary_force(gamma: float, capvol: float, capang: float, r1: float, r2: float | None, s: float):
+    """Liquid-bridge force [N] at surface gap ``s`` (SPEC 2, paper eqs. 7-9, Rabinovich et al. 2005),
+    ``r2=None`` for a wall (r_bar = 2 r1, the sphere's own bridge volume); returns (F, s_crit)."""
+    if r2 is None:
+        rbar, vol = 2.0 * r1, 4.0 / 3.0 * math.pi * r1**3 * capvol / 10.0
+    else:
+        rbar, vol = 2.0 * r1 * r2 / (r1 + r2), 4.0 / 3.0 * math.pi * (r1**3 + r2**3) * capvol / 10.0
+    s_crit = (1.0 + capang / 2.0) * vol ** (1.0 / 3.0)
+    f0 = 2.0 * math.pi * gamma * rbar * math.cos(capang)
+    if s > s_crit:
+        return 0.0, s_crit
+    if s <= 0.0:
+        return f0, s_crit
+    two_dsp = -s + math.sqrt(s * s + 2.0 * vol / (math.pi * rbar))
+    return f0 / (1.0 + s / two_dsp), s_crit
+
+
 def pair_energy(x: np.ndarray, r: np.ndarray, kn_of_pair, planes=()) -> float:
     """Elastic energy 0.5 Kn d^2 stored in all sphere-sphere and sphere-plane overlaps."""
     from scipy.spatial import cKDTree

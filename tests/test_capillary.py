@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import wdem
+from helpers import capillary_force
 
 GAMMA = 0.072  # water [N/m]
 CAPVOL = 0.05
@@ -30,18 +31,7 @@ def wet(**kw):
 
 
 def ref_force(r1, r2, s, wall=False):
-    if wall:
-        rbar, vol = 2.0 * r1, 4.0 / 3.0 * math.pi * r1**3 * CAPVOL / 10.0
-    else:
-        rbar, vol = 2.0 * r1 * r2 / (r1 + r2), 4.0 / 3.0 * math.pi * (r1**3 + r2**3) * CAPVOL / 10.0
-    s_crit = (1.0 + CAPANG / 2.0) * vol ** (1.0 / 3.0)
-    f0 = 2.0 * math.pi * GAMMA * rbar * math.cos(CAPANG)
-    if s > s_crit:
-        return 0.0, s_crit
-    if s <= 0.0:
-        return f0, s_crit
-    two_dsp = -s + math.sqrt(s * s + 2.0 * vol / (math.pi * rbar))
-    return f0 / (1.0 + s / two_dsp), s_crit
+    return capillary_force(GAMMA, CAPVOL, CAPANG, r1, None if wall else r2, s)
 
 
 class Pair:
