@@ -28,6 +28,7 @@ from scipy.integrate import quad  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
 import wdem  # noqa: E402
+from conftest import requires_cuda  # noqa: E402
 from wdem import packing  # noqa: E402
 
 DEVICE = "cpu"
@@ -329,6 +330,24 @@ def test_concrete_cylinder_api():
     assert stats.count == len(r)
     # the library's float32 measure agrees with the float64 references to ~1e-5 (body size 100 x 1e-7)
     assert stats.max_overlap == pytest.approx(max_overlap(x, r), abs=1e-4)
+
+
+@requires_cuda
+def test_cuda(cylinder, lattice_mono):
+    """The same packings on a CUDA device: dense (equal spheres and the mixture) within
+    the same bounds (protrusion 1%, overlap 1e-3, core fraction >= 0.58, shares within
+    5%) -- the centres differ from the CPU's, since the float32 sums run in another
+    order; the lattice is the CPU's site for site (same float64 sites, and no site lies
+    within float32 rounding of the clip threshold)."""
+    x, r = packing.fill(cylinder, radius=1.0, seed=1, device="cuda:0")
+    assert max_protrusion(cylinder, x, r) <= 1e-2 and max_overlap(x, r) <= 1e-3
+    assert box_fraction(x, r, *cylinder_core_box(R_CYL, H_CYL, margin=4.0)) >= 0.58
+    x, r = packing.fill(cylinder, radii=MIX_RADII, fractions=MIX_FRACTIONS, seed=2, device="cuda:0")
+    assert max_protrusion(cylinder, x, r) <= 1e-2 and max_overlap(x, r) <= 1e-3
+    for rk, fk in zip(MIX_RADII, MIX_FRACTIONS):
+        assert (r[r == rk] ** 3).sum() / (r**3).sum() == pytest.approx(fk, rel=0.05)
+    x, _ = packing.fill(cylinder, radius=1.0, method="lattice", device="cuda:0")
+    np.testing.assert_array_equal(x, lattice_mono[0])
 
 
 # ---------------------------------------------------------------- behaviour
