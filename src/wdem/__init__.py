@@ -14,6 +14,7 @@ the returned :class:`Simulation`.
     sim.run(duration=0.1)
 """
 
+from .bonds import ElasticBond, ParallelBond
 from .curves import Curve
 from .materials import Material
 from .models import ContactModel
@@ -25,5 +26,5 @@ from . import packing
 
 __version__ = "0.1.0"
 
-__all__ = ["ContactModel", "Curve", "Material", "Plane", "RigidMotion", "Scene", "Simulation", "SurfaceCoupling",
+__all__ = ["ContactModel", "Curve", "ElasticBond", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene", "Simulation", "SurfaceCoupling",
            "critical_time_step", "__version__"]

@@ -16,6 +16,12 @@ The list stays valid while no sphere has moved more than ``skin / 2`` since the
 build (two spheres then closed a gap of at most ``skin``): the step kernel flags a
 rebuild as soon as one has (safe mode).
 
+Bonded scenes (``bonded=True``): a pair joined by an intact bond (:mod:`wdem.bonds`) is not a
+contact candidate; the count and fill kernels then take one more argument, the bond rows
+(:class:`BondRows`, sorted by partner), and scan sphere i's short row for j. When a bond breaks
+the bond kernel sets REBUILD, and the pair returns to the lists at the next build. Scenes without
+bonds compile the kernels below unchanged.
+
 Overflow: if the rows need more than the capacity, nothing is written past it, the
 ``OVERFLOW`` and ``HALT`` status words are set and the step counter is rolled back;
 the host grows the buffers and redoes the step (see ``Simulation``).
@@ -29,7 +35,7 @@ import warp as wp
 
 from .particles import ParticleTypes
 
-__all__ = ["Status", "make_neighbor_kernels"]
+__all__ = ["BondRows", "Status", "make_neighbor_kernels"]
 
 
 class Status:
@@ -45,12 +51,40 @@ class Status:
     SIZE = 8
 
 
+@wp.struct
+class BondRows:
+    """Per-sphere bond rows (CSR): sphere i's partners ``j[off[i] : off[i] + cnt[i]]`` sorted
+    ascending, their bond ids in ``bond``, and ``broken[bond id]`` (1 once failed)."""
+
+    off: wp.array(dtype=wp.int32)
+    cnt: wp.array(dtype=wp.int32)
+    j: wp.array(dtype=wp.int32)
+    bond: wp.array(dtype=wp.int32)
+    broken: wp.array(dtype=wp.int32)
+
+
+@wp.func
+def bond_intact(i: int, j: int, rows: BondRows):
+    """Is there an intact bond between i and j? (scan of i's sorted bond row)"""
+    found = int(0)
+    start = rows.off[i]
+    for k in range(start, start + rows.cnt[i]):
+        jj = rows.j[k]
+        if jj >= j:
+            if jj == j and rows.broken[rows.bond[k]] == 0:
+                found = 1
+            break
+    return found != 0
+
+
 @lru_cache(maxsize=None)
-def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None):
+def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
+                          bonded: bool = False):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
-    otherwise in both rows (rows of fixed spheres empty)."""
+    otherwise in both rows (rows of fixed spheres empty). ``bonded``: ``count_pairs`` and
+    ``fill_pairs`` take a trailing :class:`BondRows` argument and skip intact bonded pairs."""
     F = types.F
     V = types.V
     State = types.State
@@ -195,6 +229,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         for k in range(start, start + cnt[i]):
             wp.atomic_add(deg, nbr[k], 1)
 
+    if bonded:
+        count_pairs, fill_pairs = _bonded_variants(types, history, half, HistV, candidate)
+
     ks = SimpleNamespace()
     ks.gather_positions = gather_positions
     ks.count_pairs = count_pairs
@@ -204,3 +241,99 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.assign_rows = assign_rows
     ks.fill_pairs = fill_pairs
     return ks
+
+
+def _bonded_variants(types: ParticleTypes, history: bool, half: bool, HistV, candidate):
+    """``count_pairs`` and ``fill_pairs`` of a bonded scene: the kernels above with the intact-bond
+    test added to the candidate predicate (kept apart so that unbonded scenes compile unchanged)."""
+    F = types.F
+    V = types.V
+    Props = types.Props
+    zero = F(0.0)
+
+    @wp.func
+    def sort_and_carry(i: int, start: int, end: int, nbr: wp.array(dtype=wp.int32), hist: wp.array(dtype=HistV),
+                       old_off: wp.array(dtype=wp.int32), old_cnt: wp.array(dtype=wp.int32),
+                       old_nbr: wp.array(dtype=wp.int32), old_hist: wp.array(dtype=HistV)):
+        # as in fill_pairs: insertion sort of the row, springs carried over from the old row
+        for a in range(start + 1, end):
+            key = nbr[a]
+            b = a - 1
+            while b >= start and nbr[b] > key:
+                nbr[b + 1] = nbr[b]
+                b -= 1
+            nbr[b + 1] = key
+        o = old_off[i]
+        o_end = o + old_cnt[i]
+        for a in range(start, end):
+            key = nbr[a]
+            while o < o_end and old_nbr[o] < key:
+                o += 1
+            h = HistV()
+            if o < o_end and old_nbr[o] == key:
+                h = old_hist[o]
+            hist[a] = h
+
+    @wp.kernel(module="unique")
+    def count_pairs(
+        grid: wp.uint64,
+        xref: wp.array(dtype=V),
+        props: wp.array(dtype=Props),
+        r_max: F,
+        skin: F,
+        cnt: wp.array(dtype=wp.int32),
+        rows: BondRows,
+    ):
+        i = wp.tid()
+        pi = props[i]
+        c = int(0)
+        free_i = pi.inv_mass > zero
+        if free_i or wp.static(half):
+            xi = xref[i]
+            query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
+            j = int(0)
+            while wp.hash_grid_query_next(query, j):
+                if candidate(i, j, free_i, pi.radius, xi, props, xref, skin):
+                    if not bond_intact(i, j, rows):
+                        c += 1
+        cnt[i] = c
+
+    @wp.kernel(module="unique")
+    def fill_pairs(
+        grid: wp.uint64,
+        xref: wp.array(dtype=V),
+        props: wp.array(dtype=Props),
+        r_max: F,
+        skin: F,
+        off: wp.array(dtype=wp.int32),
+        cnt: wp.array(dtype=wp.int32),
+        status: wp.array(dtype=wp.int32),
+        nbr: wp.array(dtype=wp.int32),
+        hist: wp.array(dtype=HistV),
+        old_off: wp.array(dtype=wp.int32),
+        old_cnt: wp.array(dtype=wp.int32),
+        old_nbr: wp.array(dtype=wp.int32),
+        old_hist: wp.array(dtype=HistV),
+        rows: BondRows,
+    ):
+        i = wp.tid()
+        if status[Status.OVERFLOW] != 0:
+            return
+        pi = props[i]
+        free_i = pi.inv_mass > zero
+        if not (free_i or wp.static(half)):
+            return
+        start = off[i]
+        xi = xref[i]
+        k = start
+        query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
+        j = int(0)
+        while wp.hash_grid_query_next(query, j):
+            if candidate(i, j, free_i, pi.radius, xi, props, xref, skin):
+                if not bond_intact(i, j, rows):
+                    nbr[k] = j
+                    k += 1
+        if wp.static(history):
+            sort_and_carry(i, start, k, nbr, hist, old_off, old_cnt, old_nbr, old_hist)
+
+    return count_pairs, fill_pairs

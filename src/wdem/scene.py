@@ -77,6 +77,7 @@ class Scene:
         self.planes: list[Plane] = []
         self.meshes: list = []  # wdem.structures.MeshWall
         self.beams: list = []  # wdem.structures.BeamSet
+        self.bonds: list = []  # (ids, ParallelBond | ElasticBond, dim, volume), see add_bonds
         self._count = 0
 
     # ------------------------------------------------------------------ spheres
@@ -255,6 +256,66 @@ class Scene:
 
         self.beams.append(BeamSet.create(points, segments, radius, coupling, name))
         return len(self.beams) - 1
+
+    # ------------------------------------------------------------------- bonds
+    def add_bonds(self, selection, model, dim: int = 3, *, volume: float | None = None) -> int:
+        """Bond the selected spheres to each other (``*DEFINE_DE_BOND``, paper 2.4).
+
+        Bonds are created once, when the scene is built, from the positions given to
+        :meth:`add_spheres`, and are never searched for again; a pair with an intact bond takes
+        no ordinary contact, a broken bond returns it to contact. Read the bond state through
+        ``Simulation.bonds`` (:class:`wdem.bonds.system.BondSystem`).
+
+        Args:
+            selection: the spheres to bond: an index array (ids returned by :meth:`add_spheres`)
+                or a bool mask over all spheres added so far.
+            model: :class:`wdem.ParallelBond` (BDFORM 1: prescribed stiffnesses and strengths,
+                bonds between spheres within MAXGAP; :mod:`wdem.bonds.parallel`) or
+                :class:`wdem.ElasticBond` (BDFORM 2: the elastic solid of the spheres' material,
+                bonds to all neighbours within BONDR; :mod:`wdem.bonds.elastic`).
+            dim: 3 (solid) or 2 (plane stress: the selection is a monolayer in one plane).
+            volume: ``ElasticBond`` only: the volume of the body the selection represents
+                [length^3] (e.g. the mesh volume of a :func:`wdem.packing.fill` packing); None
+                estimates it from the packing fraction between the centres. For ``dim=2`` the
+                plate's volume (area x thickness 2 r_mean).
+
+        Returns the index of this bond definition.
+        """
+        from .bonds.models import ElasticBond, ParallelBond
+
+        if not isinstance(model, (ParallelBond, ElasticBond)):
+            raise TypeError(f"add_bonds: model must be a wdem.ParallelBond or wdem.ElasticBond, got "
+                            f"{type(model).__name__}")
+        if dim not in (2, 3):
+            raise ValueError(f"add_bonds: dim must be 3 (solid) or 2 (plane stress), got {dim!r}")
+        sel = np.asarray(selection)
+        if sel.dtype == bool:
+            if sel.shape != (self._count,):
+                raise ValueError(
+                    f"add_bonds: a bool selection must be a mask over all {self._count} spheres added so far, "
+                    f"got shape {sel.shape}; or pass the ids returned by add_spheres"
+                )
+            ids = np.flatnonzero(sel)
+        else:
+            if sel.size and not np.issubdtype(sel.dtype, np.integer):
+                raise TypeError(f"add_bonds: selection must be integer sphere ids or a bool mask, got {sel.dtype}")
+            ids = np.unique(sel.astype(np.int64).ravel())
+        if ids.size == 0:
+            raise ValueError(
+                "add_bonds: the selection is empty; pass the ids returned by add_spheres (or a bool mask with at "
+                "least two True entries)"
+            )
+        if ids[0] < 0 or ids[-1] >= self._count:
+            bad = int(ids[0] if ids[0] < 0 else ids[-1])
+            raise ValueError(f"add_bonds: sphere id {bad} is out of range: {self._count} spheres have been added")
+        if volume is not None:
+            if isinstance(model, ParallelBond):
+                raise ValueError("add_bonds: volume= applies to ElasticBond only (parallel bonds need no volume)")
+            volume = float(volume)
+            if not math.isfinite(volume) or volume <= 0.0:
+                raise ValueError(f"add_bonds: volume must be a finite volume > 0 [length^3], got {volume!r}")
+        self.bonds.append((ids, model, int(dim), volume))
+        return len(self.bonds) - 1
 
     # ------------------------------------------------------------------- build
     def build(

@@ -75,6 +75,13 @@ class Simulation:
         # ---- time step
         wall_scale = max([w.coupling.sfp for w in [*scene.meshes, *scene.beams]], default=1.0)
         self.dt_critical = critical_time_step(spheres, contact, wall_scale)
+        # bonds are created here, on the host, once (they are never searched for again)
+        bond_plan = None
+        if scene.bonds:
+            from .bonds.system import plan_bonds
+
+            bond_plan = plan_bonds(scene, spheres, self.rotational)
+            self.dt_critical = min(self.dt_critical, bond_plan.critical_time_step())
         if not 0.0 < dt_safety <= 1.0:
             raise ValueError(f"dt_safety must lie in (0, 1], got {dt_safety!r}")
         v0 = float(np.sqrt((spheres["velocity"] ** 2).sum(axis=1)).max())
@@ -180,11 +187,21 @@ class Simulation:
             self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
             self._v_cap = F(0.0)
 
-            self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H)
+            # bonds (wdem.bonds): device rows first, the pair-list kernels skip intact bonded pairs
+            self.bonds = None
+            self._nk_extra = []
+            if bond_plan is not None:
+                from .bonds.system import BondSystem
+
+                self.bonds = BondSystem(self, bond_plan)
+                self._nk_extra = [self.bonds.rows]
+                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, bonded=True)
+            else:
+                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H)
             self.deg = wp.zeros(n, dtype=wp.int32) if self.half_list else self.cnt
             # per-sphere force/torque accumulators: the half-list pair pass and the force providers
             # (walls, bonds) add into them; the step kernel consumes and clears them
-            accumulate = self.half_list or bool(scene.meshes or scene.beams)
+            accumulate = self.half_list or bool(scene.meshes or scene.beams) or bond_plan is not None
             self._f_acc = wp.zeros(n if accumulate else 1, dtype=V)
             self._t_acc = wp.zeros(n if (accumulate and self.rotational) else 1, dtype=V)
             self._grid_dims = self._choose_grid_dims(spheres["position"])
@@ -195,7 +212,8 @@ class Simulation:
             # size the pair list from a first count
             wp.launch(self._nk.gather_positions, n, [s0, self.xref])
             self.grid.build(self.xref, self._cell)
-            wp.launch(self._nk.count_pairs, n, [self.grid.id, self.xref, self.props, F(self._r_max), F(self._list_skin), self.cnt])
+            wp.launch(self._nk.count_pairs, n, [self.grid.id, self.xref, self.props, F(self._r_max), F(self._list_skin), self.cnt]
+                      + self._nk_extra)
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.25) + 32))
             # force providers: kernels of other interaction families run before the step kernel
@@ -206,6 +224,8 @@ class Simulation:
 
                 self.walls = WallSystem(self, scene.meshes, scene.beams, record=record_wall_forces)
                 self._providers.append(self.walls)
+            if self.bonds is not None:
+                self._providers.append(self.bonds)
             self._rebuild(s0)  # a complete list from the start (cleared REBUILD flag)
 
         self._external = False
@@ -279,7 +299,8 @@ class Simulation:
             wp.copy(self.old_nbr, self.nbr)
             wp.copy(self.old_hist, self.hist)
         r_max, skin = F(self._r_max), F(self._list_skin)
-        wp.launch(nk.count_pairs, n, [self.grid.id, self.xref, self.props, r_max, skin, self.cnt], device=self.device)
+        wp.launch(nk.count_pairs, n, [self.grid.id, self.xref, self.props, r_max, skin, self.cnt] + self._nk_extra,
+                  device=self.device)
         wp.launch(nk.reset_total, 1, [self.status], device=self.device)
         wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
         wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status], device=self.device)
@@ -288,7 +309,7 @@ class Simulation:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
-        wp.launch(nk.fill_pairs, n, args, device=self.device)
+        wp.launch(nk.fill_pairs, n, args + self._nk_extra, device=self.device)
         if self.half_list:
             self.deg.zero_()
             wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
