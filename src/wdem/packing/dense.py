@@ -64,6 +64,8 @@ log = logging.getLogger(__name__)
 
 # the clean-up removes at this share of the tolerances: float32 sweeps, float64 results
 _SAFETY = 0.9
+# more spheres than this are refused (the seeding alone would need tens of GB)
+_MAX_SPHERES = 200_000_000
 
 
 @dataclass(frozen=True)
@@ -230,6 +232,11 @@ def _seed(surface: Surface, radii: np.ndarray, fractions: np.ndarray, phi: float
         raise ValueError(
             f"radius {radii.max():.6g} is too large for the volume: not even one sphere fits at packing fraction "
             f"{phi:g} (eroded volume {v_eroded:.6g}). Use smaller spheres."
+        )
+    if counts.sum() > _MAX_SPHERES:
+        raise ValueError(
+            f"the packing would need {int(counts.sum()):,} spheres (more than {_MAX_SPHERES:,}); "
+            "use larger radii or split the body"
         )
     for k in np.nonzero((counts == 0) & (fractions > 0))[0]:
         log.warning("radius %g gets no sphere (its volume share %g is too small for this body)", radii[k], fractions[k])
