@@ -49,8 +49,6 @@ def cut(ax, x, r, plane: str, colors):
     for k in np.nonzero(np.abs(d) < r)[0]:
         rho = math.sqrt(r[k] ** 2 - d[k] ** 2)
         ax.add_patch(Circle((x[k, a], x[k, b]), rho, facecolor=colors[k], edgecolor="k", linewidth=0.2))
-    ax.set_xlim(x[:, a].min() - 1.5 * r.max(), x[:, a].max() + 1.5 * r.max())
-    ax.set_ylim(x[:, b].min() - 1.5 * r.max(), x[:, b].max() + 1.5 * r.max())
     ax.set_aspect("equal")
     ax.set_xlabel("xyz"[a])
     ax.set_ylabel("xyz"[b])
@@ -107,10 +105,14 @@ def main(argv=None):
 
 
 def outline(ax, mesh, plane: str):
-    """The body's section by the cut plane, in red (decoration only: skipped if trimesh
-    cannot section without its optional extras)."""
+    """Frame the cut on the body's bounds and draw the body's section by the plane in
+    red (decoration only: skipped if trimesh cannot section without its optional extras)."""
     normal = NORMAL[plane]
     a, b = [k for k in range(3) if k != normal]
+    lo, hi = mesh.bounds
+    pad = 0.03 * float(np.max(hi - lo))
+    ax.set_xlim(lo[a] - pad, hi[a] + pad)
+    ax.set_ylim(lo[b] - pad, hi[b] + pad)
     try:
         sec = mesh.section(plane_origin=[0.0, 0.0, 0.0], plane_normal=np.eye(3)[normal])
         polylines = [] if sec is None else sec.discrete
