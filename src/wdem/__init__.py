@@ -26,5 +26,5 @@ from . import packing
 
 __version__ = "0.1.0"
 
-__all__ = ["ContactModel", "Curve", "ElasticBond", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene", "Simulation", "SurfaceCoupling",
-           "critical_time_step", "__version__"]
+__all__ = ["ContactModel", "Curve", "ElasticBond", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
+           "Simulation", "SurfaceCoupling", "critical_time_step", "__version__"]
