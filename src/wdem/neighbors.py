@@ -48,6 +48,7 @@ class Status:
     STEPS = 4  # steps completed on the device
     NAN_INDEX = 5  # smallest index of a sphere with a non-finite state (N when none)
     BUILDS = 6  # number of list builds
+    POOL = 7  # 1: a source found no free slot in the particle pool (capacity too small)
     SIZE = 8
 
 
@@ -79,12 +80,14 @@ def bond_intact(i: int, j: int, rows: BondRows):
 
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
-                          bonded: bool = False):
+                          bonded: bool = False, pool: bool = False):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
     otherwise in both rows (rows of fixed spheres empty). ``bonded``: ``count_pairs`` and
-    ``fill_pairs`` take a trailing :class:`BondRows` argument and skip intact bonded pairs."""
+    ``fill_pairs`` take a trailing :class:`BondRows` argument and skip intact bonded pairs.
+    ``pool``: slots of a particle pool (:mod:`wdem.emitters`) that are free (radius 0) or frozen
+    (radius < 0) are no candidates."""
     F = types.F
     V = types.V
     State = types.State
@@ -100,6 +103,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         wanted = j != i
         if wp.static(half):
             wanted = j > i and (free_i or pj.inv_mass > zero)
+        if wp.static(pool):
+            wanted = wanted and ri > zero and pj.radius > zero
         result = False
         if wanted:
             reach = ri + pj.radius + skin

@@ -77,6 +77,8 @@ class Scene:
         self.planes: list[Plane] = []
         self.meshes: list = []  # wdem.structures.MeshWall
         self.beams: list = []  # wdem.structures.BeamSet
+        self.injections: list = []  # wdem.emitters.Injection
+        self.active_region = None  # wdem.emitters.ActiveRegion
         self.bonds: list = []  # (ids, ParallelBond | ElasticBond, dim, volume), see add_bonds
         self._count = 0
 
@@ -190,7 +192,11 @@ class Scene:
         """All spheres as numpy arrays (float64): position, velocity, angular_velocity,
         radius, mass, inertia, fixed, material, kappa (bulk modulus per sphere)."""
         if self._count == 0:
-            raise ValueError("the scene has no spheres: call Scene.add_spheres first")
+            if not self.injections:
+                raise ValueError("the scene has no spheres: call Scene.add_spheres (or add_injection) first")
+            return {"position": np.zeros((0, 3)), "velocity": np.zeros((0, 3)), "angular_velocity": np.zeros((0, 3)),
+                    "radius": np.zeros(0), "mass": np.zeros(0), "inertia": np.zeros(0),
+                    "fixed": np.zeros(0, dtype=bool), "material": np.zeros(0, dtype=np.int32), "kappa": np.zeros(0)}
         mat = np.concatenate(self._mat_index)
         kappa = np.array([m.bulk_modulus for m in self.materials])[mat]
         return {
@@ -317,6 +323,36 @@ class Scene:
         self.bonds.append((ids, model, int(dim), volume))
         return len(self.bonds) - 1
 
+    # ---------------------------------------------------------- sources, regions
+    def add_injection(self, center, size, mass_rate: float, rmin: float, rmax: float, material: Material,
+                      velocity=(0.0, 0.0, 0.0), orientation=None, t_begin: float = 0.0, t_end: float = math.inf,
+                      distribution: str = "uniform", sigma: float | None = None, seed: int = 0) -> int:
+        """Add a rectangular particle source (``*DEFINE_DE_INJECTION``); returns its index.
+
+        See :class:`wdem.emitters.Injection` for the arguments (centre and size [length],
+        mass_rate [mass/time], radii [length], velocity [length/time], times [time]) and
+        :mod:`wdem.emitters.kernels` for how spheres are placed (never overlapping).
+        """
+        from .emitters import Injection
+
+        if material not in self.materials:
+            self.materials.append(material)
+        self.injections.append(Injection(center=center, size=size, mass_rate=mass_rate, rmin=rmin, rmax=rmax,
+                                         material=material, velocity=velocity, orientation=orientation,
+                                         t_begin=t_begin, t_end=t_end, distribution=distribution, sigma=sigma,
+                                         seed=seed))
+        return len(self.injections) - 1
+
+    def add_active_region(self, lo, hi, margins=(0.0, 0.0, 0.0), outside: str = "delete") -> None:
+        """Spheres whose centre leaves the box ``[lo - margins, hi + margins]`` [length] are deleted
+        (their slot is reused by sources) or frozen (``outside="freeze"``: fixed where they are,
+        in no contact list), at the next list rebuild (``*DEFINE_DE_ACTIVE_REGION``). One per scene."""
+        from .emitters import ActiveRegion
+
+        if self.active_region is not None:
+            raise ValueError("add_active_region: a scene has one active region; it is already set")
+        self.active_region = ActiveRegion(lo=lo, hi=hi, margins=margins, outside=outside)
+
     # ------------------------------------------------------------------- build
     def build(
         self,
@@ -330,6 +366,7 @@ class Scene:
         use_graph: bool | None = None,
         half_list: bool | None = None,
         record_wall_forces: bool = False,
+        capacity: int | None = None,
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -352,6 +389,8 @@ class Scene:
             half_list: compute each contact once from a half neighbour list and scatter the
                 forces (default on the CPU from 1000 spheres), or gather per sphere from full
                 lists (default on CUDA: deterministic without atomics). Same physics either way.
+            capacity: particle-pool size with sources or an active region (default: the initial
+                spheres plus 1.2 times what the sources inject over finite active intervals).
             record_wall_forces: keep each sphere's total mesh-wall force and torque of the last
                 step (``sim.walls.rec_f``, ``rec_t``; 24 B per sphere; for checks and output).
         """
@@ -369,4 +408,5 @@ class Scene:
             use_graph=use_graph,
             half_list=half_list,
             record_wall_forces=record_wall_forces,
+            capacity=capacity,
         )

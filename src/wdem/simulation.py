@@ -52,7 +52,7 @@ class Simulation:
     graph_steps = 20  # steps per captured CUDA graph (even)
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
-                 dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False) -> None:
+                 dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None) -> None:
         wp.init()
         self.device = wp.get_device(device)
         n_spheres = scene.num_spheres
@@ -64,6 +64,20 @@ class Simulation:
         self.rotational = contact.rotational
         self.types = particle_types(precision, self.rotational)
         spheres = scene.sphere_arrays()
+        # a living population (sources, active region): a pool of slots, the free ones inactive
+        self.pooled = bool(scene.injections) or scene.active_region is not None
+        n_initial = spheres["position"].shape[0]
+        estimate = spheres  # what the time step and search sizes are estimated from
+        if self.pooled:
+            from .emitters.pool import pool_capacity, source_samples
+
+            if scene.bonds:
+                raise ValueError("bonds and particle sources/active regions in one scene are not supported yet")
+            samples = source_samples(scene)
+            estimate = {k: np.concatenate([spheres[k], samples[k]]) for k in spheres}
+            spheres = _pad_spheres(spheres, pool_capacity(scene, n_initial, capacity))
+        elif capacity is not None:
+            raise ValueError("capacity= is for scenes with sources or an active region")
         self.n = n = spheres["position"].shape[0]
         self._fixed = spheres["fixed"].copy()
         self._radius = spheres["radius"].copy()
@@ -74,7 +88,7 @@ class Simulation:
 
         # ---- time step
         wall_scale = max([w.coupling.sfp for w in [*scene.meshes, *scene.beams]], default=1.0)
-        self.dt_critical = critical_time_step(spheres, contact, wall_scale)
+        self.dt_critical = critical_time_step(estimate, contact, wall_scale)
         # bonds are created here, on the host, once (they are never searched for again)
         bond_plan = None
         if scene.bonds:
@@ -84,8 +98,8 @@ class Simulation:
             self.dt_critical = min(self.dt_critical, bond_plan.critical_time_step())
         if not 0.0 < dt_safety <= 1.0:
             raise ValueError(f"dt_safety must lie in (0, 1], got {dt_safety!r}")
-        v0 = float(np.sqrt((spheres["velocity"] ** 2).sum(axis=1)).max())
-        r_min = float(spheres["radius"].min())
+        v0 = float(np.sqrt((estimate["velocity"] ** 2).sum(axis=1)).max())
+        r_min = float(estimate["radius"].min())
         if dt is None:
             if not math.isfinite(self.dt_critical):
                 raise ValueError("every sphere is fixed: nothing moves, give dt explicitly")
@@ -113,7 +127,7 @@ class Simulation:
         log.info("wdem: %d spheres, dt = %.4g (critical estimate %.4g)", n, dt, self.dt_critical)
 
         # ---- neighbour search parameters
-        r = self._radius
+        r = estimate["radius"]
         if skin is None:
             skin = 0.2 * float(np.median(r))
         skin = float(skin)
@@ -197,14 +211,18 @@ class Simulation:
                 self._nk_extra = [self.bonds.rows]
                 self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, bonded=True)
             else:
-                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H)
+                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, pool=self.pooled)
             self.deg = wp.zeros(n, dtype=wp.int32) if self.half_list else self.cnt
             # per-sphere force/torque accumulators: the half-list pair pass and the force providers
             # (walls, bonds) add into them; the step kernel consumes and clears them
             accumulate = self.half_list or bool(scene.meshes or scene.beams) or bond_plan is not None
             self._f_acc = wp.zeros(n if accumulate else 1, dtype=V)
             self._t_acc = wp.zeros(n if (accumulate and self.rotational) else 1, dtype=V)
-            self._grid_dims = self._choose_grid_dims(spheres["position"])
+            extent = estimate["position"]
+            if self.pooled:
+                extent = np.vstack([extent, *[src.cell_centres() for src in scene.injections]]
+                                   + ([scene.active_region.lo, scene.active_region.hi] if scene.active_region else []))
+            self._grid_dims = self._choose_grid_dims(extent)
             self.grid = wp.HashGrid(*self._grid_dims, device=self.device, dtype=F)
             self.grid.reserve(n)
             self._cell = 2.0 * self._r_max + self._list_skin
@@ -226,6 +244,13 @@ class Simulation:
                 self._providers.append(self.walls)
             if self.bonds is not None:
                 self._providers.append(self.bonds)
+            self.pool = None
+            if self.pooled:
+                from .emitters.pool import ParticlePool
+
+                self.pool = ParticlePool(self, scene, n_initial)
+                self.pool.bind()
+                self._providers.insert(0, self.pool)
             self._rebuild(s0)  # a complete list from the start (cleared REBUILD flag)
 
         self._external = False
@@ -281,7 +306,7 @@ class Simulation:
             external_force=self._external,
             speed_cap=speed_cap,
             half_list=self.half_list,
-            extra_forces=bool(self._providers),
+            extra_forces=self.walls is not None or self.bonds is not None,
             cap=self.capillary,
         )
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
@@ -291,6 +316,9 @@ class Simulation:
         nk = self._nk
         F = self.types.F
         n = self.n
+        for prov in self._providers:
+            if hasattr(prov, "pre_rebuild"):
+                prov.pre_rebuild(src)  # sources inject, the active region retires (wdem.emitters)
         wp.launch(nk.gather_positions, n, [src, self.xref], device=self.device)
         self.grid.build(self.xref, self._cell)
         if self._history:
@@ -319,6 +347,9 @@ class Simulation:
     def _launch_one(self, parity: int) -> None:
         src, dst = self._bufs[parity], self._bufs[1 - parity]
         wp.launch(self._pre_step, 1, [self.status, self.n, self.bsort], device=self.device)
+        for prov in self._providers:
+            if hasattr(prov, "pre_step"):
+                prov.pre_step(src)
         wp.capture_if(self.status, on_true=lambda: self._rebuild(src))
         for prov in self._providers:
             prov.apply(src)
@@ -385,6 +416,8 @@ class Simulation:
     def _check_status(self) -> int:
         """Read the status words; handle overflow (returns steps to redo) and non-finite states."""
         st = self.status.numpy()
+        if self.pool is not None:
+            self.pool.check(st)
         done = int(st[Status.STEPS])
         if st[Status.NAN_INDEX] < self.n:
             idx = int(st[Status.NAN_INDEX])
@@ -631,45 +664,95 @@ class Simulation:
     def _state_numpy(self) -> np.ndarray:
         return self.state.numpy()
 
+    def _slots(self):
+        """Pool scenes: the slots that hold a sphere (active or frozen), in slot order; else None."""
+        if not self.pooled:
+            return None
+        return np.flatnonzero(self.props.numpy()["radius"] != 0.0)
+
+    def _rows(self, a: np.ndarray) -> np.ndarray:
+        idx = self._slots()
+        return a if idx is None else a[idx]
+
+    def _pool_props(self):
+        """(radius, mass, inertia, fixed) of every slot, from the device (pool scenes). Frozen
+        spheres keep their values with the sign flipped (radius and inverse mass < 0)."""
+        pr = self.props.numpy()
+        r = np.abs(np.asarray(pr["radius"], dtype=np.float64))
+        inv_m = np.asarray(pr["inv_mass"], dtype=np.float64)
+        safe_inv = np.where(inv_m != 0.0, np.abs(inv_m), 1.0)
+        mass = np.where(inv_m != 0.0, 1.0 / safe_inv, self._mass)
+        if self.rotational:
+            inv_i = np.asarray(pr["inv_inertia"], dtype=np.float64)
+            inertia = np.where(inv_i != 0.0, 1.0 / np.where(inv_i != 0.0, np.abs(inv_i), 1.0), self._inertia)
+        else:
+            inertia = 0.4 * mass * r * r
+        return r, mass, inertia, inv_m <= 0.0
+
     def positions(self) -> np.ndarray:
-        """Sphere centres, (N, 3) numpy [length]."""
-        return np.array(self._state_numpy()["x"], dtype=self._np_float)
+        """Sphere centres, (N, 3) numpy [length]. With sources or an active region: the spheres that
+        exist now (active and frozen) in slot order; :meth:`ids` names them."""
+        return self._rows(np.array(self._state_numpy()["x"], dtype=self._np_float))
 
     def velocities(self) -> np.ndarray:
         """Velocities, (N, 3) numpy [length/time] (at the half step, as in central differences)."""
-        return np.array(self._state_numpy()["v"], dtype=self._np_float)
+        return self._rows(np.array(self._state_numpy()["v"], dtype=self._np_float))
 
     def angular_velocities(self) -> np.ndarray:
         """Angular velocities, (N, 3) numpy [1/time]; zeros in a central-force scene (FRIC = 0)."""
         if not self.rotational:
-            return np.zeros((self.n, 3), dtype=self._np_float)
-        return np.array(self._state_numpy()["w"], dtype=self._np_float)
+            return self._rows(np.zeros((self.n, 3), dtype=self._np_float))
+        return self._rows(np.array(self._state_numpy()["w"], dtype=self._np_float))
+
+    def ids(self) -> np.ndarray:
+        """Sphere ids, (N,) int: the index in the scene for initial spheres, then in order of
+        injection (pool scenes); the rows of :meth:`positions` and friends."""
+        if not self.pooled:
+            return np.arange(self.n)
+        return self._rows(self.pool.ids.numpy().astype(np.int64))
+
+    @property
+    def count(self) -> int:
+        """Number of active spheres (pool scenes: not counting frozen ones or free slots)."""
+        if not self.pooled:
+            return self.n
+        from .emitters.kernels import Counter
+
+        return self.pool.counter(Counter.ACTIVE)
 
     def radii(self) -> np.ndarray:
         """Radii, (N,) numpy [length]."""
+        if self.pooled:
+            return self._rows(self._pool_props()[0])
         return self._radius.copy()
 
     def masses(self) -> np.ndarray:
         """Masses, (N,) numpy [mass] (of fixed spheres too, although they act as infinite)."""
+        if self.pooled:
+            return self._rows(self._pool_props()[1])
         return self._mass.copy()
 
     def inertias(self) -> np.ndarray:
         """Moments of inertia, (N,) numpy [mass length^2]."""
+        if self.pooled:
+            return self._rows(self._pool_props()[2])
         return self._inertia.copy()
 
     def fixed(self) -> np.ndarray:
-        """Bool mask of fixed spheres."""
+        """Bool mask of fixed spheres (pool scenes: frozen ones too)."""
+        if self.pooled:
+            return self._rows(self._pool_props()[3])
         return self._fixed.copy()
 
     def kinetic_energy(self) -> float:
         """Translational plus rotational kinetic energy of the free spheres [energy] (float64)."""
-        st = self._state_numpy()
-        free = ~self._fixed
-        v = np.asarray(st["v"], dtype=np.float64)[free]
-        e = 0.5 * float(np.sum(self._mass[free] * np.sum(v * v, axis=1)))
+        v = np.asarray(self.velocities(), dtype=np.float64)
+        free = ~self.fixed()
+        m, inertia = self.masses(), self.inertias()
+        e = 0.5 * float(np.sum(m[free] * np.sum(v[free] ** 2, axis=1)))
         if self.rotational:
-            w = np.asarray(st["w"], dtype=np.float64)[free]
-            e += 0.5 * float(np.sum(self._inertia[free] * np.sum(w * w, axis=1)))
+            w = np.asarray(self.angular_velocities(), dtype=np.float64)
+            e += 0.5 * float(np.sum(inertia[free] * np.sum(w[free] ** 2, axis=1)))
         return e
 
     @property
@@ -741,3 +824,15 @@ class Simulation:
         [length] and velocities [length/time] (default zero), kept until changed. Call between
         steps, e.g. from a structural solver coupling loop."""
         self._walls().set_vertices(k, points, velocities)
+
+
+def _pad_spheres(spheres: dict, capacity: int) -> dict:
+    """The scene's spheres followed by free pool slots (radius 0, fixed)."""
+    n0 = spheres["position"].shape[0]
+    extra = capacity - n0
+    out = {}
+    for k, a in spheres.items():
+        fill = {"fixed": True, "mass": 1.0, "inertia": 1.0}.get(k, 0)
+        pad = np.full((extra, *a.shape[1:]), fill, dtype=a.dtype)
+        out[k] = np.concatenate([a, pad])
+    return out

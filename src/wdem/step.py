@@ -319,7 +319,7 @@ def make_step_kernels(cfg: StepConfig):
         if wp.static(rot):
             t = t_acc[i]
             t_acc[i] = V(zero, zero, zero)
-        if p.inv_mass == zero:
+        if p.inv_mass <= zero:  # fixed, frozen (negative) or a free pool slot
             dst[i] = s
             return
         if wp.static(ext):

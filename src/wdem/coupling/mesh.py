@@ -389,7 +389,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             return
         p = props[i]
         bits = mask[i]
-        if p.inv_mass == zero:
+        if p.inv_mass <= zero:  # fixed, frozen (negative) or a free pool slot
             return
         s = src[i]
         r = p.radius

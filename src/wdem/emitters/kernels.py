@@ -1,0 +1,246 @@
+r"""Device kernels of the particle pool: injection and active-region retirement (SPEC 4).
+
+The pool holds ``capacity`` slots. A slot is *active* (radius > 0), *frozen* (radius and
+inverse mass negated: it stays where it is and takes no part in contact search) or *free*
+(radius 0). Free slots are on a stack; slots retired at a list rebuild wait on a
+*pending* stack until the next rebuild, so that no new sphere can inherit the contact
+history of the sphere that had its slot (the lists built in between no longer hold it).
+
+Everything runs on the device inside the step loop (capturable in a CUDA graph); the
+host only reads counters.
+
+**Injection** (``*DEFINE_DE_INJECTION``). The rectangle is divided into cells of pitch at
+least ``2.1 r_max``. The k-th sphere of a source has its radius and its jitter inside a
+cell from a counter-based random stream ``rand_init(seed, k)``: uniform in
+``[r_min, r_max]`` or a Gaussian truncated to it (by resampling). At a list rebuild, one
+thread per scene walks the cells round-robin and places spheres while the injected mass
+lags the target ``RMASS (min(t, TEND) - TBEG)`` by at least half the next sphere's mass,
+skipping a cell where the new sphere would overlap any existing one (hash-grid query of
+the previous build, distances from the current positions: spheres moved less than half
+the skin since). Spheres of one pass sit in distinct cells and cannot touch. A one-thread
+kernel before every step asks for a rebuild as soon as the lag exceeds half of
+``max(m_max, 1% of the target)``, at most every ``retry`` steps. The injected mass then
+follows the target within one sphere's mass or 1%.
+
+**Retirement** (``*DEFINE_DE_ACTIVE_REGION``). At every list rebuild, before the lists
+are built, a sphere whose centre lies outside the box plus margins is deleted (slot to
+pending) or frozen. It is then in no contact list.
+"""
+
+
+from functools import lru_cache
+from types import SimpleNamespace
+
+import warp as wp
+
+from ..neighbors import Status
+from ..particles import ParticleTypes
+
+__all__ = ["Counter", "make_pool_kernels", "source_structs"]
+
+
+class Counter:
+    """Indices into the pool's int32 counter array."""
+
+    FREE = 0  # free slots on the stack
+    PENDING = 1  # slots retired at the last rebuild (free from the next one)
+    ACTIVE = 2  # active spheres
+    NEXT_ID = 3  # the id the next new sphere gets
+    FROZEN = 4  # frozen spheres
+    SIZE = 8
+
+
+def _struct(name: str, fields: dict) -> type:
+    cls = type(name, (), {"__annotations__": fields})
+    cls.__qualname__ = name
+    cls.__module__ = __name__
+    return wp.struct(cls)
+
+
+@lru_cache(maxsize=None)
+def source_structs(F):
+    V = wp.types.vector(3, F)
+    tag = "f32" if F is wp.float32 else "f64"
+    s = SimpleNamespace()
+    s.Source = _struct(f"Source_{tag}", {
+        "center": V, "u": V, "v": V, "vel": V,
+        "nu": wp.int32, "nv": wp.int32, "pu": F, "pv": F, "xl": F, "yl": F,
+        "rate": wp.float64, "t_begin": wp.float64, "t_end": wp.float64,
+        "rmin": F, "rmax": F, "gauss": wp.int32, "mean": F, "sigma": F, "seed": wp.int32,
+        "rho": F, "kappa": F, "m_max": wp.float64,
+    })
+    s.SourceState = _struct("SourceState", {
+        "injected": wp.float64,  # mass injected so far [mass]
+        "drawn": wp.int32,  # spheres injected so far (index of the next one's random stream)
+        "cursor": wp.int32,  # next cell to try
+        "last_try": wp.int32,  # step of the last rebuild request
+    })
+    return s
+
+
+@lru_cache(maxsize=None)
+def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_history: bool, wall_hist_type,
+                      wall_slots: int):
+    """Kernels ``demand`` (before each step), ``inject`` and ``retire`` (list rebuilds)."""
+    F = types.F
+    V = types.V
+    State = types.State
+    Props = types.Props
+    rot = types.rotational
+    st = source_structs(F)
+    Source, SourceState = st.Source, st.SourceState
+    H = hist_type
+    WH = wall_hist_type if wall_hist_type is not None else wp.int32
+    walls = wall_hist_type is not None
+    zero = F(0.0)
+    four_thirds_pi = wp.float64(4.18879020478639)
+
+    @wp.kernel(module="unique")
+    def demand(status: wp.array(dtype=wp.int32), dt: wp.float64, n_src: int, defs: wp.array(dtype=Source),
+               states: wp.array(dtype=SourceState), retry: int):
+        if status[Status.HALT] != 0:
+            return
+        steps = status[Status.STEPS]
+        t = wp.float64(steps - 1) * dt
+        for s in range(n_src):
+            d = defs[s]
+            q = states[s]
+            if t >= d.t_begin:
+                target = d.rate * (wp.min(t, d.t_end) - d.t_begin)
+                allowed = wp.max(d.m_max, wp.float64(0.01) * target)
+                if target - q.injected > wp.float64(0.5) * allowed and steps - q.last_try >= retry:
+                    status[Status.REBUILD] = 1
+                    q.last_try = steps
+                    states[s] = q
+
+    @wp.func
+    def draw_radius(d: Source, k: int):
+        rng = wp.rand_init(d.seed, k)
+        r = d.rmin + (d.rmax - d.rmin) * F(wp.randf(rng))
+        if d.gauss != 0:
+            r = d.mean + d.sigma * F(wp.randn(rng))
+            tries = int(0)
+            while (r < d.rmin or r > d.rmax) and tries < 64:
+                r = d.mean + d.sigma * F(wp.randn(rng))
+                tries += 1
+            r = wp.clamp(r, d.rmin, d.rmax)
+        ju = F(wp.randf(rng)) - F(0.5)
+        jv = F(wp.randf(rng)) - F(0.5)
+        return r, ju, jv
+
+    @wp.kernel(module="unique")
+    def inject(
+        status: wp.array(dtype=wp.int32), dt: wp.float64, n_src: int, defs: wp.array(dtype=Source),
+        states: wp.array(dtype=SourceState), grid: wp.uint64, state: wp.array(dtype=State),
+        props: wp.array(dtype=Props), ids: wp.array(dtype=wp.int32), counters: wp.array(dtype=wp.int32),
+        free: wp.array(dtype=wp.int32), pending: wp.array(dtype=wp.int32), r_max: F, skin: F,
+        plane_hist: wp.array(dtype=H), wall_hist: wp.array(dtype=WH),
+    ):
+        # one thread: slots retired at the previous rebuild become free, then the sources fill
+        top = counters[Counter.FREE]
+        for k in range(counters[Counter.PENDING]):
+            free[top] = pending[k]
+            top += 1
+        counters[Counter.PENDING] = 0
+        t = wp.float64(status[Status.STEPS] - 1) * dt
+        for s in range(n_src):
+            d = defs[s]
+            q = states[s]
+            if t >= d.t_begin:
+                target = d.rate * (wp.min(t, d.t_end) - d.t_begin)
+                ncell = d.nu * d.nv
+                tried = int(0)
+                while tried < ncell:
+                    r, ju, jv = draw_radius(d, q.drawn)
+                    m = wp.float64(d.rho) * four_thirds_pi * wp.float64(r) * wp.float64(r) * wp.float64(r)
+                    if q.injected + wp.float64(0.5) * m > target:
+                        break
+                    cell = q.cursor % ncell
+                    q.cursor = (q.cursor + 1) % ncell
+                    tried += 1
+                    iu = cell % d.nu
+                    iv = cell / d.nu
+                    # jitter inside the cell, keeping the sphere inside it
+                    fu = (F(iu) + F(0.5)) * d.pu - F(0.5) * d.xl + ju * (d.pu - F(2.0) * r)
+                    fv = (F(iv) + F(0.5)) * d.pv - F(0.5) * d.yl + jv * (d.pv - F(2.0) * r)
+                    pos = d.center + fu * d.u + fv * d.v
+                    blocked = bool(False)
+                    query = wp.hash_grid_query(grid, pos, r + r_max + skin)
+                    j = int(0)
+                    while wp.hash_grid_query_next(query, j):
+                        rj = wp.abs(props[j].radius)
+                        if rj > zero:
+                            dd = pos - state[j].x
+                            if wp.dot(dd, dd) < (r + rj) * (r + rj):
+                                blocked = True
+                                break
+                    if blocked:
+                        continue
+                    if top == 0:
+                        status[Status.POOL] = 1  # the host warns: capacity too small
+                        break
+                    top -= 1
+                    slot = free[top]
+                    ns = State()
+                    ns.x = pos
+                    ns.v = d.vel
+                    state[slot] = ns
+                    mf = F(m)
+                    np_ = Props()
+                    np_.radius = r
+                    np_.inv_mass = F(1.0) / mf
+                    if wp.static(rot):
+                        np_.inv_inertia = F(1.0) / (F(0.4) * mf * r * r)
+                    np_.kr = d.kappa * r
+                    props[slot] = np_
+                    ids[slot] = counters[Counter.NEXT_ID]
+                    counters[Counter.NEXT_ID] = counters[Counter.NEXT_ID] + 1
+                    counters[Counter.ACTIVE] = counters[Counter.ACTIVE] + 1
+                    if wp.static(plane_history):
+                        for pl in range(wp.static(n_planes)):
+                            plane_hist[slot * wp.static(n_planes) + pl] = H()
+                    if wp.static(walls):
+                        for ws in range(wp.static(wall_slots)):
+                            h = WH()
+                            h.wall = -1
+                            wall_hist[slot * wp.static(wall_slots) + ws] = h
+                    q.injected = q.injected + m
+                    q.drawn = q.drawn + 1
+            states[s] = q
+        counters[Counter.FREE] = top
+
+    @wp.kernel(module="unique")
+    def retire(state: wp.array(dtype=State), props: wp.array(dtype=Props), counters: wp.array(dtype=wp.int32),
+               pending: wp.array(dtype=wp.int32), lo: V, hi: V, freeze: int):
+        i = wp.tid()
+        p = props[i]
+        if p.radius > zero:
+            x = state[i].x
+            if x[0] < lo[0] or x[1] < lo[1] or x[2] < lo[2] or x[0] > hi[0] or x[1] > hi[1] or x[2] > hi[2]:
+                s = state[i]
+                s.v = V(zero, zero, zero)
+                if wp.static(rot):
+                    s.w = V(zero, zero, zero)
+                state[i] = s
+                if freeze != 0:
+                    # frozen: signs flipped (kept for output); no motion, no contact search
+                    p.radius = -p.radius
+                    p.inv_mass = -p.inv_mass
+                    if wp.static(rot):
+                        p.inv_inertia = -p.inv_inertia
+                    wp.atomic_add(counters, Counter.FROZEN, 1)
+                else:
+                    p.radius = zero
+                    p.inv_mass = zero
+                    if wp.static(rot):
+                        p.inv_inertia = zero
+                    k = wp.atomic_add(counters, Counter.PENDING, 1)
+                    pending[k] = i
+                props[i] = p
+                wp.atomic_add(counters, Counter.ACTIVE, -1)
+
+    out = SimpleNamespace()
+    out.demand = demand
+    out.inject = inject
+    out.retire = retire
+    return out

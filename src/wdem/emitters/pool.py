@@ -1,0 +1,196 @@
+"""The particle pool of a simulation with sources or an active region (device bookkeeping).
+
+:class:`ParticlePool` plugs into :class:`wdem.Simulation` as a provider: ``pre_step``
+(every step, before the rebuild decision) asks for a list rebuild when a source lags its
+target, and ``pre_rebuild`` (first thing in each rebuild) frees the slots retired at the
+previous rebuild, injects, and retires spheres outside the active region. Algorithm and
+policies: :mod:`wdem.emitters.kernels`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+
+import numpy as np
+import warp as wp
+
+from .kernels import Counter, make_pool_kernels, source_structs
+
+__all__ = ["ParticlePool", "pool_capacity", "source_samples"]
+
+log = logging.getLogger("wdem")
+
+
+def pool_capacity(scene, n_initial: int, capacity: int | None) -> int:
+    """The pool size: ``capacity`` if given (checked), else initial spheres plus 1.2 times the
+    spheres the sources inject over their (finite) active intervals, plus 64."""
+    sources = scene.injections
+    expected = sum(s.expected_count() for s in sources)
+    if capacity is None:
+        if not math.isfinite(expected):
+            raise ValueError(
+                "a source runs until t_end = inf, so the particle pool cannot be sized from it: give "
+                "Scene.build(capacity=...) (with an active region deleting spheres, the pool only has to hold the "
+                "spheres alive at one time)"
+            )
+        return int(n_initial + math.ceil(1.2 * expected) + 64)
+    capacity = int(capacity)
+    if capacity < n_initial:
+        raise ValueError(f"capacity {capacity} is smaller than the {n_initial} spheres the scene starts with")
+    if math.isfinite(expected) and capacity < n_initial + expected and (
+            scene.active_region is None or scene.active_region.outside != "delete"):
+        warnings.warn(
+            f"capacity {capacity} is below the {n_initial} initial plus about {expected:.0f} injected spheres and "
+            "nothing deletes spheres: the sources will stop when the pool is full", stacklevel=4,
+        )
+    return capacity
+
+
+def source_samples(scene) -> dict[str, np.ndarray]:
+    """Representative spheres of every source (smallest and largest, at the source's velocity),
+    for the time-step estimate and the search sizes."""
+    rows = []
+    for s in scene.injections:
+        for r in (s.rmin, s.rmax):
+            m = 4.0 / 3.0 * math.pi * r**3 * s.material.density
+            rows.append((s.center, s.velocity, r, m, 0.4 * m * r * r, s.material.bulk_modulus))
+    return {
+        "position": np.array([r[0] for r in rows]).reshape(-1, 3),
+        "velocity": np.array([r[1] for r in rows]).reshape(-1, 3),
+        "angular_velocity": np.zeros((len(rows), 3)),
+        "radius": np.array([r[2] for r in rows]),
+        "mass": np.array([r[3] for r in rows]),
+        "inertia": np.array([r[4] for r in rows]),
+        "fixed": np.zeros(len(rows), dtype=bool),
+        "material": np.zeros(len(rows), dtype=np.int32),
+        "kappa": np.array([r[5] for r in rows]),
+    }
+
+
+class ParticlePool:
+    """Sources and the active region of a compiled simulation."""
+
+    def __init__(self, sim, scene, n_initial: int) -> None:
+        self.sim = sim
+        F = sim.types.F
+        self.F = F
+        self.sources = list(scene.injections)
+        self.region = scene.active_region
+        for s in self.sources:
+            s.check_deliverable(scene.gravity)
+            if self.region is not None and not np.all(self.region.contains(s.cell_centres())):
+                warnings.warn("add_injection: part of the rectangle lies outside the active region; spheres "
+                              "injected there are retired at once", stacklevel=4)
+        n = sim.n
+        st = source_structs(F)
+        V = sim.types.V
+        defs = []
+        self._retry = 1
+        for k, s in enumerate(self.sources):
+            d = st.Source()
+            u, v, _ = s.axes
+            d.center, d.u, d.v, d.vel = V(*s.center), V(*u), V(*v), V(*s.velocity)
+            d.nu, d.nv = s.cells
+            d.xl, d.yl = F(s.size[0]), F(s.size[1])
+            d.pu, d.pv = F(s.size[0] / s.cells[0]), F(s.size[1] / s.cells[1])
+            d.rate, d.t_begin, d.t_end = s.mass_rate, s.t_begin, min(s.t_end, 1e300)
+            d.rmin, d.rmax = F(s.rmin), F(s.rmax)
+            d.gauss = 1 if s.distribution == "gaussian" else 0
+            d.mean, d.sigma = F(0.5 * (s.rmin + s.rmax)), F(s.sigma)
+            d.seed = int(s.seed) * 7919 + k
+            d.rho, d.kappa = F(s.material.density), F(s.material.bulk_modulus)
+            d.m_max = s.max_mass
+            defs.append(d)
+            # ask for a rebuild at most every eighth of the time a batch takes to clear the rectangle
+            t_clear = s.clearing_time(scene.gravity)
+            self._retry = max(self._retry, int(t_clear / sim.dt / 8.0)) if math.isfinite(t_clear) else self._retry
+        dev = sim.device
+        with wp.ScopedDevice(dev):
+            self.defs = wp.array(defs or [st.Source()], dtype=st.Source)
+            self.states = wp.zeros(max(1, len(defs)), dtype=st.SourceState)
+            self.ids = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32)
+            counters = np.zeros(Counter.SIZE, dtype=np.int32)
+            counters[Counter.FREE] = n - n_initial
+            counters[Counter.ACTIVE] = n_initial
+            counters[Counter.NEXT_ID] = n_initial
+            self.counters = wp.array(counters, dtype=wp.int32)
+            # the free stack pops from the top: the lowest free slots first
+            self.free = wp.array(np.arange(n - 1, n_initial - 1, -1, dtype=np.int32).tolist() + [0] * n_initial,
+                                 dtype=wp.int32) if n > 0 else wp.zeros(1, dtype=wp.int32)
+            self.pending = wp.zeros(max(1, n), dtype=wp.int32)
+        self._kernels = None
+        self._warned_full = False
+
+    def bind(self) -> None:
+        """Compile against the simulation's history layouts (called once the walls exist)."""
+        sim = self.sim
+        walls = sim.walls
+        wall_ht = walls._wt.WallHist if (walls is not None and walls.hist_on) else None
+        from ..coupling.mesh import HISTORY_SLOTS
+
+        self._kernels = make_pool_kernels(sim.types, sim._H, sim.n_planes, sim._history and sim.n_planes > 0,
+                                          wall_ht, HISTORY_SLOTS)
+        self._wall_hist = walls.hist if wall_ht is not None else wp.zeros(1, dtype=wp.int32, device=sim.device)
+        lo = hi = np.zeros(3)
+        if self.region is not None:
+            lo = self.region.lo - self.region.margins
+            hi = self.region.hi + self.region.margins
+        self._lo, self._hi = sim.types.V(*lo), sim.types.V(*hi)
+
+    # ------------------------------------------------------------- pipeline
+    def pre_step(self, src) -> None:
+        if self.sources:
+            wp.launch(self._kernels.demand, 1, [self.sim.status, wp.float64(self.sim.dt), len(self.sources),
+                                                self.defs, self.states, self._retry], device=self.sim.device)
+
+    def pre_rebuild(self, src) -> None:
+        sim = self.sim
+        if self.sources:
+            wp.launch(self._kernels.inject, 1,
+                      [sim.status, wp.float64(sim.dt), len(self.sources), self.defs, self.states, sim.grid.id, src,
+                       sim.props, self.ids, self.counters, self.free, self.pending, self.F(sim._r_max),
+                       self.F(sim._list_skin), sim.plane_hist, self._wall_hist], device=sim.device)
+        if self.region is not None:
+            wp.launch(self._kernels.retire, sim.n,
+                      [src, sim.props, self.counters, self.pending, self._lo, self._hi,
+                       1 if self.region.outside == "freeze" else 0], device=sim.device)
+
+    def rebuild(self, src) -> None:
+        pass
+
+    def apply(self, src) -> None:
+        pass
+
+    def arrays(self) -> dict:
+        return {"pool_ids": self.ids, "pool_counters": self.counters, "pool_free": self.free,
+                "pool_pending": self.pending, "pool_states": self.states}
+
+    def device_bytes(self) -> int:
+        return int(sum(a.capacity for a in self.arrays().values()) + self.defs.capacity)
+
+    # ---------------------------------------------------------------- host
+    def check(self, status: np.ndarray) -> None:
+        from ..neighbors import Status
+
+        if status[Status.POOL] and not self._warned_full:
+            self._warned_full = True
+            msg = (f"wdem: the particle pool is full ({self.sim.n} slots): sources stopped injecting; build with a "
+                   "larger capacity= or delete spheres with an active region")
+            log.warning(msg)
+            warnings.warn(msg, stacklevel=4)
+
+    def counter(self, k: int) -> int:
+        return int(self.counters.numpy()[k])
+
+    def injected_mass(self, k: int = 0) -> float:
+        """Mass injected so far by source ``k`` [mass]."""
+        if not 0 <= int(k) < len(self.sources):
+            raise IndexError(f"source {k} out of range ({len(self.sources)} sources)")
+        return float(self.states.numpy()[int(k)]["injected"])
+
+    def injected_count(self, k: int = 0) -> int:
+        return int(self.states.numpy()[int(k)]["drawn"])
+
+
