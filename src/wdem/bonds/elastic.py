@@ -82,12 +82,16 @@ so a bar's wave speed is ``sqrt(E / rho_bulk)``, not ``sqrt(E / rho)``.
 
 Failure (FENRGK, FENRGS) as a critical bond energy
 --------------------------------------------------
-The energy of bond ij is its Euler share of the quadratic energy:
+The energy a bond holds is the work done on it, accumulated every step (the energy-based
+failure rule of Foster, Silling & Chen 2011 for peridynamic states):
 
-    w^K_ij = (1/2) V_i V_j |xi| e (D kappa_i theta_i / m_i + D kappa_j theta_j / m_j)   (volumetric)
-    w^S_ij = (1/2) V_i V_j (a_i (e^d_ij)^2 + a_j (e^d_ji)^2)                          (deviatoric)
+    w^K_ij += f^K_ij . dY,     w^S_ij += f^S_ij . dY,     dY = (v_j - v_i) dt
 
-(summed over all bonds they give the volumetric and deviatoric parts of ``sum W_i``). A crack
+with ``f^K`` the volumetric part of the bond's force on i (the ``kappa theta g`` terms) and
+``f^S`` the deviatoric part (the ``a e^d M`` and ``-a S g / D`` terms), damping excluded. Because
+the forces are the gradient of the total energy, these works partition ``sum W_i`` exactly among
+the bonds (to the time-integration error): the energy a breaking bond releases is the energy the
+bond was holding, and the released energies never exceed the work put in. A crack
 of area ``A`` is crossed by ``N_A A`` bonds; for an isotropic family a bond of length ``l``
 crosses a random plane through a unit volume with probability ``l <|cos|> = l / 2`` (2D:
 ``2 l / pi``), so sphere i's bonds cross unit crack area ``N_A,i = sum_j |xi| / (4 V_i)``
@@ -98,13 +102,17 @@ breaks, once and for ever, when
     max(w^K, 0) / w_cK + w^S / w_cS >= 1        (the FENRGK term only for e > 0, theta_i + theta_j > 0)
 
 (a term whose energy rate is 0 is left out; both 0: unbreakable). When every bond across the
-crack breaks with its critical energy, the work per unit crack area is FENRGK in opening (mode I
-with the volumetric share alone, or FENRGK = FENRGS) and between FENRGK and FENRGS in mixed
-modes. The volumetric energy only opens bonds in tension; compression fails through the
-deviatoric (shear) energy. For a uniaxial-stress tension the equivalent critical bond stretch
-is ``s_c = sqrt(2 FENRGK / (N_A sum ...))``-type: with the bond energy ``~ (1/2) k_b (s l)^2``
-it is ``s_c ~ sqrt(G / (E l_eff))`` as in bond-based peridynamics (Silling & Askari 2005), with
-``l_eff`` of the order of BONDR. Broken bonds return the pair to ordinary contact.
+crack breaks with its critical energy, the work per unit crack area is FENRGK if FENRGK =
+FENRGS (the linear interaction then releases exactly ``w_c`` per bond), and between the two
+rates otherwise; with FENRGS = 0 an opening bond breaks when its volumetric work reaches
+``w_cK`` and releases its deviatoric work as well (more than FENRGK per area). The volumetric
+work only opens bonds in tension; compression fails through the deviatoric (shear) work.
+Equivalent critical stretch: a bond of length ``l`` holding ``(1/2) k (s l)^2`` breaks at
+``s_c = sqrt(2 w_c / (k l^2))``, i.e. ``s_c ~ sqrt(G / (E l_eff))`` with ``l_eff`` of the order of
+BONDR, as in bond-based peridynamics (Silling & Askari 2005). On a lattice a crack between two
+lattice planes crosses fewer bonds than the isotropic ``N_A`` (simple cubic, BONDR 1.5 s: 5
+instead of 5.74 per ``s^2``: 0.87 FENRGK per area). Broken bonds return the pair to ordinary
+contact.
 
 Damping (ALPHA): a dashpot along ``M`` on each bond, ``c = 2 ALPHA sqrt(m* k)``, with the bond's
 axial stiffness ``k = V_i V_j (a_i + a_j + D^2 |xi|^2 (kappa_i V_i / m_i^2 + kappa_j V_j / m_j^2))``
@@ -454,7 +462,7 @@ def elastic_types(F):
     class EState:
         b: M  # F_i K_i^-1
         theta: F
-        p: F  # kappa theta - a S / D
+        pd: F  # -a S / D (the deviatoric energy's theta derivative)
         shape: wp.int32  # 1: fitted dilatation, 0: plain
 
     @wp.struct
@@ -464,6 +472,8 @@ def elastic_types(F):
         damp: F
         wck: F
         wcs: F
+        wk: F  # volumetric work done on the bond
+        ws: F  # deviatoric work done on the bond
         w_break: F  # energy of the bond when it broke (output)
         force: F  # axial force of the last step, tension > 0 (output)
 
@@ -548,7 +558,7 @@ def make_elastic_kernels(types: ParticleTypes):
             e = wp.length(src[j].x - xi_i) - ln
             ssum += pj.vol * ln * (e - theta * ln / pi.dref)
         s.theta = theta
-        s.p = pi.kappa * theta - pi.alpha * ssum / pi.dref
+        s.pd = -pi.alpha * ssum / pi.dref
         est[i] = s
 
     @wp.func
@@ -570,6 +580,7 @@ def make_elastic_kernels(types: ParticleTypes):
         first: int,
         broken: wp.array(dtype=wp.int32),
         status: wp.array(dtype=wp.int32),
+        dt: F,
         bf: wp.array(dtype=V),
     ):
         k = wp.tid()
@@ -598,18 +609,21 @@ def make_elastic_kernels(types: ParticleTypes):
         edb = e - tb.theta * ln / pb.dref
         ga = grad_theta(ta, pa, xi, mdir, pb.vol)
         gb = grad_theta(tb, pb, -xi, -mdir, pa.vol)
-        ha = pa.vol * (pa.alpha * pb.vol * eda * mdir + ta.p * ga)
-        hb = pb.vol * (pb.alpha * pa.vol * edb * (-mdir) + tb.p * gb)
-        fa = ha - hb
-        fa += (bd.damp * wp.dot(sb.v - sa.v, mdir)) * mdir
-        # the bond's energy (Euler shares) and the failure rule
-        wk = half * pa.vol * pb.vol * ln * e * (pa.dref * pa.kappa * ta.theta / pa.m
-                                                 + pb.dref * pb.kappa * tb.theta / pb.m)
-        ws = half * pa.vol * pb.vol * (pa.alpha * eda * eda + pb.alpha * edb * edb)
+        # force on a: from W_a through this bond, minus the force on b from W_b
+        fk = (pa.vol * pa.kappa * ta.theta) * ga - (pb.vol * pb.kappa * tb.theta) * gb
+        fd = (pa.vol * (pa.alpha * pb.vol * eda * mdir + ta.pd * ga)
+              - pb.vol * (pb.alpha * pa.vol * edb * (-mdir) + tb.pd * gb))
+        dv = sb.v - sa.v
+        fa = fk + fd + (bd.damp * wp.dot(dv, mdir)) * mdir
+        # the work done on the bond over the last step (elastic forces), and the failure rule
+        wk = bd.wk + wp.dot(fk, dv) * dt
+        ws = bd.ws + wp.dot(fd, dv) * dt
+        eb[k].wk = wk
+        eb[k].ws = ws
         crit = zero
         if bd.wck > zero and e > zero and ta.theta + tb.theta > zero and wk > zero:
             crit += wk / bd.wck
-        if bd.wcs > zero:
+        if bd.wcs > zero and ws > zero:
             crit += ws / bd.wcs
         if crit >= F(1.0):
             broken[g] = 1

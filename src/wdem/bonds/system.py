@@ -271,7 +271,8 @@ class BondSystem:
                       [src, self.epart, r.off, r.cnt, r.j, r.bond, self.broken, self.n_parallel, sim.status,
                        self.estate], device=dev)
             wp.launch(self._ek.bonds, self.n_elastic,
-                      [src, self.epart, self.estate, self.ebonds, self.n_parallel, self.broken, sim.status, self.bf],
+                      [src, self.epart, self.estate, self.ebonds, self.n_parallel, self.broken, sim.status, sim._dt_w,
+                       self.bf],
                       device=dev)
         wp.launch(self._gather, sim.n,
                   [src, sim.props, self.rows, self.bf, self.bta, self.btb, self.n_parallel,
@@ -382,8 +383,8 @@ class BondSystem:
         return out
 
     def fracture_energy(self) -> float:
-        """Energy released by the broken elastic bonds [energy]: the sum of each bond's energy
-        (its share of the strain energy, :mod:`wdem.bonds.elastic`) when it broke."""
+        """Energy released by the broken elastic bonds [energy]: the sum of the work each had
+        taken (its share of the strain energy, :mod:`wdem.bonds.elastic`) when it broke."""
         if not self.n_elastic:
             return 0.0
         return float(np.sum(self.ebonds.numpy()["w_break"], dtype=np.float64))
