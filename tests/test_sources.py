@@ -149,3 +149,19 @@ def test_source_validation():
         scene.build(device="cpu", capacity=20)
     with pytest.raises(ValueError, match="lo < hi"):
         scene.add_active_region((0, 0, 0), (1, -1, 1))
+
+
+def test_conveyor_example_runs(tmp_path):
+    # issue 6 acceptance 5 at a tiny size: the belt carries the source's spheres off its end, the
+    # region deletes them; the count is finite, bounded by the pool and by what was injected
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[1] / "examples" / "conveyor.py"
+    subprocess.run([sys.executable, str(script), "--device", "cpu", "--out", str(tmp_path), "--duration", "0.3",
+                    "--frames", "6"], check=True, capture_output=True)
+    assert (tmp_path / "conveyor.png").stat().st_size > 10_000
+    res = json.loads((tmp_path / "conveyor.json").read_text())
+    assert len(res["count"]) == 7 and 0 < res["count"][-1] <= min(res["injected"], 4000)

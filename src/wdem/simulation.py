@@ -226,6 +226,16 @@ class Simulation:
             self.grid = wp.HashGrid(*self._grid_dims, device=self.device, dtype=F)
             self.grid.reserve(n)
             self._cell = 2.0 * self._r_max + self._list_skin
+            if self.pooled:
+                # free slots wait beyond the domain, one grid cell each (wdem.emitters.kernels.park)
+                from .emitters.pool import park_positions
+
+                self._park_origin = extent.max(axis=0) + 10.0 * self._cell
+                st0 = s0.numpy()
+                st0["x"][n_initial:] = park_positions(np.arange(n_initial, n), self._park_origin, self._cell,
+                                                      self._grid_dims)
+                s0.assign(st0)
+                wp.copy(self._bufs[1], s0)
 
             # size the pair list from a first count
             wp.launch(self._nk.gather_positions, n, [s0, self.xref])
@@ -248,7 +258,7 @@ class Simulation:
             if self.pooled:
                 from .emitters.pool import ParticlePool
 
-                self.pool = ParticlePool(self, scene, n_initial)
+                self.pool = ParticlePool(self, scene, n_initial, self._park_origin, self._cell, self._grid_dims)
                 self.pool.bind()
                 self._providers.insert(0, self.pool)
             self._rebuild(s0)  # a complete list from the start (cleared REBUILD flag)
@@ -710,6 +720,12 @@ class Simulation:
         if not self.pooled:
             return np.arange(self.n)
         return self._rows(self.pool.ids.numpy().astype(np.int64))
+
+    def material_indices(self) -> np.ndarray:
+        """Index into ``sim.materials`` of every sphere (the rows of :meth:`positions`)."""
+        if not self.pooled:
+            return self._material.copy()
+        return self._rows(self.pool.mats.numpy())
 
     @property
     def count(self) -> int:

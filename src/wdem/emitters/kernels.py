@@ -12,15 +12,17 @@ host only reads counters.
 **Injection** (``*DEFINE_DE_INJECTION``). The rectangle is divided into cells of pitch at
 least ``2.1 r_max``. The k-th sphere of a source has its radius and its jitter inside a
 cell from a counter-based random stream ``rand_init(seed, k)``: uniform in
-``[r_min, r_max]`` or a Gaussian truncated to it (by resampling). At a list rebuild, one
-thread per scene walks the cells round-robin and places spheres while the injected mass
-lags the target ``RMASS (min(t, TEND) - TBEG)`` by at least half the next sphere's mass,
-skipping a cell where the new sphere would overlap any existing one (hash-grid query of
-the previous build, distances from the current positions: spheres moved less than half
-the skin since). Spheres of one pass sit in distinct cells and cannot touch. A one-thread
-kernel before every step asks for a rebuild as soon as the lag exceeds half of
-``max(m_max, 1% of the target)``, at most every ``retry`` steps. The injected mass then
-follows the target within one sphere's mass or 1%.
+``[r_min, r_max]`` or a Gaussian truncated to it (by resampling). Before every step one
+thread walks the cells round-robin and places spheres while the injected mass lags the
+target ``RMASS (min(t, TEND) - TBEG)`` by at least half the next sphere's mass, so the
+injected mass follows the target within about one sphere's mass. A cell is skipped unless
+the new sphere keeps a gap of at least the list skin to every existing sphere (hash-grid
+query of the last build, distances from the current positions; brute force over the
+spheres injected since that build). That gap keeps the lists valid without a rebuild:
+the new sphere enters them at the next rebuild, which safe mode triggers before anything
+can close a gap of one skin (the new sphere's reference position is where it was
+placed). Its mesh-wall candidate cache is marked stale, so it queries the wall BVH every
+step until then. Spheres of one pass sit in distinct cells and cannot touch.
 
 **Retirement** (``*DEFINE_DE_ACTIVE_REGION``). At every list rebuild, before the lists
 are built, a sphere whose centre lies outside the box plus margins is deleted (slot to
@@ -47,6 +49,7 @@ class Counter:
     ACTIVE = 2  # active spheres
     NEXT_ID = 3  # the id the next new sphere gets
     FROZEN = 4  # frozen spheres
+    RECENT = 5  # spheres injected since the last list build (their slots in ``recent``)
     SIZE = 8
 
 
@@ -67,7 +70,7 @@ def source_structs(F):
         "nu": wp.int32, "nv": wp.int32, "pu": F, "pv": F, "xl": F, "yl": F,
         "rate": wp.float64, "t_begin": wp.float64, "t_end": wp.float64,
         "rmin": F, "rmax": F, "gauss": wp.int32, "mean": F, "sigma": F, "seed": wp.int32,
-        "rho": F, "kappa": F, "m_max": wp.float64,
+        "rho": F, "kappa": F, "m_max": wp.float64, "mat": wp.int32,
     })
     s.SourceState = _struct("SourceState", {
         "injected": wp.float64,  # mass injected so far [mass]
@@ -80,8 +83,8 @@ def source_structs(F):
 
 @lru_cache(maxsize=None)
 def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_history: bool, wall_hist_type,
-                      wall_slots: int):
-    """Kernels ``demand`` (before each step), ``inject`` and ``retire`` (list rebuilds)."""
+                      wall_slots: int, has_walls: bool = False):
+    """Kernels ``inject`` (before each step), ``recycle`` and ``retire`` (at list rebuilds)."""
     F = types.F
     V = types.V
     State = types.State
@@ -94,24 +97,6 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
     walls = wall_hist_type is not None
     zero = F(0.0)
     four_thirds_pi = wp.float64(4.18879020478639)
-
-    @wp.kernel(module="unique")
-    def demand(status: wp.array(dtype=wp.int32), dt: wp.float64, n_src: int, defs: wp.array(dtype=Source),
-               states: wp.array(dtype=SourceState), retry: int):
-        if status[Status.HALT] != 0:
-            return
-        steps = status[Status.STEPS]
-        t = wp.float64(steps - 1) * dt
-        for s in range(n_src):
-            d = defs[s]
-            q = states[s]
-            if t >= d.t_begin:
-                target = d.rate * (wp.min(t, d.t_end) - d.t_begin)
-                allowed = wp.max(d.m_max, wp.float64(0.01) * target)
-                if target - q.injected > wp.float64(0.5) * allowed and steps - q.last_try >= retry:
-                    status[Status.REBUILD] = 1
-                    q.last_try = steps
-                    states[s] = q
 
     @wp.func
     def draw_radius(d: Source, k: int):
@@ -132,16 +117,17 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
     def inject(
         status: wp.array(dtype=wp.int32), dt: wp.float64, n_src: int, defs: wp.array(dtype=Source),
         states: wp.array(dtype=SourceState), grid: wp.uint64, state: wp.array(dtype=State),
-        props: wp.array(dtype=Props), ids: wp.array(dtype=wp.int32), counters: wp.array(dtype=wp.int32),
-        free: wp.array(dtype=wp.int32), pending: wp.array(dtype=wp.int32), r_max: F, skin: F,
-        plane_hist: wp.array(dtype=H), wall_hist: wp.array(dtype=WH),
+        props: wp.array(dtype=Props), ids: wp.array(dtype=wp.int32), mats: wp.array(dtype=wp.int32),
+        counters: wp.array(dtype=wp.int32),
+        free: wp.array(dtype=wp.int32), recent: wp.array(dtype=wp.int32), xref: wp.array(dtype=V), r_max: F,
+        skin: F, plane_hist: wp.array(dtype=H), wall_hist: wp.array(dtype=WH), wall_mask: wp.array(dtype=wp.int32),
+        wall_ncand: wp.array(dtype=wp.int32),
     ):
-        # one thread: slots retired at the previous rebuild become free, then the sources fill
+        # one thread, before every step
+        if status[Status.HALT] != 0:
+            return
         top = counters[Counter.FREE]
-        for k in range(counters[Counter.PENDING]):
-            free[top] = pending[k]
-            top += 1
-        counters[Counter.PENDING] = 0
+        n_recent = counters[Counter.RECENT]
         t = wp.float64(status[Status.STEPS] - 1) * dt
         for s in range(n_src):
             d = defs[s]
@@ -164,18 +150,29 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
                     fu = (F(iu) + F(0.5)) * d.pu - F(0.5) * d.xl + ju * (d.pu - F(2.0) * r)
                     fv = (F(iv) + F(0.5)) * d.pv - F(0.5) * d.yl + jv * (d.pv - F(2.0) * r)
                     pos = d.center + fu * d.u + fv * d.v
+                    # a gap of one list skin to every sphere (see the module notes)
                     blocked = bool(False)
-                    query = wp.hash_grid_query(grid, pos, r + r_max + skin)
+                    query = wp.hash_grid_query(grid, pos, r + r_max + F(1.5) * skin)
                     j = int(0)
                     while wp.hash_grid_query_next(query, j):
                         rj = wp.abs(props[j].radius)
                         if rj > zero:
                             dd = pos - state[j].x
-                            if wp.dot(dd, dd) < (r + rj) * (r + rj):
+                            if wp.dot(dd, dd) < (r + rj + skin) * (r + rj + skin):
                                 blocked = True
                                 break
+                    for k in range(n_recent):
+                        if not blocked:
+                            jr = recent[k]
+                            dd = pos - state[jr].x
+                            reach = r + props[jr].radius + skin
+                            if wp.dot(dd, dd) < reach * reach:
+                                blocked = True
                     if blocked:
                         continue
+                    if n_recent >= recent.shape[0]:
+                        status[Status.REBUILD] = 1  # too many since the last build: rebuild first
+                        break
                     if top == 0:
                         status[Status.POOL] = 1  # the host warns: capacity too small
                         break
@@ -185,6 +182,9 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
                     ns.x = pos
                     ns.v = d.vel
                     state[slot] = ns
+                    xref[slot] = pos
+                    recent[n_recent] = slot
+                    n_recent += 1
                     mf = F(m)
                     np_ = Props()
                     np_.radius = r
@@ -194,6 +194,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
                     np_.kr = d.kappa * r
                     props[slot] = np_
                     ids[slot] = counters[Counter.NEXT_ID]
+                    mats[slot] = d.mat
                     counters[Counter.NEXT_ID] = counters[Counter.NEXT_ID] + 1
                     counters[Counter.ACTIVE] = counters[Counter.ACTIVE] + 1
                     if wp.static(plane_history):
@@ -204,14 +205,40 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
                             h = WH()
                             h.wall = -1
                             wall_hist[slot * wp.static(wall_slots) + ws] = h
+                    if wp.static(has_walls):
+                        wall_mask[slot] = -1  # every wall
+                        wall_ncand[slot] = -1  # stale cache: BVH query until the next rebuild
                     q.injected = q.injected + m
                     q.drawn = q.drawn + 1
             states[s] = q
         counters[Counter.FREE] = top
+        counters[Counter.RECENT] = n_recent
+
+    @wp.kernel(module="unique")
+    def recycle(counters: wp.array(dtype=wp.int32), free: wp.array(dtype=wp.int32),
+                pending: wp.array(dtype=wp.int32)):
+        # one thread, first in a list rebuild: slots retired at the previous rebuild become free
+        # (the lists built since hold none of them); the new build will hold the recent spheres
+        top = counters[Counter.FREE]
+        for k in range(counters[Counter.PENDING]):
+            free[top] = pending[k]
+            top += 1
+        counters[Counter.FREE] = top
+        counters[Counter.PENDING] = 0
+        counters[Counter.RECENT] = 0
+
+    @wp.func
+    def park(i: int, origin: V, cell: F, dims: wp.vec3i):
+        """Where free slot i waits: its own cell beyond the domain, so that free slots spread over
+        the hash grid's buckets instead of crowding one."""
+        a = i % dims[0]
+        b = (i / dims[0]) % dims[1]
+        c = (i / (dims[0] * dims[1])) % dims[2]
+        return origin + cell * V(F(a), F(b), F(c))
 
     @wp.kernel(module="unique")
     def retire(state: wp.array(dtype=State), props: wp.array(dtype=Props), counters: wp.array(dtype=wp.int32),
-               pending: wp.array(dtype=wp.int32), lo: V, hi: V, freeze: int):
+               pending: wp.array(dtype=wp.int32), lo: V, hi: V, freeze: int, origin: V, cell: F, dims: wp.vec3i):
         i = wp.tid()
         p = props[i]
         if p.radius > zero:
@@ -234,13 +261,16 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
                     p.inv_mass = zero
                     if wp.static(rot):
                         p.inv_inertia = zero
+                    s.x = park(i, origin, cell, dims)
+                    state[i] = s
                     k = wp.atomic_add(counters, Counter.PENDING, 1)
                     pending[k] = i
                 props[i] = p
                 wp.atomic_add(counters, Counter.ACTIVE, -1)
 
     out = SimpleNamespace()
-    out.demand = demand
     out.inject = inject
+    out.park = park
+    out.recycle = recycle
     out.retire = retire
     return out

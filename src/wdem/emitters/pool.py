@@ -1,9 +1,9 @@
 """The particle pool of a simulation with sources or an active region (device bookkeeping).
 
 :class:`ParticlePool` plugs into :class:`wdem.Simulation` as a provider: ``pre_step``
-(every step, before the rebuild decision) asks for a list rebuild when a source lags its
-target, and ``pre_rebuild`` (first thing in each rebuild) frees the slots retired at the
-previous rebuild, injects, and retires spheres outside the active region. Algorithm and
+(every step, before the rebuild decision) injects, and ``pre_rebuild`` (first thing in
+each rebuild) frees the slots retired at the previous rebuild and retires spheres outside
+the active region. Algorithm and
 policies: :mod:`wdem.emitters.kernels`.
 """
 
@@ -48,6 +48,15 @@ def pool_capacity(scene, n_initial: int, capacity: int | None) -> int:
     return capacity
 
 
+def park_positions(slots: np.ndarray, origin: np.ndarray, cell: float, dims) -> np.ndarray:
+    """Host twin of the ``park`` kernel function: where free slots wait (beyond the domain, one
+    hash-grid cell each)."""
+    a = slots % dims[0]
+    b = (slots // dims[0]) % dims[1]
+    c = (slots // (dims[0] * dims[1])) % dims[2]
+    return origin + cell * np.column_stack([a, b, c]).astype(np.float64)
+
+
 def source_samples(scene) -> dict[str, np.ndarray]:
     """Representative spheres of every source (smallest and largest, at the source's velocity),
     for the time-step estimate and the search sizes."""
@@ -72,8 +81,10 @@ def source_samples(scene) -> dict[str, np.ndarray]:
 class ParticlePool:
     """Sources and the active region of a compiled simulation."""
 
-    def __init__(self, sim, scene, n_initial: int) -> None:
+    def __init__(self, sim, scene, n_initial: int, park_origin, park_cell: float, park_dims) -> None:
         self.sim = sim
+        self.n_initial = n_initial
+        self.park_origin, self.park_cell, self.park_dims = np.asarray(park_origin), float(park_cell), park_dims
         F = sim.types.F
         self.F = F
         self.sources = list(scene.injections)
@@ -87,7 +98,6 @@ class ParticlePool:
         st = source_structs(F)
         V = sim.types.V
         defs = []
-        self._retry = 1
         for k, s in enumerate(self.sources):
             d = st.Source()
             u, v, _ = s.axes
@@ -102,15 +112,16 @@ class ParticlePool:
             d.seed = int(s.seed) * 7919 + k
             d.rho, d.kappa = F(s.material.density), F(s.material.bulk_modulus)
             d.m_max = s.max_mass
+            d.mat = scene.materials.index(s.material)
             defs.append(d)
-            # ask for a rebuild at most every eighth of the time a batch takes to clear the rectangle
-            t_clear = s.clearing_time(scene.gravity)
-            self._retry = max(self._retry, int(t_clear / sim.dt / 8.0)) if math.isfinite(t_clear) else self._retry
         dev = sim.device
         with wp.ScopedDevice(dev):
             self.defs = wp.array(defs or [st.Source()], dtype=st.Source)
             self.states = wp.zeros(max(1, len(defs)), dtype=st.SourceState)
             self.ids = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32)
+            mats = np.zeros(n, dtype=np.int32)
+            mats[:n_initial] = sim._material[:n_initial]
+            self.mats = wp.array(mats, dtype=wp.int32)
             counters = np.zeros(Counter.SIZE, dtype=np.int32)
             counters[Counter.FREE] = n - n_initial
             counters[Counter.ACTIVE] = n_initial
@@ -120,6 +131,8 @@ class ParticlePool:
             self.free = wp.array(np.arange(n - 1, n_initial - 1, -1, dtype=np.int32).tolist() + [0] * n_initial,
                                  dtype=wp.int32) if n > 0 else wp.zeros(1, dtype=wp.int32)
             self.pending = wp.zeros(max(1, n), dtype=wp.int32)
+            # spheres injected since the last list build (a full buffer asks for a rebuild)
+            self.recent = wp.zeros(max(64, min(n, 8192)), dtype=wp.int32)
         self._kernels = None
         self._warned_full = False
 
@@ -131,8 +144,11 @@ class ParticlePool:
         from ..coupling.mesh import HISTORY_SLOTS
 
         self._kernels = make_pool_kernels(sim.types, sim._H, sim.n_planes, sim._history and sim.n_planes > 0,
-                                          wall_ht, HISTORY_SLOTS)
-        self._wall_hist = walls.hist if wall_ht is not None else wp.zeros(1, dtype=wp.int32, device=sim.device)
+                                          wall_ht, HISTORY_SLOTS, walls is not None)
+        dummy = wp.zeros(1, dtype=wp.int32, device=sim.device)
+        self._wall_hist = walls.hist if wall_ht is not None else dummy
+        self._wall_mask = walls.mask if walls is not None else dummy
+        self._wall_ncand = walls.ncand if walls is not None else dummy
         lo = hi = np.zeros(3)
         if self.region is not None:
             lo = self.region.lo - self.region.margins
@@ -141,21 +157,22 @@ class ParticlePool:
 
     # ------------------------------------------------------------- pipeline
     def pre_step(self, src) -> None:
-        if self.sources:
-            wp.launch(self._kernels.demand, 1, [self.sim.status, wp.float64(self.sim.dt), len(self.sources),
-                                                self.defs, self.states, self._retry], device=self.sim.device)
-
-    def pre_rebuild(self, src) -> None:
         sim = self.sim
         if self.sources:
             wp.launch(self._kernels.inject, 1,
                       [sim.status, wp.float64(sim.dt), len(self.sources), self.defs, self.states, sim.grid.id, src,
-                       sim.props, self.ids, self.counters, self.free, self.pending, self.F(sim._r_max),
-                       self.F(sim._list_skin), sim.plane_hist, self._wall_hist], device=sim.device)
+                       sim.props, self.ids, self.mats, self.counters, self.free, self.recent, sim.xref,
+                       self.F(sim._r_max), self.F(sim._list_skin), sim.plane_hist, self._wall_hist, self._wall_mask,
+                       self._wall_ncand], device=sim.device)
+
+    def pre_rebuild(self, src) -> None:
+        sim = self.sim
+        wp.launch(self._kernels.recycle, 1, [self.counters, self.free, self.pending], device=sim.device)
         if self.region is not None:
             wp.launch(self._kernels.retire, sim.n,
                       [src, sim.props, self.counters, self.pending, self._lo, self._hi,
-                       1 if self.region.outside == "freeze" else 0], device=sim.device)
+                       1 if self.region.outside == "freeze" else 0, sim.types.V(*self.park_origin),
+                       self.F(self.park_cell), wp.vec3i(*self.park_dims)], device=sim.device)
 
     def rebuild(self, src) -> None:
         pass
@@ -164,8 +181,8 @@ class ParticlePool:
         pass
 
     def arrays(self) -> dict:
-        return {"pool_ids": self.ids, "pool_counters": self.counters, "pool_free": self.free,
-                "pool_pending": self.pending, "pool_states": self.states}
+        return {"pool_ids": self.ids, "pool_mats": self.mats, "pool_counters": self.counters, "pool_free": self.free,
+                "pool_pending": self.pending, "pool_states": self.states, "pool_recent": self.recent}
 
     def device_bytes(self) -> int:
         return int(sum(a.capacity for a in self.arrays().values()) + self.defs.capacity)

@@ -123,7 +123,7 @@ def simulation_ids(sim) -> np.ndarray:
 
 def simulation_materials(sim) -> np.ndarray:
     """Material index of every sphere (the order of ``sim.materials``)."""
-    return np.asarray(sim._material, dtype=np.int32)
+    return np.asarray(sim.material_indices(), dtype=np.int32)
 
 
 def simulation_walls(sim) -> list[tuple[str, np.ndarray, bool, int]]:
