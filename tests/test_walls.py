@@ -330,3 +330,22 @@ def test_mesh_input_validation():
         scene.add_mesh((verts, faces), motion=wdem.RigidMotion(), deformable=True)
     with pytest.raises(ValueError, match="radius"):
         scene.add_beams([[0, 0, 0], [1, 0, 0]], [[0, 1]], -1.0)
+
+
+def test_tied_spheres_follow_their_wall():
+    # *CONTACT_CONSTRAINT_NODES_TO_SURFACE: a sphere tied to a drum turning at 2 rad/s about y keeps
+    # its place on the drum: after time t it sits at its start rotated by 2 t, with the drum's
+    # velocity there (float32 pose and positions: 2e-6 m, 1e-5 m/s)
+    pytest.importorskip("trimesh")
+    scene = drum_scene(n_side=2)
+    ids = scene.add_spheres([[0.0, 0.0, -0.1 + 0.008]], 0.008, material=MAT)
+    scene.add_constraint(ids, 0)
+    sim = scene.build(device="cpu", record_wall_forces=True)
+    x0 = sim.positions()[ids[0]].astype(np.float64)
+    sim.run(0.5)
+    th = 2.0 * sim.time
+    rot = np.array([[math.cos(th), 0, math.sin(th)], [0, 1, 0], [-math.sin(th), 0, math.cos(th)]])
+    np.testing.assert_allclose(sim.positions()[ids[0]], rot @ x0, atol=2e-6)
+    np.testing.assert_allclose(sim.velocities()[ids[0]], np.cross([0, 2.0, 0], rot @ x0), atol=1e-5)
+    with pytest.raises(ValueError, match="one wall only"):
+        scene.add_constraint(ids, 0)

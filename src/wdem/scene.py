@@ -77,6 +77,7 @@ class Scene:
         self.planes: list[Plane] = []
         self.meshes: list = []  # wdem.structures.MeshWall
         self.beams: list = []  # wdem.structures.BeamSet
+        self.constraints: list = []  # (sphere ids, mesh wall index)
         self.injections: list = []  # wdem.emitters.Injection
         self.active_region = None  # wdem.emitters.ActiveRegion
         self.bonds: list = []  # (ids, ParallelBond | ElasticBond, dim, volume), see add_bonds
@@ -322,6 +323,27 @@ class Scene:
                 raise ValueError(f"add_bonds: volume must be a finite volume > 0 [length^3], got {volume!r}")
         self.bonds.append((ids, model, int(dim), volume))
         return len(self.bonds) - 1
+
+    def add_constraint(self, ids, wall: int) -> None:
+        """Tie spheres to mesh wall ``wall`` (``*CONTACT_CONSTRAINT_NODES_TO_SURFACE``): each keeps
+        its closest point on the wall and its offset from it, moving with the wall (rigid motion
+        or deformation) as part of it; they push other spheres with infinite mass.
+
+        Args:
+            ids: sphere ids (as returned by :meth:`add_spheres`).
+            wall: the mesh wall's index (as returned by :meth:`add_mesh`).
+        """
+        idx = np.asarray(ids, dtype=np.int64).reshape(-1)
+        if idx.size == 0:
+            raise ValueError("add_constraint: no sphere ids given")
+        if idx.min() < 0 or idx.max() >= self._count:
+            raise ValueError(f"add_constraint: sphere ids must lie in [0, {self._count - 1}]")
+        if not 0 <= int(wall) < len(self.meshes):
+            raise ValueError(f"add_constraint: wall {wall} is not a mesh wall of this scene ({len(self.meshes)} meshes)")
+        taken = set(np.concatenate([i for i, _ in self.constraints]).tolist()) if self.constraints else set()
+        if taken & set(idx.tolist()):
+            raise ValueError("add_constraint: a sphere can be tied to one wall only")
+        self.constraints.append((idx, int(wall)))
 
     # ---------------------------------------------------------- sources, regions
     def add_injection(self, center, size, mass_rate: float, rmin: float, rmax: float, material: Material,

@@ -64,6 +64,11 @@ class Simulation:
         self.rotational = contact.rotational
         self.types = particle_types(precision, self.rotational)
         spheres = scene.sphere_arrays()
+        if scene.constraints:
+            # tied spheres move with their wall (wdem.coupling.walls): fixed for the integrator
+            spheres["fixed"] = spheres["fixed"].copy()
+            for ids, _ in scene.constraints:
+                spheres["fixed"][ids] = True
         # a living population (sources, active region): a pool of slots, the free ones inactive
         self.pooled = bool(scene.injections) or scene.active_region is not None
         n_initial = spheres["position"].shape[0]
@@ -250,7 +255,8 @@ class Simulation:
             if scene.meshes or scene.beams:
                 from .coupling.walls import WallSystem
 
-                self.walls = WallSystem(self, scene.meshes, scene.beams, record=record_wall_forces)
+                self.walls = WallSystem(self, scene.meshes, scene.beams, record=record_wall_forces,
+                                        ties=scene.constraints)
                 self._providers.append(self.walls)
             if self.bonds is not None:
                 self._providers.append(self.bonds)
@@ -380,6 +386,9 @@ class Simulation:
                  self._half_skin_sq, self.status, self._v_cap],
                 device=self.device,
             )
+        for prov in self._providers:
+            if hasattr(prov, "post_step"):
+                prov.post_step(dst)  # tied spheres follow their walls
 
     def _capture(self) -> None:
         # make sure every module is loaded before capture

@@ -154,11 +154,12 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
     @wp.kernel(module="unique")
     def update_motion(status: wp.array(dtype=wp.int32), dt: F, motions: wp.array(dtype=Motion),
                       kt: wp.array(dtype=F), kv: wp.array(dtype=V), kc: wp.array(dtype=V),
-                      poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams)):
+                      poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams), lag: int):
         # one thread per wall: pose and velocities at the time of the state being stepped
+        # (lag 0), or of the state the step produces (lag 1: tied spheres)
         w = wp.tid()
         m = motions[w]
-        t = F(status[Status.STEPS] - 1) * dt
+        t = F(status[Status.STEPS] - 1 + lag) * dt
         p = poses[w]
         if m.t_len > 0:
             v, d = curve(m.t_off, m.t_len, t, kt, kv, kc)
@@ -582,8 +583,59 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             rec_f[i] = f
             rec_t[i] = t
 
+    @wp.kernel(module="unique")
+    def tie_setup(state: wp.array(dtype=State), ids: wp.array(dtype=wp.int32), walls: wp.array(dtype=wp.int32),
+                  mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), face_out: wp.array(dtype=wp.int32),
+                  bary_out: wp.array(dtype=V), offset_out: wp.array(dtype=V)):
+        # a tied sphere keeps its closest point on the wall (face, barycentric weights) and its
+        # offset from it, in the wall's frame
+        k = wp.tid()
+        w = walls[k]
+        mid = mesh_ids[w]
+        xl = to_local(poses[w], state[ids[k]].x)
+        q = wp.mesh_query_point_no_sign(mid, wp.vec3f(xl), wp.float32(1e30))
+        i0, i1, i2, a, b, c = tri(mid, q.face)
+        cl, bary = closest_on_triangle(xl, a, b, c)
+        face_out[k] = q.face
+        bary_out[k] = bary
+        offset_out[k] = xl - cl
+
+    @wp.kernel(module="unique")
+    def tie_step(dst: wp.array(dtype=State), ids: wp.array(dtype=wp.int32), walls: wp.array(dtype=wp.int32),
+                 faces: wp.array(dtype=wp.int32), bary: wp.array(dtype=V), offset: wp.array(dtype=V),
+                 mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
+                 status: wp.array(dtype=wp.int32), xref: wp.array(dtype=V), half_skin_sq: F):
+        # *CONTACT_CONSTRAINT_NODES_TO_SURFACE: the sphere follows its point of the wall
+        k = wp.tid()
+        if status[Status.HALT] != 0:
+            return
+        w = walls[k]
+        mid = mesh_ids[w]
+        pose = poses[w]
+        f = faces[k]
+        b = bary[k]
+        i0, i1, i2, a, bb, c = tri(mid, f)
+        cl = b[0] * a + b[1] * bb + b[2] * c
+        x = to_world(pose, cl + offset[k])
+        v = pose.vel + wp.cross(pose.omega, x - pose.center - pose.shift)
+        if prms[w].deform != 0:
+            v = (b[0] * V(wp.mesh_get_velocity(mid, 3 * f + 0)) + b[1] * V(wp.mesh_get_velocity(mid, 3 * f + 1))
+                 + b[2] * V(wp.mesh_get_velocity(mid, 3 * f + 2)))
+        i = ids[k]
+        s = dst[i]
+        s.x = x
+        s.v = v
+        if wp.static(rot):
+            s.w = pose.omega
+        dst[i] = s
+        moved = x - xref[i]
+        if wp.dot(moved, moved) > half_skin_sq:
+            status[Status.REBUILD] = 1  # safe mode, as for integrated spheres
+
     out = SimpleNamespace()
     out.update_motion = update_motion
+    out.tie_setup = tie_setup
+    out.tie_step = tie_step
     out.near = near
     out.contacts = contacts
     out.types = wt

@@ -46,7 +46,7 @@ class WallSystem:
 
     max_meshes = 31
 
-    def __init__(self, sim, meshes, beams, record: bool = False) -> None:
+    def __init__(self, sim, meshes, beams, record: bool = False, ties=()) -> None:
         self.sim = sim
         types = sim.types
         F, V = types.F, types.V
@@ -215,10 +215,24 @@ class WallSystem:
             self.couples = wp.zeros(max(1, self.n_walls), dtype=V)
             self.rec_f = wp.zeros(n if self.record else 1, dtype=V)
             self.rec_t = wp.zeros(n if self.record else 1, dtype=V)
+            # spheres tied to walls (*CONTACT_CONSTRAINT_NODES_TO_SURFACE)
+            self.ties = list(ties)
+            if self.ties:
+                t_ids = np.concatenate([np.asarray(ids, dtype=np.int32) for ids, _ in self.ties])
+                t_walls = np.concatenate([np.full(len(ids), k, np.int32) for ids, k in self.ties])
+                self.tie_ids = wp.array(t_ids, dtype=wp.int32)
+                self.tie_walls = wp.array(t_walls, dtype=wp.int32)
+                self.tie_faces = wp.zeros(len(t_ids), dtype=wp.int32)
+                self.tie_bary = wp.zeros(len(t_ids), dtype=V)
+                self.tie_offset = wp.zeros(len(t_ids), dtype=V)
+                self.poses_next = wp.array(poses, dtype=wt.Pose)
+                wp.launch(self.kernels.tie_setup, len(t_ids),
+                          [sim._bufs[0], self.tie_ids, self.tie_walls, self.mesh_ids, self.poses, self.tie_faces,
+                           self.tie_bary, self.tie_offset])
             # a first pose evaluation (t = 0)
             if self._moving:
                 wp.launch(self.kernels.update_motion, self.n_walls,
-                          [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms])
+                          [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0])
 
     # ------------------------------------------------------------- pipeline
     @property
@@ -254,6 +268,21 @@ class WallSystem:
         self.kc.assign(kc)
         self.motions.assign(ms)
 
+    def post_step(self, dst) -> None:
+        """After the integration: tied spheres take their wall point's position and velocity at the
+        new time."""
+        if not self.ties:
+            return
+        sim = self.sim
+        if self._moving:
+            wp.launch(self.kernels.update_motion, self.n_walls,
+                      [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses_next, self.prms, 1],
+                      device=sim.device)
+        wp.launch(self.kernels.tie_step, self.tie_ids.shape[0],
+                  [dst, self.tie_ids, self.tie_walls, self.tie_faces, self.tie_bary, self.tie_offset, self.mesh_ids,
+                   self.poses_next if self._moving else self.poses, self.prms, sim.status, sim.xref,
+                   sim._half_skin_sq], device=sim.device)
+
     def rebuild(self, src) -> None:
         sim = self.sim
         wp.launch(self.kernels.near, sim.n,
@@ -264,7 +293,7 @@ class WallSystem:
         sim = self.sim
         if self._moving:
             wp.launch(self.kernels.update_motion, self.n_walls,
-                      [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms],
+                      [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0],
                       device=sim.device)
         self.vert_force.zero_()
         self.couples.zero_()
