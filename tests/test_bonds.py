@@ -156,6 +156,52 @@ def test_parallel_bond_creation_gap_rule():
     np.testing.assert_array_equal(scene.build().bonds.bond_pairs(), [[0, 1], [1, 2]])
 
 
+def test_parallel_bond_plane_stress_section():
+    """dim=2: the bond section is a square of side 2R (a monolayer plate as thick as the bond is
+    wide): normal stiffness PBN 4 R^2, bending about the plate normal PBN (2R)^4 / 12. A third,
+    unbonded sphere makes the selection span the plate (z = 0). Tolerance 1e-4 as above."""
+    dt, steps = 1.0e-4, 1000
+    speed = 1.0e-4 * R1 / (steps * dt)
+    spin = 1.0e-3 / (steps * dt)
+    mat = wdem.Material(density=1000.0, youngs_modulus=1.0e7, poisson_ratio=0.3)
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=wdem.ContactModel(fric=0.3))
+    ids = scene.add_spheres([[0, 0, 0], [2 * R1, 0, 0], [0, 6 * R1, 0]], R1, mat,
+                            velocities=[[0, 0, 0], [speed, 0, 0], [0, 0, 0]],
+                            angular_velocities=[[0, 0, 0], [0, 0, spin], [0, 0, 0]],
+                            fixed=np.array([True, False, True]), mass=[1.0, HEAVY, 1.0], inertia=[1.0, HEAVY, 1.0])
+    scene.add_bonds(ids, wdem.ParallelBond(PBN, PBS, 0.0, 0.0, 1.0, 0.0, 1e-4), dim=2)
+    sim = scene.build(precision="float64", dt=dt)
+    np.testing.assert_array_equal(sim.bonds.bond_pairs(), [[0, 1]])
+    sim.step(steps)
+    bf = sim.bonds.bond_forces()
+    x = sim.positions()
+    u = np.linalg.norm(x[1] - x[0]) - 2 * R1
+    np.testing.assert_allclose(bf.normal[0], PBN * 4 * R1**2 * u, rtol=1e-4)
+    np.testing.assert_allclose(bf.bending[0, 2], PBN * (2 * R1) ** 4 / 12 * 1.0e-3, rtol=1e-4)
+
+
+def test_bonded_run_is_deterministic():
+    """The bond forces are gathered per sphere in row order (no atomics): two runs of a bonded
+    block falling on a floor, with contacts, bond failure and list rebuilds, are bitwise equal."""
+    x = sc_lattice(5, 5, 5, 2.0) + np.array([0.0, 0.0, 1.5])
+    mat = wdem.Material(density=1.0, youngs_modulus=1.0e3, poisson_ratio=0.25)
+
+    def run():
+        scene = wdem.Scene(gravity=(0.0, 0.0, -50.0), contact=wdem.ContactModel(fric=0.3, ndamp=0.2))
+        ids = scene.add_spheres(x, 1.0, mat)
+        scene.add_bonds(ids[:60], wdem.ElasticBond(1.0, 1.0, 1.0e-3, 1.0e-3, 3.0, 0.2))
+        scene.add_bonds(ids[60:], wdem.ParallelBond(1.0e3, 4.0e2, 2.0, 2.0, 1.0, 0.2, 0.01))
+        scene.add_plane()
+        sim = scene.build()
+        sim.step(3000)
+        return sim.positions(), sim.bonds.broken_mask(), sim.bonds.bond_forces().force
+
+    a, b = run(), run()
+    assert a[1].any()  # some bonds broke on impact
+    for p, q in zip(a, b):
+        np.testing.assert_array_equal(p, q)
+
+
 # ------------------------------------------------------------------------------- validation
 def test_validation_messages():
     """Clear errors that say what to change: empty selection, BONDR below the spacing, nu outside

@@ -141,6 +141,15 @@ Limits
   cubic/hexagonal-anisotropic for any pair-based deviatoric term (E along [100] differs).
 - Strains are small-strain accurate (linear elasticity); large rotations are handled
   exactly (all measures are objective).
+- Precision: strains come from positions, so in float32 a strain is resolved to about
+  ``1e-7 |x| / s`` (``|x|`` the size of the coordinates): use float64 for quasi-static
+  problems with small strains (a concrete beam sagging under its own weight strains by 1e-8).
+
+Measured (``tests/test_bonds.py``): bar tension E +3.5%, nu -0.005 (simple cubic 8 x 8 x 20),
+E +0.2%, nu -0.01 (random dense packing, ~12 bonds per sphere, body volume given); bar wave
+speed +2.3% (6 x 6 section); beam on two supports (Fig. 14) 1.31, 1.10, 1.04, 0.997 times
+Timoshenko's deflection at 2, 3, 4, 6 spheres per section edge; separation work 0.90 FENRGK
+(simple cubic) and 1.17 FENRGK (random packing).
 """
 
 
