@@ -137,8 +137,9 @@ Limits
   across). The fracture energy calibration (``N_A``) assumes the isotropic family; cracks
   localise to the scale of BONDR.
 - Simple cubic with BONDR in [sqrt(2) s, sqrt(3) s) is an isotropic, affine lattice for this
-  model: E and nu are exact in its interior. FCC/HCP nearest-neighbour lattices are
-  cubic/hexagonal-anisotropic for any pair-based deviatoric term (E along [100] differs).
+  model: E and nu are exact in its interior. The FCC nearest-neighbour lattice is not: its
+  fourth bond moment has cubic symmetry, so the deviatoric response (E along [100] against
+  [111]) depends on the direction.
 - Strains are small-strain accurate (linear elasticity); large rotations are handled
   exactly (all measures are objective).
 - Precision: strains come from positions, so in float32 a strain is resolved to about
