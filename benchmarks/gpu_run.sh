@@ -6,7 +6,7 @@
 #   python benchmarks/cpu_vs_cuda.py --compare cpu.npz out/cuda.npz
 set -u
 out=${OUT:-out}; mkdir -p "$out"
-export PYTHONPATH=src:${PYTHONPATH:-}
+export PYTHONPATH=$PWD/src:${PYTHONPATH:-}
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
 if python3 -c "import pytest" 2>/dev/null; then

@@ -1,4 +1,11 @@
-"""Candidate-pair lists from Warp's hash grid, with contact history carried across rebuilds.
+"""Candidate-pair lists from a binned cell grid, with contact history carried across rebuilds.
+
+Cell grid (:func:`cell_grid_type`): space is cut into cubic cells of width ``2 r_max +
+skin``, hashed (wrapped) onto ``dims`` buckets; each bucket holds up to ``cap`` sphere
+indices (fixed-capacity bins, JAX-MD style, so the build is one kernel of atomic
+increments: no sort and no temporary memory, which lets it run inside a CUDA graph's
+conditional node). A sphere's candidates lie in the 27 buckets around its cell. A full
+bucket flags an overflow; the host grows ``cap`` and redoes the steps.
 
 Layout (rows in one fixed-capacity buffer, JAX-MD style, with an overflow flag): sphere i's row of
 candidate neighbours ``j`` is ``nbr[off[i] : off[i] + cnt[i]]``. Full lists (CUDA): every
@@ -8,19 +15,19 @@ a pair is only in the row of its lower index (none if both are fixed), computed 
 ``deg[i]`` counts sphere i's candidates in both directions.
 A pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin`` at build time.
 
-When tangential history is on, each row is sorted by ``j`` and each new entry takes
-the spring of the same pair in the previous list (merge of two sorted rows), so
-contact history survives a rebuild; new pairs start with a zero spring.
+Each row is sorted by ``j`` (bins fill in a nondeterministic order on the GPU; sorted rows
+keep the force sums bitwise repeatable). When contact history is on, each new entry takes
+the spring of the same pair in the previous list (merge of two sorted rows), so contact
+history survives a rebuild; new pairs start with a zero spring.
 
 The list stays valid while no sphere has moved more than ``skin / 2`` since the
 build (two spheres then closed a gap of at most ``skin``): the step kernel flags a
 rebuild as soon as one has (safe mode).
 
 Bonded scenes (``bonded=True``): a pair joined by an intact bond (:mod:`wdem.bonds`) is not a
-contact candidate; the count and fill kernels then take one more argument, the bond rows
-(:class:`BondRows`, sorted by partner), and scan sphere i's short row for j. When a bond breaks
-the bond kernel sets REBUILD, and the pair returns to the lists at the next build. Scenes without
-bonds compile the kernels below unchanged.
+contact candidate: the count and fill kernels scan sphere i's short bond row (:class:`BondRows`,
+sorted by partner) for j. When a bond breaks the bond kernel sets REBUILD, and the pair returns to
+the lists at the next build. Other scenes pass empty rows and compile without the test.
 
 Overflow: if the rows need more than the capacity, nothing is written past it, the
 ``OVERFLOW`` and ``HALT`` status words are set and the step counter is rolled back;
@@ -35,7 +42,7 @@ import warp as wp
 
 from .particles import ParticleTypes
 
-__all__ = ["BondRows", "Status", "make_neighbor_kernels"]
+__all__ = ["BondRows", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
 
 
 class Status:
@@ -49,7 +56,8 @@ class Status:
     NAN_INDEX = 5  # smallest index of a sphere with a non-finite state (N when none)
     BUILDS = 6  # number of list builds
     POOL = 7  # 1: a source found no free slot in the particle pool (capacity too small)
-    SIZE = 8
+    BIN_NEED = 8  # the fullest cell-grid bucket's count when it exceeded the bucket capacity
+    SIZE = 16
 
 
 @wp.struct
@@ -79,25 +87,77 @@ def bond_intact(i: int, j: int, rows: BondRows):
 
 
 @lru_cache(maxsize=None)
+def cell_grid_type(F):
+    """The cell-grid struct of one precision (see the module notes)."""
+    name = f"CellGrid_{'f32' if F is wp.float32 else 'f64'}"
+    cls = type(name, (), {"__annotations__": {
+        "bins": wp.array(dtype=wp.int32),  # bucket b's spheres: bins[b * cap : b * cap + min(counts[b], cap)]
+        "counts": wp.array(dtype=wp.int32),
+        "cap": wp.int32,
+        "dims": wp.vec3i,
+        "inv_cell": F,  # 1 / cell width [1/length]
+    }})
+    cls.__qualname__ = name
+    cls.__module__ = __name__
+    return wp.struct(cls)
+
+
+@lru_cache(maxsize=None)
+def make_cell_functions(F):
+    """``bucket(grid, x, k)``: the k-th (0..26) bucket around position x; ``bin_points`` kernel."""
+    V = wp.types.vector(3, F)
+    Grid = cell_grid_type(F)
+
+    @wp.func
+    def bucket(g: Grid, x: V, k: int):
+        cx = int(wp.floor(x[0] * g.inv_cell)) + (k % 3) - 1
+        cy = int(wp.floor(x[1] * g.inv_cell)) + ((k / 3) % 3) - 1
+        cz = int(wp.floor(x[2] * g.inv_cell)) + (k / 9) - 1
+        bx = ((cx % g.dims[0]) + g.dims[0]) % g.dims[0]
+        by = ((cy % g.dims[1]) + g.dims[1]) % g.dims[1]
+        bz = ((cz % g.dims[2]) + g.dims[2]) % g.dims[2]
+        return bx + g.dims[0] * (by + g.dims[1] * bz)
+
+    @wp.kernel(module="unique")
+    def bin_points(xref: wp.array(dtype=V), g: Grid, status: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        b = bucket(g, xref[i], 13)  # the sphere's own cell
+        k = wp.atomic_add(g.counts, b, 1)
+        if k < g.cap:
+            g.bins[b * g.cap + k] = i
+        else:
+            wp.atomic_max(status, Status.BIN_NEED, k + 1)
+
+    out = SimpleNamespace()
+    out.Grid = Grid
+    out.bucket = bucket
+    out.bin_points = bin_points
+    return out
+
+
+@lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
                           bonded: bool = False, pool: bool = False):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
-    otherwise in both rows (rows of fixed spheres empty). ``bonded``: ``count_pairs`` and
-    ``fill_pairs`` take a trailing :class:`BondRows` argument and skip intact bonded pairs.
-    ``pool``: slots of a particle pool (:mod:`wdem.emitters`) that are free (radius 0) or frozen
-    (radius < 0) are no candidates."""
+    otherwise in both rows (rows of fixed spheres empty). ``bonded``: intact bonded pairs
+    (the trailing :class:`BondRows` argument of ``count_pairs`` and ``fill_pairs``) are no
+    candidates. ``pool``: slots of a particle pool (:mod:`wdem.emitters`) that are free
+    (radius 0) or frozen (radius < 0) are no candidates."""
     F = types.F
     V = types.V
     State = types.State
     Props = types.Props
     zero = F(0.0)
     HistV = V if hist_type is None else hist_type
+    cells = make_cell_functions(F)
+    Grid = cells.Grid
+    bucket = cells.bucket
 
     @wp.func
     def candidate(i: int, j: int, free_i: bool, ri: F, xi: V, props: wp.array(dtype=Props),
-                  xref: wp.array(dtype=V), skin: F):
+                  xref: wp.array(dtype=V), skin: F, rows: BondRows):
         """Does the pair (i, j) belong in sphere i's row (within reach + skin, list kind)?"""
         pj = props[j]
         wanted = j != i
@@ -110,6 +170,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             reach = ri + pj.radius + skin
             d = xi - xref[j]
             result = wp.dot(d, d) < reach * reach
+        if wp.static(bonded):
+            if result:
+                result = not bond_intact(i, j, rows)
         return result
 
     @wp.kernel(module="unique")
@@ -119,12 +182,13 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     @wp.kernel(module="unique")
     def count_pairs(
-        grid: wp.uint64,
+        grid: Grid,
         xref: wp.array(dtype=V),
         props: wp.array(dtype=Props),
         r_max: F,
         skin: F,
         cnt: wp.array(dtype=wp.int32),
+        rows: BondRows,
     ):
         i = wp.tid()
         pi = props[i]
@@ -132,11 +196,13 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         free_i = pi.inv_mass > zero
         if free_i or wp.static(half):
             xi = xref[i]
-            query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
-            j = int(0)
-            while wp.hash_grid_query_next(query, j):
-                if candidate(i, j, free_i, pi.radius, xi, props, xref, skin):
-                    c += 1
+            for q in range(27):
+                b = bucket(grid, xi, q)
+                m = wp.min(grid.counts[b], grid.cap)
+                for e in range(m):
+                    j = grid.bins[b * grid.cap + e]
+                    if candidate(i, j, free_i, pi.radius, xi, props, xref, skin, rows):
+                        c += 1
         cnt[i] = c
 
     @wp.kernel(module="unique")
@@ -154,21 +220,21 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique")
     def finalize_count(
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), n: int, capacity: int,
-        status: wp.array(dtype=wp.int32),
+        status: wp.array(dtype=wp.int32), bin_cap: int,
     ):
         total = status[Status.NEEDED]
         status[Status.BUILDS] = status[Status.BUILDS] + 1
-        if total > capacity:
+        if total > capacity or status[Status.BIN_NEED] > bin_cap:
             if status[Status.OVERFLOW] == 0:
                 status[Status.STEPS] = status[Status.STEPS] - 1
             status[Status.OVERFLOW] = 1
             status[Status.HALT] = 1
-        # built (or, on overflow, no further rebuild until the host has grown the list)
+        # built (or, on overflow, no further rebuild until the host has grown the buffers)
         status[Status.REBUILD] = 0
 
     @wp.kernel(module="unique")
     def fill_pairs(
-        grid: wp.uint64,
+        grid: Grid,
         xref: wp.array(dtype=V),
         props: wp.array(dtype=Props),
         r_max: F,
@@ -182,8 +248,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         old_cnt: wp.array(dtype=wp.int32),
         old_nbr: wp.array(dtype=wp.int32),
         old_hist: wp.array(dtype=HistV),
+        rows: BondRows,
     ):
-        # without history the last five arrays are unused placeholders
+        # without history the four old_* arrays and hist are unused placeholders
         i = wp.tid()
         if status[Status.OVERFLOW] != 0:
             return
@@ -194,22 +261,24 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         start = off[i]
         xi = xref[i]
         k = start
-        query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
-        j = int(0)
-        while wp.hash_grid_query_next(query, j):
-            if candidate(i, j, free_i, pi.radius, xi, props, xref, skin):
-                nbr[k] = j
-                k += 1
+        for q in range(27):
+            b = bucket(grid, xi, q)
+            m = wp.min(grid.counts[b], grid.cap)
+            for e in range(m):
+                j = grid.bins[b * grid.cap + e]
+                if candidate(i, j, free_i, pi.radius, xi, props, xref, skin, rows):
+                    nbr[k] = j
+                    k += 1
+        end = k
+        # insertion sort of the row by neighbour id (rows are short)
+        for a in range(start + 1, end):
+            key = nbr[a]
+            c = a - 1
+            while c >= start and nbr[c] > key:
+                nbr[c + 1] = nbr[c]
+                c -= 1
+            nbr[c + 1] = key
         if wp.static(history):
-            end = k
-            # insertion sort of the row by neighbour id (rows are short)
-            for a in range(start + 1, end):
-                key = nbr[a]
-                b = a - 1
-                while b >= start and nbr[b] > key:
-                    nbr[b + 1] = nbr[b]
-                    b -= 1
-                nbr[b + 1] = key
             # carry the springs over from the previous (sorted) row
             o = old_off[i]
             o_end = o + old_cnt[i]
@@ -234,11 +303,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         for k in range(start, start + cnt[i]):
             wp.atomic_add(deg, nbr[k], 1)
 
-    if bonded:
-        count_pairs, fill_pairs = _bonded_variants(types, history, half, HistV, candidate)
-
     ks = SimpleNamespace()
     ks.gather_positions = gather_positions
+    ks.bin_points = cells.bin_points
     ks.count_pairs = count_pairs
     ks.finalize_count = finalize_count
     ks.reset_total = reset_total
@@ -246,99 +313,3 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.assign_rows = assign_rows
     ks.fill_pairs = fill_pairs
     return ks
-
-
-def _bonded_variants(types: ParticleTypes, history: bool, half: bool, HistV, candidate):
-    """``count_pairs`` and ``fill_pairs`` of a bonded scene: the kernels above with the intact-bond
-    test added to the candidate predicate (kept apart so that unbonded scenes compile unchanged)."""
-    F = types.F
-    V = types.V
-    Props = types.Props
-    zero = F(0.0)
-
-    @wp.func
-    def sort_and_carry(i: int, start: int, end: int, nbr: wp.array(dtype=wp.int32), hist: wp.array(dtype=HistV),
-                       old_off: wp.array(dtype=wp.int32), old_cnt: wp.array(dtype=wp.int32),
-                       old_nbr: wp.array(dtype=wp.int32), old_hist: wp.array(dtype=HistV)):
-        # as in fill_pairs: insertion sort of the row, springs carried over from the old row
-        for a in range(start + 1, end):
-            key = nbr[a]
-            b = a - 1
-            while b >= start and nbr[b] > key:
-                nbr[b + 1] = nbr[b]
-                b -= 1
-            nbr[b + 1] = key
-        o = old_off[i]
-        o_end = o + old_cnt[i]
-        for a in range(start, end):
-            key = nbr[a]
-            while o < o_end and old_nbr[o] < key:
-                o += 1
-            h = HistV()
-            if o < o_end and old_nbr[o] == key:
-                h = old_hist[o]
-            hist[a] = h
-
-    @wp.kernel(module="unique")
-    def count_pairs(
-        grid: wp.uint64,
-        xref: wp.array(dtype=V),
-        props: wp.array(dtype=Props),
-        r_max: F,
-        skin: F,
-        cnt: wp.array(dtype=wp.int32),
-        rows: BondRows,
-    ):
-        i = wp.tid()
-        pi = props[i]
-        c = int(0)
-        free_i = pi.inv_mass > zero
-        if free_i or wp.static(half):
-            xi = xref[i]
-            query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
-            j = int(0)
-            while wp.hash_grid_query_next(query, j):
-                if candidate(i, j, free_i, pi.radius, xi, props, xref, skin):
-                    if not bond_intact(i, j, rows):
-                        c += 1
-        cnt[i] = c
-
-    @wp.kernel(module="unique")
-    def fill_pairs(
-        grid: wp.uint64,
-        xref: wp.array(dtype=V),
-        props: wp.array(dtype=Props),
-        r_max: F,
-        skin: F,
-        off: wp.array(dtype=wp.int32),
-        cnt: wp.array(dtype=wp.int32),
-        status: wp.array(dtype=wp.int32),
-        nbr: wp.array(dtype=wp.int32),
-        hist: wp.array(dtype=HistV),
-        old_off: wp.array(dtype=wp.int32),
-        old_cnt: wp.array(dtype=wp.int32),
-        old_nbr: wp.array(dtype=wp.int32),
-        old_hist: wp.array(dtype=HistV),
-        rows: BondRows,
-    ):
-        i = wp.tid()
-        if status[Status.OVERFLOW] != 0:
-            return
-        pi = props[i]
-        free_i = pi.inv_mass > zero
-        if not (free_i or wp.static(half)):
-            return
-        start = off[i]
-        xi = xref[i]
-        k = start
-        query = wp.hash_grid_query(grid, xi, pi.radius + r_max + skin)
-        j = int(0)
-        while wp.hash_grid_query_next(query, j):
-            if candidate(i, j, free_i, pi.radius, xi, props, xref, skin):
-                if not bond_intact(i, j, rows):
-                    nbr[k] = j
-                    k += 1
-        if wp.static(history):
-            sort_and_carry(i, start, k, nbr, hist, old_off, old_cnt, old_nbr, old_hist)
-
-    return count_pairs, fill_pairs

@@ -5,7 +5,8 @@ Per step, on the device and without host synchronisation:
 1. ``pre_step`` (one thread): step counter, periodic rebuild flag (BSORT), halt on a
    non-finite state.
 2. ``capture_if(REBUILD)``: rebuild the candidate-pair lists (:mod:`wdem.neighbors`):
-   hash grid, count, row placement (atomic counter), fill with history carried over.
+   cell grid (fixed-capacity bins), count, row placement (atomic counter), fill with history
+   carried over.
 3. ``step``: forces and integration, ``src -> dst`` (:mod:`wdem.step`): a per-sphere gather
    over full lists (CUDA), or a pair pass over half lists plus ``integrate`` (CPU).
 
@@ -24,7 +25,7 @@ import warnings
 import numpy as np
 import warp as wp
 
-from .neighbors import Status, make_neighbor_kernels
+from .neighbors import BondRows, Status, cell_grid_type, make_neighbor_kernels
 from .particles import pack_particles, particle_types
 from .relax import make_relax_kernels
 from .interactions.particle_particle import contact_params_struct, history_type
@@ -168,6 +169,7 @@ class Simulation:
             st[Status.NAN_INDEX] = n
             st[Status.REBUILD] = 1
             self.status.assign(st)
+            self._rebuild_flag = self.status[Status.REBUILD:Status.REBUILD + 1]
             self.xref = wp.zeros(n, dtype=V)
             self.off = wp.zeros(n, dtype=wp.int32)
             self.cnt = wp.zeros(n, dtype=wp.int32)
@@ -208,7 +210,6 @@ class Simulation:
 
             # bonds (wdem.bonds): device rows first, the pair-list kernels skip intact bonded pairs
             self.bonds = None
-            self._nk_extra = []
             if bond_plan is not None:
                 from .bonds.system import BondSystem
 
@@ -216,6 +217,9 @@ class Simulation:
                 self._nk_extra = [self.bonds.rows]
                 self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, bonded=True)
             else:
+                empty = BondRows()
+                empty.off = empty.cnt = empty.j = empty.bond = empty.broken = wp.zeros(1, dtype=wp.int32)
+                self._nk_extra = [empty]  # unused: the kernels compile without the bond test
                 self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, pool=self.pooled)
             self.deg = wp.zeros(n, dtype=wp.int32) if self.half_list else self.cnt
             # per-sphere force/torque accumulators: the half-list pair pass and the force providers
@@ -228,9 +232,9 @@ class Simulation:
                 extent = np.vstack([extent, *[src.cell_centres() for src in scene.injections]]
                                    + ([scene.active_region.lo, scene.active_region.hi] if scene.active_region else []))
             self._grid_dims = self._choose_grid_dims(extent)
-            self.grid = wp.HashGrid(*self._grid_dims, device=self.device, dtype=F)
-            self.grid.reserve(n)
-            self._cell = 2.0 * self._r_max + self._list_skin
+            # cell width: the largest reach of a pair (sources query one half skin further)
+            self._cell = 2.0 * self._r_max + self._list_skin * (1.5 if self.pooled else 1.0)
+            self._allocate_cells(8)
             if self.pooled:
                 # free slots wait beyond the domain, one grid cell each (wdem.emitters.kernels.park)
                 from .emitters.pool import park_positions
@@ -242,11 +246,16 @@ class Simulation:
                 s0.assign(st0)
                 wp.copy(self._bufs[1], s0)
 
-            # size the pair list from a first count
+            # size the cell bins and the pair list from a first count
             wp.launch(self._nk.gather_positions, n, [s0, self.xref])
-            self.grid.build(self.xref, self._cell)
-            wp.launch(self._nk.count_pairs, n, [self.grid.id, self.xref, self.props, F(self._r_max), F(self._list_skin), self.cnt]
-                      + self._nk_extra)
+            while True:
+                self._bin()
+                need = int(self.status.numpy()[Status.BIN_NEED])
+                if need <= self._grid.cap:
+                    break
+                self._allocate_cells(int(need * 1.5) + 1)
+            wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
+                                                self.cnt] + self._nk_extra)
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.25) + 32))
             # force providers: kernels of other interaction families run before the step kernel
@@ -327,6 +336,23 @@ class Simulation:
         )
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
 
+    def _allocate_cells(self, cap: int) -> None:
+        """(Re)allocate the cell grid's buckets with ``cap`` slots each (see :mod:`wdem.neighbors`)."""
+        n_buckets = int(np.prod(self._grid_dims))
+        g = cell_grid_type(self.types.F)()
+        with wp.ScopedDevice(self.device):
+            g.counts = wp.zeros(n_buckets, dtype=wp.int32)
+            g.bins = wp.zeros(n_buckets * int(cap), dtype=wp.int32)
+        g.cap = int(cap)
+        g.dims = wp.vec3i(*self._grid_dims)
+        g.inv_cell = self.types.F(1.0 / self._cell)
+        self._grid = g
+        log.debug("wdem: cell grid %s buckets x %d slots", self._grid_dims, cap)
+
+    def _bin(self) -> None:
+        self._grid.counts.zero_()
+        wp.launch(self._nk.bin_points, self.n, [self.xref, self._grid, self.status], device=self.device)
+
     # -------------------------------------------------------------- pipeline
     def _rebuild(self, src) -> None:
         nk = self._nk
@@ -336,19 +362,20 @@ class Simulation:
             if hasattr(prov, "pre_rebuild"):
                 prov.pre_rebuild(src)  # sources inject, the active region retires (wdem.emitters)
         wp.launch(nk.gather_positions, n, [src, self.xref], device=self.device)
-        self.grid.build(self.xref, self._cell)
+        self._bin()
         if self._history:
             wp.copy(self.old_off, self.off)
             wp.copy(self.old_cnt, self.cnt)
             wp.copy(self.old_nbr, self.nbr)
             wp.copy(self.old_hist, self.hist)
         r_max, skin = F(self._r_max), F(self._list_skin)
-        wp.launch(nk.count_pairs, n, [self.grid.id, self.xref, self.props, r_max, skin, self.cnt] + self._nk_extra,
+        wp.launch(nk.count_pairs, n, [self._grid, self.xref, self.props, r_max, skin, self.cnt] + self._nk_extra,
                   device=self.device)
         wp.launch(nk.reset_total, 1, [self.status], device=self.device)
         wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
-        wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status], device=self.device)
-        args = [self.grid.id, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
+        wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap],
+                  device=self.device)
+        args = [self._grid, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
         if self._history:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
@@ -366,7 +393,8 @@ class Simulation:
         for prov in self._providers:
             if hasattr(prov, "pre_step"):
                 prov.pre_step(src)
-        wp.capture_if(self.status, on_true=lambda: self._rebuild(src))
+        # the condition is the REBUILD word alone (a one-element view of the status array)
+        wp.capture_if(self._rebuild_flag, on_true=lambda: self._rebuild(src))
         for prov in self._providers:
             prov.apply(src)
         f_ext = self._f_ext if self._external else self._dummy_v
@@ -425,7 +453,13 @@ class Simulation:
                         k += 1
                     return
             while nsteps - k >= self.graph_steps:
-                wp.capture_launch(self._graph)
+                try:
+                    wp.capture_launch(self._graph)
+                except RuntimeError as exc:  # the driver could not instantiate the graph
+                    log.warning("wdem: CUDA graph launch failed (%s); stepping without graphs", exc)
+                    self.use_graph = False
+                    self._graph = None
+                    break
                 k += self.graph_steps
             parity = 0
         while k < nsteps:
@@ -451,6 +485,11 @@ class Simulation:
             needed = int(st[Status.NEEDED])
             redo = self._steps - done
             self._steps = done
+            if st[Status.BIN_NEED] > self._grid.cap:
+                log.info("wdem: cell-grid buckets grow from %d to %d slots", self._grid.cap,
+                         int(st[Status.BIN_NEED] * 1.5) + 1)
+                self._allocate_cells(int(st[Status.BIN_NEED] * 1.5) + 1)
+                st[Status.BIN_NEED] = 0
             log.info("wdem: pair list grows from %d to %d entries", self.capacity, int(needed * 1.3) + 64)
             self._allocate_lists(int(needed * 1.3) + 64, keep=True)
             st[Status.OVERFLOW] = 0
@@ -592,6 +631,9 @@ class Simulation:
                           old_hist=self.old_hist)
         if self._f_ext is not None:
             arrays["f_ext"] = self._f_ext
+        if self.pooled:
+            # sources write sphere properties and read the cell bins between rebuilds
+            arrays.update(props=self.props, cell_counts=self._grid.counts, cell_bins=self._grid.bins)
         for prov in self._providers:  # walls, bonds: their own state, by unique names
             for name, arr in prov.arrays().items():
                 if name in arrays:
@@ -806,9 +848,9 @@ class Simulation:
         return int(self.status.numpy()[Status.NEEDED])
 
     def device_bytes(self) -> int:
-        """Bytes of device memory held by the simulation's arrays (excluding the hash grid's cells)."""
+        """Bytes of device memory held by the simulation's arrays (cell grid included)."""
         arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.nbr, self.plane_hist, self.status,
-                  self._f_acc, self._t_acc]
+                  self._f_acc, self._t_acc, self._grid.bins, self._grid.counts]
         if self.half_list:
             arrays.append(self.deg)
         if self._history:

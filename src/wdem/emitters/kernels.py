@@ -35,7 +35,7 @@ from types import SimpleNamespace
 
 import warp as wp
 
-from ..neighbors import Status
+from ..neighbors import Status, make_cell_functions
 from ..particles import ParticleTypes
 
 __all__ = ["Counter", "make_pool_kernels", "source_structs"]
@@ -96,6 +96,8 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
     WH = wall_hist_type if wall_hist_type is not None else wp.int32
     walls = wall_hist_type is not None
     zero = F(0.0)
+    cells = make_cell_functions(F)
+    Grid = cells.Grid
     four_thirds_pi = wp.float64(4.18879020478639)
 
     @wp.func
@@ -116,7 +118,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
     @wp.kernel(module="unique")
     def inject(
         status: wp.array(dtype=wp.int32), dt: wp.float64, n_src: int, defs: wp.array(dtype=Source),
-        states: wp.array(dtype=SourceState), grid: wp.uint64, state: wp.array(dtype=State),
+        states: wp.array(dtype=SourceState), grid: Grid, state: wp.array(dtype=State),
         props: wp.array(dtype=Props), ids: wp.array(dtype=wp.int32), mats: wp.array(dtype=wp.int32),
         counters: wp.array(dtype=wp.int32),
         free: wp.array(dtype=wp.int32), recent: wp.array(dtype=wp.int32), xref: wp.array(dtype=V), r_max: F,
@@ -152,15 +154,16 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
                     pos = d.center + fu * d.u + fv * d.v
                     # a gap of one list skin to every sphere (see the module notes)
                     blocked = bool(False)
-                    query = wp.hash_grid_query(grid, pos, r + r_max + F(1.5) * skin)
-                    j = int(0)
-                    while wp.hash_grid_query_next(query, j):
-                        rj = wp.abs(props[j].radius)
-                        if rj > zero:
-                            dd = pos - state[j].x
-                            if wp.dot(dd, dd) < (r + rj + skin) * (r + rj + skin):
-                                blocked = True
-                                break
+                    for qb in range(27):
+                        if not blocked:
+                            b = cells.bucket(grid, pos, qb)
+                            for e in range(wp.min(grid.counts[b], grid.cap)):
+                                j = grid.bins[b * grid.cap + e]
+                                rj = wp.abs(props[j].radius)
+                                if rj > zero:
+                                    dd = pos - state[j].x
+                                    if wp.dot(dd, dd) < (r + rj + skin) * (r + rj + skin):
+                                        blocked = True
                     for k in range(n_recent):
                         if not blocked:
                             jr = recent[k]

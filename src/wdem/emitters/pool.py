@@ -160,7 +160,7 @@ class ParticlePool:
         sim = self.sim
         if self.sources:
             wp.launch(self._kernels.inject, 1,
-                      [sim.status, wp.float64(sim.dt), len(self.sources), self.defs, self.states, sim.grid.id, src,
+                      [sim.status, wp.float64(sim.dt), len(self.sources), self.defs, self.states, sim._grid, src,
                        sim.props, self.ids, self.mats, self.counters, self.free, self.recent, sim.xref,
                        self.F(sim._r_max), self.F(sim._list_skin), sim.plane_hist, self._wall_hist, self._wall_mask,
                        self._wall_ncand], device=sim.device)
