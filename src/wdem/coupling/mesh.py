@@ -333,7 +333,8 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         xref: wp.array(dtype=V), props: wp.array(dtype=Props), skin: F, n_meshes: int,
         mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
         beam_bvh: wp.uint64, beam_r_max: F, mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
-        ncand: wp.array(dtype=wp.int32), extra: F,
+        ncand: wp.array(dtype=wp.int32), extra: F, near_list: wp.array(dtype=wp.int32),
+        near_count: wp.array(dtype=wp.int32), hist: wp.array(dtype=WallHist),
     ):
         # static walls: cache the triangles within r + skin of the sphere (safe mode rebuilds the
         # lists before a sphere moves skin / 2); ncand = -1: more than the cache holds, query the
@@ -346,7 +347,9 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         if wp.static(has_meshes):
             ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
             for w in range(n_meshes):
-                if prms[w].always == 0:
+                if prms[w].always != 0:
+                    bits = bits | (1 << w)  # moving or deformed: searched every step
+                else:
                     mid = mesh_ids[w]
                     xl = to_local(poses[w], xref[i])
                     xf = wp.vec3f(xl)
@@ -372,6 +375,14 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             if wp.bvh_query_next(bq, b):
                 bits = bits | (1 << 31)
         mask[i] = bits
+        # the spheres the contact kernel looks at (compacted: its threads stay converged)
+        if bits != 0 and props[i].inv_mass > zero:
+            near_list[wp.atomic_add(near_count, 0, 1)] = i
+        elif wp.static(hist_on):
+            for q in range(K):
+                h = WallHist()
+                h.wall = -1
+                hist[i * K + q] = h
 
     @wp.kernel(module="unique")
     def contacts(
@@ -383,11 +394,12 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         beam_rad: wp.array(dtype=F), beam_wall: wp.array(dtype=wp.int32), beam_r_max: F,
         hist: wp.array(dtype=WallHist), vert_force: wp.array(dtype=V), couples: wp.array(dtype=V),
         f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), rec_f: wp.array(dtype=V), rec_t: wp.array(dtype=V),
-        dt: F, cprm: Params, extra: F,
+        dt: F, cprm: Params, extra: F, near_list: wp.array(dtype=wp.int32), near_count: wp.array(dtype=wp.int32),
     ):
-        i = wp.tid()
-        if status[Status.HALT] != 0:
+        t_id = wp.tid()
+        if status[Status.HALT] != 0 or t_id >= near_count[0]:
             return
+        i = near_list[t_id]
         p = props[i]
         bits = mask[i]
         if p.inv_mass <= zero:  # fixed, frozen (negative) or a free pool slot

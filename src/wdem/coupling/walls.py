@@ -202,6 +202,8 @@ class WallSystem:
             self._moving = any(getattr(w, "motion", None) is not None or isinstance(w.coupling.belt_velocity, Curve)
                                for w in walls)
             self.mask = wp.zeros(n, dtype=wp.int32)
+            self.near_list = wp.zeros(n, dtype=wp.int32)  # spheres near a wall (set at list rebuilds)
+            self.near_count = wp.zeros(1, dtype=wp.int32)
             static = any(getattr(w, "motion", None) is None and not getattr(w, "deformable", False)
                          for w in self.meshes)
             self.cand = wp.zeros(n * CACHE_SLOTS if static else 1, dtype=wp.int32)
@@ -285,9 +287,11 @@ class WallSystem:
 
     def rebuild(self, src) -> None:
         sim = self.sim
+        self.near_count.zero_()
         wp.launch(self.kernels.near, sim.n,
                   [sim.xref, sim.props, self.F(sim.skin), self.n_meshes, self.mesh_ids, self.poses, self.prms,
-                   self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.ncand, self.F(self._extra)], device=sim.device)
+                   self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.ncand, self.F(self._extra), self.near_list,
+                   self.near_count, self.hist], device=sim.device)
 
     def apply(self, src) -> None:
         sim = self.sim
@@ -297,15 +301,20 @@ class WallSystem:
                       device=sim.device)
         self.vert_force.zero_()
         self.couples.zero_()
+        if self.record:
+            self.rec_f.zero_()
+            self.rec_t.zero_()
         wp.launch(self.kernels.contacts, sim.n,
                   [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.ncand, self.n_meshes, self.mesh_ids, self.poses, self.prms,
                    self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
                    self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim._f_acc, sim._t_acc,
-                   self.rec_f, self.rec_t, sim._dt_w, sim._params, self.F(self._extra)], device=sim.device)
+                   self.rec_f, self.rec_t, sim._dt_w, sim._params, self.F(self._extra), self.near_list,
+                   self.near_count], device=sim.device)
 
     def arrays(self) -> dict:
         """Device arrays that determine the next steps (for snapshots) or take memory."""
-        return {"wall_mask": self.mask, "wall_cand": self.cand, "wall_ncand": self.ncand, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
+        return {"wall_mask": self.mask, "wall_near_list": self.near_list, "wall_near_count": self.near_count,
+                "wall_cand": self.cand, "wall_ncand": self.ncand, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
                 "wall_kt": self.kt, "wall_kv": self.kv, "wall_kc": self.kc, "wall_motions": self.motions,
                 "wall_vert_force": self.vert_force, "wall_couples": self.couples}
 

@@ -123,7 +123,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
         counters: wp.array(dtype=wp.int32),
         free: wp.array(dtype=wp.int32), recent: wp.array(dtype=wp.int32), xref: wp.array(dtype=V), r_max: F,
         skin: F, plane_hist: wp.array(dtype=H), wall_hist: wp.array(dtype=WH), wall_mask: wp.array(dtype=wp.int32),
-        wall_ncand: wp.array(dtype=wp.int32),
+        wall_ncand: wp.array(dtype=wp.int32), wall_near: wp.array(dtype=wp.int32), wall_near_count: wp.array(dtype=wp.int32),
     ):
         # one thread, before every step
         if status[Status.HALT] != 0:
@@ -211,6 +211,8 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
                     if wp.static(has_walls):
                         wall_mask[slot] = -1  # every wall
                         wall_ncand[slot] = -1  # stale cache: BVH query until the next rebuild
+                        wall_near[wall_near_count[0]] = slot  # examined by the wall kernel from now
+                        wall_near_count[0] = wall_near_count[0] + 1
                     q.injected = q.injected + m
                     q.drawn = q.drawn + 1
             states[s] = q

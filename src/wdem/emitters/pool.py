@@ -149,6 +149,8 @@ class ParticlePool:
         self._wall_hist = walls.hist if wall_ht is not None else dummy
         self._wall_mask = walls.mask if walls is not None else dummy
         self._wall_ncand = walls.ncand if walls is not None else dummy
+        self._wall_near = walls.near_list if walls is not None else dummy
+        self._wall_near_count = walls.near_count if walls is not None else dummy
         lo = hi = np.zeros(3)
         if self.region is not None:
             lo = self.region.lo - self.region.margins
@@ -163,7 +165,7 @@ class ParticlePool:
                       [sim.status, wp.float64(sim.dt), len(self.sources), self.defs, self.states, sim._grid, src,
                        sim.props, self.ids, self.mats, self.counters, self.free, self.recent, sim.xref,
                        self.F(sim._r_max), self.F(sim._list_skin), sim.plane_hist, self._wall_hist, self._wall_mask,
-                       self._wall_ncand], device=sim.device)
+                       self._wall_ncand, self._wall_near, self._wall_near_count], device=sim.device)
 
     def pre_rebuild(self, src) -> None:
         sim = self.sim
