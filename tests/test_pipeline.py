@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 import wdem
+from wdem.neighbors import Status
 from conftest import requires_cuda
 from helpers import add_closed_box
 
@@ -83,12 +84,31 @@ def test_list_grows_on_overflow_without_losing_steps(half_list):
     ref.step(300)
     sim = agitated_box(seed=2, half_list=half_list)
     sim._allocate_lists(16)  # force an overflow at the next rebuild
-    sim.status.assign(np.array([1, 0, 0, 0, 0, sim.n, 0, 0], dtype=np.int32))
+    st = sim.status.numpy()
+    st[Status.REBUILD] = 1
+    sim.status.assign(st)
     sim.step(300)
     assert sim.capacity > 16
     assert sim.steps == 300
     np.testing.assert_array_equal(sim.positions(), ref.positions())
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
+
+
+@pytest.mark.parametrize("half_list", [False, True])
+def test_cell_bins_grow_on_overflow_without_losing_steps(half_list):
+    """Cell-grid buckets too small for the spheres in them grow at the next rebuild (the steps
+    are redone); the result equals a run whose buckets were large enough."""
+    ref = agitated_box(seed=4, half_list=half_list)
+    ref.step(300)
+    sim = agitated_box(seed=4, half_list=half_list)
+    sim._allocate_cells(1)  # at most one sphere per bucket: overflows at once
+    st = sim.status.numpy()
+    st[Status.REBUILD] = 1
+    sim.status.assign(st)
+    sim.step(300)
+    assert sim._grid.cap > 1 and sim.steps == 300
+    np.testing.assert_array_equal(sim.positions(), ref.positions())
+    np.testing.assert_array_equal(sim.velocities(), ref.velocities())
 
 
 def test_history_survives_rebuild():

@@ -490,8 +490,10 @@ class Simulation:
                          int(st[Status.BIN_NEED] * 1.5) + 1)
                 self._allocate_cells(int(st[Status.BIN_NEED] * 1.5) + 1)
                 st[Status.BIN_NEED] = 0
-            log.info("wdem: pair list grows from %d to %d entries", self.capacity, int(needed * 1.3) + 64)
-            self._allocate_lists(int(needed * 1.3) + 64, keep=True)
+            # (a cell-bin overflow leaves ``needed`` short: the lists never shrink here)
+            grown = max(self.capacity, int(needed * 1.3) + 64)
+            log.info("wdem: pair list from %d to %d entries", self.capacity, grown)
+            self._allocate_lists(grown, keep=True)
             st[Status.OVERFLOW] = 0
             st[Status.HALT] = 0
             st[Status.REBUILD] = 1
