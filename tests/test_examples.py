@@ -1,0 +1,83 @@
+"""The loose-particle application examples (paper section 4) run and produce sane numbers.
+
+Each example runs as a user would run it, in a subprocess with its command-line interface, at a
+tiny size; the checks are on the files it writes and on its key quantity. The Beverloo check of
+the hopper at its default size is a long run (``--runslow``).
+"""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def run_example(name: str, out: Path, *args: str) -> dict:
+    subprocess.run([sys.executable, str(EXAMPLES / f"{name}.py"), "--device", "cpu", "--out", str(out), *args],
+                   check=True, capture_output=True)
+    return json.loads((out / f"{name}.json").read_text())
+
+
+def test_hopper_example_runs(tmp_path):
+    # a shallow fill in a narrow silo, briefly settled and discharged: the plot, the USD stage and
+    # the numbers are written, the discharged mass is finite, never decreases (spheres that left
+    # are deleted, never return) and never exceeds the fill; the bulk density is a packing fraction
+    # of a granular fill (0.3-0.75, loose to above random close packing) times the 2500 kg/m^3
+    res = run_example("hopper", tmp_path, "--silo", "10", "--height", "10", "--settle", "0.15",
+                      "--duration", "0.25")
+    assert (tmp_path / "hopper.png").stat().st_size > 10_000
+    assert (tmp_path / "hopper.usdc").stat().st_size > 0
+    m = np.asarray(res["discharged_kg"])
+    assert len(m) == len(res["time_s"]) > 10
+    assert np.all(np.isfinite(m)) and m[0] == 0.0
+    assert np.all(np.diff(m) >= 0.0)
+    assert m[-1] <= res["total_kg"] * (1 + 1e-6)
+    assert m[-1] > 0.0  # the orifice opened and something came out
+    assert 0.3 * 2500.0 < res["bulk_density"] < 0.75 * 2500.0
+    assert res["D_over_d"] == pytest.approx(6.0, rel=0.03)
+    assert res["beverloo_low_kg_s"] < res["beverloo_high_kg_s"]
+
+
+@pytest.mark.slow
+def test_hopper_discharge_rate_in_beverloo_band(tmp_path):
+    # issue 9 acceptance: at the default size (D = 6 d) the steady discharge rate lies between the
+    # Beverloo correlation at the band's extremes, C = 0.55, k = 1.6 and C = 0.65, k = 1.3, with
+    # the measured bulk density of the fill. The band is the tolerance: it is what the correlation
+    # claims for real granular materials. The rate is fitted over the discharge of 10-50% of the
+    # fill (past the start-up, before the silo runs low), ~2.5 s of flow, which averages its
+    # fluctuations (about 10% over 0.1 s) down to about 2%.
+    res = run_example("hopper", tmp_path, "--no-usd")
+    assert res["rate_kg_s"] is not None
+    assert res["beverloo_low_kg_s"] <= res["rate_kg_s"] <= res["beverloo_high_kg_s"], res
+    m = np.asarray(res["discharged_kg"])
+    assert np.all(np.diff(m) >= 0.0) and m[-1] <= res["total_kg"]
+
+
+def test_drum_mixer_example_runs(tmp_path):
+    # a small bed turned half a revolution: the plot, the USD stage (two prototypes, one per
+    # material) and the numbers are written; the Lacey index is finite, within [-0.2, 1.1]
+    # (M may dip below 0 or exceed 1 by sampling noise of cells with few spheres), starts near 0
+    # (segregated halves whose interface runs along cell faces; cells at the jittered interface and
+    # at the free surface give a little apparent mixing) and rises as the bed turns over
+    res = run_example("drum_mixer", tmp_path, "--revolutions", "0.5", "--fill", "0.3", "--samples", "12")
+    assert (tmp_path / "drum_mixer.png").stat().st_size > 10_000
+    usd = tmp_path / "drum_mixer.usdc"
+    assert usd.stat().st_size > 0
+    m = np.asarray(res["lacey"])
+    assert len(m) == 7 and np.all(np.isfinite(m))
+    assert np.all((m > -0.2) & (m < 1.1))
+    assert m[0] < 0.2
+    assert m[-1] > m[0] + 0.05
+    assert res["n_clay"] > 0 and res["n"] - res["n_clay"] > 0
+    assert math.isclose(res["revolutions"][-1], 0.5, rel_tol=1e-2)
+    pytest.importorskip("pxr")
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(usd))
+    protos = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/particles")).GetPrototypesRel().GetTargets()
+    assert [p.name for p in protos] == ["foamed_clay", "dry_sand"]
