@@ -49,8 +49,9 @@ def test_hopper_discharge_rate_in_beverloo_band(tmp_path):
     # Beverloo correlation at the band's extremes, C = 0.55, k = 1.6 and C = 0.65, k = 1.3, with
     # the measured bulk density of the fill. The band is the tolerance: it is what the correlation
     # claims for real granular materials. The rate is fitted over the discharge of 10-50% of the
-    # fill (past the start-up, before the silo runs low), ~2.5 s of flow, which averages its
-    # fluctuations (about 10% over 0.1 s) down to about 2%.
+    # fill (past the start-up, before the silo runs low), about 1.7 s of flow, which averages its
+    # fluctuations (about 10% over 0.1 s) down to a few %: two seeds gave 0.212 and 0.206 kg/s
+    # against a band from 0.191 to 0.267 kg/s.
     res = run_example("hopper", tmp_path, "--no-usd")
     assert res["rate_kg_s"] is not None
     assert res["beverloo_low_kg_s"] <= res["rate_kg_s"] <= res["beverloo_high_kg_s"], res
