@@ -82,3 +82,71 @@ def test_drum_mixer_example_runs(tmp_path):
     stage = Usd.Stage.Open(str(usd))
     protos = UsdGeom.PointInstancer(stage.GetPrimAtPath("/World/particles")).GetPrototypesRel().GetTargets()
     assert [p.name for p in protos] == ["foamed_clay", "dry_sand"]
+
+
+def run_script(name: str, out: Path, *args: str) -> str:
+    proc = subprocess.run([sys.executable, str(EXAMPLES / f"{name}.py"), "--device", "cpu", "--out", str(out), *args],
+                          check=True, capture_output=True, text=True)
+    return proc.stdout
+
+
+def numbers_after(text: str, label: str) -> list[float]:
+    import re
+
+    found = []
+    for line in text.splitlines():
+        if label in line:
+            tail = line.split(label, 1)[1]
+            found += [float(x) for x in re.findall(r"[-+]?\d+\.?\d*(?:e[-+]?\d+)?", tail)]
+    return found
+
+
+def test_drop_test_example(tmp_path):
+    # paper Fig. 2 at one NDAMP for 1.5 s: bounces happen and stay below the 1 m drop height
+    out = run_script("drop_test", tmp_path, "--duration", "1.5", "--ndamp", "0.3")
+    assert (tmp_path / "drop_test.png").stat().st_size > 10_000
+    h = numbers_after(out, "bounce heights")
+    assert h and all(0.0 < x < 1.0 for x in h) and h == sorted(h, reverse=True)
+
+
+def test_bonded_beam_example(tmp_path):
+    # Fig. 14 at the coarsest level, briefly: the deflection is finite and of the order of beam theory
+    out = run_script("bonded_beam", tmp_path, "--levels", "2", "--duration", "1")
+    assert (tmp_path / "bonded_beam.png").stat().st_size > 10_000
+    ratio = numbers_after(out, "(ratio")[0]
+    assert 0.0 < ratio < 2.0
+
+
+def test_concrete_cylinder_example(tmp_path):
+    # Fig. 15 for the first 0.01 ms of the impact: the packing, bonds and stepping run, nothing breaks yet
+    out = run_script("concrete_cylinder", tmp_path, "--duration", "0.01")
+    assert (tmp_path / "concrete_cylinder.png").stat().st_size > 10_000
+    broken = numbers_after(out, "ms:")
+    assert broken and all(math.isfinite(b) and b >= 0 for b in broken)
+
+
+def test_precrack_glass_example(tmp_path):
+    # Fig. 16 for 0.01 ms: the pre-cracked plate pulled apart breaks bonds
+    out = run_script("precrack_glass", tmp_path, "--duration", "0.01")
+    assert (tmp_path / "precrack_glass.png").stat().st_size > 10_000
+    assert numbers_after(out, "ms:")[-3] > 0  # bonds broken at the last report
+
+
+def test_pack_shapes_example(tmp_path):
+    # the packing example at half size: overlaps and protrusions within the packing's guarantees
+    out = run_script("pack_shapes", tmp_path, "--scale", "0.5")
+    assert (tmp_path / "pack_shapes.png").stat().st_size > 10_000
+    for body in ("cylinder", "torus"):
+        assert (tmp_path / f"pack_{body}.npz").exists()
+    assert all(x <= 1e-3 for x in numbers_after(out, "deepest overlap")[:1])
+    for line in out.splitlines():
+        if "protrusion" in line:
+            assert float(line.split("protrusion")[1].split()[0]) <= 1e-2
+
+
+def test_usd_export_example(tmp_path):
+    # a small pour written as USD, VTK and a PNG; the final kinetic energy is finite
+    out = run_script("usd_export", tmp_path, "--n", "100", "--duration", "0.1")
+    for f in ("pour.usdc", "pour.png", "pour_vtk/particles.pvd"):
+        assert (tmp_path / f).stat().st_size > 0
+    assert math.isfinite(numbers_after(out, "kinetic energy")[0])
