@@ -389,6 +389,7 @@ class Scene:
         half_list: bool | None = None,
         record_wall_forces: bool = False,
         capacity: int | None = None,
+        orientations: bool = False,
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -413,6 +414,8 @@ class Scene:
                 lists (default on CUDA: deterministic without atomics). Same physics either way.
             capacity: particle-pool size with sources or an active region (default: the initial
                 spheres plus 1.2 times what the sources inject over finite active intervals).
+            orientations: track each sphere's orientation quaternion for output
+                (``sim.orientations()``, USD; :mod:`wdem.orientation`; 16 B per sphere).
             record_wall_forces: keep each sphere's total mesh-wall force and torque of the last
                 step (``sim.walls.rec_f``, ``rec_t``; 24 B per sphere; for checks and output).
         """
@@ -431,4 +434,5 @@ class Scene:
             half_list=half_list,
             record_wall_forces=record_wall_forces,
             capacity=capacity,
+            orientations=orientations,
         )

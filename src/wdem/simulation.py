@@ -53,7 +53,8 @@ class Simulation:
     graph_steps = 20  # steps per captured CUDA graph (even)
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
-                 dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None) -> None:
+                 dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None,
+                 orientations=False) -> None:
         wp.init()
         self.device = wp.get_device(device)
         n_spheres = scene.num_spheres
@@ -269,6 +270,12 @@ class Simulation:
                 self._providers.append(self.walls)
             if self.bonds is not None:
                 self._providers.append(self.bonds)
+            self._orient = None
+            if orientations:
+                from .orientation import OrientationTracker
+
+                self._orient = OrientationTracker(self)
+                self._providers.append(self._orient)
             self.pool = None
             if self.pooled:
                 from .emitters.pool import ParticlePool
@@ -766,6 +773,13 @@ class Simulation:
         if not self.rotational:
             return self._rows(np.zeros((self.n, 3), dtype=self._np_float))
         return self._rows(np.array(self._state_numpy()["w"], dtype=self._np_float))
+
+    def orientations(self) -> np.ndarray | None:
+        """Unit quaternions ``(x, y, z, w)`` of the spheres, (N, 4) numpy, when the simulation was
+        built with ``orientations=True`` (:mod:`wdem.orientation`); None otherwise."""
+        if self._orient is None:
+            return None
+        return self._rows(np.array(self._orient.quat.numpy(), dtype=self._np_float))
 
     def ids(self) -> np.ndarray:
         """Sphere ids, (N,) int: the index in the scene for initial spheres, then in order of

@@ -311,6 +311,8 @@ class UsdWriter:
         after the walls): static ones once, moving or deformable ones every frame.
         Returns the frame's time code.
         """
+        if orientations is None and callable(getattr(sim, "orientations", None)):
+            orientations = sim.orientations()  # None unless built with orientations=True
         frame = self.write(sim.time, sim.positions(), sim.radii(), ids=simulation_ids(sim),
                            proto_indices=simulation_materials(sim), orientations=orientations,
                            velocities=sim.velocities(), primvars=primvars)
