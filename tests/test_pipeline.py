@@ -216,6 +216,6 @@ def test_graph_replay_matches_direct_launches():
     b.step(1)  # odd parity before the first graph
     a.step(49)
     b.step(49)
-    assert b._graph is not None
+    assert b.graph_launches >= 2  # replayed (a list overflow on the way recaptures it)
     assert np.array_equal(a.positions(), b.positions())
     assert np.array_equal(a.angular_velocities(), b.angular_velocities())

@@ -258,7 +258,7 @@ class Simulation:
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
                                                 self.cnt] + self._nk_extra)
             needed = int(self.cnt.numpy().sum())
-            self._allocate_lists(max(64, int(needed * 1.25) + 32))
+            self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # force providers: kernels of other interaction families run before the step kernel
             self._providers = []
             self.walls = None
@@ -289,6 +289,7 @@ class Simulation:
         self._compile()
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._graph = None
+        self.graph_launches = 0  # captured step graphs replayed (a count, for tests and profiling)
         self._check_status()
 
     # ----------------------------------------------------------------- set-up
@@ -462,6 +463,7 @@ class Simulation:
             while nsteps - k >= self.graph_steps:
                 try:
                     wp.capture_launch(self._graph)
+                    self.graph_launches += 1
                 except RuntimeError as exc:  # the driver could not instantiate the graph
                     log.warning("wdem: CUDA graph launch failed (%s); stepping without graphs", exc)
                     self.use_graph = False
@@ -498,7 +500,7 @@ class Simulation:
                 self._allocate_cells(int(st[Status.BIN_NEED] * 1.5) + 1)
                 st[Status.BIN_NEED] = 0
             # (a cell-bin overflow leaves ``needed`` short: the lists never shrink here)
-            grown = max(self.capacity, int(needed * 1.3) + 64)
+            grown = max(self.capacity, int(needed * 1.15) + 64)
             log.info("wdem: pair list from %d to %d entries", self.capacity, grown)
             self._allocate_lists(grown, keep=True)
             st[Status.OVERFLOW] = 0
