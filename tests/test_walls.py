@@ -349,3 +349,26 @@ def test_tied_spheres_follow_their_wall():
     np.testing.assert_allclose(sim.velocities()[ids[0]], np.cross([0, 2.0, 0], rot @ x0), atol=1e-5)
     with pytest.raises(ValueError, match="one wall only"):
         scene.add_constraint(ids, 0)
+
+
+def test_wall_api_input_errors():
+    # clear errors for bad input to the wall APIs (issue 4: "clear errors")
+    verts, faces = grid(1, 0.1)
+    with pytest.raises(ValueError, match="axis"):
+        wdem.RigidMotion(axis=(0, 0, 0))
+    with pytest.raises(ValueError, match="shape"):
+        wdem.Curve([0.0, 1.0], [[1.0, 2.0], [3.0, 4.0]])
+    with pytest.raises(TypeError, match="SurfaceCoupling"):
+        wdem.Scene(contact=CONTACT).add_mesh((verts, faces), coupling=0.3)
+    scene = wdem.Scene(contact=CONTACT)
+    ids = scene.add_spheres([[0.0, 0.0, R]], R, material=MAT)
+    scene.add_mesh((verts, faces), coupling=wdem.SurfaceCoupling(fric_s=0.4))
+    with pytest.raises(ValueError, match="sphere ids"):
+        scene.add_constraint([5], 0)
+    with pytest.raises(ValueError, match="not a mesh wall"):
+        scene.add_constraint(ids, 3)
+    sim = scene.build(device="cpu")
+    with pytest.raises(ValueError, match="deformable"):
+        sim.set_wall_vertices(0, verts)
+    with pytest.raises(IndexError, match="out of range"):
+        sim.wall_load(4)

@@ -40,7 +40,7 @@ from types import SimpleNamespace
 
 import warp as wp
 
-from .particles import ParticleTypes
+from .particles import ParticleTypes, make_struct
 
 __all__ = ["BondRows", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
 
@@ -90,16 +90,13 @@ def bond_intact(i: int, j: int, rows: BondRows):
 def cell_grid_type(F):
     """The cell-grid struct of one precision (see the module notes)."""
     name = f"CellGrid_{'f32' if F is wp.float32 else 'f64'}"
-    cls = type(name, (), {"__annotations__": {
+    return make_struct(name, {
         "bins": wp.array(dtype=wp.int32),  # bucket b's spheres: bins[b * cap : b * cap + min(counts[b], cap)]
         "counts": wp.array(dtype=wp.int32),
         "cap": wp.int32,
         "dims": wp.vec3i,
         "inv_cell": F,  # 1 / cell width [1/length]
-    }})
-    cls.__qualname__ = name
-    cls.__module__ = __name__
-    return wp.struct(cls)
+    }, __name__)
 
 
 @lru_cache(maxsize=None)

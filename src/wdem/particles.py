@@ -21,7 +21,7 @@ from functools import lru_cache
 import numpy as np
 import warp as wp
 
-__all__ = ["ParticleTypes", "particle_types", "pack_particles"]
+__all__ = ["ParticleTypes", "make_struct", "particle_types", "pack_particles"]
 
 PRECISIONS = {"float32": wp.float32, "float64": wp.float64}
 
@@ -42,10 +42,12 @@ class ParticleTypes:
         return np.float32 if self.precision == "float32" else np.float64
 
 
-def _make_struct(name: str, fields: dict) -> type:
+def make_struct(name: str, fields: dict, module: str = __name__) -> type:
+    """A ``wp.struct`` named ``name`` with the given fields (name -> Warp type), built at run time
+    (the factories specialise structs on precision and features)."""
     cls = type(name, (), {"__annotations__": dict(fields)})
     cls.__qualname__ = name
-    cls.__module__ = __name__
+    cls.__module__ = module
     return wp.struct(cls)
 
 
@@ -63,8 +65,8 @@ def particle_types(precision: str, rotational: bool) -> ParticleTypes:
         state_fields["w"] = V
         props_fields["inv_inertia"] = F
     props_fields["kr"] = F
-    State = _make_struct(f"ParticleState_{tag}", state_fields)
-    Props = _make_struct(f"ParticleProps_{tag}", props_fields)
+    State = make_struct(f"ParticleState_{tag}", state_fields)
+    Props = make_struct(f"ParticleProps_{tag}", props_fields)
     return ParticleTypes(precision, rotational, F, V, State, Props)
 
 

@@ -214,6 +214,17 @@ def make_step_kernels(cfg: StepConfig):
 
     half = cfg.half_list
 
+    @wp.func
+    def take_accumulated(i: int, f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V)):
+        """Sphere i's accumulated force and torque (pair scatter, walls, bonds), cleared for the next step."""
+        f = f_acc[i]
+        f_acc[i] = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        if wp.static(rot):
+            t = t_acc[i]
+            t_acc[i] = V(zero, zero, zero)
+        return f, t
+
     @wp.kernel(module="unique")
     def step(
         src: wp.array(dtype=State),
@@ -249,9 +260,7 @@ def make_step_kernels(cfg: StepConfig):
         if wp.static(not half):
             if not free:
                 if wp.static(cfg.extra_forces):
-                    f_acc[i] = V(zero, zero, zero)
-                    if wp.static(rot):
-                        t_acc[i] = V(zero, zero, zero)
+                    take_accumulated(i, f_acc, t_acc)  # discarded: a fixed sphere does not move
                 dst[i] = s
                 return
         f = V(zero, zero, zero)
@@ -283,11 +292,9 @@ def make_step_kernels(cfg: StepConfig):
                 f += f_ext[i]
             if wp.static(cfg.extra_forces):
                 # walls, bonds: computed by their own kernels before this one
-                f += f_acc[i]
-                f_acc[i] = V(zero, zero, zero)
-                if wp.static(rot):
-                    t += t_acc[i]
-                    t_acc[i] = V(zero, zero, zero)
+                fa, ta = take_accumulated(i, f_acc, t_acc)
+                f += fa
+                t += ta
             advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
 
     if not half:
@@ -313,12 +320,7 @@ def make_step_kernels(cfg: StepConfig):
             return
         s = src[i]
         p = props[i]
-        f = f_acc[i]
-        f_acc[i] = V(zero, zero, zero)
-        t = V(zero, zero, zero)
-        if wp.static(rot):
-            t = t_acc[i]
-            t_acc[i] = V(zero, zero, zero)
+        f, t = take_accumulated(i, f_acc, t_acc)
         if p.inv_mass <= zero:  # fixed, frozen (negative) or a free pool slot
             dst[i] = s
             return

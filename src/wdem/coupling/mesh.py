@@ -59,7 +59,7 @@ import warp as wp
 from ..interactions.capillary import make_capillary_functions
 from ..interactions.particle_particle import make_contact_functions
 from ..neighbors import Status
-from ..particles import ParticleTypes
+from ..particles import ParticleTypes, make_struct
 
 __all__ = ["make_wall_types", "make_wall_kernels", "HISTORY_SLOTS"]
 
@@ -69,13 +69,6 @@ LOCAL_FACES = 16  # candidate triangles one sphere examines per wall and step
 FACE_BITS = 26  # a cached candidate packs (wall << FACE_BITS) | face
 
 
-def _struct(name: str, fields: dict) -> type:
-    cls = type(name, (), {"__annotations__": fields})
-    cls.__qualname__ = name
-    cls.__module__ = __name__
-    return wp.struct(cls)
-
-
 @lru_cache(maxsize=None)
 def make_wall_types(F):
     """Device structs of one precision: ``Pose``, ``Motion``, ``WallParams``, ``WallHist``."""
@@ -83,14 +76,14 @@ def make_wall_types(F):
     Q = wp.types.quaternion(F)
     tag = "f32" if F is wp.float32 else "f64"
     t = SimpleNamespace()
-    t.Pose = _struct(f"WallPose_{tag}", {
+    t.Pose = make_struct(f"WallPose_{tag}", {
         "q": Q,  # rotation since t = 0
         "shift": V,  # translation D(t) [length]
         "center": V,  # rotation centre at t = 0 [length]
         "vel": V,  # translation velocity [length/time]
         "omega": V,  # angular velocity vector [1/time]
     })
-    t.Motion = _struct(f"WallMotion_{tag}", {
+    t.Motion = make_struct(f"WallMotion_{tag}", {
         "t_off": wp.int32, "t_len": wp.int32,  # translation curve knots (len 0: none)
         "r_off": wp.int32, "r_len": wp.int32,  # angular-velocity curve knots (value in .x)
         "axis": V, "center": V,
@@ -98,7 +91,7 @@ def make_wall_types(F):
         "th0": F,  # integral of the angular-velocity curve at t = 0
         "b_off": wp.int32, "b_len": wp.int32,  # belt-velocity curve knots (len 0: none)
     })
-    t.WallParams = _struct(f"WallParams_{tag}", {
+    t.WallParams = make_struct(f"WallParams_{tag}", {
         "kn": F,  # SFP NORMK (scale) or SFP |NORMK| (absolute)
         "sheark": F, "damp": F, "fric_s": F, "fric_d": F, "decay": F,
         "node": wp.int32,  # 1: node-to-surface mode
@@ -107,7 +100,7 @@ def make_wall_types(F):
         "voff": wp.int32,  # first vertex in the global vertex-force array
         "belt": V,  # current belt velocity [length/time]
     })
-    t.WallHist = _struct(f"WallHist_{tag}", {"xi": V, "nrm": V, "wall": wp.int32, "wet": wp.int32})
+    t.WallHist = make_struct(f"WallHist_{tag}", {"xi": V, "nrm": V, "wall": wp.int32, "wet": wp.int32})
     return t
 
 
@@ -328,6 +321,33 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
     Faces = wp.types.vector(length=LOCAL_FACES, dtype=wp.int32)
     face_mask = (1 << FACE_BITS) - 1
 
+    @wp.func
+    def keep_contact(hist: wp.array(dtype=WallHist), i: int, n_new: int, xi: V, nrm: V, w: int, wet: int):
+        """Remember a wall contact of sphere i in its next free slot; returns the slots used."""
+        if n_new < K:
+            hn = WallHist()
+            hn.xi = xi
+            hn.nrm = nrm
+            hn.wall = w
+            hn.wet = wet
+            hist[i * K + n_new] = hn
+            return n_new + 1
+        return n_new
+
+    @wp.func
+    def clear_slots(hist: wp.array(dtype=WallHist), i: int, first: int):
+        for q in range(first, K):
+            hn = WallHist()
+            hn.wall = -1
+            hist[i * K + q] = hn
+
+    @wp.func
+    def add_couple(couples: wp.array(dtype=V), w: int, wpr: WallParams, ck: V):
+        # the rolling-resistance couple on the wall (perimeter mode with FRICD)
+        if wp.static(rot and friction):
+            if wpr.fric_d > zero:
+                wp.atomic_add(couples, w, ck)
+
     @wp.kernel(module="unique")
     def near(
         xref: wp.array(dtype=V), props: wp.array(dtype=Props), skin: F, n_meshes: int,
@@ -379,10 +399,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         if bits != 0 and props[i].inv_mass > zero:
             near_list[wp.atomic_add(near_count, 0, 1)] = i
         elif wp.static(hist_on):
-            for q in range(K):
-                h = WallHist()
-                h.wall = -1
-                hist[i * K + q] = h
+            clear_slots(hist, i, 0)
 
     @wp.kernel(module="unique")
     def contacts(
@@ -510,21 +527,12 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     f += fk
                     t += tk
                     if wp.static(hist_on):
-                        if n_new < K:
-                            hn = WallHist()
-                            hn.xi = xk
-                            hn.nrm = nrm
-                            hn.wall = w
-                            hn.wet = wet
-                            hist[i * K + n_new] = hn
-                            n_new += 1
+                        n_new = keep_contact(hist, i, n_new, xk, nrm, w, wet)
                     vo = wpr.voff
                     wp.atomic_add(vert_force, vo + i0, -bary[0] * fk)
                     wp.atomic_add(vert_force, vo + i1, -bary[1] * fk)
                     wp.atomic_add(vert_force, vo + i2, -bary[2] * fk)
-                    if wp.static(rot and friction):
-                        if wpr.fric_d > zero:
-                            wp.atomic_add(couples, w, ck)
+                    add_couple(couples, w, wpr, ck)
         if wp.static(has_beams):
             if (bits & (1 << 31)) != 0:
                 ext = wp.vec3f(wp.float32(r + beam_r_max), wp.float32(r + beam_r_max), wp.float32(r + beam_r_max))
@@ -570,24 +578,13 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     f += fk
                     t += tk
                     if wp.static(hist_on):
-                        if n_new < K:
-                            hn = WallHist()
-                            hn.xi = xk
-                            hn.nrm = nrm
-                            hn.wall = w
-                            hist[i * K + n_new] = hn
-                            n_new += 1
+                        n_new = keep_contact(hist, i, n_new, xk, nrm, w, 0)
                     vo = wpr.voff
                     wp.atomic_add(vert_force, vo + sg[0], -(one - u) * fk)
                     wp.atomic_add(vert_force, vo + sg[1], -u * fk)
-                    if wp.static(rot and friction):
-                        if wpr.fric_d > zero:
-                            wp.atomic_add(couples, w, ck)
+                    add_couple(couples, w, wpr, ck)
         if wp.static(hist_on):
-            for q in range(n_new, K):
-                hn = WallHist()
-                hn.wall = -1
-                hist[i * K + q] = hn
+            clear_slots(hist, i, n_new)
         f_acc[i] = f_acc[i] + f
         if wp.static(rot):
             t_acc[i] = t_acc[i] + t

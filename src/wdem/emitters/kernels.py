@@ -36,7 +36,7 @@ from types import SimpleNamespace
 import warp as wp
 
 from ..neighbors import Status, make_cell_functions
-from ..particles import ParticleTypes
+from ..particles import ParticleTypes, make_struct
 
 __all__ = ["Counter", "make_pool_kernels", "source_structs"]
 
@@ -53,26 +53,19 @@ class Counter:
     SIZE = 8
 
 
-def _struct(name: str, fields: dict) -> type:
-    cls = type(name, (), {"__annotations__": fields})
-    cls.__qualname__ = name
-    cls.__module__ = __name__
-    return wp.struct(cls)
-
-
 @lru_cache(maxsize=None)
 def source_structs(F):
     V = wp.types.vector(3, F)
     tag = "f32" if F is wp.float32 else "f64"
     s = SimpleNamespace()
-    s.Source = _struct(f"Source_{tag}", {
+    s.Source = make_struct(f"Source_{tag}", {
         "center": V, "u": V, "v": V, "vel": V,
         "nu": wp.int32, "nv": wp.int32, "pu": F, "pv": F, "xl": F, "yl": F,
         "rate": wp.float64, "t_begin": wp.float64, "t_end": wp.float64,
         "rmin": F, "rmax": F, "gauss": wp.int32, "mean": F, "sigma": F, "seed": wp.int32,
         "rho": F, "kappa": F, "m_max": wp.float64, "mat": wp.int32,
     })
-    s.SourceState = _struct("SourceState", {
+    s.SourceState = make_struct("SourceState", {
         "injected": wp.float64,  # mass injected so far [mass]
         "drawn": wp.int32,  # spheres injected so far (index of the next one's random stream)
         "cursor": wp.int32,  # next cell to try

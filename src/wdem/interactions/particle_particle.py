@@ -74,7 +74,7 @@ from types import SimpleNamespace
 
 import warp as wp
 
-from ..particles import ParticleTypes
+from ..particles import ParticleTypes, make_struct
 
 __all__ = ["contact_params_struct", "make_contact_functions"]
 
@@ -83,28 +83,19 @@ __all__ = ["contact_params_struct", "make_contact_functions"]
 def contact_params_struct(F) -> type:
     """Runtime contact parameters (changing them needs no recompilation)."""
     name = f"ContactParams_{'f32' if F is wp.float32 else 'f64'}"
-    cls = type(
-        name,
-        (),
-        {
-            "__annotations__": {
-                "normk": F,  # NORMK > 0 scale, or |NORMK| absolute stiffness [force/length]
-                "sheark": F,  # SHEARK [-]
-                "ndamp": F,  # NDAMP [-]
-                "tdamp": F,  # TDAMP [-]
-                "fric": F,  # FRIC [-]
-                "fricr": F,  # FRICR [-]
-                "rdamp": F,  # EPSD rolling damping ratio [-]
-                "gamma": F,  # GAMMA, surface tension [force/length] (CAP = 1)
-                "cos_ang": F,  # cos(CAPANG) [-]
-                "vfac": F,  # 4/3 pi CAPVOL / 10 [-] (bridge volume per r^3, eq. 7)
-                "crit": F,  # 1 + CAPANG / 2 [-] (rupture gap per V^(1/3), eq. 8)
-            }
-        },
-    )
-    cls.__qualname__ = name
-    cls.__module__ = __name__
-    return wp.struct(cls)
+    return make_struct(name, {
+        "normk": F,  # NORMK > 0 scale, or |NORMK| absolute stiffness [force/length]
+        "sheark": F,  # SHEARK [-]
+        "ndamp": F,  # NDAMP [-]
+        "tdamp": F,  # TDAMP [-]
+        "fric": F,  # FRIC [-]
+        "fricr": F,  # FRICR [-]
+        "rdamp": F,  # EPSD rolling damping ratio [-]
+        "gamma": F,  # GAMMA, surface tension [force/length] (CAP = 1)
+        "cos_ang": F,  # cos(CAPANG) [-]
+        "vfac": F,  # 4/3 pi CAPVOL / 10 [-] (bridge volume per r^3, eq. 7)
+        "crit": F,  # 1 + CAPANG / 2 [-] (rupture gap per V^(1/3), eq. 8)
+    }, __name__)
 
 
 @lru_cache(maxsize=None)
@@ -122,10 +113,7 @@ def history_type(types: ParticleTypes, epsd: bool, cap: bool = False):
     if cap:
         fields["wet"] = wp.int32
     name = "ContactHistory_" + "_".join(fields) + ("_f32" if types.F is wp.float32 else "_f64")
-    cls = type(name, (), {"__annotations__": fields})
-    cls.__qualname__ = name
-    cls.__module__ = __name__
-    return wp.struct(cls)
+    return make_struct(name, fields, __name__)
 
 
 @lru_cache(maxsize=None)
