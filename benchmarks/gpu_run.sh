@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The GPU runs recorded in benchmarks/RESULTS.md, in one go (about 5-8 minutes on an H100).
 # Run from the project root on a CUDA host with warp-lang importable (pytest optional);
-# results go to ${OUT:-out}/. Compare with the CPU afterwards:
+# results go to ${OUT:-out}/. Options (environment): SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N),
+# PACK=1 (needs trimesh), PROFILE=1 (per-kernel GPU time), STUDY=1. Compare with the CPU afterwards:
 #   python benchmarks/cpu_vs_cuda.py --device cpu --out cpu.npz
 #   python benchmarks/cpu_vs_cuda.py --compare cpu.npz out/cuda.npz
 set -u
@@ -13,13 +14,28 @@ if python3 -c "import pytest" 2>/dev/null; then
   (cd tests && timeout 180 python3 -m pytest -q test_pipeline.py test_walls.py -k cuda 2>&1 | tail -8) | tee "$out/pytest_cuda.log"
 fi
 timeout 120 python3 benchmarks/cpu_vs_cuda.py --device cuda:0 --out "$out/cuda.npz" 2>&1 | grep -v '^Module' | tee "$out/cpu_vs_cuda.log"
-for side in ${SIDES:-100 50 200}; do
+for side in ${SIDES-100 50 200}; do
   timeout 240 python3 benchmarks/throughput.py --device cuda:0 --side "$side" --steps ${STEPS:-1000} \
     --json "$out/throughput.jsonl" 2>&1 | tail -1
 done
 if [ -n "${SILO:-}" ]; then
   (cd benchmarks && timeout 240 python3 silo.py --device cuda:0 --n 100000 --triangles 10000 --steps 1000 \
     --json "$out/silo.jsonl" 2>&1 | tail -1)
+fi
+if [ -n "${BONDS:-}" ]; then
+  for model in elastic parallel; do
+    timeout 240 python3 benchmarks/bonds_bench.py --device cuda:0 --n ${BONDS_N:-1000000} --model $model \
+      --json "$out/bonds.jsonl" 2>&1 | tail -2
+  done
+fi
+if [ -n "${PACK:-}" ]; then
+  timeout 240 python3 benchmarks/packing.py --device cuda:0 --json "$out/packing.jsonl" 2>&1 | tail -3
+fi
+if [ -n "${PROFILE:-}" ]; then
+  (cd benchmarks && timeout 200 python3 profile_step.py --device cuda:0 --case bed --side ${PROFILE_SIDE:-100} \
+    --json "$out/profile.jsonl" 2>&1 | grep -v '^Module' | tail -40)
+  (cd benchmarks && timeout 200 python3 profile_step.py --device cuda:0 --case silo --json "$out/profile.jsonl" 2>&1 \
+    | grep -v '^Module' | tail -40)
 fi
 if [ -n "${STUDY:-}" ]; then
   timeout 300 python3 benchmarks/speed_vs_error.py --device cuda:0 --quick --out "$out/speed_vs_error_cuda" 2>&1 | tail -3

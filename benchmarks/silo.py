@@ -5,7 +5,8 @@ A closed cylindrical silo (radius 0.25 m, flat floor) tessellated into about
 ``bed.py``: hooke-equivalent stiffness, friction 0.5 with history) on a jittered
 lattice; they settle under gravity for ``--settle-time`` at dt = 1e-4 s, then ``--steps`` steps are
 timed (at dt = 1e-5 s, as the settled-bed benchmark). The wall part (pose update + sphere-triangle contact kernel) is timed alone by
-relaunching it ``--steps`` times on the same state; the particle part is the rest.
+relaunching it ``--steps`` times on the same state (on CUDA in graphs of 20 launches, as the
+step loop runs); the particle part is the rest.
 
     python benchmarks/silo.py --device cpu --n 100000 --triangles 10000
     python benchmarks/silo.py --device cuda:0 --n 100000 --triangles 10000 --json out/silo.jsonl
@@ -95,11 +96,25 @@ def main() -> None:
     total = time.perf_counter() - t0
     walls = sim.walls
     state = sim.state
-    t0 = time.perf_counter()
-    for _ in range(args.steps):
-        walls.apply(state)
-    wp.synchronize_device(sim.device)
-    wall = time.perf_counter() - t0
+    if sim.device.is_cuda:
+        # as the step loop runs: replayed in CUDA graphs of 20 (host launch latency excluded)
+        with wp.ScopedCapture(device=sim.device, force_module_load=True) as cap:
+            for _ in range(20):
+                walls.apply(state)
+        reps = max(1, args.steps // 20)
+        wp.capture_launch(cap.graph)
+        wp.synchronize_device(sim.device)
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            wp.capture_launch(cap.graph)
+        wp.synchronize_device(sim.device)
+        wall = (time.perf_counter() - t0) * args.steps / (20 * reps)
+    else:
+        t0 = time.perf_counter()
+        for _ in range(args.steps):
+            walls.apply(state)
+        wp.synchronize_device(sim.device)
+        wall = time.perf_counter() - t0
     sim._f_acc.zero_()
     if sim.rotational:
         sim._t_acc.zero_()

@@ -67,7 +67,7 @@ Cases, references and units (SI: m, kg, s, N; errors are relative, dimensionless
    the kinetic energy is then ~1e-5 of its peak). Reference: static balance of the wall
    forces and the weight W = g sum m. The vertical force the walls carry is read from the
    springs: floor ``sum K_n (r - z)`` over spheres with z < r, plus the side walls' vertical
-   friction ``sum -K_t xi_z`` (K_t = SHEARK K_n, xi the wall tangential springs, sim.plane_hist);
+   friction ``sum -K_t xi_z`` (K_t = SHEARK K_n, xi the wall tangential springs, sim.plane_history());
    error ``|F_walls,z - W| / W``. The side walls carry a history-dependent few percent of the
    weight by friction (Janssen), so the floor alone is no reference; both parts are in the
    JSON, with ``dashpot_bias_model`` (see ``run_bed``).
@@ -514,9 +514,9 @@ def wall_kn(contact, kappa, r):
 
 
 def wall_springs(sim) -> np.ndarray:
-    """The sphere-plane tangential springs xi [m], (sphere, plane, 3) (step.py: plane_hist[i n_planes + q])."""
-    h = sim.plane_hist.numpy()
-    if h.dtype.names:  # a history struct (EPSD rolling model): the tangential spring is ``xi``
+    """The sphere-plane tangential springs xi [m], (sphere, plane, 3) (Simulation.plane_history)."""
+    h = sim.plane_history()
+    if h.dtype.names:  # a history struct: the tangential spring is ``xi``
         h = h["xi"]
     return np.asarray(h, dtype=np.float64).reshape(sim.n, sim.n_planes, 3)
 

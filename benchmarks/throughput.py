@@ -32,7 +32,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--side", type=int, default=30, help="SIDE^3 spheres")
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--repeat", type=int, default=3)
-    ap.add_argument("--settle", type=float, default=0.4, help="settling time [s] before timing")
+    ap.add_argument("--settle", type=float, default=None,
+                    help="settling time [s] before timing (default 0.4 s x max(1, SIDE / 30): a taller bed settles longer)")
     ap.add_argument("--precision", default="float32")
     ap.add_argument("--fricr", type=float, default=0.01)
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
@@ -40,7 +41,8 @@ def main(argv=None) -> dict:
 
     wp.config.quiet = True
     t0 = time.perf_counter()
-    x, rad, box, v, w = settled_bed(args.side, device=args.device, settle_time=args.settle, fricr=args.fricr)
+    settle = args.settle if args.settle is not None else 0.4 * max(1.0, args.side / 30.0)
+    x, rad, box, v, w = settled_bed(args.side, device=args.device, settle_time=settle, fricr=args.fricr)
     t_settle = time.perf_counter() - t0
     scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr)
     sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
@@ -68,6 +70,7 @@ def main(argv=None) -> dict:
         "pair_entries_per_sphere": sim.pair_list_size() / sim.n,
         "rebuilds_in_last_repeat": builds,
         "device_bytes_per_sphere": sim.device_bytes() / sim.n,
+        "settle_s": settle,
         "settle_wall_s": t_settle,
     }
     print(json.dumps(res, indent=1))

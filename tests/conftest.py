@@ -24,4 +24,16 @@ def cuda_available() -> bool:
     return wp.get_cuda_device_count() > 0
 
 
+def cpu_compiler_available() -> bool:
+    """Warp's CPU kernel compiler (a separate library) is present (absent on some CUDA-only installs)."""
+    wp.init()
+    try:
+        from warp._src.context import runtime
+    except ImportError:  # another Warp layout: assume present
+        return True
+    return getattr(runtime, "llvm", True) is not None
+
+
 requires_cuda = pytest.mark.skipif(not cuda_available(), reason="needs a CUDA device")
+requires_cuda_and_cpu = pytest.mark.skipif(not (cuda_available() and cpu_compiler_available()),
+                                           reason="needs a CUDA device and Warp's CPU compiler")

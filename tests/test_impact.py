@@ -78,7 +78,7 @@ def test_central_force_path_has_no_rotational_state():
     assert not sim.rotational
     assert "w" not in sim.types.State.numpy_dtype()["names"]
     assert "inv_inertia" not in sim.types.Props.numpy_dtype()["names"]
-    assert sim.hist.shape[0] == 1 and sim.plane_hist.shape[0] == 1  # placeholders, never indexed
+    assert sim.hist.shape[0] == 1  # a placeholder, never indexed
     assert not hasattr(sim, "old_hist")
     assert np.all(sim.angular_velocities() == 0)
 

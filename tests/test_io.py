@@ -218,7 +218,6 @@ def test_restart_is_bit_for_bit(tmp_path, device, half_list):
     load_snapshot(d, snap)
     d.hist.zero_()
     d.old_hist.zero_()
-    d.plane_hist.zero_()
     d.step(150)
     assert not np.array_equal(a.angular_velocities(), d.angular_velocities())
 

@@ -6,7 +6,7 @@ import pytest
 
 import wdem
 from wdem.neighbors import Status
-from conftest import requires_cuda
+from conftest import requires_cuda, requires_cuda_and_cpu
 from helpers import add_closed_box
 
 MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
@@ -46,7 +46,8 @@ def listed(sim, i, j):
 @pytest.mark.parametrize("half_list", [True, False])
 def test_no_contact_is_missed_between_rebuilds(half_list):
     """Safe mode: every touching pair is listed at every step (brute-force KD-tree check): in both
-    spheres' rows for full lists, in the lower index's row for half lists."""
+    spheres' rows for full lists, in the lower index's row for half lists; every sphere-plane
+    contact is in the sphere's row."""
     sim = agitated_box(speed=1.0, half_list=half_list)
     for _ in range(150):
         sim.step(1)
@@ -57,6 +58,11 @@ def test_no_contact_is_missed_between_rebuilds(half_list):
                 assert listed(sim, i, j) and not listed(sim, j, i), (sim.steps, i, j)
             else:
                 assert listed(sim, i, j) and listed(sim, j, i), (sim.steps, i, j)
+        # plane contacts are row entries N + q: every sphere touching a plane has its entry
+        pp, pn = sim.plane_p.numpy().astype(np.float64), sim.plane_n.numpy().astype(np.float64)
+        gap = np.einsum("iqk,qk->iq", x[:, None, :] - pp[None], pn) - sim.radii()[:, None]
+        for i, q in zip(*np.nonzero(gap < 0.0)):
+            assert listed(sim, i, sim.n + q), (sim.steps, i, q)
     assert sim.status.numpy()[6] > 3  # several rebuilds happened on the way
 
 
@@ -67,14 +73,23 @@ def test_rows_hold_candidates_within_skin_only(half_list):
     x = sim.xref.numpy().astype(np.float64)
     r = sim.radii()
     off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
+    pp, pn = sim.plane_p.numpy().astype(np.float64), sim.plane_n.numpy().astype(np.float64)
+    assert sim.n_planes > 0
+    seen_plane = 0
     for i in range(0, sim.n, 37):
-        row = nbr[off[i]: off[i] + cnt[i]]
+        full = nbr[off[i]: off[i] + cnt[i]]
+        assert np.all(np.diff(full) > 0)  # sorted (the history merge relies on it), planes (N + q) last
+        planes, row = full[full >= sim.n] - sim.n, full[full < sim.n]
+        # a plane is listed exactly when the sphere's centre is within r + skin of it (or behind it)
+        dist = np.einsum("qk,qk->q", x[i] - pp, pn)
+        assert sorted(planes.tolist()) == np.flatnonzero(dist < r[i] + sim.skin * (1 + 1e-5)).tolist()
+        seen_plane += len(planes)
         d = np.linalg.norm(x[row] - x[i], axis=1)
         assert np.all(d < r[row] + r[i] + sim.skin * (1 + 1e-5))
         assert len(set(row.tolist())) == len(row) and i not in row
-        assert np.all(np.diff(row) > 0)  # sorted (history merge relies on it)
         if half_list:
             assert np.all(row > i)
+    assert seen_plane > 0  # the sample includes spheres near the walls
 
 
 @pytest.mark.parametrize("half_list", [True, False])
@@ -191,7 +206,7 @@ def test_nan_stops_with_step_and_index():
         sim.step(10)
 
 
-@requires_cuda
+@requires_cuda_and_cpu
 def test_cpu_and_cuda_agree():
     """The same scene on the CPU (half lists) and CUDA (full-list gather, CUDA graphs): 100 float32
     steps of an agitated frictional box. Reference: the CPU run. Tolerance: 1e-5 m on positions of

@@ -12,8 +12,16 @@ candidate neighbours ``j`` is ``nbr[off[i] : off[i] + cnt[i]]``. Full lists (CUD
 contact appears twice, once in each sphere's row (directed pairs), so the force pass is
 a per-sphere gather with no atomics; rows of fixed spheres are empty. Half lists (CPU):
 a pair is only in the row of its lower index (none if both are fixed), computed once.
-``deg[i]`` counts sphere i's candidates in both directions.
+``deg[i]`` counts sphere i's sphere candidates in both directions (plane entries not included).
 A pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin`` at build time.
+
+Plane walls share the rows: a free sphere whose signed distance to plane ``q`` is below
+``r_i + skin`` at build time (behind the plane too) has an entry for it in its
+row, with that contact's history next to it. Only spheres near a plane carry plane
+history (a per-sphere slot for every plane would cost 12 B per plane and sphere), and a
+step evaluates only the planes a sphere is near. Plane entries are ``j = N + q`` (N spheres):
+they sort after every sphere, in plane order, so a sphere sums its contacts as before planes
+joined the rows (pairs, then planes in order).
 
 Each row is sorted by ``j`` (bins fill in a nondeterministic order on the GPU; sorted rows
 keep the force sums bitwise repeatable). When contact history is on, each new entry takes
@@ -134,14 +142,16 @@ def make_cell_functions(F):
 
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
-                          bonded: bool = False, pool: bool = False):
+                          bonded: bool = False, pool: bool = False, n_planes: int = 0):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
     otherwise in both rows (rows of fixed spheres empty). ``bonded``: intact bonded pairs
     (the trailing :class:`BondRows` argument of ``count_pairs`` and ``fill_pairs``) are no
     candidates. ``pool``: slots of a particle pool (:mod:`wdem.emitters`) that are free
-    (radius 0) or frozen (radius < 0) are no candidates."""
+    (radius 0) or frozen (radius < 0) are no candidates. ``n_planes``: plane walls whose
+    entries (``N + q``) join the rows of the free spheres near them (the ``plane_p``,
+    ``plane_n`` arguments)."""
     F = types.F
     V = types.V
     State = types.State
@@ -172,6 +182,15 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 result = not bond_intact(i, j, rows)
         return result
 
+    @wp.func
+    def near_plane(q: int, free_i: bool, ri: F, xi: V, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
+                   skin: F):
+        """Does plane q belong in sphere i's row (within r_i + skin, or behind it)?"""
+        result = False
+        if free_i and ri > zero:
+            result = wp.dot(xi - plane_p[q], plane_n[q]) < ri + skin
+        return result
+
     @wp.kernel(module="unique")
     def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
         i = wp.tid()
@@ -185,6 +204,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         r_max: F,
         skin: F,
         cnt: wp.array(dtype=wp.int32),
+        plane_p: wp.array(dtype=V),
+        plane_n: wp.array(dtype=V),
         rows: BondRows,
     ):
         i = wp.tid()
@@ -193,6 +214,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         free_i = pi.inv_mass > zero
         if free_i or wp.static(half):
             xi = xref[i]
+            for q in range(wp.static(n_planes)):
+                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
+                    c += 1
             for q in range(27):
                 b = bucket(grid, xi, q)
                 m = wp.min(grid.counts[b], grid.cap)
@@ -245,15 +269,20 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         old_cnt: wp.array(dtype=wp.int32),
         old_nbr: wp.array(dtype=wp.int32),
         old_hist: wp.array(dtype=HistV),
+        plane_p: wp.array(dtype=V),
+        plane_n: wp.array(dtype=V),
+        deg: wp.array(dtype=wp.int32),
         rows: BondRows,
     ):
-        # without history the four old_* arrays and hist are unused placeholders
+        # without history the four old_* arrays and hist are unused placeholders; full lists write
+        # deg (the row's sphere entries), half lists leave it to the degree kernel
         i = wp.tid()
         if status[Status.OVERFLOW] != 0:
             return
         pi = props[i]
         free_i = pi.inv_mass > zero
         if not (free_i or wp.static(half)):
+            deg[i] = 0
             return
         start = off[i]
         xi = xref[i]
@@ -266,6 +295,14 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 if candidate(i, j, free_i, pi.radius, xi, props, xref, skin, rows):
                     nbr[k] = j
                     k += 1
+        if wp.static(not half):
+            deg[i] = k - start
+        n = xref.shape[0]
+        for q in range(wp.static(n_planes)):
+            # plane entries N + q: after every sphere, in plane order
+            if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
+                nbr[k] = n + q
+                k += 1
         end = k
         # insertion sort of the row by neighbour id (rows are short)
         for a in range(start + 1, end):
@@ -291,14 +328,20 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique")
     def degree(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
                status: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32)):
-        # candidates per sphere counting both directions (half lists: deg zeroed before)
+        # sphere candidates per sphere counting both directions, planes not included (half lists:
+        # deg zeroed before)
         i = wp.tid()
         if status[Status.OVERFLOW] != 0:
             return
         start = off[i]
-        wp.atomic_add(deg, i, cnt[i])
+        n = deg.shape[0]
+        c = int(0)
         for k in range(start, start + cnt[i]):
-            wp.atomic_add(deg, nbr[k], 1)
+            j = nbr[k]
+            if j < n:  # planes (j >= n) not counted
+                wp.atomic_add(deg, j, 1)
+                c += 1
+        wp.atomic_add(deg, i, c)
 
     ks = SimpleNamespace()
     ks.gather_positions = gather_positions

@@ -56,9 +56,10 @@ def make_relax_kernels(types: ParticleTypes, n_planes: int):
         start = off[i]
         for k in range(start, start + cnt[i]):
             j = nbr[k]
-            rj = props[j].radius
-            d = ri + rj - wp.length(xi - state[j].x)
-            worst = wp.max(worst, d / wp.min(ri, rj))
+            if j < state.shape[0]:  # plane entries (j >= N) are measured below
+                rj = props[j].radius
+                d = ri + rj - wp.length(xi - state[j].x)
+                worst = wp.max(worst, d / wp.min(ri, rj))
         for q in range(wp.static(n_planes)):
             d = ri - wp.dot(xi - plane_p[q], plane_n[q])
             worst = wp.max(worst, d / ri)

@@ -186,7 +186,6 @@ class Simulation:
                 pn = np.zeros((1, 3), self._np_float)
             self.plane_p = wp.array(pp, dtype=V)
             self.plane_n = wp.array(pn, dtype=V)
-            self.plane_hist = wp.zeros(max(1, n * self.n_planes) if self._history else 1, dtype=H)
             self._f_ext = None
             self._dummy_v = wp.zeros(1, dtype=V)
 
@@ -216,13 +215,15 @@ class Simulation:
 
                 self.bonds = BondSystem(self, bond_plan)
                 self._nk_extra = [self.bonds.rows]
-                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, bonded=True)
+                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, bonded=True,
+                                                n_planes=self.n_planes)
             else:
                 empty = BondRows()
                 empty.off = empty.cnt = empty.j = empty.bond = empty.broken = wp.zeros(1, dtype=wp.int32)
                 self._nk_extra = [empty]  # unused: the kernels compile without the bond test
-                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, pool=self.pooled)
-            self.deg = wp.zeros(n, dtype=wp.int32) if self.half_list else self.cnt
+                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, pool=self.pooled,
+                                                n_planes=self.n_planes)
+            self.deg = wp.zeros(n, dtype=wp.int32)  # sphere candidates per sphere (planes not counted)
             # per-sphere force/torque accumulators: the half-list pair pass and the force providers
             # (walls, bonds) add into them; the step kernel consumes and clears them
             accumulate = self.half_list or bool(scene.meshes or scene.beams) or bond_plan is not None
@@ -256,7 +257,7 @@ class Simulation:
                     break
                 self._allocate_cells(int(need * 1.5) + 1)
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
-                                                self.cnt] + self._nk_extra)
+                                                self.cnt, self.plane_p, self.plane_n] + self._nk_extra)
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # force providers: kernels of other interaction families run before the step kernel
@@ -377,8 +378,8 @@ class Simulation:
             wp.copy(self.old_nbr, self.nbr)
             wp.copy(self.old_hist, self.hist)
         r_max, skin = F(self._r_max), F(self._list_skin)
-        wp.launch(nk.count_pairs, n, [self._grid, self.xref, self.props, r_max, skin, self.cnt] + self._nk_extra,
-                  device=self.device)
+        wp.launch(nk.count_pairs, n, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
+                                      self.plane_n] + self._nk_extra, device=self.device)
         wp.launch(nk.reset_total, 1, [self.status], device=self.device)
         wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
         wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap],
@@ -388,7 +389,8 @@ class Simulation:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
-        wp.launch(nk.fill_pairs, n, args + self._nk_extra, device=self.device)
+        wp.launch(nk.fill_pairs, n, args + [self.plane_p, self.plane_n, self.deg] + self._nk_extra,
+                  device=self.device)
         if self.half_list:
             self.deg.zero_()
             wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
@@ -410,7 +412,7 @@ class Simulation:
             self._step_kernel,
             self.n,
             [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.hist, self.plane_p, self.plane_n,
-             self.plane_hist, f_ext, self.xref, self._params, self._gravity, self._dt_w, self._half_skin_sq,
+             f_ext, self.xref, self._params, self._gravity, self._dt_w, self._half_skin_sq,
              self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
         )
@@ -633,10 +635,8 @@ class Simulation:
         build arguments.
         """
         arrays = {"state0": self._bufs[0], "state1": self._bufs[1], "status": self.status, "xref": self.xref,
-                  "off": self.off, "cnt": self.cnt, "nbr": self.nbr, "f_acc": self._f_acc, "t_acc": self._t_acc,
-                  "plane_hist": self.plane_hist}
-        if self.half_list:
-            arrays["deg"] = self.deg
+                  "off": self.off, "cnt": self.cnt, "nbr": self.nbr, "f_acc": self._f_acc, "t_acc": self._t_acc}
+        arrays["deg"] = self.deg
         if self._history:
             arrays.update(hist=self.hist, old_off=self.old_off, old_cnt=self.old_cnt, old_nbr=self.old_nbr,
                           old_hist=self.old_hist)
@@ -707,7 +707,6 @@ class Simulation:
             wp.copy(self._bufs[0], self._bufs[1])
         if self._history:
             self.hist.zero_()
-            self.plane_hist.zero_()
         st = self.status.numpy()
         st[Status.STEPS] = 0
         st[Status.REBUILD] = 1
@@ -865,12 +864,35 @@ class Simulation:
         """Entries in use in the candidate-pair list (directed pairs)."""
         return int(self.status.numpy()[Status.NEEDED])
 
+    def _row_entries(self) -> tuple[np.ndarray, np.ndarray]:
+        """(owner sphere, list position) of every entry in the pair rows (host copies)."""
+        off, cnt = self.off.numpy(), self.cnt.numpy()
+        total = int(cnt.sum())
+        owner = np.repeat(np.arange(self.n), cnt)
+        first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+        pos = np.repeat(off, cnt) + (np.arange(total) - first)
+        return owner, pos
+
+    def plane_history(self) -> np.ndarray | None:
+        """Contact history of every (sphere, plane) pair, an (N, n_planes) numpy structured array
+        (fields of the contact-history struct, e.g. ``xi`` the tangential spring [length]), or
+        (N, n_planes, 3) when the history is the tangential spring alone; zero
+        where a sphere has no entry for a plane (it is not near it). None without history
+        (FRIC = 0 and no capillarity). Plane contacts are entries ``N + q`` of the pair rows."""
+        if not self._history:
+            return None
+        hist = self.hist.numpy()
+        out = np.zeros((self.n, self.n_planes) + hist.shape[1:], dtype=hist.dtype)
+        owner, pos = self._row_entries()
+        j = self.nbr.numpy()[pos]
+        sel = j >= self.n
+        out[owner[sel], j[sel] - self.n] = hist[pos[sel]]
+        return out
+
     def device_bytes(self) -> int:
         """Bytes of device memory held by the simulation's arrays (cell grid included)."""
-        arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.nbr, self.plane_hist, self.status,
+        arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.deg, self.nbr, self.status,
                   self._f_acc, self._t_acc, self._grid.bins, self._grid.counts]
-        if self.half_list:
-            arrays.append(self.deg)
         if self._history:
             arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]
         if self._f_ext is not None:

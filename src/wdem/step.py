@@ -4,7 +4,7 @@ Two schedules of the same physics (``StepConfig.half_list``):
 
 - gather (default on CUDA): one thread per sphere reads the state of step n
   (``src``), sums the forces and torques of its full neighbour row (every contact
-  is in both spheres' rows) and of the planes, and writes its own state of step
+  is in both spheres' rows; the planes near it are entries of the row too), and writes its own state of step
   n + 1 (``dst``): buffers ping-pong, one launch is a whole step, no atomics
   (deterministic).
 - half list (default on the CPU, where Warp runs kernels on one thread): each
@@ -146,40 +146,31 @@ def make_step_kernels(cfg: StepConfig):
         return f, ti, tj, hn
 
     @wp.func
-    def planes(
-        i: int, s: State, p: Props, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
-        plane_hist: wp.array(dtype=H), n_share: F, prm: Params, dt: F,
-    ):
+    def plane(s: State, p: Props, pp: V, pn: V, h: H, n_share: F, prm: Params, dt: F):
+        """Contact of sphere i (s, p) with the plane through pp with normal pn: force, torque, new history."""
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
-        for q in range(wp.static(n_planes)):
-            slot = i * wp.static(n_planes) + q
-            hq = H()
-            if wp.static(rot):
-                fq, tq, hq = pf.frictional(
-                    s.x, s.v, s.w, p.radius, p.inv_mass, p.inv_inertia, p.inv_inertia * n_share, p.kr,
-                    plane_p[q], plane_n[q], plane_hist[slot], prm, dt,
-                )
-                f += fq
-                t += tq
-            else:
-                f += pf.central(s.x, s.v, p.radius, p.inv_mass, p.kr, plane_p[q], plane_n[q], prm, dt)
-            if wp.static(cap):
-                # wet wall: r_bar = 2 r, the sphere's own bridge volume
-                gap = wp.dot(s.x - plane_p[q], plane_n[q]) - p.radius
-                wet = plane_hist[slot].wet
-                if gap < zero:
-                    wet = 1
-                if wet != 0:
-                    fc, alive = capf.wall_force(p.radius, gap, prm.gamma, prm.cos_ang, prm.vfac, prm.crit)
-                    if alive:
-                        f -= fc * plane_n[q]
-                    else:
-                        wet = 0
-                hq.wet = wet
-            if wp.static(history):
-                plane_hist[slot] = hq
-        return f, t
+        hq = H()
+        if wp.static(rot):
+            f, t, hq = pf.frictional(
+                s.x, s.v, s.w, p.radius, p.inv_mass, p.inv_inertia, p.inv_inertia * n_share, p.kr, pp, pn, h, prm, dt,
+            )
+        else:
+            f = pf.central(s.x, s.v, p.radius, p.inv_mass, p.kr, pp, pn, prm, dt)
+        if wp.static(cap):
+            # wet wall: r_bar = 2 r, the sphere's own bridge volume
+            gap = wp.dot(s.x - pp, pn) - p.radius
+            wet = h.wet
+            if gap < zero:
+                wet = 1
+            if wet != 0:
+                fc, alive = capf.wall_force(p.radius, gap, prm.gamma, prm.cos_ang, prm.vfac, prm.crit)
+                if alive:
+                    f -= fc * pn
+                else:
+                    wet = 0
+            hq.wet = wet
+        return f, t, hq
 
     @wp.func
     def advance(
@@ -237,7 +228,6 @@ def make_step_kernels(cfg: StepConfig):
         hist: wp.array(dtype=H),
         plane_p: wp.array(dtype=V),
         plane_n: wp.array(dtype=V),
-        plane_hist: wp.array(dtype=H),
         f_ext: wp.array(dtype=V),
         xref: wp.array(dtype=V),
         prm: Params,
@@ -265,24 +255,44 @@ def make_step_kernels(cfg: StepConfig):
                 return
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
+        fw = V(zero, zero, zero)  # the planes' part, added after the pairs
+        tw = V(zero, zero, zero)
         start = off[i]
+        deg_i = deg[i]
+        n = src.shape[0]
         for k in range(start, start + cnt[i]):
             j = nbr[k]
-            # the rolling-torque limiter is shared among the contacts of either sphere
-            n_share = F(wp.max(wp.max(deg[i], deg[j]), 1) + wp.static(n_planes))
-            fij, ti, tj, h = pair(s, p, src[j], props[j], hist[k], n_share, prm, dt)
-            if wp.static(history):
-                hist[k] = h
-            if wp.static(half):
-                wp.atomic_add(f_acc, j, -fij)
-                if wp.static(rot):
-                    wp.atomic_add(t_acc, j, tj)
-            f += fij
-            t += ti
-        if free:
-            fq, tq = planes(i, s, p, plane_p, plane_n, plane_hist, F(deg[i] + wp.static(n_planes)), prm, dt)
-            f += fq
-            t += tq
+            if wp.static(n_planes > 0) and j >= n:
+                # plane j - N (its entries come last in the row; only free spheres have them)
+                fq, tq, hq = plane(s, p, plane_p[j - n], plane_n[j - n], hist[k], F(deg_i + wp.static(n_planes)), prm,
+                                   dt)
+                if wp.static(history):
+                    hist[k] = hq
+                fw += fq
+                tw += tq
+            else:
+                # a candidate that does not touch (about a third of a settled bed's entries) reads
+                # only the neighbour's position and radius, not its state, properties or history
+                dxj = s.x - src[j].x
+                reach_j = p.radius + props[j].radius
+                if wp.static(cap) or wp.dot(dxj, dxj) < reach_j * reach_j:
+                    # the rolling-torque limiter is shared among the contacts of either sphere (its
+                    # sphere candidates and every plane)
+                    n_share = F(wp.max(wp.max(deg_i, deg[j]), 1) + wp.static(n_planes))
+                    fij, ti, tj, h = pair(s, p, src[j], props[j], hist[k], n_share, prm, dt)
+                    if wp.static(history):
+                        hist[k] = h
+                    if wp.static(half):
+                        wp.atomic_add(f_acc, j, -fij)
+                        if wp.static(rot):
+                            wp.atomic_add(t_acc, j, tj)
+                    f += fij
+                    t += ti
+                elif wp.static(history):
+                    hist[k] = H()  # apart: the spring is gone
+        if wp.static(n_planes > 0):
+            f += fw
+            t += tw
         if wp.static(half):
             wp.atomic_add(f_acc, i, f)
             if wp.static(rot):

@@ -319,6 +319,8 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
     C = CACHE_SLOTS
     L = LOCAL_FACES
     Faces = wp.types.vector(length=LOCAL_FACES, dtype=wp.int32)
+    FaceV = wp.types.matrix(shape=(LOCAL_FACES, 3), dtype=F)  # one vec3 per candidate (rows)
+    FaceF = wp.types.vector(length=LOCAL_FACES, dtype=F)
     face_mask = (1 << FACE_BITS) - 1
 
     @wp.func
@@ -468,28 +470,46 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                         if nf < L:
                             faces[nf] = g
                             nf += 1
+                # pass 1: the closest feature of every candidate, once; those within reach kept
+                cls = FaceV()
+                nls = FaceV()
+                barys = FaceV()
+                dists = FaceF()
+                kept = Faces()
+                m = int(0)
                 for k in range(nf):
                     face = faces[k]
                     i0, i1, i2, a, b, c = tri(mid, face)
                     cl, bary, dist, nl = triangle_contact(xl, a, b, c)
-                    if dist >= reach:
-                        continue
-                    # one contact per smooth patch: is there a closer contact whose plane holds cl?
+                    if dist < reach:
+                        cls[m] = cl
+                        nls[m] = nl
+                        barys[m] = bary
+                        dists[m] = dist
+                        kept[m] = face
+                        m += 1
+                # pass 2: one contact per smooth patch: is there a closer contact whose plane holds cl?
+                for k in range(m):
+                    face = kept[k]
+                    cl = cls[k]
+                    dist = dists[k]
                     dominated = bool(False)
-                    for k2 in range(nf):
-                        g = faces[k2]
+                    for k2 in range(m):
+                        g = kept[k2]
                         if g == face:
                             continue
-                        j0, j1, j2, a2, b2, c2 = tri(mid, g)
-                        cl2, bary2, d2, n2 = triangle_contact(xl, a2, b2, c2)
-                        if d2 >= reach:
-                            continue
+                        d2 = dists[k2]
                         if d2 < dist - tie or (wp.abs(d2 - dist) <= tie and g < face):
-                            if wp.dot(cl - cl2, n2) <= tol:
+                            if wp.dot(cl - cls[k2], nls[k2]) <= tol:
                                 dominated = True
                                 break
                     if dominated:
                         continue
+                    nl = nls[k]
+                    bary = barys[k]
+                    i0 = wp.mesh_get_index(mid, 3 * face + 0)
+                    i1 = wp.mesh_get_index(mid, 3 * face + 1)
+                    i2 = wp.mesh_get_index(mid, 3 * face + 2)
                     # world frame
                     cw = to_world(pose, cl)
                     nrm = wp.quat_rotate(pose.q, nl)

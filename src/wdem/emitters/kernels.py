@@ -21,7 +21,8 @@ query of the last build, distances from the current positions; brute force over 
 spheres injected since that build). That gap keeps the lists valid without a rebuild:
 the new sphere enters them at the next rebuild, which safe mode triggers before anything
 can close a gap of one skin (the new sphere's reference position is where it was
-placed). Its mesh-wall candidate cache is marked stale, so it queries the wall BVH every
+placed). A sphere placed within one list skin of a plane requests a list rebuild before
+the step's forces (plane contacts are entries of the pair rows). Its mesh-wall candidate cache is marked stale, so it queries the wall BVH every
 step until then. Spheres of one pass sit in distinct cells and cannot touch.
 
 **Retirement** (``*DEFINE_DE_ACTIVE_REGION``). At every list rebuild, before the lists
@@ -75,7 +76,7 @@ def source_structs(F):
 
 
 @lru_cache(maxsize=None)
-def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_history: bool, wall_hist_type,
+def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_type,
                       wall_slots: int, has_walls: bool = False):
     """Kernels ``inject`` (before each step), ``recycle`` and ``retire`` (at list rebuilds)."""
     F = types.F
@@ -115,7 +116,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
         props: wp.array(dtype=Props), ids: wp.array(dtype=wp.int32), mats: wp.array(dtype=wp.int32),
         counters: wp.array(dtype=wp.int32),
         free: wp.array(dtype=wp.int32), recent: wp.array(dtype=wp.int32), xref: wp.array(dtype=V), r_max: F,
-        skin: F, plane_hist: wp.array(dtype=H), wall_hist: wp.array(dtype=WH), wall_mask: wp.array(dtype=wp.int32),
+        skin: F, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), wall_hist: wp.array(dtype=WH), wall_mask: wp.array(dtype=wp.int32),
         wall_ncand: wp.array(dtype=wp.int32), wall_near: wp.array(dtype=wp.int32), wall_near_count: wp.array(dtype=wp.int32),
     ):
         # one thread, before every step
@@ -193,9 +194,10 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, plane_hist
                     mats[slot] = d.mat
                     counters[Counter.NEXT_ID] = counters[Counter.NEXT_ID] + 1
                     counters[Counter.ACTIVE] = counters[Counter.ACTIVE] + 1
-                    if wp.static(plane_history):
-                        for pl in range(wp.static(n_planes)):
-                            plane_hist[slot * wp.static(n_planes) + pl] = H()
+                    for pl in range(wp.static(n_planes)):
+                        # plane contacts live in the pair rows: one near a plane needs its row now
+                        if wp.dot(pos - plane_p[pl], plane_n[pl]) < r + skin:
+                            status[Status.REBUILD] = 1
                     if wp.static(walls):
                         for ws in range(wp.static(wall_slots)):
                             h = WH()

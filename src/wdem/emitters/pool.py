@@ -143,8 +143,7 @@ class ParticlePool:
         wall_ht = walls._wt.WallHist if (walls is not None and walls.hist_on) else None
         from ..coupling.mesh import HISTORY_SLOTS
 
-        self._kernels = make_pool_kernels(sim.types, sim._H, sim.n_planes, sim._history and sim.n_planes > 0,
-                                          wall_ht, HISTORY_SLOTS, walls is not None)
+        self._kernels = make_pool_kernels(sim.types, sim._H, sim.n_planes, wall_ht, HISTORY_SLOTS, walls is not None)
         dummy = wp.zeros(1, dtype=wp.int32, device=sim.device)
         self._wall_hist = walls.hist if wall_ht is not None else dummy
         self._wall_mask = walls.mask if walls is not None else dummy
@@ -164,7 +163,7 @@ class ParticlePool:
             wp.launch(self._kernels.inject, 1,
                       [sim.status, wp.float64(sim.dt), len(self.sources), self.defs, self.states, sim._grid, src,
                        sim.props, self.ids, self.mats, self.counters, self.free, self.recent, sim.xref,
-                       self.F(sim._r_max), self.F(sim._list_skin), sim.plane_hist, self._wall_hist, self._wall_mask,
+                       self.F(sim._r_max), self.F(sim._list_skin), sim.plane_p, sim.plane_n, self._wall_hist, self._wall_mask,
                        self._wall_ncand, self._wall_near, self._wall_near_count], device=sim.device)
 
     def pre_rebuild(self, src) -> None:
