@@ -36,6 +36,8 @@ def main(argv=None) -> dict:
                     help="settling time [s] before timing (default 0.4 s x max(1, SIDE / 30): a taller bed settles longer)")
     ap.add_argument("--precision", default="float32")
     ap.add_argument("--fricr", type=float, default=0.01)
+    ap.add_argument("--block-dim", type=int, nargs="+", default=[256],
+                    help="CUDA threads per block of the step kernel; several values: each is timed in turn")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
     args = ap.parse_args(argv)
 
@@ -48,37 +50,46 @@ def main(argv=None) -> dict:
     sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
-    rates = []
-    for _ in range(args.repeat):
-        b0 = int(sim.status.numpy()[6])
-        t = time.perf_counter()
-        sim.step(args.steps)
+    results = []
+    for block_dim in args.block_dim:
+        sim._block_dim = block_dim
+        sim._graph = None  # recapture with this launch configuration
+        sim.step(40)
         wp.synchronize_device(sim.device)
-        dt = time.perf_counter() - t
-        rates.append(sim.n * args.steps / dt)
-    builds = int(sim.status.numpy()[6]) - b0
-    res = {
-        "device": str(sim.device),
-        "device_name": sim.device.name,
-        "n": sim.n,
-        "steps": args.steps,
-        "precision": args.precision,
-        "fricr": args.fricr,
-        "particle_steps_per_s": statistics.median(rates),
-        "rates": rates,
-        "contacts_per_sphere": contacts_per_sphere(sim.positions().astype(np.float64), rad),
-        "pair_entries_per_sphere": sim.pair_list_size() / sim.n,
-        "rebuilds_in_last_repeat": builds,
-        "device_bytes_per_sphere": sim.device_bytes() / sim.n,
-        "settle_s": settle,
-        "settle_wall_s": t_settle,
-    }
-    print(json.dumps(res, indent=1))
-    print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
-          f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere")
-    if args.json:
-        with open(args.json, "a") as f:
-            f.write(json.dumps(res) + "\n")
+        rates = []
+        for _ in range(args.repeat):
+            b0 = int(sim.status.numpy()[6])
+            t = time.perf_counter()
+            sim.step(args.steps)
+            wp.synchronize_device(sim.device)
+            dt = time.perf_counter() - t
+            rates.append(sim.n * args.steps / dt)
+        builds = int(sim.status.numpy()[6]) - b0
+        res = {
+            "device": str(sim.device),
+            "device_name": sim.device.name,
+            "n": sim.n,
+            "steps": args.steps,
+            "precision": args.precision,
+            "fricr": args.fricr,
+            "block_dim": block_dim,
+            "particle_steps_per_s": statistics.median(rates),
+            "rates": rates,
+            "contacts_per_sphere": contacts_per_sphere(sim.positions().astype(np.float64), rad),
+            "pair_entries_per_sphere": sim.pair_list_size() / sim.n,
+            "rebuilds_in_last_repeat": builds,
+            "device_bytes_per_sphere": sim.device_bytes() / sim.n,
+            "settle_s": settle,
+            "settle_wall_s": t_settle,
+        }
+        results.append(res)
+        print(json.dumps(res, indent=1))
+        print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
+              f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
+              + (f", block_dim {block_dim}" if len(args.block_dim) > 1 else ""))
+        if args.json:
+            with open(args.json, "a") as f:
+                f.write(json.dumps(res) + "\n")
     return res
 
 

@@ -109,6 +109,25 @@ def test_list_grows_on_overflow_without_losing_steps(half_list):
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
 
 
+@pytest.mark.parametrize("half_list", [True, False])
+def test_history_backup_grows_on_overflow_without_losing_steps(half_list):
+    """The compact history backup (entries with a spring) sized too small for the contacts grows
+    at the next rebuild (the steps are redone, the lists kept); the result equals a run whose
+    backup was large enough, and the springs survive (a run that lost them would differ)."""
+    ref = agitated_box(seed=5, half_list=half_list)
+    ref.step(300)
+    sim = agitated_box(seed=5, half_list=half_list)
+    sim.step(100)
+    springs = int(np.count_nonzero(np.linalg.norm(sim.hist.numpy(), axis=1)))
+    assert springs > 64  # more than the smallest backup holds
+    sim._allocate_backup(1)  # the minimum, 64 entries: the next (scheduled) rebuild overflows it
+    assert sim.backup_capacity == 64
+    sim.step(200)
+    assert sim.backup_capacity > 64 and sim.steps == 300
+    np.testing.assert_array_equal(sim.positions(), ref.positions())
+    np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
+
+
 @pytest.mark.parametrize("half_list", [False, True])
 def test_cell_bins_grow_on_overflow_without_losing_steps(half_list):
     """Cell-grid buckets too small for the spheres in them grow at the next rebuild (the steps

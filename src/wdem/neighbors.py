@@ -37,9 +37,17 @@ contact candidate: the count and fill kernels scan sphere i's short bond row (:c
 sorted by partner) for j. When a bond breaks the bond kernel sets REBUILD, and the pair returns to
 the lists at the next build. Other scenes pass empty rows and compile without the test.
 
-Overflow: if the rows need more than the capacity, nothing is written past it, the
-``OVERFLOW`` and ``HALT`` status words are set and the step counter is rolled back;
-the host grows the buffers and redoes the step (see ``Simulation``).
+History backup: a rebuild first copies the entries that carry contact history (a
+non-zero spring, rolling spring or liquid bridge: the touching pairs and live bridges,
+about 70% of a settled bed's candidates) into a compact backup, rows sorted as before;
+the new rows merge their springs from it. Entries without history need no backup (their
+spring is zero either way), so the backup is smaller than the lists (``Simulation``
+sizes it at 75% of their capacity and grows it when it fills).
+
+Overflow: if the rows (or the backup) need more than the capacity, nothing is written past
+it, the ``OVERFLOW`` and ``HALT`` status words are set and the step counter is rolled back;
+the later kernels of the rebuild leave the lists alone after a backup overflow; the host
+grows the buffers and redoes the step (see ``Simulation``).
 """
 
 
@@ -65,6 +73,7 @@ class Status:
     BUILDS = 6  # number of list builds
     POOL = 7  # 1: a source found no free slot in the particle pool (capacity too small)
     BIN_NEED = 8  # the fullest cell-grid bucket's count when it exceeded the bucket capacity
+    BACKUP_NEED = 9  # entries with contact history at the last rebuild (the backup's size)
     SIZE = 16
 
 
@@ -206,9 +215,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         cnt: wp.array(dtype=wp.int32),
         plane_p: wp.array(dtype=V),
         plane_n: wp.array(dtype=V),
+        status: wp.array(dtype=wp.int32),
         rows: BondRows,
     ):
         i = wp.tid()
+        if status[Status.OVERFLOW] != 0:
+            return  # the history backup overflowed: keep the current lists
         pi = props[i]
         c = int(0)
         free_i = pi.inv_mass > zero
@@ -236,6 +248,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         # conditional node); where a row lies does not change the physics: each row is sorted and
         # its sphere sums its contacts in that order, so results stay bitwise deterministic
         i = wp.tid()
+        if status[Status.OVERFLOW] != 0:
+            return
         off[i] = wp.atomic_add(status, Status.NEEDED, cnt[i])
 
     @wp.kernel(module="unique")
@@ -325,6 +339,67 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     h = old_hist[o]
                 hist[a] = h
 
+    fields = set(HistV.vars) if hasattr(HistV, "vars") else set()
+
+    if not fields:
+
+        @wp.func
+        def has_history(h: HistV):
+            """Does the entry carry contact history (a non-zero spring)?"""
+            return wp.length_sq(h) > zero
+
+    else:
+
+        @wp.func
+        def has_history(h: HistV):
+            """Does the entry carry contact history (a non-zero spring or a live bridge)?"""
+            found = False
+            if wp.static("xi" in fields):
+                found = found or wp.length_sq(h.xi) > zero
+            if wp.static("mr" in fields):
+                found = found or wp.length_sq(h.mr) > zero
+            if wp.static("wet" in fields):
+                found = found or h.wet != 0
+            return found
+
+    @wp.kernel(module="unique")
+    def reset_backup(status: wp.array(dtype=wp.int32)):
+        status[Status.BACKUP_NEED] = 0
+
+    @wp.kernel(module="unique")
+    def backup_rows(
+        off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
+        hist: wp.array(dtype=HistV), status: wp.array(dtype=wp.int32), capacity: int,
+        old_off: wp.array(dtype=wp.int32), old_cnt: wp.array(dtype=wp.int32), old_nbr: wp.array(dtype=wp.int32),
+        old_hist: wp.array(dtype=HistV),
+    ):
+        # the entries of row i that carry history, in row order, at an atomically placed offset
+        i = wp.tid()
+        start = off[i]
+        end = start + cnt[i]
+        c = int(0)
+        for k in range(start, end):
+            if has_history(hist[k]):
+                c += 1
+        o = wp.atomic_add(status, Status.BACKUP_NEED, c)
+        old_off[i] = o
+        old_cnt[i] = c
+        if o + c <= capacity:
+            for k in range(start, end):
+                h = hist[k]
+                if has_history(h):
+                    old_nbr[o] = nbr[k]
+                    old_hist[o] = h
+                    o += 1
+
+    @wp.kernel(module="unique")
+    def finalize_backup(status: wp.array(dtype=wp.int32), capacity: int):
+        if status[Status.BACKUP_NEED] > capacity:
+            if status[Status.OVERFLOW] == 0:
+                status[Status.STEPS] = status[Status.STEPS] - 1
+            status[Status.OVERFLOW] = 1
+            status[Status.HALT] = 1
+
     @wp.kernel(module="unique")
     def degree(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
                status: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32)):
@@ -352,4 +427,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.degree = degree
     ks.assign_rows = assign_rows
     ks.fill_pairs = fill_pairs
+    ks.reset_backup = reset_backup
+    ks.backup_rows = backup_rows
+    ks.finalize_backup = finalize_backup
     return ks

@@ -50,6 +50,9 @@ class Simulation:
     """
 
     check_interval = 1000  # steps between host looks at the status array
+    # the compact history backup starts at this fraction of the pair-list capacity: touching pairs
+    # are about 70% of a settled bed's candidates at the default skin (0.2 r), fewer in looser flows
+    BACKUP_FRACTION = 0.75
     graph_steps = 20  # steps per captured CUDA graph (even)
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
@@ -257,7 +260,7 @@ class Simulation:
                     break
                 self._allocate_cells(int(need * 1.5) + 1)
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
-                                                self.cnt, self.plane_p, self.plane_n] + self._nk_extra)
+                                                self.cnt, self.plane_p, self.plane_n, self.status] + self._nk_extra)
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # force providers: kernels of other interaction families run before the step kernel
@@ -287,6 +290,7 @@ class Simulation:
             self._rebuild(s0)  # a complete list from the start (cleared REBUILD flag)
 
         self._external = False
+        self._block_dim = 256  # CUDA threads per block of the step kernel (benchmarks/throughput.py --block-dim)
         self._compile()
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._graph = None
@@ -314,7 +318,8 @@ class Simulation:
                 prev_nbr, prev_hist = getattr(self, "old_nbr", None), getattr(self, "old_hist", None)
                 self.hist = wp.zeros(self.capacity, dtype=self._H)
                 if keep and prev_nbr is not None:
-                    # the backup taken at the start of the failed rebuild is the last valid list
+                    # the backup taken at the start of the failed rebuild holds the last valid list's
+                    # springs (its entries without history are rebuilt by the rebuild that follows)
                     wp.copy(self.nbr, prev_nbr, count=prev_nbr.shape[0])
                     wp.copy(self.hist, prev_hist, count=prev_hist.shape[0])
                     wp.copy(self.off, self.old_off)
@@ -322,12 +327,21 @@ class Simulation:
                 else:
                     self.old_off = wp.zeros(self.n, dtype=wp.int32)
                     self.old_cnt = wp.zeros(self.n, dtype=wp.int32)
-                self.old_nbr = wp.zeros(self.capacity, dtype=wp.int32)
-                self.old_hist = wp.zeros(self.capacity, dtype=self._H)
+                    self.cnt.zero_()  # a fresh list: no rows (and no springs) until the next build
+                self._allocate_backup(max(getattr(self, "backup_capacity", 0),
+                                          int(math.ceil(self.BACKUP_FRACTION * self.capacity))))
             else:
                 self.hist = self._dummy_v
         del old
         log.debug("wdem: pair-list capacity %d", self.capacity)
+
+    def _allocate_backup(self, capacity: int) -> None:
+        """(Re)allocate the compact history backup (:mod:`wdem.neighbors`) with ``capacity`` entries."""
+        self.backup_capacity = int(min(max(capacity, 64), self.capacity))
+        with wp.ScopedDevice(self.device):
+            self.old_nbr = wp.zeros(self.backup_capacity, dtype=wp.int32)
+            self.old_hist = wp.zeros(self.backup_capacity, dtype=self._H)
+        log.debug("wdem: history backup capacity %d", self.backup_capacity)
 
     def _compile(self, speed_cap: bool = False) -> None:
         cfg = StepConfig(
@@ -373,13 +387,14 @@ class Simulation:
         wp.launch(nk.gather_positions, n, [src, self.xref], device=self.device)
         self._bin()
         if self._history:
-            wp.copy(self.old_off, self.off)
-            wp.copy(self.old_cnt, self.cnt)
-            wp.copy(self.old_nbr, self.nbr)
-            wp.copy(self.old_hist, self.hist)
+            # the entries with contact history, compacted (wdem.neighbors: history backup)
+            wp.launch(nk.reset_backup, 1, [self.status], device=self.device)
+            wp.launch(nk.backup_rows, n, [self.off, self.cnt, self.nbr, self.hist, self.status, self.backup_capacity,
+                                          self.old_off, self.old_cnt, self.old_nbr, self.old_hist], device=self.device)
+            wp.launch(nk.finalize_backup, 1, [self.status, self.backup_capacity], device=self.device)
         r_max, skin = F(self._r_max), F(self._list_skin)
         wp.launch(nk.count_pairs, n, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
-                                      self.plane_n] + self._nk_extra, device=self.device)
+                                      self.plane_n, self.status] + self._nk_extra, device=self.device)
         wp.launch(nk.reset_total, 1, [self.status], device=self.device)
         wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
         wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap],
@@ -415,6 +430,7 @@ class Simulation:
              f_ext, self.xref, self._params, self._gravity, self._dt_w, self._half_skin_sq,
              self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
+            block_dim=self._block_dim,
         )
         if self._integrate_kernel is not None:
             wp.launch(
@@ -492,7 +508,22 @@ class Simulation:
                 "the input (initial overlaps, stiffness)"
             )
         redo = 0
-        if st[Status.OVERFLOW]:
+        if st[Status.OVERFLOW] and self._history and st[Status.BACKUP_NEED] > self.backup_capacity:
+            # the history backup filled: the rebuild stopped before touching the lists, which stay
+            need = int(st[Status.BACKUP_NEED])
+            if need > self.capacity:
+                raise RuntimeError(f"wdem: internal error: {need} springs to back up in a list of {self.capacity}")
+            redo = self._steps - done
+            self._steps = done
+            grown = max(int(need * 1.25) + 64, int(self.backup_capacity * 1.5))
+            log.info("wdem: history backup from %d to %d entries", self.backup_capacity, min(grown, self.capacity))
+            self._allocate_backup(grown)
+            st[Status.OVERFLOW] = 0
+            st[Status.HALT] = 0
+            st[Status.REBUILD] = 1
+            self.status.assign(st)
+            self._graph = None
+        elif st[Status.OVERFLOW]:
             needed = int(st[Status.NEEDED])
             redo = self._steps - done
             self._steps = done

@@ -67,6 +67,7 @@ def save_snapshot(sim, path: str | os.PathLike, compressed: bool = False) -> Pat
         "meta__format": np.int64(FORMAT_VERSION),
         "meta__steps": np.int64(sim.steps),
         "meta__capacity": np.int64(sim.capacity),
+        "meta__backup_capacity": np.int64(getattr(sim, "backup_capacity", 0)),
     }
     entries.update({f"meta__{k}": v for k, v in _build_meta(sim).items()})
     entries.update({f"check__{k}": v for k, v in _check_arrays(sim).items()})
@@ -107,6 +108,9 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
         saved_names = {k[len("array__"):] for k in keys if k.startswith("array__")}
         if capacity != sim.capacity:
             sim._allocate_lists(capacity)
+        backup = int(z["meta__backup_capacity"]) if "meta__backup_capacity" in keys else 0
+        if backup and backup != sim.backup_capacity:
+            sim._allocate_backup(backup)
         if "f_ext" in saved_names:
             sim.external_forces  # switches the feature on (allocates and recompiles)
         arrays = sim._checkpoint_arrays()
