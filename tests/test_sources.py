@@ -165,3 +165,20 @@ def test_conveyor_example_runs(tmp_path):
     assert (tmp_path / "conveyor.png").stat().st_size > 10_000
     res = json.loads((tmp_path / "conveyor.json").read_text())
     assert len(res["count"]) == 7 and 0 < res["count"][-1] <= min(res["injected"], 4000)
+
+
+def test_sphere_injected_at_a_plane_is_in_its_row_at_once():
+    """Plane contacts are entries N + q of the pair rows, made at list rebuilds; a sphere injected
+    within one list skin of a plane requests a rebuild before the step's forces, so from its
+    first step its row holds the plane (without it, the sphere would overlap the floor unseen
+    until the next rebuild: safe mode waits for half a skin of motion)."""
+    scene = wdem.Scene(gravity=(0, 0, -9.81), contact=CONTACT)
+    scene.add_injection(center=(0, 0, 1.05 * RMAX), size=(0.1, 0.1), mass_rate=0.5, rmin=RMAX, rmax=RMAX,
+                        material=MAT, velocity=(0, 0, -0.01), t_begin=0.0, t_end=0.02, seed=1)
+    scene.add_plane((0, 0, 0), (0, 0, 1))
+    sim = scene.build(capacity=200)
+    while sim.count == 0:
+        sim.step(1)
+    slot = int(np.flatnonzero(sim.props.numpy()["radius"] > 0)[0])
+    off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
+    assert sim.n + 0 in nbr[off[slot]: off[slot] + cnt[slot]]
