@@ -3,6 +3,7 @@
     python benchmarks/speed_vs_error.py                  # full grid (~15 min on a 2-core CPU)
     python benchmarks/speed_vs_error.py --quick          # reduced grid (< 3 min); writes out/
     python benchmarks/speed_vs_error.py --device cuda:0 --out out/speed_vs_error_cuda
+    python benchmarks/speed_vs_error.py --cases bond_parallel bond_elastic --out benchmarks/speed_vs_error_bonds
 
 Writes ``PREFIX.md`` (one markdown table per case, also printed), ``PREFIX.png`` (error
 against wall time, log-log, one panel per case, and error against dt) and ``PREFIX.json``
@@ -78,11 +79,39 @@ Cases, references and units (SI: m, kg, s, N; errors are relative, dimensionless
    of the bridge force from 0 to s_crit (helpers ``capillary_force``, scipy quad). Error
    ``|v - v_ref| / v_ref``. The bridge switches off within the step that crosses s_crit, so the
    error is first order in dt.
+7. ``bond_parallel`` - a ParallelBond (BDFORM 1) oscillator (the pair of tests/test_bonds.py
+   ``test_parallel_bond_stiffness_each_mode``, both spheres free): r = 10 mm, rho = 1000, PBN = 2e9,
+   PBS = 7e8 N/m^3, SFA 1 (bond radius R = r), ALPHA 0, no gravity, FRIC 0.3 (a rotational
+   scene, so ``dt_critical`` is the bond's block-Gershgorin bound with the rotation rows; here
+   omega_n dt_critical = 0.51). Started from the stress-free bonded state with opposite
+   velocities along the bond (``stretch``, extension amplitude 0.01 r) or opposite spins about
+   it (``twist``, 1e-3 rad). Reference: the period of the mode, T = 2 pi sqrt(m* / k) with
+   k = PBN A [N/m], A = pi R^2, m* = m / 2 (stretch) or k = PBS J [N m/rad], J = pi R^4 / 2,
+   m* = I / 2, I = 0.4 m r^2 (twist) - the stiffnesses test_parallel_bond_stiffness_each_mode
+   checks. T_meas = (t_2 - t_1) / K from the zero crossings near T and K = 20 (quick: 10) periods
+   later (cubic interpolation between samples 1/50 period apart) of the bond extension (from the
+   positions) or the bond's twisting moment. Error ``|T_meas - T| / T``; the JSON also has the
+   central-difference prediction T_h / T - 1 = (omega dt / 2) / asin(omega dt / 2) - 1 (second order).
+8. ``bond_elastic`` - longitudinal wave speed of a free bar (tests/test_bonds.py
+   ``test_longitudinal_wave_speed``, coarser): 4 x 4 x 24 spheres (quick: 3 x 3 x 16) on a simple
+   cubic lattice, r = 10 mm, spacing d = 2 r, ElasticBond (BDFORM 2) with BONDR 1.5 d, E = 1e8 Pa,
+   nu = 0.25, rho = 2500, ALPHA 0, no gravity, started in its first longitudinal mode
+   v_z = v0 cos(pi zeta / L), L = nz d, v0 = 1e-3 c. Reference: the bar velocity
+   c_ref = sqrt(E / rho_bulk) [m/s], rho_bulk = sum m / sum V (the represented volumes; rho pi / 6
+   here); c = K L / (t_2 - t_1) from zero crossings of the end face's mean displacement near L / c
+   and K = 2 (quick: 1) half periods later. Error ``|c - c_ref| / c_ref`` (rows ``vs c_ref``); it
+   includes the model's spatial error, chiefly the slightly stiff free surface of a thin section
+   (bonds/elastic.py: a 6 x 6 bar is 2.3% fast), which no dt removes; the rows ``vs f64 at f_min``
+   are derived from the same runs, ``|c - c_64(f_min)| / c_64(f_min)`` against the float64 run at the
+   finest fraction: the part that depends on dt and on the precision.
+   Rayleigh-Love lateral inertia, -nu^2 pi^2 (r_g / 2L)^2 (-7e-4 here), is neglected (in the JSON).
+   Units: with r = 1 mm (SI) float32 fails at the first step (see ``EB_R``), hence 10 mm.
 
 Grids: dt fractions 0.8 ... 0.0125 (full; impact, drop and chung_ooi also 0.00625) / 0.4 ...
 0.05 (quick), float32 and float64, at the default neighbour settings (bsort None, skin 0.2
 median radius); for ``gas`` and ``bed`` also bsort in {None, 10, 50} x skin in {0.05, 0.2, 0.5}
 median radii (safe=True) at f = 0.2 and 0.05 (quick: {None, 50} x {0.05, 0.5} at f = 0.2).
+``--cases`` takes names separated by spaces or commas.
 A run whose state became non-finite is listed as unstable.
 """
 
@@ -126,6 +155,9 @@ GRIDS = {
         "phases": 8,
         # smaller steps for the single-impact cases, where the 1% worst case needs them
         "fine_fractions": {"impact": [0.00625], "chung_ooi": [0.00625], "drop": [0.00625]},
+        "bond_periods": 20,  # bond_parallel: periods between the two measured zero crossings
+        "bond_bar": (4, 24),  # bond_elastic: nx (section nx x nx) and nz spheres
+        "bond_half_periods": 2,  # bond_elastic: half periods L / c between the two crossings
     },
     "quick": {
         "fractions": [0.4, 0.2, 0.1, 0.05],
@@ -137,6 +169,9 @@ GRIDS = {
         "bed_settle": 0.6,
         "phases": 4,
         "fine_fractions": {},
+        "bond_periods": 10,
+        "bond_bar": (3, 16),
+        "bond_half_periods": 1,
     },
 }
 # the tests' resolution of the single contacts [steps per contact duration]
@@ -561,11 +596,210 @@ def run_bed(args, precision, fraction, bsort, skin, settle) -> Point:
     return p
 
 
+# ------------------------------------------------------------ 7./8. bonds
+def crossing_time(st, observe, t_lo, t_hi, h_steps) -> float:
+    """Time [s] at which ``observe()`` (a scalar of the current state) changes sign within
+    (t_lo, t_hi): one timed chunk to just before ``t_lo``, then a sample every ``h_steps`` steps;
+    the root of the cubic through the two samples on each side of the sign change (the samples of
+    a leapfrog-integrated linear oscillation lie on a sinusoid, whose zero has no curvature)."""
+    sim = st.sim
+    st.step(int(math.floor(t_lo / sim.dt)) - h_steps - sim.steps)
+    ts, us = [sim.time], [observe()]
+    while True:
+        if sim.time > t_hi + 2 * h_steps * sim.dt:
+            raise RuntimeError(f"no sign change of the observable in ({t_lo:.4g}, {t_hi:.4g}) s")
+        st.step(h_steps)
+        ts.append(sim.time)
+        us.append(observe())
+        if len(us) >= 3 and np.sign(us[-2]) != np.sign(us[-3]) and us[-3] != 0.0:
+            break  # the sign changed between the samples [-3] and [-2]; [-1] is the one after
+    t, u = np.array(ts[-4:]), np.array(us[-4:])
+    if len(t) < 4:  # (only when the window starts at the crossing) linear
+        t, u = t[-3:-1], u[-3:-1]
+        return float(t[0] - u[0] * (t[1] - t[0]) / (u[1] - u[0]))
+    h = h_steps * sim.dt
+    x = (t - t[1]) / h  # samples at -1, 0, 1, 2; the root lies in [0, 1]
+    roots = np.roots(np.polyfit(x, u, 3))
+    real = [float(z.real) for z in roots if abs(z.imag) < 1e-9 and -1e-9 <= z.real <= 1.0 + 1e-9]
+    if len(real) != 1:  # fall back to linear interpolation between the bracketing samples
+        return float(t[1] - u[1] * h / (u[2] - u[1]))
+    return float(t[1] + real[0] * h)
+
+
+def leapfrog_period_error(omega_dt: float) -> float:
+    """T_h / T - 1 of the central-difference (leapfrog) scheme on a linear oscillator:
+    sin(omega_h dt / 2) = omega dt / 2 (the textbook dispersion relation) [-]."""
+    return (0.5 * omega_dt) / math.asin(0.5 * omega_dt) - 1.0
+
+
+# 7. bond_parallel: the tests' two-sphere ParallelBond (tests/test_bonds.py), both spheres free
+PB_R, PB_PBN, PB_PBS = 0.01, 2.0e9, 7.0e8  # [m], [N/m^3], [N/m^3]
+PB_MAT = wdem.Material(density=1000.0, youngs_modulus=1.0e7, poisson_ratio=0.3)
+PB_FRIC = 0.3  # a rotational scene: all four bond modes (and their rotation rows in dt_critical)
+PB_STRETCH, PB_TWIST = 0.01 * PB_R, 1.0e-3  # amplitudes: bond extension [m], relative twist [rad]
+
+
+def bond_parallel_scene(mode="stretch"):
+    """Two spheres (r = 10 mm, rho = 1000) on the x axis, touching and bonded by a ParallelBond
+    (SFA 1, ALPHA 0, unbreakable), started from the stress-free state with opposite velocities
+    (``stretch``) or spins about the bond axis (``twist``). Returns the scene, the mode's
+    stiffness k [N/m or N m/rad], the reduced mass or moment of inertia m* [kg or kg m^2] and
+    the initial speed or spin given to each sphere."""
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=wdem.ContactModel(ndamp=0.0, fric=PB_FRIC))
+    r = PB_R
+    m = 4.0 / 3.0 * math.pi * r**3 * PB_MAT.density
+    inertia = 0.4 * m * r**2
+    area, polar = math.pi * r**2, math.pi * r**4 / 2.0  # bond radius R = SFA r = r
+    if mode == "stretch":
+        k, m_red = PB_PBN * area, m / 2.0
+        a0 = 0.5 * PB_STRETCH * math.sqrt(k / m_red)  # u(t) = 2 a0 / omega sin(omega t)
+        vel, spin = [[-a0, 0, 0], [a0, 0, 0]], None
+    else:
+        k, m_red = PB_PBS * polar, inertia / 2.0
+        a0 = 0.5 * PB_TWIST * math.sqrt(k / m_red)
+        vel, spin = None, [[-a0, 0, 0], [a0, 0, 0]]
+    ids = scene.add_spheres([[-r, 0, 0], [r, 0, 0]], r, material=PB_MAT, velocities=vel, angular_velocities=spin)
+    scene.add_bonds(ids, wdem.ParallelBond(PB_PBN, PB_PBS, 0.0, 0.0, 1.0, 0.0, 1e-4))
+    return scene, k, m_red, a0
+
+
+def run_bond_parallel(args, precision, fraction, mode, periods) -> Point:
+    scene, k, m_red, _ = bond_parallel_scene(mode)
+    omega = math.sqrt(k / m_red)
+    period = 2.0 * math.pi / omega
+    p = Point("bond_parallel", precision, fraction, variant=mode)
+
+    def once():
+        st = Stepper(build(scene, args, precision, fraction))
+        sim = st.sim
+        if mode == "stretch":  # the bond extension from the positions [m]
+            def observe():
+                x = sim.positions().astype(np.float64)
+                return float(np.linalg.norm(x[1] - x[0]) - 2 * PB_R)
+        else:  # the bond's twisting moment M_t = PBS J theta [N m]
+            def observe():
+                return float(sim.bonds.bond_forces().twist[0])
+        h = max(1, int(round(period / (50 * sim.dt))))
+        # sin-like from t = 0: zero crossings at multiples of T / 2; take the one near T and the
+        # one ``periods`` periods later
+        t1 = crossing_time(st, observe, 0.9 * period, 1.1 * period, h)
+        t2 = crossing_time(st, observe, t1 * (periods + 1) - 0.1 * period, t1 * (periods + 1) + 0.1 * period, h)
+        t_meas = (t2 - t1) / periods
+        signed = t_meas / period - 1.0
+        pred = leapfrog_period_error(omega * sim.dt)
+        return st, abs(signed), {"period_s": t_meas, "period_ref_s": period, "signed_error": signed,
+                                 "omega_dt": omega * sim.dt, "leapfrog_prediction": pred,
+                                 "periods": periods, "dt_critical": float(sim.dt_critical)}
+
+    p = measure(once, p)
+    p.steps_per_contact = 0.5 * period / p.dt if p.status == "ok" else float("nan")
+    return p
+
+
+# 8. bond_elastic: the longitudinal wave speed of a free bar (tests/test_bonds.py), BDFORM 2
+# [m], spacing 2 r (simple cubic). Not 1 mm: there float32 fails at the first step (non-finite state at a
+# corner sphere; the 3 x 3 shape tensor of the bond family scales as r^5, its determinant as r^15 and
+# leaves float32's normal range below about r = 1.1 mm in SI units; float64 is unaffected)
+EB_R = 1.0e-2
+EB_MAT = wdem.Material(density=2500.0, youngs_modulus=1.0e8, poisson_ratio=0.25)
+EB_STRAIN = 1.0e-3  # amplitude of the axial strain (v0 / c)
+
+
+def bond_elastic_scene(nx, nz):
+    """A free bar of nx x nx x nz spheres (simple cubic, spacing d = 2 r) bonded by an ElasticBond
+    (BONDR 1.5 d, ALPHA 0, unbreakable), started in its first longitudinal mode
+    v_z = v0 cos(pi zeta / L), zeta from the bottom end face, L = nz d."""
+    d = 2.0 * EB_R
+    g = np.stack(np.meshgrid(np.arange(nx), np.arange(nx), np.arange(nz), indexing="ij"), -1).reshape(-1, 3)
+    x = (g - 0.5 * (np.array([nx, nx, nz]) - 1)) * d  # centred on the origin (float32 resolution)
+    length = nz * d
+    zeta = x[:, 2] - x[:, 2].min() + 0.5 * d
+    c_est = math.sqrt(EB_MAT.youngs_modulus / (EB_MAT.density * math.pi / 6.0))
+    vel = np.zeros_like(x)
+    vel[:, 2] = EB_STRAIN * c_est * np.cos(math.pi * zeta / length)
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=wdem.ContactModel(ndamp=0.0, fric=0.0))
+    ids = scene.add_spheres(x, EB_R, material=EB_MAT, velocities=vel)
+    scene.add_bonds(ids, wdem.ElasticBond(1.0, 1.0, 0.0, 0.0, 1.5 * d, 0.0))
+    return scene, x, length
+
+
+def run_bond_elastic(args, precision, fraction, nx, nz, half_periods) -> Point:
+    scene, x0, length = bond_elastic_scene(nx, nz)
+    end = x0[:, 2] == x0[:, 2].max()
+    p = Point("bond_elastic", precision, fraction, variant=f"{nx}x{nx}x{nz}, vs c_ref")
+    ref = {}
+
+    def once():
+        st = Stepper(build(scene, args, precision, fraction))
+        sim = st.sim
+        rho_b = float(sim.masses().astype(np.float64).sum() / sim.bonds.volumes().sum())
+        c_ref = math.sqrt(EB_MAT.youngs_modulus / rho_b)
+        ref.update(c_ref=c_ref)
+        t_half = length / c_ref
+
+        def observe():  # mean axial displacement of the top end face [m]
+            return float((sim.positions()[end, 2].astype(np.float64) - x0[end, 2]).mean())
+
+        h = max(1, int(round(t_half / (60 * sim.dt))))
+        # the end moves as -A sin(pi c t / L): zero crossings at multiples of L / c
+        t1 = crossing_time(st, observe, 0.8 * t_half, 1.2 * t_half, h)
+        t2 = crossing_time(st, observe, t1 * (half_periods + 1) - 0.1 * t_half,
+                           t1 * (half_periods + 1) + 0.1 * t_half, h)
+        c = half_periods * length / (t2 - t1)
+        signed = c / c_ref - 1.0
+        omega_dt = math.pi * c / length * sim.dt  # the measured first mode's omega dt
+        # c_h / c - 1 = asin(omega dt / 2) / (omega dt / 2) - 1 for a single mode
+        pred = -leapfrog_period_error(omega_dt) / (1.0 + leapfrog_period_error(omega_dt))
+        # Rayleigh-Love lateral inertia: c_RL / c = 1 - nu^2 pi^2 (r_g / lambda)^2, lambda = 2 L and
+        # r_g^2 = a^2 / 6 for a square section of side a = nx d (an estimate of a neglected effect)
+        a = nx * 2.0 * EB_R
+        love = (EB_MAT.poisson_ratio * math.pi) ** 2 * (a * a / 6.0) / (2.0 * length) ** 2
+        # the end face's largest step v0 dt in units of float32's spacing at its coordinate (round-off)
+        v0 = EB_STRAIN * math.sqrt(EB_MAT.youngs_modulus / (EB_MAT.density * math.pi / 6.0))
+        ulps = v0 * sim.dt / float(np.spacing(np.float32(np.abs(x0[end, 2]).max())))
+        return st, abs(signed), {"c": c, "c_ref": c_ref, "rho_bulk": rho_b, "signed_error": signed,
+                                 "half_periods": half_periods, "rayleigh_love_correction": -love,
+                                 "v0_dt_over_float32_ulp_at_end": ulps, "omega_dt": omega_dt,
+                                 "leapfrog_prediction": pred,
+                                 "bonds": sim.bonds.count, "spheres": sim.n, "dt_critical": float(sim.dt_critical)}
+
+    p = measure(once, p)
+    if p.status == "ok":
+        p.steps_per_contact = (length / ref["c_ref"]) / p.dt
+    return p
+
+
+def add_self_convergence(points: list[Point]) -> list[Point]:
+    """bond_elastic: the part of the wave-speed error that depends on dt and precision,
+    |c(f) - c_64(f_min)| / c_64(f_min), against the float64 run at the finest fraction f_min of the
+    sweep (the same-precision run where there is no float64 one): derived rows of the same runs
+    (same wall times)."""
+    from dataclasses import replace
+
+    out = []
+    rows = [q for q in points if q.case == "bond_elastic" and q.variant.endswith("vs c_ref") and q.status == "ok"]
+    for prec in sorted({q.precision for q in rows}):
+        sweep = [q for q in rows if q.precision == prec]
+        base = [q for q in rows if q.precision == "float64"] or sweep
+        finest = min(base, key=lambda q: q.dt_fraction)
+        c_min = finest.extra["c"]
+        for q in sweep:
+            c = q.extra["c"]
+            out.append(replace(q, variant=q.variant.replace("vs c_ref", "vs f64 at f_min"),
+                               error=abs(c - c_min) / c_min,
+                               extra={"c": c, "c_finest": c_min, "f_finest": finest.dt_fraction,
+                                      "finest_precision": finest.precision, "signed_error": (c - c_min) / c_min,
+                                      "derived_from": "the vs c_ref run",
+                                      "loadavg_1min": q.extra.get("loadavg_1min", float("nan"))}))
+    return out
+
+
 # ------------------------------------------------------------------- warm-up
 def warm_up(args, precisions) -> None:
     """Build and step every case once per precision: compiles / loads all kernels."""
     scenes = [impact_scene(0.3)[0], drop_scene()[0], chung_ooi_scene()[0], gas_scene()[0],
-              bed_scene(*lattice(BED_SIDE)), capillary_scene()]
+              bed_scene(*lattice(BED_SIDE)), capillary_scene(), bond_parallel_scene()[0],
+              bond_elastic_scene(3, 8)[0]]
     for precision in precisions:
         for scene in scenes:
             sim = scene.build(device=args.device, precision=precision, dt_safety=0.1)
@@ -594,6 +828,21 @@ CASES = {
                  "0.2 m/s from touching; reference: exit speed from energy, v^2 = v0^2 - 2 W / m with W the "
                  "integral of the bridge force to s_crit (scipy quad); error |v - v_ref| / v_ref. "
                  "'steps per contact' is steps per s_crit / v_ref.",
+    "bond_parallel": "Two free spheres (r = 10 mm, rho = 1000) joined by a ParallelBond (PBN 2e9, PBS 7e8 N/m^3, "
+                     "SFA 1, ALPHA 0, FRIC 0.3: a rotational scene), started from the stress-free state along the "
+                     "bond (stretch, amplitude 0.01 r) or spinning about it (twist, 1e-3 rad); reference: the "
+                     "period T = 2 pi sqrt(m* / k), k = PBN A (stretch) or PBS J (twist), A = pi r^2, J = pi r^4 / 2, "
+                     "m* = m / 2 or I / 2; error |T_meas - T| / T, T_meas from zero crossings 20 periods apart "
+                     "(quick: 10) of the extension (positions) or the twisting moment. 'steps per contact' is "
+                     "steps per T / 2.",
+    "bond_elastic": "Free bar of nx x nx x nz spheres (simple cubic, r = 10 mm, spacing 2 r; 4 x 4 x 24, quick "
+                    "3 x 3 x 16) bonded by an ElasticBond (BONDR 1.5 spacings, E = 1e8 Pa, nu = 0.25, rho = 2500, "
+                    "ALPHA 0), started in its first longitudinal mode (strain amplitude 1e-3); reference: the bar "
+                    "velocity c_ref = sqrt(E / rho_bulk) (rho_bulk = sum m / sum V = rho pi / 6); c from the end "
+                    "face's zero crossings 2 L / c apart (quick: L / c). Rows 'vs c_ref': error |c - c_ref| / c_ref; "
+                    "rows 'vs f64 at f_min' (derived from the same runs): |c - c_64(f_min)| / c_64(f_min) against "
+                    "the float64 run at the finest f, the part that depends on dt and precision. 'steps per "
+                    "contact' is steps per L / c_ref (half a period).",
 }
 
 
@@ -610,12 +859,25 @@ def busy(q: Point) -> str:
     return " *" if q.extra.get("loadavg_1min", 0.0) > BUSY_LOAD else ""
 
 
+# extra columns of a case's table: (header, key of Point.extra, format)
+AUX_COLUMNS = {
+    "bond_parallel": [("signed error T_meas / T - 1", "signed_error", "{:+.4e}"),
+                      ("central-difference prediction", "leapfrog_prediction", "{:+.4e}")],
+    "bond_elastic": [("signed error", "signed_error", "{:+.4e}"), ("c [m/s]", "c", "{:.3f}"),
+                     ("c_ref [m/s]", "c_ref", "{:.3f}"),
+                     ("central-difference prediction of c(dt) / c(0) - 1", "leapfrog_prediction", "{:+.2e}"),
+                     ("end face's v0 dt / float32 ulp", "v0_dt_over_float32_ulp_at_end", "{:.3g}")],
+}
+
+
 def table(points: list[Point], case: str) -> str:
     rows = [q for q in points if q.case == case]
     phased = any("mean_signed_error" in q.extra for q in rows)
+    aux = AUX_COLUMNS.get(case, [])
     head = "| precision | dt fraction | bsort | skin [r_med] | case | steps | steps/contact | wall s | error |"
     if phased:
         head += " mean signed error over phases |"
+    head += "".join(f" {h} |" for h, _, _ in aux)
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for q in rows:
         line = (f"| {q.precision} | {q.dt_fraction:g} | {q.bsort if q.bsort is not None else 'None'} | {q.skin:g} | "
@@ -624,6 +886,9 @@ def table(points: list[Point], case: str) -> str:
         if phased:
             mean = q.extra.get("mean_signed_error")
             line += f" {mean:+.2e} |" if mean is not None else " - |"
+        for _, key, fmt in aux:
+            val = q.extra.get(key)
+            line += f" {fmt.format(val)} |" if val is not None and q.status == "ok" else " - |"
         lines.append(line)
     return "\n".join(lines)
 
@@ -715,7 +980,8 @@ def plot(path: str, points: list[Point]) -> None:
     import matplotlib.pyplot as plt
 
     cases = [c for c in CASES if any(q.case == c for q in points)]
-    fig, axes = plt.subplots(2, 3, figsize=(15, 9))
+    nrows = (len(cases) + 1 + 2) // 3  # one panel per case and the dt panel, three a row
+    fig, axes = plt.subplots(nrows, 3, figsize=(15, 4.5 * nrows), squeeze=False)
     axes = axes.ravel()
     colors = {"float32": "tab:blue", "float64": "tab:orange"}
     marks = {"float32": dict(marker="o"), "float64": dict(marker="s", mfc="none")}
@@ -803,14 +1069,15 @@ def main(argv=None) -> list[Point]:
     ap.add_argument("--quick", action="store_true", help="reduced grid (< 3 min on a 2-core CPU)")
     ap.add_argument("--out", default=None, help="output prefix (default benchmarks/speed_vs_error, "
                                                 "or out/speed_vs_error_quick with --quick)")
-    ap.add_argument("--cases", default=",".join(CASES), help="comma-separated subset of " + ",".join(CASES))
+    ap.add_argument("--cases", nargs="+", default=list(CASES),
+                    help="subset of " + ",".join(CASES) + " (separated by spaces or commas)")
     args = ap.parse_args(argv)
     grid_name = "quick" if args.quick else "full"
     grid = GRIDS[grid_name]
     prefix = args.out or (os.path.join(ROOT, "out", "speed_vs_error_quick") if args.quick
                           else os.path.join(HERE, "speed_vs_error"))
     os.makedirs(os.path.dirname(os.path.abspath(prefix)), exist_ok=True)
-    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    cases = [c.strip() for arg in args.cases for c in arg.split(",") if c.strip()]
     unknown = set(cases) - set(CASES)
     if unknown:
         ap.error(f"unknown cases {sorted(unknown)}")
@@ -842,6 +1109,13 @@ def main(argv=None) -> list[Point]:
                 jobs.append(lambda prec=prec, f=f: run_bed(args, prec, f, None, DEFAULT_SKIN, grid["bed_settle"]))
             if wanted("capillary"):
                 jobs.append(lambda prec=prec, f=f: run_capillary(args, prec, f))
+            if wanted("bond_parallel"):
+                for mode in ("stretch", "twist"):
+                    jobs.append(lambda prec=prec, f=f, mode=mode: run_bond_parallel(args, prec, f, mode,
+                                                                                    grid["bond_periods"]))
+            if wanted("bond_elastic"):
+                jobs.append(lambda prec=prec, f=f: run_bond_elastic(args, prec, f, *grid["bond_bar"],
+                                                                    grid["bond_half_periods"]))
         for f in grid["list_fractions"]:
             for b, s in lists:
                 if "gas" in cases:
@@ -856,6 +1130,7 @@ def main(argv=None) -> list[Point]:
               f"{q.precision} f={q.dt_fraction:<6g} bsort={q.bsort} skin={q.skin:g} steps={q.steps} "
               f"wall={q.wall_s:.4g} s error={fmt_err(q)} load={q.extra.get('loadavg_1min', float('nan')):.2f}",
               file=sys.stderr, flush=True)
+    points += add_self_convergence(points)
     points.sort(key=lambda q: (list(CASES).index(q.case), q.variant, q.precision, is_variant(q),
                                -q.dt_fraction if is_variant(q) else 0.0, q.bsort or 0, q.skin, -q.dt_fraction))
 
