@@ -553,3 +553,19 @@ def test_precrack_no_bond_crosses_and_fracture_starts_at_tip():
     mids_uncut = first_breaks(uncut)
     dist_uncut = np.min(np.linalg.norm(mids_uncut[:, None, :2] - tips[None], axis=2), axis=1)
     assert np.min(dist_uncut) > 2 * 1.5 * d, dist_uncut
+
+
+def test_elastic_bar_float32_at_millimetre_radii_in_si_units():
+    """BDFORM 2 in float32 with r = 1 mm in SI units: the shape tensor K ~ V r^2 ~ 1e-15 m^5 has a
+    determinant ~ 1e-45, below float32's range, unless scaled first (before, the first step was
+    non-finite). Reference: the float64 run of the same bar; the apparent modulus and Poisson ratio
+    agree to 1%: float32 positions near x = 2 cm hold 1e-9 m (half an ulp), against displacements
+    of 2e-5 m at this strain, and each of the relaxation's ~370 steps rounds its update by up to
+    that, 5e-5 relative: between a random walk (sqrt(370) x 5e-5 = 1e-3) and coherent rounding
+    (370 x 5e-5 = 1.9e-2); measured 2.7e-3."""
+    runs = [elastic_bar(4, 10, 0.2, e_mod=3.0e10, d=2.0e-3, periods=2.0, precision=p)[:2]
+            for p in ("float64", "float32")]
+    (e64, nu64), (e32, nu32) = runs
+    assert np.isfinite(e32) and np.isfinite(nu32)
+    assert abs(e32 / e64 - 1.0) < 1e-2, (e32, e64)
+    assert abs(nu32 - nu64) < 1e-2, (nu32, nu64)

@@ -545,13 +545,22 @@ def make_elastic_kernels(types: ParticleTypes):
             tr = tr + half * tr
         s = EState()
         ref = tr / F(3.0)
-        det = wp.determinant(kk)
         theta = zero
-        if tr > zero and det > shape_tol * ref * ref * ref:
-            kinv = wp.inverse(kk)
-            fg = nn * kinv
+        full_rank = False
+        kinv_n = M()
+        inv_ref = zero
+        if tr > zero:
+            # scaled to O(1) first: K ~ V r^2 ~ r^5, so det K ~ r^15 leaves float32's range at
+            # millimetre radii in SI units (1e-45)
+            inv_ref = F(1.0) / ref
+            kn = kk * inv_ref
+            if wp.determinant(kn) > shape_tol:
+                full_rank = True
+                kinv_n = wp.inverse(kn)  # = ref K^-1
+        if full_rank:
+            fg = (nn * inv_ref) * kinv_n  # N K^-1
             theta = half * (wp.trace(wp.transpose(fg) * fg) - pi.dref)
-            s.b = fg * kinv
+            s.b = (fg * kinv_n) * inv_ref  # N K^-1 K^-1
             s.shape = 1
         else:
             if pi.m > zero:
