@@ -224,6 +224,10 @@ def check_pile_at_rest(sim, ke_peak, steps):
 
 
 def test_resting_pile_no_creep_no_jitter():
+    # The poured pile's final packing is chaotic: a rounding-level change (e.g. the order in
+    # which a sphere sums its contacts) yields another realisation. Seeds 1-4 all pass at the
+    # commit that added this note; with plane forces summed into the pair sum instead of after
+    # it, seeds 2 and 3 jittered (the constant-torque model's weakness, see the xfail below).
     sim, peak = resting_pile(fricr=0.01)
     check_pile_at_rest(sim, peak, 20000)
 
