@@ -32,6 +32,7 @@ import numpy as np
 import warp as wp
 
 import wdem
+from records import append_jsonl
 
 
 def block_scene(n_target: int, model: str, seed: int = 0):
@@ -110,9 +111,7 @@ def main(argv=None) -> dict:
     print(json.dumps(res, indent=1))
     print(f"{res['device']} {args.model} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
           f"{res['bonds_per_sphere']:.1f} bonds/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere")
-    if args.json:
-        with open(args.json, "a") as f:
-            f.write(json.dumps(res) + "\n")
+    append_jsonl(args.json, res)
     return res
 
 

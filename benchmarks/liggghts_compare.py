@@ -31,6 +31,7 @@ import numpy as np  # noqa: E402
 import warp as wp  # noqa: E402
 
 from bed import RHO, bed_scene, contacts_per_sphere, settled_bed  # noqa: E402
+from records import append_jsonl
 
 DECK = """atom_style granular
 atom_modify map array
@@ -119,9 +120,7 @@ def main(argv=None) -> dict:
     }
     res["ratio_wdem_over_liggghts"] = res["wdem_particle_steps_per_s"] / res["liggghts_particle_steps_per_s"]
     print(json.dumps(res, indent=1))
-    if args.json:
-        with open(args.json, "a") as f:
-            f.write(json.dumps(res) + "\n")
+    append_jsonl(args.json, res)
     shutil.rmtree(work, ignore_errors=True)
     return res
 

@@ -20,7 +20,6 @@ it (the launch latency is then not part of the floor either).
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 
@@ -28,6 +27,7 @@ import numpy as np
 import warp as wp
 
 from bed import hooke_kn, settled_bed
+from records import append_jsonl
 
 
 @wp.kernel
@@ -143,9 +143,7 @@ def main(argv=None) -> dict:
            "rates": rates, "finite": finite, "settle_s": settle, "date": time.strftime("%Y-%m-%d")}
     print(f"naive Warp step on {device.name}: N={n}: {res['particle_steps_per_s']:.3e} particle-steps/s "
           f"(graph {res['graph']}, state finite {finite})")
-    if args.json:
-        with open(args.json, "a") as f:
-            f.write(json.dumps(res) + "\n")
+    append_jsonl(args.json, res)
     return res
 
 

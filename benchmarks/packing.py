@@ -17,10 +17,8 @@ process CPU time is printed too (on a shared machine it tells load from speed).
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import math
-import os
 import platform
 import subprocess
 import time
@@ -29,6 +27,7 @@ import numpy as np
 import warp as wp
 
 import wdem
+from records import append_jsonl
 
 
 def body(shape: str):
@@ -114,11 +113,7 @@ def main(argv=None) -> list[dict]:
               f"in {elapsed:.2f} s (process CPU {cpu:.2f} s; {res['spheres_per_s']:.0f} spheres/s), deepest overlap {st.max_overlap:.2e}, "
               f"protrusion {st.max_protrusion:.2e}, solid fraction {st.solid_fraction:.3f} "
               f"[{res['device_name']}; warm-up/compile {t_warm:.1f} s]")
-    if args.json:
-        os.makedirs(os.path.dirname(os.path.abspath(args.json)), exist_ok=True)
-        with open(args.json, "a") as f:
-            for res in results:
-                f.write(json.dumps(res) + "\n")
+    append_jsonl(args.json, *results)
     return results
 
 

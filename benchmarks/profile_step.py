@@ -18,12 +18,11 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import time
 
 import warp as wp
 
-import wdem  # noqa: F401  (the benchmark scenes import it too)
+from records import append_jsonl
 
 
 def build(args):
@@ -94,9 +93,7 @@ def main(argv=None) -> dict:
            "builds_in_graph_steps": builds, "graph_step_us": graph_step * 1e6, "gpu_sum_us": total * 1e3,
            "activities_us": {k: v * 1e3 for k, v in rows}, "calls_per_step": {k: calls[k] / args.steps for k in calls},
            "date": time.strftime("%Y-%m-%d")}
-    if args.json:
-        with open(args.json, "a") as f:
-            f.write(json.dumps(res) + "\n")
+    append_jsonl(args.json, res)
     return res
 
 

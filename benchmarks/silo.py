@@ -15,7 +15,6 @@ step loop runs); the particle part is the rest.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import platform
 import time
@@ -25,6 +24,7 @@ import warp as wp
 
 import wdem
 from bed import E, NU, R, RHO, hooke_kn
+from records import append_jsonl
 
 
 def silo_mesh(radius: float, height: float, triangles: int) -> tuple[np.ndarray, np.ndarray]:
@@ -132,9 +132,7 @@ def main() -> None:
     print(f"silo: {sim.n} spheres ({near} near the wall, {cps:.2f} contacts each), {n_tri} triangles on {sim.device}: "
           f"{res['particle_steps_per_s']:.3g} particle-steps/s; wall part {wall / args.steps * 1e3:.3g} ms/step, "
           f"particle part {(total - wall) / args.steps * 1e3:.3g} ms/step (wall/particle = {wall / (total - wall):.2f})")
-    if args.json:
-        with open(args.json, "a") as fh:
-            fh.write(json.dumps(res) + "\n")
+    append_jsonl(args.json, res)
 
 
 if __name__ == "__main__":

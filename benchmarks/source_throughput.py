@@ -15,13 +15,13 @@ steps, which isolates the cost of the source machinery itself.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 
 import warp as wp
 
 import wdem
 from bed import RHO, E, NU, R, bed_scene, settled_bed
+from records import append_jsonl
 
 
 def timed(sim, steps: int) -> float:
@@ -68,10 +68,8 @@ def main() -> None:
         print(f"{label:15s}: {r['particle_steps_per_s']:.3g} particle-steps/s ({r['count']} spheres at the end, "
               f"{r['list_builds']} list builds)")
     print(f"ratio with / without: {ratio:.3f}")
-    if args.json:
-        with open(args.json, "a") as fh:
-            fh.write(json.dumps({"benchmark": "source_throughput", "device": args.device, "n": n, "steps": args.steps,
-                                 "rate": args.rate, "bsort": args.bsort, "results": results, "ratio": ratio}) + "\n")
+    append_jsonl(args.json, {"benchmark": "source_throughput", "device": args.device, "n": n, "steps": args.steps,
+                             "rate": args.rate, "bsort": args.bsort, "results": results, "ratio": ratio})
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 import warp as wp  # noqa: E402
 
 from bed import bed_scene, contacts_per_sphere, settled_bed  # noqa: E402
+from records import append_jsonl
 
 
 def main(argv=None) -> dict:
@@ -87,9 +88,7 @@ def main(argv=None) -> dict:
         print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
               + (f", block_dim {block_dim}" if len(args.block_dim) > 1 else ""))
-        if args.json:
-            with open(args.json, "a") as f:
-                f.write(json.dumps(res) + "\n")
+        append_jsonl(args.json, res)
     return res
 
 

@@ -103,6 +103,16 @@ def bond_intact(i: int, j: int, rows: BondRows):
     return found != 0
 
 
+@wp.func
+def flag_overflow(status: wp.array(dtype=wp.int32)):
+    """A buffer filled during a rebuild: halt, and roll the step counter back once (the host grows
+    the buffer and redoes the steps)."""
+    if status[Status.OVERFLOW] == 0:
+        status[Status.STEPS] = status[Status.STEPS] - 1
+    status[Status.OVERFLOW] = 1
+    status[Status.HALT] = 1
+
+
 @lru_cache(maxsize=None)
 def cell_grid_type(F):
     """The cell-grid struct of one precision (see the module notes)."""
@@ -239,8 +249,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         cnt[i] = c
 
     @wp.kernel(module="unique")
-    def reset_total(status: wp.array(dtype=wp.int32)):
-        status[Status.NEEDED] = 0
+    def reset_word(status: wp.array(dtype=wp.int32), word: int):
+        # one thread: zero a counter word (NEEDED, BACKUP_NEED) before the atomic placement
+        status[word] = 0
 
     @wp.kernel(module="unique")
     def assign_rows(cnt: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), off: wp.array(dtype=wp.int32)):
@@ -260,10 +271,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         total = status[Status.NEEDED]
         status[Status.BUILDS] = status[Status.BUILDS] + 1
         if total > capacity or status[Status.BIN_NEED] > bin_cap:
-            if status[Status.OVERFLOW] == 0:
-                status[Status.STEPS] = status[Status.STEPS] - 1
-            status[Status.OVERFLOW] = 1
-            status[Status.HALT] = 1
+            flag_overflow(status)
         # built (or, on overflow, no further rebuild until the host has grown the buffers)
         status[Status.REBUILD] = 0
 
@@ -363,10 +371,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             return found
 
     @wp.kernel(module="unique")
-    def reset_backup(status: wp.array(dtype=wp.int32)):
-        status[Status.BACKUP_NEED] = 0
-
-    @wp.kernel(module="unique")
     def backup_rows(
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
         hist: wp.array(dtype=HistV), status: wp.array(dtype=wp.int32), capacity: int,
@@ -395,10 +399,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique")
     def finalize_backup(status: wp.array(dtype=wp.int32), capacity: int):
         if status[Status.BACKUP_NEED] > capacity:
-            if status[Status.OVERFLOW] == 0:
-                status[Status.STEPS] = status[Status.STEPS] - 1
-            status[Status.OVERFLOW] = 1
-            status[Status.HALT] = 1
+            flag_overflow(status)
 
     @wp.kernel(module="unique")
     def degree(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
@@ -423,11 +424,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.bin_points = cells.bin_points
     ks.count_pairs = count_pairs
     ks.finalize_count = finalize_count
-    ks.reset_total = reset_total
+    ks.reset_word = reset_word
     ks.degree = degree
     ks.assign_rows = assign_rows
     ks.fill_pairs = fill_pairs
-    ks.reset_backup = reset_backup
     ks.backup_rows = backup_rows
     ks.finalize_backup = finalize_backup
     return ks

@@ -388,14 +388,14 @@ class Simulation:
         self._bin()
         if self._history:
             # the entries with contact history, compacted (wdem.neighbors: history backup)
-            wp.launch(nk.reset_backup, 1, [self.status], device=self.device)
+            wp.launch(nk.reset_word, 1, [self.status, Status.BACKUP_NEED], device=self.device)
             wp.launch(nk.backup_rows, n, [self.off, self.cnt, self.nbr, self.hist, self.status, self.backup_capacity,
                                           self.old_off, self.old_cnt, self.old_nbr, self.old_hist], device=self.device)
             wp.launch(nk.finalize_backup, 1, [self.status, self.backup_capacity], device=self.device)
         r_max, skin = F(self._r_max), F(self._list_skin)
         wp.launch(nk.count_pairs, n, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
                                       self.plane_n, self.status] + self._nk_extra, device=self.device)
-        wp.launch(nk.reset_total, 1, [self.status], device=self.device)
+        wp.launch(nk.reset_word, 1, [self.status, Status.NEEDED], device=self.device)
         wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
         wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap],
                   device=self.device)
@@ -507,42 +507,36 @@ class Simulation:
                 f"dt = {self.dt:.4g} against a critical estimate of {self.dt_critical:.4g}: reduce dt, or check "
                 "the input (initial overlaps, stiffness)"
             )
-        redo = 0
-        if st[Status.OVERFLOW] and self._history and st[Status.BACKUP_NEED] > self.backup_capacity:
+        if not st[Status.OVERFLOW]:
+            if done != self._steps:
+                raise RuntimeError(f"wdem: internal error: device ran {done} steps, host expected {self._steps}")
+            return 0
+        # an overflow: the device halted at step ``done``; grow what filled and redo the steps since
+        if self._history and st[Status.BACKUP_NEED] > self.backup_capacity:
             # the history backup filled: the rebuild stopped before touching the lists, which stay
             need = int(st[Status.BACKUP_NEED])
             if need > self.capacity:
                 raise RuntimeError(f"wdem: internal error: {need} springs to back up in a list of {self.capacity}")
-            redo = self._steps - done
-            self._steps = done
             grown = max(int(need * 1.25) + 64, int(self.backup_capacity * 1.5))
             log.info("wdem: history backup from %d to %d entries", self.backup_capacity, min(grown, self.capacity))
             self._allocate_backup(grown)
-            st[Status.OVERFLOW] = 0
-            st[Status.HALT] = 0
-            st[Status.REBUILD] = 1
-            self.status.assign(st)
-            self._graph = None
-        elif st[Status.OVERFLOW]:
-            needed = int(st[Status.NEEDED])
-            redo = self._steps - done
-            self._steps = done
+        else:
             if st[Status.BIN_NEED] > self._grid.cap:
                 log.info("wdem: cell-grid buckets grow from %d to %d slots", self._grid.cap,
                          int(st[Status.BIN_NEED] * 1.5) + 1)
                 self._allocate_cells(int(st[Status.BIN_NEED] * 1.5) + 1)
                 st[Status.BIN_NEED] = 0
             # (a cell-bin overflow leaves ``needed`` short: the lists never shrink here)
-            grown = max(self.capacity, int(needed * 1.15) + 64)
+            grown = max(self.capacity, int(st[Status.NEEDED] * 1.15) + 64)
             log.info("wdem: pair list from %d to %d entries", self.capacity, grown)
             self._allocate_lists(grown, keep=True)
-            st[Status.OVERFLOW] = 0
-            st[Status.HALT] = 0
-            st[Status.REBUILD] = 1
-            self.status.assign(st)
-            self._graph = None
-        elif done != self._steps:
-            raise RuntimeError(f"wdem: internal error: device ran {done} steps, host expected {self._steps}")
+        redo = self._steps - done
+        self._steps = done
+        st[Status.OVERFLOW] = 0
+        st[Status.HALT] = 0
+        st[Status.REBUILD] = 1
+        self.status.assign(st)
+        self._graph = None
         return redo
 
     # ----------------------------------------------------------------- public
@@ -666,8 +660,8 @@ class Simulation:
         build arguments.
         """
         arrays = {"state0": self._bufs[0], "state1": self._bufs[1], "status": self.status, "xref": self.xref,
-                  "off": self.off, "cnt": self.cnt, "nbr": self.nbr, "f_acc": self._f_acc, "t_acc": self._t_acc}
-        arrays["deg"] = self.deg
+                  "off": self.off, "cnt": self.cnt, "deg": self.deg, "nbr": self.nbr, "f_acc": self._f_acc,
+                  "t_acc": self._t_acc}
         if self._history:
             arrays.update(hist=self.hist, old_off=self.old_off, old_cnt=self.old_cnt, old_nbr=self.old_nbr,
                           old_hist=self.old_hist)

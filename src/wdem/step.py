@@ -97,14 +97,13 @@ def make_step_kernels(cfg: StepConfig):
         status[Status.STEPS] = s + 1
 
     @wp.func
-    def pair(s: State, p: Props, sj: State, pj: Props, h: H, n_share: F, prm: Params, dt: F):
-        """Contact of sphere i (s, p) with j: force on i, torques on i and j, new spring."""
+    def pair(s: State, p: Props, sj: State, pj: Props, dx: V, reach: F, h: H, n_share: F, prm: Params, dt: F):
+        """Contact of sphere i (s, p) with j (dx = x_i - x_j, reach = r_i + r_j): force on i,
+        torques on i and j, new spring."""
         f = V(zero, zero, zero)
         ti = V(zero, zero, zero)
         tj = V(zero, zero, zero)
         hn = H()
-        dx = s.x - sj.x
-        reach = p.radius + pj.radius
         dist_sq = wp.dot(dx, dx)
         touching = dist_sq < reach * reach
         if touching:
@@ -279,7 +278,7 @@ def make_step_kernels(cfg: StepConfig):
                     # the rolling-torque limiter is shared among the contacts of either sphere (its
                     # sphere candidates and every plane)
                     n_share = F(wp.max(wp.max(deg_i, deg[j]), 1) + wp.static(n_planes))
-                    fij, ti, tj, h = pair(s, p, src[j], props[j], hist[k], n_share, prm, dt)
+                    fij, ti, tj, h = pair(s, p, src[j], props[j], dxj, reach_j, hist[k], n_share, prm, dt)
                     if wp.static(history):
                         hist[k] = h
                     if wp.static(half):

@@ -215,10 +215,13 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         return a + sv * ab + sw * ac, V(one - sv - sw, sv, sw)
 
     @wp.func
+    def tri_indices(mid: wp.uint64, face: int):
+        return (wp.mesh_get_index(mid, 3 * face + 0), wp.mesh_get_index(mid, 3 * face + 1),
+                wp.mesh_get_index(mid, 3 * face + 2))
+
+    @wp.func
     def tri(mid: wp.uint64, face: int):
-        i0 = wp.mesh_get_index(mid, 3 * face + 0)
-        i1 = wp.mesh_get_index(mid, 3 * face + 1)
-        i2 = wp.mesh_get_index(mid, 3 * face + 2)
+        i0, i1, i2 = tri_indices(mid, face)
         # mesh_get_point takes a face-vertex index (a position in the index buffer)
         return (i0, i1, i2, V(wp.mesh_get_point(mid, 3 * face + 0)), V(wp.mesh_get_point(mid, 3 * face + 1)),
                 V(wp.mesh_get_point(mid, 3 * face + 2)))
@@ -507,9 +510,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                         continue
                     nl = nls[k]
                     bary = barys[k]
-                    i0 = wp.mesh_get_index(mid, 3 * face + 0)
-                    i1 = wp.mesh_get_index(mid, 3 * face + 1)
-                    i2 = wp.mesh_get_index(mid, 3 * face + 2)
+                    i0, i1, i2 = tri_indices(mid, face)
                     # world frame
                     cw = to_world(pose, cl)
                     nrm = wp.quat_rotate(pose.q, nl)
