@@ -12,6 +12,7 @@ device bytes per sphere.
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import statistics
@@ -39,21 +40,37 @@ def main(argv=None) -> dict:
     ap.add_argument("--fricr", type=float, default=0.01)
     ap.add_argument("--block-dim", type=int, nargs="+", default=[256],
                     help="CUDA threads per block of the step kernel; several values: each is timed in turn")
+    ap.add_argument("--max-registers", type=int, nargs="+", default=[0],
+                    help="CUDA register cap per thread of the step kernel (0: the compiler's choice); several "
+                         "values: each is timed with each --block-dim")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
+    ap.add_argument("--bed-cache", default=None,
+                    help="an .npz to reuse the settled bed from (written on first use): A/B runs of two source "
+                         "trees then time the identical bed")
     args = ap.parse_args(argv)
 
     wp.config.quiet = True
     t0 = time.perf_counter()
     settle = args.settle if args.settle is not None else 0.4 * max(1.0, args.side / 30.0)
-    x, rad, box, v, w = settled_bed(args.side, device=args.device, settle_time=settle, fricr=args.fricr)
+    key = np.array([args.side, settle, args.fricr])
+    if args.bed_cache and os.path.exists(args.bed_cache) and np.array_equal(np.load(args.bed_cache)["key"], key):
+        c = np.load(args.bed_cache)
+        x, rad, box, v, w = c["x"], c["rad"], float(c["box"]), c["v"], c["w"]
+    else:
+        x, rad, box, v, w = settled_bed(args.side, device=args.device, settle_time=settle, fricr=args.fricr)
+        if args.bed_cache:
+            np.savez(args.bed_cache, key=key, x=x, rad=rad, box=box, v=v, w=w)
     t_settle = time.perf_counter() - t0
     scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr)
     sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
     results = []
-    for block_dim in args.block_dim:
+    for block_dim, max_registers in itertools.product(args.block_dim, args.max_registers):
         sim._block_dim = block_dim
+        if max_registers != getattr(sim, "_max_registers", 0):
+            sim._max_registers = max_registers
+            sim._compile()  # the step kernel with this register cap
         sim._graph = None  # recapture with this launch configuration
         sim.step(40)
         wp.synchronize_device(sim.device)
@@ -74,6 +91,7 @@ def main(argv=None) -> dict:
             "precision": args.precision,
             "fricr": args.fricr,
             "block_dim": block_dim,
+            "max_registers": max_registers,
             "particle_steps_per_s": statistics.median(rates),
             "rates": rates,
             "contacts_per_sphere": contacts_per_sphere(sim.positions().astype(np.float64), rad),
@@ -87,7 +105,8 @@ def main(argv=None) -> dict:
         print(json.dumps(res, indent=1))
         print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
-              + (f", block_dim {block_dim}" if len(args.block_dim) > 1 else ""))
+              + (f", block_dim {block_dim}, max_registers {max_registers}"
+                 if len(args.block_dim) > 1 or len(args.max_registers) > 1 else ""))
         append_jsonl(args.json, res)
     return res
 

@@ -29,6 +29,9 @@ def agitated_box(n_side=8, fric=0.4, seed=0, speed=0.5, precision="float32", bso
     return scene.build(precision=precision, bsort=bsort, safe=safe, device=device, half_list=half_list)
 
 
+# the CPU's two schedules and CUDA's (full lists, steps captured in CUDA graphs)
+SCHEDULES = [("cpu", True), ("cpu", False), pytest.param("cuda:0", False, marks=requires_cuda)]
+
 def touching_pairs(x, r):
     from scipy.spatial import cKDTree
 
@@ -92,12 +95,12 @@ def test_rows_hold_candidates_within_skin_only(half_list):
     assert seen_plane > 0  # the sample includes spheres near the walls
 
 
-@pytest.mark.parametrize("half_list", [True, False])
-def test_list_grows_on_overflow_without_losing_steps(half_list):
+@pytest.mark.parametrize("device, half_list", SCHEDULES)
+def test_list_grows_on_overflow_without_losing_steps(device, half_list):
     """A pair list sized too small grows; the result equals a run that never overflowed."""
-    ref = agitated_box(seed=2, half_list=half_list)
+    ref = agitated_box(seed=2, half_list=half_list, device=device)
     ref.step(300)
-    sim = agitated_box(seed=2, half_list=half_list)
+    sim = agitated_box(seed=2, half_list=half_list, device=device)
     sim._allocate_lists(16)  # force an overflow at the next rebuild
     st = sim.status.numpy()
     st[Status.REBUILD] = 1
@@ -109,14 +112,14 @@ def test_list_grows_on_overflow_without_losing_steps(half_list):
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
 
 
-@pytest.mark.parametrize("half_list", [True, False])
-def test_history_backup_grows_on_overflow_without_losing_steps(half_list):
+@pytest.mark.parametrize("device, half_list", SCHEDULES)
+def test_history_backup_grows_on_overflow_without_losing_steps(device, half_list):
     """The compact history backup (entries with a spring) sized too small for the contacts grows
     at the next rebuild (the steps are redone, the lists kept); the result equals a run whose
     backup was large enough, and the springs survive (a run that lost them would differ)."""
-    ref = agitated_box(seed=5, half_list=half_list)
+    ref = agitated_box(seed=5, half_list=half_list, device=device)
     ref.step(300)
-    sim = agitated_box(seed=5, half_list=half_list)
+    sim = agitated_box(seed=5, half_list=half_list, device=device)
     sim.step(100)
     springs = int(np.count_nonzero(np.linalg.norm(sim.hist.numpy(), axis=1)))
     assert springs > 64  # more than the smallest backup holds
@@ -128,13 +131,13 @@ def test_history_backup_grows_on_overflow_without_losing_steps(half_list):
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
 
 
-@pytest.mark.parametrize("half_list", [False, True])
-def test_cell_bins_grow_on_overflow_without_losing_steps(half_list):
+@pytest.mark.parametrize("device, half_list", SCHEDULES)
+def test_cell_bins_grow_on_overflow_without_losing_steps(device, half_list):
     """Cell-grid buckets too small for the spheres in them grow at the next rebuild (the steps
     are redone); the result equals a run whose buckets were large enough."""
-    ref = agitated_box(seed=4, half_list=half_list)
+    ref = agitated_box(seed=4, half_list=half_list, device=device)
     ref.step(300)
-    sim = agitated_box(seed=4, half_list=half_list)
+    sim = agitated_box(seed=4, half_list=half_list, device=device)
     sim._allocate_cells(1)  # at most one sphere per bucket: overflows at once
     st = sim.status.numpy()
     st[Status.REBUILD] = 1
@@ -161,10 +164,7 @@ def test_history_survives_rebuild():
     np.testing.assert_array_equal(results[0], results[1])
 
 
-@pytest.mark.parametrize("device, half_list", [
-    ("cpu", True), ("cpu", False),
-    pytest.param("cuda:0", False, marks=requires_cuda),
-])
+@pytest.mark.parametrize("device, half_list", SCHEDULES)
 def test_determinism(device, half_list):
     """The same scene run twice on the same device gives bitwise identical states (no atomics in
     the gather; the CPU runs serially)."""
