@@ -83,6 +83,9 @@ def main(argv=None) -> dict:
             dt = time.perf_counter() - t
             rates.append(sim.n * args.steps / dt)
         builds = int(sim.status.numpy()[6]) - b0
+        kprops = {}
+        if sim.device.is_cuda and hasattr(wp, "get_cuda_kernel_properties"):
+            kprops = wp.get_cuda_kernel_properties(sim._step_kernel, sim.device, block_dim=block_dim)
         res = {
             "device": str(sim.device),
             "device_name": sim.device.name,
@@ -92,6 +95,8 @@ def main(argv=None) -> dict:
             "fricr": args.fricr,
             "block_dim": block_dim,
             "max_registers": max_registers,
+            "step_kernel_registers": kprops.get("register_count"),
+            "step_kernel_local_bytes": kprops.get("local_memory_size"),
             "particle_steps_per_s": statistics.median(rates),
             "rates": rates,
             "contacts_per_sphere": contacts_per_sphere(sim.positions().astype(np.float64), rad),
@@ -105,6 +110,7 @@ def main(argv=None) -> dict:
         print(json.dumps(res, indent=1))
         print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
+              + (f", {kprops['register_count']} registers" if kprops else "")
               + (f", block_dim {block_dim}, max_registers {max_registers}"
                  if len(args.block_dim) > 1 or len(args.max_registers) > 1 else ""))
         append_jsonl(args.json, res)

@@ -43,6 +43,15 @@ def grid(n: int, half: float, z: float = 0.0):
     return verts, np.array(faces)
 
 
+def fan(sections: int, radius: float):
+    """A flat disc of ``sections`` triangles meeting at its centre (a cylinder's cap as CAD tools
+    tessellate it), at z = 0."""
+    th = np.linspace(0.0, 2.0 * math.pi, sections, endpoint=False)
+    verts = np.vstack([[0.0, 0.0, 0.0], np.column_stack([radius * np.cos(th), radius * np.sin(th), 0 * th])])
+    faces = np.array([[0, 1 + k, 1 + (k + 1) % sections] for k in range(sections)])
+    return verts, faces
+
+
 def k_wall(mat, r, sfp=1.0):
     return sfp * CONTACT.normk * mat.bulk_modulus * r
 
@@ -52,17 +61,25 @@ def mass(mat, r):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-@pytest.mark.parametrize("where,cells", [("diagonal", 1), ("vertex", 4)])
+@pytest.mark.parametrize("where,cells", [("diagonal", 1), ("vertex", 4), ("fan 25", 96), ("fan 200", 96)])
 def test_resting_on_shared_edge_and_vertex(where, cells, device):
     # 1 cell: the sphere sits on the shared diagonal of the two triangles (off-centre, on x = y);
-    # 4x4 cells: on the grid's centre vertex, shared by six triangles
-    x0 = (0.1, 0.1) if where == "diagonal" else (0.0, 0.0)
+    # 4x4 cells: on the grid's centre vertex, shared by six triangles; fan: 0.3 mm off the centre
+    # of a disc of 96 triangles (at 25 and 200 degrees), all within the sphere's reach: more than
+    # a sphere examines, so the nearest must be kept, and the face under the sphere must win the
+    # tie against the edges of its neighbours 8e-9 m (1e-6 r) farther
+    if where.startswith("fan"):
+        ang = math.radians(float(where.split()[1]))
+        x0 = (3e-4 * math.cos(ang), 3e-4 * math.sin(ang))
+    else:
+        x0 = (0.1, 0.1) if where == "diagonal" else (0.0, 0.0)
     m = mass(MAT, R)
     kn = k_wall(MAT, R)
     d_eq = m * G / kn
     scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
     scene.add_spheres([[x0[0], x0[1], R - d_eq]], R, material=MAT)
-    scene.add_mesh(grid(cells, 0.5), coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.7))
+    mesh = fan(cells, 0.5) if where.startswith("fan") else grid(cells, 0.5)
+    scene.add_mesh(mesh, coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.7))
     sim = scene.build(device=device, record_wall_forces=True)
     sim.run(0.15)
     x1 = sim.positions()[0]
@@ -372,3 +389,33 @@ def test_wall_api_input_errors():
         sim.set_wall_vertices(0, verts)
     with pytest.raises(IndexError, match="out of range"):
         sim.wall_load(4)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_wall_candidate_buffer_grows_without_losing_steps(device):
+    """The cached static-wall candidates (per-sphere rows of one buffer) sized too small grow at
+    the next rebuild (the steps are redone); the result equals a run whose buffer was large
+    enough. Spheres rain onto a fan floor (a sphere over its centre has all 48 triangles as
+    candidates) and a grid."""
+    from wdem.neighbors import Status
+
+    def build():
+        rng = np.random.default_rng(3)
+        pos = np.column_stack([rng.uniform(-0.05, 0.05, (40, 2)), rng.uniform(0.012, 0.08, 40)])
+        pos[0] = (1e-3, 5e-4, 0.0052)  # just above the fan's centre
+        scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
+        scene.add_spheres(pos, 0.005, material=MAT, velocities=rng.normal(0.0, 0.2, pos.shape))
+        scene.add_mesh(fan(48, 0.3), coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.5))
+        scene.add_mesh(grid(8, 0.3, z=0.1), coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.5))
+        return scene.build(device=device, bsort=25)
+
+    ref = build()
+    ref.step(300)
+    sim = build()
+    assert sim.walls.cand_capacity > 48  # sized from the first search
+    sim.walls.allocate_candidates(4)  # the next (scheduled) rebuild overflows it
+    sim.step(300)
+    assert sim.walls.cand_capacity > 48 and sim.steps == 300
+    assert int(sim.status.numpy()[Status.WALL_NEED]) >= 48
+    np.testing.assert_array_equal(sim.positions(), ref.positions())
+    np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())

@@ -74,6 +74,7 @@ class Status:
     POOL = 7  # 1: a source found no free slot in the particle pool (capacity too small)
     BIN_NEED = 8  # the fullest cell-grid bucket's count when it exceeded the bucket capacity
     BACKUP_NEED = 9  # entries with contact history at the last rebuild (the backup's size)
+    WALL_NEED = 10  # static-wall candidate triangles cached at the last rebuild (wdem.coupling.walls)
     SIZE = 16
 
 

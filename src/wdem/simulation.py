@@ -522,6 +522,8 @@ class Simulation:
             grown = max(int(need * 1.25) + 64, int(self.backup_capacity * 1.5))
             log.info("wdem: history backup from %d to %d entries", self.backup_capacity, min(grown, self.capacity))
             self._allocate_backup(grown)
+        elif self.walls is not None and self.walls.grow(st):
+            pass  # the static walls' candidate buffer filled at the rebuild; it is redone
         else:
             if st[Status.BIN_NEED] > self._grid.cap:
                 log.info("wdem: cell-grid buckets grow from %d to %d slots", self._grid.cap,

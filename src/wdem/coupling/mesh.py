@@ -6,14 +6,20 @@ r"""Sphere-to-structure contact: triangle meshes and beams (paper 2.3, SPEC 3).
 **Contact search.** For each wall near the sphere (a per-sphere bit mask refreshed with
 the particle lists; moving and deformable walls are searched every step), the
 candidate triangles are those whose bounding boxes meet the sphere's (a ``wp.Mesh`` BVH
-query, so the cost scales with the spheres near walls, not particles x triangles). On
-each candidate the closest point ``c_k`` [length] is found (face, edge or vertex region,
+query, so the cost scales with the spheres near walls, not particles x triangles). A static
+wall's candidates within ``r + skin`` are cached at each list rebuild in a per-sphere row of a
+shared buffer (any number of them: the centre of a fan of triangles, like a cylinder's cap,
+touches them all), so a step only reads its row. On each candidate the closest point ``c_k`` [length] is found (face, edge or vertex region,
 Ericson's *Real-Time Collision Detection* 5.1.5), with distance ``s_k = |x - c_k|``.
 Shells are two-sided: the normal ``n_k = (x - c_k) / s_k`` points from the wall to the
-sphere's centre. A candidate is a contact when ``s_k < r``.
+sphere's centre. A candidate is a contact when ``s_k < r``. Of the candidates within reach the
+16 nearest (``LOCAL_FACES``) are examined further; more than 16 distinct contacts at once
+cannot happen for a sphere, and beyond 16 candidates (a fan's centre) the ones dropped are the
+farthest.
 
 **One contact per smooth patch.** Candidate k is dropped when a closer candidate a
-(ties broken by triangle index) has ``(c_k - c_a) . n_a <= tol``: ``c_k`` lies on or
+(distances within ``1e-6 r`` tie; a tie goes to a face-region contact over an edge or vertex one,
+then to the lower triangle index) has ``(c_k - c_a) . n_a <= tol``: ``c_k`` lies on or
 behind the tangent plane of a's contact. Every point of triangle a lies in that plane,
 so a sphere on a shared edge or vertex of coplanar (or convexly folded) triangles gets
 exactly one contact, while a concave corner (floor and side wall) keeps both.
@@ -58,14 +64,13 @@ import warp as wp
 
 from ..interactions.capillary import make_capillary_functions
 from ..interactions.particle_particle import make_contact_functions
-from ..neighbors import Status
+from ..neighbors import Status, flag_overflow
 from ..particles import ParticleTypes, make_struct
 
 __all__ = ["make_wall_types", "make_wall_kernels", "HISTORY_SLOTS"]
 
 HISTORY_SLOTS = 3  # wall contacts remembered per sphere
-CACHE_SLOTS = 8  # static-wall candidate triangles cached per sphere at each list rebuild
-LOCAL_FACES = 16  # candidate triangles one sphere examines per wall and step
+LOCAL_FACES = 16  # nearest candidate triangles within reach one sphere examines per wall and step
 FACE_BITS = 26  # a cached candidate packs (wall << FACE_BITS) | face
 
 
@@ -236,9 +241,10 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
 
     @wp.func
     def triangle_contact(x: V, a: V, b: V, c: V):
-        """Closest point, barycentric weights, distance and normal (towards x) for a triangle.
-        A normal within 1e-3 rad of the face normal is snapped to it: on a flat patch the
-        direction from an edge point, rounded in float32 at large coordinates, would tilt."""
+        """Closest point, barycentric weights, distance, normal (towards x) and whether that normal
+        is the face's, for a triangle. A normal within 1e-3 rad of the face normal is snapped to
+        it: on a flat patch the direction from an edge point, rounded in float32 at large
+        coordinates, would tilt."""
         cl, bary = closest_on_triangle(x, a, b, c)
         fn = wp.normalize(wp.cross(b - a, c - a))
         rel = x - cl
@@ -246,10 +252,12 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             fn = -fn
         dist = wp.length(rel)
         nl = contact_normal(x, cl, dist, fn)
+        flat = int(0)
         if wp.dot(nl, fn) > snap:
             nl = fn
             dist = wp.dot(x - a, fn)
-        return cl, bary, dist, nl
+            flat = 1
+        return cl, bary, dist, nl, flat
 
     @wp.func
     def closest_on_segment(x: V, a: V, b: V):
@@ -319,12 +327,41 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
 
     tie_rel = F(1e-6)
     tol_rel = F(1e-4)
-    C = CACHE_SLOTS
     L = LOCAL_FACES
     Faces = wp.types.vector(length=LOCAL_FACES, dtype=wp.int32)
     FaceV = wp.types.matrix(shape=(LOCAL_FACES, 3), dtype=F)  # one vec3 per candidate (rows)
     FaceF = wp.types.vector(length=LOCAL_FACES, dtype=F)
     face_mask = (1 << FACE_BITS) - 1
+
+    @wp.func
+    def consider(xl: V, mid: wp.uint64, face: int, reach: F, m: int, kept: Faces, flats: Faces, cls: FaceV,
+                 nls: FaceV, barys: FaceV, dists: FaceF):
+        """Closest feature of candidate ``face``; kept in the tables of the L nearest within reach
+        (appended while there is room, else it replaces the farthest if it is nearer). Returns the
+        entries in use and the tables."""
+        i0, i1, i2, a, b, c = tri(mid, face)
+        cl, bary, dist, nl, flat = triangle_contact(xl, a, b, c)
+        slot = int(-1)
+        if dist < reach:
+            slot = m
+            if m >= L:
+                far = int(0)
+                for q in range(1, L):
+                    if dists[q] > dists[far]:
+                        far = q
+                slot = -1
+                if dist < dists[far]:
+                    slot = far
+        m_new = m
+        if slot >= 0:
+            cls[slot] = cl
+            nls[slot] = nl
+            barys[slot] = bary
+            dists[slot] = dist
+            kept[slot] = face
+            flats[slot] = flat
+            m_new = wp.min(m + 1, L)
+        return m_new, kept, flats, cls, nls, barys, dists
 
     @wp.func
     def keep_contact(hist: wp.array(dtype=WallHist), i: int, n_new: int, xi: V, nrm: V, w: int, wet: int):
@@ -353,43 +390,60 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             if wpr.fric_d > zero:
                 wp.atomic_add(couples, w, ck)
 
+    @wp.func
+    def static_candidates(i: int, xi: V, reach: F, n_meshes: int, mesh_ids: wp.array(dtype=wp.uint64),
+                          poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams), write: bool, o: int,
+                          cand: wp.array(dtype=wp.int32)):
+        """Count (and with ``write`` store from ``cand[o]`` on) the triangles of the static walls
+        within ``reach`` of xi; returns the count and the mask of walls met (moving walls always)."""
+        bits = int(0)
+        m = int(0)
+        ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
+        for w in range(n_meshes):
+            if prms[w].always != 0:
+                bits = bits | (1 << w)  # moving or deformed: searched every step
+            else:
+                mid = mesh_ids[w]
+                xl = to_local(poses[w], xi)
+                xf = wp.vec3f(xl)
+                qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
+                face = int(0)
+                while wp.mesh_query_aabb_next(qa, face):
+                    i0, i1, i2, a, b, c = tri(mid, face)
+                    cl, bary = closest_on_triangle(xl, a, b, c)
+                    if wp.length(xl - cl) < reach:
+                        if write:
+                            cand[o + m] = (w << FACE_BITS) | face
+                        m += 1
+                        bits = bits | (1 << w)
+        return m, bits
+
     @wp.kernel(module="unique")
     def near(
         xref: wp.array(dtype=V), props: wp.array(dtype=Props), skin: F, n_meshes: int,
         mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
         beam_bvh: wp.uint64, beam_r_max: F, mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
-        ncand: wp.array(dtype=wp.int32), extra: F, near_list: wp.array(dtype=wp.int32),
+        cand_off: wp.array(dtype=wp.int32), ncand: wp.array(dtype=wp.int32), cand_cap: int,
+        status: wp.array(dtype=wp.int32), extra: F, near_list: wp.array(dtype=wp.int32),
         near_count: wp.array(dtype=wp.int32), hist: wp.array(dtype=WallHist),
     ):
         # static walls: cache the triangles within r + skin of the sphere (safe mode rebuilds the
-        # lists before a sphere moves skin / 2); ncand = -1: more than the cache holds, query the
-        # BVH every step. Beams: bit 31 of mask marks a sphere near a beam.
+        # lists before a sphere moves skin / 2) in its row cand[cand_off[i] : cand_off[i] + ncand[i]],
+        # placed by an atomic counter (WALL_NEED); a full buffer flags an overflow (the host grows
+        # it and redoes the steps). Beams: bit 31 of mask marks a sphere near a beam.
         i = wp.tid()
         r = props[i].radius
         reach = r + skin + extra
         bits = int(0)
         m = int(0)
         if wp.static(has_meshes):
-            ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
-            for w in range(n_meshes):
-                if prms[w].always != 0:
-                    bits = bits | (1 << w)  # moving or deformed: searched every step
-                else:
-                    mid = mesh_ids[w]
-                    xl = to_local(poses[w], xref[i])
-                    xf = wp.vec3f(xl)
-                    qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
-                    face = int(0)
-                    while wp.mesh_query_aabb_next(qa, face):
-                        i0, i1, i2, a, b, c = tri(mid, face)
-                        cl, bary = closest_on_triangle(xl, a, b, c)
-                        if wp.length(xl - cl) < reach:
-                            if m >= 0 and m < C:
-                                cand[i * C + m] = (w << FACE_BITS) | face
-                                m += 1
-                            else:
-                                m = -1
-                            bits = bits | (1 << w)
+            m, bits = static_candidates(i, xref[i], reach, n_meshes, mesh_ids, poses, prms, False, 0, cand)
+            o = int(0)
+            if m > 0:
+                o = wp.atomic_add(status, Status.WALL_NEED, m)
+                if o + m <= cand_cap:
+                    static_candidates(i, xref[i], reach, n_meshes, mesh_ids, poses, prms, True, o, cand)
+            cand_off[i] = o
         ncand[i] = m
         if wp.static(has_beams):
             rb = wp.vec3f(wp.float32(reach + beam_r_max), wp.float32(reach + beam_r_max),
@@ -407,10 +461,15 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             clear_slots(hist, i, 0)
 
     @wp.kernel(module="unique")
+    def finalize_near(status: wp.array(dtype=wp.int32), cand_cap: int):
+        if status[Status.WALL_NEED] > cand_cap:
+            flag_overflow(status)
+
+    @wp.kernel(module="unique")
     def contacts(
         src: wp.array(dtype=State), props: wp.array(dtype=Props), status: wp.array(dtype=wp.int32),
         deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
-        ncand: wp.array(dtype=wp.int32), n_meshes: int,
+        cand_off: wp.array(dtype=wp.int32), ncand: wp.array(dtype=wp.int32), n_meshes: int,
         mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
         beam_bvh: wp.uint64, beam_pts: wp.array(dtype=V), beam_seg: wp.array(dtype=wp.vec2i),
         beam_rad: wp.array(dtype=F), beam_wall: wp.array(dtype=wp.int32), beam_r_max: F,
@@ -454,43 +513,32 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                 pose = poses[w]
                 mid = mesh_ids[w]
                 xl = to_local(pose, s.x)
-                # this wall's candidate triangles: from the cache, or a BVH query
-                faces = Faces()
-                nf = int(0)
+                # this wall's candidate triangles, from the cache (static walls) or a BVH query (moving
+                # walls; a sphere injected since the last rebuild, ncand = -1): pass 1, the closest
+                # feature of every candidate, once; the L nearest within reach are kept
+                kept = Faces()
+                flats = Faces()  # 1: the contact normal is the face normal (a face-region contact)
+                cls = FaceV()
+                nls = FaceV()
+                barys = FaceV()
+                dists = FaceF()
+                m = int(0)
                 nc = ncand[i]
                 if wpr.always == 0 and nc >= 0:
+                    o = cand_off[i]
                     for k in range(nc):
-                        e = cand[i * C + k]
-                        if (e >> FACE_BITS) == w and nf < L:
-                            faces[nf] = e & face_mask
-                            nf += 1
+                        e = cand[o + k]
+                        if (e >> FACE_BITS) == w:
+                            m, kept, flats, cls, nls, barys, dists = consider(
+                                xl, mid, e & face_mask, reach, m, kept, flats, cls, nls, barys, dists)
                 else:
                     ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
                     xf = wp.vec3f(xl)
                     qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
                     g = int(0)
                     while wp.mesh_query_aabb_next(qa, g):
-                        if nf < L:
-                            faces[nf] = g
-                            nf += 1
-                # pass 1: the closest feature of every candidate, once; those within reach kept
-                cls = FaceV()
-                nls = FaceV()
-                barys = FaceV()
-                dists = FaceF()
-                kept = Faces()
-                m = int(0)
-                for k in range(nf):
-                    face = faces[k]
-                    i0, i1, i2, a, b, c = tri(mid, face)
-                    cl, bary, dist, nl = triangle_contact(xl, a, b, c)
-                    if dist < reach:
-                        cls[m] = cl
-                        nls[m] = nl
-                        barys[m] = bary
-                        dists[m] = dist
-                        kept[m] = face
-                        m += 1
+                        m, kept, flats, cls, nls, barys, dists = consider(xl, mid, g, reach, m, kept, flats, cls,
+                                                                          nls, barys, dists)
                 # pass 2: one contact per smooth patch: is there a closer contact whose plane holds cl?
                 for k in range(m):
                     face = kept[k]
@@ -502,7 +550,10 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                         if g == face:
                             continue
                         d2 = dists[k2]
-                        if d2 < dist - tie or (wp.abs(d2 - dist) <= tie and g < face):
+                        # a tie (distances within rounding) goes to a face-region contact over an
+                        # edge or vertex one, then to the lower triangle index
+                        preferred = flats[k2] > flats[k] or (flats[k2] == flats[k] and g < face)
+                        if d2 < dist - tie or (wp.abs(d2 - dist) <= tie and preferred):
                             if wp.dot(cl - cls[k2], nls[k2]) <= tol:
                                 dominated = True
                                 break
@@ -667,6 +718,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
     out.tie_setup = tie_setup
     out.tie_step = tie_step
     out.near = near
+    out.finalize_near = finalize_near
     out.contacts = contacts
     out.types = wt
     return out

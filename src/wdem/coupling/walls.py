@@ -21,7 +21,8 @@ import numpy as np
 import warp as wp
 
 from ..curves import Curve
-from .mesh import CACHE_SLOTS, HISTORY_SLOTS, make_wall_kernels, make_wall_types
+from ..neighbors import Status
+from .mesh import HISTORY_SLOTS, make_wall_kernels, make_wall_types
 
 __all__ = ["WallSystem", "WallLoad"]
 
@@ -204,10 +205,11 @@ class WallSystem:
             self.mask = wp.zeros(n, dtype=wp.int32)
             self.near_list = wp.zeros(n, dtype=wp.int32)  # spheres near a wall (set at list rebuilds)
             self.near_count = wp.zeros(1, dtype=wp.int32)
-            static = any(getattr(w, "motion", None) is None and not getattr(w, "deformable", False)
-                         for w in self.meshes)
-            self.cand = wp.zeros(n * CACHE_SLOTS if static else 1, dtype=wp.int32)
+            # static walls' candidate triangles: per-sphere rows in one buffer, sized from a first
+            # count (``rebuild`` with no room only counts) and grown on overflow (Simulation)
+            self.cand_off = wp.zeros(n, dtype=wp.int32)
             self.ncand = wp.zeros(n, dtype=wp.int32)
+            self.allocate_candidates(0)
             self.hist = wp.zeros(n * HISTORY_SLOTS if self.hist_on else 1, dtype=wt.WallHist)
             if self.hist_on:
                 h = self.hist.numpy()
@@ -235,6 +237,29 @@ class WallSystem:
             if self._moving:
                 wp.launch(self.kernels.update_motion, self.n_walls,
                           [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0])
+            # size the candidate buffer: a search with no room only counts (and flags the overflow,
+            # undone here); the simulation's first list build then fills it
+            before = sim.status.numpy().copy()  # (a view of the array on the CPU)
+            self.rebuild(sim._bufs[0])
+            need = int(sim.status.numpy()[Status.WALL_NEED])
+            sim.status.assign(before)
+            self.allocate_candidates(int(need * 1.25) + 64)
+
+    def allocate_candidates(self, capacity: int) -> None:
+        """(Re)allocate the buffer of cached static-wall candidates (``capacity`` entries, at least 1)."""
+        self.cand_capacity = int(capacity)
+        self.cand = wp.zeros(max(1, self.cand_capacity), dtype=wp.int32, device=self.sim.device)
+        log.debug("wdem: wall candidate buffer %d entries", self.cand_capacity)
+
+    def grow(self, st: np.ndarray) -> bool:
+        """After an overflow: grow the candidate buffer if it was the one that filled."""
+        need = int(st[Status.WALL_NEED])
+        if need <= self.cand_capacity:
+            return False
+        grown = max(int(need * 1.25) + 64, int(self.cand_capacity * 1.5))
+        log.info("wdem: wall candidate buffer from %d to %d entries", self.cand_capacity, grown)
+        self.allocate_candidates(grown)
+        return True
 
     # ------------------------------------------------------------- pipeline
     @property
@@ -288,10 +313,13 @@ class WallSystem:
     def rebuild(self, src) -> None:
         sim = self.sim
         self.near_count.zero_()
+        wp.launch(sim._nk.reset_word, 1, [sim.status, Status.WALL_NEED], device=sim.device)
         wp.launch(self.kernels.near, sim.n,
                   [sim.xref, sim.props, self.F(sim.skin), self.n_meshes, self.mesh_ids, self.poses, self.prms,
-                   self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.ncand, self.F(self._extra), self.near_list,
-                   self.near_count, self.hist], device=sim.device)
+                   self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.cand_off, self.ncand,
+                   self.cand_capacity, sim.status, self.F(self._extra), self.near_list, self.near_count, self.hist],
+                  device=sim.device)
+        wp.launch(self.kernels.finalize_near, 1, [sim.status, self.cand_capacity], device=sim.device)
 
     def apply(self, src) -> None:
         sim = self.sim
@@ -305,7 +333,8 @@ class WallSystem:
             self.rec_f.zero_()
             self.rec_t.zero_()
         wp.launch(self.kernels.contacts, sim.n,
-                  [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.ncand, self.n_meshes, self.mesh_ids, self.poses, self.prms,
+                  [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.cand_off, self.ncand, self.n_meshes,
+                   self.mesh_ids, self.poses, self.prms,
                    self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
                    self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim._f_acc, sim._t_acc,
                    self.rec_f, self.rec_t, sim._dt_w, sim._params, self.F(self._extra), self.near_list,
@@ -314,7 +343,7 @@ class WallSystem:
     def arrays(self) -> dict:
         """Device arrays that determine the next steps (for snapshots) or take memory."""
         return {"wall_mask": self.mask, "wall_near_list": self.near_list, "wall_near_count": self.near_count,
-                "wall_cand": self.cand, "wall_ncand": self.ncand, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
+                "wall_cand": self.cand, "wall_cand_off": self.cand_off, "wall_ncand": self.ncand, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
                 "wall_kt": self.kt, "wall_kv": self.kv, "wall_kc": self.kc, "wall_motions": self.motions,
                 "wall_vert_force": self.vert_force, "wall_couples": self.couples}
 

@@ -68,6 +68,7 @@ def save_snapshot(sim, path: str | os.PathLike, compressed: bool = False) -> Pat
         "meta__steps": np.int64(sim.steps),
         "meta__capacity": np.int64(sim.capacity),
         "meta__backup_capacity": np.int64(getattr(sim, "backup_capacity", 0)),
+        "meta__wall_cand_capacity": np.int64(sim.walls.cand_capacity if sim.walls is not None else 0),
     }
     entries.update({f"meta__{k}": v for k, v in _build_meta(sim).items()})
     entries.update({f"check__{k}": v for k, v in _check_arrays(sim).items()})
@@ -111,6 +112,9 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
         backup = int(z["meta__backup_capacity"]) if "meta__backup_capacity" in keys else 0
         if backup and backup != sim.backup_capacity:
             sim._allocate_backup(backup)
+        wall_cand = int(z["meta__wall_cand_capacity"]) if "meta__wall_cand_capacity" in keys else 0
+        if wall_cand and sim.walls is not None and wall_cand != sim.walls.cand_capacity:
+            sim.walls.allocate_candidates(wall_cand)
         if "f_ext" in saved_names:
             sim.external_forces  # switches the feature on (allocates and recompiles)
         arrays = sim._checkpoint_arrays()
