@@ -334,36 +334,6 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
     face_mask = (1 << FACE_BITS) - 1
 
     @wp.func
-    def consider(xl: V, mid: wp.uint64, face: int, reach: F, m: int, kept: Faces, flats: Faces, cls: FaceV,
-                 nls: FaceV, barys: FaceV, dists: FaceF):
-        """Closest feature of candidate ``face``; kept in the tables of the L nearest within reach
-        (appended while there is room, else it replaces the farthest if it is nearer). Returns the
-        entries in use and the tables."""
-        i0, i1, i2, a, b, c = tri(mid, face)
-        cl, bary, dist, nl, flat = triangle_contact(xl, a, b, c)
-        slot = int(-1)
-        if dist < reach:
-            slot = m
-            if m >= L:
-                far = int(0)
-                for q in range(1, L):
-                    if dists[q] > dists[far]:
-                        far = q
-                slot = -1
-                if dist < dists[far]:
-                    slot = far
-        m_new = m
-        if slot >= 0:
-            cls[slot] = cl
-            nls[slot] = nl
-            barys[slot] = bary
-            dists[slot] = dist
-            kept[slot] = face
-            flats[slot] = flat
-            m_new = wp.min(m + 1, L)
-        return m_new, kept, flats, cls, nls, barys, dists
-
-    @wp.func
     def keep_contact(hist: wp.array(dtype=WallHist), i: int, n_new: int, xi: V, nrm: V, w: int, wet: int):
         """Remember a wall contact of sphere i in its next free slot; returns the slots used."""
         if n_new < K:
@@ -524,21 +494,55 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                 dists = FaceF()
                 m = int(0)
                 nc = ncand[i]
-                if wpr.always == 0 and nc >= 0:
-                    o = cand_off[i]
-                    for k in range(nc):
-                        e = cand[o + k]
-                        if (e >> FACE_BITS) == w:
-                            m, kept, flats, cls, nls, barys, dists = consider(
-                                xl, mid, e & face_mask, reach, m, kept, flats, cls, nls, barys, dists)
-                else:
-                    ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
-                    xf = wp.vec3f(xl)
-                    qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
-                    g = int(0)
-                    while wp.mesh_query_aabb_next(qa, g):
-                        m, kept, flats, cls, nls, barys, dists = consider(xl, mid, g, reach, m, kept, flats, cls,
-                                                                          nls, barys, dists)
+                cached = wpr.always == 0 and nc >= 0
+                o = cand_off[i]
+                ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
+                xf = wp.vec3f(xl)
+                if cached:
+                    ext = -ext  # an empty box: the query finds nothing
+                qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
+                k = int(0)
+                g = int(0)
+                more = bool(True)
+                while more:
+                    face = int(-1)
+                    if cached:
+                        if k < nc:
+                            e = cand[o + k]
+                            if (e >> FACE_BITS) == w:
+                                face = e & face_mask
+                            k += 1
+                        else:
+                            more = False
+                    else:
+                        more = wp.mesh_query_aabb_next(qa, g)
+                        if more:
+                            face = g
+                    if face < 0:
+                        continue
+                    i0, i1, i2, a, b, c = tri(mid, face)
+                    cl, bary, dist, nl, flat = triangle_contact(xl, a, b, c)
+                    if dist >= reach:
+                        continue
+                    slot = m
+                    if m == L:
+                        # full: replace the farthest if this one is nearer
+                        far = int(0)
+                        for q in range(1, L):
+                            if dists[q] > dists[far]:
+                                far = q
+                        slot = -1
+                        if dist < dists[far]:
+                            slot = far
+                    else:
+                        m += 1
+                    if slot >= 0:
+                        cls[slot] = cl
+                        nls[slot] = nl
+                        barys[slot] = bary
+                        dists[slot] = dist
+                        kept[slot] = face
+                        flats[slot] = flat
                 # pass 2: one contact per smooth patch: is there a closer contact whose plane holds cl?
                 for k in range(m):
                     face = kept[k]
