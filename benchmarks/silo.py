@@ -80,6 +80,8 @@ def main() -> None:
     ap.add_argument("--triangles", type=int, default=10_000)
     ap.add_argument("--settle-time", type=float, default=0.3, help="settling at dt = 1e-4 s before timing [s]")
     ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--wall-block-dim", type=int, default=None,
+                    help="CUDA threads per block of the wall contact kernel (default: the library's)")
     ap.add_argument("--json", default=None, help="append the result as one JSON line")
     args = ap.parse_args()
     scene, n_tri = silo_scene(args.n, args.triangles)
@@ -88,6 +90,8 @@ def main() -> None:
     state = (sim.positions(), sim.velocities(), sim.angular_velocities())
     scene, n_tri = silo_scene(args.n, args.triangles, state=state)
     sim = scene.build(device=args.device, dt=1e-5)
+    if args.wall_block_dim:
+        sim.walls._block_dim = args.wall_block_dim
     sim.step(20)
     wp.synchronize_device(sim.device)
     t0 = time.perf_counter()
@@ -126,7 +130,7 @@ def main() -> None:
         "benchmark": "silo", "device": str(sim.device), "name": getattr(sim.device, "name", ""),
         "cpu": platform.processor() or platform.machine(), "n": sim.n, "triangles": n_tri,
         "near_wall": near, "contacts_per_sphere": cps, "steps": args.steps, "total_s": total, "wall_s": wall,
-        "particle_s": total - wall, "wall_fraction": wall / total,
+        "particle_s": total - wall, "wall_fraction": wall / total, "wall_block_dim": walls._block_dim,
         "particle_steps_per_s": sim.n * args.steps / total, "bytes_per_sphere": sim.device_bytes() / sim.n,
     }
     print(f"silo: {sim.n} spheres ({near} near the wall, {cps:.2f} contacts each), {n_tri} triangles on {sim.device}: "

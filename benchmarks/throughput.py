@@ -24,6 +24,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import numpy as np  # noqa: E402
 import warp as wp  # noqa: E402
 
+import wdem  # noqa: E402
+
 from bed import bed_scene, contacts_per_sphere, settled_bed  # noqa: E402
 from records import append_jsonl
 
@@ -44,6 +46,9 @@ def main(argv=None) -> dict:
                     help="CUDA register cap per thread of the step kernel (0: the compiler's choice); several "
                          "values: each is timed with each --block-dim")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
+    ap.add_argument("--order", nargs="+", default=["lattice"], choices=["lattice", "morton"],
+                    help="sphere listing: the lattice's (x-major rows of z-columns) or wdem.spatial_order's Z-order "
+                         "(cells of one diameter); several: each is timed in turn")
     ap.add_argument("--bed-cache", default=None,
                     help="an .npz to reuse the settled bed from (written on first use): A/B runs of two source "
                          "trees then time the identical bed")
@@ -61,6 +66,15 @@ def main(argv=None) -> dict:
         if args.bed_cache:
             np.savez(args.bed_cache, key=key, x=x, rad=rad, box=box, v=v, w=w)
     t_settle = time.perf_counter() - t0
+    results = []
+    for order in args.order:
+        idx = np.arange(len(x)) if order == "lattice" else wdem.spatial_order(x, cell=2.0 * float(rad.max()))
+        results += timed(args, x[idx], rad[idx], box, v[idx], w[idx], settle, t_settle, order)
+    return results
+
+
+def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
+    """Time the bed listed in one order, for every launch configuration asked for."""
     scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr)
     sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
@@ -93,6 +107,7 @@ def main(argv=None) -> dict:
             "steps": args.steps,
             "precision": args.precision,
             "fricr": args.fricr,
+            "order": order,
             "block_dim": block_dim,
             "max_registers": max_registers,
             "step_kernel_registers": kprops.get("register_count"),
@@ -112,9 +127,10 @@ def main(argv=None) -> dict:
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
               + (f", {kprops['register_count']} registers" if kprops else "")
               + (f", block_dim {block_dim}, max_registers {max_registers}"
-                 if len(args.block_dim) > 1 or len(args.max_registers) > 1 else ""))
+                 if len(args.block_dim) > 1 or len(args.max_registers) > 1 else "")
+              + (f", {order} order" if len(args.order) > 1 else ""))
         append_jsonl(args.json, res)
-    return res
+    return results
 
 
 if __name__ == "__main__":

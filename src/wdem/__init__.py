@@ -18,6 +18,7 @@ from .bonds import ElasticBond, ParallelBond
 from .curves import Curve
 from .materials import Material
 from .models import ContactModel
+from .ordering import spatial_order
 from .scene import Plane, Scene
 from .simulation import Simulation
 from .structures import RigidMotion, SurfaceCoupling
@@ -27,4 +28,4 @@ from . import packing
 __version__ = "0.1.0"
 
 __all__ = ["ContactModel", "Curve", "ElasticBond", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
-           "Simulation", "SurfaceCoupling", "critical_time_step", "__version__"]
+           "Simulation", "SurfaceCoupling", "critical_time_step", "spatial_order", "__version__"]

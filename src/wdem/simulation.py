@@ -334,6 +334,7 @@ class Simulation:
             else:
                 self.hist = self._dummy_v
         del old
+        self._graph = None  # a captured step graph holds the old arrays
         log.debug("wdem: pair-list capacity %d", self.capacity)
 
     def _allocate_backup(self, capacity: int) -> None:
@@ -342,6 +343,7 @@ class Simulation:
         with wp.ScopedDevice(self.device):
             self.old_nbr = wp.zeros(self.backup_capacity, dtype=wp.int32)
             self.old_hist = wp.zeros(self.backup_capacity, dtype=self._H)
+        self._graph = None
         log.debug("wdem: history backup capacity %d", self.backup_capacity)
 
     def _compile(self, speed_cap: bool = False) -> None:
@@ -372,6 +374,7 @@ class Simulation:
         g.dims = wp.vec3i(*self._grid_dims)
         g.inv_cell = self.types.F(1.0 / self._cell)
         self._grid = g
+        self._graph = None
         log.debug("wdem: cell grid %s buckets x %d slots", self._grid_dims, cap)
 
     def _bin(self) -> None:

@@ -258,34 +258,10 @@ def make_step_kernels(cfg: StepConfig):
         fw = V(zero, zero, zero)  # the planes' part, added after the pairs
         tw = V(zero, zero, zero)
         start = off[i]
-        end = start + cnt[i]
         deg_i = deg[i]
         n = src.shape[0]
-        # software pipelining of the scattered loads: the id of the candidate two entries ahead
-        # and the position and radius of the next one are requested before this entry's contact
-        # is evaluated, so their latency overlaps its arithmetic and loads (same results: only
-        # the order of independent loads changes)
-        j = int(0)
-        xj = V(zero, zero, zero)
-        rj = zero
-        if start < end:
-            j = nbr[start]
-            if j < n:
-                xj = src[j].x
-                rj = props[j].radius
-        j_next = int(0)
-        if start + 1 < end:
-            j_next = nbr[start + 1]
-        for k in range(start, end):
-            j_after = int(0)
-            if k + 2 < end:
-                j_after = nbr[k + 2]
-            x_next = V(zero, zero, zero)
-            r_next = zero
-            if k + 1 < end:
-                if j_next < n:
-                    x_next = src[j_next].x
-                    r_next = props[j_next].radius
+        for k in range(start, start + cnt[i]):
+            j = nbr[k]
             if wp.static(n_planes > 0) and j >= n:
                 # plane j - N (its entries come last in the row; only free spheres have them)
                 fq, tq, hq = plane(s, p, plane_p[j - n], plane_n[j - n], hist[k], F(deg_i + wp.static(n_planes)), prm,
@@ -297,8 +273,8 @@ def make_step_kernels(cfg: StepConfig):
             else:
                 # a candidate that does not touch (about a third of a settled bed's entries) reads
                 # only the neighbour's position and radius, not its state, properties or history
-                dxj = s.x - xj
-                reach_j = p.radius + rj
+                dxj = s.x - src[j].x
+                reach_j = p.radius + props[j].radius
                 if wp.static(cap) or wp.dot(dxj, dxj) < reach_j * reach_j:
                     # the rolling-torque limiter is shared among the contacts of either sphere (its
                     # sphere candidates and every plane)
@@ -314,10 +290,6 @@ def make_step_kernels(cfg: StepConfig):
                     t += ti
                 elif wp.static(history):
                     hist[k] = H()  # apart: the spring is gone
-            j = j_next
-            xj = x_next
-            rj = r_next
-            j_next = j_after
         if wp.static(n_planes > 0):
             f += fw
             t += tw

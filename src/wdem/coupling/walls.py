@@ -75,6 +75,9 @@ class WallSystem:
         dev = sim.device
         n = sim.n
         self._host_motion = []  # walls with a Python callable: (index, motion)
+        # CUDA threads per block of the contact kernel: its working threads are the spheres near a
+        # wall, often a few thousand, so small blocks spread them over more multiprocessors
+        self._block_dim = 64
         with wp.ScopedDevice(dev):
             # meshes in their rest frame (rigid motion is applied to the spheres' query points)
             self._wp_meshes = []
@@ -249,6 +252,7 @@ class WallSystem:
         """(Re)allocate the buffer of cached static-wall candidates (``capacity`` entries, at least 1)."""
         self.cand_capacity = int(capacity)
         self.cand = wp.zeros(max(1, self.cand_capacity), dtype=wp.int32, device=self.sim.device)
+        self.sim._graph = None  # a captured step graph holds the old buffer
         log.debug("wdem: wall candidate buffer %d entries", self.cand_capacity)
 
     def grow(self, st: np.ndarray) -> bool:
@@ -338,7 +342,7 @@ class WallSystem:
                    self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
                    self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim._f_acc, sim._t_acc,
                    self.rec_f, self.rec_t, sim._dt_w, sim._params, self.F(self._extra), self.near_list,
-                   self.near_count], device=sim.device)
+                   self.near_count], device=sim.device, block_dim=self._block_dim)
 
     def arrays(self) -> dict:
         """Device arrays that determine the next steps (for snapshots) or take memory."""
