@@ -41,6 +41,7 @@ from .dense import DenseOptions, pack_dense
 from .geometry import Surface, as_trimesh, check_mesh
 from .lattice import PACKING_FRACTION as LATTICE_PACKING_FRACTION
 from .lattice import pack_lattice
+from ..ordering import spatial_order
 
 if TYPE_CHECKING:
     import trimesh
@@ -131,7 +132,9 @@ def fill(
         options: further settings of ``"dense"`` (:class:`DenseOptions`).
 
     Returns:
-        ``(positions, radii)``: sphere centres (N, 3) [length] and radii (N,) [length], float64.
+        ``(positions, radii)``: sphere centres (N, 3) [length] and radii (N,) [length], float64,
+        listed in Z-order (:func:`wdem.spatial_order`) so that a scene built from them in this
+        order keeps neighbours close in memory (faster on a GPU).
         Every sphere lies inside the surface (protruding by at most 1% of its radius; at most
         0.1% for ``"lattice"``) and no two overlap by more than 1e-3 of the smaller radius.
 
@@ -174,7 +177,9 @@ def fill(
             r = np.full(len(x), rs[0])
         else:
             x, r = pack_dense(surface, rs, fs, rng, opts)
-    return x + surface.shift, r.astype(np.float64)
+    x = x + surface.shift
+    order = spatial_order(x, cell=2.0 * float(r.max()))  # GPU memory locality (wdem.ordering)
+    return x[order], r[order].astype(np.float64)
 
 
 @dataclass(frozen=True)
