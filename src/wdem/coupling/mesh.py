@@ -503,6 +503,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                 qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
                 k = int(0)
                 g = int(0)
+                far = int(0)  # once the table is full: the slot of its farthest entry
                 more = bool(True)
                 while more:
                     face = int(-1)
@@ -526,11 +527,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                         continue
                     slot = m
                     if m == L:
-                        # full: replace the farthest if this one is nearer
-                        far = int(0)
-                        for q in range(1, L):
-                            if dists[q] > dists[far]:
-                                far = q
+                        # full: this one replaces the farthest kept if it is nearer
                         slot = -1
                         if dist < dists[far]:
                             slot = far
@@ -543,6 +540,12 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                         dists[slot] = dist
                         kept[slot] = face
                         flats[slot] = flat
+                        if m == L:
+                            # the farthest kept entry, found again only when the table changed
+                            far = int(0)
+                            for q in range(1, L):
+                                if dists[q] > dists[far]:
+                                    far = q
                 # pass 2: one contact per smooth patch: is there a closer contact whose plane holds cl?
                 for k in range(m):
                     face = kept[k]

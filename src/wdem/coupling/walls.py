@@ -75,9 +75,7 @@ class WallSystem:
         dev = sim.device
         n = sim.n
         self._host_motion = []  # walls with a Python callable: (index, motion)
-        # CUDA threads per block of the contact kernel: its working threads are the spheres near a
-        # wall, often a few thousand, so small blocks spread them over more multiprocessors
-        self._block_dim = 64
+        self._block_dim = 256  # CUDA threads per block of the contact kernel (silo.py --wall-block-dim)
         with wp.ScopedDevice(dev):
             # meshes in their rest frame (rigid motion is applied to the spheres' query points)
             self._wp_meshes = []
