@@ -3,10 +3,12 @@
 # Run from the project root on a CUDA host with warp-lang importable (pytest optional);
 # results go to ${OUT:-out}/. Options (environment): SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N),
 # PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1.
-# Everything the open issues still need from an H100, in two calls of under 10 minutes:
-#   SIDES="100" SILO=1 NAIVE=1 PROFILE=1 bash benchmarks/gpu_run.sh
-#   SIDES="22 46 215" SETTLE=1.3333 BONDS=1 PACK=1 bash benchmarks/gpu_run.sh
-# (SETTLE: the bed's settling time [s], default 0.4 x SIDE / 30). Compare with the CPU afterwards:
+# What the open issues still need from an H100 (each under 10 minutes):
+#   SIDES="100" ORDER="lattice morton" bash benchmarks/gpu_run.sh   # issue 3 acceptance 3 (3e9 at 1M)
+#   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh   # the 1e7 figure (settling takes minutes)
+#   NAIVE=1 SIDES="" bash benchmarks/gpu_run.sh                      # the plain-Warp floor
+# (SETTLE: the bed's settling time [s], default 0.4 x SIDE / 30; ORDER: sphere listings to time,
+# see throughput.py --order). Compare with the CPU afterwards:
 #   python benchmarks/cpu_vs_cuda.py --device cpu --out cpu.npz
 #   python benchmarks/cpu_vs_cuda.py --compare cpu.npz out/cuda.npz
 set -u
@@ -19,8 +21,8 @@ if python3 -c "import pytest" 2>/dev/null; then
 fi
 timeout 120 python3 benchmarks/cpu_vs_cuda.py --device cuda:0 --out "$out/cuda.npz" 2>&1 | grep -v '^Module' | tee "$out/cpu_vs_cuda.log"
 for side in ${SIDES-100 50 200}; do
-  timeout 240 python3 benchmarks/throughput.py --device cuda:0 --side "$side" --steps ${STEPS:-1000} ${SETTLE:+--settle $SETTLE} \
-    --json "$out/throughput.jsonl" 2>&1 | tail -1
+  timeout 540 python3 benchmarks/throughput.py --device cuda:0 --side "$side" --steps ${STEPS:-1000} ${SETTLE:+--settle $SETTLE} \
+    --order ${ORDER:-lattice} --block-dim 256 128 --json "$out/throughput.jsonl" 2>&1 | grep "N="
 done
 if [ -n "${SILO:-}" ]; then
   (cd benchmarks && timeout 240 python3 silo.py --device cuda:0 --n 100000 --triangles 10000 --steps 1000 \
@@ -36,7 +38,7 @@ if [ -n "${PACK:-}" ]; then
   timeout 240 python3 benchmarks/packing.py --device cuda:0 --json "$out/packing.jsonl" 2>&1 | tail -3
 fi
 if [ -n "${NAIVE:-}" ]; then
-  (cd benchmarks && timeout 120 python3 naive_warp.py --device cuda:0 --side 100 --json "$out/naive.jsonl" 2>&1 | tail -1)
+  (cd benchmarks && timeout 300 python3 naive_warp.py --device cuda:0 --side 100 --settle 1.3333 --json "$out/naive.jsonl" 2>&1 | tail -1)
 fi
 if [ -n "${PROFILE:-}" ]; then
   (cd benchmarks && timeout 200 python3 profile_step.py --device cuda:0 --case bed --side ${PROFILE_SIDE:-100} \
