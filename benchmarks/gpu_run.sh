@@ -38,7 +38,7 @@ if [ -n "${PACK:-}" ]; then
   timeout 240 python3 benchmarks/packing.py --device cuda:0 --json "$out/packing.jsonl" 2>&1 | tail -3
 fi
 if [ -n "${NAIVE:-}" ]; then
-  (cd benchmarks && timeout 300 python3 naive_warp.py --device cuda:0 --side 100 --settle 1.3333 --json "$out/naive.jsonl" 2>&1 | tail -1)
+  (cd benchmarks && timeout 300 python3 naive_warp.py --device cuda:0 --side 100 --settle 1.3333 --steps 200 --repeat 2 --json "$out/naive.jsonl" 2>&1 | tail -1)
 fi
 if [ -n "${PROFILE:-}" ]; then
   (cd benchmarks && timeout 200 python3 profile_step.py --device cuda:0 --case bed --side ${PROFILE_SIDE:-100} \
