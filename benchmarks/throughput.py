@@ -82,7 +82,7 @@ def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     results = []
     for block_dim, max_registers in itertools.product(args.block_dim, args.max_registers):
         sim._block_dim = block_dim
-        if max_registers != getattr(sim, "_max_registers", 0):
+        if max_registers != sim._max_registers:
             sim._max_registers = max_registers
             sim._compile()  # the step kernel with this register cap
         sim._graph = None  # recapture with this launch configuration

@@ -498,9 +498,8 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                 o = cand_off[i]
                 ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
                 xf = wp.vec3f(xl)
-                if cached:
-                    ext = -ext  # an empty box: the query finds nothing
-                qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
+                if not cached:
+                    qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)  # (only read on this path)
                 k = int(0)
                 g = int(0)
                 far = int(0)  # once the table is full: the slot of its farthest entry
