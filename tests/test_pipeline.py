@@ -253,3 +253,39 @@ def test_graph_replay_matches_direct_launches():
     assert b.graph_launches >= 2  # replayed (a list overflow on the way recaptures it)
     assert np.array_equal(a.positions(), b.positions())
     assert np.array_equal(a.angular_velocities(), b.angular_velocities())
+
+
+def test_rolling_shares_stored_with_the_rows():
+    """Each sphere entry k of row i stores max(deg_i, deg_j, 1) (uint8), saturated at 255: a
+    sphere of radius 15 r ringed by ~450 small ones has a degree above 255, and entries that
+    reach it hold 255 (the step kernel then reads the degrees itself)."""
+    from wdem.neighbors import SHARE_SATURATED
+
+    rng = np.random.default_rng(0)
+    small, big = 0.001, 0.015
+    d = rng.normal(size=(6000, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    shell = d * (big + small * 1.02)
+    keep = [0]
+    for k in range(1, len(shell)):  # a non-overlapping shell of small spheres
+        if np.min(np.linalg.norm(shell[keep] - shell[k], axis=1)) > 2.05 * small:
+            keep.append(k)
+    x = np.vstack([[0.0, 0.0, 0.0], shell[keep]])
+    r = np.r_[big, np.full(len(keep), small)]
+    contact = wdem.ContactModel(ndamp=0.2, tdamp=0.2, fric=0.4, fricr=0.01, normk=0.1)
+    scene = wdem.Scene(gravity=(0, 0, 0), contact=contact)
+    scene.add_spheres(x, r, material=MAT)
+    for half_list in (True, False):
+        sim = scene.build(half_list=half_list)
+        sim.step(2)
+        off, cnt, nbr, deg = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy(), sim.deg.numpy()
+        share = sim.share.numpy()
+        assert deg[0] > SHARE_SATURATED
+        saturated = 0
+        for i in range(sim.n):
+            for k in range(off[i], off[i] + cnt[i]):
+                j = nbr[k]
+                want = min(max(deg[i], deg[j], 1), SHARE_SATURATED)
+                assert share[k] == want, (i, j)
+                saturated += want == SHARE_SATURATED
+        assert saturated > 0

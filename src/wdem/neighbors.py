@@ -12,7 +12,8 @@ candidate neighbours ``j`` is ``nbr[off[i] : off[i] + cnt[i]]``. Full lists (CUD
 contact appears twice, once in each sphere's row (directed pairs), so the force pass is
 a per-sphere gather with no atomics; rows of fixed spheres are empty. Half lists (CPU):
 a pair is only in the row of its lower index (none if both are fixed), computed once.
-``deg[i]`` counts sphere i's sphere candidates in both directions (plane entries not included).
+``deg[i]`` counts sphere i's sphere candidates in both directions (plane entries not included);
+``share[k]`` (uint8, next to the row) holds ``max(deg_i, deg_j, 1)`` for entry k, saturated at 255.
 A pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin`` at build time.
 
 Plane walls share the rows: a free sphere whose signed distance to plane ``q`` is below
@@ -58,7 +59,7 @@ import warp as wp
 
 from .particles import ParticleTypes, make_struct
 
-__all__ = ["BondRows", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
+__all__ = ["BondRows", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
 
 
 class Status:
@@ -76,6 +77,9 @@ class Status:
     BACKUP_NEED = 9  # entries with contact history at the last rebuild (the backup's size)
     WALL_NEED = 10  # static-wall candidate triangles cached at the last rebuild (wdem.coupling.walls)
     SIZE = 16
+
+
+SHARE_SATURATED = 255  # per-entry rolling shares (uint8) at or above this are read from the degrees
 
 
 @wp.struct
@@ -420,7 +424,25 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 c += 1
         wp.atomic_add(deg, i, c)
 
+    @wp.kernel(module="unique")
+    def pair_shares(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
+                    deg: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8)):
+        # per sphere entry: max(deg_i, deg_j, 1), the count the rolling-torque limiter is shared by,
+        # saturated at SHARE_SATURATED (the step kernel then reads deg[j] itself); stored next to the
+        # row so the step needs no scattered load of the neighbour's degree
+        i = wp.tid()
+        if status[Status.OVERFLOW] != 0:
+            return
+        start = off[i]
+        n = deg.shape[0]
+        deg_i = deg[i]
+        for k in range(start, start + cnt[i]):
+            j = nbr[k]
+            if j < n:
+                share[k] = wp.uint8(wp.min(wp.max(wp.max(deg_i, deg[j]), 1), SHARE_SATURATED))
+
     ks = SimpleNamespace()
+    ks.pair_shares = pair_shares
     ks.gather_positions = gather_positions
     ks.bin_points = cells.bin_points
     ks.count_pairs = count_pairs

@@ -315,6 +315,7 @@ class Simulation:
         self.capacity = int(capacity)
         with wp.ScopedDevice(self.device):
             self.nbr = wp.zeros(self.capacity, dtype=wp.int32)
+            self.share = wp.zeros(self.capacity, dtype=wp.uint8)  # rolling shares per entry (wdem.neighbors)
             if self._history:
                 prev_nbr, prev_hist = getattr(self, "old_nbr", None), getattr(self, "old_hist", None)
                 self.hist = wp.zeros(self.capacity, dtype=self._H)
@@ -414,6 +415,8 @@ class Simulation:
         if self.half_list:
             self.deg.zero_()
             wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
+        wp.launch(nk.pair_shares, n, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share],
+                  device=self.device)
         for prov in self._providers:
             prov.rebuild(src)
 
@@ -431,7 +434,8 @@ class Simulation:
         wp.launch(
             self._step_kernel,
             self.n,
-            [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.hist, self.plane_p, self.plane_n,
+            [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
+             self.plane_n,
              f_ext, self.xref, self._params, self._gravity, self._dt_w, self._half_skin_sq,
              self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
@@ -667,7 +671,8 @@ class Simulation:
         build arguments.
         """
         arrays = {"state0": self._bufs[0], "state1": self._bufs[1], "status": self.status, "xref": self.xref,
-                  "off": self.off, "cnt": self.cnt, "deg": self.deg, "nbr": self.nbr, "f_acc": self._f_acc,
+                  "off": self.off, "cnt": self.cnt, "deg": self.deg, "nbr": self.nbr, "share": self.share,
+                  "f_acc": self._f_acc,
                   "t_acc": self._t_acc}
         if self._history:
             arrays.update(hist=self.hist, old_off=self.old_off, old_cnt=self.old_cnt, old_nbr=self.old_nbr,
@@ -923,7 +928,7 @@ class Simulation:
 
     def device_bytes(self) -> int:
         """Bytes of device memory held by the simulation's arrays (cell grid included)."""
-        arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.deg, self.nbr, self.status,
+        arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.deg, self.nbr, self.share, self.status,
                   self._f_acc, self._t_acc, self._grid.bins, self._grid.counts]
         if self._history:
             arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]

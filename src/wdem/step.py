@@ -36,7 +36,7 @@ import warp as wp
 from .coupling.plane import make_plane_functions
 from .interactions.capillary import make_capillary_functions
 from .interactions.particle_particle import make_contact_functions
-from .neighbors import Status
+from .neighbors import SHARE_SATURATED, Status
 from .particles import ParticleTypes
 
 __all__ = ["StepConfig", "make_step_kernels"]
@@ -225,6 +225,7 @@ def make_step_kernels(cfg: StepConfig):
         cnt: wp.array(dtype=wp.int32),
         deg: wp.array(dtype=wp.int32),
         nbr: wp.array(dtype=wp.int32),
+        share: wp.array(dtype=wp.uint8),
         hist: wp.array(dtype=H),
         plane_p: wp.array(dtype=V),
         plane_n: wp.array(dtype=V),
@@ -277,8 +278,11 @@ def make_step_kernels(cfg: StepConfig):
                 reach_j = p.radius + props[j].radius
                 if wp.static(cap) or wp.dot(dxj, dxj) < reach_j * reach_j:
                     # the rolling-torque limiter is shared among the contacts of either sphere (its
-                    # sphere candidates and every plane)
-                    n_share = F(wp.max(wp.max(deg_i, deg[j]), 1) + wp.static(n_planes))
+                    # sphere candidates and every plane; max(deg_i, deg_j, 1) is stored with the entry)
+                    sh = int(share[k])
+                    if sh >= wp.static(SHARE_SATURATED):
+                        sh = wp.max(wp.max(deg_i, deg[j]), 1)
+                    n_share = F(sh + wp.static(n_planes))
                     fij, ti, tj, h = pair(s, p, src[j], props[j], dxj, reach_j, hist[k], n_share, prm, dt)
                     if wp.static(history):
                         hist[k] = h
