@@ -109,17 +109,18 @@ def make_step_kernels(cfg: StepConfig):
         touching = dist_sq < reach * reach
         if touching:
             dist = wp.sqrt(dist_sq)
-            nrm = dx / dist
+            nrm = dx * (one / dist)
             d = reach - dist
             kn = cf.stiffness(p.kr, pj.kr, prm)
-            m_eff = one / (p.inv_mass + pj.inv_mass)
+            inv_m = p.inv_mass + pj.inv_mass
+            m_eff = one / inv_m
             if wp.static(rot):
                 v_rel = s.v - sj.v - wp.cross(p.radius * s.w + pj.radius * sj.w, nrm)
                 r_eff = p.radius * pj.radius / reach
                 inv_m_t = (p.inv_mass + pj.inv_mass + p.radius * p.radius * p.inv_inertia
                            + pj.radius * pj.radius * pj.inv_inertia)
                 fij, ft, troll, h_new = cf.frictional(
-                    nrm, d, v_rel, s.w - sj.w, m_eff, inv_m_t, kn, r_eff,
+                    nrm, d, v_rel, s.w - sj.w, m_eff, inv_m, inv_m_t, kn, r_eff,
                     (p.inv_inertia + pj.inv_inertia) * n_share, h, prm, dt,
                 )
                 f = fij
@@ -128,7 +129,7 @@ def make_step_kernels(cfg: StepConfig):
                 tj = -pj.radius * lever - troll
                 hn = h_new
             else:
-                f = cf.normal_force(nrm, d, s.v - sj.v, m_eff, kn, prm, dt) * nrm
+                f = cf.normal_force(nrm, d, s.v - sj.v, m_eff, inv_m, kn, prm, dt) * nrm
         if wp.static(cap):
             # liquid bridge: forms on touch, attracts until the rupture gap (interactions/capillary.py)
             wet = h.wet

@@ -303,14 +303,15 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             inv_i = zero
             if wp.static(rot):
                 inv_i = p.inv_inertia * share
-            fc, ft, troll, h = cf.frictional(nrm, d, v_rel, w_rel, m, inv_m_t, kn, p.radius, inv_i, xi, prm, dt)
+            fc, ft, troll, h = cf.frictional(nrm, d, v_rel, w_rel, m, p.inv_mass, inv_m_t, kn, p.radius, inv_i, xi,
+                                            prm, dt)
             f = fc
             xi_new = h
             if perimeter:
                 t = wp.cross(lever, ft) + troll
                 couple = -troll
         else:
-            f = cf.normal_force(nrm, d, s.v - v_wall, m, kn, prm, dt) * nrm
+            f = cf.normal_force(nrm, d, s.v - v_wall, m, p.inv_mass, kn, prm, dt) * nrm
         return f, t, xi_new, couple
 
     @wp.func

@@ -46,7 +46,7 @@ def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool
         f = V(zero, zero, zero)
         if d > zero:
             kn = cf.stiffness_wall(kr, prm)
-            fn = cf.normal_force(n, d, v, F(1.0) / inv_m, kn, prm, dt)
+            fn = cf.normal_force(n, d, v, F(1.0) / inv_m, inv_m, kn, prm, dt)
             f = fn * n
         return f
 
@@ -63,7 +63,7 @@ def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool
             kn = cf.stiffness_wall(kr, prm)
             v_rel = v - wp.cross(r * w, n)
             f, ft, troll, h = cf.frictional(
-                n, d, v_rel, w, F(1.0) / inv_m, inv_m + r * r * inv_i, kn, r, inv_i_share, xi, prm, dt
+                n, d, v_rel, w, F(1.0) / inv_m, inv_m, inv_m + r * r * inv_i, kn, r, inv_i_share, xi, prm, dt
             )
             t = wp.cross(-r * n, ft) + troll
         return f, t, h

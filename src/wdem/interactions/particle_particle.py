@@ -124,8 +124,9 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
     Returns an object with attributes:
 
     - ``stiffness(kr_i, kr_j, prm) -> K_n`` (pair; ``kr_j`` < 0 marks an infinite sphere)
-    - ``normal_force(n, d, v_rel, m_eff, kn, prm, dt) -> F_n``: normal force magnitude on i
-    - ``frictional(n, d, v_rel, w_rel, m_eff, inv_m_t, kn, r_eff, inv_i_sum, h, prm, dt)
+    - ``normal_force(n, d, v_rel, m_eff, inv_m, kn, prm, dt) -> F_n``: normal force magnitude on i
+      (``inv_m = 1 / m_eff``)
+    - ``frictional(n, d, v_rel, w_rel, m_eff, inv_m, inv_m_t, kn, r_eff, inv_i_sum, h, prm, dt)
       -> (force_i, friction_force, rolling_torque_i, h_new)`` (rotational scenes only), ``h`` of
       :func:`history_type`.
     """
@@ -155,48 +156,55 @@ def make_contact_functions(types: ParticleTypes, normk_absolute: bool, clamp: bo
             return prm.normk * kr_i
 
     @wp.func
-    def normal_force(n: V, d: F, v_rel: V, m_eff: F, kn: F, prm: Params, dt: F):
+    def normal_force_sq(n: V, d: F, v_rel: V, inv_m: F, kn: F, sq: F, prm: Params, dt: F):
         # semi-implicit dashpot: the normal velocity at the full step, with the dashpot's own
-        # deceleration over the half step taken implicitly (no bias at rest)
-        dn = two * prm.ndamp * wp.sqrt(m_eff * kn)
-        a = half * dt / m_eff
-        vn = wp.dot(v_rel, n) / (one + a * dn)
+        # deceleration over the half step taken implicitly (no bias at rest); inv_m = 1 / m*,
+        # sq = sqrt(m* K_n)
+        dn = two * prm.ndamp * sq
+        vn = wp.dot(v_rel, n) / (one + half * dt * inv_m * dn)
         fn = kn * d - dn * vn
         if wp.static(clamp):
             fn = wp.max(fn, zero)
         return fn
 
     @wp.func
+    def normal_force(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, kn: F, prm: Params, dt: F):
+        # m_eff = m*, inv_m = 1 / m* (both given: the callers have them, and a division is dear)
+        return normal_force_sq(n, d, v_rel, inv_m, kn, wp.sqrt(m_eff * kn), prm, dt)
+
+    @wp.func
     def frictional(
-        n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m_t: F, kn: F, r_eff: F, inv_i_sum: F, hist: H, prm: Params,
-        dt: F,
+        n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m: F, inv_m_t: F, kn: F, r_eff: F, inv_i_sum: F, hist: H,
+        prm: Params, dt: F,
     ):
+        # m_eff = m*, inv_m = 1 / m*. Divisions and square roots are few on purpose (each is a
+        # multi-instruction sequence on a GPU): one reciprocal serves a vector, sqrt(m* K_n)
+        # serves both dashpots (D_t = 2 TDAMP sqrt(SHEARK) sqrt(m* K_n)).
         xi = V(zero, zero, zero)
         if wp.static(struct_h):
             xi = hist.xi
         else:
             xi = hist
-        fn = normal_force(n, d, v_rel, m_eff, kn, prm, dt)
+        sq = wp.sqrt(m_eff * kn)
+        fn = normal_force_sq(n, d, v_rel, inv_m, kn, sq, prm, dt)
         vt = v_rel - wp.dot(v_rel, n) * n
         # keep the spring in the current tangent plane, with its length
         h = xi - wp.dot(xi, n) * n
-        l_old = wp.length(xi)
-        l_new = wp.length(h)
-        if l_new > zero:
-            h = h * (l_old / l_new)
+        l2_new = wp.dot(h, h)
+        if l2_new > zero:
+            h = h * wp.sqrt(wp.dot(xi, xi) / l2_new)
         h = h + vt * dt
         kt = prm.sheark * kn
-        dt_damp = two * prm.tdamp * wp.sqrt(m_eff * kt)
+        dt_damp = two * prm.tdamp * wp.sqrt(prm.sheark) * sq
         # semi-implicit dashpot with the contact point's tangential mobility inv_m_t
-        a = half * dt * inv_m_t
-        vt_full = vt / (one + a * dt_damp)
+        vt_full = vt * (one / (one + half * dt * inv_m_t * dt_damp))
         ft = -kt * h - dt_damp * vt_full
         ft_len = wp.length(ft)
         ft_max = prm.fric * fn
         if ft_len > ft_max:
             if ft_len > zero:
                 ft = ft * (ft_max / ft_len)
-            h = -(ft + dt_damp * vt_full) / kt
+            h = (ft + dt_damp * vt_full) * (-one / kt)
         torque = V(zero, zero, zero)
         h_out = H()
         if wp.static(epsd):
