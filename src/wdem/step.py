@@ -58,6 +58,7 @@ class StepConfig:
     extra_forces: bool = False  # force providers (walls, bonds) add into f_acc / t_acc before the step
     cap: bool = False  # capillary bridges (CAP = 1): wet flag in the history, attraction up to s_crit
     max_registers: int = 0  # CUDA: registers per thread of the step kernel (0: the compiler's choice)
+    fast_math: bool = False  # CUDA: compile the step kernel with fast math (approximate division and roots)
 
 
 @lru_cache(maxsize=None)
@@ -217,7 +218,8 @@ def make_step_kernels(cfg: StepConfig):
             t_acc[i] = V(zero, zero, zero)
         return f, t
 
-    @wp.kernel(module="unique", cuda_max_registers=cfg.max_registers or None)
+    @wp.kernel(module="unique", cuda_max_registers=cfg.max_registers or None,
+               module_options={"fast_math": True} if cfg.fast_math else None)
     def step(
         src: wp.array(dtype=State),
         dst: wp.array(dtype=State),
