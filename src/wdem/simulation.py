@@ -293,6 +293,7 @@ class Simulation:
         self._block_dim = 256  # CUDA threads per block of the step kernel (benchmarks/throughput.py --block-dim)
         self._max_registers = 0  # its register cap per thread, 0: the compiler's (throughput.py --max-registers)
         self._fast_math = False  # CUDA fast math for the step kernel (throughput.py --fast-math)
+        self._compact = False  # the gather's two-pass contact walk (throughput.py --compact)
         self._compile()
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._graph = None
@@ -363,6 +364,7 @@ class Simulation:
             cap=self.capillary,
             max_registers=self._max_registers,
             fast_math=self._fast_math and self.device.is_cuda,
+            compact=self._compact,
         )
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
 
