@@ -289,3 +289,36 @@ def test_rolling_shares_stored_with_the_rows():
                 assert share[k] == want, (i, j)
                 saturated += want == SHARE_SATURATED
         assert saturated > 0
+
+
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda:0", marks=requires_cuda)])
+def test_compacted_contact_walk_matches_one_pass_walk(device):
+    """The gather's two-pass walk (StepConfig.compact: a bit mask of the entries in contact per
+    chunk of 32, then the set bits) visits the same entries in the same order as the one-pass
+    loop, so the two runs agree bitwise. A 10:1 polydisperse pile settling on a floor, with
+    friction, rolling and a plane: the big spheres' rows are longer than 32 entries (several
+    chunks), and contacts open and close during the run."""
+    rng = np.random.default_rng(3)
+    g = np.arange(0.002, 0.07, 0.0033)  # a lattice of 1.5 mm spheres with 0.3 mm gaps, jittered
+    xs = np.stack(np.meshgrid(g, g, g[:12], indexing="ij"), -1).reshape(-1, 3)
+    xs += rng.uniform(-1e-4, 1e-4, xs.shape)
+    big = np.array([[0.02, 0.025, 0.017], [0.048, 0.045, 0.02]])
+    far = np.min(np.linalg.norm(xs[:, None, :] - big[None], axis=2), axis=1) > 0.0168
+    x = np.vstack([big, xs[far]])
+    r = np.r_[0.015, 0.015, np.full(far.sum(), 0.0015)]
+    contact = wdem.ContactModel(ndamp=0.2, tdamp=0.2, fric=0.4, fricr=0.02, normk=0.1)
+    runs = []
+    for compact in (False, True):
+        scene = wdem.Scene(contact=contact)
+        scene.add_spheres(x, r, material=MAT)
+        scene.add_plane((0, 0, 0), (0, 0, 1))
+        sim = scene.build(device=device, half_list=False)
+        sim._compact = compact
+        sim._compile()
+        sim._graph = None
+        sim.step(600)
+        cnt = sim.cnt.numpy()
+        assert cnt[:2].min() > 64, cnt[:2]  # the big spheres' rows span three chunks
+        runs.append((sim.positions(), sim.velocities(), sim.angular_velocities(), sim.hist.numpy()))
+    for a, b in zip(*runs):
+        assert np.array_equal(a, b)
