@@ -70,6 +70,21 @@ def settled_bed(side: int, device: str = "cpu", settle_time: float = 0.4, fric: 
     return sim.positions(), rad, box, sim.velocities(), sim.angular_velocities()
 
 
+def settled_bed_cached(side: int, device: str, settle_time: float, fricr: float, cache: str | None = None):
+    """:func:`settled_bed` (friction 0.5), read from the .npz ``cache`` if it holds this bed (same side,
+    settling time and FRICR), else settled and written there: A/B runs then time the identical bed."""
+    import os
+
+    key = np.array([side, settle_time, fricr])
+    if cache and os.path.exists(cache) and np.array_equal(np.load(cache)["key"], key):
+        c = np.load(cache)
+        return c["x"], c["rad"], float(c["box"]), c["v"], c["w"]
+    x, rad, box, v, w = settled_bed(side, device=device, settle_time=settle_time, fricr=fricr)
+    if cache:
+        np.savez(cache, key=key, x=x, rad=rad, box=box, v=v, w=w)
+    return x, rad, box, v, w
+
+
 def contacts_per_sphere(positions: np.ndarray, radii: np.ndarray) -> float:
     """Mean number of touching neighbours per sphere (brute force over a KD-tree if scipy is there)."""
     try:

@@ -26,7 +26,7 @@ import time
 import numpy as np
 import warp as wp
 
-from bed import hooke_kn, settled_bed
+from bed import hooke_kn, settled_bed_cached
 from records import append_jsonl
 
 
@@ -82,12 +82,14 @@ def main(argv=None) -> dict:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--settle", type=float, default=None, help="settling time [s] (default 0.4 s x max(1, SIDE / 30))")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
+    ap.add_argument("--bed-cache", default=None,
+                    help="an .npz to reuse the settled bed from (throughput.py --bed-cache writes the same file)")
     args = ap.parse_args(argv)
     wp.config.quiet = True
     wp.init()
     device = wp.get_device(args.device)
     settle = args.settle if args.settle is not None else 0.4 * max(1.0, args.side / 30.0)
-    x0, rad, box, v0, _ = settled_bed(args.side, device=args.device, settle_time=settle, fricr=0.01)
+    x0, rad, box, v0, _ = settled_bed_cached(args.side, args.device, settle, 0.01, args.bed_cache)
     n = len(rad)
     rho = 2500.0
     mass = 4.0 / 3.0 * np.pi * rad**3 * rho

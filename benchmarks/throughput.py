@@ -26,7 +26,7 @@ import warp as wp  # noqa: E402
 
 import wdem  # noqa: E402
 
-from bed import bed_scene, contacts_per_sphere, settled_bed  # noqa: E402
+from bed import bed_scene, contacts_per_sphere, settled_bed_cached  # noqa: E402
 from records import append_jsonl
 
 
@@ -61,14 +61,7 @@ def main(argv=None) -> dict:
     wp.config.quiet = True
     t0 = time.perf_counter()
     settle = args.settle if args.settle is not None else 0.4 * max(1.0, args.side / 30.0)
-    key = np.array([args.side, settle, args.fricr])
-    if args.bed_cache and os.path.exists(args.bed_cache) and np.array_equal(np.load(args.bed_cache)["key"], key):
-        c = np.load(args.bed_cache)
-        x, rad, box, v, w = c["x"], c["rad"], float(c["box"]), c["v"], c["w"]
-    else:
-        x, rad, box, v, w = settled_bed(args.side, device=args.device, settle_time=settle, fricr=args.fricr)
-        if args.bed_cache:
-            np.savez(args.bed_cache, key=key, x=x, rad=rad, box=box, v=v, w=w)
+    x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, args.fricr, args.bed_cache)
     t_settle = time.perf_counter() - t0
     results = []
     for order in args.order:

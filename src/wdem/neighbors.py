@@ -147,7 +147,7 @@ def make_cell_functions(F):
         bz = ((cz % g.dims[2]) + g.dims[2]) % g.dims[2]
         return bx + g.dims[0] * (by + g.dims[1] * bz)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def bin_points(xref: wp.array(dtype=V), g: Grid, status: wp.array(dtype=wp.int32)):
         i = wp.tid()
         b = bucket(g, xref[i], 13)  # the sphere's own cell
@@ -215,12 +215,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             result = wp.dot(xi - plane_p[q], plane_n[q]) < ri + skin
         return result
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
         i = wp.tid()
         xref[i] = state[i].x
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def count_pairs(
         grid: Grid,
         xref: wp.array(dtype=V),
@@ -253,12 +253,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                         c += 1
         cnt[i] = c
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def reset_word(status: wp.array(dtype=wp.int32), word: int):
         # one thread: zero a counter word (NEEDED, BACKUP_NEED) before the atomic placement
         status[word] = 0
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def assign_rows(cnt: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), off: wp.array(dtype=wp.int32)):
         # rows are placed by an atomic counter (no temporary memory, so it runs inside a CUDA graph's
         # conditional node); where a row lies does not change the physics: each row is sorted and
@@ -268,7 +268,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             return
         off[i] = wp.atomic_add(status, Status.NEEDED, cnt[i])
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def finalize_count(
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), n: int, capacity: int,
         status: wp.array(dtype=wp.int32), bin_cap: int,
@@ -280,7 +280,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         # built (or, on overflow, no further rebuild until the host has grown the buffers)
         status[Status.REBUILD] = 0
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def fill_pairs(
         grid: Grid,
         xref: wp.array(dtype=V),
@@ -375,7 +375,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 found = found or h.wet != 0
             return found
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def backup_rows(
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
         hist: wp.array(dtype=HistV), status: wp.array(dtype=wp.int32), capacity: int,
@@ -401,12 +401,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     old_hist[o] = h
                     o += 1
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def finalize_backup(status: wp.array(dtype=wp.int32), capacity: int):
         if status[Status.BACKUP_NEED] > capacity:
             flag_overflow(status)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def degree(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
                status: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32)):
         # sphere candidates per sphere counting both directions, planes not included (half lists:
@@ -424,7 +424,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 c += 1
         wp.atomic_add(deg, i, c)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def pair_shares(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
                     deg: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8)):
         # per sphere entry: max(deg_i, deg_j, 1), the count the rolling-torque limiter is shared by,

@@ -30,7 +30,7 @@ def _kernel(types: ParticleTypes):
     Q = wp.types.quaternion(F)
     rot = types.rotational
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def advance(dst: wp.array(dtype=State), quat: wp.array(dtype=Q), dt: F, status: wp.array(dtype=wp.int32)):
         i = wp.tid()
         if status[Status.HALT] != 0:

@@ -28,7 +28,7 @@ def make_relax_kernels(types: ParticleTypes, n_planes: int):
     rot = types.rotational
     zero = F(0.0)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def come_to_rest(state: wp.array(dtype=State)):
         i = wp.tid()
         s = state[i]
@@ -37,7 +37,7 @@ def make_relax_kernels(types: ParticleTypes, n_planes: int):
             s.w = V(zero, zero, zero)
         state[i] = s
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def max_overlap(
         state: wp.array(dtype=State),
         props: wp.array(dtype=Props),

@@ -85,7 +85,7 @@ def make_step_kernels(cfg: StepConfig):
     zero = F(0.0)
     one = F(1.0)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def pre_step(status: wp.array(dtype=wp.int32), n: int, bsort: int):
         # one thread: book-keeping between two steps (no other kernel runs meanwhile)
         if status[Status.HALT] != 0 or status[Status.NAN_INDEX] < n:
@@ -275,7 +275,7 @@ def make_step_kernels(cfg: StepConfig):
                 wp.atomic_add(t_acc, j, tj)
         return fij, ti
 
-    @wp.kernel(module="unique", cuda_max_registers=cfg.max_registers or None,
+    @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=cfg.max_registers or None,
                module_options={"fast_math": True} if cfg.fast_math else None)
     def step(
         src: wp.array(dtype=State),
@@ -400,7 +400,7 @@ def make_step_kernels(cfg: StepConfig):
     if not half:
         return pre_step, step, None
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def integrate(
         src: wp.array(dtype=State),
         dst: wp.array(dtype=State),

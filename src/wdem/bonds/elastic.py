@@ -503,7 +503,7 @@ def make_elastic_kernels(types: ParticleTypes):
     half = F(0.5)
     shape_tol = F(_SHAPE_TOL)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def particles(
         src: wp.array(dtype=State),
         part: wp.array(dtype=EPart),
@@ -590,7 +590,7 @@ def make_elastic_kernels(types: ParticleTypes):
             g = (p.dref * vol_other * wp.length(xi) / p.m) * mdir
         return g
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def bonds(
         src: wp.array(dtype=State),
         part: wp.array(dtype=EPart),

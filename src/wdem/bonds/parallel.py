@@ -253,7 +253,7 @@ def make_parallel_kernels(types: ParticleTypes):
             out = p * (mag / lp)
         return out + (spin * dt) * wp.cross(n, out)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def update(
         src: wp.array(dtype=State),
         props: wp.array(dtype=Props),

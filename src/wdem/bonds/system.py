@@ -135,7 +135,7 @@ def _gather_kernel(types, has_parallel: bool):
     rot = types.rotational
     zero = F(0.0)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def gather(
         src: wp.array(dtype=State),
         props: wp.array(dtype=Props),

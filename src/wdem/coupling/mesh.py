@@ -149,7 +149,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     break
         return val, integ
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def update_motion(status: wp.array(dtype=wp.int32), dt: F, motions: wp.array(dtype=Motion),
                       kt: wp.array(dtype=F), kv: wp.array(dtype=V), kc: wp.array(dtype=V),
                       poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams), lag: int):
@@ -389,7 +389,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                         bits = bits | (1 << w)
         return m, bits
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def near(
         xref: wp.array(dtype=V), props: wp.array(dtype=Props), skin: F, n_meshes: int,
         mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
@@ -431,12 +431,12 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         elif wp.static(hist_on):
             clear_slots(hist, i, 0)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def finalize_near(status: wp.array(dtype=wp.int32), cand_cap: int):
         if status[Status.WALL_NEED] > cand_cap:
             flag_overflow(status)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def contacts(
         src: wp.array(dtype=State), props: wp.array(dtype=Props), status: wp.array(dtype=wp.int32),
         deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
@@ -671,7 +671,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             rec_f[i] = f
             rec_t[i] = t
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def tie_setup(state: wp.array(dtype=State), ids: wp.array(dtype=wp.int32), walls: wp.array(dtype=wp.int32),
                   mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), face_out: wp.array(dtype=wp.int32),
                   bary_out: wp.array(dtype=V), offset_out: wp.array(dtype=V)):
@@ -688,7 +688,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         bary_out[k] = bary
         offset_out[k] = xl - cl
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def tie_step(dst: wp.array(dtype=State), ids: wp.array(dtype=wp.int32), walls: wp.array(dtype=wp.int32),
                  faces: wp.array(dtype=wp.int32), bary: wp.array(dtype=V), offset: wp.array(dtype=V),
                  mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),

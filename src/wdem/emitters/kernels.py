@@ -109,7 +109,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
         jv = F(wp.randf(rng)) - F(0.5)
         return r, ju, jv
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def inject(
         status: wp.array(dtype=wp.int32), dt: wp.float64, n_src: int, defs: wp.array(dtype=Source),
         states: wp.array(dtype=SourceState), grid: Grid, state: wp.array(dtype=State),
@@ -214,7 +214,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
         counters[Counter.FREE] = top
         counters[Counter.RECENT] = n_recent
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def recycle(counters: wp.array(dtype=wp.int32), free: wp.array(dtype=wp.int32),
                 pending: wp.array(dtype=wp.int32)):
         # one thread, first in a list rebuild: slots retired at the previous rebuild become free
@@ -236,7 +236,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
         c = (i / (dims[0] * dims[1])) % dims[2]
         return origin + cell * V(F(a), F(b), F(c))
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def retire(state: wp.array(dtype=State), props: wp.array(dtype=Props), counters: wp.array(dtype=wp.int32),
                pending: wp.array(dtype=wp.int32), lo: V, hi: V, freeze: int, origin: V, cell: F, dims: wp.vec3i):
         i = wp.tid()

@@ -48,6 +48,8 @@ from __future__ import annotations
 
 import warp as wp
 
+wp.set_module_options({"enable_backward": False})  # no gradients: half the code to compile
+
 __all__ = [
     "signed_distance",
     "count_neighbors",
