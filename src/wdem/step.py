@@ -316,8 +316,6 @@ def make_step_kernels(cfg: StepConfig):
                 return
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
-        fw = V(zero, zero, zero)  # the planes' part, added after the pairs
-        tw = V(zero, zero, zero)
         start = off[i]
         deg_i = deg[i]
         n = src.shape[0]
@@ -351,8 +349,8 @@ def make_step_kernels(cfg: StepConfig):
                     j = nbr[k]
                     if wp.static(n_planes > 0) and j >= n:
                         fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, dt)
-                        fw += fq
-                        tw += tq
+                        f += fq
+                        t += tq
                     else:
                         dxj = s.x - src[j].x
                         fij, ti = pair_entry(k, j, s, p, dxj, p.radius + props[j].radius, deg_i, src, props, deg,
@@ -366,8 +364,8 @@ def make_step_kernels(cfg: StepConfig):
                 if wp.static(n_planes > 0) and j >= n:
                     # plane j - N (its entries come last in the row; only free spheres have them)
                     fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, dt)
-                    fw += fq
-                    tw += tq
+                    f += fq
+                    t += tq
                 else:
                     # a candidate that does not touch (about a third of a settled bed's entries) reads
                     # only the neighbour's position and radius, not its state, properties or history
@@ -380,9 +378,6 @@ def make_step_kernels(cfg: StepConfig):
                         t += ti
                     elif wp.static(history):
                         hist[k] = H()  # apart: the spring is gone
-        if wp.static(n_planes > 0):
-            f += fw
-            t += tw
         if wp.static(half):
             wp.atomic_add(f_acc, i, f)
             if wp.static(rot):
