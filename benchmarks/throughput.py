@@ -45,10 +45,9 @@ def main(argv=None) -> dict:
     ap.add_argument("--max-registers", type=int, nargs="+", default=[0],
                     help="CUDA register cap per thread of the step kernel (0: the compiler's choice); several "
                          "values: each is timed with each --block-dim")
-    ap.add_argument("--fast-math", type=int, nargs="+", default=[0], choices=[0, 1],
-                    help="1: compile the CUDA step kernel with fast math; several values: each is timed")
-    ap.add_argument("--compact", type=int, nargs="+", default=[0], choices=[0, 1],
-                    help="1: the gather's two-pass contact walk (StepConfig.compact); several values: each is timed")
+    ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
+                    help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
+                         "division and roots (0); several values: each is timed")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
     ap.add_argument("--order", nargs="+", default=["lattice"], choices=["lattice", "morton"],
                     help="sphere listing: the lattice's (x-major rows of z-columns) or wdem.spatial_order's Z-order "
@@ -77,14 +76,12 @@ def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
     results = []
-    for block_dim, max_registers, fast, compact in itertools.product(args.block_dim, args.max_registers,
-                                                                     args.fast_math, args.compact):
+    for block_dim, max_registers, fast in itertools.product(args.block_dim, args.max_registers, args.fast_math):
         sim._block_dim = block_dim
-        if (max_registers, bool(fast), bool(compact)) != (sim._max_registers, sim._fast_math, sim._compact):
+        if (max_registers, bool(fast)) != (sim._max_registers, sim._fast_math):
             sim._max_registers = max_registers
             sim._fast_math = bool(fast)
-            sim._compact = bool(compact)
-            sim._compile()  # the step kernel with this register cap, math and contact walk
+            sim._compile()  # the step kernel with this register cap and math
         sim._graph = None  # recapture with this launch configuration
         sim.step(40)
         wp.synchronize_device(sim.device)
@@ -111,7 +108,6 @@ def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
             "block_dim": block_dim,
             "max_registers": max_registers,
             "fast_math": bool(fast),
-            "compact": bool(compact),
             "step_kernel_registers": kprops.get("register_count"),
             "step_kernel_local_bytes": kprops.get("local_memory_size"),
             "particle_steps_per_s": statistics.median(rates),
@@ -128,8 +124,8 @@ def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
         print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
               + (f", {kprops['register_count']} registers" if kprops else "")
-              + (f", block_dim {block_dim}, max_registers {max_registers}, fast_math {fast}, compact {compact}"
-                 if max(len(args.block_dim), len(args.max_registers), len(args.fast_math), len(args.compact)) > 1
+              + (f", block_dim {block_dim}, max_registers {max_registers}, fast_math {fast}"
+                 if max(len(args.block_dim), len(args.max_registers), len(args.fast_math)) > 1
                  else "")
               + (f", {order} order" if len(args.order) > 1 else ""))
         append_jsonl(args.json, res)

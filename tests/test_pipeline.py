@@ -13,7 +13,7 @@ MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
 
 
 def agitated_box(n_side=8, fric=0.4, seed=0, speed=0.5, precision="float32", bsort=None, safe=True,
-                 device="cpu", half_list=None):
+                 device="cpu", half_list=None, fast_math=None):
     """A dense, shaken box: spheres of 3-5 mm, random velocities, gravity, six planes."""
     rng = np.random.default_rng(seed)
     pitch = 0.0105
@@ -26,7 +26,8 @@ def agitated_box(n_side=8, fric=0.4, seed=0, speed=0.5, precision="float32", bso
     scene = wdem.Scene(contact=contact)
     scene.add_spheres(x, r, material=MAT, velocities=v)
     add_closed_box(scene, n_side * pitch)
-    return scene.build(precision=precision, bsort=bsort, safe=safe, device=device, half_list=half_list)
+    return scene.build(precision=precision, bsort=bsort, safe=safe, device=device, half_list=half_list,
+                       fast_math=fast_math)
 
 
 # the CPU's two schedules and CUDA's (full lists, steps captured in CUDA graphs)
@@ -212,10 +213,13 @@ def test_external_force_acts():
     assert isinstance(sim.external_forces, type(sim.state))  # a device array, zero-copy
 
 
-def test_nan_stops_with_step_and_index():
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda:0", marks=requires_cuda)])
+def test_nan_stops_with_step_and_index(device):
+    """A non-finite state halts at its step with the sphere's index (on CUDA with the default fast
+    math too: it approximates division and roots but keeps IEEE infinities and NaNs)."""
     scene = wdem.Scene(gravity=(0, 0, 0), contact=wdem.ContactModel())
     scene.add_spheres([[0, 0, 0], [1, 0, 0]], 0.01, material=MAT)
-    sim = scene.build(dt=1e-4)
+    sim = scene.build(dt=1e-4, device=device)
     sim.step(5)
     forces = np.zeros((2, 3))
     forces[1, 0] = np.finfo(np.float32).max
@@ -291,34 +295,18 @@ def test_rolling_shares_stored_with_the_rows():
         assert saturated > 0
 
 
-@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda:0", marks=requires_cuda)])
-def test_compacted_contact_walk_matches_one_pass_walk(device):
-    """The gather's two-pass walk (StepConfig.compact: a bit mask of the entries in contact per
-    chunk of 32, then the set bits) visits the same entries in the same order as the one-pass
-    loop, so the two runs agree bitwise. A 10:1 polydisperse pile settling on a floor, with
-    friction, rolling and a plane: the big spheres' rows are longer than 32 entries (several
-    chunks), and contacts open and close during the run."""
-    rng = np.random.default_rng(3)
-    g = np.arange(0.002, 0.07, 0.0033)  # a lattice of 1.5 mm spheres with 0.3 mm gaps, jittered
-    xs = np.stack(np.meshgrid(g, g, g[:12], indexing="ij"), -1).reshape(-1, 3)
-    xs += rng.uniform(-1e-4, 1e-4, xs.shape)
-    big = np.array([[0.02, 0.025, 0.017], [0.048, 0.045, 0.02]])
-    far = np.min(np.linalg.norm(xs[:, None, :] - big[None], axis=2), axis=1) > 0.0168
-    x = np.vstack([big, xs[far]])
-    r = np.r_[0.015, 0.015, np.full(far.sum(), 0.0015)]
-    contact = wdem.ContactModel(ndamp=0.2, tdamp=0.2, fric=0.4, fricr=0.02, normk=0.1)
-    runs = []
-    for compact in (False, True):
-        scene = wdem.Scene(contact=contact)
-        scene.add_spheres(x, r, material=MAT)
-        scene.add_plane((0, 0, 0), (0, 0, 1))
-        sim = scene.build(device=device, half_list=False)
-        sim._compact = compact
-        sim._compile()
-        sim._graph = None
-        sim.step(600)
-        cnt = sim.cnt.numpy()
-        assert cnt[:2].min() > 64, cnt[:2]  # the big spheres' rows span three chunks
-        runs.append((sim.positions(), sim.velocities(), sim.angular_velocities(), sim.hist.numpy()))
-    for a, b in zip(*runs):
-        assert np.array_equal(a, b)
+
+
+@requires_cuda
+def test_cuda_fast_math_matches_ieee_math():
+    """CUDA's default fast math (approximate division and square roots, within 2 ulp of float32)
+    against IEEE-rounded math: 100 steps of the agitated frictional box. Reference: the IEEE run.
+    Tolerance as for the CPU-CUDA comparison (1e-5 m, 5e-4 m/s): rounding differences of a few
+    ulp, grown over 100 steps of colliding spheres."""
+    a = agitated_box(seed=8, device="cuda:0")
+    b = agitated_box(seed=8, device="cuda:0", fast_math=False)
+    assert a._fast_math and not b._fast_math
+    a.step(100)
+    b.step(100)
+    np.testing.assert_allclose(a.positions(), b.positions(), atol=1e-5)
+    np.testing.assert_allclose(a.velocities(), b.velocities(), atol=5e-4)

@@ -57,7 +57,7 @@ class Simulation:
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
                  dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None,
-                 orientations=False) -> None:
+                 orientations=False, fast_math=None) -> None:
         wp.init()
         self.device = wp.get_device(device)
         n_spheres = scene.num_spheres
@@ -292,8 +292,8 @@ class Simulation:
         self._external = False
         self._block_dim = 256  # CUDA threads per block of the step kernel (benchmarks/throughput.py --block-dim)
         self._max_registers = 0  # its register cap per thread, 0: the compiler's (throughput.py --max-registers)
-        self._fast_math = False  # CUDA fast math for the step kernel (throughput.py --fast-math)
-        self._compact = False  # the gather's two-pass contact walk (throughput.py --compact)
+        # CUDA fast math for the step kernel (Scene.build(fast_math=...), throughput.py --fast-math)
+        self._fast_math = self.device.is_cuda if fast_math is None else bool(fast_math)
         self._compile()
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._graph = None
@@ -364,7 +364,6 @@ class Simulation:
             cap=self.capillary,
             max_registers=self._max_registers,
             fast_math=self._fast_math and self.device.is_cuda,
-            compact=self._compact,
         )
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
 

@@ -59,7 +59,6 @@ class StepConfig:
     cap: bool = False  # capillary bridges (CAP = 1): wet flag in the history, attraction up to s_crit
     max_registers: int = 0  # CUDA: registers per thread of the step kernel (0: the compiler's choice)
     fast_math: bool = False  # CUDA: compile the step kernel with fast math (approximate division and roots)
-    compact: bool = False  # gather: walk a row's contacts compacted by a bit mask (see the step kernel)
 
 
 @lru_cache(maxsize=None)
@@ -219,28 +218,6 @@ def make_step_kernels(cfg: StepConfig):
             t_acc[i] = V(zero, zero, zero)
         return f, t
 
-    compact = cfg.compact and not half and not cap
-
-    @wp.func
-    def lowest_bit(m: wp.uint32):
-        """Index of the lowest set bit of m (m != 0): trailing zeros by halving."""
-        b = int(0)
-        if (m & wp.uint32(0xFFFF)) == wp.uint32(0):
-            b += 16
-            m = m >> wp.uint32(16)
-        if (m & wp.uint32(0xFF)) == wp.uint32(0):
-            b += 8
-            m = m >> wp.uint32(8)
-        if (m & wp.uint32(0xF)) == wp.uint32(0):
-            b += 4
-            m = m >> wp.uint32(4)
-        if (m & wp.uint32(0x3)) == wp.uint32(0):
-            b += 2
-            m = m >> wp.uint32(2)
-        if (m & wp.uint32(0x1)) == wp.uint32(0):
-            b += 1
-        return b
-
     @wp.func
     def plane_entry(
         k: int, q: int, s: State, p: Props, deg_i: int, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
@@ -320,64 +297,25 @@ def make_step_kernels(cfg: StepConfig):
         deg_i = deg[i]
         n = src.shape[0]
         end = start + cnt[i]
-        if wp.static(compact):
-            # two passes per chunk of 32 row entries: the first reads only positions and radii and
-            # marks the entries in contact (and the planes) in a bit mask, the second walks the set
-            # bits, lowest first. A warp then computes its threads' k-th contacts together instead
-            # of its threads' k-th row entries (about a third of which do not touch), so fewer
-            # lanes idle on the long contact path. The same entries in the same order: results
-            # are bitwise those of the one-pass loop.
-            c = start
-            while c < end:
-                ce = wp.min(c + 32, end)
-                mask = wp.uint32(0)
-                for k in range(c, ce):
-                    j = nbr[k]
-                    bit = wp.uint32(1) << wp.uint32(k - c)
-                    if wp.static(n_planes > 0) and j >= n:
-                        mask = mask | bit
-                    else:
-                        dxj = s.x - src[j].x
-                        reach_j = p.radius + props[j].radius
-                        if wp.dot(dxj, dxj) < reach_j * reach_j:
-                            mask = mask | bit
-                        elif wp.static(history):
-                            hist[k] = H()  # apart: the spring is gone
-                while mask != wp.uint32(0):
-                    k = c + lowest_bit(mask)
-                    mask = mask & (mask - wp.uint32(1))
-                    j = nbr[k]
-                    if wp.static(n_planes > 0) and j >= n:
-                        fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, dt)
-                        f += fq
-                        t += tq
-                    else:
-                        dxj = s.x - src[j].x
-                        fij, ti = pair_entry(k, j, s, p, dxj, p.radius + props[j].radius, deg_i, src, props, deg,
-                                             share, hist, prm, dt, f_acc, t_acc)
-                        f += fij
-                        t += ti
-                c = ce
-        else:
-            for k in range(start, end):
-                j = nbr[k]
-                if wp.static(n_planes > 0) and j >= n:
-                    # plane j - N (its entries come last in the row; only free spheres have them)
-                    fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, dt)
-                    f += fq
-                    t += tq
-                else:
-                    # a candidate that does not touch (about a third of a settled bed's entries) reads
-                    # only the neighbour's position and radius, not its state, properties or history
-                    dxj = s.x - src[j].x
-                    reach_j = p.radius + props[j].radius
-                    if wp.static(cap) or wp.dot(dxj, dxj) < reach_j * reach_j:
-                        fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, dt,
-                                             f_acc, t_acc)
-                        f += fij
-                        t += ti
-                    elif wp.static(history):
-                        hist[k] = H()  # apart: the spring is gone
+        for k in range(start, end):
+            j = nbr[k]
+            if wp.static(n_planes > 0) and j >= n:
+                # plane j - N (its entries come last in the row; only free spheres have them)
+                fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, dt)
+                f += fq
+                t += tq
+            else:
+                # a candidate that does not touch (about a third of a settled bed's entries) reads
+                # only the neighbour's position and radius, not its state, properties or history
+                dxj = s.x - src[j].x
+                reach_j = p.radius + props[j].radius
+                if wp.static(cap) or wp.dot(dxj, dxj) < reach_j * reach_j:
+                    fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, dt,
+                                         f_acc, t_acc)
+                    f += fij
+                    t += ti
+                elif wp.static(history):
+                    hist[k] = H()  # apart: the spring is gone
         if wp.static(half):
             wp.atomic_add(f_acc, i, f)
             if wp.static(rot):
