@@ -3,10 +3,10 @@
 # Run from the project root on a CUDA host with warp-lang importable (pytest optional);
 # results go to ${OUT:-out}/. Options (environment): SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N),
 # PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1.
-# What the open issues still need from an H100 (each under 10 minutes):
-#   SIDES="100" ORDER="lattice morton" bash benchmarks/gpu_run.sh   # issue 3 acceptance 3 (3e9 at 1M)
-#   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh   # the 1e7 figure (settling takes minutes)
-#   NAIVE=1 SIDES="" bash benchmarks/gpu_run.sh                      # the plain-Warp floor
+# Issue 3 on an H100 (each under 10 minutes):
+#   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh             # acceptance 3 (3e9 at 1M), RESULTS.md
+#   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh    # the 1e7 figure (settling takes minutes)
+#   NAIVE=1 SIDES="" bash benchmarks/gpu_run.sh                       # the plain-Warp floor
 # (SETTLE: the bed's settling time [s], default 0.4 x SIDE / 30; ORDER: sphere listings to time,
 # see throughput.py --order). Compare with the CPU afterwards:
 #   python benchmarks/cpu_vs_cuda.py --device cpu --out cpu.npz
