@@ -419,9 +419,10 @@ class Scene:
                 (``sim.orientations()``, USD; :mod:`wdem.orientation`; 16 B per sphere).
             record_wall_forces: keep each sphere's total mesh-wall force and torque of the last
                 step (``sim.walls.rec_f``, ``rec_t``; 24 B per sphere; for checks and output).
-            fast_math: compile the CUDA step kernel with fast math (approximate division and
-                square roots, within 2 units in the last place of float32; denormals flushed to
-                zero). Default on for CUDA devices: about 4% faster on an H100
+            fast_math: compile the CUDA contact kernels (spheres and planes, mesh walls) with
+                fast math (approximate division and square roots, within 2 units in the last
+                place of float32; denormals flushed to zero). Default on for CUDA devices: the
+                step kernel is about 4% faster on an H100
                 (``benchmarks/RESULTS.md``); ``False`` keeps IEEE-rounded division and roots.
                 Ignored on the CPU (the CPU kernels are always IEEE-rounded).
         """

@@ -263,6 +263,8 @@ class Simulation:
                                                 self.cnt, self.plane_p, self.plane_n, self.status] + self._nk_extra)
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
+            # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)
+            self._fast_math = self.device.is_cuda if fast_math is None else bool(fast_math)
             # force providers: kernels of other interaction families run before the step kernel
             self._providers = []
             self.walls = None
@@ -292,8 +294,6 @@ class Simulation:
         self._external = False
         self._block_dim = 256  # CUDA threads per block of the step kernel (benchmarks/throughput.py --block-dim)
         self._max_registers = 0  # its register cap per thread, 0: the compiler's (throughput.py --max-registers)
-        # CUDA fast math for the step kernel (Scene.build(fast_math=...), throughput.py --fast-math)
-        self._fast_math = self.device.is_cuda if fast_math is None else bool(fast_math)
         self._compile()
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._graph = None

@@ -111,8 +111,10 @@ def make_wall_types(F):
 
 @lru_cache(maxsize=None)
 def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int, has_meshes: bool,
-                      has_beams: bool, friction: bool, record: bool, cap: bool = False):
-    """Kernels of one specialisation: ``update_motion``, ``near``, ``contacts`` (see module notes)."""
+                      has_beams: bool, friction: bool, record: bool, cap: bool = False, fast_math: bool = False):
+    """Kernels of one specialisation: ``update_motion``, ``near``, ``contacts`` (see module notes).
+    ``fast_math``: the CUDA contact kernel with approximate division and roots (the candidate
+    search stays IEEE-rounded)."""
     F = types.F
     V = types.V
     State = types.State
@@ -436,7 +438,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         if status[Status.WALL_NEED] > cand_cap:
             flag_overflow(status)
 
-    @wp.kernel(module="unique", enable_backward=False)
+    @wp.kernel(module="unique", enable_backward=False, module_options={"fast_math": True} if fast_math else None)
     def contacts(
         src: wp.array(dtype=State), props: wp.array(dtype=Props), status: wp.array(dtype=wp.int32),
         deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),

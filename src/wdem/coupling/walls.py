@@ -71,7 +71,8 @@ class WallSystem:
         wt = make_wall_types(F)
         self._wt = wt
         self.kernels = make_wall_kernels(types, contact.normk < 0, sim.n_planes, self.n_meshes > 0,
-                                         len(self.beams) > 0, self.friction, self.record, self.cap)
+                                         len(self.beams) > 0, self.friction, self.record, self.cap,
+                                         sim._fast_math and sim.device.is_cuda)
         dev = sim.device
         n = sim.n
         self._host_motion = []  # walls with a Python callable: (index, motion)
