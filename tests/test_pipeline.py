@@ -198,6 +198,15 @@ def test_float64_matches_float32():
     np.testing.assert_allclose(a.positions(), b.positions(), atol=1e-5)
 
 
+def test_fast_math_must_be_a_bool_or_none():
+    """A misspelt flag (a string is truthy) is refused with the accepted values, not taken as True."""
+    scene = wdem.Scene(contact=wdem.ContactModel())
+    scene.add_spheres([[0, 0, 0]], 0.01, material=MAT)
+    with pytest.raises(TypeError, match="fast_math must be True, False or None"):
+        scene.build(fast_math="no")
+    assert not scene.build(fast_math=None)._fast_math  # the CPU default: IEEE math
+
+
 def test_external_force_acts():
     """A constant external force F on a free sphere: x(t) = x0 + F t^2 / (2 m) (leapfrog is exact
     for constant force up to the half-step offset x0 + F dt t / (2m))."""
@@ -293,8 +302,6 @@ def test_rolling_shares_stored_with_the_rows():
                 assert share[k] == want, (i, j)
                 saturated += want == SHARE_SATURATED
         assert saturated > 0
-
-
 
 
 @requires_cuda

@@ -264,6 +264,8 @@ class Simulation:
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)
+            if fast_math is not None and not isinstance(fast_math, (bool, np.bool_)):
+                raise TypeError(f"fast_math must be True, False or None (on for CUDA), got {fast_math!r}")
             self._fast_math = self.device.is_cuda if fast_math is None else bool(fast_math)
             # force providers: kernels of other interaction families run before the step kernel
             self._providers = []

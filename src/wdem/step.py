@@ -118,8 +118,7 @@ def make_step_kernels(cfg: StepConfig):
             if wp.static(rot):
                 v_rel = s.v - sj.v - wp.cross(p.radius * s.w + pj.radius * sj.w, nrm)
                 r_eff = p.radius * pj.radius / reach
-                inv_m_t = (p.inv_mass + pj.inv_mass + p.radius * p.radius * p.inv_inertia
-                           + pj.radius * pj.radius * pj.inv_inertia)
+                inv_m_t = inv_m + p.radius * p.radius * p.inv_inertia + pj.radius * pj.radius * pj.inv_inertia
                 fij, ft, troll, h_new = cf.frictional(
                     nrm, d, v_rel, s.w - sj.w, m_eff, inv_m, inv_m_t, kn, r_eff,
                     (p.inv_inertia + pj.inv_inertia) * n_share, h, prm, dt,
