@@ -61,15 +61,15 @@ def main(argv=None) -> dict:
     sim = build(args)
     sim.step(200)  # compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
-    b0 = int(sim.status.numpy()[6])
+    b0 = sim.stats().list_builds
     t = time.perf_counter()
     sim.step(args.steps)
     wp.synchronize_device(sim.device)
     graph_step = (time.perf_counter() - t) / args.steps
-    builds = int(sim.status.numpy()[6]) - b0
+    builds = sim.stats().list_builds - b0
 
     sim.use_graph = False
-    sim._graph = None
+    sim.invalidate_graph()
     sim.step(2)
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMSET | wp.TIMING_MEMCPY)
     sim.step(args.steps)

@@ -91,7 +91,7 @@ def main() -> None:
     scene, n_tri = silo_scene(args.n, args.triangles, state=state)
     sim = scene.build(device=args.device, dt=1e-5)
     if args.wall_block_dim:
-        sim.walls._block_dim = args.wall_block_dim
+        sim.walls.block_dim = args.wall_block_dim
     sim.step(20)
     wp.synchronize_device(sim.device)
     t0 = time.perf_counter()
@@ -104,7 +104,7 @@ def main() -> None:
         # as the step loop runs: replayed in CUDA graphs of 20 (host launch latency excluded)
         with wp.ScopedCapture(device=sim.device, force_module_load=True) as cap:
             for _ in range(20):
-                walls.apply(state)
+                walls.accumulate(state)
         reps = max(1, args.steps // 20)
         wp.capture_launch(cap.graph)
         wp.synchronize_device(sim.device)
@@ -116,12 +116,12 @@ def main() -> None:
     else:
         t0 = time.perf_counter()
         for _ in range(args.steps):
-            walls.apply(state)
+            walls.accumulate(state)
         wp.synchronize_device(sim.device)
         wall = time.perf_counter() - t0
-    sim._f_acc.zero_()
+    sim.context.forces.zero_()
     if sim.rotational:
-        sim._t_acc.zero_()
+        sim.context.torques.zero_()
     near = int(np.count_nonzero(walls.mask.numpy()))
     from bed import contacts_per_sphere
 
@@ -130,7 +130,7 @@ def main() -> None:
         "benchmark": "silo", "device": str(sim.device), "name": getattr(sim.device, "name", ""),
         "cpu": platform.processor() or platform.machine(), "n": sim.n, "triangles": n_tri,
         "near_wall": near, "contacts_per_sphere": cps, "steps": args.steps, "total_s": total, "wall_s": wall,
-        "particle_s": total - wall, "wall_fraction": wall / total, "wall_block_dim": walls._block_dim,
+        "particle_s": total - wall, "wall_fraction": wall / total, "wall_block_dim": walls.block_dim,
         "particle_steps_per_s": sim.n * args.steps / total, "bytes_per_sphere": sim.device_bytes() / sim.n,
     }
     print(f"silo: {sim.n} spheres ({near} near the wall, {cps:.2f} contacts each), {n_tri} triangles on {sim.device}: "

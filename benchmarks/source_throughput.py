@@ -62,7 +62,7 @@ def main() -> None:
         wall = timed(sim, args.steps)
         if label not in results or wall < results[label]["wall_s"]:
             results[label] = {"wall_s": wall, "particle_steps_per_s": n * args.steps / wall, "count": sim.count,
-                              "list_builds": int(sim.status.numpy()[6])}
+                              "list_builds": sim.stats().list_builds}
     ratio = results["with source"]["particle_steps_per_s"] / results["without source"]["particle_steps_per_s"]
     for label, r in results.items():
         print(f"{label:15s}: {r['particle_steps_per_s']:.3g} particle-steps/s ({r['count']} spheres at the end, "

@@ -186,8 +186,7 @@ class Stepper:
     def __init__(self, sim):
         self.sim = sim
         self.wall = 0.0
-        if sim.device.is_cuda and getattr(sim, "use_graph", False) and hasattr(sim, "_capture"):
-            sim._capture()  # capture the step graph outside the timer (it launches nothing)
+        sim.capture_graph()  # capture the step graph outside the timer (it launches nothing)
 
     def step(self, n: int) -> None:
         if n <= 0:
@@ -530,7 +529,7 @@ def run_gas(args, precision, fraction, bsort, skin, duration, samples=10) -> Poi
         for k in range(1, samples + 1):
             st.step(k * total // samples - st.sim.steps)
             drift.append(energy(st) / e0 - 1.0)
-        builds = int(st.sim.status.numpy()[6])
+        builds = st.sim.stats().list_builds
         return st, max(abs(d) for d in drift), {"drift": drift, "list_builds": builds,
                                                  "simulated_s": st.sim.time}
 
@@ -588,7 +587,7 @@ def run_bed(args, precision, fraction, bsort, skin, settle) -> Point:
         bias = contact.ndamp * sim.dt * float(np.sum(np.sqrt(kn[on] / m[on]) * kn[on] * d[on])) / max(floor, 1e-300)
         return st, err, {"floor_over_W": floor / weight, "side_friction_over_W": side / weight,
                          "floor_only_error": abs(floor - weight) / weight, "kinetic_energy_J": ke,
-                         "list_builds": int(sim.status.numpy()[6]),
+                         "list_builds": sim.stats().list_builds,
                          "max_floor_overlap_over_r": float(np.max(d / rad)), "dashpot_bias_model": bias}
 
     p = measure(once, p)

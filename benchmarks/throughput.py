@@ -77,26 +77,22 @@ def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     wp.synchronize_device(sim.device)
     results = []
     for block_dim, max_registers, fast in itertools.product(args.block_dim, args.max_registers, args.fast_math):
-        sim._block_dim = block_dim
-        if (max_registers, bool(fast)) != (sim._max_registers, sim._fast_math):
-            sim._max_registers = max_registers
-            sim._fast_math = bool(fast)
-            sim._compile()  # the step kernel with this register cap and math
-        sim._graph = None  # recapture with this launch configuration
+        # the step kernel with this register cap and math (recompiled if needed), graph recaptured
+        sim.set_launch(block_dim=block_dim, max_registers=max_registers, fast_math=bool(fast))
         sim.step(40)
         wp.synchronize_device(sim.device)
         rates = []
         for _ in range(args.repeat):
-            b0 = int(sim.status.numpy()[6])
+            b0 = sim.stats().list_builds
             t = time.perf_counter()
             sim.step(args.steps)
             wp.synchronize_device(sim.device)
             dt = time.perf_counter() - t
             rates.append(sim.n * args.steps / dt)
-        builds = int(sim.status.numpy()[6]) - b0
+        builds = sim.stats().list_builds - b0
         kprops = {}
         if sim.device.is_cuda and hasattr(wp, "get_cuda_kernel_properties"):
-            kprops = wp.get_cuda_kernel_properties(sim._step_kernel, sim.device, block_dim=block_dim)
+            kprops = wp.get_cuda_kernel_properties(sim.step_kernel, sim.device, block_dim=block_dim)
         res = {
             "device": str(sim.device),
             "device_name": sim.device.name,

@@ -1,6 +1,6 @@
 """Two-sphere head-on impact (SPEC 8, issue 2 acceptance 1 and 6).
 
-Reference: the linear spring-dashpot normal law of wdem.interactions.particle_particle.
+Reference: the linear spring-dashpot normal law of wdem.interactions.linear.
 - clamped (default): restitution and force duration from the ODE m* x'' = -max(Kn x + Dn x', 0)
   solved with scipy (rtol 1e-11);
 - unclamped: e = exp(-pi z / sqrt(1 - z^2)) and duration pi / omega_d.

@@ -67,7 +67,7 @@ def test_no_contact_is_missed_between_rebuilds(half_list):
         gap = np.einsum("iqk,qk->iq", x[:, None, :] - pp[None], pn) - sim.radii()[:, None]
         for i, q in zip(*np.nonzero(gap < 0.0)):
             assert listed(sim, i, sim.n + q), (sim.steps, i, q)
-    assert sim.status.numpy()[6] > 3  # several rebuilds happened on the way
+    assert sim.stats().list_builds > 3  # several rebuilds happened on the way
 
 
 @pytest.mark.parametrize("half_list", [True, False])
@@ -161,7 +161,7 @@ def test_history_survives_rebuild():
         sim.step(3000)
         results.append(sim.positions())
         if bsort == 1:
-            assert sim.status.numpy()[6] >= 3000
+            assert sim.stats().list_builds >= 3000
     np.testing.assert_array_equal(results[0], results[1])
 
 

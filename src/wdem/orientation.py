@@ -17,6 +17,7 @@ from functools import lru_cache
 import numpy as np
 import warp as wp
 
+from .feature import Feature
 from .neighbors import Status
 from .particles import ParticleTypes
 
@@ -45,29 +46,41 @@ def _kernel(types: ParticleTypes):
     return advance
 
 
-class OrientationTracker:
-    """Per-sphere orientation quaternions of a simulation (a post-step provider)."""
+class OrientationTracker(Feature):
+    """Per-sphere orientation quaternions of a simulation (a feature that runs after each step)."""
+
+    name = "orientations"
 
     def __init__(self, sim) -> None:
         self.sim = sim
         Q = wp.types.quaternion(sim.types.F)
-        q0 = np.zeros((sim.n, 4), dtype=sim._np_float)
+        q0 = np.zeros((sim.n, 4), dtype=sim.context.np_float)
         q0[:, 3] = 1.0
         self.quat = wp.array(q0, dtype=Q, device=sim.device)
         self._advance = _kernel(sim.types)
+        self._reset = _reset_kernel(sim.types.F)
 
-    def post_step(self, dst) -> None:
+    def after_step(self, dst) -> None:
         sim = self.sim
-        wp.launch(self._advance, sim.n, [dst, self.quat, sim._dt_w, sim.status], device=sim.device)
+        wp.launch(self._advance, sim.n, [dst, self.quat, sim.context.dt, sim.status], device=sim.device)
 
-    def rebuild(self, src) -> None:
-        pass
+    def reset_slots(self, slots, counters, count_index: int) -> None:
+        """A reused slot's sphere starts unrotated."""
+        wp.launch(self._reset, self.sim.n, [slots, counters, count_index, self.quat], device=self.sim.device)
 
-    def apply(self, src) -> None:
-        pass
-
-    def arrays(self) -> dict:
+    def checkpoint_arrays(self) -> dict:
         return {"orientations": self.quat}
 
-    def device_bytes(self) -> int:
-        return int(self.quat.capacity)
+
+@lru_cache(maxsize=None)
+def _reset_kernel(F):
+    Q = wp.types.quaternion(F)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def reset(slots: wp.array(dtype=wp.int32), counters: wp.array(dtype=wp.int32), count_index: int,
+              quat: wp.array(dtype=Q)):
+        t = wp.tid()
+        if t < counters[count_index]:
+            quat[slots[t]] = Q(F(0.0), F(0.0), F(0.0), F(1.0))
+
+    return reset

@@ -7,8 +7,10 @@ Two structs per precision and degree-of-freedom set:
   velocity ``w`` [1/time]. A central-force scene (FRIC = 0) has no ``w`` at all.
 - ``Props`` (constant): radius [length], inverse mass [1/mass] (0 for fixed
   spheres, which then act with infinite mass), inverse moment of inertia
-  [1/(mass length^2)] (rotational scenes only), and ``kr = kappa r``
-  [force/length], the sphere's stiffness scale of paper eq. 3.
+  [1/(mass length^2)] (rotational scenes only), the per-sphere material fields of the
+  scene's contact law (:mod:`wdem.interactions.law`; the linear law's ``kr = kappa r``
+  [force/length], the stiffness scale of paper eq. 3) and, in scenes with several parts,
+  ``part``, the sphere's row in the per-pair parameter table.
 
 Masses and inertias follow paper eq. 1 unless given explicitly (SPEC 1).
 """
@@ -52,26 +54,35 @@ def make_struct(name: str, fields: dict, module: str = __name__) -> type:
 
 
 @lru_cache(maxsize=None)
-def particle_types(precision: str, rotational: bool) -> ParticleTypes:
-    """The (cached) Warp types for a precision ("float32"/"float64") and DOF set."""
+def particle_types(precision: str, rotational: bool, law_fields: tuple[str, ...] = ("kr",),
+                   part: bool = False) -> ParticleTypes:
+    """The (cached) Warp types for a precision ("float32"/"float64"), DOF set, the contact law's
+    per-sphere fields (scalars of the precision) and whether spheres carry a part index."""
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {sorted(PRECISIONS)}, got {precision!r}")
     F = PRECISIONS[precision]
     V = wp.types.vector(3, F)
-    tag = f"{'f32' if F is wp.float32 else 'f64'}_{'rot' if rotational else 'pt'}"
+    tag = f"{'f32' if F is wp.float32 else 'f64'}_{'rot' if rotational else 'pt'}_{'_'.join(law_fields)}"
+    if part:
+        tag += "_part"
     state_fields = {"x": V, "v": V}
     props_fields = {"radius": F, "inv_mass": F}
     if rotational:
         state_fields["w"] = V
         props_fields["inv_inertia"] = F
-    props_fields["kr"] = F
+    for name in law_fields:
+        props_fields[name] = F
+    if part:
+        props_fields["part"] = wp.int32
     State = make_struct(f"ParticleState_{tag}", state_fields)
     Props = make_struct(f"ParticleProps_{tag}", props_fields)
     return ParticleTypes(precision, rotational, F, V, State, Props)
 
 
-def pack_particles(types: ParticleTypes, spheres: dict[str, np.ndarray], device) -> tuple[wp.array, wp.array]:
-    """Host sphere arrays (see :meth:`wdem.Scene.sphere_arrays`) -> device ``State`` and ``Props`` arrays."""
+def pack_particles(types: ParticleTypes, spheres: dict[str, np.ndarray], device, law_values: dict[str, np.ndarray],
+                   part: np.ndarray | None = None) -> tuple[wp.array, wp.array]:
+    """Host sphere arrays (see :meth:`wdem.Scene.sphere_arrays`) and the law's per-sphere values
+    -> device ``State`` and ``Props`` arrays."""
     n = spheres["position"].shape[0]
     state_np = np.zeros(n, dtype=types.State.numpy_dtype())
     props_np = np.zeros(n, dtype=types.Props.numpy_dtype())
@@ -80,7 +91,10 @@ def pack_particles(types: ParticleTypes, spheres: dict[str, np.ndarray], device)
     state_np["v"] = np.where(fixed[:, None], 0.0, spheres["velocity"])
     props_np["radius"] = spheres["radius"]
     props_np["inv_mass"] = np.where(fixed, 0.0, 1.0 / spheres["mass"])
-    props_np["kr"] = spheres["kappa"] * spheres["radius"]
+    for name, values in law_values.items():
+        props_np[name] = values
+    if part is not None:
+        props_np["part"] = part
     if types.rotational:
         state_np["w"] = np.where(fixed[:, None], 0.0, spheres["angular_velocity"])
         props_np["inv_inertia"] = np.where(fixed, 0.0, 1.0 / spheres["inertia"])

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .interactions.law import ContactLaw, check_compatible
 from .materials import Material
 from .models import ContactModel
 
@@ -54,17 +55,23 @@ class Scene:
 
     Args:
         gravity: body acceleration [length/time^2].
-        contact: the particle-particle contact model (``*CONTROL_DISCRETE_ELEMENT``).
+        contact: the contact law (:class:`wdem.ContactModel`, LS-DYNA's
+            ``*CONTROL_DISCRETE_ELEMENT``, the default; or :class:`wdem.HertzMindlin`) of every
+            pair of spheres and of spheres against planes, unless a part has its own
+            (``add_spheres(..., contact=)``) or a pair is overridden (:meth:`set_pair_contact`).
     """
 
-    def __init__(self, gravity=(0.0, 0.0, -9.81), contact: ContactModel | None = None) -> None:
+    def __init__(self, gravity=(0.0, 0.0, -9.81), contact: ContactLaw | None = None) -> None:
         g = _as_array("Scene.gravity", gravity, (3,), None)[0]
         self.gravity = tuple(float(x) for x in g)
         if contact is None:
             contact = ContactModel()
-        if not isinstance(contact, ContactModel):
-            raise TypeError(f"Scene.contact must be a wdem.ContactModel, got {type(contact).__name__}")
+        if not isinstance(contact, ContactLaw):
+            raise TypeError(f"Scene.contact must be a contact law (wdem.ContactModel, wdem.HertzMindlin), got "
+                            f"{type(contact).__name__}")
         self.contact = contact
+        self.part_contacts: dict[int, ContactLaw] = {}  # material index -> its part's law
+        self.pair_contacts: dict[tuple[int, int], ContactLaw] = {}  # (a, b), a <= b -> the pair's law
         self._pos: list[np.ndarray] = []
         self._vel: list[np.ndarray] = []
         self._ang: list[np.ndarray] = []
@@ -99,6 +106,7 @@ class Scene:
         mass=None,
         inertia=None,
         volume_form: bool = False,
+        contact: ContactLaw | None = None,
     ) -> np.ndarray:
         """Add spheres (``*ELEMENT_DISCRETE_SPHERE``) and return their ids.
 
@@ -115,12 +123,31 @@ class Scene:
             inertia: (N,) explicit moments of inertia [mass length^2]; default ``2/5 M r^2``.
             volume_form: ``*ELEMENT_DISCRETE_SPHERE_VOLUME``: the given ``mass`` and
                 ``inertia`` are for density 1 and are multiplied by ``material.density``.
+            contact: the contact law of this material's spheres (a part,
+                ``*DEFINE_DE_BY_PART``): between two of them, and against planes. A pair of
+                different parts takes the mean of their parameters
+                (:func:`wdem.interactions.law.mixed`) unless :meth:`set_pair_contact` says
+                otherwise. It must be of the scene's law class, with the same compiled
+                options (``clamp_normal``, ``rolling``, ``cap``). None: the scene's law (or the
+                one given for this material before).
 
         Returns:
             int64 array of the new spheres' ids (indices into the simulation's arrays).
         """
         if not isinstance(material, Material):
             raise TypeError(f"add_spheres: material must be a wdem.Material, got {type(material).__name__}")
+        if contact is not None:
+            if not isinstance(contact, ContactLaw):
+                raise TypeError(f"add_spheres: contact must be a contact law (wdem.ContactModel, wdem.HertzMindlin), "
+                                f"got {type(contact).__name__}")
+            check_compatible([self.contact, contact], "add_spheres(contact=...)")
+            if material in self.materials:
+                known = self.part_contacts.get(self.materials.index(material))
+                if known is not None and known != contact:
+                    raise ValueError(
+                        f"add_spheres: material {material.name or material!r} already has the contact law {known!r}; "
+                        "a part is one material with one law: use another Material for a second law"
+                    )
         pos = _as_array("add_spheres positions", positions, (3,), None)
         n = pos.shape[0]
         if n == 0:
@@ -138,7 +165,7 @@ class Scene:
             if angular_velocities is None
             else _as_array("add_spheres angular_velocities", angular_velocities, (3,), n)
         )
-        if not self.contact.rotational and np.any(ang != 0.0):
+        if not (contact or self.contact).rotational and not self.rotational and np.any(ang != 0.0):
             raise ValueError(
                 "add_spheres: angular_velocities given, but the contact model has fric=0 (a central force "
                 "system without rotational degrees of freedom); set fric > 0 to model spin"
@@ -177,6 +204,8 @@ class Scene:
         if material not in self.materials:
             self.materials.append(material)
         mi = self.materials.index(material)
+        if contact is not None:
+            self.part_contacts[mi] = contact
         self._pos.append(pos.copy())
         self._vel.append(vel.copy())
         self._ang.append(ang.copy())
@@ -188,6 +217,35 @@ class Scene:
         ids = np.arange(self._count, self._count + n, dtype=np.int64)
         self._count += n
         return ids
+
+    @property
+    def rotational(self) -> bool:
+        """True when any law of the scene has friction (spheres then carry rotational DOF)."""
+        return any(law.rotational for law in [self.contact, *self.part_contacts.values(),
+                                               *self.pair_contacts.values()])
+
+    def material_index(self, material: Material) -> int:
+        """Index of ``material`` in :attr:`materials` (registering it if new): the part's number."""
+        if not isinstance(material, Material):
+            raise TypeError(f"expected a wdem.Material, got {type(material).__name__}")
+        if material not in self.materials:
+            self.materials.append(material)
+        return self.materials.index(material)
+
+    def set_pair_contact(self, material_a: Material, material_b: Material, model: ContactLaw) -> None:
+        """Override the contact law between spheres of ``material_a`` and of ``material_b`` (in
+        both orders; ``a`` may equal ``b``), e.g. a measured friction between two grain types.
+
+        ``model`` must be of the scene's law class with the same compiled options. Without an
+        override a pair of different parts takes the mean of their parameters
+        (:func:`wdem.interactions.law.mixed`).
+        """
+        if not isinstance(model, ContactLaw):
+            raise TypeError(f"set_pair_contact: model must be a contact law (wdem.ContactModel, wdem.HertzMindlin), "
+                            f"got {type(model).__name__}")
+        check_compatible([self.contact, model], "set_pair_contact")
+        a, b = self.material_index(material_a), self.material_index(material_b)
+        self.pair_contacts[(min(a, b), max(a, b))] = model
 
     def sphere_arrays(self) -> dict[str, np.ndarray]:
         """All spheres as numpy arrays (float64): position, velocity, angular_velocity,

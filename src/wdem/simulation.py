@@ -21,18 +21,21 @@ from __future__ import annotations
 import logging
 import math
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
+from .feature import Feature, StepContext
 from .neighbors import BondRows, Status, cell_grid_type, make_neighbor_kernels
 from .particles import pack_particles, particle_types
 from .relax import make_relax_kernels
-from .interactions.particle_particle import contact_params_struct, history_type
+from .interactions.mechanics import history_type
+from .interactions.tables import ContactTable
 from .step import StepConfig, make_step_kernels
 from .timestep import critical_time_step
 
-__all__ = ["Simulation"]
+__all__ = ["Simulation", "SimStats"]
 
 log = logging.getLogger("wdem")
 
@@ -63,11 +66,19 @@ class Simulation:
         n_spheres = scene.num_spheres
         # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
         self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
-        contact = scene.contact
-        self.contact = contact
+        # the contact laws, resolved and frozen now (later changes to the scene do not leak in)
+        table = ContactTable.from_scene(scene)
+        self.contacts = table
+        self.contact = table.uniform_law()  # the law of a one-part scene (the scene's law otherwise)
+        self.law_key = table.key
         self.precision = precision
-        self.rotational = contact.rotational
-        self.types = particle_types(precision, self.rotational)
+        self.rotational = table.rotational
+        # a per-sphere part index where pairs differ or a wall couples with some materials only
+        selects = any(isinstance(w.coupling.spheres, tuple) for w in [*scene.meshes, *scene.beams])
+        self.n_parts = table.n_parts if (not table.uniform or selects) else 0
+        law_cls = table.key.law
+        self.types = particle_types(precision, self.rotational, tuple(law_cls.sphere_fields(wp.float32)),
+                                    self.n_parts > 0)
         spheres = scene.sphere_arrays()
         if scene.constraints:
             # tied spheres move with their wall (wdem.coupling.walls): fixed for the integrator
@@ -81,8 +92,6 @@ class Simulation:
         if self.pooled:
             from .emitters.pool import pool_capacity, source_samples
 
-            if scene.bonds:
-                raise ValueError("bonds and particle sources/active regions in one scene are not supported yet")
             samples = source_samples(scene)
             estimate = {k: np.concatenate([spheres[k], samples[k]]) for k in spheres}
             spheres = _pad_spheres(spheres, pool_capacity(scene, n_initial, capacity))
@@ -98,7 +107,7 @@ class Simulation:
 
         # ---- time step
         wall_scale = max([w.coupling.sfp for w in [*scene.meshes, *scene.beams]], default=1.0)
-        self.dt_critical = critical_time_step(estimate, contact, wall_scale)
+        self.dt_critical = min(law.critical_time_step(estimate, scene.materials, wall_scale) for law in table.laws)
         # bonds are created here, on the host, once (they are never searched for again)
         bond_plan = None
         if scene.bonds:
@@ -145,8 +154,8 @@ class Simulation:
             raise ValueError(f"skin must be finite and > 0, got {skin!r}")
         self.skin = skin
         # wet pairs must stay in the lists up to the rupture gap beyond contact
-        self.capillary = contact.capillary
-        self._s_crit = contact.rupture_distance(float(r.max()), float(r.max())) if self.capillary else 0.0
+        self.capillary = table.capillary
+        self._s_crit = table.rupture_distance(float(r.max()), float(r.max())) if self.capillary else 0.0
         self._list_skin = skin + self._s_crit  # candidate cutoff beyond contact [length]
         if bsort is None:
             bsort = 0
@@ -164,7 +173,9 @@ class Simulation:
         V = self.types.V
         self._np_float = self.types.np_float
         with wp.ScopedDevice(self.device):
-            s0, self.props = pack_particles(self.types, spheres, self.device)
+            law_values = law_cls.sphere_values(spheres["radius"], scene.materials, spheres["material"])
+            s0, self.props = pack_particles(self.types, spheres, self.device, law_values,
+                                            spheres["material"] if self.n_parts else None)
             self._bufs = [s0, wp.empty_like(s0)]
             wp.copy(self._bufs[1], s0)
             self._steps = 0
@@ -178,7 +189,8 @@ class Simulation:
             self.off = wp.zeros(n, dtype=wp.int32)
             self.cnt = wp.zeros(n, dtype=wp.int32)
             self._history = self.rotational or self.capillary
-            self._H = history_type(self.types, contact.epsd, self.capillary)
+            self._H = history_type(self.types, self.law_key.epsd, self.capillary)
+            self.history_type = self._H  # the per-contact history struct (wdem.interactions.mechanics)
             H = self._H
             planes = scene.planes
             self.n_planes = len(planes)
@@ -192,20 +204,10 @@ class Simulation:
             self._f_ext = None
             self._dummy_v = wp.zeros(1, dtype=V)
 
-            Params = contact_params_struct(F)
-            prm = Params()
-            prm.normk = F(abs(contact.normk))
-            prm.sheark = F(contact.sheark)
-            prm.ndamp = F(contact.ndamp)
-            prm.tdamp = F(contact.tdamp)
-            prm.fric = F(contact.fric)
-            prm.fricr = F(contact.fricr)
-            prm.rdamp = F(contact.rolling_damping)
-            prm.gamma = F(contact.gamma)
-            prm.cos_ang = F(math.cos(contact.capang))
-            prm.vfac = F(4.0 / 3.0 * math.pi * contact.capvol / 10.0)
-            prm.crit = F(1.0 + 0.5 * contact.capang)
-            self._params = prm
+            self._params = self.contact.params(F)
+            # the per-pair table (one dummy entry when every pair has the same law)
+            rows = table.table_params(F) if self.n_parts else [self._params]
+            self._table = wp.array(rows, dtype=law_cls.params_struct(F))
             self._gravity = V(*scene.gravity)
             self._dt_w = F(dt)
             self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
@@ -219,7 +221,7 @@ class Simulation:
                 self.bonds = BondSystem(self, bond_plan)
                 self._nk_extra = [self.bonds.rows]
                 self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, bonded=True,
-                                                n_planes=self.n_planes)
+                                                 pool=self.pooled, n_planes=self.n_planes)
             else:
                 empty = BondRows()
                 empty.off = empty.cnt = empty.j = empty.bond = empty.broken = wp.zeros(1, dtype=wp.int32)
@@ -267,35 +269,39 @@ class Simulation:
             if fast_math is not None and not isinstance(fast_math, (bool, np.bool_)):
                 raise TypeError(f"fast_math must be True, False or None (on for CUDA), got {fast_math!r}")
             self._fast_math = self.device.is_cuda if fast_math is None else bool(fast_math)
-            # force providers: kernels of other interaction families run before the step kernel
-            self._providers = []
+            # features: the parts of the step beyond the contact kernel, called in this order
+            # (wdem.feature: sources first, then walls, bonds, orientations)
+            self._user_forces = False  # a feature added with add_feature accumulates forces
+            self._block_dim = 256  # CUDA threads per block of the step kernel (set_launch)
+            self._max_registers = 0  # its register cap per thread, 0: the compiler's (set_launch)
+            self.features = []
+            self.context = StepContext(self)
             self.walls = None
             if scene.meshes or scene.beams:
                 from .coupling.walls import WallSystem
 
                 self.walls = WallSystem(self, scene.meshes, scene.beams, record=record_wall_forces,
                                         ties=scene.constraints)
-                self._providers.append(self.walls)
+                self.features.append(self.walls)
             if self.bonds is not None:
-                self._providers.append(self.bonds)
+                self.features.append(self.bonds)
             self._orient = None
             if orientations:
                 from .orientation import OrientationTracker
 
                 self._orient = OrientationTracker(self)
-                self._providers.append(self._orient)
+                self.features.append(self._orient)
             self.pool = None
             if self.pooled:
                 from .emitters.pool import ParticlePool
 
-                self.pool = ParticlePool(self, scene, n_initial, self._park_origin, self._cell, self._grid_dims)
+                self.pool = ParticlePool(self, scene, n_initial, self._park_origin, self._cell, self._grid_dims,
+                                         self._material)
                 self.pool.bind()
-                self._providers.insert(0, self.pool)
+                self.features.insert(0, self.pool)
             self._rebuild(s0)  # a complete list from the start (cleared REBUILD flag)
 
         self._external = False
-        self._block_dim = 256  # CUDA threads per block of the step kernel (benchmarks/throughput.py --block-dim)
-        self._max_registers = 0  # its register cap per thread, 0: the compiler's (throughput.py --max-registers)
         self._compile()
         self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
         self._graph = None
@@ -354,16 +360,13 @@ class Simulation:
     def _compile(self, speed_cap: bool = False) -> None:
         cfg = StepConfig(
             types=self.types,
-            normk_absolute=self.contact.normk < 0,
-            clamp=self.contact.clamp_normal,
-            rolling=self.contact.has_rolling,
-            epsd=self.contact.epsd,
+            law=self.law_key,
+            parts=self.n_parts,
             n_planes=self.n_planes,
             external_force=self._external,
             speed_cap=speed_cap,
             half_list=self.half_list,
-            extra_forces=self.walls is not None or self.bonds is not None,
-            cap=self.capillary,
+            extra_forces=self.walls is not None or self.bonds is not None or self._user_forces,
             max_registers=self._max_registers,
             fast_math=self._fast_math and self.device.is_cuda,
         )
@@ -392,9 +395,8 @@ class Simulation:
         nk = self._nk
         F = self.types.F
         n = self.n
-        for prov in self._providers:
-            if hasattr(prov, "pre_rebuild"):
-                prov.pre_rebuild(src)  # sources inject, the active region retires (wdem.emitters)
+        for feat in self.features:
+            feat.before_rebuild(src)  # freed slots are recycled, the active region retires (wdem.emitters)
         wp.launch(nk.gather_positions, n, [src, self.xref], device=self.device)
         self._bin()
         if self._history:
@@ -422,26 +424,25 @@ class Simulation:
             wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
         wp.launch(nk.pair_shares, n, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share],
                   device=self.device)
-        for prov in self._providers:
-            prov.rebuild(src)
+        for feat in self.features:
+            feat.after_rebuild(src)
 
     def _launch_one(self, parity: int) -> None:
         src, dst = self._bufs[parity], self._bufs[1 - parity]
         wp.launch(self._pre_step, 1, [self.status, self.n, self.bsort], device=self.device)
-        for prov in self._providers:
-            if hasattr(prov, "pre_step"):
-                prov.pre_step(src)
+        for feat in self.features:
+            feat.before_step(src)  # sources inject
         # the condition is the REBUILD word alone (a one-element view of the status array)
         wp.capture_if(self._rebuild_flag, on_true=lambda: self._rebuild(src))
-        for prov in self._providers:
-            prov.apply(src)
+        for feat in self.features:
+            feat.accumulate(src)  # walls, bonds: forces into ctx.forces / ctx.torques
         f_ext = self._f_ext if self._external else self._dummy_v
         wp.launch(
             self._step_kernel,
             self.n,
             [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
              self.plane_n,
-             f_ext, self.xref, self._params, self._gravity, self._dt_w, self._half_skin_sq,
+             f_ext, self.xref, self._params, self._table, self._gravity, self._dt_w, self._half_skin_sq,
              self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
             block_dim=self._block_dim,
@@ -454,9 +455,8 @@ class Simulation:
                  self._half_skin_sq, self.status, self._v_cap],
                 device=self.device,
             )
-        for prov in self._providers:
-            if hasattr(prov, "post_step"):
-                prov.post_step(dst)  # tied spheres follow their walls
+        for feat in self.features:
+            feat.after_step(dst)  # tied spheres follow their walls, orientations advance
 
     def _capture(self) -> None:
         # make sure every module is loaded before capture
@@ -469,7 +469,7 @@ class Simulation:
         """Launch ``nsteps`` steps starting from parity ``self._steps % 2`` (no host sync)."""
         parity = self._steps % 2
         k = 0
-        host = [p for p in self._providers if getattr(p, "needs_host", False)]
+        host = [f for f in self.features if f.needs_host]
         if host:
             # a Python callable drives a wall: the host updates it before every step (no graph)
             for k in range(nsteps):
@@ -510,8 +510,7 @@ class Simulation:
     def _check_status(self) -> int:
         """Read the status words; handle overflow (returns steps to redo) and non-finite states."""
         st = self.status.numpy()
-        if self.pool is not None:
-            self.pool.check(st)
+        grown = [feat.check_status(st) for feat in self.features]  # warnings; a feature's buffer that filled
         done = int(st[Status.STEPS])
         if st[Status.NAN_INDEX] < self.n:
             idx = int(st[Status.NAN_INDEX])
@@ -534,8 +533,8 @@ class Simulation:
             grown = max(int(need * 1.25) + 64, int(self.backup_capacity * 1.5))
             log.info("wdem: history backup from %d to %d entries", self.backup_capacity, min(grown, self.capacity))
             self._allocate_backup(grown)
-        elif self.walls is not None and self.walls.grow(st):
-            pass  # the static walls' candidate buffer filled at the rebuild; it is redone
+        elif any(grown):
+            pass  # a feature's buffer (static-wall candidates) filled at the rebuild and grew; it is redone
         else:
             if st[Status.BIN_NEED] > self._grid.cap:
                 log.info("wdem: cell-grid buckets grow from %d to %d slots", self._grid.cap,
@@ -554,6 +553,100 @@ class Simulation:
         self.status.assign(st)
         self._graph = None
         return redo
+
+    # ------------------------------------------------------- integration API
+    def invalidate_graph(self) -> None:
+        """Drop the captured CUDA step graph: call after re-allocating or swapping a device array
+        or changing a launch argument that the graph holds (it is captured again when needed)."""
+        self._graph = None
+
+    def add_feature(self, feature: Feature, forces: bool = True) -> None:
+        """Join ``feature`` (a :class:`wdem.feature.Feature`) to the step pipeline, after the
+        built-in ones: its hooks are called every step from now on (e.g. a coupling to a
+        structural solver). ``forces``: it adds forces in ``accumulate`` (the step kernel then
+        reads the accumulators; one recompilation)."""
+        if not isinstance(feature, Feature):
+            raise TypeError(f"add_feature: expected a wdem.feature.Feature, got {type(feature).__name__}")
+        if feature in self.features:
+            raise ValueError("add_feature: this feature is already part of the simulation")
+        if forces and not (self.half_list or self.walls is not None or self.bonds is not None or self._user_forces):
+            V = self.types.V
+            self._f_acc = wp.zeros(self.n, dtype=V, device=self.device)
+            self._t_acc = wp.zeros(self.n if self.rotational else 1, dtype=V, device=self.device)
+        if forces and not self._user_forces:
+            self._user_forces = True
+            self._compile()
+        self.features.append(feature)
+        self._graph = None
+
+    def capture_graph(self) -> None:
+        """Capture the CUDA step graph now (it launches nothing), e.g. outside a timed region."""
+        if self.device.is_cuda and self.use_graph and self._graph is None:
+            self._capture()
+
+    def set_launch(self, block_dim: int | None = None, max_registers: int | None = None,
+                   fast_math: bool | None = None) -> None:
+        """Launch options of the step kernel, for tuning and benchmarks (the defaults are tuned):
+        CUDA threads per block, a register cap per thread (0: the compiler's choice) and fast
+        math (see :meth:`wdem.Scene.build`). Recompiles as needed and drops the CUDA graph."""
+        if block_dim is not None:
+            if int(block_dim) < 1:
+                raise ValueError(f"set_launch: block_dim must be >= 1, got {block_dim!r}")
+            self._block_dim = int(block_dim)
+        recompile = False
+        if max_registers is not None and int(max_registers) != self._max_registers:
+            if int(max_registers) < 0:
+                raise ValueError(f"set_launch: max_registers must be >= 0, got {max_registers!r}")
+            self._max_registers, recompile = int(max_registers), True
+        if fast_math is not None:
+            if not isinstance(fast_math, (bool, np.bool_)):
+                raise TypeError(f"set_launch: fast_math must be True or False, got {fast_math!r}")
+            if bool(fast_math) != self._fast_math:
+                self._fast_math, recompile = bool(fast_math), True
+        if recompile:
+            self._compile()
+        self._graph = None
+
+    @property
+    def launch_options(self) -> dict:
+        """The step kernel's launch options (``block_dim``, ``max_registers``, ``fast_math``)."""
+        return {"block_dim": self._block_dim, "max_registers": self._max_registers,
+                "fast_math": self._fast_math and self.device.is_cuda}
+
+    @property
+    def step_kernel(self):
+        """The compiled step kernel (for profiling, e.g. ``wp.get_cuda_kernel_properties``)."""
+        return self._step_kernel
+
+    def stats(self) -> "SimStats":
+        """Named counters of the run so far (one host read of the status words)."""
+        st = self.status.numpy()
+        return SimStats(
+            steps=self._steps,
+            list_builds=int(st[Status.BUILDS]),
+            pair_list_entries=int(st[Status.NEEDED]),
+            pair_list_capacity=int(self.capacity),
+            history_backup_capacity=int(getattr(self, "backup_capacity", 0)),
+            cell_capacity=int(self._grid.cap),
+            graph_launches=int(self.graph_launches),
+            pool_full=bool(st[Status.POOL]),
+        )
+
+    def resize_lists(self, capacity: int, backup: int | None = None) -> None:
+        """Re-allocate the pair lists with ``capacity`` entries (and the history backup with
+        ``backup``), empty: for restoring a snapshot (:mod:`wdem.io.snapshot`)."""
+        if int(capacity) != self.capacity:
+            self._allocate_lists(int(capacity))
+        if backup and self._history and int(backup) != self.backup_capacity:
+            self._allocate_backup(int(backup))
+
+    def restore_steps(self, steps: int) -> None:
+        """Set the step count after the checkpoint arrays were restored (snapshots)."""
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError(f"restore_steps: steps must be >= 0, got {steps}")
+        self._steps = steps
+        self._graph = None
 
     # ----------------------------------------------------------------- public
     def step(self, n: int = 1) -> None:
@@ -665,13 +758,13 @@ class Simulation:
             if owned:
                 writer.close()
 
-    def _checkpoint_arrays(self) -> dict[str, wp.array]:
+    def checkpoint_arrays(self) -> dict[str, wp.array]:
         """The device arrays that, with ``steps`` and ``capacity``, determine every later step.
 
         :mod:`wdem.io.snapshot` saves and restores exactly these (name -> array): a feature that
         adds device state registers its arrays here (a force provider through its ``arrays()``).
         Pair-list arrays have ``capacity`` entries: restore into them after
-        ``_allocate_lists(capacity)``, and fetch this dict again after any re-allocation.
+        ``resize_lists(capacity)``, and fetch this dict again after any re-allocation.
         Everything else (properties, planes, parameters, dt) follows from the scene and the
         build arguments.
         """
@@ -687,8 +780,8 @@ class Simulation:
         if self.pooled:
             # sources write sphere properties and read the cell bins between rebuilds
             arrays.update(props=self.props, cell_counts=self._grid.counts, cell_bins=self._grid.bins)
-        for prov in self._providers:  # walls, bonds: their own state, by unique names
-            for name, arr in prov.arrays().items():
+        for feat in self.features:  # walls, bonds: their own state, by unique names
+            for name, arr in feat.checkpoint_arrays().items():
                 if name in arrays:
                     raise RuntimeError(f"wdem: checkpoint array name {name!r} used twice")
                 arrays[name] = arr
@@ -939,7 +1032,7 @@ class Simulation:
             arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]
         if self._f_ext is not None:
             arrays.append(self._f_ext)
-        extra = sum(p.device_bytes() for p in self._providers)
+        extra = sum(f.device_bytes() for f in self.features)
         return int(sum(a.capacity for a in arrays)) + int(extra)
 
     # ------------------------------------------------------------ mesh walls
@@ -973,6 +1066,31 @@ class Simulation:
         [length] and velocities [length/time] (default zero), kept until changed. Call between
         steps, e.g. from a structural solver coupling loop."""
         self._walls().set_vertices(k, points, velocities)
+
+
+@dataclass(frozen=True)
+class SimStats:
+    """Counters of a simulation (:meth:`Simulation.stats`).
+
+    Attributes:
+        steps: steps taken.
+        list_builds: pair-list builds so far.
+        pair_list_entries: entries (directed candidate pairs and plane entries) of the last build.
+        pair_list_capacity: entries the pair list holds before it grows.
+        history_backup_capacity: entries of the compact contact-history backup.
+        cell_capacity: slots per hash-grid bucket.
+        graph_launches: captured CUDA step graphs replayed.
+        pool_full: a source found no free slot (the pool capacity is too small).
+    """
+
+    steps: int
+    list_builds: int
+    pair_list_entries: int
+    pair_list_capacity: int
+    history_backup_capacity: int
+    cell_capacity: int
+    graph_launches: int
+    pool_full: bool
 
 
 def _pad_spheres(spheres: dict, capacity: int) -> dict:

@@ -35,7 +35,7 @@ import warp as wp
 
 from .coupling.plane import make_plane_functions
 from .interactions.capillary import make_capillary_functions
-from .interactions.particle_particle import make_contact_functions
+from .interactions.law import LawKey, law_functions
 from .neighbors import SHARE_SATURATED, Status
 from .particles import ParticleTypes
 
@@ -47,16 +47,13 @@ class StepConfig:
     """What a step kernel is specialised on (each combination compiles once)."""
 
     types: ParticleTypes
-    normk_absolute: bool
-    clamp: bool
-    rolling: bool
+    law: LawKey  # the contact law and its compiled options (wdem.interactions.law)
     n_planes: int
     external_force: bool
     speed_cap: bool = False  # cap speeds at v_cap (overlap relaxation only)
     half_list: bool = False  # half neighbour list with scatter (CPU) instead of the gather
-    epsd: bool = False  # EPSD rolling model (rolling spring in the contact history)
     extra_forces: bool = False  # force providers (walls, bonds) add into f_acc / t_acc before the step
-    cap: bool = False  # capillary bridges (CAP = 1): wet flag in the history, attraction up to s_crit
+    parts: int = 0  # > 0: per-pair parameters from a parts x parts table (Props.part), else one set
     max_registers: int = 0  # CUDA: registers per thread of the step kernel (0: the compiler's choice)
     fast_math: bool = False  # CUDA: compile the step kernel with fast math (approximate division and roots)
 
@@ -72,13 +69,14 @@ def make_step_kernels(cfg: StepConfig):
     State = types.State
     Props = types.Props
     rot = types.rotational
-    cap = cfg.cap
-    cf = make_contact_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling, cfg.epsd, cap)
-    pf = make_plane_functions(types, cfg.normk_absolute, cfg.clamp, cfg.rolling, cfg.epsd, cap)
+    cap = cfg.law.cap
+    lf = law_functions(types, cfg.law)
+    pf = make_plane_functions(types, cfg.law)
     capf = make_capillary_functions(F)
     history = rot or cap  # per-contact history is stored
-    Params = cf.Params
-    H = cf.H
+    Params = lf.Params
+    H = lf.H
+    parts = cfg.parts
     n_planes = cfg.n_planes
     ext = cfg.external_force
     zero = F(0.0)
@@ -112,16 +110,15 @@ def make_step_kernels(cfg: StepConfig):
             dist = wp.sqrt(dist_sq)
             nrm = dx * (one / dist)
             d = reach - dist
-            kn = cf.stiffness(p.kr, pj.kr, prm)
             inv_m = p.inv_mass + pj.inv_mass
             m_eff = one / inv_m
+            r_eff = p.radius * pj.radius / reach
             if wp.static(rot):
                 v_rel = s.v - sj.v - wp.cross(p.radius * s.w + pj.radius * sj.w, nrm)
-                r_eff = p.radius * pj.radius / reach
                 inv_m_t = inv_m + p.radius * p.radius * p.inv_inertia + pj.radius * pj.radius * pj.inv_inertia
-                fij, ft, troll, h_new = cf.frictional(
-                    nrm, d, v_rel, s.w - sj.w, m_eff, inv_m, inv_m_t, kn, r_eff,
-                    (p.inv_inertia + pj.inv_inertia) * n_share, h, prm, dt,
+                fij, ft, troll, h_new = lf.pair(
+                    nrm, d, v_rel, s.w - sj.w, m_eff, inv_m, inv_m_t, r_eff,
+                    (p.inv_inertia + pj.inv_inertia) * n_share, p, pj, h, prm, dt,
                 )
                 f = fij
                 lever = wp.cross(nrm, ft)
@@ -129,7 +126,7 @@ def make_step_kernels(cfg: StepConfig):
                 tj = -pj.radius * lever - troll
                 hn = h_new
             else:
-                f = cf.normal_force(nrm, d, s.v - sj.v, m_eff, inv_m, kn, prm, dt) * nrm
+                f = lf.pair_central(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, prm, dt) * nrm
         if wp.static(cap):
             # liquid bridge: forms on touch, attracts until the rupture gap (interactions/capillary.py)
             wet = h.wet
@@ -153,11 +150,9 @@ def make_step_kernels(cfg: StepConfig):
         t = V(zero, zero, zero)
         hq = H()
         if wp.static(rot):
-            f, t, hq = pf.frictional(
-                s.x, s.v, s.w, p.radius, p.inv_mass, p.inv_inertia, p.inv_inertia * n_share, p.kr, pp, pn, h, prm, dt,
-            )
+            f, t, hq = pf.frictional(s.x, s.v, s.w, p, p.inv_inertia * n_share, pp, pn, h, prm, dt)
         else:
-            f = pf.central(s.x, s.v, p.radius, p.inv_mass, p.kr, pp, pn, prm, dt)
+            f = pf.central(s.x, s.v, p, pp, pn, prm, dt)
         if wp.static(cap):
             # wet wall: r_bar = 2 r, the sphere's own bridge volume
             gap = wp.dot(s.x - pp, pn) - p.radius
@@ -220,10 +215,13 @@ def make_step_kernels(cfg: StepConfig):
     @wp.func
     def plane_entry(
         k: int, q: int, s: State, p: Props, deg_i: int, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
-        hist: wp.array(dtype=H), prm: Params, dt: F,
+        hist: wp.array(dtype=H), prm: Params, table: wp.array(dtype=Params), dt: F,
     ):
         """Row entry k of sphere i: plane q. Force and torque on i; the history is updated."""
-        fq, tq, hq = plane(s, p, plane_p[q], plane_n[q], hist[k], F(deg_i + wp.static(n_planes)), prm, dt)
+        prm_q = prm
+        if wp.static(parts > 0):
+            prm_q = table[p.part * wp.static(parts + 1)]  # the sphere's own part against a wall
+        fq, tq, hq = plane(s, p, plane_p[q], plane_n[q], hist[k], F(deg_i + wp.static(n_planes)), prm_q, dt)
         if wp.static(history):
             hist[k] = hq
         return fq, tq
@@ -232,7 +230,8 @@ def make_step_kernels(cfg: StepConfig):
     def pair_entry(
         k: int, j: int, s: State, p: Props, dxj: V, reach_j: F, deg_i: int, src: wp.array(dtype=State),
         props: wp.array(dtype=Props), deg: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8),
-        hist: wp.array(dtype=H), prm: Params, dt: F, f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V),
+        hist: wp.array(dtype=H), prm: Params, table: wp.array(dtype=Params), dt: F, f_acc: wp.array(dtype=V),
+        t_acc: wp.array(dtype=V),
     ):
         """Row entry k of sphere i: sphere j, dx = x_i - x_j, reach = r_i + r_j. Force and torque on i;
         the history is updated (half list: the reaction is scattered onto j)."""
@@ -242,7 +241,11 @@ def make_step_kernels(cfg: StepConfig):
         if sh >= wp.static(SHARE_SATURATED):
             sh = wp.max(wp.max(deg_i, deg[j]), 1)
         n_share = F(sh + wp.static(n_planes))
-        fij, ti, tj, h = pair(s, p, src[j], props[j], dxj, reach_j, hist[k], n_share, prm, dt)
+        pj = props[j]
+        prm_ij = prm
+        if wp.static(parts > 0):
+            prm_ij = table[p.part * wp.static(parts) + pj.part]  # per-pair parameters (Scene.set_pair_contact)
+        fij, ti, tj, h = pair(s, p, src[j], pj, dxj, reach_j, hist[k], n_share, prm_ij, dt)
         if wp.static(history):
             hist[k] = h
         if wp.static(half):
@@ -268,6 +271,7 @@ def make_step_kernels(cfg: StepConfig):
         f_ext: wp.array(dtype=V),
         xref: wp.array(dtype=V),
         prm: Params,
+        table: wp.array(dtype=Params),
         gravity: V,
         dt: F,
         half_skin_sq: F,
@@ -300,7 +304,7 @@ def make_step_kernels(cfg: StepConfig):
             j = nbr[k]
             if wp.static(n_planes > 0) and j >= n:
                 # plane j - N (its entries come last in the row; only free spheres have them)
-                fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, dt)
+                fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
                 f += fq
                 t += tq
             else:
@@ -309,7 +313,7 @@ def make_step_kernels(cfg: StepConfig):
                 dxj = s.x - src[j].x
                 reach_j = p.radius + props[j].radius
                 if wp.static(cap) or wp.dot(dxj, dxj) < reach_j * reach_j:
-                    fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, dt,
+                    fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
                                          f_acc, t_acc)
                     f += fij
                     t += ti

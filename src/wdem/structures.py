@@ -64,9 +64,12 @@ def _scalar_or_curve(value, name: str):
 class SurfaceCoupling:
     """Sphere-to-surface coupling (``*DEFINE_DE_TO_SURFACE_COUPLING``).
 
-    The wall is a sphere of infinite radius: normal stiffness ``SFP NORMK k_i r_i``
-    (``SFP |NORMK|`` for NORMK < 0) [force/length] from the scene's contact model, with
-    ``k_i`` the sphere's bulk modulus; tangential stiffness ``SHEARK`` times that.
+    The wall is a body of infinite radius and mass, touched with the scene's contact law
+    (:mod:`wdem.interactions.law`): for the linear law normal stiffness ``SFP NORMK k_i r_i``
+    (``SFP |NORMK|`` for NORMK < 0) [force/length], with ``k_i`` the sphere's bulk modulus,
+    tangential stiffness ``SHEARK`` times that; for Hertz-Mindlin the sphere's moduli
+    against a rigid body, times SFP. DAMP, FRICS and FRICD replace the law's damping, friction
+    and rolling resistance; ``contact=`` gives the wall a whole law of its own instead.
 
     Args:
         fric_s: FRICS, Coulomb friction coefficient [-]. In ``"perimeter"`` mode the friction
@@ -86,6 +89,13 @@ class SurfaceCoupling:
         sfp: SFP, penalty stiffness scale [-] (> 0).
         decay: DC, exponential decay of node-to-surface friction with sliding speed:
             ``mu = FD + (FS - FD) exp(-DC |v_t|)`` [time/length].
+        contact: a contact law of the scene's class (:class:`wdem.ContactModel`,
+            :class:`wdem.HertzMindlin`) whose parameters the wall uses in place of FRICS, FRICD
+            and DAMP (which must then be left at 0); its stiffness is still scaled by SFP. A
+            plane and a mesh wall with ``contact=`` the scene's law give the same contact.
+        spheres: the SLAVE set: only these spheres touch the wall, as sphere ids (returned by
+            :meth:`wdem.Scene.add_spheres`), a :class:`wdem.Material` or a sequence of
+            materials (every sphere of those materials, injected ones too); None: all.
     """
 
     fric_s: float = 0.0
@@ -96,6 +106,8 @@ class SurfaceCoupling:
     mode: str = "perimeter"
     sfp: float = 1.0
     decay: float = 0.0
+    contact: Any = None
+    spheres: Any = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         for name in ("fric_s", "fric_d", "damp", "sfp", "decay"):
@@ -114,12 +126,52 @@ class SurfaceCoupling:
             raise ValueError(f"SurfaceCoupling.mode must be one of {_MODES}, got {self.mode!r}")
         if self.bsort is not None and int(self.bsort) < 1:
             raise ValueError(f"SurfaceCoupling.bsort must be >= 1 or None, got {self.bsort}")
+        if self.contact is not None:
+            from .interactions.law import ContactLaw
+
+            if not isinstance(self.contact, ContactLaw):
+                raise TypeError(f"SurfaceCoupling.contact must be a contact law (wdem.ContactModel, wdem.HertzMindlin),"
+                                f" got {type(self.contact).__name__}")
+            if self.fric_s or self.fric_d or self.damp:
+                raise ValueError("SurfaceCoupling: give fric_s/fric_d/damp or contact=, not both (contact= brings "
+                                 "its own friction, rolling resistance and damping)")
+            if self.node_to_surface:
+                raise ValueError("SurfaceCoupling: contact= is for perimeter mode; node_to_surface takes fric_s, "
+                                 "fric_d and decay")
+        if self.spheres is not None:
+            object.__setattr__(self, "spheres", _selection(self.spheres))
         if self.belt_velocity is not None:
             object.__setattr__(self, "belt_velocity", _vector_or_curve(self.belt_velocity, "belt_velocity"))
 
     @property
     def node_to_surface(self) -> bool:
         return self.mode == "node_to_surface"
+
+    @property
+    def frictional(self) -> bool:
+        """Does the wall exert friction or rolling resistance?"""
+        if self.contact is not None:
+            return self.contact.fric > 0.0
+        return self.fric_s > 0.0 or self.fric_d > 0.0
+
+
+def _selection(sel):
+    """A SLAVE set: a tuple of materials, or a sorted unique int64 array of sphere ids."""
+    from .materials import Material
+
+    if isinstance(sel, Material):
+        return (sel,)
+    if isinstance(sel, (list, tuple)) and sel and all(isinstance(m, Material) for m in sel):
+        return tuple(sel)
+    arr = np.asarray(sel)
+    if arr.dtype == bool or not np.issubdtype(arr.dtype, np.integer) or arr.ndim != 1:
+        raise TypeError("SurfaceCoupling.spheres must be sphere ids (a 1-D integer array), a wdem.Material or a "
+                        f"list of materials, got {sel!r}")
+    if arr.size and arr.min() < 0:
+        raise ValueError(f"SurfaceCoupling.spheres: sphere ids must be >= 0, got {int(arr.min())}")
+    out = np.unique(arr.astype(np.int64))
+    out.setflags(write=False)
+    return out
 
 
 @dataclass

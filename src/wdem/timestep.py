@@ -6,7 +6,7 @@ effective mass ``m*`` the central-difference scheme is stable for
     dt < 2 / omega,    omega = sqrt(K / m*)
 
 at any damping ratio, because wdem's dashpots are semi-implicit (see
-:mod:`wdem.interactions.particle_particle`; an explicit half-step dashpot would lower
+:mod:`wdem.interactions.linear`; an explicit half-step dashpot would lower
 the bound to Belytschko's ``(2 / omega)(sqrt(1 + z^2) - z)``). The stiffest, lightest
 contact any sphere can make sets ``omega``:
 
@@ -39,13 +39,14 @@ import math
 
 import numpy as np
 
-from .models import ContactModel
 
 __all__ = ["critical_time_step"]
 
 
-def critical_time_step(spheres: dict[str, np.ndarray], contact: ContactModel, wall_scale: float = 1.0) -> float:
-    """Estimate of the critical time step [time] for the scene's spheres (see module doc).
+def critical_time_step(spheres: dict[str, np.ndarray], contact, wall_scale: float = 1.0) -> float:
+    """Estimate of the critical time step [time] of the linear law (:class:`wdem.ContactModel`
+    ``contact``) for the scene's spheres (see module doc); other laws give their own
+    (``law.critical_time_step``).
 
     ``wall_scale``: the largest penalty scale SFP of the scene's mesh walls and beams
     (their normal stiffness is ``SFP`` times a plane's), >= 1 counts."""

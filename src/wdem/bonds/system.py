@@ -33,6 +33,7 @@ import warp as wp
 
 from ..neighbors import BondRows, Status
 from .elastic import ElasticGroup, make_elastic_kernels, plan_elastic
+from ..feature import Feature
 from .models import ParallelBond
 from .parallel import ParallelGroup, make_parallel_kernels, plan_parallel
 
@@ -181,7 +182,19 @@ def _gather_kernel(types, has_parallel: bool):
     return gather
 
 
-class BondSystem:
+@wp.kernel(module="unique", enable_backward=False)
+def _break_slots(slots: wp.array(dtype=wp.int32), counters: wp.array(dtype=wp.int32), count_index: int,
+                 rows: BondRows):
+    """Break every bond of the freed slots ``slots[:counters[count_index]]``."""
+    t = wp.tid()
+    if t >= counters[count_index]:
+        return
+    i = slots[t]
+    for k in range(rows.off[i], rows.off[i] + rows.cnt[i]):
+        rows.broken[rows.bond[k]] = 1
+
+
+class BondSystem(Feature):
     """The bonds of a compiled simulation (``sim.bonds``; created by :class:`wdem.Simulation`)."""
 
     def __init__(self, sim, plan: BondPlan) -> None:
@@ -253,17 +266,22 @@ class BondSystem:
                 self.ebonds = wp.array(rec, dtype=et.EBond)
 
     # ------------------------------------------------------------- pipeline
-    needs_host = False
+    name = "bonds"
 
-    def rebuild(self, src) -> None:
+    def after_rebuild(self, src) -> None:
         """Nothing to do: bonds are static; the pair-list kernels read :attr:`rows` themselves."""
 
-    def apply(self, src) -> None:
+    def reset_slots(self, slots, counters, count_index: int) -> None:
+        """A sphere deleted by the active region (its slot to be reused by a source) loses its bonds."""
+        sim = self.sim
+        wp.launch(_break_slots, sim.n, [slots, counters, count_index, self.rows], device=sim.device)
+
+    def accumulate(self, src) -> None:
         sim = self.sim
         dev = sim.device
         if self.n_parallel:
             wp.launch(self._pk.update, self.n_parallel,
-                      [src, sim.props, self.pbonds, self.pstate, self.broken, sim.status, sim._dt_w, self.bf,
+                      [src, sim.props, self.pbonds, self.pstate, self.broken, sim.status, sim.context.dt, self.bf,
                        self.bta, self.btb], device=dev)
         if self.n_elastic:
             r = self.rows
@@ -271,14 +289,14 @@ class BondSystem:
                       [src, self.epart, r.off, r.cnt, r.j, r.bond, self.broken, self.n_parallel, sim.status,
                        self.estate], device=dev)
             wp.launch(self._ek.bonds, self.n_elastic,
-                      [src, self.epart, self.estate, self.ebonds, self.n_parallel, self.broken, sim.status, sim._dt_w,
+                      [src, self.epart, self.estate, self.ebonds, self.n_parallel, self.broken, sim.status, sim.context.dt,
                        self.bf],
                       device=dev)
         wp.launch(self._gather, sim.n,
                   [src, sim.props, self.rows, self.bf, self.bta, self.btb, self.n_parallel,
-                   self.F(self._global_damping), sim.status, sim._f_acc, sim._t_acc], device=dev)
+                   self.F(self._global_damping), sim.status, sim.context.forces, sim.context.torques], device=dev)
 
-    def arrays(self) -> dict:
+    def checkpoint_arrays(self) -> dict:
         """Device arrays that determine the next steps (for snapshots) or take memory."""
         out = {"bond_broken": self.broken, "bond_row_off": self.rows.off, "bond_row_cnt": self.rows.cnt,
                "bond_row_j": self.rows.j, "bond_row_bond": self.rows.bond, "bond_force": self.bf,
@@ -293,7 +311,7 @@ class BondSystem:
         return out
 
     def device_bytes(self) -> int:
-        return int(sum(a.capacity for a in self.arrays().values()))
+        return int(sum(a.capacity for a in self.checkpoint_arrays().values()))
 
     # ------------------------------------------------------------- controls
     @property
@@ -312,7 +330,7 @@ class BondSystem:
         if c * self.sim.dt >= 1.0:
             raise ValueError(f"global_damping {c:g} is too large for dt = {self.sim.dt:.4g}: keep c dt < 1")
         self._global_damping = c
-        self.sim._graph = None  # the value is a launch argument captured in the CUDA graph
+        self.sim.invalidate_graph()  # the value is a launch argument captured in the CUDA graph
 
     # ---------------------------------------------------------------- output
     @property

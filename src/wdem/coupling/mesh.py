@@ -31,14 +31,14 @@ exactly one contact, while a concave corner (floor and side wall) keeps both.
 - normal stiffness ``K_n = SFP NORMK k_i r_i`` (``SFP |NORMK|`` for NORMK < 0)
   [force/length], ``K_t = SHEARK K_n``; damping ``2 DAMP sqrt(m_i K)`` on both (DAMP a
   ratio of critical), with the semi-implicit dashpots and the Coulomb-capped tangential
-  spring of :mod:`wdem.interactions.particle_particle`,
+  spring of :mod:`wdem.interactions.mechanics`,
 - wall velocity at the contact point ``v_w = V + Omega x (c - o(t))`` for rigid motion,
   the barycentric interpolation of vertex velocities for a deformed mesh, plus the
   tangential part of the belt velocity (LCVX/Y/Z),
-- ``"perimeter"`` mode: the contact point is ``c`` on the surface, at lever
-  ``l = |x - c| = r - d`` from the centre; relative velocity
-  ``v_rel = v_i + w_i x (c - x) - v_w``; friction FRICS at ``c`` (torque
-  ``(c - x) x F_t``); rolling resistance FRICD, a torque of magnitude
+- ``"perimeter"`` mode: the friction acts on the sphere's perimeter at ``x - r n``, as for
+  planes and sphere pairs (:mod:`wdem.interactions.mechanics`), so a mesh and a plane give the
+  same contact; relative velocity ``v_rel = v_i + w_i x (-r n) - v_w``; friction FRICS there
+  (torque ``(-r n) x F_t``); rolling resistance FRICD, a torque of magnitude
   ``FRICD |F_n| r`` against ``w_i - Omega`` that cannot reverse it within a step,
 - ``"node_to_surface"`` mode: ``v_rel = v_i - v_w`` at the centre, no torque,
   ``mu = FD + (FS - FD) exp(-DC |v_t|)``.
@@ -63,7 +63,7 @@ from types import SimpleNamespace
 import warp as wp
 
 from ..interactions.capillary import make_capillary_functions
-from ..interactions.particle_particle import make_contact_functions
+from ..interactions.law import LawKey, law_functions
 from ..neighbors import Status, flag_overflow
 from ..particles import ParticleTypes, make_struct
 
@@ -71,7 +71,21 @@ __all__ = ["make_wall_types", "make_wall_kernels", "HISTORY_SLOTS"]
 
 HISTORY_SLOTS = 3  # wall contacts remembered per sphere
 LOCAL_FACES = 16  # nearest candidate triangles within reach one sphere examines per wall and step
-FACE_BITS = 26  # a cached candidate packs (wall << FACE_BITS) | face
+FACE_BITS = 26  # a cached candidate packs (wall << face_bits) | face; face_bits is 26 up to 31 walls
+WALL_BIT_SHARED = 30  # walls from this index on share one bit of the per-sphere wall mask (bit 31: beams)
+
+
+def face_bits_for(n_walls: int, max_faces: int) -> int:
+    """Bits of a cached candidate's face index: 26 (up to 31 walls), else what the largest mesh
+    needs, leaving the rest of 31 bits for the wall index; ValueError if both cannot fit."""
+    if n_walls <= 31:
+        return FACE_BITS
+    need_face = max(1, int(max_faces - 1).bit_length())
+    need_wall = max(1, int(n_walls - 1).bit_length())
+    if need_face + need_wall > 31:
+        raise ValueError(f"{n_walls} mesh walls with up to {max_faces} triangles each do not fit the 31-bit candidate "
+                         "code; merge static meshes that share a coupling into one")
+    return 31 - need_wall
 
 
 @lru_cache(maxsize=None)
@@ -97,8 +111,9 @@ def make_wall_types(F):
         "b_off": wp.int32, "b_len": wp.int32,  # belt-velocity curve knots (len 0: none)
     })
     t.WallParams = make_struct(f"WallParams_{tag}", {
-        "kn": F,  # SFP NORMK (scale) or SFP |NORMK| (absolute)
-        "sheark": F, "damp": F, "fric_s": F, "fric_d": F, "decay": F,
+        "fric_s": F, "fric_d": F, "decay": F,  # node-to-surface friction FS, FD, DC (the law's own: laws[w])
+        "sel": wp.int32,  # SLAVE set: 0 every sphere, 1 by part (sel_parts row), 2 by sphere (sel_ids row)
+        "sel_off": wp.int32,  # first entry of this wall's row in sel_parts or sel_ids
         "node": wp.int32,  # 1: node-to-surface mode
         "always": wp.int32,  # 1: searched every step (moving or deformable)
         "deform": wp.int32,  # 1: wall velocity from the mesh's vertex velocities
@@ -110,9 +125,11 @@ def make_wall_types(F):
 
 
 @lru_cache(maxsize=None)
-def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int, has_meshes: bool,
-                      has_beams: bool, friction: bool, record: bool, cap: bool = False, fast_math: bool = False):
+def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_meshes: bool,
+                      has_beams: bool, friction: bool, record: bool, cap: bool = False, fast_math: bool = False,
+                      face_bits: int = FACE_BITS, selective: int = 0):
     """Kernels of one specialisation: ``update_motion``, ``near``, ``contacts`` (see module notes).
+    ``selective``: SLAVE sets compiled in, bit 1 by part, bit 2 by sphere id.
     ``fast_math``: the CUDA contact kernel with approximate division and roots (the candidate
     search stays IEEE-rounded)."""
     F = types.F
@@ -122,8 +139,10 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
     rot = types.rotational
     wt = make_wall_types(F)
     Pose, Motion, WallParams, WallHist = wt.Pose, wt.Motion, wt.WallParams, wt.WallHist
-    cf = make_contact_functions(types, True, True, True, False)
-    Params = cf.Params
+    # the scene's law against a wall: constant-torque rolling resistance (FRICD), the spring alone
+    # in the wall history (capillary bridges are handled here)
+    lf = law_functions(types, LawKey(law.law, law.clamp, True, False, False, law.options))
+    Params = lf.Params
     capf = make_capillary_functions(F)
     hist_on = friction or cap  # wall-contact slots are kept
     K = HISTORY_SLOTS
@@ -269,26 +288,19 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
 
     @wp.func
     def force_law(
-        s: State, p: Props, c: V, nrm: V, d: F, v_wall: V, om_wall: V, wp_: WallParams, xi: V, share: F, dt: F
+        s: State, p: Props, c: V, nrm: V, d: F, v_wall: V, om_wall: V, wp_: WallParams, prm_w: Params, xi: V,
+        share: F, dt: F
     ):
-        """Force and torque on the sphere, the new spring and the couple on the wall."""
-        kn = wp_.kn
-        if wp.static(not normk_absolute):
-            kn = wp_.kn * p.kr
+        """Force and torque on the sphere, the new spring and the couple on the wall (``prm_w``: the
+        law's parameters against this wall)."""
         m = one / p.inv_mass
-        prm = Params()
-        prm.sheark = wp_.sheark
-        prm.ndamp = wp_.damp
-        prm.tdamp = wp_.damp
-        prm.fric = wp_.fric_s
-        prm.fricr = zero
-        prm.rdamp = zero
+        prm = prm_w
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
         couple = V(zero, zero, zero)
         xi_new = V(zero, zero, zero)
         if wp.static(friction):
-            lever = c - s.x
+            lever = -p.radius * nrm  # the contact point on the perimeter, as for planes and pairs
             v_rel = s.v - v_wall
             inv_m_t = p.inv_mass
             w_rel = V(zero, zero, zero)
@@ -298,22 +310,22 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     v_rel = v_rel + wp.cross(s.w, lever)
                     inv_m_t = p.inv_mass + wp.dot(lever, lever) * p.inv_inertia
                     w_rel = s.w - om_wall
-                    prm.fricr = wp_.fric_d
             else:
+                prm.fricr = zero  # friction at the centre: no rolling resistance
                 vt = v_rel - wp.dot(v_rel, nrm) * nrm
                 prm.fric = wp_.fric_d + (wp_.fric_s - wp_.fric_d) * wp.exp(-wp_.decay * wp.length(vt))
             inv_i = zero
             if wp.static(rot):
                 inv_i = p.inv_inertia * share
-            fc, ft, troll, h = cf.frictional(nrm, d, v_rel, w_rel, m, p.inv_mass, inv_m_t, kn, p.radius, inv_i, xi,
-                                            prm, dt)
+            fc, ft, troll, h = lf.wall(nrm, d, v_rel, w_rel, m, p.inv_mass, inv_m_t, p.radius, inv_i, p, xi, prm,
+                                       dt)
             f = fc
             xi_new = h
             if perimeter:
                 t = wp.cross(lever, ft) + troll
                 couple = -troll
         else:
-            f = cf.normal_force(nrm, d, s.v - v_wall, m, p.inv_mass, kn, prm, dt) * nrm
+            f = lf.wall_central(nrm, d, s.v - v_wall, m, p.inv_mass, p.radius, p, prm, dt) * nrm
         return f, t, xi_new, couple
 
     @wp.func
@@ -328,13 +340,26 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
             xi = old_x[slot]
         return xi, slot
 
+    @wp.func
+    def in_slave_set(wpr: WallParams, i: int, p: Props, sel_parts: wp.array(dtype=wp.int32),
+                sel_ids: wp.array(dtype=wp.uint8)):
+        """Does the wall touch sphere i (its SLAVE set, ``SurfaceCoupling.spheres``)?"""
+        ok = True
+        if wp.static(selective & 1):  # by part (Props.part)
+            if wpr.sel == 1:
+                ok = sel_parts[wpr.sel_off + p.part] != 0
+        if wp.static(selective & 2):  # by sphere id
+            if wpr.sel == 2:
+                ok = sel_ids[wpr.sel_off + i] != wp.uint8(0)
+        return ok
+
     tie_rel = F(1e-6)
     tol_rel = F(1e-4)
     L = LOCAL_FACES
     Faces = wp.types.vector(length=LOCAL_FACES, dtype=wp.int32)
     FaceV = wp.types.matrix(shape=(LOCAL_FACES, 3), dtype=F)  # one vec3 per candidate (rows)
     FaceF = wp.types.vector(length=LOCAL_FACES, dtype=F)
-    face_mask = (1 << FACE_BITS) - 1
+    face_mask = (1 << face_bits) - 1
 
     @wp.func
     def keep_contact(hist: wp.array(dtype=WallHist), i: int, n_new: int, xi: V, nrm: V, w: int, wet: int):
@@ -374,7 +399,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
         for w in range(n_meshes):
             if prms[w].always != 0:
-                bits = bits | (1 << w)  # moving or deformed: searched every step
+                bits = bits | (1 << wp.min(w, WALL_BIT_SHARED))  # moving or deformed: searched every step
             else:
                 mid = mesh_ids[w]
                 xl = to_local(poses[w], xi)
@@ -386,9 +411,9 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     cl, bary = closest_on_triangle(xl, a, b, c)
                     if wp.length(xl - cl) < reach:
                         if write:
-                            cand[o + m] = (w << FACE_BITS) | face
+                            cand[o + m] = (w << face_bits) | face
                         m += 1
-                        bits = bits | (1 << w)
+                        bits = bits | (1 << wp.min(w, WALL_BIT_SHARED))
         return m, bits
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -448,7 +473,8 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         beam_rad: wp.array(dtype=F), beam_wall: wp.array(dtype=wp.int32), beam_r_max: F,
         hist: wp.array(dtype=WallHist), vert_force: wp.array(dtype=V), couples: wp.array(dtype=V),
         f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), rec_f: wp.array(dtype=V), rec_t: wp.array(dtype=V),
-        dt: F, cprm: Params, extra: F, near_list: wp.array(dtype=wp.int32), near_count: wp.array(dtype=wp.int32),
+        dt: F, cprm: Params, laws: wp.array(dtype=Params), sel_parts: wp.array(dtype=wp.int32),
+        sel_ids: wp.array(dtype=wp.uint8), extra: F, near_list: wp.array(dtype=wp.int32), near_count: wp.array(dtype=wp.int32),
     ):
         t_id = wp.tid()
         if status[Status.HALT] != 0 or t_id >= near_count[0]:
@@ -481,7 +507,9 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
         if wp.static(has_meshes):
             for w in range(n_meshes):
                 wpr = prms[w]
-                if wpr.always == 0 and (bits & (1 << w)) == 0:
+                if wpr.always == 0 and (bits & (1 << wp.min(w, WALL_BIT_SHARED))) == 0:
+                    continue
+                if not in_slave_set(wpr, i, p, sel_parts, sel_ids):
                     continue
                 pose = poses[w]
                 mid = mesh_ids[w]
@@ -512,7 +540,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     if cached:
                         if k < nc:
                             e = cand[o + k]
-                            if (e >> FACE_BITS) == w:
+                            if (e >> face_bits) == w:
                                 face = e & face_mask
                             k += 1
                         else:
@@ -592,7 +620,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     xk = V(zero, zero, zero)
                     ck = V(zero, zero, zero)
                     if touching:
-                        fk, tk, xk, ck = force_law(s, p, cw, nrm, r - dist, v_wall, pose.omega, wpr, xi, share, dt)
+                        fk, tk, xk, ck = force_law(s, p, cw, nrm, r - dist, v_wall, pose.omega, wpr, laws[w], xi, share, dt)
                     if wp.static(cap):
                         # wet wall (interactions/capillary.py): forms on touch, lives to s_crit
                         if touching:
@@ -628,6 +656,8 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     if dist >= r + rb or dist <= zero:
                         continue
                     w = beam_wall[e]
+                    if not in_slave_set(prms[w], i, p, sel_parts, sel_ids):
+                        continue
                     nrm = (s.x - cl) / dist
                     dominated = bool(False)
                     qb = wp.bvh_query_aabb(beam_bvh, xf - ext, xf + ext)
@@ -654,7 +684,7 @@ def make_wall_kernels(types: ParticleTypes, normk_absolute: bool, n_planes: int,
                     xi, slot = take_history(w, nrm, old_x, old_n, old_w)
                     if slot >= 0:
                         old_w[slot] = -2
-                    fk, tk, xk, ck = force_law(s, p, cs, nrm, r + rb - dist, v_wall, V(zero, zero, zero), wpr, xi,
+                    fk, tk, xk, ck = force_law(s, p, cs, nrm, r + rb - dist, v_wall, V(zero, zero, zero), wpr, laws[w], xi,
                                                share, dt)
                     f += fk
                     t += tk

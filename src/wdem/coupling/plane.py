@@ -2,11 +2,11 @@ r"""Analytic plane walls: the wall as a sphere of infinite radius (paper 2.3, SP
 
 A plane through ``p`` with unit normal ``n`` (pointing into the space the spheres
 occupy) is touched by sphere i with overlap ``d = r_i - (x_i - p) . n`` [length].
-The contact law is the particle-particle law of
-:mod:`wdem.interactions.particle_particle` in the limit ``r_j -> infinity``,
-``m_j -> infinity``:
+The contact law is the scene's particle-particle law (:mod:`wdem.interactions.law`; its
+``wall`` function) in the limit ``r_j -> infinity``, ``m_j -> infinity``:
 
-- normal stiffness ``K_n = NORMK k_i r_i`` (NORMK > 0) or ``|NORMK|`` [force/length],
+- the law's wall stiffness (linear: ``K_n = NORMK k_i r_i`` or ``|NORMK|`` [force/length];
+  Hertz-Mindlin: the sphere's own moduli against a rigid body, ``R* = r_i``),
 - effective mass ``m* = m_i``, effective rolling radius ``R* = r_i``,
 - contact-point velocity ``v_rel = v_i - r_i w_i x n`` (the wall is at rest),
 - tangential spring with history per (sphere, plane) pair, Coulomb cap FRIC,
@@ -22,49 +22,49 @@ from types import SimpleNamespace
 
 import warp as wp
 
-from ..interactions.particle_particle import make_contact_functions
+from ..interactions.law import LawKey, law_functions
 from ..particles import ParticleTypes
 
 __all__ = ["make_plane_functions"]
 
 
 @lru_cache(maxsize=None)
-def make_plane_functions(types: ParticleTypes, normk_absolute: bool, clamp: bool, rolling: bool,
-                         epsd: bool = False, cap: bool = False):
-    """Warp functions for sphere-plane contact: ``central(...) -> force`` and, for
-    rotational scenes, ``frictional(...) -> (force, torque, xi_new)``."""
+def make_plane_functions(types: ParticleTypes, law: LawKey):
+    """Warp functions for sphere-plane contact: ``central(x, v, p, pp, pn, prm, dt) -> force`` and,
+    for rotational scenes, ``frictional(s, p, inv_i_share, pp, pn, hist, prm, dt) -> (force,
+    torque, hist_new)``; ``p`` the sphere's ``Props``."""
     F = types.F
     V = types.V
-    cf = make_contact_functions(types, normk_absolute, clamp, rolling, epsd, cap)
-    Params = cf.Params
-    H = cf.H
+    Props = types.Props
+    lf = law_functions(types, law)
+    Params = lf.Params
+    H = lf.H
     zero = F(0.0)
 
     @wp.func
-    def central(x: V, v: V, r: F, inv_m: F, kr: F, p: V, n: V, prm: Params, dt: F):
-        d = r - wp.dot(x - p, n)
+    def central(x: V, v: V, p: Props, pp: V, n: V, prm: Params, dt: F):
+        r = p.radius
+        d = r - wp.dot(x - pp, n)
         f = V(zero, zero, zero)
         if d > zero:
-            kn = cf.stiffness_wall(kr, prm)
-            fn = cf.normal_force(n, d, v, F(1.0) / inv_m, inv_m, kn, prm, dt)
+            inv_m = p.inv_mass
+            fn = lf.wall_central(n, d, v, F(1.0) / inv_m, inv_m, r, p, prm, dt)
             f = fn * n
         return f
 
     @wp.func
-    def frictional(
-        x: V, v: V, w: V, r: F, inv_m: F, inv_i: F, inv_i_share: F, kr: F, p: V, n: V, xi: H, prm: Params, dt: F
-    ):
+    def frictional(x: V, v: V, w: V, p: Props, inv_i_share: F, pp: V, n: V, xi: H, prm: Params, dt: F):
         # inv_i_share: 1/I times the number of contacts sharing the rolling-torque limiter
-        d = r - wp.dot(x - p, n)
+        r = p.radius
+        d = r - wp.dot(x - pp, n)
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
         h = H()
         if d > zero:
-            kn = cf.stiffness_wall(kr, prm)
+            inv_m = p.inv_mass
             v_rel = v - wp.cross(r * w, n)
-            f, ft, troll, h = cf.frictional(
-                n, d, v_rel, w, F(1.0) / inv_m, inv_m, inv_m + r * r * inv_i, kn, r, inv_i_share, xi, prm, dt
-            )
+            f, ft, troll, h = lf.wall(n, d, v_rel, w, F(1.0) / inv_m, inv_m, inv_m + r * r * p.inv_inertia, r,
+                                      inv_i_share, p, xi, prm, dt)
             t = wp.cross(-r * n, ft) + troll
         return f, t, h
 

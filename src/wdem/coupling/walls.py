@@ -22,7 +22,8 @@ import warp as wp
 
 from ..curves import Curve
 from ..neighbors import Status
-from .mesh import HISTORY_SLOTS, make_wall_kernels, make_wall_types
+from ..feature import Feature
+from .mesh import face_bits_for, HISTORY_SLOTS, make_wall_kernels, make_wall_types
 
 __all__ = ["WallSystem", "WallLoad"]
 
@@ -42,41 +43,44 @@ class WallLoad:
         return f"WallLoad(force={self.force}, torque={self.torque}, point={self.point})"
 
 
-class WallSystem:
+class WallSystem(Feature):
     """Mesh walls and beams of a compiled simulation (created by :class:`wdem.Simulation`)."""
-
-    max_meshes = 31
 
     def __init__(self, sim, meshes, beams, record: bool = False, ties=()) -> None:
         self.sim = sim
         types = sim.types
         F, V = types.F, types.V
         self.F, self.V = F, V
-        npf = sim._np_float
+        ctx = sim.context
+        npf = ctx.np_float
         self.meshes = list(meshes)
         self.beams = list(beams)
-        if len(self.meshes) > self.max_meshes:
-            raise ValueError(f"at most {self.max_meshes} mesh walls per scene, got {len(self.meshes)}: merge static "
-                             "meshes that share a coupling into one")
         self.n_meshes = len(self.meshes)
         self.n_walls = self.n_meshes + len(self.beams)
         contact = sim.contact
-        self.friction = any(w.coupling.fric_s > 0.0 or w.coupling.fric_d > 0.0
-                            for w in [*self.meshes, *self.beams])
+        self.friction = any(w.coupling.frictional for w in [*self.meshes, *self.beams])
+        # SLAVE sets (SurfaceCoupling.spheres): walls that touch some spheres only
+        sel = [w.coupling.spheres for w in [*self.meshes, *self.beams] if w.coupling.spheres is not None]
+        self.selective = (1 if any(isinstance(x, tuple) for x in sel) else 0) | (
+            2 if any(not isinstance(x, tuple) for x in sel) else 0)
         self.record = bool(record)
         self.cap = contact.capillary
         # liquid bridges reach s_crit beyond contact (the sphere's own bridge volume, r_max)
-        self._extra = (contact.rupture_distance(sim._r_max, 0.0) if self.cap else 0.0)
+        self._extra = (contact.rupture_distance(ctx.r_max, 0.0) if self.cap else 0.0)
         self.hist_on = self.friction or self.cap
         wt = make_wall_types(F)
         self._wt = wt
-        self.kernels = make_wall_kernels(types, contact.normk < 0, sim.n_planes, self.n_meshes > 0,
+        self.types = wt  # the wall structs (Pose, Motion, WallParams, WallHist)
+        self.kernels = make_wall_kernels(types, sim.law_key, sim.n_planes, self.n_meshes > 0,
                                          len(self.beams) > 0, self.friction, self.record, self.cap,
-                                         sim._fast_math and sim.device.is_cuda)
+                                         sim.launch_options["fast_math"],
+                                         face_bits_for(self.n_meshes, max([w.faces.shape[0] for w in self.meshes],
+                                                                          default=1)),
+                                         self.selective)
         dev = sim.device
         n = sim.n
         self._host_motion = []  # walls with a Python callable: (index, motion)
-        self._block_dim = 256  # CUDA threads per block of the contact kernel (silo.py --wall-block-dim)
+        self.block_dim = 256  # CUDA threads per block of the contact kernel (silo.py --wall-block-dim)
         with wp.ScopedDevice(dev):
             # meshes in their rest frame (rigid motion is applied to the spheres' query points)
             self._wp_meshes = []
@@ -146,14 +150,32 @@ class WallSystem:
                 knots_c.extend(cum.tolist())
                 return off, c.times.size
 
-            prms, motions, poses = [], [], []
+            prms, motions, poses, laws = [], [], [], []
             walls = [*self.meshes, *self.beams]
+            sel_parts, sel_ids = [], []
             for k, w in enumerate(walls):
                 cp = w.coupling
+                laws.append(contact.wall_params(cp, F))  # the law against this wall
                 q = wt.WallParams()
-                q.kn = F(cp.sfp * abs(contact.normk))
-                q.sheark = F(contact.sheark)
-                q.damp = F(cp.damp)
+                q.sel, q.sel_off = 0, 0
+                if isinstance(cp.spheres, tuple):  # by material (part)
+                    q.sel, q.sel_off = 1, len(sel_parts)
+                    row = np.zeros(max(1, sim.n_parts), dtype=np.int32)
+                    for m in cp.spheres:
+                        if m in sim.materials:
+                            row[sim.materials.index(m)] = 1
+                    sel_parts.extend(row.tolist())
+                elif cp.spheres is not None:  # by sphere id
+                    if sim.pooled:
+                        raise ValueError(f"wall {w.name or k}: SurfaceCoupling(spheres=ids) in a scene with sources or "
+                                         "an active region: select by material instead (spheres=material)")
+                    if cp.spheres.size and cp.spheres.max() >= n:
+                        raise ValueError(f"wall {w.name or k}: SurfaceCoupling.spheres names sphere "
+                                         f"{int(cp.spheres.max())}, but the scene has {n} spheres")
+                    q.sel, q.sel_off = 2, len(sel_ids)
+                    row = np.zeros(n, dtype=np.uint8)
+                    row[cp.spheres] = 1
+                    sel_ids.extend(row.tolist())
                 q.fric_s = F(cp.fric_s)
                 q.fric_d = F(cp.fric_d)
                 q.decay = F(cp.decay)
@@ -200,6 +222,9 @@ class WallSystem:
             self.kv = wp.array(np.asarray(knots_v, dtype=npf), dtype=V)
             self.kc = wp.array(np.asarray(knots_c, dtype=npf), dtype=V)
             self.prms = wp.array(prms, dtype=wt.WallParams)
+            self.laws = wp.array(laws, dtype=sim.law_key.law.params_struct(F))
+            self.sel_parts = wp.array(np.asarray(sel_parts or [0], dtype=np.int32), dtype=wp.int32)
+            self.sel_ids = wp.array(np.asarray(sel_ids or [0], dtype=np.uint8), dtype=wp.uint8)
             self.motions = wp.array(motions, dtype=wt.Motion)
             self.poses = wp.array(poses, dtype=wt.Pose)
             self._moving = any(getattr(w, "motion", None) is not None or isinstance(w.coupling.belt_velocity, Curve)
@@ -233,16 +258,16 @@ class WallSystem:
                 self.tie_offset = wp.zeros(len(t_ids), dtype=V)
                 self.poses_next = wp.array(poses, dtype=wt.Pose)
                 wp.launch(self.kernels.tie_setup, len(t_ids),
-                          [sim._bufs[0], self.tie_ids, self.tie_walls, self.mesh_ids, self.poses, self.tie_faces,
+                          [sim.state, self.tie_ids, self.tie_walls, self.mesh_ids, self.poses, self.tie_faces,
                            self.tie_bary, self.tie_offset])
             # a first pose evaluation (t = 0)
             if self._moving:
                 wp.launch(self.kernels.update_motion, self.n_walls,
-                          [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0])
+                          [sim.status, sim.context.dt, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0])
             # size the candidate buffer: a search with no room only counts (and flags the overflow,
             # undone here); the simulation's first list build then fills it
             before = sim.status.numpy().copy()  # (a view of the array on the CPU)
-            self.rebuild(sim._bufs[0])
+            self.after_rebuild(sim.state)
             need = int(sim.status.numpy()[Status.WALL_NEED])
             sim.status.assign(before)
             self.allocate_candidates(int(need * 1.25) + 64)
@@ -251,10 +276,10 @@ class WallSystem:
         """(Re)allocate the buffer of cached static-wall candidates (``capacity`` entries, at least 1)."""
         self.cand_capacity = int(capacity)
         self.cand = wp.zeros(max(1, self.cand_capacity), dtype=wp.int32, device=self.sim.device)
-        self.sim._graph = None  # a captured step graph holds the old buffer
+        self.sim.invalidate_graph()  # a captured step graph holds the old buffer
         log.debug("wdem: wall candidate buffer %d entries", self.cand_capacity)
 
-    def grow(self, st: np.ndarray) -> bool:
+    def check_status(self, st: np.ndarray) -> bool:
         """After an overflow: grow the candidate buffer if it was the one that filled."""
         need = int(st[Status.WALL_NEED])
         if need <= self.cand_capacity:
@@ -298,7 +323,7 @@ class WallSystem:
         self.kc.assign(kc)
         self.motions.assign(ms)
 
-    def post_step(self, dst) -> None:
+    def after_step(self, dst) -> None:
         """After the integration: tied spheres take their wall point's position and velocity at the
         new time."""
         if not self.ties:
@@ -306,17 +331,17 @@ class WallSystem:
         sim = self.sim
         if self._moving:
             wp.launch(self.kernels.update_motion, self.n_walls,
-                      [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses_next, self.prms, 1],
+                      [sim.status, sim.context.dt, self.motions, self.kt, self.kv, self.kc, self.poses_next, self.prms, 1],
                       device=sim.device)
         wp.launch(self.kernels.tie_step, self.tie_ids.shape[0],
                   [dst, self.tie_ids, self.tie_walls, self.tie_faces, self.tie_bary, self.tie_offset, self.mesh_ids,
                    self.poses_next if self._moving else self.poses, self.prms, sim.status, sim.xref,
-                   sim._half_skin_sq], device=sim.device)
+                   sim.context.half_skin_sq], device=sim.device)
 
-    def rebuild(self, src) -> None:
+    def after_rebuild(self, src) -> None:
         sim = self.sim
         self.near_count.zero_()
-        wp.launch(sim._nk.reset_word, 1, [sim.status, Status.WALL_NEED], device=sim.device)
+        sim.context.reset_word(Status.WALL_NEED)
         wp.launch(self.kernels.near, sim.n,
                   [sim.xref, sim.props, self.F(sim.skin), self.n_meshes, self.mesh_ids, self.poses, self.prms,
                    self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.cand_off, self.ncand,
@@ -324,11 +349,11 @@ class WallSystem:
                   device=sim.device)
         wp.launch(self.kernels.finalize_near, 1, [sim.status, self.cand_capacity], device=sim.device)
 
-    def apply(self, src) -> None:
+    def accumulate(self, src) -> None:
         sim = self.sim
         if self._moving:
             wp.launch(self.kernels.update_motion, self.n_walls,
-                      [sim.status, sim._dt_w, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0],
+                      [sim.status, sim.context.dt, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0],
                       device=sim.device)
         self.vert_force.zero_()
         self.couples.zero_()
@@ -339,11 +364,11 @@ class WallSystem:
                   [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.cand_off, self.ncand, self.n_meshes,
                    self.mesh_ids, self.poses, self.prms,
                    self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
-                   self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim._f_acc, sim._t_acc,
-                   self.rec_f, self.rec_t, sim._dt_w, sim._params, self.F(self._extra), self.near_list,
-                   self.near_count], device=sim.device, block_dim=self._block_dim)
+                   self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim.context.forces, sim.context.torques,
+                   self.rec_f, self.rec_t, sim.context.dt, sim.context.params, self.laws, self.sel_parts, self.sel_ids, self.F(self._extra), self.near_list,
+                   self.near_count], device=sim.device, block_dim=self.block_dim)
 
-    def arrays(self) -> dict:
+    def checkpoint_arrays(self) -> dict:
         """Device arrays that determine the next steps (for snapshots) or take memory."""
         return {"wall_mask": self.mask, "wall_near_list": self.near_list, "wall_near_count": self.near_count,
                 "wall_cand": self.cand, "wall_cand_off": self.cand_off, "wall_ncand": self.ncand, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
@@ -413,7 +438,7 @@ class WallSystem:
         m.refit()
 
     def device_bytes(self) -> int:
-        arrays = list(self.arrays().values()) + [self.rec_f, self.rec_t]
+        arrays = list(self.checkpoint_arrays().values()) + [self.rec_f, self.rec_t]
         return int(sum(a.capacity for a in arrays))
 
 

@@ -37,6 +37,7 @@ from types import SimpleNamespace
 import warp as wp
 
 from ..neighbors import Status, make_cell_functions
+from ..interactions.law import law_functions
 from ..particles import ParticleTypes, make_struct
 
 __all__ = ["Counter", "make_pool_kernels", "source_structs"]
@@ -64,7 +65,7 @@ def source_structs(F):
         "nu": wp.int32, "nv": wp.int32, "pu": F, "pv": F, "xl": F, "yl": F,
         "rate": wp.float64, "t_begin": wp.float64, "t_end": wp.float64,
         "rmin": F, "rmax": F, "gauss": wp.int32, "mean": F, "sigma": F, "seed": wp.int32,
-        "rho": F, "kappa": F, "m_max": wp.float64, "mat": wp.int32,
+        "rho": F, "m_max": wp.float64, "mat": wp.int32,  # mat: the material (part) index
     })
     s.SourceState = make_struct("SourceState", {
         "injected": wp.float64,  # mass injected so far [mass]
@@ -77,7 +78,7 @@ def source_structs(F):
 
 @lru_cache(maxsize=None)
 def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_type,
-                      wall_slots: int, has_walls: bool = False):
+                      wall_slots: int, has_walls: bool = False, law=None, parts: bool = False):
     """Kernels ``inject`` (before each step), ``recycle`` and ``retire`` (at list rebuilds)."""
     F = types.F
     V = types.V
@@ -85,6 +86,8 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
     Props = types.Props
     rot = types.rotational
     st = source_structs(F)
+    lf = law_functions(types, law)  # the law fills a new sphere's material fields (init_sphere)
+    Row = lf.Row
     Source, SourceState = st.Source, st.SourceState
     H = hist_type
     WH = wall_hist_type if wall_hist_type is not None else wp.int32
@@ -114,7 +117,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
         status: wp.array(dtype=wp.int32), dt: wp.float64, n_src: int, defs: wp.array(dtype=Source),
         states: wp.array(dtype=SourceState), grid: Grid, state: wp.array(dtype=State),
         props: wp.array(dtype=Props), ids: wp.array(dtype=wp.int32), mats: wp.array(dtype=wp.int32),
-        counters: wp.array(dtype=wp.int32),
+        rows: wp.array(dtype=Row), counters: wp.array(dtype=wp.int32),
         free: wp.array(dtype=wp.int32), recent: wp.array(dtype=wp.int32), xref: wp.array(dtype=V), r_max: F,
         skin: F, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), wall_hist: wp.array(dtype=WH), wall_mask: wp.array(dtype=wp.int32),
         wall_ncand: wp.array(dtype=wp.int32), wall_near: wp.array(dtype=wp.int32), wall_near_count: wp.array(dtype=wp.int32),
@@ -188,7 +191,9 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
                     np_.inv_mass = F(1.0) / mf
                     if wp.static(rot):
                         np_.inv_inertia = F(1.0) / (F(0.4) * mf * r * r)
-                    np_.kr = d.kappa * r
+                    np_ = lf.init_sphere(np_, r, rows[d.mat])
+                    if wp.static(parts):
+                        np_.part = d.mat
                     props[slot] = np_
                     ids[slot] = counters[Counter.NEXT_ID]
                     mats[slot] = d.mat

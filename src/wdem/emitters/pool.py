@@ -16,6 +16,7 @@ import warnings
 import numpy as np
 import warp as wp
 
+from ..feature import Feature
 from .kernels import Counter, make_pool_kernels, source_structs
 
 __all__ = ["ParticlePool", "pool_capacity", "source_samples"]
@@ -64,7 +65,8 @@ def source_samples(scene) -> dict[str, np.ndarray]:
     for s in scene.injections:
         for r in (s.rmin, s.rmax):
             m = 4.0 / 3.0 * math.pi * r**3 * s.material.density
-            rows.append((s.center, s.velocity, r, m, 0.4 * m * r * r, s.material.bulk_modulus))
+            rows.append((s.center, s.velocity, r, m, 0.4 * m * r * r, s.material.bulk_modulus,
+                         scene.materials.index(s.material)))
     return {
         "position": np.array([r[0] for r in rows]).reshape(-1, 3),
         "velocity": np.array([r[1] for r in rows]).reshape(-1, 3),
@@ -73,15 +75,16 @@ def source_samples(scene) -> dict[str, np.ndarray]:
         "mass": np.array([r[3] for r in rows]),
         "inertia": np.array([r[4] for r in rows]),
         "fixed": np.zeros(len(rows), dtype=bool),
-        "material": np.zeros(len(rows), dtype=np.int32),
+        "material": np.array([r[6] for r in rows], dtype=np.int32),
         "kappa": np.array([r[5] for r in rows]),
     }
 
 
-class ParticlePool:
+class ParticlePool(Feature):
     """Sources and the active region of a compiled simulation."""
 
-    def __init__(self, sim, scene, n_initial: int, park_origin, park_cell: float, park_dims) -> None:
+    def __init__(self, sim, scene, n_initial: int, park_origin, park_cell: float, park_dims,
+                 initial_materials: np.ndarray) -> None:
         self.sim = sim
         self.n_initial = n_initial
         self.park_origin, self.park_cell, self.park_dims = np.asarray(park_origin), float(park_cell), park_dims
@@ -110,17 +113,20 @@ class ParticlePool:
             d.gauss = 1 if s.distribution == "gaussian" else 0
             d.mean, d.sigma = F(0.5 * (s.rmin + s.rmax)), F(s.sigma)
             d.seed = int(s.seed) * 7919 + k
-            d.rho, d.kappa = F(s.material.density), F(s.material.bulk_modulus)
+            d.rho = F(s.material.density)
             d.m_max = s.max_mass
             d.mat = scene.materials.index(s.material)
             defs.append(d)
         dev = sim.device
         with wp.ScopedDevice(dev):
             self.defs = wp.array(defs or [st.Source()], dtype=st.Source)
+            law = sim.law_key.law
+            rows = [law.material_row(m, F) for m in scene.materials]
+            self.rows = wp.array(rows, dtype=law.material_struct(F)) if rows else None
             self.states = wp.zeros(max(1, len(defs)), dtype=st.SourceState)
             self.ids = wp.array(np.arange(n, dtype=np.int32), dtype=wp.int32)
             mats = np.zeros(n, dtype=np.int32)
-            mats[:n_initial] = sim._material[:n_initial]
+            mats[:n_initial] = initial_materials[:n_initial]
             self.mats = wp.array(mats, dtype=wp.int32)
             counters = np.zeros(Counter.SIZE, dtype=np.int32)
             counters[Counter.FREE] = n - n_initial
@@ -140,10 +146,11 @@ class ParticlePool:
         """Compile against the simulation's history layouts (called once the walls exist)."""
         sim = self.sim
         walls = sim.walls
-        wall_ht = walls._wt.WallHist if (walls is not None and walls.hist_on) else None
+        wall_ht = walls.types.WallHist if (walls is not None and walls.hist_on) else None
         from ..coupling.mesh import HISTORY_SLOTS
 
-        self._kernels = make_pool_kernels(sim.types, sim._H, sim.n_planes, wall_ht, HISTORY_SLOTS, walls is not None)
+        self._kernels = make_pool_kernels(sim.types, sim.history_type, sim.n_planes, wall_ht, HISTORY_SLOTS, walls is not None,
+                                          sim.law_key, sim.n_parts > 0)
         dummy = wp.zeros(1, dtype=wp.int32, device=sim.device)
         self._wall_hist = walls.hist if wall_ht is not None else dummy
         self._wall_mask = walls.mask if walls is not None else dummy
@@ -157,16 +164,19 @@ class ParticlePool:
         self._lo, self._hi = sim.types.V(*lo), sim.types.V(*hi)
 
     # ------------------------------------------------------------- pipeline
-    def pre_step(self, src) -> None:
+    name = "sources"
+
+    def before_step(self, src) -> None:
         sim = self.sim
+        ctx = sim.context
         if self.sources:
             wp.launch(self._kernels.inject, 1,
-                      [sim.status, wp.float64(sim.dt), len(self.sources), self.defs, self.states, sim._grid, src,
-                       sim.props, self.ids, self.mats, self.counters, self.free, self.recent, sim.xref,
-                       self.F(sim._r_max), self.F(sim._list_skin), sim.plane_p, sim.plane_n, self._wall_hist, self._wall_mask,
+                      [sim.status, wp.float64(sim.dt), len(self.sources), self.defs, self.states, ctx.grid, src,
+                       sim.props, self.ids, self.mats, self.rows, self.counters, self.free, self.recent, sim.xref,
+                       self.F(ctx.r_max), self.F(ctx.list_skin), sim.plane_p, sim.plane_n, self._wall_hist, self._wall_mask,
                        self._wall_ncand, self._wall_near, self._wall_near_count], device=sim.device)
 
-    def pre_rebuild(self, src) -> None:
+    def before_rebuild(self, src) -> None:
         sim = self.sim
         wp.launch(self._kernels.recycle, 1, [self.counters, self.free, self.pending], device=sim.device)
         if self.region is not None:
@@ -174,22 +184,20 @@ class ParticlePool:
                       [src, sim.props, self.counters, self.pending, self._lo, self._hi,
                        1 if self.region.outside == "freeze" else 0, sim.types.V(*self.park_origin),
                        self.F(self.park_cell), wp.vec3i(*self.park_dims)], device=sim.device)
+            # the freed slots' per-sphere state of every other feature is cleared (bonds, orientations)
+            for feat in sim.features:
+                if feat is not self:
+                    feat.reset_slots(self.pending, self.counters, Counter.PENDING)
 
-    def rebuild(self, src) -> None:
-        pass
-
-    def apply(self, src) -> None:
-        pass
-
-    def arrays(self) -> dict:
+    def checkpoint_arrays(self) -> dict:
         return {"pool_ids": self.ids, "pool_mats": self.mats, "pool_counters": self.counters, "pool_free": self.free,
                 "pool_pending": self.pending, "pool_states": self.states, "pool_recent": self.recent}
 
     def device_bytes(self) -> int:
-        return int(sum(a.capacity for a in self.arrays().values()) + self.defs.capacity)
+        return int(sum(a.capacity for a in self.checkpoint_arrays().values()) + self.defs.capacity)
 
     # ---------------------------------------------------------------- host
-    def check(self, status: np.ndarray) -> None:
+    def check_status(self, status: np.ndarray) -> bool:
         from ..neighbors import Status
 
         if status[Status.POOL] and not self._warned_full:
@@ -198,6 +206,7 @@ class ParticlePool:
                    "larger capacity= or delete spheres with an active region")
             log.warning(msg)
             warnings.warn(msg, stacklevel=4)
+        return False
 
     def counter(self, k: int) -> int:
         return int(self.counters.numpy()[k])

@@ -1,6 +1,6 @@
 """Restartable snapshots: every device array that determines the next steps, in one ``.npz``.
 
-A snapshot holds the arrays that :meth:`wdem.Simulation._checkpoint_arrays` names (both
+A snapshot holds the arrays that :meth:`wdem.Simulation.checkpoint_arrays` names (both
 particle-state buffers, the status words, the neighbour lists with their contact history
 and backups, wall contact history, force accumulators, external forces when switched on),
 the step count and the pair-list capacity. Loading it into a simulation built from the same
@@ -15,7 +15,7 @@ rotational DOF, dt, skin, rebuild interval, list schedule); a mismatch raises ``
 The file is a plain numpy ``.npz``: ``array__<name>`` entries (Warp structs as numpy structured
 arrays, vectors as (N, 3)), ``check__<name>`` arrays and ``meta__<name>`` scalars, readable
 without pickle. A feature that adds device state registers its arrays in
-``_checkpoint_arrays``; this module then saves and restores them without change.
+``checkpoint_arrays``; this module then saves and restores them without change.
 """
 
 from __future__ import annotations
@@ -72,7 +72,7 @@ def save_snapshot(sim, path: str | os.PathLike, compressed: bool = False) -> Pat
     }
     entries.update({f"meta__{k}": v for k, v in _build_meta(sim).items()})
     entries.update({f"check__{k}": v for k, v in _check_arrays(sim).items()})
-    for name, arr in sim._checkpoint_arrays().items():
+    for name, arr in sim.checkpoint_arrays().items():
         entries[f"array__{name}"] = arr.numpy()
     (np.savez_compressed if compressed else np.savez)(path, **entries)
     log.info("wdem: snapshot of step %d written to %s", sim.steps, path)
@@ -107,17 +107,14 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
         steps = int(z["meta__steps"])
         capacity = int(z["meta__capacity"])
         saved_names = {k[len("array__"):] for k in keys if k.startswith("array__")}
-        if capacity != sim.capacity:
-            sim._allocate_lists(capacity)
         backup = int(z["meta__backup_capacity"]) if "meta__backup_capacity" in keys else 0
-        if backup and backup != sim.backup_capacity:
-            sim._allocate_backup(backup)
+        sim.resize_lists(capacity, backup)
         wall_cand = int(z["meta__wall_cand_capacity"]) if "meta__wall_cand_capacity" in keys else 0
         if wall_cand and sim.walls is not None and wall_cand != sim.walls.cand_capacity:
             sim.walls.allocate_candidates(wall_cand)
         if "f_ext" in saved_names:
             sim.external_forces  # switches the feature on (allocates and recompiles)
-        arrays = sim._checkpoint_arrays()
+        arrays = sim.checkpoint_arrays()
         missing, extra = sorted(set(arrays) - saved_names), sorted(saved_names - set(arrays))
         if missing or extra:
             raise ValueError(f"load_snapshot({str(path)!r}): arrays differ: the simulation has {missing} in addition, "
@@ -129,6 +126,5 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
                 raise ValueError(f"load_snapshot({str(path)!r}): array {name!r} has shape {src.shape}, "
                                  f"the simulation's {dst.shape}")
             wp.copy(dst, src)
-    sim._steps = steps
-    sim._graph = None
+    sim.restore_steps(steps)
     log.info("wdem: snapshot %s loaded (step %d)", path, steps)
