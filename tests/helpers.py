@@ -120,3 +120,132 @@ def add_closed_box(scene, side: float):
             scene.add_plane(p, n)
             planes.append((p, n))
     return planes
+
+
+def hertz_beta(restitution: float) -> float:
+    """``beta = ln e / sqrt(ln^2 e + pi^2)`` (<= 0; 0 for e = 1), the damping parameter of the
+    Hertz-Mindlin law (Tsuji et al. 1992, as LIGGGHTS ``model hertz``)."""
+    if restitution >= 1.0:
+        return 0.0
+    le = math.log(restitution)
+    return le / math.sqrt(le * le + math.pi**2)
+
+
+def hertz_elastic_impact(e_star: float, r_star: float, m_star: float, v: float) -> tuple[float, float]:
+    """Analytic elastic Hertz impact (Johnson 1985, ch. 11) at approach speed ``v``:
+    ``F = 4/3 E* sqrt(R*) d^(3/2)``; returns (duration, maximum overlap):
+    ``d_max = (15 m* v^2 / (16 E* sqrt(R*)))^(2/5)``,
+    ``t_c = 2 (d_max / v) int_0^1 (1 - x^(5/2))^(-1/2) dx = (4/5) B(2/5, 1/2) d_max / v``
+    (= 2.9432 d_max / v = 2.8682 (m*^2 / (R* E*^2 v))^(1/5))."""
+    from scipy.special import beta
+
+    d_max = (15.0 * m_star * v * v / (16.0 * e_star * math.sqrt(r_star))) ** 0.4
+    return 0.8 * beta(0.4, 0.5) * d_max / v, d_max
+
+
+def hertz_damped_impact(e_star: float, r_star: float, m_star: float, v: float, restitution: float,
+                        clamp: bool = False) -> tuple[float, float, float]:
+    """ODE solution (scipy DOP853, rtol 1e-11) of a normal impact under the damped Hertz law
+    ``m* d'' = -F``, ``F = 4/3 E* sqrt(R*) d^(3/2) + D_n d'`` (``d'`` the approach rate),
+    ``D_n = 2 zeta sqrt(m* S_n)``, ``S_n = 2 E* sqrt(R* d)``, ``zeta = -sqrt(5/6) beta``
+    (:func:`hertz_beta`), clamped at ``F >= 0`` or not. The contact ends when the overlap
+    (unclamped) or the force (clamped) returns to zero. Returns (restitution, duration,
+    maximum overlap)."""
+    kh = 4.0 / 3.0 * e_star * math.sqrt(r_star)
+    zeta = -math.sqrt(5.0 / 6.0) * hertz_beta(restitution)
+
+    def force(d, dd):
+        d = max(d, 0.0)
+        f = kh * d**1.5 + 2.0 * zeta * math.sqrt(m_star * 2.0 * e_star * math.sqrt(r_star * d)) * dd
+        return max(f, 0.0) if clamp else f
+
+    def rhs(t, y):
+        return [y[1], -force(y[0], y[1]) / m_star]
+
+    def end(t, y):
+        if t <= 0.0:
+            return 1.0
+        return force(y[0], y[1]) if clamp else y[0]
+
+    end.terminal = True
+    end.direction = -1
+
+    def peak(t, y):
+        return y[1]
+
+    peak.direction = -1
+    t_c, d_max = hertz_elastic_impact(e_star, r_star, m_star, v)
+    sol = solve_ivp(rhs, (0.0, 20.0 * t_c), [0.0, v], method="DOP853", events=[end, peak], rtol=1e-11,
+                    atol=[1e-14 * d_max, 1e-14 * v], max_step=t_c / 1000, first_step=1e-9 * t_c)
+    return -float(sol.y_events[0][0][1]) / v, float(sol.t_events[0][0]), float(sol.y_events[1][0][0])
+
+
+def hertz_mindlin_oblique_impact(e_star: float, g_star: float, r: float, m: float, vn: float, vt: float,
+                                 fric: float, inertia: float | None = None) -> tuple[float, float]:
+    """ODE solution (scipy DOP853, rtol 1e-11, phases joined at events) of an undamped oblique
+    impact of a sphere (radius ``r``, mass ``m``, no initial spin) on a rigid plane under
+    Hertz-Mindlin: normal ``F_n = 4/3 E* sqrt(r) d^(3/2)``; tangential Cundall-Strack spring
+    ``F_t = -K_t xi``, ``K_t = 8 G* sqrt(r d)``, ``xi' = v_c`` (the contact point's tangential
+    velocity ``v_c = v_t - r w``) while ``|K_t xi| < FRIC F_n``; at the cap ``F_t = -FRIC F_n
+    sign(xi)`` and ``xi = sign(xi) FRIC E* d / (6 G*)`` (the spring the cap allows), which
+    holds while ``sign(xi) v_c >= d/dt`` of it, then sticks again. Friction torque
+    ``-r F_t`` about the axis that spins the sphere towards rolling; lever arm ``r``.
+    Normal speed ``vn`` towards the plane, tangential ``vt``; returns (vt', w') after the
+    contact (``w'`` > 0 in the rolling sense of ``vt`` > 0)."""
+    inertia = 0.4 * m * r * r if inertia is None else inertia
+    kh = 4.0 / 3.0 * e_star * math.sqrt(r)
+    kxi = fric * e_star / (6.0 * g_star)
+    t_c, d_max = hertz_elastic_impact(e_star, r, m, vn)
+    scale = max(vn, abs(vt))
+
+    def rhs_for(mode):  # mode 0: stick; +-1: sliding with sign(xi) = mode
+        def rhs(t, y):
+            d, dd, v, w, xi = y
+            d = max(d, 0.0)
+            fn = kh * d**1.5
+            ft = -8.0 * g_star * math.sqrt(r * d) * xi if mode == 0 else -mode * fric * fn
+            return [dd, -fn / m, ft / m, -r * ft / inertia, (v - r * w) if mode == 0 else mode * kxi * dd]
+
+        return rhs
+
+    def end(t, y):
+        return y[0] if t > 0.0 else 1.0
+
+    end.terminal = True
+    end.direction = -1
+
+    def to_slip(t, y):
+        return abs(y[4]) - kxi * y[0]
+
+    to_slip.terminal = True
+    to_slip.direction = 1
+
+    def to_stick_for(s):
+        def to_stick(t, y):
+            return s * (y[2] - r * y[3]) - kxi * y[1]
+
+        to_stick.terminal = True
+        to_stick.direction = -1
+        return to_stick
+
+    y = np.array([0.0, vn, vt, 0.0, 0.0])
+    t = 0.0
+    mode = 0 if abs(vt) <= kxi * vn else (1 if vt > 0 else -1)
+    atol = [1e-14 * d_max, 1e-14 * scale, 1e-14 * scale, 1e-14 * scale / r, 1e-14 * d_max]
+    for _ in range(100):
+        events = [end, to_slip if mode == 0 else to_stick_for(mode)]
+        sol = solve_ivp(rhs_for(mode), (t, t + 4.0 * t_c), y, method="DOP853", events=events, rtol=1e-11,
+                        atol=atol, max_step=t_c / 200)
+        if sol.status != 1:
+            raise RuntimeError("oblique impact ODE: no contact end found")
+        if len(sol.t_events[0]):
+            y_end = sol.y_events[0][0]
+            return float(y_end[2]), float(y_end[3])
+        t = float(sol.t_events[1][0])
+        y = sol.y_events[1][0].copy()
+        if mode == 0:
+            mode = 1 if y[4] > 0.0 else -1
+            y[4] = mode * kxi * y[0]
+        else:
+            mode = 0
+    raise RuntimeError("oblique impact ODE: too many stick-slip phases")

@@ -17,7 +17,7 @@ the returned :class:`Simulation`.
 from .bonds import ElasticBond, ParallelBond
 from .curves import Curve
 from .materials import Material
-from .models import ContactModel
+from .models import ContactModel, HertzMindlin
 from .ordering import spatial_order
 from .scene import Plane, Scene
 from .simulation import Simulation
@@ -27,5 +27,5 @@ from . import packing
 
 __version__ = "0.1.0"
 
-__all__ = ["ContactModel", "Curve", "ElasticBond", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
+__all__ = ["ContactModel", "Curve", "ElasticBond", "HertzMindlin", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
            "Simulation", "SurfaceCoupling", "critical_time_step", "spatial_order", "__version__"]
