@@ -11,6 +11,9 @@
 # see throughput.py --order). Compare with the CPU afterwards:
 #   python benchmarks/cpu_vs_cuda.py --device cpu --out cpu.npz
 #   python benchmarks/cpu_vs_cuda.py --compare cpu.npz out/cuda.npz
+# Contact-law protocol and Hertz-Mindlin (no speed lost against the tree before it, same bed):
+#   git archive 917bcf0 src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
+#   OLD=.gpu_old SIDES="" bash benchmarks/gpu_run.sh      # old, new, old, new, then Hertz-Mindlin, 1M bed
 set -u
 out=${OUT:-out}; mkdir -p "$out"
 export PYTHONPATH=$PWD/src:${PYTHONPATH:-}
@@ -24,6 +27,17 @@ for side in ${SIDES-100 50 200}; do
   timeout 540 python3 benchmarks/throughput.py --device cuda:0 --side "$side" --steps ${STEPS:-1000} ${SETTLE:+--settle $SETTLE} \
     --order ${ORDER:-lattice} --block-dim 256 128 --json "$out/throughput.jsonl" 2>&1 | grep "N="
 done
+if [ -n "${OLD:-}" ]; then
+  bed=${BED:-/tmp/bed100.npz}  # the settled 1M bed, shared by every run below
+  for tree in "$OLD" "$PWD" "$OLD" "$PWD"; do
+    tag=new; [ "$tree" = "$OLD" ] && tag=old
+    (cd "$tree" && PYTHONPATH=$tree/src timeout 300 python3 benchmarks/throughput.py --device cuda:0 --side 100 \
+      --steps 1000 --settle 1.3333 --bed-cache "$bed" --order morton --json "$out/ab_$tag.jsonl" 2>&1 | grep "N=" \
+      | sed "s/^/$tag: /")
+  done
+  timeout 300 python3 benchmarks/throughput.py --device cuda:0 --side 100 --steps 1000 --settle 1.3333 \
+    --bed-cache "$bed" --order morton --law hertz --json "$out/hertz.jsonl" 2>&1 | grep "N=" | sed "s/^/hertz: /"
+fi
 if [ -n "${SILO:-}" ]; then
   (cd benchmarks && timeout 240 python3 silo.py --device cuda:0 --n 100000 --triangles 10000 --steps 1000 \
     --json "$out/silo.jsonl" 2>&1 | tail -1)

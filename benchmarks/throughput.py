@@ -1,7 +1,8 @@
-"""Particle-steps per second on a settled bed (SPEC 9, issue 2/3).
+"""Particle-steps per second on a settled bed, for the linear law or Hertz-Mindlin.
 
     python benchmarks/throughput.py --device cpu --side 30
     python benchmarks/throughput.py --device cuda:0 --side 100      # 1M spheres
+    python benchmarks/throughput.py --device cpu --side 30 --law hertz
 
 The bed (see bed.py) settles first (not timed), then ``--steps`` steps are timed
 ``--repeat`` times with friction, tangential history and (``--fricr``) rolling
@@ -49,6 +50,8 @@ def main(argv=None) -> dict:
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
                          "division and roots (0); several values: each is timed")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
+    ap.add_argument("--law", default="hooke", choices=["hooke", "hertz"],
+                    help="contact law timed on the (hooke-settled) bed: the linear law or Hertz-Mindlin")
     ap.add_argument("--order", nargs="+", default=["lattice"], choices=["lattice", "morton"],
                     help="sphere listing: the lattice's (x-major rows of z-columns) or wdem.spatial_order's Z-order "
                          "(cells of one diameter); several: each is timed in turn")
@@ -71,7 +74,7 @@ def main(argv=None) -> dict:
 
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     """Time the bed listed in one order, for every launch configuration asked for."""
-    scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr)
+    scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr, law=args.law)
     sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
@@ -101,6 +104,7 @@ def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
             "precision": args.precision,
             "fricr": args.fricr,
             "order": order,
+            "law": args.law,
             "block_dim": block_dim,
             "max_registers": max_registers,
             "fast_math": bool(fast),

@@ -28,6 +28,7 @@ run in about a minute on a laptop CPU.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -102,18 +103,21 @@ def lacey(pos: np.ndarray, is_a: np.ndarray, cell: float, min_count: int = 4) ->
     return (s0 - s2) / (s0 - sr)
 
 
-def build(omega: float, t_spin: float, fill: float, device: str, seed: int = 0):
+def build(omega: float, t_spin: float, fill: float, device: str, seed: int = 0, fric: tuple | None = None):
     """The drum scene, compiled: spheres at rest until ``t_spin`` [s], then the drum spins up to
-    ``omega`` [rad/s] over 0.2 s. Returns (sim, clay mask in the order of ``sim.positions()``)."""
+    ``omega`` [rad/s] over 0.2 s. ``fric``: the Coulomb friction of (clay, sand), each material a
+    part with its own law (``*DEFINE_DE_BY_PART``; a clay-sand contact takes the mean); default
+    the presets' (the same for both). Returns (sim, clay mask in the order of ``sim.positions()``)."""
     clay, sand = materials()
-    p = presets.dry_sand()  # the presets' friction and rolling resistance (the same for both materials)
+    p = presets.dry_sand()  # the presets' damping, friction and rolling resistance
     contact = wdem.ContactModel(ndamp=p.contact.ndamp, tdamp=p.contact.tdamp, fric=p.contact.fric,
                                 fricr=p.contact.fricr, rolling="epsd")
     scene = wdem.Scene(gravity=(0.0, 0.0, -G), contact=contact)
     pos, rad = fill_positions(fill, seed)
     left = pos[:, 0] < 0.0
-    scene.add_spheres(pos[left], rad[left], material=clay)
-    scene.add_spheres(pos[~left], rad[~left], material=sand)
+    f_clay, f_sand = fric if fric is not None else (contact.fric, contact.fric)
+    scene.add_spheres(pos[left], rad[left], material=clay, contact=dataclasses.replace(contact, fric=f_clay))
+    scene.add_spheres(pos[~left], rad[~left], material=sand, contact=dataclasses.replace(contact, fric=f_sand))
     spin = wdem.Curve([0.0, t_spin, t_spin + 0.2], [0.0, 0.0, omega])
     scene.add_mesh(drum_mesh(), coupling=wdem.SurfaceCoupling(fric_s=0.5, fric_d=p.coupling.fric_d, damp=0.5),
                    motion=wdem.RigidMotion(angular_velocity=spin, axis=(0.0, 1.0, 0.0), center=(0.0, 0.0, 0.0)),
@@ -123,12 +127,13 @@ def build(omega: float, t_spin: float, fill: float, device: str, seed: int = 0):
 
 
 def run(revolutions: float = 3.0, froude: float = 0.05, fill: float = 0.4, settle: float = 0.3, cell: float = 3.0,
-        device: str = "cpu", samples_per_rev: int = 24, usd_path: str | None = None, seed: int = 0) -> dict:
+        device: str = "cpu", samples_per_rev: int = 24, usd_path: str | None = None, seed: int = 0,
+        fric: tuple | None = None) -> dict:
     """Settle for ``settle`` [s], then turn the drum ``revolutions`` times at the Froude number
     ``omega^2 R / g`` (0.05: the rolling regime). Returns the numbers and three snapshots."""
     omega = math.sqrt(froude * G / DRUM_R)
     period = 2 * math.pi / omega
-    sim, is_clay = build(omega, settle, fill, device, seed)
+    sim, is_clay = build(omega, settle, fill, device, seed, fric)
     writer = None
     if usd_path is not None:
         try:
@@ -213,6 +218,8 @@ def main(argv=None) -> None:
     ap.add_argument("--cell", type=float, default=3.0, help="Lacey cell size [sphere diameters]")
     ap.add_argument("--samples", type=int, default=24, help="Lacey samples (and USD frames) per revolution")
     ap.add_argument("--no-usd", action="store_true", help="skip the USD output")
+    ap.add_argument("--fric", type=float, nargs=2, default=None, metavar=("CLAY", "SAND"),
+                    help="per-part Coulomb friction of clay and sand (default: the presets', 0.57 for both)")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
     revs = args.revolutions
@@ -220,7 +227,7 @@ def main(argv=None) -> None:
         revs = args.duration * math.sqrt(args.froude * G / DRUM_R) / (2 * math.pi)
     usd = None if args.no_usd else os.path.join(args.out, "drum_mixer.usdc")
     res = run(revs, args.froude, args.fill, cell=args.cell, device=args.device, samples_per_rev=args.samples,
-              usd_path=usd)
+              usd_path=usd, fric=tuple(args.fric) if args.fric else None)
     png = os.path.join(args.out, "drum_mixer.png")
     plot(res, png)
     summary = {k: v for k, v in res.items() if k not in ("snapshots", "is_clay")}

@@ -5,7 +5,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.integrate import solve_ivp
+
+
+def solve_ivp(*args, **kwargs):
+    """scipy's ``solve_ivp``, imported when first needed (CUDA hosts without scipy run the rest)."""
+    from scipy.integrate import solve_ivp as _solve_ivp
+
+    return _solve_ivp(*args, **kwargs)
 
 
 def linear_restitution(z: float) -> float:

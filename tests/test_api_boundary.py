@@ -1,6 +1,6 @@
 """The simulation core's private state stays private.
 
-Everything outside the core (``wdem/simulation.py`` and ``wdem/feature.py``) joins the step
+Everything outside the core (the ``wdem/simulation/`` package and ``wdem/feature.py``) joins the step
 through the public integration API (:mod:`wdem.feature`: the ``Feature`` hooks, ``sim.context``,
 ``sim.set_launch``, ``sim.stats()``, ...). This test fails if a benchmark, an example, a notebook
 or any other module of the package reads or writes a private attribute of a simulation
@@ -12,7 +12,7 @@ import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-CORE = {ROOT / "src" / "wdem" / "simulation.py", ROOT / "src" / "wdem" / "feature.py"}
+CORE = {*(ROOT / "src" / "wdem" / "simulation").glob("*.py"), ROOT / "src" / "wdem" / "feature.py"}
 PRIVATE = re.compile(r"(?<![\w.])(?:self\.)?(?:sim|simulation|_sim)\._[A-Za-z]"
                      r"|getattr\(\s*(?:self\.)?(?:sim|simulation)\s*,\s*[\"']_[A-Za-z]")
 

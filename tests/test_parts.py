@@ -223,3 +223,28 @@ def test_sixty_four_mesh_walls():
     np.testing.assert_allclose(overlap, m * G / 2000.0, rtol=0.01)
     loads = [sim.wall_load(k).force[2] for k in range(64)]
     np.testing.assert_allclose(loads, -m * G, rtol=0.01)
+
+
+def test_two_material_drum_with_per_part_friction():
+    """The drum mixer (paper Fig. 11) with clay and sand as parts of friction 0.3 and 0.8: the
+    kernels read three laws (clay-clay 0.3, sand-sand 0.8, clay-sand the mean 0.55), and the
+    turning drum carries the bed up its rising side: the bed's centre of mass moves by more than
+    a tenth of a sphere diameter during the spin-up (it stays put in a resting drum)."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "drum_mixer.py"
+    spec = importlib.util.spec_from_file_location("drum_mixer", path)
+    drum = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(drum)
+    omega = math.sqrt(0.05 * G / drum.DRUM_R)
+    sim, is_clay = drum.build(omega, 0.1, 0.25, "cpu", fric=(0.3, 0.8))
+    frics = sorted({round(law.fric, 6) for row in sim.contacts.pairs for law in row})
+    assert frics == [0.3, 0.55, 0.8]
+    assert sim.n_parts == 2
+    sim.run(0.1)
+    x0 = sim.positions()[:, [0, 2]].mean(axis=0)
+    sim.run(0.5)
+    x1 = sim.positions()[:, [0, 2]].mean(axis=0)
+    assert np.all(np.isfinite(sim.positions()))
+    assert np.linalg.norm(x1 - x0) > 0.1 * drum.D

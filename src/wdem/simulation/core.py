@@ -1,0 +1,322 @@
+"""The compiled simulation: device arrays and the step pipeline.
+
+Per step, on the device and without host synchronisation:
+
+1. ``pre_step`` (one thread): step counter, periodic rebuild flag (BSORT), halt on a
+   non-finite state.
+2. ``capture_if(REBUILD)``: rebuild the candidate-pair lists (:mod:`wdem.neighbors`):
+   cell grid (fixed-capacity bins), count, row placement (atomic counter), fill with history
+   carried over.
+3. ``step``: forces and integration, ``src -> dst`` (:mod:`wdem.step`): a per-sphere gather
+   over full lists (CUDA), or a pair pass over half lists plus ``integrate`` (CPU).
+
+On CUDA the loop is captured into a CUDA graph (conditional nodes for step 2) and
+replayed; the host looks at the small status array only every ``check_interval``
+steps, to grow a list that overflowed (the steps it could not take are redone) or
+to stop with the step and sphere index of a non-finite state.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+
+import numpy as np
+import warp as wp
+
+from ..feature import StepContext
+from ..interactions.mechanics import history_type
+from ..interactions.tables import ContactTable
+from ..neighbors import BondRows, Status, make_neighbor_kernels
+from ..particles import pack_particles, particle_types
+from .frames import FramesMixin
+from .lists import ListsMixin
+from .pipeline import PipelineMixin, SimStats
+from .runner import RunnerMixin
+
+__all__ = ["Simulation", "SimStats"]
+
+log = logging.getLogger("wdem")
+
+
+class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
+    """A scene compiled onto a Warp device. Create with :meth:`wdem.Scene.build`.
+
+    Attributes:
+        dt: time step [time].
+        dt_critical: critical time-step estimate [time].
+        skin: neighbour-list skin [length].
+        bsort: periodic rebuild interval in steps (0: only when needed).
+        device: the Warp device.
+        rotational: whether spheres carry rotational DOF (FRIC > 0).
+    """
+
+    check_interval = 1000  # steps between host looks at the status array
+    # the compact history backup starts at this fraction of the pair-list capacity: touching pairs
+    # are about 70% of a settled bed's candidates at the default skin (0.2 r), fewer in looser flows
+    BACKUP_FRACTION = 0.75
+    graph_steps = 20  # steps per captured CUDA graph (even)
+
+    def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
+                 dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None,
+                 orientations=False, fast_math=None) -> None:
+        wp.init()
+        self.device = wp.get_device(device)
+        n_spheres = scene.num_spheres
+        # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
+        self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
+        # the contact laws, resolved and frozen now (later changes to the scene do not leak in)
+        table = ContactTable.from_scene(scene)
+        self.contacts = table
+        self.contact = table.uniform_law()  # the law of a one-part scene (the scene's law otherwise)
+        self.law_key = table.key
+        self.precision = precision
+        self.rotational = table.rotational
+        # a per-sphere part index where pairs differ or a wall couples with some materials only
+        selects = any(isinstance(w.coupling.spheres, tuple) for w in [*scene.meshes, *scene.beams])
+        self.n_parts = table.n_parts if (not table.uniform or selects) else 0
+        law_cls = table.key.law
+        self.types = particle_types(precision, self.rotational, tuple(law_cls.sphere_fields(wp.float32)),
+                                    self.n_parts > 0)
+        spheres = scene.sphere_arrays()
+        if scene.constraints:
+            # tied spheres move with their wall (wdem.coupling.walls): fixed for the integrator
+            spheres["fixed"] = spheres["fixed"].copy()
+            for ids, _ in scene.constraints:
+                spheres["fixed"][ids] = True
+        # a living population (sources, active region): a pool of slots, the free ones inactive
+        self.pooled = bool(scene.injections) or scene.active_region is not None
+        n_initial = spheres["position"].shape[0]
+        estimate = spheres  # what the time step and search sizes are estimated from
+        if self.pooled:
+            from ..emitters.pool import pool_capacity, source_samples
+
+            samples = source_samples(scene)
+            estimate = {k: np.concatenate([spheres[k], samples[k]]) for k in spheres}
+            spheres = _pad_spheres(spheres, pool_capacity(scene, n_initial, capacity))
+        elif capacity is not None:
+            raise ValueError("capacity= is for scenes with sources or an active region")
+        self.n = n = spheres["position"].shape[0]
+        self._fixed = spheres["fixed"].copy()
+        self._radius = spheres["radius"].copy()
+        self._mass = spheres["mass"].copy()
+        self._inertia = spheres["inertia"].copy()
+        self._material = spheres["material"].copy()
+        self.materials = list(scene.materials)
+
+        # ---- time step
+        wall_scale = max([w.coupling.sfp for w in [*scene.meshes, *scene.beams]], default=1.0)
+        self.dt_critical = min(law.critical_time_step(estimate, scene.materials, wall_scale) for law in table.laws)
+        # bonds are created here, on the host, once (they are never searched for again)
+        bond_plan = None
+        if scene.bonds:
+            from ..bonds.system import plan_bonds
+
+            bond_plan = plan_bonds(scene, spheres, self.rotational)
+            self.dt_critical = min(self.dt_critical, bond_plan.critical_time_step())
+        if not 0.0 < dt_safety <= 1.0:
+            raise ValueError(f"dt_safety must lie in (0, 1], got {dt_safety!r}")
+        v0 = float(np.sqrt((estimate["velocity"] ** 2).sum(axis=1)).max())
+        r_min = float(estimate["radius"].min())
+        if dt is None:
+            if not math.isfinite(self.dt_critical):
+                raise ValueError("every sphere is fixed: nothing moves, give dt explicitly")
+            dt = dt_safety * self.dt_critical
+            if v0 > 0.0:
+                # no sphere moves more than 10% of the smallest radius per step at its initial speed
+                dt = min(dt, 0.1 * r_min / v0)
+        else:
+            dt = float(dt)
+            if not math.isfinite(dt) or dt <= 0.0:
+                raise ValueError(f"dt must be finite and > 0, got {dt!r}")
+            if dt > self.dt_critical:
+                warnings.warn(
+                    f"dt = {dt:.4g} exceeds the critical time-step estimate {self.dt_critical:.4g}: the explicit "
+                    "scheme may be unstable; use a smaller dt or dt=None for the automatic choice",
+                    stacklevel=3,
+                )
+            if v0 * dt > 0.5 * r_min:
+                warnings.warn(
+                    f"dt = {dt:.4g}: the fastest sphere ({v0:.4g} [length/time]) moves {v0 * dt / r_min:.2f} of the "
+                    "smallest radius per step; contacts may be resolved poorly (tunnelling); reduce dt",
+                    stacklevel=3,
+                )
+        self.dt = dt
+        log.info("wdem: %d spheres, dt = %.4g (critical estimate %.4g)", n, dt, self.dt_critical)
+
+        # ---- neighbour search parameters
+        r = estimate["radius"]
+        if skin is None:
+            skin = 0.2 * float(np.median(r))
+        skin = float(skin)
+        if not math.isfinite(skin) or skin <= 0.0:
+            raise ValueError(f"skin must be finite and > 0, got {skin!r}")
+        self.skin = skin
+        # wet pairs must stay in the lists up to the rupture gap beyond contact
+        self.capillary = table.capillary
+        self._s_crit = table.rupture_distance(float(r.max()), float(r.max())) if self.capillary else 0.0
+        self._list_skin = skin + self._s_crit  # candidate cutoff beyond contact [length]
+        if bsort is None:
+            bsort = 0
+        bsort = int(bsort)
+        if bsort < 0:
+            raise ValueError(f"bsort must be >= 1 (or None for automatic), got {bsort}")
+        if not safe and bsort == 0:
+            raise ValueError("safe=False needs an explicit bsort (the rebuild interval in steps)")
+        self.bsort = bsort
+        self.safe = bool(safe)
+        self._r_max = float(r.max())
+
+        # ---- device data
+        F = self.types.F
+        V = self.types.V
+        self._np_float = self.types.np_float
+        with wp.ScopedDevice(self.device):
+            law_values = law_cls.sphere_values(spheres["radius"], scene.materials, spheres["material"])
+            s0, self.props = pack_particles(self.types, spheres, self.device, law_values,
+                                            spheres["material"] if self.n_parts else None)
+            self._bufs = [s0, wp.empty_like(s0)]
+            wp.copy(self._bufs[1], s0)
+            self._steps = 0
+            self.status = wp.zeros(Status.SIZE, dtype=wp.int32)
+            st = np.zeros(Status.SIZE, dtype=np.int32)
+            st[Status.NAN_INDEX] = n
+            st[Status.REBUILD] = 1
+            self.status.assign(st)
+            self._rebuild_flag = self.status[Status.REBUILD:Status.REBUILD + 1]
+            self.xref = wp.zeros(n, dtype=V)
+            self.off = wp.zeros(n, dtype=wp.int32)
+            self.cnt = wp.zeros(n, dtype=wp.int32)
+            self._history = self.rotational or self.capillary
+            self._H = history_type(self.types, self.law_key.epsd, self.capillary)
+            self.history_type = self._H  # the per-contact history struct (wdem.interactions.mechanics)
+            H = self._H
+            planes = scene.planes
+            self.n_planes = len(planes)
+            pp = np.array([p.point for p in planes], dtype=self._np_float).reshape(-1, 3)
+            pn = np.array([p.normal for p in planes], dtype=self._np_float).reshape(-1, 3)
+            if self.n_planes == 0:
+                pp = np.zeros((1, 3), self._np_float)
+                pn = np.zeros((1, 3), self._np_float)
+            self.plane_p = wp.array(pp, dtype=V)
+            self.plane_n = wp.array(pn, dtype=V)
+            self._f_ext = None
+            self._dummy_v = wp.zeros(1, dtype=V)
+
+            self._params = self.contact.params(F)
+            # the per-pair table (one dummy entry when every pair has the same law)
+            rows = table.table_params(F) if self.n_parts else [self._params]
+            self._table = wp.array(rows, dtype=law_cls.params_struct(F))
+            self._gravity = V(*scene.gravity)
+            self._dt_w = F(dt)
+            self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
+            self._v_cap = F(0.0)
+
+            # bonds (wdem.bonds): device rows first, the pair-list kernels skip intact bonded pairs
+            self.bonds = None
+            if bond_plan is not None:
+                from ..bonds.system import BondSystem
+
+                self.bonds = BondSystem(self, bond_plan)
+                self._nk_extra = [self.bonds.rows]
+                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, bonded=True,
+                                                 pool=self.pooled, n_planes=self.n_planes)
+            else:
+                empty = BondRows()
+                empty.off = empty.cnt = empty.j = empty.bond = empty.broken = wp.zeros(1, dtype=wp.int32)
+                self._nk_extra = [empty]  # unused: the kernels compile without the bond test
+                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, pool=self.pooled,
+                                                n_planes=self.n_planes)
+            self.deg = wp.zeros(n, dtype=wp.int32)  # sphere candidates per sphere (planes not counted)
+            # per-sphere force/torque accumulators: the half-list pair pass and the force providers
+            # (walls, bonds) add into them; the step kernel consumes and clears them
+            accumulate = self.half_list or bool(scene.meshes or scene.beams) or bond_plan is not None
+            self._f_acc = wp.zeros(n if accumulate else 1, dtype=V)
+            self._t_acc = wp.zeros(n if (accumulate and self.rotational) else 1, dtype=V)
+            extent = estimate["position"]
+            if self.pooled:
+                extent = np.vstack([extent, *[src.cell_centres() for src in scene.injections]]
+                                   + ([scene.active_region.lo, scene.active_region.hi] if scene.active_region else []))
+            self._grid_dims = self._choose_grid_dims(extent)
+            # cell width: the largest reach of a pair (sources query one half skin further)
+            self._cell = 2.0 * self._r_max + self._list_skin * (1.5 if self.pooled else 1.0)
+            self._allocate_cells(8)
+            if self.pooled:
+                # free slots wait beyond the domain, one grid cell each (wdem.emitters.kernels.park)
+                from ..emitters.pool import park_positions
+
+                self._park_origin = extent.max(axis=0) + 10.0 * self._cell
+                st0 = s0.numpy()
+                st0["x"][n_initial:] = park_positions(np.arange(n_initial, n), self._park_origin, self._cell,
+                                                      self._grid_dims)
+                s0.assign(st0)
+                wp.copy(self._bufs[1], s0)
+
+            # size the cell bins and the pair list from a first count
+            wp.launch(self._nk.gather_positions, n, [s0, self.xref])
+            while True:
+                self._bin()
+                need = int(self.status.numpy()[Status.BIN_NEED])
+                if need <= self._grid.cap:
+                    break
+                self._allocate_cells(int(need * 1.5) + 1)
+            wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
+                                                self.cnt, self.plane_p, self.plane_n, self.status] + self._nk_extra)
+            needed = int(self.cnt.numpy().sum())
+            self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
+            # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)
+            if fast_math is not None and not isinstance(fast_math, (bool, np.bool_)):
+                raise TypeError(f"fast_math must be True, False or None (on for CUDA), got {fast_math!r}")
+            self._fast_math = self.device.is_cuda if fast_math is None else bool(fast_math)
+            # features: the parts of the step beyond the contact kernel, called in this order
+            # (wdem.feature: sources first, then walls, bonds, orientations)
+            self._user_forces = False  # a feature added with add_feature accumulates forces
+            self._block_dim = 256  # CUDA threads per block of the step kernel (set_launch)
+            self._max_registers = 0  # its register cap per thread, 0: the compiler's (set_launch)
+            self.features = []
+            self.context = StepContext(self)
+            self.walls = None
+            if scene.meshes or scene.beams:
+                from ..coupling.walls import WallSystem
+
+                self.walls = WallSystem(self, scene.meshes, scene.beams, record=record_wall_forces,
+                                        ties=scene.constraints)
+                self.features.append(self.walls)
+            if self.bonds is not None:
+                self.features.append(self.bonds)
+            self._orient = None
+            if orientations:
+                from ..orientation import OrientationTracker
+
+                self._orient = OrientationTracker(self)
+                self.features.append(self._orient)
+            self.pool = None
+            if self.pooled:
+                from ..emitters.pool import ParticlePool
+
+                self.pool = ParticlePool(self, scene, n_initial, self._park_origin, self._cell, self._grid_dims,
+                                         self._material)
+                self.pool.bind()
+                self.features.insert(0, self.pool)
+            self._rebuild(s0)  # a complete list from the start (cleared REBUILD flag)
+
+        self._external = False
+        self._compile()
+        self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
+        self._graph = None
+        self.graph_launches = 0  # captured step graphs replayed (a count, for tests and profiling)
+        self._check_status()
+
+
+
+def _pad_spheres(spheres: dict, capacity: int) -> dict:
+    """The scene's spheres followed by free pool slots (radius 0, fixed)."""
+    n0 = spheres["position"].shape[0]
+    extra = capacity - n0
+    out = {}
+    for k, a in spheres.items():
+        fill = {"fixed": True, "mass": 1.0, "inertia": 1.0}.get(k, 0)
+        pad = np.full((extra, *a.shape[1:]), fill, dtype=a.dtype)
+        out[k] = np.concatenate([a, pad])
+    return out

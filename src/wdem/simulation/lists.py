@@ -1,0 +1,159 @@
+"""Neighbour search of :class:`wdem.Simulation`: the hash grid, the candidate-pair rows with
+their contact history, and growing them when they fill (:mod:`wdem.neighbors` holds the kernels).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import warp as wp
+
+from ..neighbors import Status, cell_grid_type
+
+log = logging.getLogger("wdem")
+
+
+class ListsMixin:
+    """The pair lists of a simulation: grid, rows, history backup, their (re)allocation and rebuild."""
+
+    def _choose_grid_dims(self, pos: np.ndarray) -> tuple[int, int, int]:
+        cell = 2.0 * self._r_max + self._list_skin
+        ext = np.maximum(pos.max(axis=0) - pos.min(axis=0), cell)
+        dims = np.clip(np.ceil(ext / cell).astype(np.int64) + 2, 4, 2048)
+        limit = max(4096, 2 * self.n)
+        while int(np.prod(dims)) > limit and dims.max() > 4:
+            k = int(np.argmax(dims))
+            dims[k] = max(4, dims[k] // 2)
+        return int(dims[0]), int(dims[1]), int(dims[2])
+
+    def _allocate_lists(self, capacity: int, keep: bool = False) -> None:
+        V = self.types.V
+        old = getattr(self, "nbr", None)
+        self.capacity = int(capacity)
+        with wp.ScopedDevice(self.device):
+            self.nbr = wp.zeros(self.capacity, dtype=wp.int32)
+            self.share = wp.zeros(self.capacity, dtype=wp.uint8)  # rolling shares per entry (wdem.neighbors)
+            if self._history:
+                prev_nbr, prev_hist = getattr(self, "old_nbr", None), getattr(self, "old_hist", None)
+                self.hist = wp.zeros(self.capacity, dtype=self._H)
+                if keep and prev_nbr is not None:
+                    # the backup taken at the start of the failed rebuild holds the last valid list's
+                    # springs (its entries without history are rebuilt by the rebuild that follows)
+                    wp.copy(self.nbr, prev_nbr, count=prev_nbr.shape[0])
+                    wp.copy(self.hist, prev_hist, count=prev_hist.shape[0])
+                    wp.copy(self.off, self.old_off)
+                    wp.copy(self.cnt, self.old_cnt)
+                else:
+                    self.old_off = wp.zeros(self.n, dtype=wp.int32)
+                    self.old_cnt = wp.zeros(self.n, dtype=wp.int32)
+                    self.cnt.zero_()  # a fresh list: no rows (and no springs) until the next build
+                self._allocate_backup(max(getattr(self, "backup_capacity", 0),
+                                          int(math.ceil(self.BACKUP_FRACTION * self.capacity))))
+            else:
+                self.hist = self._dummy_v
+        del old
+        self._graph = None  # a captured step graph holds the old arrays
+        log.debug("wdem: pair-list capacity %d", self.capacity)
+
+    def _allocate_backup(self, capacity: int) -> None:
+        """(Re)allocate the compact history backup (:mod:`wdem.neighbors`) with ``capacity`` entries."""
+        self.backup_capacity = int(min(max(capacity, 64), self.capacity))
+        with wp.ScopedDevice(self.device):
+            self.old_nbr = wp.zeros(self.backup_capacity, dtype=wp.int32)
+            self.old_hist = wp.zeros(self.backup_capacity, dtype=self._H)
+        self._graph = None
+        log.debug("wdem: history backup capacity %d", self.backup_capacity)
+
+    def _allocate_cells(self, cap: int) -> None:
+        """(Re)allocate the cell grid's buckets with ``cap`` slots each (see :mod:`wdem.neighbors`)."""
+        n_buckets = int(np.prod(self._grid_dims))
+        g = cell_grid_type(self.types.F)()
+        with wp.ScopedDevice(self.device):
+            g.counts = wp.zeros(n_buckets, dtype=wp.int32)
+            g.bins = wp.zeros(n_buckets * int(cap), dtype=wp.int32)
+        g.cap = int(cap)
+        g.dims = wp.vec3i(*self._grid_dims)
+        g.inv_cell = self.types.F(1.0 / self._cell)
+        self._grid = g
+        self._graph = None
+        log.debug("wdem: cell grid %s buckets x %d slots", self._grid_dims, cap)
+
+    def _bin(self) -> None:
+        self._grid.counts.zero_()
+        wp.launch(self._nk.bin_points, self.n, [self.xref, self._grid, self.status], device=self.device)
+
+    def _rebuild(self, src) -> None:
+        nk = self._nk
+        F = self.types.F
+        n = self.n
+        for feat in self.features:
+            feat.before_rebuild(src)  # freed slots are recycled, the active region retires (wdem.emitters)
+        wp.launch(nk.gather_positions, n, [src, self.xref], device=self.device)
+        self._bin()
+        if self._history:
+            # the entries with contact history, compacted (wdem.neighbors: history backup)
+            wp.launch(nk.reset_word, 1, [self.status, Status.BACKUP_NEED], device=self.device)
+            wp.launch(nk.backup_rows, n, [self.off, self.cnt, self.nbr, self.hist, self.status, self.backup_capacity,
+                                          self.old_off, self.old_cnt, self.old_nbr, self.old_hist], device=self.device)
+            wp.launch(nk.finalize_backup, 1, [self.status, self.backup_capacity], device=self.device)
+        r_max, skin = F(self._r_max), F(self._list_skin)
+        wp.launch(nk.count_pairs, n, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
+                                      self.plane_n, self.status] + self._nk_extra, device=self.device)
+        wp.launch(nk.reset_word, 1, [self.status, Status.NEEDED], device=self.device)
+        wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
+        wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap],
+                  device=self.device)
+        args = [self._grid, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
+        if self._history:
+            args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
+        else:
+            args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
+        wp.launch(nk.fill_pairs, n, args + [self.plane_p, self.plane_n, self.deg] + self._nk_extra,
+                  device=self.device)
+        if self.half_list:
+            self.deg.zero_()
+            wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
+        wp.launch(nk.pair_shares, n, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share],
+                  device=self.device)
+        for feat in self.features:
+            feat.after_rebuild(src)
+
+    def resize_lists(self, capacity: int, backup: int | None = None) -> None:
+        """Re-allocate the pair lists with ``capacity`` entries (and the history backup with
+        ``backup``), empty: for restoring a snapshot (:mod:`wdem.io.snapshot`)."""
+        if int(capacity) != self.capacity:
+            self._allocate_lists(int(capacity))
+        if backup and self._history and int(backup) != self.backup_capacity:
+            self._allocate_backup(int(backup))
+
+    def pair_list_size(self) -> int:
+        """Entries in use in the candidate-pair list (directed pairs)."""
+        return int(self.status.numpy()[Status.NEEDED])
+
+    def _row_entries(self) -> tuple[np.ndarray, np.ndarray]:
+        """(owner sphere, list position) of every entry in the pair rows (host copies)."""
+        off, cnt = self.off.numpy(), self.cnt.numpy()
+        total = int(cnt.sum())
+        owner = np.repeat(np.arange(self.n), cnt)
+        first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+        pos = np.repeat(off, cnt) + (np.arange(total) - first)
+        return owner, pos
+
+    def plane_history(self) -> np.ndarray | None:
+        """Contact history of every (sphere, plane) pair, an (N, n_planes) numpy structured array
+        (fields of the contact-history struct, e.g. ``xi`` the tangential spring [length]), or
+        (N, n_planes, 3) when the history is the tangential spring alone; zero
+        where a sphere has no entry for a plane (it is not near it). None without history
+        (FRIC = 0 and no capillarity). Plane contacts are entries ``N + q`` of the pair rows."""
+        if not self._history:
+            return None
+        hist = self.hist.numpy()
+        out = np.zeros((self.n, self.n_planes) + hist.shape[1:], dtype=hist.dtype)
+        owner, pos = self._row_entries()
+        j = self.nbr.numpy()[pos]
+        sel = j >= self.n
+        out[owner[sel], j[sel] - self.n] = hist[pos[sel]]
+        return out
+

@@ -1,0 +1,340 @@
+"""The step pipeline of :class:`wdem.Simulation`: compiling the step kernels, launching a step
+(features' hooks in order), CUDA graphs, the status words and overflow recovery; the
+integration API features use (:mod:`wdem.feature`).
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import warp as wp
+
+from dataclasses import dataclass
+
+from ..feature import Feature
+from ..neighbors import Status
+from ..step import StepConfig, make_step_kernels
+
+log = logging.getLogger("wdem")
+
+
+@dataclass(frozen=True)
+class SimStats:
+    """Counters of a simulation (:meth:`Simulation.stats`).
+
+    Attributes:
+        steps: steps taken.
+        list_builds: pair-list builds so far.
+        pair_list_entries: entries (directed candidate pairs and plane entries) of the last build.
+        pair_list_capacity: entries the pair list holds before it grows.
+        history_backup_capacity: entries of the compact contact-history backup.
+        cell_capacity: slots per hash-grid bucket.
+        graph_launches: captured CUDA step graphs replayed.
+        pool_full: a source found no free slot (the pool capacity is too small).
+    """
+
+    steps: int
+    list_builds: int
+    pair_list_entries: int
+    pair_list_capacity: int
+    history_backup_capacity: int
+    cell_capacity: int
+    graph_launches: int
+    pool_full: bool
+
+
+
+class PipelineMixin:
+    """Compile, launch, capture and check the steps of a simulation."""
+
+    def _compile(self, speed_cap: bool = False) -> None:
+        cfg = StepConfig(
+            types=self.types,
+            law=self.law_key,
+            parts=self.n_parts,
+            n_planes=self.n_planes,
+            external_force=self._external,
+            speed_cap=speed_cap,
+            half_list=self.half_list,
+            extra_forces=self.walls is not None or self.bonds is not None or self._user_forces,
+            max_registers=self._max_registers,
+            fast_math=self._fast_math and self.device.is_cuda,
+        )
+        self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
+
+    def _launch_one(self, parity: int) -> None:
+        src, dst = self._bufs[parity], self._bufs[1 - parity]
+        wp.launch(self._pre_step, 1, [self.status, self.n, self.bsort], device=self.device)
+        for feat in self.features:
+            feat.before_step(src)  # sources inject
+        # the condition is the REBUILD word alone (a one-element view of the status array)
+        wp.capture_if(self._rebuild_flag, on_true=lambda: self._rebuild(src))
+        for feat in self.features:
+            feat.accumulate(src)  # walls, bonds: forces into ctx.forces / ctx.torques
+        f_ext = self._f_ext if self._external else self._dummy_v
+        wp.launch(
+            self._step_kernel,
+            self.n,
+            [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
+             self.plane_n,
+             f_ext, self.xref, self._params, self._table, self._gravity, self._dt_w, self._half_skin_sq,
+             self.status, self._v_cap, self._f_acc, self._t_acc],
+            device=self.device,
+            block_dim=self._block_dim,
+        )
+        if self._integrate_kernel is not None:
+            wp.launch(
+                self._integrate_kernel,
+                self.n,
+                [src, dst, self.props, self._f_acc, self._t_acc, f_ext, self.xref, self._gravity, self._dt_w,
+                 self._half_skin_sq, self.status, self._v_cap],
+                device=self.device,
+            )
+        for feat in self.features:
+            feat.after_step(dst)  # tied spheres follow their walls, orientations advance
+
+    def _capture(self) -> None:
+        # make sure every module is loaded before capture
+        with wp.ScopedCapture(device=self.device, force_module_load=True) as cap:
+            for k in range(self.graph_steps):
+                self._launch_one(k % 2)
+        self._graph = cap.graph
+
+    def _launch(self, nsteps: int) -> None:
+        """Launch ``nsteps`` steps starting from parity ``self._steps % 2`` (no host sync)."""
+        parity = self._steps % 2
+        k = 0
+        host = [f for f in self.features if f.needs_host]
+        if host:
+            # a Python callable drives a wall: the host updates it before every step (no graph)
+            for k in range(nsteps):
+                for p in host:
+                    p.host_step(self._steps + k)
+                self._launch_one((self._steps + k) % 2)
+            return
+        if self.use_graph and nsteps >= self.graph_steps:
+            if parity == 1:
+                self._launch_one(1)
+                k += 1
+            if self._graph is None:
+                try:
+                    self._capture()
+                except RuntimeError as exc:  # e.g. a driver without conditional graph nodes
+                    log.warning("wdem: CUDA graph capture failed (%s); stepping without graphs", exc)
+                    self.use_graph = False
+                    self._graph = None
+                    while k < nsteps:
+                        self._launch_one((self._steps + k) % 2)
+                        k += 1
+                    return
+            while nsteps - k >= self.graph_steps:
+                try:
+                    wp.capture_launch(self._graph)
+                    self.graph_launches += 1
+                except RuntimeError as exc:  # the driver could not instantiate the graph
+                    log.warning("wdem: CUDA graph launch failed (%s); stepping without graphs", exc)
+                    self.use_graph = False
+                    self._graph = None
+                    break
+                k += self.graph_steps
+            parity = 0
+        while k < nsteps:
+            self._launch_one((self._steps + k) % 2)
+            k += 1
+
+    def _check_status(self) -> int:
+        """Read the status words; handle overflow (returns steps to redo) and non-finite states."""
+        st = self.status.numpy()
+        grown = [feat.check_status(st) for feat in self.features]  # warnings; a feature's buffer that filled
+        done = int(st[Status.STEPS])
+        if st[Status.NAN_INDEX] < self.n:
+            idx = int(st[Status.NAN_INDEX])
+            self._steps = done
+            raise FloatingPointError(
+                f"wdem: non-finite state at step {done} (t = {done * self.dt:.6g}) for sphere {idx}; "
+                f"dt = {self.dt:.4g} against a critical estimate of {self.dt_critical:.4g}: reduce dt, or check "
+                "the input (initial overlaps, stiffness)"
+            )
+        if not st[Status.OVERFLOW]:
+            if done != self._steps:
+                raise RuntimeError(f"wdem: internal error: device ran {done} steps, host expected {self._steps}")
+            return 0
+        # an overflow: the device halted at step ``done``; grow what filled and redo the steps since
+        if self._history and st[Status.BACKUP_NEED] > self.backup_capacity:
+            # the history backup filled: the rebuild stopped before touching the lists, which stay
+            need = int(st[Status.BACKUP_NEED])
+            if need > self.capacity:
+                raise RuntimeError(f"wdem: internal error: {need} springs to back up in a list of {self.capacity}")
+            grown = max(int(need * 1.25) + 64, int(self.backup_capacity * 1.5))
+            log.info("wdem: history backup from %d to %d entries", self.backup_capacity, min(grown, self.capacity))
+            self._allocate_backup(grown)
+        elif any(grown):
+            pass  # a feature's buffer (static-wall candidates) filled at the rebuild and grew; it is redone
+        else:
+            if st[Status.BIN_NEED] > self._grid.cap:
+                log.info("wdem: cell-grid buckets grow from %d to %d slots", self._grid.cap,
+                         int(st[Status.BIN_NEED] * 1.5) + 1)
+                self._allocate_cells(int(st[Status.BIN_NEED] * 1.5) + 1)
+                st[Status.BIN_NEED] = 0
+            # (a cell-bin overflow leaves ``needed`` short: the lists never shrink here)
+            grown = max(self.capacity, int(st[Status.NEEDED] * 1.15) + 64)
+            log.info("wdem: pair list from %d to %d entries", self.capacity, grown)
+            self._allocate_lists(grown, keep=True)
+        redo = self._steps - done
+        self._steps = done
+        st[Status.OVERFLOW] = 0
+        st[Status.HALT] = 0
+        st[Status.REBUILD] = 1
+        self.status.assign(st)
+        self._graph = None
+        return redo
+
+    def invalidate_graph(self) -> None:
+        """Drop the captured CUDA step graph: call after re-allocating or swapping a device array
+        or changing a launch argument that the graph holds (it is captured again when needed)."""
+        self._graph = None
+
+    def add_feature(self, feature: Feature, forces: bool = True) -> None:
+        """Join ``feature`` (a :class:`wdem.feature.Feature`) to the step pipeline, after the
+        built-in ones: its hooks are called every step from now on (e.g. a coupling to a
+        structural solver). ``forces``: it adds forces in ``accumulate`` (the step kernel then
+        reads the accumulators; one recompilation)."""
+        if not isinstance(feature, Feature):
+            raise TypeError(f"add_feature: expected a wdem.feature.Feature, got {type(feature).__name__}")
+        if feature in self.features:
+            raise ValueError("add_feature: this feature is already part of the simulation")
+        if forces and not (self.half_list or self.walls is not None or self.bonds is not None or self._user_forces):
+            V = self.types.V
+            self._f_acc = wp.zeros(self.n, dtype=V, device=self.device)
+            self._t_acc = wp.zeros(self.n if self.rotational else 1, dtype=V, device=self.device)
+        if forces and not self._user_forces:
+            self._user_forces = True
+            self._compile()
+        self.features.append(feature)
+        self._graph = None
+
+    def capture_graph(self) -> None:
+        """Capture the CUDA step graph now (it launches nothing), e.g. outside a timed region."""
+        if self.device.is_cuda and self.use_graph and self._graph is None:
+            self._capture()
+
+    def set_launch(self, block_dim: int | None = None, max_registers: int | None = None,
+                   fast_math: bool | None = None) -> None:
+        """Launch options of the step kernel, for tuning and benchmarks (the defaults are tuned):
+        CUDA threads per block, a register cap per thread (0: the compiler's choice) and fast
+        math (see :meth:`wdem.Scene.build`). Recompiles as needed and drops the CUDA graph."""
+        if block_dim is not None:
+            if int(block_dim) < 1:
+                raise ValueError(f"set_launch: block_dim must be >= 1, got {block_dim!r}")
+            self._block_dim = int(block_dim)
+        recompile = False
+        if max_registers is not None and int(max_registers) != self._max_registers:
+            if int(max_registers) < 0:
+                raise ValueError(f"set_launch: max_registers must be >= 0, got {max_registers!r}")
+            self._max_registers, recompile = int(max_registers), True
+        if fast_math is not None:
+            if not isinstance(fast_math, (bool, np.bool_)):
+                raise TypeError(f"set_launch: fast_math must be True or False, got {fast_math!r}")
+            if bool(fast_math) != self._fast_math:
+                self._fast_math, recompile = bool(fast_math), True
+        if recompile:
+            self._compile()
+        self._graph = None
+
+    @property
+    def launch_options(self) -> dict:
+        """The step kernel's launch options (``block_dim``, ``max_registers``, ``fast_math``)."""
+        return {"block_dim": self._block_dim, "max_registers": self._max_registers,
+                "fast_math": self._fast_math and self.device.is_cuda}
+
+    @property
+    def step_kernel(self):
+        """The compiled step kernel (for profiling, e.g. ``wp.get_cuda_kernel_properties``)."""
+        return self._step_kernel
+
+    def stats(self) -> "SimStats":
+        """Named counters of the run so far (one host read of the status words)."""
+        st = self.status.numpy()
+        return SimStats(
+            steps=self._steps,
+            list_builds=int(st[Status.BUILDS]),
+            pair_list_entries=int(st[Status.NEEDED]),
+            pair_list_capacity=int(self.capacity),
+            history_backup_capacity=int(getattr(self, "backup_capacity", 0)),
+            cell_capacity=int(self._grid.cap),
+            graph_launches=int(self.graph_launches),
+            pool_full=bool(st[Status.POOL]),
+        )
+
+    def restore_steps(self, steps: int) -> None:
+        """Set the step count after the checkpoint arrays were restored (snapshots)."""
+        steps = int(steps)
+        if steps < 0:
+            raise ValueError(f"restore_steps: steps must be >= 0, got {steps}")
+        self._steps = steps
+        self._graph = None
+
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` time steps."""
+        n = int(n)
+        if n < 0:
+            raise ValueError(f"step: n must be >= 0, got {n}")
+        remaining = n
+        while remaining > 0:
+            chunk = min(remaining, self.check_interval)
+            self._launch(chunk)
+            self._steps += chunk
+            remaining -= chunk
+            remaining += self._check_status()
+
+    def checkpoint_arrays(self) -> dict[str, wp.array]:
+        """The device arrays that, with ``steps`` and ``capacity``, determine every later step.
+
+        :mod:`wdem.io.snapshot` saves and restores exactly these (name -> array): a feature that
+        adds device state registers its arrays here (a force provider through its ``arrays()``).
+        Pair-list arrays have ``capacity`` entries: restore into them after
+        ``resize_lists(capacity)``, and fetch this dict again after any re-allocation.
+        Everything else (properties, planes, parameters, dt) follows from the scene and the
+        build arguments.
+        """
+        arrays = {"state0": self._bufs[0], "state1": self._bufs[1], "status": self.status, "xref": self.xref,
+                  "off": self.off, "cnt": self.cnt, "deg": self.deg, "nbr": self.nbr, "share": self.share,
+                  "f_acc": self._f_acc,
+                  "t_acc": self._t_acc}
+        if self._history:
+            arrays.update(hist=self.hist, old_off=self.old_off, old_cnt=self.old_cnt, old_nbr=self.old_nbr,
+                          old_hist=self.old_hist)
+        if self._f_ext is not None:
+            arrays["f_ext"] = self._f_ext
+        if self.pooled:
+            # sources write sphere properties and read the cell bins between rebuilds
+            arrays.update(props=self.props, cell_counts=self._grid.counts, cell_bins=self._grid.bins)
+        for feat in self.features:  # walls, bonds: their own state, by unique names
+            for name, arr in feat.checkpoint_arrays().items():
+                if name in arrays:
+                    raise RuntimeError(f"wdem: checkpoint array name {name!r} used twice")
+                arrays[name] = arr
+        return arrays
+
+    @property
+    def external_forces(self) -> wp.array:
+        """Per-sphere external force, a (N,) device array of vec3 [force] (zero-copy, writable from
+        Warp code between steps). First access switches the feature on (one recompilation)."""
+        if self._f_ext is None:
+            self._f_ext = wp.zeros(self.n, dtype=self.types.V, device=self.device)
+        if not self._external:
+            self._external = True
+            self._compile()
+            self._graph = None
+        return self._f_ext
+
+    def set_external_forces(self, forces) -> None:
+        """Set the per-sphere external force [force]: a (N, 3) array, kept until changed."""
+        arr = np.asarray(forces, dtype=self._np_float)
+        if arr.shape != (self.n, 3):
+            raise ValueError(f"set_external_forces: expected shape ({self.n}, 3), got {arr.shape}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError(f"set_external_forces: row {int(np.argwhere(~np.isfinite(arr))[0][0])} is not finite")
+        self.external_forces.assign(arr)
+
