@@ -81,7 +81,7 @@ def test_bonds_and_sources_together():
     ids, pos = _slab(scene)
     scene.add_plane((0, 0, 0), (0, 0, 1))
     side = 12 * R
-    scene.add_injection(center=(side / 2, side / 2, 12 * R), size=(0.6 * side, 0.6 * side), mass_rate=0.5,
+    scene.add_injection(center=(side / 2, side / 2, 12 * R), size=(0.6 * side, 0.6 * side), mass_rate=0.3,
                         rmin=0.8 * R, rmax=R, material=MAT, velocity=(0, 0, -0.5), t_end=0.05)
     sim = scene.build()
     sim.run(0.25)
@@ -92,7 +92,9 @@ def test_bonds_and_sources_together():
     zp = x[np.isin(sim.ids(), poured), 2]
     top = pos[:, 2].max() + R
     # the poured spheres lie on the slab (or beside it on the floor, off its edge)
-    on_slab = (np.abs(x[np.isin(sim.ids(), poured), 0] - side / 2) < side / 2 - R)
+    xy = x[np.isin(sim.ids(), poured), :2]
+    on_slab = np.all(np.abs(xy - side / 2) < side / 2 - R, axis=1)
+    assert on_slab.sum() > 5
     assert np.all(zp[on_slab] > top - 0.1 * R)
     # the slab kept its shape: bonded neighbours at their initial spacing (0.5%)
     xs = x[np.isin(sim.ids(), ids)]
@@ -110,3 +112,35 @@ def test_deleted_bonded_spheres_lose_their_bonds():
     sim.run(0.2)
     assert sim.count == 0
     assert sim.bonds.broken_count() == 2
+
+
+def test_descriptions_freeze_at_build():
+    """A contact law is frozen (a variant is made with dataclasses.replace), and a scene changed
+    after build does not leak into the simulation: the build's laws stay, and switching a feature
+    on later (external forces) recompiles against them."""
+    import dataclasses
+
+    contact = wdem.ContactModel(fric=0.3, fricr=0.01)
+    scene = wdem.Scene(contact=contact)
+    scene.add_spheres([[0, 0, R]], R, material=MAT)
+    sim = scene.build()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        contact.rolling = "epsd"
+    scene.set_pair_contact(MAT, MAT, dataclasses.replace(contact, fric=0.9))
+    sim.external_forces  # recompiles the step kernel
+    sim.step(10)
+    assert sim.contact.rolling == "constant" and sim.contact.fric == 0.3
+
+
+def test_frozen_spheres_keep_their_properties():
+    """Spheres frozen by the active region keep radius and mass for output (ParticleFlags.FROZEN,
+    no sign tricks) and count as fixed."""
+    scene = wdem.Scene(gravity=(0, 0, -9.81), contact=wdem.ContactModel(ndamp=0.5))
+    scene.add_spheres([[0, 0, 0.05], [0.1, 0, 0.2]], [R, 2 * R], material=MAT)
+    scene.add_active_region(lo=(-0.1, -0.1, 0.03), hi=(0.2, 0.1, 0.3), outside="freeze")
+    sim = scene.build(capacity=4)
+    sim.run(0.3)
+    r, m, fixed = sim.radii(), sim.masses(), sim.fixed()
+    np.testing.assert_allclose(r, [R, 2 * R])
+    np.testing.assert_allclose(m, 4 / 3 * np.pi * np.array([R, 2 * R]) ** 3 * 2500.0, rtol=1e-6)
+    assert fixed.all() and sim.count == 0

@@ -57,7 +57,7 @@ from types import SimpleNamespace
 
 import warp as wp
 
-from .particles import ParticleTypes, make_struct
+from .particles import ParticleTypes, particle_functions, make_struct
 
 __all__ = ["BondRows", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
 
@@ -173,7 +173,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     otherwise in both rows (rows of fixed spheres empty). ``bonded``: intact bonded pairs
     (the trailing :class:`BondRows` argument of ``count_pairs`` and ``fill_pairs``) are no
     candidates. ``pool``: slots of a particle pool (:mod:`wdem.emitters`) that are free
-    (radius 0) or frozen (radius < 0) are no candidates. ``n_planes``: plane walls whose
+    or frozen (:class:`wdem.particles.ParticleFlags`) are no candidates. ``n_planes``: plane walls whose
     entries (``N + q``) join the rows of the free spheres near them (the ``plane_p``,
     ``plane_n`` arguments)."""
     F = types.F
@@ -185,6 +185,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     cells = make_cell_functions(F)
     Grid = cells.Grid
     bucket = cells.bucket
+    pfn = particle_functions(types)
 
     @wp.func
     def candidate(i: int, j: int, free_i: bool, ri: F, xi: V, props: wp.array(dtype=Props),
@@ -193,9 +194,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         pj = props[j]
         wanted = j != i
         if wp.static(half):
-            wanted = j > i and (free_i or pj.inv_mass > zero)
+            wanted = j > i and (free_i or pfn.moves(pj))
         if wp.static(pool):
-            wanted = wanted and ri > zero and pj.radius > zero
+            # free slots and frozen spheres are no candidates (ParticleFlags)
+            wanted = wanted and pfn.takes_part(props[i]) and pfn.takes_part(pj)
         result = False
         if wanted:
             reach = ri + pj.radius + skin
@@ -238,7 +240,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             return  # the history backup overflowed: keep the current lists
         pi = props[i]
         c = int(0)
-        free_i = pi.inv_mass > zero
+        free_i = pfn.moves(pi)
         if free_i or wp.static(half):
             xi = xref[i]
             for q in range(wp.static(n_planes)):
@@ -307,7 +309,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         if status[Status.OVERFLOW] != 0:
             return
         pi = props[i]
-        free_i = pi.inv_mass > zero
+        free_i = pfn.moves(pi)
         if not (free_i or wp.static(half)):
             deg[i] = 0
             return

@@ -37,7 +37,7 @@ from .coupling.plane import make_plane_functions
 from .interactions.capillary import make_capillary_functions
 from .interactions.law import LawKey, law_functions
 from .neighbors import SHARE_SATURATED, Status
-from .particles import ParticleTypes
+from .particles import ParticleTypes, particle_functions
 
 __all__ = ["StepConfig", "make_step_kernels"]
 
@@ -77,6 +77,7 @@ def make_step_kernels(cfg: StepConfig):
     Params = lf.Params
     H = lf.H
     parts = cfg.parts
+    pfn = particle_functions(types)
     n_planes = cfg.n_planes
     ext = cfg.external_force
     zero = F(0.0)
@@ -287,7 +288,7 @@ def make_step_kernels(cfg: StepConfig):
             return
         s = src[i]
         p = props[i]
-        free = p.inv_mass > zero
+        free = pfn.moves(p)  # not fixed, not a free pool slot, not frozen
         if wp.static(not half):
             if not free:
                 if wp.static(cfg.extra_forces):
@@ -357,7 +358,7 @@ def make_step_kernels(cfg: StepConfig):
         s = src[i]
         p = props[i]
         f, t = take_accumulated(i, f_acc, t_acc)
-        if p.inv_mass <= zero:  # fixed, frozen (negative) or a free pool slot
+        if not pfn.moves(p):  # fixed, frozen or a free pool slot
             dst[i] = s
             return
         if wp.static(ext):

@@ -46,8 +46,10 @@ exactly one contact, while a concave corner (floor and side wall) keeps both.
 **Reactions.** The force ``-F`` on the wall is split over the triangle's vertices with
 the barycentric weights of ``c`` (over a segment's two end points for beams), so the
 per-vertex forces [force] sum to the wall's total and their moments about any point sum
-to the moment of the contact forces. Rolling-resistance couples go into a per-wall
-couple [force length]. Both are per step (the last step), in world axes; float atomics
+to the moment of the contact forces at ``c``. Rolling-resistance couples, and the moment
+``(x - r n - c) x (-F)`` that carries the friction from the sphere's perimeter point to ``c``,
+go into a per-wall couple [force length], so the wall's load is exactly minus what the spheres
+feel (angular momentum is exchanged exactly). Both are per step (the last step), in world axes; float atomics
 make their last bits order-dependent on the GPU.
 
 **History.** Each sphere keeps up to three wall contacts (wall index, normal, tangential
@@ -65,7 +67,7 @@ import warp as wp
 from ..interactions.capillary import make_capillary_functions
 from ..interactions.law import LawKey, law_functions
 from ..neighbors import Status, flag_overflow
-from ..particles import ParticleTypes, make_struct
+from ..particles import ParticleTypes, make_struct, particle_functions
 
 __all__ = ["make_wall_types", "make_wall_kernels", "HISTORY_SLOTS"]
 
@@ -137,6 +139,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
     State = types.State
     Props = types.Props
     rot = types.rotational
+    pfn = particle_functions(types)
     wt = make_wall_types(F)
     Pose, Motion, WallParams, WallHist = wt.Pose, wt.Motion, wt.WallParams, wt.WallHist
     # the scene's law against a wall: constant-torque rolling resistance (FRICD), the spring alone
@@ -323,7 +326,9 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             xi_new = h
             if perimeter:
                 t = wp.cross(lever, ft) + troll
-                couple = -troll
+                # on the wall: the rolling couple, and the moment that moves the reaction from the
+                # perimeter point x - r n to c (where the vertex forces act): (x - r n - c) x (-f)
+                couple = -troll + wp.cross(lever - (c - s.x), -f)
         else:
             f = lf.wall_central(nrm, d, s.v - v_wall, m, p.inv_mass, p.radius, p, prm, dt) * nrm
         return f, t, xi_new, couple
@@ -383,9 +388,9 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
 
     @wp.func
     def add_couple(couples: wp.array(dtype=V), w: int, wpr: WallParams, ck: V):
-        # the rolling-resistance couple on the wall (perimeter mode with FRICD)
+        # the couple on the wall (perimeter mode: rolling resistance, the friction's lever)
         if wp.static(rot and friction):
-            if wpr.fric_d > zero:
+            if wp.length_sq(ck) > zero:
                 wp.atomic_add(couples, w, ck)
 
     @wp.func
@@ -453,7 +458,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                 bits = bits | (1 << 31)
         mask[i] = bits
         # the spheres the contact kernel looks at (compacted: its threads stay converged)
-        if bits != 0 and props[i].inv_mass > zero:
+        if bits != 0 and pfn.moves(props[i]):
             near_list[wp.atomic_add(near_count, 0, 1)] = i
         elif wp.static(hist_on):
             clear_slots(hist, i, 0)
@@ -482,7 +487,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         i = near_list[t_id]
         p = props[i]
         bits = mask[i]
-        if p.inv_mass <= zero:  # fixed, frozen (negative) or a free pool slot
+        if not pfn.moves(p):  # fixed, frozen or a free pool slot
             return
         s = src[i]
         r = p.radius

@@ -1,8 +1,8 @@
-r"""Device kernels of the particle pool: injection and active-region retirement (SPEC 4).
+r"""Device kernels of the particle pool: injection and active-region retirement.
 
-The pool holds ``capacity`` slots. A slot is *active* (radius > 0), *frozen* (radius and
-inverse mass negated: it stays where it is and takes no part in contact search) or *free*
-(radius 0). Free slots are on a stack; slots retired at a list rebuild wait on a
+The pool holds ``capacity`` slots. A slot is *active* (no flag), *frozen*
+(``ParticleFlags.FROZEN``: it keeps its properties for output, stays where it is and takes
+no part in contact search) or *free* (``ParticleFlags.FREE``, radius 0). Free slots are on a stack; slots retired at a list rebuild wait on a
 *pending* stack until the next rebuild, so that no new sphere can inherit the contact
 history of the sphere that had its slot (the lists built in between no longer hold it).
 
@@ -27,7 +27,8 @@ step until then. Spheres of one pass sit in distinct cells and cannot touch.
 
 **Retirement** (``*DEFINE_DE_ACTIVE_REGION``). At every list rebuild, before the lists
 are built, a sphere whose centre lies outside the box plus margins is deleted (slot to
-pending) or frozen. It is then in no contact list.
+pending) or frozen. It is then in no contact list. Every feature then clears the freed slots'
+per-sphere state (``Feature.reset_slots``: bonds break, orientations reset).
 """
 
 
@@ -38,7 +39,7 @@ import warp as wp
 
 from ..neighbors import Status, make_cell_functions
 from ..interactions.law import law_functions
-from ..particles import ParticleTypes, make_struct
+from ..particles import ParticleFlags, ParticleTypes, make_struct
 
 __all__ = ["Counter", "make_pool_kernels", "source_structs"]
 
@@ -156,7 +157,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
                             b = cells.bucket(grid, pos, qb)
                             for e in range(wp.min(grid.counts[b], grid.cap)):
                                 j = grid.bins[b * grid.cap + e]
-                                rj = wp.abs(props[j].radius)
+                                rj = props[j].radius  # free slots 0; frozen spheres are obstacles too
                                 if rj > zero:
                                     dd = pos - state[j].x
                                     if wp.dot(dd, dd) < (r + rj + skin) * (r + rj + skin):
@@ -246,7 +247,7 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
                pending: wp.array(dtype=wp.int32), lo: V, hi: V, freeze: int, origin: V, cell: F, dims: wp.vec3i):
         i = wp.tid()
         p = props[i]
-        if p.radius > zero:
+        if p.flags == 0 and p.radius > zero:
             x = state[i].x
             if x[0] < lo[0] or x[1] < lo[1] or x[2] < lo[2] or x[0] > hi[0] or x[1] > hi[1] or x[2] > hi[2]:
                 s = state[i]
@@ -255,17 +256,15 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
                     s.w = V(zero, zero, zero)
                 state[i] = s
                 if freeze != 0:
-                    # frozen: signs flipped (kept for output); no motion, no contact search
-                    p.radius = -p.radius
-                    p.inv_mass = -p.inv_mass
-                    if wp.static(rot):
-                        p.inv_inertia = -p.inv_inertia
+                    # frozen: kept with its properties for output; no motion, no contact search
+                    p.flags = wp.static(int(ParticleFlags.FROZEN))
                     wp.atomic_add(counters, Counter.FROZEN, 1)
                 else:
                     p.radius = zero
                     p.inv_mass = zero
                     if wp.static(rot):
                         p.inv_inertia = zero
+                    p.flags = wp.static(int(ParticleFlags.FREE))
                     s.x = park(i, origin, cell, dims)
                     state[i] = s
                     k = wp.atomic_add(counters, Counter.PENDING, 1)

@@ -77,7 +77,9 @@ def history_type(types: ParticleTypes, epsd: bool, cap: bool = False):
         fields["mr"] = types.V
     if cap:
         fields["wet"] = wp.int32
-    name = "ContactHistory_" + "_".join(fields) + ("_f32" if types.F is wp.float32 else "_f64")
+    # the name carries the particle types' tag: Warp identifies kernels by source and struct names,
+    # so structs of different specialisations must not share a name
+    name = "ContactHistory_" + "_".join(fields) + "_" + (types.tag or ("f32" if types.F is wp.float32 else "f64"))
     return make_struct(name, fields, __name__)
 
 

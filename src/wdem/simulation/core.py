@@ -77,16 +77,16 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         selects = any(isinstance(w.coupling.spheres, tuple) for w in [*scene.meshes, *scene.beams])
         self.n_parts = table.n_parts if (not table.uniform or selects) else 0
         law_cls = table.key.law
+        # a living population (sources, active region): a pool of slots, the free ones flagged
+        self.pooled = bool(scene.injections) or scene.active_region is not None
         self.types = particle_types(precision, self.rotational, tuple(law_cls.sphere_fields(wp.float32)),
-                                    self.n_parts > 0)
+                                    self.n_parts > 0, self.pooled)
         spheres = scene.sphere_arrays()
         if scene.constraints:
             # tied spheres move with their wall (wdem.coupling.walls): fixed for the integrator
             spheres["fixed"] = spheres["fixed"].copy()
             for ids, _ in scene.constraints:
                 spheres["fixed"][ids] = True
-        # a living population (sources, active region): a pool of slots, the free ones inactive
-        self.pooled = bool(scene.injections) or scene.active_region is not None
         n_initial = spheres["position"].shape[0]
         estimate = spheres  # what the time step and search sizes are estimated from
         if self.pooled:

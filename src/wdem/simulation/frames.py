@@ -9,6 +9,8 @@ import logging
 import numpy as np
 import warp as wp
 
+from ..particles import ParticleFlags
+
 
 log = logging.getLogger("wdem")
 
@@ -39,7 +41,7 @@ class FramesMixin:
         """Pool scenes: the slots that hold a sphere (active or frozen), in slot order; else None."""
         if not self.pooled:
             return None
-        return np.flatnonzero(self.props.numpy()["radius"] != 0.0)
+        return np.flatnonzero((self.props.numpy()["flags"] & int(ParticleFlags.FREE)) == 0)
 
     def _rows(self, a: np.ndarray) -> np.ndarray:
         idx = self._slots()
@@ -47,18 +49,17 @@ class FramesMixin:
 
     def _pool_props(self):
         """(radius, mass, inertia, fixed) of every slot, from the device (pool scenes). Frozen
-        spheres keep their values with the sign flipped (radius and inverse mass < 0)."""
+        spheres keep their values (ParticleFlags.FROZEN) and count as fixed."""
         pr = self.props.numpy()
-        r = np.abs(np.asarray(pr["radius"], dtype=np.float64))
+        r = np.asarray(pr["radius"], dtype=np.float64)
         inv_m = np.asarray(pr["inv_mass"], dtype=np.float64)
-        safe_inv = np.where(inv_m != 0.0, np.abs(inv_m), 1.0)
-        mass = np.where(inv_m != 0.0, 1.0 / safe_inv, self._mass)
+        mass = np.where(inv_m != 0.0, 1.0 / np.where(inv_m != 0.0, inv_m, 1.0), self._mass)
         if self.rotational:
             inv_i = np.asarray(pr["inv_inertia"], dtype=np.float64)
-            inertia = np.where(inv_i != 0.0, 1.0 / np.where(inv_i != 0.0, np.abs(inv_i), 1.0), self._inertia)
+            inertia = np.where(inv_i != 0.0, 1.0 / np.where(inv_i != 0.0, inv_i, 1.0), self._inertia)
         else:
             inertia = 0.4 * mass * r * r
-        return r, mass, inertia, inv_m <= 0.0
+        return r, mass, inertia, (inv_m <= 0.0) | ((pr["flags"] & int(ParticleFlags.FROZEN)) != 0)
 
     def positions(self) -> np.ndarray:
         """Sphere centres, (N, 3) numpy [length]. With sources or an active region: the spheres that
