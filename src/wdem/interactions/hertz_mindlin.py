@@ -45,13 +45,12 @@ Units: any consistent system (E in force/length^2, densities in mass/length^3).
 import math
 from dataclasses import dataclass
 from functools import lru_cache
-from types import SimpleNamespace
 
 import numpy as np
 import warp as wp
 
 from ..particles import ParticleTypes, make_struct
-from .law import ContactLaw, LawKey, num
+from .law import ContactLaw, LawFunctions, LawKey, num
 from .mechanics import make_mechanics
 
 __all__ = ["HertzMindlin"]
@@ -308,13 +307,4 @@ def _make_functions(types: ParticleTypes, key: LawKey):
         q.ig = row.ig
         return q
 
-    out = SimpleNamespace()
-    out.Params = Params
-    out.Row = Row
-    out.H = H
-    out.pair = pair
-    out.pair_central = pair_central
-    out.wall = wall
-    out.wall_central = wall_central
-    out.init_sphere = init_sphere
-    return out
+    return LawFunctions(Params, Row, H, pair, pair_central, wall, wall_central, init_sphere)

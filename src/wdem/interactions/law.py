@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ContactLaw", "LawKey", "mixed", "law_functions"]
+__all__ = ["ContactLaw", "LawKey", "LawFunctions", "mixed", "law_functions"]
 
 
 def num(cls: str, name: str, value) -> float:
@@ -223,6 +223,20 @@ def mixed(a: ContactLaw, b: ContactLaw) -> ContactLaw:
         else:
             values[f.name] = 0.5 * (float(va) + float(vb)) if f.name != "cap" else va
     return type(a)(**values)
+
+
+@dataclass(frozen=True)
+class LawFunctions:
+    """What ``make_functions`` returns: the law's structs and Warp functions (module notes)."""
+
+    Params: type  # runtime parameter struct
+    Row: type  # per-material constants (sources fill new spheres from them)
+    H: type  # per-contact history
+    pair: object
+    pair_central: object
+    wall: object
+    wall_central: object
+    init_sphere: object
 
 
 _cache: dict = {}

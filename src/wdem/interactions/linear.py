@@ -83,13 +83,12 @@ Critical time step: :func:`wdem.timestep.critical_time_step`.
 import math
 from dataclasses import dataclass, field
 from functools import lru_cache
-from types import SimpleNamespace
 
 import numpy as np
 import warp as wp
 
 from ..particles import ParticleTypes, make_struct
-from .law import ContactLaw, LawKey, num
+from .law import ContactLaw, LawFunctions, LawKey, num
 from .mechanics import make_mechanics
 
 __all__ = ["ContactModel"]
@@ -360,13 +359,4 @@ def _make_functions(types: ParticleTypes, key: LawKey):
         q.kr = row.kappa * r
         return q
 
-    out = SimpleNamespace()
-    out.Params = Params
-    out.Row = Row
-    out.H = H
-    out.pair = pair
-    out.pair_central = pair_central
-    out.wall = wall
-    out.wall_central = wall_central
-    out.init_sphere = init_sphere
-    return out
+    return LawFunctions(Params, Row, H, pair, pair_central, wall, wall_central, init_sphere)

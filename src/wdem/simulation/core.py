@@ -1,20 +1,7 @@
-"""The compiled simulation: device arrays and the step pipeline.
+"""The :class:`Simulation` facade: building the device arrays from a scene, and the features.
 
-Per step, on the device and without host synchronisation:
-
-1. ``pre_step`` (one thread): step counter, periodic rebuild flag (BSORT), halt on a
-   non-finite state.
-2. ``capture_if(REBUILD)``: rebuild the candidate-pair lists (:mod:`wdem.neighbors`):
-   cell grid (fixed-capacity bins), count, row placement (atomic counter), fill with history
-   carried over.
-3. ``step``: forces and integration, ``src -> dst`` (:mod:`wdem.step`): a per-sphere gather
-   over full lists (CUDA), or a pair pass over half lists plus ``integrate`` (CPU).
-
-On CUDA the loop is captured into a CUDA graph (conditional nodes for step 2) and
-replayed; the host looks at the small status array only every ``check_interval``
-steps, to grow a list that overflowed (the steps it could not take are redone) or
-to stop with the step and sphere index of a non-finite state.
-"""
+The step itself is described in :mod:`wdem.simulation`; the facade's other jobs live beside
+it (lists, pipeline, runner, frames)."""
 
 from __future__ import annotations
 
