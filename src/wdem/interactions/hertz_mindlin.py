@@ -158,9 +158,7 @@ class HertzMindlin(ContactLaw):
         if own is None:
             prm.zn = F(coupling.damp)
             prm.zt = F(coupling.damp)
-            prm.fric = F(coupling.fric_s)
-            prm.fricr = F(coupling.fric_d)
-            prm.rdamp = F(0.0)
+            self.coupling_friction(prm, coupling, F)
         return prm
 
     @staticmethod

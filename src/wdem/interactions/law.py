@@ -171,6 +171,13 @@ class ContactLaw:
         prm.vfac = F(4.0 / 3.0 * math.pi * self.capvol / 10.0)
         prm.crit = F(1.0 + 0.5 * self.capang)
 
+    @staticmethod
+    def coupling_friction(prm, coupling, F) -> None:
+        """A mesh wall's FRICS (Coulomb) and FRICD (rolling resistance, no EPSD damping) into ``prm``."""
+        prm.fric = F(coupling.fric_s)
+        prm.fricr = F(coupling.fric_d)
+        prm.rdamp = F(0.0)
+
     def normal_restitution(self) -> float | None:
         """Normal coefficient of restitution of an isolated impact, where the law has a closed
         mapping (None otherwise)."""

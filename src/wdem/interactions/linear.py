@@ -219,9 +219,7 @@ class ContactModel(ContactLaw):
         prm.normk = F(coupling.sfp * abs(self.normk))
         prm.ndamp = F(coupling.damp)
         prm.tdamp = F(coupling.damp)
-        prm.fric = F(coupling.fric_s)
-        prm.fricr = F(coupling.fric_d)
-        prm.rdamp = F(0.0)
+        self.coupling_friction(prm, coupling, F)
         return prm
 
     @staticmethod
