@@ -248,3 +248,36 @@ def test_two_material_drum_with_per_part_friction():
     x1 = sim.positions()[:, [0, 2]].mean(axis=0)
     assert np.all(np.isfinite(sim.positions()))
     assert np.linalg.norm(x1 - x0) > 0.1 * drum.D
+
+
+def test_bad_input_to_the_new_api_gets_clear_errors():
+    """Every new entry point refuses bad input with a message naming what to change."""
+    a, b = mats()
+    law = wdem.ContactModel(fric=0.3)
+    with pytest.raises(ValueError, match="not both"):
+        wdem.SurfaceCoupling(contact=law, fric_s=0.3)
+    with pytest.raises(TypeError, match="contact law"):
+        wdem.SurfaceCoupling(contact="linear")
+    with pytest.raises(ValueError, match="perimeter mode"):
+        wdem.SurfaceCoupling(contact=law, mode="node_to_surface")
+    with pytest.raises(ValueError, match="restitution must lie in"):
+        wdem.HertzMindlin(restitution=0.0, fric=0.3)
+    with pytest.raises(ValueError, match="tdamp"):
+        wdem.HertzMindlin(restitution=0.5, fric=0.3, tdamp=2.0)
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        wdem.HertzMindlin(restitution=0.5, fric=0.3, ndamp=0.2)
+    scene = wdem.Scene(contact=law)
+    with pytest.raises(TypeError, match="contact law"):
+        scene.add_spheres([[0, 0, 0]], R, material=a, contact=0.3)
+    with pytest.raises(TypeError, match="contact law"):
+        scene.set_pair_contact(a, b, "mean")
+    with pytest.raises(TypeError, match="contact law"):
+        wdem.Scene(contact=0.3)
+    scene.add_spheres([[0, 0, R]], R, material=a)
+    sim = scene.build()
+    with pytest.raises(ValueError, match="block_dim"):
+        sim.set_launch(block_dim=0)
+    with pytest.raises(TypeError, match="fast_math"):
+        sim.set_launch(fast_math="no")
+    with pytest.raises(ValueError, match="steps"):
+        sim.restore_steps(-1)
