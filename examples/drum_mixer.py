@@ -37,6 +37,7 @@ import time
 import numpy as np
 
 import wdem
+from wdem.analysis import lacey_index
 from wdem import presets
 
 D = 6e-3  # sphere diameter [m] (radii uniform in 0.95-1.05 D / 2)
@@ -86,21 +87,9 @@ def fill_positions(fill: float, seed: int = 0):
 def lacey(pos: np.ndarray, is_a: np.ndarray, cell: float, min_count: int = 4) -> float:
     """Lacey mixing index of species A (bool mask) over cubic cells of side ``cell`` [m] of a
     grid fixed in space with a cell corner on the drum axis (so that the initial interface
-    x = 0 runs along cell faces); cells with fewer than ``min_count`` spheres are left out."""
-    idx = np.floor(pos / cell).astype(np.int64) + 1000
-    key = (idx[:, 0] * 100003 + idx[:, 1]) * 100003 + idx[:, 2]
-    _, inv = np.unique(key, return_inverse=True)
-    n = np.bincount(inv).astype(float)
-    na = np.bincount(inv, weights=is_a.astype(float))
-    keep = n >= min_count
-    n, na = n[keep], na[keep]
-    if n.size < 2:
-        return float("nan")
-    p = na.sum() / n.sum()
-    s2 = float(np.sum(n * (na / n - p) ** 2) / n.sum())
-    s0 = p * (1.0 - p)
-    sr = s0 / n.mean()
-    return (s0 - s2) / (s0 - sr)
+    x = 0 runs along cell faces); cells with fewer than ``min_count`` spheres are left out
+    (:func:`wdem.analysis.lacey_index`)."""
+    return lacey_index(pos, is_a, cell, origin=(0.0, 0.0, 0.0), min_count=min_count)
 
 
 def build(omega: float, t_spin: float, fill: float, device: str, seed: int = 0, fric: tuple | None = None):
