@@ -47,7 +47,7 @@ def slide_deceleration(mu_a, mu_b, override=None, law_cls="linear"):
     if override is not None:
         scene.set_pair_contact(a, b, override)
     sim = scene.build(precision="float64", skin=0.2 * R)
-    mu_ab = sim.contacts.pairs[0][1].fric
+    mu_ab = sim.contact_table.pairs[0][1].fric
     t_slip = 2 * v0 / (7 * mu_ab * G)
     # let the normal contact settle (a twentieth of the slip), then fit v(t) over the slip phase
     sim.step(int(0.05 * t_slip / sim.dt))
@@ -239,7 +239,7 @@ def test_two_material_drum_with_per_part_friction():
     spec.loader.exec_module(drum)
     omega = math.sqrt(0.05 * G / drum.DRUM_R)
     sim, is_clay = drum.build(omega, 0.1, 0.25, "cpu", fric=(0.3, 0.8))
-    frics = sorted({round(law.fric, 6) for row in sim.contacts.pairs for law in row})
+    frics = sorted({round(law.fric, 6) for row in sim.contact_table.pairs for law in row})
     assert frics == [0.3, 0.55, 0.8]
     assert sim.n_parts == 2
     sim.run(0.1)

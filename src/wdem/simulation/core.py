@@ -55,7 +55,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
         # the contact laws, resolved and frozen now (later changes to the scene do not leak in)
         table = ContactTable.from_scene(scene)
-        self.contacts = table
+        self.contact_table = table  # the per-part laws (wdem.interactions.tables.ContactTable)
         self.contact = table.uniform_law()  # the law of a one-part scene (the scene's law otherwise)
         self.law_key = table.key
         self.precision = precision
@@ -294,6 +294,23 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         self._graph = None
         self.graph_launches = 0  # captured step graphs replayed (a count, for tests and profiling)
         self._check_status()
+
+    def contacts(self, bonds: bool = True):
+        """The contact network of the current state: every touching pair, plane contact and liquid
+        bridge with its contact point, normal, overlap [length], normal and tangential force on
+        sphere i [force] and state (sliding, wet, bonded), as a
+        :class:`wdem.analysis.contacts.ContactNetwork` of numpy arrays.
+
+        The forces are re-evaluated on the device from the current state and contact history
+        with the step's own contact-law functions (the history is not written): they are exactly
+        the contact forces the next :meth:`step` applies. ``bonds``: append the intact bonds
+        (their forces as recorded in the last step). Mesh walls and beams are not included
+        (see :meth:`wall_load`). One kernel pair, one read of the count and one copy of the
+        compacted records per call.
+        """
+        from ..analysis.contacts import gather_contacts
+
+        return gather_contacts(self, self._table, bonds=bonds)
 
 
 
