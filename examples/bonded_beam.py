@@ -39,19 +39,30 @@ def timoshenko(s: np.ndarray, span: float, q: float, inertia: float, area: float
     return eb + q * s * (span - s) / (2 * k * E_MOD / (2 * (1 + NU)) * area)
 
 
-def beam(n: int, device: str, duration: float | None, precision: str = "float64"):
+def lattice(n: int) -> tuple[np.ndarray, float, int, float]:
+    """The beam's sphere centres (simple cubic, n x n per section), spacing, spheres along, span [mm]."""
     d = H / n
     n_len = SPAN_RATIO * n + 1
     g = np.stack(np.meshgrid(np.arange(n_len), np.arange(n), np.arange(n), indexing="ij"), -1).reshape(-1, 3)
-    x = g.astype(np.float64) * d
-    span = (n_len - 1) * d
+    return g.astype(np.float64) * d, d, n_len, (n_len - 1) * d
+
+
+def make_scene(n: int, precision: str = "float64"):
+    """The bonded beam on its two rows of fixed supports: (scene, ``Scene.build`` options)."""
+    x, d, n_len, span = lattice(n)
     mat = wdem.Material(density=RHO, youngs_modulus=E_MOD, poisson_ratio=NU, name="concrete")
     scene = wdem.Scene(gravity=(0.0, 0.0, -G), contact=wdem.ContactModel(normk=0.5))
     ids = scene.add_spheres(x, 0.5 * d, mat)
     sup = np.array([[xs, y * d, -d] for xs in (0.0, span) for y in range(n)])
     scene.add_spheres(sup, 0.5 * d, mat, fixed=np.ones(len(sup), dtype=bool))
     scene.add_bonds(ids, wdem.ElasticBond(pbk_sf=1.0, pbs_sf=1.0, fenrgk=0.0, fenrgs=0.0, bondr=1.5 * d, alpha=0.5))
-    sim = scene.build(device=device, dt_safety=1.0, precision=precision)
+    return scene, {"dt_safety": 1.0, "precision": precision}
+
+
+def beam(n: int, device: str, duration: float | None, precision: str = "float64"):
+    x, d, n_len, span = lattice(n)
+    scene, options = make_scene(n, precision)
+    sim = scene.build(device=device, **options)
     nb = len(x)
     rho_b = float(sim.masses()[:nb].sum() / sim.bonds.volumes()[:nb].sum())
     inertia, area = H**4 / 12.0, H * H

@@ -28,6 +28,13 @@ V_IMPACT = 1.0  # [mm/ms]
 
 
 def build(device: str, precision: str, seed: int):
+    scene, options = make_scene(precision, seed)
+    sim = scene.build(device=device, **options)
+    return sim, scene.sphere_arrays()["position"]
+
+
+def make_scene(precision: str = "float32", seed: int = 0):
+    """The packed, bonded cylinder, the floor and the platen: (scene, ``Scene.build`` options)."""
     import trimesh
 
     cyl = trimesh.creation.cylinder(radius=R, height=H, sections=96)
@@ -47,8 +54,7 @@ def build(device: str, precision: str, seed: int):
     platen.apply_translation([0.0, 0.0, top + 2.5 + 0.02])
     scene.add_mesh(platen, coupling=wdem.SurfaceCoupling(sfp=1.0, damp=0.3),
                    motion=wdem.RigidMotion(velocity=(0.0, 0.0, -V_IMPACT)), name="platen")
-    sim = scene.build(device=device, precision=precision, dt_safety=1.0)
-    return sim, x
+    return scene, {"precision": precision, "dt_safety": 1.0}
 
 
 def plot(sim, x0: np.ndarray, path: str) -> None:

@@ -49,6 +49,12 @@ def skirt_mesh():
 
 
 def build(device: str, rate: float):
+    scene, options = make_scene(rate)
+    return scene.build(device=device, **options)
+
+
+def make_scene(rate: float):
+    """The belt scene of :func:`build` and its ``Scene.build`` options: (scene, options)."""
     mat = wdem.Material(density=2600.0, youngs_modulus=5e7, poisson_ratio=0.3)
     contact = wdem.ContactModel(ndamp=0.4, tdamp=0.3, fric=0.5, fricr=0.02, rolling="epsd")
     scene = wdem.Scene(gravity=(0.0, 0.0, -9.81), contact=contact)
@@ -59,7 +65,7 @@ def build(device: str, rate: float):
                         material=mat, velocity=(0.0, 0.0, -0.5), seed=1)
     # the region covers the belt; what falls off its head end leaves below z = -0.1 and is deleted
     scene.add_active_region(lo=(-0.05, -0.15, -0.1), hi=(BELT_L + 0.3, 0.15, 0.4))
-    return scene.build(device=device, capacity=4000)
+    return scene, {"capacity": 4000}
 
 
 def main() -> None:

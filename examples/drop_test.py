@@ -23,13 +23,20 @@ R = 0.05  # sphere radius [m]
 GAP0 = 1.0  # drop height [m]
 
 
-def drop(ndamp: float, device: str, duration: float, samples_per_s: float = 500.0, usd_path: str | None = None):
+def make_scene(ndamp: float):
+    """A sphere 1 m above a fixed one, NDAMP ``ndamp``, and the ``Scene.build`` options (100 steps
+    per contact): (scene, options)."""
     mat = wdem.Material(density=2500.0, youngs_modulus=1.5e10, poisson_ratio=0.3)
     scene = wdem.Scene(gravity=(0.0, 0.0, -9.81), contact=wdem.ContactModel(ndamp=ndamp))
     scene.add_spheres([[0, 0, 0], [0, 0, 2 * R + GAP0]], R, material=mat, fixed=np.array([True, False]))
     m = 4.0 / 3.0 * math.pi * R**3 * mat.density
     kn = 0.01 * mat.bulk_modulus * R / 2.0
-    sim = scene.build(device=device, dt=math.pi * math.sqrt(m / kn) / 100)
+    return scene, {"dt": math.pi * math.sqrt(m / kn) / 100}
+
+
+def drop(ndamp: float, device: str, duration: float, samples_per_s: float = 500.0, usd_path: str | None = None):
+    scene, options = make_scene(ndamp)
+    sim = scene.build(device=device, **options)
     every = max(1, int(round(1.0 / (samples_per_s * sim.dt))))
     writer = None
     if usd_path is not None:

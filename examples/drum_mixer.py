@@ -97,6 +97,13 @@ def build(omega: float, t_spin: float, fill: float, device: str, seed: int = 0, 
     ``omega`` [rad/s] over 0.2 s. ``fric``: the Coulomb friction of (clay, sand), each material a
     part with its own law (``*DEFINE_DE_BY_PART``; a clay-sand contact takes the mean); default
     the presets' (the same for both). Returns (sim, clay mask in the order of ``sim.positions()``)."""
+    scene, options = make_scene(omega, t_spin, fill, seed, fric)
+    sim = scene.build(device=device, **options)
+    return sim, sim.material_indices() == 0
+
+
+def make_scene(omega: float, t_spin: float, fill: float, seed: int = 0, fric: tuple | None = None):
+    """The drum scene of :func:`build` and its ``Scene.build`` options: (scene, options)."""
     clay, sand = materials()
     p = presets.dry_sand()  # the presets' damping, friction and rolling resistance
     contact = wdem.ContactModel(ndamp=p.contact.ndamp, tdamp=p.contact.tdamp, fric=p.contact.fric,
@@ -111,8 +118,7 @@ def build(omega: float, t_spin: float, fill: float, device: str, seed: int = 0, 
     scene.add_mesh(drum_mesh(), coupling=wdem.SurfaceCoupling(fric_s=0.5, fric_d=p.coupling.fric_d, damp=0.5),
                    motion=wdem.RigidMotion(angular_velocity=spin, axis=(0.0, 1.0, 0.0), center=(0.0, 0.0, 0.0)),
                    name="drum")
-    sim = scene.build(device=device, dt_safety=0.3)
-    return sim, sim.material_indices() == 0
+    return scene, {"dt_safety": 0.3}
 
 
 def run(revolutions: float = 3.0, froude: float = 0.05, fill: float = 0.4, settle: float = 0.3, cell: float = 3.0,

@@ -54,14 +54,20 @@ def fill_positions(layers: int, seed: int = 0):
     return pos, rad
 
 
-def run_one(name: str, device: str, layers: int, duration: float, samples: int = 40):
+def make_scene(name: str, layers: int):
+    """The funnel filled with material ``name`` (a preset): (scene, ``Scene.build`` options)."""
     p = presets.preset(name)
     pos, rad = fill_positions(layers)
     scene = wdem.Scene(gravity=presets.GRAVITY, contact=p.contact)
     scene.add_spheres(pos, rad, material=p.material)
     scene.add_mesh(funnel_mesh(), coupling=p.coupling, name="funnel")
     # the outlet is open; particles leave through it and fall freely (no floor)
-    sim = scene.build(device=device)
+    return scene, {}
+
+
+def run_one(name: str, device: str, layers: int, duration: float, samples: int = 40):
+    scene, options = make_scene(name, layers)
+    sim = scene.build(device=device, **options)
     mass = sim.masses()
     times, discharged = [0.0], [0.0]
     snap = None

@@ -136,6 +136,15 @@ def build(silo_d: float, orifice_d: float, height_d: float, t_open: float, devic
     """The silo scene (sizes in sphere diameters), its plug opening at ``t_open`` [s], compiled;
     returns (sim, geometry dict)."""
     silo_r = 0.5 * silo_d * D_MEAN
+    scene, options = make_scene(silo_d, orifice_d, height_d, t_open, grains, seed)
+    sim = scene.build(device=device, **options)
+    return sim, {"silo_radius": silo_r, "orifice": orifice_d * D_MEAN, "wall_height": 1.6 * height_d * D_MEAN}
+
+
+def make_scene(silo_d: float = 16.0, orifice_d: float = 6.0, height_d: float = 48.0, t_open: float = 0.45,
+               grains: Grains = Grains(), seed: int = 0):
+    """The silo scene of :func:`build` (uncompiled) and its ``Scene.build`` options: (scene, options)."""
+    silo_r = 0.5 * silo_d * D_MEAN
     orifice = orifice_d * D_MEAN
     height = height_d * D_MEAN
     g = grains
@@ -154,8 +163,7 @@ def build(silo_d: float, orifice_d: float, height_d: float, t_open: float, devic
     # spheres three diameters below the floor have been discharged: delete them
     m = silo_r + 2 * D_MEAN
     scene.add_active_region(lo=(-m, -m, -3 * D_MEAN), hi=(m, m, wall_h + 10 * D_MEAN))
-    sim = scene.build(device=device, dt_safety=0.3)  # a granular flow, not single damped impacts
-    return sim, {"silo_radius": silo_r, "orifice": orifice, "wall_height": wall_h}
+    return scene, {"dt_safety": 0.3}  # a granular flow, not single damped impacts
 
 
 def run(silo_d: float = 16.0, orifice_d: float = 6.0, height_d: float = 48.0, settle: float = 0.45,

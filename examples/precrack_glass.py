@@ -40,7 +40,14 @@ def plate(spacing: float) -> np.ndarray:
 
 
 def build(device: str, spacing: float, notch: bool, precision: str):
-    x = plate(spacing)
+    scene, options = make_scene(spacing, notch, precision)
+    # the automatic step sees the light spheres' bonds (the grips are heavy)
+    sim = scene.build(device=device, **options)
+    return sim, plate(spacing), crack_line(plate(spacing), spacing, notch)
+
+
+def crack_line(x: np.ndarray, spacing: float, notch: bool) -> tuple[float, float, float]:
+    """The pre-crack's extent x0, x1 and its height y_c (between two rows of spheres) [mm]."""
     y = x[:, 1]
     y_mid = 0.5 * (y.min() + y.max())
     y_c = y[np.argmin(np.abs(y - y_mid))] + 0.25 * spacing * math.sqrt(3.0)  # between two rows
@@ -48,6 +55,15 @@ def build(device: str, spacing: float, notch: bool, precision: str):
         x0, x1 = -1.0, 0.25 * W  # from the left edge
     else:
         x0, x1 = 0.5 * W - 5.0, 0.5 * W + 5.0  # 10 mm central crack
+    return x0, x1, y_c
+
+
+def make_scene(spacing: float, notch: bool, precision: str = "float32"):
+    """The plate, its grips' velocities and the bonds across all but the pre-crack:
+    (scene, ``Scene.build`` options)."""
+    x = plate(spacing)
+    y = x[:, 1]
+    x0, x1, y_c = crack_line(x, spacing, notch)
     verts = np.array([[x0, y_c, -spacing], [x1, y_c, -spacing], [x1, y_c, spacing], [x0, y_c, spacing]])
     crack = (verts, np.array([[0, 1, 2], [0, 2, 3]]))
     glass = wdem.Material(density=2.5e-6, youngs_modulus=70.0, poisson_ratio=0.22, name="glass")
@@ -62,9 +78,7 @@ def build(device: str, spacing: float, notch: bool, precision: str):
     ids = scene.add_spheres(x, r, glass, velocities=vel, mass=mass, inertia=0.4 * mass * r * r)
     g_c = 8.0e-6
     scene.add_bonds(ids, wdem.ElasticBond(1.0, 1.0, g_c, g_c, 1.5 * spacing, 0.2, precrack=crack), dim=2)
-    # the automatic step sees the light spheres' bonds (the grips are heavy)
-    sim = scene.build(device=device, precision=precision, dt_safety=1.0)
-    return sim, x, (x0, x1, y_c)
+    return scene, {"precision": precision, "dt_safety": 1.0}
 
 
 def main(argv=None):
