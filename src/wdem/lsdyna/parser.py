@@ -482,7 +482,7 @@ def _read_file(path: Path, tokens: Tokens, stack: list, long: list, include_from
     # the comment-card extension: "$WDEM>" lines are read as if the prefix were absent
     cand = np.flatnonzero((first == ord("$")) & (src.ends - starts >= len(EXTENSION)))
     if cand.size:
-        pre = arr[cand[:, None] + np.arange(len(EXTENSION))[None, :]]
+        pre = arr[starts[cand][:, None] + np.arange(len(EXTENSION))[None, :]]
         ext = cand[np.all(pre == np.frombuffer(EXTENSION, dtype=np.uint8), axis=1)]
         if ext.size:
             starts[ext] += len(EXTENSION)

@@ -157,7 +157,7 @@ class _Reader:
                 raise blk.error(f"missing card {k + 1} ({', '.join(f.name for f in layout)})", k)
             return None
         vals = self.fields(blk, [k], layout)
-        return {name: v[0] for name, v in vals.items()}
+        return {name: (v[0].item() if isinstance(v[0], np.generic) else v[0]) for name, v in vals.items()}
 
     def at(self, blk: Block, card: int | None = None):
         return _At(blk, card)
@@ -307,7 +307,7 @@ class _Reader:
 
     def kw_contact_automatic_nodes_to_surface(self, blk, kw, start, title):
         lay = LAYOUTS["CONTACT_AUTOMATIC_NODES_TO_SURFACE"]
-        c = {**self.card(blk, start, lay[0]), **self.card(blk, start + 1, lay[1], required=False) or {}}
+        c = {**self.card(blk, start, lay[0]), **(self.card(blk, start + 1, lay[1], required=False) or {})}
         c3 = self.card(blk, start + 2, lay[2], required=False) or {"SFS": 1.0, "SFM": 1.0}
         for name in ("SFM", "SFST", "SFMT", "FSF", "VSF"):
             if c3.get(name, 1.0) not in (0.0, 1.0):

@@ -209,9 +209,9 @@ def write_deck(scene, path: str | os.PathLike, *, title: str = "", end_time: flo
         sph_nid = np.arange(1, n + 1, dtype=np.int64)
         nid = n
         L.append("*NODE")
-        L += _rows(sph_nid, s["position"][:, 0], s["position"][:, 1], s["position"][:, 2])
+        L.extend(_rows(sph_nid, s["position"][:, 0], s["position"][:, 1], s["position"][:, 2]))
         L.append("*ELEMENT_DISCRETE_SPHERE")
-        L += _rows(sph_nid, s["material"].astype(np.int64) + 1, s["mass"], s["inertia"], s["radius"])
+        L.extend(_rows(sph_nid, s["material"].astype(np.int64) + 1, s["mass"], s["inertia"], s["radius"]))
         fixed = np.flatnonzero(s["fixed"])
         if fixed.size:
             sid = o.node_set(sph_nid[fixed])
@@ -220,7 +220,7 @@ def write_deck(scene, path: str | os.PathLike, *, title: str = "", end_time: flo
         if moving.size:
             v, w = s["velocity"][moving], s["angular_velocity"][moving]
             L.append("*INITIAL_VELOCITY_NODE")
-            L += _rows(sph_nid[moving], v[:, 0], v[:, 1], v[:, 2], w[:, 0], w[:, 1], w[:, 2])
+            L.extend(_rows(sph_nid[moving], v[:, 0], v[:, 1], v[:, 2], w[:, 0], w[:, 1], w[:, 2]))
     # ----- planes
     for p in scene.planes:
         pt, nrm = np.asarray(p.point), np.asarray(p.normal)
@@ -245,12 +245,12 @@ def write_deck(scene, path: str | os.PathLike, *, title: str = "", end_time: flo
         ids = np.arange(nid + 1, nid + 1 + len(verts), dtype=np.int64)
         nid += len(verts)
         L.append("*NODE")
-        L += _rows(ids, verts[:, 0], verts[:, 1], verts[:, 2])
+        L.extend(_rows(ids, verts[:, 0], verts[:, 1], verts[:, 2]))
         f = ids[np.asarray(faces, dtype=np.int64)]
         eids = np.arange(o.next["eid"], o.next["eid"] + len(f), dtype=np.int64)
         o.next["eid"] += len(f)
         L.append("*ELEMENT_SHELL")
-        L += _rows(eids, np.full(len(f), pid), f[:, 0], f[:, 1], f[:, 2], f[:, 2])
+        L.extend(_rows(eids, np.full(len(f), pid), f[:, 0], f[:, 1], f[:, 2], f[:, 2]))
         return pid
 
     def selection(sel):
@@ -314,7 +314,7 @@ def write_deck(scene, path: str | os.PathLike, *, title: str = "", end_time: flo
         ids = np.arange(nid + 1, nid + 1 + len(b.points), dtype=np.int64)
         nid += len(b.points)
         L.append("*NODE")
-        L += _rows(ids, b.points[:, 0], b.points[:, 1], b.points[:, 2])
+        L.extend(_rows(ids, b.points[:, 0], b.points[:, 1], b.points[:, 2]))
         seg = ids[b.segments.astype(np.int64)]
         L.append("*ELEMENT_BEAM_THICKNESS")
         for j in range(len(seg)):
