@@ -511,8 +511,8 @@ def write_vti(path: "str | os.PathLike", fields: CoarseFields) -> Path:
     extent = f"0 {nx - 1} 0 {ny - 1} 0 {nz - 1}"
     text = ('<?xml version="1.0"?>\n'
             '<VTKFile type="ImageData" version="1.0" byte_order="LittleEndian" header_type="UInt64">\n'
-            f'  <ImageData WholeExtent="{extent}" Origin="{origin[0]!r} {origin[1]!r} {origin[2]!r}" '
-            f'Spacing="{h[0]!r} {h[1]!r} {h[2]!r}">\n'
+            f'  <ImageData WholeExtent="{extent}" Origin="{" ".join(repr(float(v)) for v in origin)}" '
+            f'Spacing="{" ".join(repr(float(v)) for v in h)}">\n'
             f'    <Piece Extent="{extent}">\n      <PointData Scalars="density">\n'
             + "".join(parts) + '      </PointData>\n    </Piece>\n  </ImageData>\n</VTKFile>\n')
     path.write_text(text)

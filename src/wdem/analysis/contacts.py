@@ -61,7 +61,7 @@ from ..interactions.law import law_functions
 from ..neighbors import SHARE_SATURATED
 from ..particles import make_struct, particle_functions
 
-__all__ = ["ContactNetwork", "plane_code", "plane_index", "gather_contacts"]
+__all__ = ["ContactNetwork", "contact_cell_data", "contact_segments", "gather_contacts", "plane_code", "plane_index"]
 
 SLIDING = 1
 WET = 2
@@ -485,3 +485,28 @@ def _append_bonds(net: ContactNetwork, sim, ids) -> ContactNetwork:
     extra = ContactNetwork(net.time, ia.astype(np.int64), ib.astype(np.int64), point, nrm, d, fn, f - fn, dx,
                            np.zeros(k, bool), np.zeros(k, bool), np.ones(k, bool))
     return ContactNetwork(net.time, *(np.concatenate([getattr(net, f_), getattr(extra, f_)]) for f_ in _ARRAYS))
+
+
+def contact_segments(net: ContactNetwork, sim) -> np.ndarray:
+    """(M, 2, 3) end points of every contact's branch [length]: the centre of sphere i, and the
+    centre of sphere j or, for a wall, the contact point (the force chains' line segments)."""
+    x = np.asarray(sim.positions(), dtype=np.float64)
+    if sim.pooled:
+        ids = sim.ids()
+        rows = np.full(int(ids.max(initial=-1)) + 1, -1, dtype=np.int64)
+        rows[ids] = np.arange(len(ids))
+    else:
+        rows = None
+    ri = net.i if rows is None else rows[net.i]
+    start = x[ri] if len(net) else np.zeros((0, 3))
+    end = start - net.branch
+    return np.stack([start, end], axis=1)
+
+
+def contact_cell_data(net: ContactNetwork) -> dict:
+    """Per-contact arrays by name, for writers: ``force_n`` (signed normal force [force]),
+    ``force_t`` (tangential magnitude [force]), ``force`` ((M, 3) [force]), ``overlap`` [length],
+    ``sliding``, ``wet``, ``bonded`` (0/1), ``j`` (the other sphere, or ``-1 - q`` for plane q)."""
+    return {"force_n": net.fn, "force_t": net.ft, "force": net.force, "overlap": net.overlap,
+            "sliding": net.sliding.astype(np.int32), "wet": net.wet.astype(np.int32),
+            "bonded": net.bonded.astype(np.int32), "i": net.i, "j": net.j}

@@ -6,6 +6,8 @@ Layout of the stage (``upAxis`` Z by default, ``metersPerUnit`` as given)::
     /World/particles               PointInstancer
     /World/particles/prototypes    Scope holding one unit Sphere per material (displayColor per material)
     /World/walls/<name>            Mesh, one per wall given to :meth:`UsdWriter.write_mesh`
+    /World/contacts                BasisCurves (``contacts=True``): the contact network, one linear
+                                   two-point curve per contact (force chains)
 
 Format choices:
 
@@ -42,6 +44,13 @@ Format choices:
   writes everything into the root layer instead (memory then grows with the run).
 * Mesh walls keep a fixed topology (``subdivisionScheme = "none"``, flat faces); their points
   are either static (a default value) or time-sampled per frame.
+* The contact network (``UsdWriter(contacts=True)`` or :meth:`UsdWriter.write_contacts`,
+  from :meth:`wdem.Simulation.contacts`) is a ``BasisCurves`` prim of linear curves of two
+  points each, from the centre of sphere i to the centre of sphere j (to the contact point for
+  a wall), time-sampled like the particles. Its ``widths`` (``uniform``: one per curve) are
+  ``contact_width`` times the contact's normal force over the frame's mean repulsive normal
+  force (clipped to ``[0, 4]``), so thick curves are the strong chains; ``primvars:force_n``
+  holds the signed normal force [force] per curve.
 * ``pxr`` (the ``usd-core`` package) is imported only when a writer is created.
 """
 
@@ -159,6 +168,9 @@ class UsdWriter:
         colors: RGB per prototype in [0, 1]; default a fixed palette.
         orientation_precision: ``"half"``: ``orientations`` (``quath[]``, read by every USD
             consumer), or ``"float"``: ``orientationsf`` (``quatf[]``, needs a recent USD).
+        contacts: :meth:`write_frame` also writes the contact network (``/World/contacts``).
+        contact_width: curve width at the mean normal force [length]; default (None) half the
+            mean radius of the first frame with contacts.
 
     Use as a context manager, or call :meth:`close`. Frames must come in increasing
     simulated time; a call with the time of the last frame adds to that frame.
@@ -176,6 +188,8 @@ class UsdWriter:
         meters_per_unit: float = 1.0,
         colors: Sequence[Sequence[float]] | None = None,
         orientation_precision: str = "half",
+        contacts: bool = False,
+        contact_width: float | None = None,
     ) -> None:
         px = self._px = _pxr()
         self.path = Path(path)
@@ -196,6 +210,11 @@ class UsdWriter:
             raise ValueError(
                 f"UsdWriter: orientation_precision must be 'half' or 'float', got {orientation_precision!r}")
         self._orient_name = "orientations" if orientation_precision == "half" else "orientationsf"
+        self.contacts = bool(contacts)
+        if contact_width is not None and not (math.isfinite(float(contact_width)) and float(contact_width) > 0.0):
+            raise ValueError(f"UsdWriter: contact_width must be finite and > 0 [length], got {contact_width!r}")
+        self.contact_width = None if contact_width is None else float(contact_width)
+        self._curves = None
 
         if isinstance(prototypes, (int, np.integer)):
             if int(prototypes) < 1:
@@ -302,14 +321,15 @@ class UsdWriter:
 
     # ----------------------------------------------------------------- writing
     def write_frame(self, sim, *, orientations=None, primvars: Mapping[str, Any] | None = None,
-                    walls: bool = True) -> int:
+                    walls: bool = True, contacts: bool | None = None) -> int:
         """Write the current state of a :class:`wdem.Simulation` as the frame at ``sim.time``.
 
         Positions, radii (as scales), ids, materials (as prototype indices) and the speed
         primvar come from ``sim``; ``orientations`` and ``primvars`` are passed to :meth:`write`.
         With ``walls``, the simulation's mesh walls are written too (:meth:`write_mesh`, named
         after the walls): static ones once, moving or deformable ones every frame.
-        Returns the frame's time code.
+        ``contacts`` (default: the writer's option) writes the contact network too
+        (:meth:`write_contacts`). Returns the frame's time code.
         """
         if orientations is None and callable(getattr(sim, "orientations", None)):
             orientations = sim.orientations()  # None unless built with orientations=True
@@ -329,6 +349,63 @@ class UsdWriter:
                     self.write_mesh(name, sim.wall_vertices(k), faces, time=sim.time if moving else None)
                 elif moving:
                     self.write_mesh(name, sim.wall_vertices(k), time=sim.time)
+        if self.contacts if contacts is None else contacts:
+            from ..analysis.contacts import contact_segments
+
+            net = sim.contacts()
+            if self.contact_width is None and len(net):
+                self.contact_width = 0.5 * float(np.mean(sim.radii()))
+            self.write_contacts(sim.time, contact_segments(net, sim), net.fn)
+        return frame
+
+    def write_contacts(self, time: float, segments, force_n) -> int:
+        """Write M contacts as the frame's ``/World/contacts`` curves.
+
+        Args:
+            time: simulated time [time] (the current frame or a new one).
+            segments: (M, 2, 3) end points [length] (:func:`wdem.analysis.contacts.contact_segments`).
+            force_n: (M,) signed normal forces [force]: the widths and ``primvars:force_n``.
+
+        Returns the frame's time code.
+        """
+        self._check_open()
+        px = self._px
+        Vt, Sdf, UsdGeom = px.Vt, px.Sdf, px.UsdGeom
+        seg = np.ascontiguousarray(segments, dtype=np.float32)
+        if seg.ndim != 3 or seg.shape[1:] != (2, 3):
+            raise ValueError(f"write_contacts segments: expected shape (M, 2, 3), got {seg.shape}")
+        m = seg.shape[0]
+        fn = np.ascontiguousarray(force_n, dtype=np.float32).reshape(-1)
+        if fn.shape != (m,):
+            raise ValueError(f"write_contacts force_n: expected {m} values, got shape {fn.shape}")
+        path = f"{WORLD}/contacts"
+        if self._curves is None:
+            curves = UsdGeom.BasisCurves.Define(self._stage, path)
+            curves.CreateTypeAttr(UsdGeom.Tokens.linear)
+            curves.CreateWrapAttr(UsdGeom.Tokens.nonperiodic)
+            for create in (curves.CreatePointsAttr, curves.CreateCurveVertexCountsAttr, curves.CreateWidthsAttr,
+                           curves.CreateExtentAttr):
+                create()  # declared without a value: a default would hide the clips' samples
+            curves.SetWidthsInterpolation(UsdGeom.Tokens.uniform)
+            curves.CreateDisplayColorAttr(Vt.Vec3fArray([(0.85, 0.2, 0.1)]))
+            UsdGeom.PrimvarsAPI(curves.GetPrim()).CreatePrimvar("force_n", Sdf.ValueTypeNames.FloatArray,
+                                                                UsdGeom.Tokens.uniform)
+            self._curves = curves
+        frame = self._frame(time)
+        width = self.contact_width if self.contact_width is not None else 1.0
+        pos = fn[fn > 0.0]
+        mean = float(pos.mean()) if pos.size else 1.0
+        widths = (width * np.clip(fn / mean, 0.0, 4.0)).astype(np.float32)
+        pts = seg.reshape(2 * m, 3)
+        ext = np.stack([pts.min(axis=0), pts.max(axis=0)]) if m else np.zeros((2, 3), np.float32)
+        self._set(path, "points", frame, Vt.Vec3fArray.FromNumpy(pts), pts.nbytes, Sdf.ValueTypeNames.Point3fArray)
+        self._set(path, "curveVertexCounts", frame, Vt.IntArray.FromNumpy(np.full(m, 2, dtype=np.int32)), 4 * m,
+                  Sdf.ValueTypeNames.IntArray)
+        self._set(path, "widths", frame, Vt.FloatArray.FromNumpy(widths), widths.nbytes, Sdf.ValueTypeNames.FloatArray)
+        self._set(path, "primvars:force_n", frame, Vt.FloatArray.FromNumpy(fn), fn.nbytes,
+                  Sdf.ValueTypeNames.FloatArray)
+        self._set(path, "extent", frame, Vt.Vec3fArray.FromNumpy(ext.astype(np.float32)), 24,
+                  Sdf.ValueTypeNames.Float3Array)
         return frame
 
     def write(
@@ -474,6 +551,7 @@ class UsdWriter:
         self._chunk = None
         self._manifest = None
         self._instancer = None
+        self._curves = None
         self._meshes.clear()
         self._stage = None
 

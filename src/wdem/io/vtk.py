@@ -13,6 +13,14 @@ keeps one mesh for all steps, which cannot hold a particle count that changes, s
 is a few lines of XML written with :mod:`xml.etree.ElementTree`: one ``DataSet`` (time, file)
 per frame, written by :meth:`VtkWriter.close`. Mesh walls (:meth:`VtkWriter.write_mesh`) are
 ``.vtu`` files of triangles or quads, with their own index when animated.
+
+With ``contacts=True`` every frame also writes the contact network
+(:meth:`wdem.Simulation.contacts`) as ``<prefix>_contacts_NNNNNN.vtu`` with its own index
+``<prefix>_contacts.pvd``: one ``line`` cell per contact from the centre of sphere i to the
+centre of sphere j (a wall contact: to the contact point), with cell data ``force_n`` (signed
+normal force [force]), ``force_t`` [force], ``force`` (vector [force]), ``overlap`` [length],
+``sliding``, ``wet``, ``bonded``, ``i`` and ``j``. In ParaView, a Tube filter with "vary radius
+by scalar" ``force_n`` draws the force chains.
 """
 
 from __future__ import annotations
@@ -79,13 +87,14 @@ class VtkWriter:
         prefix: file-name prefix of the frames and the index.
         series: write the ``.pvd`` index on :meth:`close`.
         compression: meshio's VTU compression (``"zlib"``, ``"lzma"`` or None).
+        contacts: :meth:`write_frame` also writes the contact network (module notes).
 
     Use as a context manager, or call :meth:`close`. Frames must come in increasing
     simulated time; a frame with the time of the last one replaces it.
     """
 
     def __init__(self, directory: str | os.PathLike, prefix: str = "particles", *, series: bool = True,
-                 compression: str | None = "zlib") -> None:
+                 compression: str | None = "zlib", contacts: bool = False) -> None:
         self._meshio = _meshio()
         self.directory = Path(directory)
         self.directory.mkdir(parents=True, exist_ok=True)
@@ -95,6 +104,8 @@ class VtkWriter:
         self.series = bool(series)
         self.compression = compression
         self._frames = _Series(self.directory, prefix)
+        self.contacts = bool(contacts)
+        self._contact_frames = _Series(self.directory, f"{prefix}_contacts")
         self._walls: dict[str, dict] = {}
         self._closed = False
 
@@ -124,12 +135,19 @@ class VtkWriter:
         """The time-series index (written by :meth:`close`)."""
         return self.directory / f"{self.prefix}.pvd"
 
-    def write_frame(self, sim, *, point_data: Mapping[str, Any] | None = None, walls: bool = True) -> Path:
+    @property
+    def contact_files(self) -> list[Path]:
+        """The contact-network frame files, in order."""
+        return [self.directory / name for _, name in self._contact_frames.entries]
+
+    def write_frame(self, sim, *, point_data: Mapping[str, Any] | None = None, walls: bool = True,
+                    contacts: bool | None = None) -> Path:
         """Write the current state of a :class:`wdem.Simulation` as the frame at ``sim.time``.
 
         With ``walls``, the simulation's mesh walls are written too (:meth:`write_mesh`, named
         after the walls, ``wall_<k>`` when unnamed): static ones once, moving or deformable
-        ones every frame.
+        ones every frame. ``contacts`` (default: the writer's option) writes the contact network
+        too (:meth:`write_contacts`).
         """
         from .usd import simulation_ids, simulation_materials, simulation_walls
 
@@ -141,6 +159,37 @@ class VtkWriter:
                 name = f"{name}_wall" if name == self.prefix else name
                 if moving or name not in self._walls:
                     self.write_mesh(name, sim.wall_vertices(k), faces, time=sim.time if moving else None)
+        if self.contacts if contacts is None else contacts:
+            from ..analysis.contacts import contact_cell_data, contact_segments
+
+            net = sim.contacts()
+            self.write_contacts(sim.time, contact_segments(net, sim), contact_cell_data(net))
+        return path
+
+    def write_contacts(self, time: float, segments, cell_data: Mapping[str, Any] | None = None) -> Path:
+        """Write M contacts as line cells, frame ``<prefix>_contacts_NNNNNN.vtu`` at ``time``.
+
+        Args:
+            time: simulated time [time].
+            segments: (M, 2, 3) end points [length] (:func:`wdem.analysis.contacts.contact_segments`).
+            cell_data: (M,) or (M, k) arrays by name (:func:`wdem.analysis.contacts.contact_cell_data`).
+        """
+        if self._closed:
+            raise RuntimeError(f"VtkWriter({str(self.directory)!r}) is closed")
+        seg = np.ascontiguousarray(segments, dtype=np.float64)
+        if seg.ndim != 3 or seg.shape[1:] != (2, 3):
+            raise ValueError(f"VtkWriter.write_contacts segments: expected shape (M, 2, 3), got {seg.shape}")
+        m = seg.shape[0]
+        data = {}
+        for name, value in (cell_data or {}).items():
+            arr = np.asarray(value)
+            if arr.shape[:1] != (m,):
+                raise ValueError(f"VtkWriter.write_contacts {name}: expected {m} rows, got shape {arr.shape}")
+            data[name] = [np.ascontiguousarray(arr, dtype=np.float32 if arr.dtype == np.float64 else arr.dtype)]
+        cells = [("line", np.arange(2 * m, dtype=np.int64).reshape(m, 2))]
+        mesh = self._meshio.Mesh(seg.reshape(2 * m, 3), cells, cell_data=data)
+        path = self._contact_frames.file_for(time)
+        self._meshio.write(path, mesh, file_format="vtu", compression=self.compression)
         return path
 
     def write(self, time: float, positions, radii, *, ids=None, velocities=None, materials=None,
@@ -225,6 +274,8 @@ class VtkWriter:
         self._closed = True
         if self.series:
             write_pvd(self.pvd_path, self._frames.entries)
+            if self._contact_frames.entries:
+                write_pvd(self.directory / f"{self.prefix}_contacts.pvd", self._contact_frames.entries)
             for name, info in self._walls.items():
                 if info["animated"]:
                     write_pvd(self.directory / f"{name}.pvd", info["series"].entries)

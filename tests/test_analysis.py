@@ -1,0 +1,301 @@
+"""Outputs for analysis (wdem.analysis): the contact network, coarse-grained fields, macroscopic measures.
+
+The references:
+
+- the contact network holds the forces the integrator applies: the next step's velocity change of
+  every sphere is its summed contact force over its mass plus gravity (central differences);
+- statics of a resting bed: the floor carries the weight of a bed between frictionless side walls,
+  and the volume integral of the coarse-grained contact stress is minus the sum of force (x)
+  branch vector over the contacts (Weinhart et al. 2012), whose zz part is the weight's first
+  moment ``g sum m_i z_i`` for a floor at z = 0;
+- the coarse-grained density integrates to the total mass; in the resting bed the vertical stress
+  is the weight of the material above (the horizontal average of the static momentum balance);
+- Janssen (1895): the wall pressure of a silo fill saturates with depth;
+- the coordination number against an independent count of overlaps from the positions, and
+  Lacey's (1954) index of segregated and random mixtures.
+
+The bed: 1000 spheres (r = 5 mm, radii 0.9-1.0 r) dropped from a jittered lattice in a 10 x 10
+column (benchmarks/bed.py's bed, 0.5 s of settling). Its outer columns are a second part that is
+frictionless (with the side walls too), so that the side walls carry no shear: the floor then holds
+the whole weight.
+"""
+
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import wdem
+from wdem.analysis import (Grid, coarse_grain, coordination_number, fit_janssen, force_distribution, lacey_index,
+                           read_vti, wall_pressure_profile, write_vti)
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from bed import E, NU, RHO, hooke_kn, lattice  # noqa: E402
+
+G = 9.81
+
+
+def _bed_scene(side=10, layers=10, frictionless_walls=True, fric=0.5):
+    x, rad, box = lattice(side)
+    a = box / side
+    x = x.reshape(side, side, side, 3)[:, :, :layers].reshape(-1, 3)
+    rad = rad.reshape(side, side, side)[:, :, :layers].reshape(-1)
+    inner = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU, name="inner")
+    contact = wdem.ContactModel(ndamp=0.215, tdamp=0.215, fric=fric, normk=-hooke_kn())
+    scene = wdem.Scene(gravity=(0.0, 0.0, -G), contact=contact)
+    if frictionless_walls:
+        outer = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU, name="outer")
+        edge = (np.minimum(x[:, 0], box - x[:, 0]) < a) | (np.minimum(x[:, 1], box - x[:, 1]) < a)
+        scene.add_spheres(x[~edge], rad[~edge], material=inner)
+        scene.add_spheres(x[edge], rad[edge], material=outer,
+                          contact=wdem.ContactModel(ndamp=0.9, fric=0.0, normk=-hooke_kn()))
+        scene.set_pair_contact(inner, outer, contact)
+    else:
+        scene.add_spheres(x, rad, material=inner)
+    scene.add_plane((0, 0, 0), (0, 0, 1))
+    scene.add_plane((0, 0, 0), (1, 0, 0))
+    scene.add_plane((box, 0, 0), (-1, 0, 0))
+    scene.add_plane((0, 0, 0), (0, 1, 0))
+    scene.add_plane((0, box, 0), (0, -1, 0))
+    return scene, box
+
+
+@pytest.fixture(scope="module")
+def bed():
+    scene, box = _bed_scene()
+    sim = scene.build(device="cpu", dt=1e-4)
+    sim.run(0.5)
+    return sim, box
+
+
+def test_contact_forces_are_the_forces_the_step_applies(bed):
+    sim, _ = bed
+    net = sim.contacts()
+    assert len(net) > 2 * sim.n  # a packed bed: about three contacts per sphere and more
+    # sphere-sphere rows are unique pairs, each evaluated once
+    pair = net.j >= 0
+    keys = np.minimum(net.i[pair], net.j[pair]) * sim.n + np.maximum(net.i[pair], net.j[pair])
+    assert np.unique(keys).size == keys.size
+    assert np.all(net.overlap[~net.wet] > 0.0)
+    assert np.allclose(np.linalg.norm(net.normal, axis=1), 1.0, atol=1e-6)
+    assert np.abs(np.einsum("ij,ij->i", net.force_t, net.normal)).max() <= 1e-6 * np.abs(net.fn).max()
+    f_contacts = net.sphere_forces(sim.n)
+    m = sim.masses()
+    v0 = sim.velocities().astype(np.float64)
+    sim.step(1)
+    v1 = sim.velocities().astype(np.float64)
+    f_step = m[:, None] * ((v1 - v0) / sim.dt - np.array([0.0, 0.0, -G]))
+    # float32 state: a velocity change of a resting sphere is the difference of two nearby float32
+    # numbers (v ~ 1e-4 m/s, dv = dt F / m), so compare on the scale of the largest force
+    scale = np.abs(f_contacts).max()
+    assert np.abs(f_step - f_contacts).max() < 1e-4 * scale
+    # sliding contacts sit at the Coulomb cap FRIC |F_n| (fric 0.5 inside, 0 for the outer part)
+    s = net.sliding & (net.fn > 0)
+    if s.any():
+        assert np.all(net.ft[s] <= 0.5 * net.fn[s] * (1 + 1e-4))
+
+
+def test_statics_of_the_settled_bed(bed):
+    sim, box = bed
+    net = sim.contacts()
+    m = sim.masses().astype(np.float64)
+    x = sim.positions().astype(np.float64)
+    weight = G * m.sum()
+    # the floor carries the weight (the side walls are frictionless for the outer part, so they
+    # hold almost no vertical load). The frictionless outer spheres keep rattling (kinetic energy
+    # ~3e-4 J), which moves the instantaneous floor force by ~0.2%: the floor force is averaged
+    # over 0.05 s (the momentum balance: its time average is the weight minus the change of the
+    # bed's momentum over the window)
+    floor, side = [], []
+    for _ in range(20):
+        sample = sim.contacts()
+        floor.append(sample.plane(0).fn.sum())
+        side.append(sample.force[sample.j <= -2, 2].sum())
+        sim.step(25)
+    assert abs(np.mean(side)) < 2e-3 * weight
+    assert abs(np.mean(floor) / weight - 1.0) < 1e-3
+    # the contact stress integrates to -sum f (x) b, exactly (Gaussian voxel averages)
+    vir = net.virial()
+    grid = Grid((-0.03, -0.03, -0.03), (box + 0.03, box + 0.03, 0.15), (24, 24, 24))
+    cg = coarse_grain(sim, grid, 0.005, contacts=net)
+    assert np.abs(cg.integral("contact_stress") + vir).max() < 1e-9 * np.abs(vir).max()
+    # its vertical part balances the weight: for spheres at rest on a floor at z = 0,
+    # sum f_z b_z = g sum m_i z_i (side-wall branch vectors are horizontal)
+    assert abs(vir[2, 2] / (G * np.sum(m * x[:, 2])) - 1.0) < 2e-3
+
+
+def test_density_integrates_to_the_mass(bed):
+    sim, box = bed
+    m = sim.masses().astype(np.float64)
+    v = sim.velocities().astype(np.float64)
+    grid = Grid((-0.03, -0.03, -0.03), (box + 0.03, box + 0.03, 0.15), (20, 20, 20))
+    net = sim.contacts()
+    g = coarse_grain(sim, grid, 0.005, contacts=net)
+    # Gaussian voxel averages are exact: the totals hold to float64 rounding
+    assert abs(g.integral("density") / m.sum() - 1.0) < 1e-6
+    assert np.abs(g.integral("momentum") - (m[:, None] * v).sum(axis=0)).max() < 1e-6 * np.abs(m[:, None] * v).sum()
+    vol = 4.0 / 3.0 * math.pi * sim.radii().astype(np.float64) ** 3
+    assert abs(g.integral("solid_fraction") / vol.sum() - 1.0) < 1e-6
+    # Lucy's kernel at its voxel-centre values: the quadrature of a C2 kernel, c / h = 4 here
+    # (measured 2e-3 at c / h = 2 and falling as about (h / c)^4)
+    fine = Grid(grid.lo, grid.hi, (40, 40, 40))
+    lucy = coarse_grain(sim, fine, 0.005, kernel="lucy", contacts=net)
+    assert abs(lucy.integral("density") / m.sum() - 1.0) < 5e-4
+    # point evaluation agrees with the voxel averages where the field is smooth (grid centres
+    # in the bulk, 1.5 widths from the voxels' edge effects: O((h / w)^2 / 24) = 3%)
+    pts = grid.points()[8:12, 8:12, 6]
+    gp = coarse_grain(sim, pts.reshape(-1, 3), 0.005, contacts=net)
+    assert np.allclose(gp.density, g.density[8:12, 8:12, 6].reshape(-1), rtol=0.05)
+
+
+def test_vertical_stress_is_the_weight_above(bed, tmp_path):
+    sim, box = bed
+    w = 0.005
+    h = 0.0025
+    grid = Grid((0.0, 0.0, -0.02), (box, box, 0.15), (int(round(box / h)), int(round(box / h)), int(round(0.17 / h))))
+    cg = coarse_grain(sim, grid, w)
+    # away from the side walls (two diameters), averaged horizontally
+    k = int(round(0.02 / h))
+    szz = cg.stress[k:-k, k:-k, :, 2, 2].mean(axis=(0, 1))
+    rho = cg.density[k:-k, k:-k, :].mean(axis=(0, 1))
+    z = grid.centres(2)
+    # g * integral of rho from the voxel centre z to the top (the midpoint rule: half of its own voxel)
+    above = G * (np.cumsum(rho[::-1])[::-1] - 0.5 * rho) * h
+    x = sim.positions()
+    top = float(x[:, 2].max())
+    # away from the floor (three diameters: the floor's contact lines and the first layer's
+    # ordering) and the free surface (two diameters)
+    depth_ok = (z > 6 * w) & (z < top - 4 * w)
+    assert depth_ok.sum() >= 5
+    # the vertical stress is compressive and equals the weight above (2%, as the issue asks)
+    err = np.abs(-szz[depth_ok] - above[depth_ok]) / above[depth_ok].max()
+    assert err.max() < 0.02
+    # it rises linearly with depth in the bulk: a straight line fits to 2% of its range
+    fit = np.polyfit(z[depth_ok], -szz[depth_ok], 1)
+    resid = np.abs(np.polyval(fit, z[depth_ok]) + szz[depth_ok]).max() / (-szz[depth_ok]).max()
+    assert fit[0] < 0.0 and resid < 0.02
+    # ParaView output round trip
+    path = write_vti(tmp_path / "bed.vti", cg)
+    back = read_vti(path)
+    assert np.allclose(back["density"], cg.density) and np.allclose(back["stress"].reshape(cg.stress.shape),
+                                                                     cg.stress)
+
+
+def test_coordination_and_force_distribution(bed):
+    from scipy.spatial import cKDTree
+
+    sim, _ = bed
+    net = sim.contacts()
+    x = sim.positions().astype(np.float64)
+    r = sim.radii().astype(np.float64)
+    pairs = cKDTree(x).query_pairs(2 * r.max(), output_type="ndarray")
+    touching = r[pairs[:, 0]] + r[pairs[:, 1]] > np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)
+    z_ref = 2.0 * touching.sum() / sim.n
+    c = coordination_number(net, sim.n)
+    assert c.mean == pytest.approx(z_ref, rel=1e-12)
+    assert c.histogram.sum() == sim.n and c.mechanical >= c.mean
+    # a settled frictional bed: Z between 3 and 6 (loose to isostatic frictionless)
+    assert 3.0 < c.mean < 6.0
+    xs, pdf, mean = force_distribution(net, bins=50, range_max=5.0)
+    dx = xs[1] - xs[0]
+    # a probability density of f / <f>: it integrates to the fraction below 5 <f>, and its first
+    # moment is 1 up to the mass above 5 <f> and the bin width
+    assert 0.97 < pdf.sum() * dx <= 1.0 + 1e-12
+    assert abs((xs * pdf).sum() * dx - 1.0) < 0.05
+    assert mean == pytest.approx(net.fn[(net.j >= 0) & (net.fn > 0)].mean())
+
+
+def test_contact_output_files(bed, tmp_path):
+    import meshio
+    from pxr import Usd, UsdGeom
+
+    sim, _ = bed
+    counts = []
+    with wdem.io.VtkWriter(tmp_path / "vtk", contacts=True) as vw, \
+            wdem.io.UsdWriter(tmp_path / "bed.usda", chunk_frames=None, chunk_bytes=None, contacts=True) as uw:
+        for _ in range(2):
+            counts.append(len(sim.contacts()))
+            vw.write_frame(sim)
+            uw.write_frame(sim)
+            sim.step(50)
+        files = vw.contact_files
+    assert len(files) == 2
+    for path, n in zip(files, counts):
+        mesh = meshio.read(path)
+        lines = mesh.cells_dict["line"]
+        assert lines.shape == (n, 2)
+        assert mesh.cell_data["force_n"][0].shape == (n,)
+    assert (tmp_path / "vtk" / "particles_contacts.pvd").exists()
+    stage = Usd.Stage.Open(str(tmp_path / "bed.usda"))
+    curves = UsdGeom.BasisCurves(stage.GetPrimAtPath("/World/contacts"))
+    for frame, n in enumerate(counts):
+        assert len(curves.GetCurveVertexCountsAttr().Get(frame)) == n
+        assert len(curves.GetPointsAttr().Get(frame)) == 2 * n
+        assert len(curves.GetWidthsAttr().Get(frame)) == n
+    assert curves.GetWidthsInterpolation() == UsdGeom.Tokens.uniform
+
+
+def test_janssen_silo():
+    # a 6 x 6 x 30 column in a square silo of frictional plane walls (side a = 6.6 cm)
+    # a tall column: five copies of the 6 x 6 x 6 lattice block stacked
+    x, rad, box = lattice(6)
+    a = box / 6
+    pos = np.concatenate([x + [0, 0, 6 * a * k] for k in range(5)])
+    radii = np.concatenate([rad] * 5)
+    mat = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU)
+    contact = wdem.ContactModel(ndamp=0.215, tdamp=0.215, fric=0.5, normk=-hooke_kn())
+    scene = wdem.Scene(gravity=(0.0, 0.0, -G), contact=contact)
+    scene.add_spheres(pos, radii, material=mat)
+    for p, n in [((0, 0, 0), (0, 0, 1)), ((0, 0, 0), (1, 0, 0)), ((box, 0, 0), (-1, 0, 0)), ((0, 0, 0), (0, 1, 0)),
+                 ((0, box, 0), (0, -1, 0))]:
+        scene.add_plane(p, n)
+    sim = scene.build(device="cpu", dt=1e-4)
+    sim.run(0.6)
+    net = sim.contacts()
+    x = sim.positions()
+    top = float(x[:, 2].max())
+    edges = np.arange(0.0, top - 0.01, 0.01)
+    prof = [wall_pressure_profile(net, q, 2, box, edges, top=top) for q in (1, 2, 3, 4)]
+    depth = prof[0].position
+    p = np.mean([pr.pressure for pr in prof], axis=0)
+    rho_b = sim.masses().sum() / (box * box * top)
+    fit = fit_janssen(depth, p, bulk_density=rho_b, gravity=G, hydraulic_radius=box / 4)
+    print(f"Janssen: K = {fit.k:.3f}, mu_w = {fit.wall_friction:.3f}, lambda = {fit.length:.4f} m, "
+          f"p_inf = {fit.p_inf:.1f} Pa, rms {fit.rms:.3f}")
+    # the pressure saturates: the deepest value is within the fit's p_inf and well below the
+    # hydrostatic K rho g z with the fitted K
+    assert fit.rms < 0.15
+    assert p[-3:].mean() < 0.7 * fit.k * rho_b * G * depth[-3:].mean()
+    # the mobilised wall friction cannot exceed the Coulomb coefficient 0.5; K of a granular fill
+    assert 0.0 < fit.wall_friction <= 0.5 * 1.1
+    assert 0.2 < fit.k < 1.5
+    # the floor holds what the walls do not: floor + wall friction = weight
+    weight = G * sim.masses().sum()
+    assert abs(net.force[net.j < 0, 2].sum() / weight - 1.0) < 5e-3
+    assert net.plane(0).fn.sum() < 0.9 * weight
+
+
+def test_lacey_index_limits():
+    rng = np.random.default_rng(3)
+    x = rng.uniform(0.0, 1.0, (20000, 3))
+    segregated = x[:, 0] < 0.5
+    # cells of 0.1: the interface x = 0.5 lies on cell faces, every cell holds one species
+    assert lacey_index(x, segregated, 0.1) == pytest.approx(0.0, abs=1e-12)
+    # a random assignment has the binomial variance: M = 1 up to sampling noise (1000 cells of
+    # about 20 spheres: the variance estimate scatters by sqrt(2/1000) = 4.5%)
+    m = lacey_index(x, rng.uniform(size=len(x)) < 0.3, 0.1)
+    assert abs(m - 1.0) < 0.15
+    with pytest.raises(ValueError, match="cell"):
+        lacey_index(x, segregated, 0.0)
+
+
+def test_bad_input_gets_clear_errors(bed):
+    sim, box = bed
+    with pytest.raises(ValueError, match="kernel"):
+        coarse_grain(sim, Grid((0, 0, 0), (1, 1, 1), 4), 0.01, kernel="box")
+    with pytest.raises(ValueError, match="width"):
+        coarse_grain(sim, Grid((0, 0, 0), (1, 1, 1), 4), -1.0)
+    with pytest.raises(ValueError, match="lo < hi"):
+        Grid((0, 0, 0), (0, 1, 1), 4)
