@@ -28,6 +28,7 @@ import numpy as np
 import pytest
 
 import wdem
+import wdem.io
 from wdem.analysis import (Grid, coarse_grain, coordination_number, fit_janssen, force_distribution, lacey_index,
                            read_vti, wall_pressure_profile, write_vti)
 
@@ -214,7 +215,8 @@ def test_contact_output_files(bed, tmp_path):
     sim, _ = bed
     counts = []
     with wdem.io.VtkWriter(tmp_path / "vtk", contacts=True) as vw, \
-            wdem.io.UsdWriter(tmp_path / "bed.usda", chunk_frames=None, chunk_bytes=None, contacts=True) as uw:
+            wdem.io.UsdWriter.from_simulation(tmp_path / "bed.usda", sim, chunk_frames=None, chunk_bytes=None,
+                                              contacts=True) as uw:
         for _ in range(2):
             counts.append(len(sim.contacts()))
             vw.write_frame(sim)
@@ -237,6 +239,7 @@ def test_contact_output_files(bed, tmp_path):
     assert curves.GetWidthsInterpolation() == UsdGeom.Tokens.uniform
 
 
+@pytest.mark.slow
 def test_janssen_silo():
     # a 6 x 6 x 30 column in a square silo of frictional plane walls (side a = 6.6 cm)
     # a tall column: five copies of the 6 x 6 x 6 lattice block stacked

@@ -27,5 +27,16 @@ from . import packing
 
 __version__ = "0.1.0"
 
-__all__ = ["ContactModel", "Curve", "ElasticBond", "HertzMindlin", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
+
+
+def __getattr__(name: str):
+    """``wdem.analysis`` is imported on first use (contact networks, coarse graining, measures)."""
+    if name == "analysis":
+        import importlib
+
+        return importlib.import_module(".analysis", __name__)
+    raise AttributeError(f"module 'wdem' has no attribute {name!r}")
+
+
+__all__ = ["analysis", "ContactModel", "Curve", "ElasticBond", "HertzMindlin", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
            "Simulation", "SurfaceCoupling", "critical_time_step", "spatial_order", "__version__"]

@@ -42,8 +42,12 @@ class Plane:
     """An analytic, infinite, static wall: the half-space ``(x - point) . normal < 0`` is solid.
 
     Spheres touch it as a sphere of infinite radius (paper 2.3): normal stiffness
-    ``NORMK kappa r`` (or ``|NORMK|``), damping and friction from the scene's
+    ``NORMK kappa r`` (or ``|NORMK|``) [force/length], damping and friction from the scene's
     contact model.
+
+    Attributes:
+        point: a point of the plane [length].
+        normal: unit normal pointing into the space the spheres occupy [-].
     """
 
     point: tuple[float, float, float]

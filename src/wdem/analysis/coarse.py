@@ -486,7 +486,8 @@ def coarse_grain(sim, where, width: float, kernel: str = "gaussian", *, contacts
 def write_vti(path: "str | os.PathLike", fields: CoarseFields) -> Path:
     """Write grid fields as a VTK XML image (``.vti``, point data at the voxel centres) for ParaView:
     ``density``, ``solid_fraction``, ``velocity``, ``pressure``, ``stress``, ``contact_stress``,
-    ``kinetic_stress`` (nine components, row-major) and ``fabric`` when present. Returns the path."""
+    ``kinetic_stress`` (nine components, row-major) and ``fabric`` when present, in the
+    simulation's units (origin and spacing [length], stress [force/length^2]). Returns the path."""
     if fields.grid is None:
         raise ValueError("write_vti: the fields were evaluated at points; give coarse_grain a Grid")
     g = fields.grid
