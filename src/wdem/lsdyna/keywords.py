@@ -141,6 +141,8 @@ LAYOUTS: dict[str, list[list[Field]]] = {
     "CONTROL_TERMINATION": [[R("ENDTIM"), D("ENDCYC", "i"), X("DTMIN"), D("ENDENG"), D("ENDMAS"), D("NOSOL", "i")]],
     "CONTROL_TIMESTEP": [[R("DTINIT"), R("TSSFAC"), X("ISDO", "i"), X("TSLIMT"), D("DT2MS"), D("LCTM", "i"),
                           X("ERODE", "i"), D("MS1ST", "i")]],
+    "DAMPING_GLOBAL": [[I("LCID"), R("VALDMP"), R("STX", 1.0), R("STY", 1.0), R("STZ", 1.0), R("SRX", 1.0),
+                        R("SRY", 1.0), R("SRZ", 1.0)]],
     "DATABASE_BINARY_D3PLOT": [[R("DT"), D("LCDT", "i"), X("BEAM", "i", default=0), I("NPLTC"), D("PSETID", "i")]],
 }
 

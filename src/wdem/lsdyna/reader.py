@@ -66,6 +66,7 @@ class Deck:
         skipped: the keywords not used (unknown to wdem), with file and line.
         title: ``*TITLE``.
         path: the deck's file.
+        global_damping: ``*DAMPING_GLOBAL`` VALDMP [1/time], applied by :meth:`build`.
     """
 
     scene: object
@@ -75,10 +76,16 @@ class Deck:
     skipped: list
     title: str = ""
     path: Path | None = None
+    global_damping: float | None = None
 
     def build(self, device: str = "cpu", **overrides):
-        """``scene.build(device=device, **build_options, **overrides)``."""
-        return self.scene.build(device=device, **{**self.build_options, **overrides})
+        """``scene.build(device=device, **build_options, **overrides)``, with ``*DAMPING_GLOBAL``
+        VALDMP set as ``sim.bonds.global_damping`` [1/time] (mass-proportional damping of the
+        bonded spheres)."""
+        sim = self.scene.build(device=device, **{**self.build_options, **overrides})
+        if self.global_damping:
+            sim.bonds.global_damping = self.global_damping
+        return sim
 
 
 def read_deck(path) -> Deck:
@@ -135,6 +142,7 @@ class _Reader:
         self.timestep: _Entity | None = None
         self.d3plot: _Entity | None = None
         self.build_block: _Entity | None = None
+        self.damping: float | None = None
 
     # ------------------------------------------------------------------ cards
     def fields(self, blk: Block, cards, layout: list[Field]) -> dict:
@@ -155,7 +163,7 @@ class _Reader:
         if k >= len(blk):
             if required:
                 raise blk.error(f"missing card {k + 1} ({', '.join(f.name for f in layout)})", k)
-            return None
+            return {f.name: f.default for f in layout}
         vals = self.fields(blk, [k], layout)
         return {name: (v[0].item() if isinstance(v[0], np.generic) else v[0]) for name, v in vals.items()}
 
@@ -437,6 +445,18 @@ class _Reader:
     def kw_control_timestep(self, blk, kw, start, title):
         self.timestep = _Entity(blk, start, self.card(blk, start, LAYOUTS["CONTROL_TIMESTEP"][0]))
 
+    def kw_damping_global(self, blk, kw, start, title):
+        c = self.card(blk, start, LAYOUTS["DAMPING_GLOBAL"][0])
+        if c["LCID"] != 0:
+            raise blk.error(f"field LCID = {c['LCID']}: wdem's global damping is a constant VALDMP; leave LCID blank",
+                            start)
+        for name in ("STX", "STY", "STZ", "SRX", "SRY", "SRZ"):
+            if c[name] not in (0.0, 1.0):
+                raise blk.error(f"field {name} = {c[name]!r}: wdem damps all directions alike (1 or blank)", start)
+        if c["VALDMP"] < 0.0:
+            raise blk.error(f"field VALDMP = {c['VALDMP']!r} must be >= 0 [1/time]", start)
+        self.damping = float(c["VALDMP"])
+
     def kw_database_binary_d3plot(self, blk, kw, start, title):
         self.d3plot = _Entity(blk, start, self.card(blk, start, LAYOUTS["DATABASE_BINARY_D3PLOT"][0]))
 
@@ -492,7 +512,10 @@ class _Reader:
                 if end is None:
                     raise self.d3plot.block.error("NPLTC needs *CONTROL_TERMINATION ENDTIM")
                 interval = end / d["NPLTC"]
-        return Deck(scene, build, end, interval, self.skipped, self.tokens.title, self.path)
+        if self.damping and not scene.bonds:
+            raise DeckError("*DAMPING_GLOBAL: wdem's global damping acts on bonded spheres (*DEFINE_DE_BOND); the "
+                            "deck has no bonds", self.path)
+        return Deck(scene, build, end, interval, self.skipped, self.tokens.title, self.path, self.damping)
 
     # ----- nodes
     def _nodes(self) -> None:

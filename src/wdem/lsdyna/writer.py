@@ -125,7 +125,8 @@ def _rows(*cols) -> list[str]:
 
 
 def write_deck(scene, path: str | os.PathLike, *, title: str = "", end_time: float | None = None,
-               output_interval: float | None = None, **build_options) -> Path:
+               output_interval: float | None = None, global_damping: float | None = None,
+               **build_options) -> Path:
     """Write ``scene`` as an LS-DYNA keyword deck that :func:`read_deck` reads back to the same run.
 
     Args:
@@ -134,6 +135,8 @@ def write_deck(scene, path: str | os.PathLike, *, title: str = "", end_time: flo
         title: ``*TITLE``.
         end_time: ``*CONTROL_TERMINATION`` ENDTIM [time] (None: not written).
         output_interval: ``*DATABASE_BINARY_D3PLOT`` DT [time] (None: not written).
+        global_damping: ``*DAMPING_GLOBAL`` VALDMP [1/time], the bonded spheres'
+            mass-proportional damping (``sim.bonds.global_damping``; None: not written).
         **build_options: :meth:`wdem.Scene.build` arguments (not ``device``): ``dt`` goes to
             ``*CONTROL_TIMESTEP`` DTINIT, ``dt_safety`` to TSSFAC, the others to wdem's
             ``*WDEM_BUILD`` extension card.
@@ -177,6 +180,8 @@ def write_deck(scene, path: str | os.PathLike, *, title: str = "", end_time: flo
         o.ext("WDEM_BUILD", **build_options)
     if output_interval is not None:
         o.kw("DATABASE_BINARY_D3PLOT", _card(float(output_interval)))
+    if global_damping is not None:
+        o.kw("DAMPING_GLOBAL", _card(0, float(global_damping)))
     for axis, g in enumerate(scene.gravity):
         if g != 0.0:
             lcid = o.constant(1.0, f"gravity {'xyz'[axis]}")
