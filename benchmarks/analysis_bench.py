@@ -1,0 +1,77 @@
+"""Cost of the analysis outputs: ``sim.contacts()`` and ``coarse_grain`` onto a grid, against N.
+
+The bed of ``benchmarks/bed.py`` (SIDE^3 spheres on a jittered lattice, dropped for a short
+settle so that the contacts are those of a packed bed) at several sizes; for each, the median
+wall time of ``sim.contacts()`` (the gather kernels, the count read and the host copy) and of
+``coarse_grain(sim, Grid(..., (G, G, G)), width=r)`` with the contact stress (its contacts given,
+so the two are timed apart). Writes a JSON record with ``--out``.
+
+    python benchmarks/analysis_bench.py --device cpu --sides 10 14 18 22
+    python benchmarks/analysis_bench.py --device cuda:0 --sides 100 --grid 100
+"""
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bed import R, bed_scene, lattice  # noqa: E402
+
+from wdem.analysis import Grid, coarse_grain  # noqa: E402
+
+
+def timed(fn, device, repeats):
+    out = fn()  # warm-up (kernel load)
+    times = []
+    for _ in range(repeats):
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        out = fn()
+        wp.synchronize_device(device)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times), out
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--sides", type=int, nargs="+", default=[10, 14, 18, 22], help="bed sides (N = side^3)")
+    ap.add_argument("--grid", type=int, default=None, help="voxels per axis (default: side)")
+    ap.add_argument("--settle", type=float, default=0.05, help="settling time before timing [s]")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", default=None, help="JSON record")
+    args = ap.parse_args(argv)
+    rows = []
+    for side in args.sides:
+        x, rad, box = lattice(side)
+        sim = bed_scene(x, rad, box).build(device=args.device, dt=1e-4)
+        sim.run(args.settle)
+        t_c, net = timed(sim.contacts, sim.device, args.repeats)
+        g = args.grid or side
+        grid = Grid((0.0, 0.0, 0.0), (box, box, box), (g, g, g))
+        t_g, _ = timed(lambda: coarse_grain(sim, grid, R, contacts=net), sim.device, args.repeats)
+        row = {"side": side, "n": sim.n, "contacts": len(net), "grid": g, "contacts_s": t_c, "coarse_s": t_g,
+               "contacts_ns_per_sphere": 1e9 * t_c / sim.n, "coarse_ns_per_sphere": 1e9 * t_g / sim.n}
+        rows.append(row)
+        print(f"N = {sim.n:>9d}  contacts {len(net):>9d}  sim.contacts() {1e3 * t_c:9.2f} ms  "
+              f"coarse_grain {g}^3 {1e3 * t_g:9.2f} ms  ({row['contacts_ns_per_sphere']:.0f}, "
+              f"{row['coarse_ns_per_sphere']:.0f} ns/sphere)", flush=True)
+    if len(rows) >= 2:
+        n = np.array([r["n"] for r in rows], float)
+        for key in ("contacts_s", "coarse_s"):
+            slope = np.polyfit(np.log(n), np.log([r[key] for r in rows]), 1)[0]
+            print(f"{key}: time ~ N^{slope:.2f}")
+    rec = {"device": str(wp.get_device(args.device)), "rows": rows}
+    if args.out:
+        Path(args.out).write_text(json.dumps(rec, indent=1))
+    return rec
+
+
+if __name__ == "__main__":
+    main()
