@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
-NAMES = ["drop_test", "hopper", "drum_mixer", "funnel_study"]
+NAMES = ["drop_test", "hopper", "drum_mixer", "funnel_study", "force_chains"]
 
 
 def _have_nbclient() -> bool:
