@@ -437,6 +437,22 @@ class WallSystem(Feature):
             m.velocities.assign(v.astype(np.float32))
         m.refit()
 
+    def device_mesh(self, k: int) -> wp.Mesh:
+        """The Warp mesh of deformable wall ``k``: its ``points`` [length] and ``velocities``
+        [length/time] (float32 vec3, world axes) may be written on the device between steps,
+        followed by ``refit()`` (graph-safe)."""
+        k = self._check(k)
+        if k >= self.n_meshes or not self.meshes[k].deformable:
+            raise ValueError(f"wall {k} was not added with deformable=True")
+        return self._wp_meshes[k]
+
+    def device_reactions(self, k: int) -> tuple[wp.array, wp.array]:
+        """Device views of wall ``k``'s reactions during the last step: the per-vertex forces
+        (n_vertices, vec3 [force]) and the one-entry couple [force length] (world axes)."""
+        k = self._check(k)
+        o = self._voff[k]
+        return self.vert_force[o:o + self._nverts(k)], self.couples[k:k + 1]
+
     def device_bytes(self) -> int:
         arrays = list(self.checkpoint_arrays().values()) + [self.rec_f, self.rec_t]
         return int(sum(a.capacity for a in arrays))

@@ -182,4 +182,18 @@ class FramesMixin:
         steps, e.g. from a structural solver coupling loop."""
         self._walls().set_vertices(k, points, velocities)
 
+    def wall_device_mesh(self, k: int):
+        """The ``wp.Mesh`` of deformable mesh wall ``k``, for couplings that move its vertices on
+        the device: write ``points`` [length] and ``velocities`` [length/time] (float32 vec3,
+        world axes) from a kernel between steps or in a feature's ``before_step``, then call its
+        ``refit()``. No host copy, graph-safe (:mod:`wdem.newton` uses it)."""
+        return self._walls().device_mesh(k)
+
+    def wall_device_reactions(self, k: int):
+        """Device views of mesh wall ``k``'s reactions during the last step, valid after every
+        step until the next one: per-vertex forces ``(n_vertices,)`` vec3 [force] and a
+        one-entry couple [force length] (world axes; the wall's moment about a point ``o`` is
+        ``sum (x_v - o) x f_v + couple``)."""
+        return self._walls().device_reactions(k)
+
 
