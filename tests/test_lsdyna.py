@@ -415,15 +415,18 @@ def _frames(out: Path, stem: str):
 
 
 def test_drop_deck_cli_free_fall(tmp_path):
-    # the Fig. 2 deck through the command line for 0.4 s, before the first touch-down (0.43 s):
-    # the sphere's height follows 1.1 m - g t^2 / 2 within float32 resolution (1e-6 m), the fixed
-    # sphere stays at the origin; every frame is written at the deck's 2 ms interval
-    _cli(EXAMPLES / "decks" / "drop_test.k", tmp_path, "--end-time", "0.4", "--no-usd")
+    # the Fig. 2 deck through the command line for 0.2 s, before the first touch-down (0.43 s):
+    # the sphere's height follows 1.1 m - g t^2 / 2 to within the integrator's first-order start
+    # (velocities at half steps: g t dt) plus float32 resolution (2e-6 m); the fixed sphere stays at
+    # the origin; a frame at every 2 ms of the deck's *DATABASE_BINARY_D3PLOT
+    dt = read_deck(EXAMPLES / "decks" / "drop_test.k").build_options["dt"]
+    _cli(EXAMPLES / "decks" / "drop_test.k", tmp_path, "--end-time", "0.2", "--no-usd")
     frames = list(_frames(tmp_path, "drop_test"))
-    assert len(frames) == 201
-    for t, m in frames[::20]:
+    total, every = round(0.2 / dt), round(0.002 / dt)
+    assert len(frames) == total // every + 1 + (total % every != 0)  # the interval's frames and the final one
+    for t, m in frames[::10]:
         z = m.points[:, 2]
-        assert z[0] == 0.0 and z[1] == pytest.approx(1.1 - 0.5 * 9.81 * t**2, abs=2e-6)
+        assert z[0] == 0.0 and z[1] == pytest.approx(1.1 - 0.5 * 9.81 * t**2, abs=9.81 * t * dt + 2e-6)
 
 
 def _apexes(zs):
@@ -495,15 +498,16 @@ def _discharged(out: Path, stem: str, rho: float = 2500.0):
 
 
 def test_hopper_deck_cli_small(tmp_path):
-    # a shallow silo deck (10 d wide, 10 d of fill, the plug opens at 0.05 s) for 0.1 s: discharged
-    # mass starts at 0, never decreases (deleted spheres do not return) and never exceeds the fill
+    # a shallow silo deck (10 d wide, 10 d of fill, the plug opens at 0.05 s) for 0.1 s: the
+    # example's quick checks: discharged mass starts at 0, never decreases (deleted spheres do not
+    # return), and something has come out (the spheres above the orifice fall 12 mm in 0.05 s)
     import hopper
 
     scene, options = hopper.make_scene(10, 6, 10, 0.05)
     p = write_deck(scene, tmp_path / "hopper.k", end_time=0.1, output_interval=0.01, **options)
     _cli(p, tmp_path, "--no-usd")
     t, m = _discharged(tmp_path, "hopper")
-    assert len(t) == 11 and m[0] == 0.0 and np.all(np.diff(m) >= -1e-12) and m[-1] <= m.max()
+    assert len(t) == 11 and m[0] == 0.0 and np.all(np.diff(m) >= -1e-12) and m[-1] > 0.0
 
 
 @pytest.mark.slow

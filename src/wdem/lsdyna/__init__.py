@@ -39,7 +39,8 @@ def run_deck(path: str | os.PathLike, device: str = "cpu", out: str | os.PathLik
              vtk: bool = True):
     """Read the deck at ``path``, build it on ``device`` and run it to its end time, writing frames.
 
-    Frames (the initial state, then every ``output_interval``) go to ``out/<deck>.usdc``
+    Frames (the initial state, every ``output_interval`` rounded to whole steps, and the final
+    state) go to ``out/<deck>.usdc``
     (:class:`wdem.io.UsdWriter`, if usd-core is installed) and ``out/<deck>_vtk/`` (a ``.pvd``
     series, :class:`wdem.io.VtkWriter`, if meshio is installed).
 
@@ -91,6 +92,8 @@ def run_deck(path: str | os.PathLike, device: str = "cpu", out: str | os.PathLik
 
     try:
         sim.run(t_end, output=_All if writers else None, output_every=every)
+        if writers and sim.steps % every:
+            _All.write_frame(sim)  # the final state, as LS-DYNA's last d3plot state
     finally:
         for w in writers:
             w.close()

@@ -269,17 +269,19 @@ def read_fields(block: Block, cards: np.ndarray | list[int], fields: list[Field]
                     f"'{tail.decode('latin-1').strip()[:20]}' lies beyond: move it into its field or use commas",
                     block.file, r + 1)
         mat = _fixed_matrix(src, frows, total)
-        bad = np.flatnonzero(np.any(mat == TAB, axis=1))
-        if bad.size:
+        if (mat == TAB).any():
+            bad = np.flatnonzero(np.any(mat == TAB, axis=1))
             raise DeckError(f"*{block.keyword}: a tab character in a fixed-format card: use spaces (fields are "
                             f"{widths[0]} characters wide) or separate the fields with commas",
                             block.file, int(frows[bad[0]]) + 1)
+        sp = (mat == AMP) | (mat == UNDERSCORE)
+        special_rows = np.any(sp, axis=1) if sp.any() else None
         a = 0
         for f, w in zip(fields, widths):
             sub = mat[:, a:a + w]
             a += w
-            nonblank = np.any(sub != SPACE, axis=1)
-            values[f.name] = _convert_fixed(block, f, sub, nonblank, frows, params, n, fixed_idx)
+            values[f.name] = _convert_fixed(block, f, sub, frows, params, n, fixed_idx,
+                                            None if special_rows is None else special_rows & np.any(sp[:, a - w:a], 1))
     # --- free-format cards (comma separated), per line
     if free_idx.size:
         for f in fields:
@@ -338,38 +340,35 @@ def _checked(block: Block, f: Field, v: float, card: int):
     return float(v)
 
 
-def _convert_fixed(block: Block, f: Field, sub: np.ndarray, nonblank: np.ndarray, frows: np.ndarray, params: dict,
-                   n: int, where: np.ndarray) -> np.ndarray:
+def _convert_fixed(block: Block, f: Field, sub: np.ndarray, frows: np.ndarray, params: dict, n: int,
+                   where: np.ndarray, special: np.ndarray | None) -> np.ndarray:
     out = _empty(f, n)
+    w = sub.shape[1]
+    txt = np.ascontiguousarray(sub).view(f"S{w}").ravel()
+    nonblank = txt != b" " * w
     if not nonblank.any():
         return out
-    pos = np.flatnonzero(nonblank)
-    w = sub.shape[1]
+    full = bool(nonblank.all())
+    pos = np.arange(len(txt)) if full else np.flatnonzero(nonblank)
     if f.kind == "s":
-        txt = np.ascontiguousarray(sub[pos]).view(f"S{w}").ravel()
-        for k, t in zip(pos, txt):
+        for k, t in zip(pos, txt[pos]):
             out[where[k]] = t.decode("latin-1").strip()
         return out
-    vals = np.empty(pos.size, dtype=np.float64)
-    special = np.any((sub[pos] == AMP) | (sub[pos] == UNDERSCORE), axis=1)
-    plain = np.flatnonzero(~special)
-    txt = np.ascontiguousarray(sub[pos[plain]]).view(f"S{w}").ravel()
-    try:
-        vals[plain] = txt.astype(np.float64)
-    except ValueError:
-        for j, t in zip(plain, txt):
-            try:
-                vals[j] = _number(t.decode("latin-1"))
-            except ValueError:
-                raise DeckError(f"*{block.keyword}: field {f.name} = {t.decode('latin-1').strip()!r} is not a number",
-                                block.file, int(frows[pos[j]]) + 1) from None
-    for j in np.flatnonzero(special):
-        t = bytes(sub[pos[j]]).decode("latin-1").strip()
-        card = int(where[pos[j]])
-        if "&" in t:
-            vals[j] = _param(t, params, block, card, f.name)
-        else:
-            raise block.error(f"field {f.name} = {t!r} is not a number", card)
+    sel = txt if full else txt[pos]
+    spec = None if special is None else special[pos]
+    if spec is not None and spec.any():
+        plain = np.flatnonzero(~spec)
+        vals = np.empty(pos.size, dtype=np.float64)
+        vals[plain] = _astype(block, f, sel[plain], frows[pos[plain]])
+        for j in np.flatnonzero(spec):
+            t = sel[j].decode("latin-1").strip()
+            card = int(where[pos[j]])
+            if "&" in t:
+                vals[j] = _param(t, params, block, card, f.name)
+            else:
+                raise block.error(f"field {f.name} = {t!r} is not a number", card)
+    else:
+        vals = _astype(block, f, sel, frows[pos])
     bad = np.flatnonzero(~np.isfinite(vals))
     if bad.size:
         raise DeckError(f"*{block.keyword}: field {f.name} = {vals[bad[0]]!r} is not finite", block.file,
@@ -380,16 +379,33 @@ def _convert_fixed(block: Block, f: Field, sub: np.ndarray, nonblank: np.ndarray
         if bad.size:
             raise DeckError(f"*{block.keyword}: field {f.name} = {vals[bad[0]]!r} must be an integer (an id or a "
                             "flag)", block.file, int(frows[pos[bad[0]]]) + 1)
-        if out.dtype == object:
-            out[where[pos]] = iv.tolist()
-        else:
-            out[where[pos]] = iv
+        vals = iv
+    dest = where if full else where[pos]
+    if out.dtype == object:
+        out[dest] = vals.tolist()
+    elif full and len(where) == n:
+        out = vals if out.dtype == vals.dtype else vals.astype(out.dtype)
+        if not (where == np.arange(n)).all():
+            tmp = _empty(f, n)
+            tmp[where] = out
+            out = tmp
     else:
-        if out.dtype == object:
-            out[where[pos]] = vals.tolist()
-        else:
-            out[where[pos]] = vals
+        out[dest] = vals
     return out
+
+
+def _astype(block: Block, f: Field, txt: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    try:
+        return txt.astype(np.float64)
+    except ValueError:
+        vals = np.empty(len(txt), dtype=np.float64)
+        for j, t in enumerate(txt):
+            try:
+                vals[j] = _number(t.decode("latin-1"))
+            except ValueError:
+                raise DeckError(f"*{block.keyword}: field {f.name} = {t.decode('latin-1').strip()!r} is not a number",
+                                block.file, int(rows[j]) + 1) from None
+        return vals
 
 
 # ---------------------------------------------------------------------------- options

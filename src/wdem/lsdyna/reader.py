@@ -155,7 +155,8 @@ class _Reader:
                                  else v != f.default)
             if bad.size:
                 card = int(np.asarray(cards).reshape(-1)[bad[0]])
-                raise blk.error(f"field {f.name} = {v[bad[0]]!r}: wdem cannot honour a value other than the default "
+                val = v[bad[0]].item() if isinstance(v[bad[0]], np.generic) else v[bad[0]]
+                raise blk.error(f"field {f.name} = {val!r}: wdem cannot honour a value other than the default "
                                 f"({f.default!r}); remove it or set it to {f.default!r}", card)
         return vals
 
