@@ -5,6 +5,8 @@
   Needs ``usd-core``.
 - :class:`VtkWriter` (:mod:`wdem.io.vtk`): ``.vtu`` files per frame and a ``.pvd`` index for
   ParaView. Needs ``meshio``.
+- :class:`D3plotWriter` (:mod:`wdem.io.d3plot`): an LS-DYNA d3plot of the sphere centres,
+  velocities and times, for LS-PrePost. Needs ``lasso-python`` (``wdem[lsdyna]``).
 - :func:`save_snapshot`, :func:`load_snapshot` (:mod:`wdem.io.snapshot`): ``.npz`` restart files.
 
 Both writers take frames with :meth:`write_frame(sim) <UsdWriter.write_frame>` or from arrays
@@ -21,7 +23,17 @@ from .snapshot import load_snapshot, save_snapshot
 from .usd import UsdWriter
 from .vtk import VtkWriter
 
-__all__ = ["UsdWriter", "VtkWriter", "load_snapshot", "open_writer", "save_snapshot"]
+__all__ = ["D3plotWriter", "UsdWriter", "VtkWriter", "load_snapshot", "open_writer", "save_snapshot"]
+
+
+def __getattr__(name: str):
+    # D3plotWriter is imported on first use, so that ``import wdem.io`` stays light
+    if name == "D3plotWriter":
+        from .d3plot import D3plotWriter
+
+        return D3plotWriter
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 USD_SUFFIXES = (".usd", ".usdc", ".usda")
 

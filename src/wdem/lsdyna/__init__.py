@@ -4,7 +4,7 @@
   ``*INCLUDE``, ``*PARAMETER``) into a :class:`Deck`: a :class:`wdem.Scene`, the options of
   :meth:`wdem.Scene.build`, the end time and the output interval.
 - :func:`run_deck` (and ``python -m wdem.lsdyna DECK --device cuda:0 --out out/``) runs it to
-  ``*CONTROL_TERMINATION`` ENDTIM and writes USD and VTK frames at the
+  ``*CONTROL_TERMINATION`` ENDTIM and writes USD, VTK and d3plot frames at the
   ``*DATABASE_BINARY_D3PLOT`` interval.
 - :func:`write_deck` writes a scene as a deck that reads back to a bitwise-identical run.
 
@@ -36,13 +36,15 @@ log = logging.getLogger("wdem")
 
 def run_deck(path: str | os.PathLike, device: str = "cpu", out: str | os.PathLike = "out", *,
              end_time: float | None = None, output_interval: float | None = None, usd: bool = True,
-             vtk: bool = True):
+             vtk: bool = True, d3plot: bool = True):
     """Read the deck at ``path``, build it on ``device`` and run it to its end time, writing frames.
 
     Frames (the initial state, every ``output_interval`` rounded to whole steps, and the final
     state) go to ``out/<deck>.usdc``
     (:class:`wdem.io.UsdWriter`, if usd-core is installed) and ``out/<deck>_vtk/`` (a ``.pvd``
-    series, :class:`wdem.io.VtkWriter`, if meshio is installed).
+    series, :class:`wdem.io.VtkWriter`, if meshio is installed) and ``out/<deck>_d3plot/d3plot``
+    (:class:`wdem.io.D3plotWriter`: centres, velocities and times, no radii; if lasso-python is
+    installed, ``pip install "wdem[lsdyna]"``).
 
     Args:
         path: the keyword deck.
@@ -51,7 +53,7 @@ def run_deck(path: str | os.PathLike, device: str = "cpu", out: str | os.PathLik
         end_time: overrides ``*CONTROL_TERMINATION`` ENDTIM [time].
         output_interval: overrides ``*DATABASE_BINARY_D3PLOT`` DT [time]; default: the deck's, or
             ``end_time / 100``.
-        usd, vtk: write those outputs.
+        usd, vtk, d3plot: write those outputs.
 
     Returns the :class:`wdem.Simulation` at the end.
     """
@@ -82,6 +84,13 @@ def run_deck(path: str | os.PathLike, device: str = "cpu", out: str | os.PathLik
             writers.append(VtkWriter.from_simulation(out / f"{stem}_vtk", sim))
         except ImportError:
             log.warning("run_deck: meshio is not installed: no VTK output")
+    if d3plot:
+        try:
+            from ..io import D3plotWriter
+
+            writers.append(D3plotWriter.from_simulation(out / f"{stem}_d3plot", sim))
+        except ImportError:
+            log.warning('run_deck: lasso-python is not installed: no d3plot output (pip install "wdem[lsdyna]")')
     every = max(1, int(round(interval / sim.dt)))
 
     class _All:
