@@ -282,11 +282,14 @@ def read_fields(block: Block, cards: np.ndarray | list[int], fields: list[Field]
             a += w
             values[f.name] = _convert_fixed(block, f, sub, frows, params, n, fixed_idx,
                                             None if special_rows is None else special_rows & np.any(sp[:, a - w:a], 1))
-    # --- free-format cards (comma separated), per line
+    # --- free-format cards (comma separated): a regular block at once, otherwise per line
     if free_idx.size:
         for f in fields:
             if f.name not in values:
                 values[f.name] = _empty(f, n)
+        if free_idx.size >= _FREE_VECTOR_MIN and _free_block(block, m[free_idx], fields, values, free_idx,
+                                                             rows[free_idx]):
+            return values
         for k in free_idx:
             card = int(cards[k])
             text = block.text(card)
@@ -300,6 +303,61 @@ def read_fields(block: Block, cards: np.ndarray | list[int], fields: list[Field]
                 tok = parts[j].strip() if j < len(parts) else ""
                 values[f.name][k] = _convert_token(block, f, tok, card, params)
     return values
+
+
+_FREE_VECTOR_MIN = 64  # free-format cards below this count are read line by line
+# the bytes a regular free-format block of plain numbers may hold: digits, sign, point, exponent,
+# comma and blanks (anything else, e.g. &parameters or Fortran exponents without e, goes the
+# line-by-line way, which also names the file and line of a bad field)
+_FREE_OK = np.zeros(256, dtype=bool)
+_FREE_OK[np.frombuffer(b"0123456789+-.eE, \t\r", dtype=np.uint8)] = True
+
+
+def _free_block(block: Block, mat: np.ndarray, fields: list[Field], values: dict, where: np.ndarray,
+                rows: np.ndarray) -> bool:
+    """Read free-format cards that all have the same number of comma-separated numbers in one
+    numpy parse; ``mat``: the cards' bytes, blank padded. Fills ``values[name][where]`` and returns
+    True, or returns False (nothing changed) for a block that is not that regular: a blank entry,
+    a card with a different count, text, a parameter, or a field that is not a finite number."""
+    commas = np.count_nonzero(mat == COMMA, axis=1)
+    c = int(commas[0])
+    ntok = c + 1
+    if ntok > len(fields) or np.any(commas != c) or any(f.kind == "s" for f in fields[:ntok]):
+        return False
+    if not _FREE_OK[mat].all():
+        return False
+    # every entry non-blank: exactly c + 1 blank-separated tokens per card
+    blank = (mat == COMMA) | (mat == SPACE) | (mat == TAB) | (mat == 13)
+    starts = ~blank
+    starts[:, 1:] &= blank[:, :-1]
+    if np.any(np.count_nonzero(starts, axis=1) != ntok):
+        return False
+    padded = np.full((mat.shape[0], mat.shape[1] + 1), SPACE, dtype=np.uint8)
+    padded[:, :-1] = np.where(blank, SPACE, mat)
+    tokens = padded.tobytes().split()
+    if len(tokens) != mat.shape[0] * ntok:
+        return False
+    try:
+        flat = np.array(tokens).astype(np.float64)  # each token parsed whole, as float() does
+    except ValueError:
+        return False
+    if not np.isfinite(flat).all():
+        return False
+    vals = flat.reshape(-1, ntok)
+    ints = []
+    for j, f in enumerate(fields[:ntok]):
+        v = vals[:, j]
+        if f.kind == "i":
+            iv = v.astype(np.int64)
+            if np.any(iv != v) or np.any(np.abs(v) > 2**53):
+                return False
+            ints.append((f, iv))
+        else:
+            ints.append((f, v))
+    for f, v in ints:
+        out = values[f.name]
+        out[where] = v.tolist() if out.dtype == object else v
+    return True
 
 
 def _dtype(f: Field):
