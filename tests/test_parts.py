@@ -281,3 +281,40 @@ def test_bad_input_to_the_new_api_gets_clear_errors():
         sim.set_launch(fast_math="no")
     with pytest.raises(ValueError, match="steps"):
         sim.restore_steps(-1)
+
+
+def test_equal_materials_are_one_part_and_two_laws_for_it_are_refused():
+    """Materials compare by value: a second, equal-valued Material is the same part (one law per
+    part), so giving it a different law must be refused instead of silently re-lawing the spheres
+    added before (or being ignored); different names make two parts with their own laws."""
+    def mat(name=""):
+        return wdem.Material(density=2500.0, youngs_modulus=5e7, poisson_ratio=0.3, name=name)
+
+    scene_law = wdem.ContactModel(fric=0.3)
+    other = wdem.ContactModel(fric=0.6)
+    # spheres first with the scene's law (implicitly), then an equal material with another law
+    scene = wdem.Scene(contact=scene_law)
+    scene.add_spheres([[0, 0, R]], R, material=mat())
+    with pytest.raises(ValueError, match="different name="):
+        scene.add_spheres([[0.1, 0, R]], R, material=mat(), contact=other)
+    # a law first, then an equal material with a different law
+    scene = wdem.Scene(contact=scene_law)
+    scene.add_spheres([[0, 0, R]], R, material=mat(), contact=other)
+    with pytest.raises(ValueError, match="equal-valued Material"):
+        scene.add_spheres([[0.1, 0, R]], R, material=mat(), contact=wdem.ContactModel(fric=0.9))
+    # what stays allowed: the same law again, no law (the part's law), the scene's own law for a
+    # part that has none, and two laws on materials with different names (two parts)
+    scene.add_spheres([[0.2, 0, R]], R, material=mat(), contact=wdem.ContactModel(fric=0.6))
+    scene.add_spheres([[0.3, 0, R]], R, material=mat())
+    scene2 = wdem.Scene(contact=scene_law)
+    scene2.add_spheres([[0, 0, R]], R, material=mat())
+    scene2.add_spheres([[0.1, 0, R]], R, material=mat(), contact=wdem.ContactModel(fric=0.3))
+    scene3 = wdem.Scene(contact=scene_law)
+    scene3.add_spheres([[0, 0, R]], R, material=mat("a"))
+    scene3.add_spheres([[0.1, 0, R]], R, material=mat("b"), contact=other)
+    assert len(scene3.materials) == 2 and scene3.part_contacts == {1: other}
+    # a law given to a registered material without spheres yet (set_pair_contact registers it)
+    scene4 = wdem.Scene(contact=scene_law)
+    scene4.set_pair_contact(mat("a"), mat("b"), other)
+    scene4.add_spheres([[0, 0, R]], R, material=mat("a"), contact=other)
+    assert scene4.part_contacts == {0: other}

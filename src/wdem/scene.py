@@ -146,11 +146,20 @@ class Scene:
                                 f"got {type(contact).__name__}")
             check_compatible([self.contact, contact], "add_spheres(contact=...)")
             if material in self.materials:
-                known = self.part_contacts.get(self.materials.index(material))
+                # Materials compare by value: an equal-valued Material (another object, same fields
+                # and name) is the same part, and a part has one law. Its law so far is the one given
+                # before or, once spheres (or a source) use it without one, the scene's law.
+                mi = self.materials.index(material)
+                known = self.part_contacts.get(mi)
+                if known is None and self._part_in_use(mi):
+                    known = self.contact
                 if known is not None and known != contact:
+                    first = self.materials[mi]
+                    same = "this Material" if first is material else "an equal-valued Material (another object)"
                     raise ValueError(
-                        f"add_spheres: material {material.name or material!r} already has the contact law {known!r}; "
-                        "a part is one material with one law: use another Material for a second law"
+                        f"add_spheres: {same} {material.name or material!r} already has the contact law {known!r}; "
+                        "Materials with equal fields are one part, and a part has one contact law: give the "
+                        "materials different name= (e.g. wdem.Material(..., name='coarse')) to make them two parts"
                     )
         pos = _as_array("add_spheres positions", positions, (3,), None)
         n = pos.shape[0]
@@ -221,6 +230,12 @@ class Scene:
         ids = np.arange(self._count, self._count + n, dtype=np.int64)
         self._count += n
         return ids
+
+    def _part_in_use(self, mi: int) -> bool:
+        """Whether spheres or a source of part ``mi`` were added (they then have a law)."""
+        if any(int(a[0]) == mi for a in self._mat_index if a.size):
+            return True
+        return any(inj.material == self.materials[mi] for inj in self.injections)
 
     @property
     def rotational(self) -> bool:
