@@ -30,7 +30,7 @@ import pytest
 import wdem
 import wdem.io
 from wdem.analysis import (Grid, coarse_grain, coordination_number, fit_janssen, force_distribution, lacey_index,
-                           read_vti, wall_pressure_profile, write_vti)
+                           read_vti, wall_code, wall_pressure_profile, write_vti)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bed import E, NU, RHO, hooke_kn, lattice  # noqa: E402
@@ -38,7 +38,21 @@ from bed import E, NU, RHO, hooke_kn, lattice  # noqa: E402
 G = 9.81
 
 
-def _bed_scene(side=10, layers=10, frictionless_walls=True, fric=0.5):
+def _grid_mesh(lo, hi, cells, z=0.0):
+    """A flat square grid of 2 cells^2 triangles at height z [length] (its edges and vertices
+    meet under the bed, so the wall kernel's one-contact-per-patch rule is exercised)."""
+    u = np.linspace(lo, hi, cells + 1)
+    gx, gy = np.meshgrid(u, u, indexing="ij")
+    v = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, z)], axis=1)
+    f = []
+    for a in range(cells):
+        for b in range(cells):
+            k = a * (cells + 1) + b
+            f += [[k, k + cells + 1, k + cells + 2], [k, k + cells + 2, k + 1]]
+    return v, np.asarray(f)
+
+
+def _bed_scene(side=10, layers=10, frictionless_walls=True, fric=0.5, mesh_floor=False):
     x, rad, box = lattice(side)
     a = box / side
     x = x.reshape(side, side, side, 3)[:, :, :layers].reshape(-1, 3)
@@ -55,7 +69,12 @@ def _bed_scene(side=10, layers=10, frictionless_walls=True, fric=0.5):
         scene.set_pair_contact(inner, outer, contact)
     else:
         scene.add_spheres(x, rad, material=inner)
-    scene.add_plane((0, 0, 0), (0, 0, 1))
+    if mesh_floor:
+        # the floor as a mesh wall with the scene's own law (a plane and a mesh with contact= the
+        # scene's law give the same contact), the side walls as planes
+        scene.add_mesh(_grid_mesh(-0.01, box + 0.01, 4), coupling=wdem.SurfaceCoupling(contact=contact))
+    else:
+        scene.add_plane((0, 0, 0), (0, 0, 1))
     scene.add_plane((0, 0, 0), (1, 0, 0))
     scene.add_plane((box, 0, 0), (-1, 0, 0))
     scene.add_plane((0, 0, 0), (0, 1, 0))
@@ -237,6 +256,94 @@ def test_contact_output_files(bed, tmp_path):
         assert len(curves.GetPointsAttr().Get(frame)) == 2 * n
         assert len(curves.GetWidthsAttr().Get(frame)) == n
     assert curves.GetWidthsInterpolation() == UsdGeom.Tokens.uniform
+
+
+def test_mesh_floor_contacts_carry_the_weight_and_are_the_wall_load():
+    # the bed of the plane tests on a mesh floor of 32 triangles (4 x 4 cells; spheres sit on
+    # shared edges and vertices): frictionless side planes and outer part, so the floor holds the
+    # whole weight; 6 x 6 x 4 spheres (the CI-sized bed)
+    scene, box = _bed_scene(side=6, layers=4, mesh_floor=True)
+    sim = scene.build(device="cpu", dt=1e-4)
+    sim.run(0.6)
+    weight = G * sim.masses().astype(np.float64).sum()
+    code = wall_code(0, sim.n_planes)
+    assert sim.n_planes == 4 and code == -5
+    floor, worst = [], 0.0
+    for _ in range(10):
+        net = sim.contacts()
+        w = net.wall(0)
+        assert np.all(net.j[net.j < 0] >= code) and np.all(w.j == code)
+        floor.append(w.fn.sum())
+        total = w.force.sum(axis=0)
+        # the network holds the forces the next step applies: the wall's load of that step is
+        # minus their sum (float32 per-vertex atomics: rounding, 1e-6 of the load)
+        sim.step(1)
+        load = sim.wall_load(0).force
+        worst = max(worst, float(np.abs(total + load).max() / np.abs(load).max()))
+        sim.step(24)
+    assert worst < 1e-5
+    # statics: the floor's normal forces carry the weight. The side walls and the outer part are
+    # frictionless, so only the floor holds the bed; averaged over 0.025 s (the outer spheres'
+    # rattling moves the instantaneous sum by ~0.5%): within 0.1%
+    assert abs(np.mean(floor) / weight - 1.0) < 1e-3
+    # one contact per sphere on the flat floor (one per smooth patch, across edges and vertices),
+    # on the floor (z = 0), with the branch vector from the contact point up to the centre
+    net = sim.contacts()
+    w = net.wall(0)
+    assert np.unique(w.i).size == len(w)
+    assert np.allclose(w.normal, [0.0, 0.0, 1.0], atol=1e-6)
+    assert np.abs(w.point[:, 2]).max() < 1e-7
+    x = sim.positions().astype(np.float64)
+    r = sim.radii().astype(np.float64)
+    assert np.allclose(w.branch[:, 2], x[w.i, 2], atol=1e-7)
+    assert np.allclose(w.overlap, r[w.i] - x[w.i, 2], atol=1e-7)
+    assert np.all(w.overlap > 0.0)
+    # the network's bookkeeping of walls after planes: the side planes keep their codes
+    assert set(np.unique(net.j[net.j < 0])) <= {-1, -2, -3, -4, code}
+
+
+def test_beam_contacts_in_the_network():
+    # a sphere resting in the cradle of two parallel horizontal beams (one beam set, after a
+    # mesh wall that it never touches): statics of the symmetric cradle, each contact's normal
+    # force is W / (2 cos theta) along the line from the beam's axis to the centre
+    r, rb, half = 0.01, 0.004, 0.008  # sphere, beam radius, half spacing of the beams [m]
+    mat = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU)
+    contact = wdem.ContactModel(ndamp=0.5, tdamp=0.5, fric=0.5, normk=-hooke_kn())
+    scene = wdem.Scene(gravity=(0.0, 0.0, -G), contact=contact)
+    h = math.sqrt((r + rb) ** 2 - half ** 2)  # the centre's height above the axes at touch
+    scene.add_spheres([[0.0, 0.0, h]], r, material=mat)
+    scene.add_plane((0, 0, -0.5), (0, 0, 1))
+    scene.add_mesh(_grid_mesh(-0.05, 0.05, 1, z=-0.3), coupling=wdem.SurfaceCoupling(contact=contact))
+    pts = np.array([[-0.05, -half, 0.0], [0.05, -half, 0.0], [-0.05, half, 0.0], [0.05, half, 0.0]])
+    # frictionless beams: with friction the split of the weight into normal and tangential forces
+    # would depend on the springs stored while settling (statically indeterminate)
+    scene.add_beams(pts, [[0, 1], [2, 3]], rb, coupling=wdem.SurfaceCoupling(damp=0.5))
+    sim = scene.build(device="cpu", dt=2e-5)
+    sim.run(0.1)
+    net = sim.contacts()
+    b = net.wall(1)
+    assert len(b) == 2 and len(net) == 2 and np.all(b.j == wall_code(1, 1)) and np.all(b.j == -3)
+    x = sim.positions().astype(np.float64)[0]
+    weight = G * float(sim.masses()[0])
+    # geometry: the normal from each axis to the centre, the point on the capsule's surface
+    b = b.select(np.argsort(b.point[:, 1]))  # the beam at y = -half first
+    for k in range(2):
+        axis_pt = np.array([x[0], pts[2 * k, 1], 0.0])
+        d = x - axis_pt
+        n = d / np.linalg.norm(d)
+        assert np.allclose(b.normal[k], n, atol=1e-5)
+        assert np.allclose(b.point[k], axis_pt + rb * n, atol=1e-7)
+        assert b.overlap[k] == pytest.approx(r + rb - np.linalg.norm(d), abs=1e-8)
+    # statics (at rest after 0.1 s: the damped cradle oscillation decays in ~1 ms): the two
+    # contacts carry the weight, 1e-4 (float32 state of a resting sphere)
+    cos_t = b.normal[:, 2]
+    assert np.all(b.ft == 0.0) and not b.sliding.any()
+    assert b.force.sum(axis=0)[2] == pytest.approx(weight, rel=1e-4)
+    assert np.allclose(b.fn, weight / (2.0 * cos_t), rtol=1e-3)
+    # and they are the load on the beam set in the next step
+    total = b.force.sum(axis=0)
+    sim.step(1)
+    assert np.allclose(-total, sim.wall_load(1).force, rtol=1e-5, atol=1e-6 * weight)
 
 
 @pytest.mark.slow

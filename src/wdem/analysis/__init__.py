@@ -11,7 +11,7 @@
 """
 
 from .coarse import CoarseFields, Grid, coarse_grain, write_vti
-from .contacts import ContactNetwork, plane_code, plane_index
+from .contacts import ContactNetwork, plane_code, plane_index, wall_code, wall_index
 from .measures import (Coordination, JanssenFit, WallProfile, coordination_number, fit_janssen,
                        force_distribution, janssen_pressure, wall_pressure_profile)
 from .mixing import lacey_index
@@ -20,4 +20,4 @@ from .coarse import read_vti
 
 __all__ = ["CoarseFields", "ContactNetwork", "Coordination", "Grid", "JanssenFit", "WallProfile", "coarse_grain",
            "coordination_number", "fit_janssen", "force_distribution", "janssen_pressure", "lacey_index",
-           "plane_code", "plane_index", "read_vti", "wall_pressure_profile", "write_vti"]
+           "plane_code", "plane_index", "read_vti", "wall_code", "wall_index", "wall_pressure_profile", "write_vti"]

@@ -29,17 +29,31 @@ host reads the count and copies the compacted records once.
 capillary bridges (CAP = 1), a wet pair whose bridge has not ruptured (``d`` then negative: the
 gap is ``-d``). Intact bonds (:mod:`wdem.bonds`) are appended with ``bonded`` set; their forces
 are the bond system's record of the last step (:meth:`wdem.bonds.system.BondSystem.bond_forces`),
-not a re-evaluation. Mesh walls and beams (:mod:`wdem.coupling.mesh`) are not part of the
-network: their loads are in :meth:`wdem.Simulation.wall_load` and
-:meth:`wdem.Simulation.wall_vertex_forces`.
+not a re-evaluation. A sphere and a mesh wall or beam set (:mod:`wdem.coupling.mesh`) whose
+overlap is positive (``d = r_i - |x_i - c|`` with ``c`` the closest point of the triangle, ``d =
+r_i + r_b - |x_i - c|`` with ``c`` on a beam's axis), or a wet mesh contact, after the wall
+kernel's one-contact-per-smooth-patch selection: the wall kernel itself
+(:func:`wdem.coupling.mesh.make_wall_kernels`) runs in two gather modes that count and write the
+records instead of adding forces, on the current state, wall poses (those of the next step's
+time for moving walls) and wall history, writing none of them. Their forces are therefore those
+the next step applies, and their sum over wall ``k`` is that step's
+:meth:`wdem.Simulation.wall_load` force up to float rounding (the wall's load is summed from
+per-vertex float atomics). Walls driven by a Python callable are evaluated at the pose of the last
+step (the host sets the next pose only when it steps).
 
 **Conventions** (per contact, on sphere ``i``):
 
-- ``j >= 0``: the other sphere; ``j < 0``: plane ``q = -1 - j`` (:func:`plane_code`,
-  :func:`plane_index`), in the order of :meth:`wdem.Scene.add_plane`;
+- ``j >= 0``: the other sphere; ``j < 0``: a wall, numbered ``b = -1 - j`` over the planes
+  first, then the mesh walls and beam sets: plane ``q`` (order of :meth:`wdem.Scene.add_plane`)
+  has ``j = -1 - q`` (:func:`plane_code`, :func:`plane_index`); mesh wall or beam set ``k`` (the
+  index of :meth:`wdem.Simulation.wall_load`: meshes in the order of :meth:`wdem.Scene.add_mesh`,
+  then beam sets) has ``j = -1 - P - k`` with P the scene's planes
+  (:func:`wall_code`, :func:`wall_index`, :meth:`ContactNetwork.wall`);
 - ``normal`` [-]: the unit normal from ``j`` to ``i`` (for a plane, its normal);
 - ``point`` [length]: the middle of the overlap on the line of centres,
-  ``x_i - (r_i - d / 2) n``; for a plane, the foot of the sphere's centre on the plane;
+  ``x_i - (r_i - d / 2) n``; for a plane, the foot of the sphere's centre on the plane; for a
+  mesh wall, the closest point of the triangle (where the wall kernel splits the reaction over the
+  vertices); for a beam, the point of the capsule's surface on the line from the axis to the centre;
 - ``branch`` [length]: ``x_i - x_j`` for a pair, ``x_i - point`` for a wall (the branch vectors
   of the contact stress, Weinhart et al. 2012);
 - ``force_n``, ``force_t`` [force]: the normal and tangential parts of the force on ``i``
@@ -61,7 +75,8 @@ from ..interactions.law import law_functions
 from ..neighbors import SHARE_SATURATED
 from ..particles import make_struct, particle_functions
 
-__all__ = ["ContactNetwork", "contact_cell_data", "contact_segments", "gather_contacts", "plane_code", "plane_index"]
+__all__ = ["ContactNetwork", "contact_cell_data", "contact_segments", "gather_contacts", "plane_code", "plane_index",
+           "wall_code", "wall_index"]
 
 SLIDING = 1
 WET = 2
@@ -78,6 +93,17 @@ def plane_index(j):
     return -1 - j
 
 
+def wall_code(k, n_planes: int) -> int:
+    """The ``j`` code of mesh wall or beam set ``k`` in a scene of ``n_planes`` planes (``-1 - n_planes - k``)."""
+    return -1 - int(n_planes) - int(k)
+
+
+def wall_index(j, n_planes: int):
+    """The mesh-wall index ``k`` of a wall code ``j`` (``-1 - n_planes - j``; planes give negative
+    values); works on arrays."""
+    return -1 - int(n_planes) - j
+
+
 @dataclass
 class ContactNetwork:
     """The contacts of one state of a simulation (numpy arrays of M rows, float64 values).
@@ -88,7 +114,8 @@ class ContactNetwork:
         time: simulated time of the state [time].
         i: (M,) int64 id of sphere i (the row of :meth:`wdem.Simulation.positions` in scenes
             without sources, the id of :meth:`wdem.Simulation.ids` otherwise).
-        j: (M,) int64 id of the other sphere, or ``-1 - q`` for plane ``q``.
+        j: (M,) int64 id of the other sphere, ``-1 - q`` for plane ``q``, ``-1 - n_planes - k``
+            for mesh wall or beam set ``k``.
         point: (M, 3) contact point [length].
         normal: (M, 3) unit normal from j to i [-].
         overlap: (M,) overlap ``d`` [length] (negative: the gap of a capillary bridge or a bond).
@@ -98,6 +125,7 @@ class ContactNetwork:
         sliding: (M,) bool, the tangential force is at the Coulomb cap.
         wet: (M,) bool, a liquid bridge acts (CAP = 1).
         bonded: (M,) bool, the row is an intact bond (its force is the bond force).
+        n_planes: the scene's planes (wall codes below ``-n_planes`` are mesh walls and beams).
     """
 
     time: float
@@ -112,6 +140,7 @@ class ContactNetwork:
     sliding: np.ndarray
     wet: np.ndarray
     bonded: np.ndarray
+    n_planes: int = 0
 
     def __len__(self) -> int:
         return int(self.i.shape[0])
@@ -138,11 +167,15 @@ class ContactNetwork:
 
     def select(self, mask) -> "ContactNetwork":
         """The contacts where ``mask`` (bool (M,) or indices) holds."""
-        return ContactNetwork(self.time, *(getattr(self, f)[mask] for f in _ARRAYS))
+        return ContactNetwork(self.time, *(getattr(self, f)[mask] for f in _ARRAYS), n_planes=self.n_planes)
 
     def plane(self, q: int) -> "ContactNetwork":
         """The contacts with plane ``q``."""
         return self.select(self.j == plane_code(int(q)))
+
+    def wall(self, k: int) -> "ContactNetwork":
+        """The contacts with mesh wall or beam set ``k`` (the index of :meth:`wdem.Simulation.wall_load`)."""
+        return self.select(self.j == wall_code(int(k), self.n_planes))
 
     def pairs(self) -> "ContactNetwork":
         """The sphere-sphere contacts (bonds included)."""
@@ -434,16 +467,18 @@ def gather_contacts(sim, table, bonds: bool = True) -> ContactNetwork:
         buf.records = wp.empty(max(64, int(m * 1.25)), dtype=Rec, device=dev)
     wp.launch(fill, n, args + [buf.first, buf.records], device=dev)
     rec = buf.records[:m].numpy() if m else np.zeros(0, dtype=Rec.numpy_dtype())
+    if sim.walls is not None:
+        rec = np.concatenate([rec, sim.walls.contact_records(wall_code(0, sim.n_planes))])
     ids = None
     if sim.pooled:
         ids = sim.pool.ids.numpy().astype(np.int64)
-    net = _from_records(sim.time, rec, ids)
+    net = _from_records(sim.time, rec, ids, int(sim.n_planes))
     if bonds and sim.bonds is not None:
         net = _append_bonds(net, sim, ids)
     return net
 
 
-def _from_records(time: float, rec: np.ndarray, ids) -> ContactNetwork:
+def _from_records(time: float, rec: np.ndarray, ids, n_planes: int = 0) -> ContactNetwork:
     i = rec["i"].astype(np.int64)
     j = rec["j"].astype(np.int64)
     if ids is not None:
@@ -458,6 +493,7 @@ def _from_records(time: float, rec: np.ndarray, ids) -> ContactNetwork:
         time=float(time), i=i, j=j, point=vec("point"), normal=vec("normal"),
         overlap=np.asarray(rec["overlap"], dtype=np.float64), force_n=vec("fn"), force_t=vec("ft"),
         branch=vec("branch"), sliding=(flags & SLIDING) != 0, wet=(flags & WET) != 0, bonded=(flags & BONDED) != 0,
+        n_planes=int(n_planes),
     )
 
 
@@ -484,7 +520,8 @@ def _append_bonds(net: ContactNetwork, sim, ids) -> ContactNetwork:
     k = len(a)
     extra = ContactNetwork(net.time, ia.astype(np.int64), ib.astype(np.int64), point, nrm, d, fn, f - fn, dx,
                            np.zeros(k, bool), np.zeros(k, bool), np.ones(k, bool))
-    return ContactNetwork(net.time, *(np.concatenate([getattr(net, f_), getattr(extra, f_)]) for f_ in _ARRAYS))
+    return ContactNetwork(net.time, *(np.concatenate([getattr(net, f_), getattr(extra, f_)]) for f_ in _ARRAYS),
+                          n_planes=net.n_planes)
 
 
 def contact_segments(net: ContactNetwork, sim) -> np.ndarray:
@@ -506,7 +543,7 @@ def contact_segments(net: ContactNetwork, sim) -> np.ndarray:
 def contact_cell_data(net: ContactNetwork) -> dict:
     """Per-contact arrays by name, for writers: ``force_n`` (signed normal force [force]),
     ``force_t`` (tangential magnitude [force]), ``force`` ((M, 3) [force]), ``overlap`` [length],
-    ``sliding``, ``wet``, ``bonded`` (0/1), ``j`` (the other sphere, or ``-1 - q`` for plane q)."""
+    ``sliding``, ``wet``, ``bonded`` (0/1), ``j`` (the other sphere, or a wall's code ``< 0``)."""
     return {"force_n": net.fn, "force_t": net.ft, "force": net.force, "overlap": net.overlap,
             "sliding": net.sliding.astype(np.int32), "wet": net.wet.astype(np.int32),
             "bonded": net.bonded.astype(np.int32), "i": net.i, "j": net.j}

@@ -302,6 +302,8 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         t = V(zero, zero, zero)
         couple = V(zero, zero, zero)
         xi_new = V(zero, zero, zero)
+        f_t = V(zero, zero, zero)
+        mu = zero
         if wp.static(friction):
             lever = -p.radius * nrm  # the contact point on the perimeter, as for planes and pairs
             v_rel = s.v - v_wall
@@ -323,6 +325,8 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             fc, ft, troll, h = lf.wall(nrm, d, v_rel, w_rel, m, p.inv_mass, inv_m_t, p.radius, inv_i, p, xi, prm,
                                        dt)
             f = fc
+            f_t = ft
+            mu = prm.fric
             xi_new = h
             if perimeter:
                 t = wp.cross(lever, ft) + troll
@@ -331,7 +335,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                 couple = -troll + wp.cross(lever - (c - s.x), -f)
         else:
             f = lf.wall_central(nrm, d, s.v - v_wall, m, p.inv_mass, p.radius, p, prm, dt) * nrm
-        return f, t, xi_new, couple
+        return f, t, xi_new, couple, f_t, mu
 
     @wp.func
     def take_history(w: int, nrm: V, old_x: M3, old_n: M3, old_w: wp.vec3i):
@@ -468,245 +472,300 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         if status[Status.WALL_NEED] > cand_cap:
             flag_overflow(status)
 
-    @wp.kernel(module="unique", enable_backward=False, module_options={"fast_math": True} if fast_math else None)
-    def contacts(
-        src: wp.array(dtype=State), props: wp.array(dtype=Props), status: wp.array(dtype=wp.int32),
-        deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
-        cand_off: wp.array(dtype=wp.int32), ncand: wp.array(dtype=wp.int32), n_meshes: int,
-        mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
-        beam_bvh: wp.uint64, beam_pts: wp.array(dtype=V), beam_seg: wp.array(dtype=wp.vec2i),
-        beam_rad: wp.array(dtype=F), beam_wall: wp.array(dtype=wp.int32), beam_r_max: F,
-        hist: wp.array(dtype=WallHist), vert_force: wp.array(dtype=V), couples: wp.array(dtype=V),
-        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), rec_f: wp.array(dtype=V), rec_t: wp.array(dtype=V),
-        dt: F, cprm: Params, laws: wp.array(dtype=Params), sel_parts: wp.array(dtype=wp.int32),
-        sel_ids: wp.array(dtype=wp.uint8), extra: F, near_list: wp.array(dtype=wp.int32), near_count: wp.array(dtype=wp.int32),
-    ):
-        t_id = wp.tid()
-        if status[Status.HALT] != 0 or t_id >= near_count[0]:
-            return
-        i = near_list[t_id]
-        p = props[i]
-        bits = mask[i]
-        if not pfn.moves(p):  # fixed, frozen or a free pool slot
-            return
-        s = src[i]
-        r = p.radius
-        tie = tie_rel * r
-        tol = tol_rel * r
-        share = F(deg[i] + wp.static(n_planes + K))
-        old_x = M3()
-        old_n = M3()
-        old_w = wp.vec3i(-1, -1, -1)
-        old_wet = wp.vec3i(0, 0, 0)
-        if wp.static(hist_on):
-            for q in range(K):
-                h = hist[i * K + q]
-                old_x[q] = h.xi
-                old_n[q] = h.nrm
-                old_w[q] = h.wall
-                old_wet[q] = h.wet
-        reach = r + extra  # mechanical contact below r, a liquid bridge up to r + s_crit
-        n_new = int(0)
-        f = V(zero, zero, zero)
-        t = V(zero, zero, zero)
-        if wp.static(has_meshes):
-            for w in range(n_meshes):
-                wpr = prms[w]
-                if wpr.always == 0 and (bits & (1 << wp.min(w, WALL_BIT_SHARED))) == 0:
-                    continue
-                if not in_slave_set(wpr, i, p, sel_parts, sel_ids):
-                    continue
-                pose = poses[w]
-                mid = mesh_ids[w]
-                xl = to_local(pose, s.x)
-                # this wall's candidate triangles, from the cache (static walls) or a BVH query (moving
-                # walls; a sphere injected since the last rebuild, ncand = -1): pass 1, the closest
-                # feature of every candidate, once; the L nearest within reach are kept
-                kept = Faces()
-                flats = Faces()  # 1: the contact normal is the face normal (a face-region contact)
-                cls = FaceV()
-                nls = FaceV()
-                barys = FaceV()
-                dists = FaceF()
-                m = int(0)
-                nc = ncand[i]
-                cached = wpr.always == 0 and nc >= 0
-                o = cand_off[i]
-                ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
-                xf = wp.vec3f(xl)
-                if not cached:
-                    qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)  # (only read on this path)
-                k = int(0)
-                g = int(0)
-                far = int(0)  # once the table is full: the slot of its farthest entry
-                more = bool(True)
-                while more:
-                    face = int(-1)
-                    if cached:
-                        if k < nc:
-                            e = cand[o + k]
-                            if (e >> face_bits) == w:
-                                face = e & face_mask
-                            k += 1
-                        else:
-                            more = False
-                    else:
-                        more = wp.mesh_query_aabb_next(qa, g)
-                        if more:
-                            face = g
-                    if face < 0:
-                        continue
-                    i0, i1, i2, a, b, c = tri(mid, face)
-                    cl, bary, dist, nl, flat = triangle_contact(xl, a, b, c)
-                    if dist >= reach:
-                        continue
-                    slot = m
-                    if m == L:
-                        # full: this one replaces the farthest kept if it is nearer
-                        slot = -1
-                        if dist < dists[far]:
-                            slot = far
-                    else:
-                        m += 1
-                    if slot >= 0:
-                        cls[slot] = cl
-                        nls[slot] = nl
-                        barys[slot] = bary
-                        dists[slot] = dist
-                        kept[slot] = face
-                        flats[slot] = flat
-                        if m == L:
-                            # the farthest kept entry, found again only when the table changed
-                            far = int(0)
-                            for q in range(1, L):
-                                if dists[q] > dists[far]:
-                                    far = q
-                # pass 2: one contact per smooth patch: is there a closer contact whose plane holds cl?
-                for k in range(m):
-                    face = kept[k]
-                    cl = cls[k]
-                    dist = dists[k]
-                    dominated = bool(False)
-                    for k2 in range(m):
-                        g = kept[k2]
-                        if g == face:
-                            continue
-                        d2 = dists[k2]
-                        # a tie (distances within rounding) goes to a face-region contact over an
-                        # edge or vertex one, then to the lower triangle index
-                        preferred = flats[k2] > flats[k] or (flats[k2] == flats[k] and g < face)
-                        if d2 < dist - tie or (wp.abs(d2 - dist) <= tie and preferred):
-                            if wp.dot(cl - cls[k2], nls[k2]) <= tol:
-                                dominated = True
-                                break
-                    if dominated:
-                        continue
-                    nl = nls[k]
-                    bary = barys[k]
-                    i0, i1, i2 = tri_indices(mid, face)
-                    # world frame
-                    cw = to_world(pose, cl)
-                    nrm = wp.quat_rotate(pose.q, nl)
-                    v_wall = pose.vel + wp.cross(pose.omega, cw - pose.center - pose.shift)
-                    if wpr.deform != 0:
-                        v_wall = (bary[0] * V(wp.mesh_get_velocity(mid, 3 * face + 0))
-                                  + bary[1] * V(wp.mesh_get_velocity(mid, 3 * face + 1))
-                                  + bary[2] * V(wp.mesh_get_velocity(mid, 3 * face + 2)))
-                    belt = wpr.belt
-                    v_wall = v_wall + belt - wp.dot(belt, nrm) * nrm
-                    xi, slot = take_history(w, nrm, old_x, old_n, old_w)
-                    wet = int(0)
-                    if slot >= 0:
-                        old_w[slot] = -2
-                        wet = old_wet[slot]
-                    touching = dist < r
-                    fk = V(zero, zero, zero)
-                    tk = V(zero, zero, zero)
-                    xk = V(zero, zero, zero)
-                    ck = V(zero, zero, zero)
-                    if touching:
-                        fk, tk, xk, ck = force_law(s, p, cw, nrm, r - dist, v_wall, pose.omega, wpr, laws[w], xi, share, dt)
-                    if wp.static(cap):
-                        # wet wall (interactions/capillary.py): forms on touch, lives to s_crit
-                        if touching:
-                            wet = 1
-                        if wet != 0:
-                            fcap, alive = capf.wall_force(r, dist - r, cprm.gamma, cprm.cos_ang, cprm.vfac, cprm.crit)
-                            if alive:
-                                fk = fk - fcap * nrm
-                            else:
-                                wet = 0
-                    if not touching and wet == 0:
-                        continue
-                    f += fk
-                    t += tk
-                    if wp.static(hist_on):
-                        n_new = keep_contact(hist, i, n_new, xk, nrm, w, wet)
-                    vo = wpr.voff
-                    wp.atomic_add(vert_force, vo + i0, -bary[0] * fk)
-                    wp.atomic_add(vert_force, vo + i1, -bary[1] * fk)
-                    wp.atomic_add(vert_force, vo + i2, -bary[2] * fk)
-                    add_couple(couples, w, wpr, ck)
-        if wp.static(has_beams):
-            if (bits & (1 << 31)) != 0:
-                ext = wp.vec3f(wp.float32(r + beam_r_max), wp.float32(r + beam_r_max), wp.float32(r + beam_r_max))
-                xf = wp.vec3f(s.x)
-                qa = wp.bvh_query_aabb(beam_bvh, xf - ext, xf + ext)
-                e = int(0)
-                while wp.bvh_query_next(qa, e):
-                    sg = beam_seg[e]
-                    rb = beam_rad[e]
-                    cl, u = closest_on_segment(s.x, beam_pts[sg[0]], beam_pts[sg[1]])
-                    dist = wp.length(s.x - cl)
-                    if dist >= r + rb or dist <= zero:
-                        continue
-                    w = beam_wall[e]
-                    if not in_slave_set(prms[w], i, p, sel_parts, sel_ids):
-                        continue
-                    nrm = (s.x - cl) / dist
-                    dominated = bool(False)
-                    qb = wp.bvh_query_aabb(beam_bvh, xf - ext, xf + ext)
-                    g = int(0)
-                    while wp.bvh_query_next(qb, g):
-                        if g == e or beam_wall[g] != w:
-                            continue
-                        sg2 = beam_seg[g]
-                        cl2, u2 = closest_on_segment(s.x, beam_pts[sg2[0]], beam_pts[sg2[1]])
-                        d2 = wp.length(s.x - cl2) - beam_rad[g]
-                        de = dist - rb
-                        if d2 >= r or d2 + beam_rad[g] <= zero:
-                            continue
-                        if d2 < de - tie or (wp.abs(d2 - de) <= tie and g < e):
-                            n2 = (s.x - cl2) / (d2 + beam_rad[g])
-                            if wp.dot((cl + rb * nrm) - (cl2 + beam_rad[g] * n2), n2) <= tol:
-                                dominated = True
-                                break
-                    if dominated:
-                        continue
+    # the contact-network gather (wdem.analysis.contacts): the same kernel in three modes, 0 the
+    # step (forces, history, reactions), 1 count and 2 fill the per-sphere records of the contacts
+    # the step would apply, from the current state and wall history (nothing else is written)
+    from ..analysis.contacts import SLIDING, WET, record_type
+
+    Rec = record_type(types)
+    slide_tol = F(1.0 - 1e-5)
+
+    @wp.func
+    def wall_record(i: int, j: int, x: V, c: V, nrm: V, d: F, fk: V, ftk: V, mu: F, wet: int):
+        """A wall contact's record (:mod:`wdem.analysis.contacts`): point c on the wall, branch x - c."""
+        rec = Rec()
+        fn_vec = fk - ftk
+        flags = int(0)
+        cap_t = mu * wp.abs(wp.dot(fn_vec, nrm))
+        if cap_t > zero and wp.length(ftk) >= slide_tol * cap_t:
+            flags = flags | wp.static(SLIDING)
+        if wet != 0:
+            flags = flags | wp.static(WET)
+        rec.i = i
+        rec.j = j
+        rec.point = c
+        rec.normal = nrm
+        rec.overlap = d
+        rec.fn = fn_vec
+        rec.ft = ftk
+        rec.branch = x - c
+        rec.flags = flags
+        return rec
+
+    def contacts_kernel(mode: int):
+        @wp.kernel(module="unique", enable_backward=False, module_options={"fast_math": True} if fast_math else None)
+        def contacts(
+            src: wp.array(dtype=State), props: wp.array(dtype=Props), status: wp.array(dtype=wp.int32),
+            deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
+            cand_off: wp.array(dtype=wp.int32), ncand: wp.array(dtype=wp.int32), n_meshes: int,
+            mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
+            beam_bvh: wp.uint64, beam_pts: wp.array(dtype=V), beam_seg: wp.array(dtype=wp.vec2i),
+            beam_rad: wp.array(dtype=F), beam_wall: wp.array(dtype=wp.int32), beam_r_max: F,
+            hist: wp.array(dtype=WallHist), vert_force: wp.array(dtype=V), couples: wp.array(dtype=V),
+            f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), rec_f: wp.array(dtype=V), rec_t: wp.array(dtype=V),
+            dt: F, cprm: Params, laws: wp.array(dtype=Params), sel_parts: wp.array(dtype=wp.int32),
+            sel_ids: wp.array(dtype=wp.uint8), extra: F, near_list: wp.array(dtype=wp.int32), near_count: wp.array(dtype=wp.int32),
+            code0: int, counts: wp.array(dtype=wp.int32), first: wp.array(dtype=wp.int32), records: wp.array(dtype=Rec),
+        ):
+            t_id = wp.tid()
+            if status[Status.HALT] != 0 or t_id >= near_count[0]:
+                return
+            i = near_list[t_id]
+            p = props[i]
+            bits = mask[i]
+            if not pfn.moves(p):  # fixed, frozen or a free pool slot
+                return
+            s = src[i]
+            r = p.radius
+            tie = tie_rel * r
+            tol = tol_rel * r
+            share = F(deg[i] + wp.static(n_planes + K))
+            old_x = M3()
+            old_n = M3()
+            old_w = wp.vec3i(-1, -1, -1)
+            old_wet = wp.vec3i(0, 0, 0)
+            if wp.static(hist_on):
+                for q in range(K):
+                    h = hist[i * K + q]
+                    old_x[q] = h.xi
+                    old_n[q] = h.nrm
+                    old_w[q] = h.wall
+                    old_wet[q] = h.wet
+            reach = r + extra  # mechanical contact below r, a liquid bridge up to r + s_crit
+            n_new = int(0)
+            f = V(zero, zero, zero)
+            t = V(zero, zero, zero)
+            c_out = int(0)  # gather: records of this sphere so far (fill: its next record's place)
+            if wp.static(mode == 2):
+                c_out = first[i]
+            if wp.static(has_meshes):
+                for w in range(n_meshes):
                     wpr = prms[w]
-                    cs = cl + rb * nrm  # contact point on the capsule's surface
-                    v_wall = wpr.belt - wp.dot(wpr.belt, nrm) * nrm
-                    xi, slot = take_history(w, nrm, old_x, old_n, old_w)
-                    if slot >= 0:
-                        old_w[slot] = -2
-                    fk, tk, xk, ck = force_law(s, p, cs, nrm, r + rb - dist, v_wall, V(zero, zero, zero), wpr, laws[w], xi,
-                                               share, dt)
-                    f += fk
-                    t += tk
-                    if wp.static(hist_on):
-                        n_new = keep_contact(hist, i, n_new, xk, nrm, w, 0)
-                    vo = wpr.voff
-                    wp.atomic_add(vert_force, vo + sg[0], -(one - u) * fk)
-                    wp.atomic_add(vert_force, vo + sg[1], -u * fk)
-                    add_couple(couples, w, wpr, ck)
-        if wp.static(hist_on):
-            clear_slots(hist, i, n_new)
-        f_acc[i] = f_acc[i] + f
-        if wp.static(rot):
-            t_acc[i] = t_acc[i] + t
-        if wp.static(record):
-            rec_f[i] = f
-            rec_t[i] = t
+                    if wpr.always == 0 and (bits & (1 << wp.min(w, WALL_BIT_SHARED))) == 0:
+                        continue
+                    if not in_slave_set(wpr, i, p, sel_parts, sel_ids):
+                        continue
+                    pose = poses[w]
+                    mid = mesh_ids[w]
+                    xl = to_local(pose, s.x)
+                    # this wall's candidate triangles, from the cache (static walls) or a BVH query (moving
+                    # walls; a sphere injected since the last rebuild, ncand = -1): pass 1, the closest
+                    # feature of every candidate, once; the L nearest within reach are kept
+                    kept = Faces()
+                    flats = Faces()  # 1: the contact normal is the face normal (a face-region contact)
+                    cls = FaceV()
+                    nls = FaceV()
+                    barys = FaceV()
+                    dists = FaceF()
+                    m = int(0)
+                    nc = ncand[i]
+                    cached = wpr.always == 0 and nc >= 0
+                    o = cand_off[i]
+                    ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
+                    xf = wp.vec3f(xl)
+                    if not cached:
+                        qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)  # (only read on this path)
+                    k = int(0)
+                    g = int(0)
+                    far = int(0)  # once the table is full: the slot of its farthest entry
+                    more = bool(True)
+                    while more:
+                        face = int(-1)
+                        if cached:
+                            if k < nc:
+                                e = cand[o + k]
+                                if (e >> face_bits) == w:
+                                    face = e & face_mask
+                                k += 1
+                            else:
+                                more = False
+                        else:
+                            more = wp.mesh_query_aabb_next(qa, g)
+                            if more:
+                                face = g
+                        if face < 0:
+                            continue
+                        i0, i1, i2, a, b, c = tri(mid, face)
+                        cl, bary, dist, nl, flat = triangle_contact(xl, a, b, c)
+                        if dist >= reach:
+                            continue
+                        slot = m
+                        if m == L:
+                            # full: this one replaces the farthest kept if it is nearer
+                            slot = -1
+                            if dist < dists[far]:
+                                slot = far
+                        else:
+                            m += 1
+                        if slot >= 0:
+                            cls[slot] = cl
+                            nls[slot] = nl
+                            barys[slot] = bary
+                            dists[slot] = dist
+                            kept[slot] = face
+                            flats[slot] = flat
+                            if m == L:
+                                # the farthest kept entry, found again only when the table changed
+                                far = int(0)
+                                for q in range(1, L):
+                                    if dists[q] > dists[far]:
+                                        far = q
+                    # pass 2: one contact per smooth patch: is there a closer contact whose plane holds cl?
+                    for k in range(m):
+                        face = kept[k]
+                        cl = cls[k]
+                        dist = dists[k]
+                        dominated = bool(False)
+                        for k2 in range(m):
+                            g = kept[k2]
+                            if g == face:
+                                continue
+                            d2 = dists[k2]
+                            # a tie (distances within rounding) goes to a face-region contact over an
+                            # edge or vertex one, then to the lower triangle index
+                            preferred = flats[k2] > flats[k] or (flats[k2] == flats[k] and g < face)
+                            if d2 < dist - tie or (wp.abs(d2 - dist) <= tie and preferred):
+                                if wp.dot(cl - cls[k2], nls[k2]) <= tol:
+                                    dominated = True
+                                    break
+                        if dominated:
+                            continue
+                        nl = nls[k]
+                        bary = barys[k]
+                        i0, i1, i2 = tri_indices(mid, face)
+                        # world frame
+                        cw = to_world(pose, cl)
+                        nrm = wp.quat_rotate(pose.q, nl)
+                        v_wall = pose.vel + wp.cross(pose.omega, cw - pose.center - pose.shift)
+                        if wpr.deform != 0:
+                            v_wall = (bary[0] * V(wp.mesh_get_velocity(mid, 3 * face + 0))
+                                      + bary[1] * V(wp.mesh_get_velocity(mid, 3 * face + 1))
+                                      + bary[2] * V(wp.mesh_get_velocity(mid, 3 * face + 2)))
+                        belt = wpr.belt
+                        v_wall = v_wall + belt - wp.dot(belt, nrm) * nrm
+                        xi, slot = take_history(w, nrm, old_x, old_n, old_w)
+                        wet = int(0)
+                        if slot >= 0:
+                            old_w[slot] = -2
+                            wet = old_wet[slot]
+                        touching = dist < r
+                        fk = V(zero, zero, zero)
+                        tk = V(zero, zero, zero)
+                        xk = V(zero, zero, zero)
+                        ck = V(zero, zero, zero)
+                        ftk = V(zero, zero, zero)
+                        muk = zero
+                        if touching:
+                            fk, tk, xk, ck, ftk, muk = force_law(s, p, cw, nrm, r - dist, v_wall, pose.omega, wpr, laws[w], xi, share, dt)
+                        if wp.static(cap):
+                            # wet wall (interactions/capillary.py): forms on touch, lives to s_crit
+                            if touching:
+                                wet = 1
+                            if wet != 0:
+                                fcap, alive = capf.wall_force(r, dist - r, cprm.gamma, cprm.cos_ang, cprm.vfac, cprm.crit)
+                                if alive:
+                                    fk = fk - fcap * nrm
+                                else:
+                                    wet = 0
+                        if not touching and wet == 0:
+                            continue
+                        if wp.static(mode == 0):
+                            f += fk
+                            t += tk
+                            if wp.static(hist_on):
+                                n_new = keep_contact(hist, i, n_new, xk, nrm, w, wet)
+                            vo = wpr.voff
+                            wp.atomic_add(vert_force, vo + i0, -bary[0] * fk)
+                            wp.atomic_add(vert_force, vo + i1, -bary[1] * fk)
+                            wp.atomic_add(vert_force, vo + i2, -bary[2] * fk)
+                            add_couple(couples, w, wpr, ck)
+                        else:
+                            if wp.static(mode == 2):
+                                records[c_out] = wall_record(i, code0 - w, s.x, cw, nrm, r - dist, fk, ftk, muk, wet)
+                            c_out += 1
+            if wp.static(has_beams):
+                if (bits & (1 << 31)) != 0:
+                    ext = wp.vec3f(wp.float32(r + beam_r_max), wp.float32(r + beam_r_max), wp.float32(r + beam_r_max))
+                    xf = wp.vec3f(s.x)
+                    # (its own name: a mesh query above has another type)
+                    q_beam = wp.bvh_query_aabb(beam_bvh, xf - ext, xf + ext)
+                    e = int(0)
+                    while wp.bvh_query_next(q_beam, e):
+                        sg = beam_seg[e]
+                        rb = beam_rad[e]
+                        cl, u = closest_on_segment(s.x, beam_pts[sg[0]], beam_pts[sg[1]])
+                        dist = wp.length(s.x - cl)
+                        if dist >= r + rb or dist <= zero:
+                            continue
+                        w = beam_wall[e]
+                        if not in_slave_set(prms[w], i, p, sel_parts, sel_ids):
+                            continue
+                        nrm = (s.x - cl) / dist
+                        dominated = bool(False)
+                        qb = wp.bvh_query_aabb(beam_bvh, xf - ext, xf + ext)
+                        g = int(0)
+                        while wp.bvh_query_next(qb, g):
+                            if g == e or beam_wall[g] != w:
+                                continue
+                            sg2 = beam_seg[g]
+                            cl2, u2 = closest_on_segment(s.x, beam_pts[sg2[0]], beam_pts[sg2[1]])
+                            d2 = wp.length(s.x - cl2) - beam_rad[g]
+                            de = dist - rb
+                            if d2 >= r or d2 + beam_rad[g] <= zero:
+                                continue
+                            if d2 < de - tie or (wp.abs(d2 - de) <= tie and g < e):
+                                n2 = (s.x - cl2) / (d2 + beam_rad[g])
+                                if wp.dot((cl + rb * nrm) - (cl2 + beam_rad[g] * n2), n2) <= tol:
+                                    dominated = True
+                                    break
+                        if dominated:
+                            continue
+                        wpr = prms[w]
+                        cs = cl + rb * nrm  # contact point on the capsule's surface
+                        v_wall = wpr.belt - wp.dot(wpr.belt, nrm) * nrm
+                        xi, slot = take_history(w, nrm, old_x, old_n, old_w)
+                        if slot >= 0:
+                            old_w[slot] = -2
+                        fk, tk, xk, ck, ftk, muk = force_law(s, p, cs, nrm, r + rb - dist, v_wall, V(zero, zero, zero), wpr, laws[w], xi,
+                                                   share, dt)
+                        if wp.static(mode == 0):
+                            f += fk
+                            t += tk
+                            if wp.static(hist_on):
+                                n_new = keep_contact(hist, i, n_new, xk, nrm, w, 0)
+                            vo = wpr.voff
+                            wp.atomic_add(vert_force, vo + sg[0], -(one - u) * fk)
+                            wp.atomic_add(vert_force, vo + sg[1], -u * fk)
+                            add_couple(couples, w, wpr, ck)
+                        else:
+                            if wp.static(mode == 2):
+                                records[c_out] = wall_record(i, code0 - w, s.x, cs, nrm, r + rb - dist, fk, ftk, muk, 0)
+                            c_out += 1
+            if wp.static(mode == 0):
+                if wp.static(hist_on):
+                    clear_slots(hist, i, n_new)
+                f_acc[i] = f_acc[i] + f
+                if wp.static(rot):
+                    t_acc[i] = t_acc[i] + t
+                if wp.static(record):
+                    rec_f[i] = f
+                    rec_t[i] = t
+            if wp.static(mode == 1):
+                counts[i] = c_out
+
+        return contacts
+
+    contacts = contacts_kernel(0)
 
     @wp.kernel(module="unique", enable_backward=False)
     def tie_setup(state: wp.array(dtype=State), ids: wp.array(dtype=wp.int32), walls: wp.array(dtype=wp.int32),
@@ -764,5 +823,8 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
     out.near = near
     out.finalize_near = finalize_near
     out.contacts = contacts
+    out.gather_count = contacts_kernel(1)
+    out.gather_fill = contacts_kernel(2)
+    out.Rec = Rec
     out.types = wt
     return out

@@ -246,6 +246,11 @@ class WallSystem(Feature):
             self.couples = wp.zeros(max(1, self.n_walls), dtype=V)
             self.rec_f = wp.zeros(n if self.record else 1, dtype=V)
             self.rec_t = wp.zeros(n if self.record else 1, dtype=V)
+            # the contact-network gather (contact_records): its per-sphere counts, allocated on first use
+            self._no_counts = wp.zeros(1, dtype=wp.int32)
+            self._no_records = wp.zeros(1, dtype=self.kernels.Rec)
+            self._g_counts = None
+            self._g_first = None
             # spheres tied to walls (*CONTACT_CONSTRAINT_NODES_TO_SURFACE)
             self.ties = list(ties)
             if self.ties:
@@ -366,7 +371,48 @@ class WallSystem(Feature):
                    self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
                    self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim.context.forces, sim.context.torques,
                    self.rec_f, self.rec_t, sim.context.dt, sim.context.params, self.laws, self.sel_parts, self.sel_ids, self.F(self._extra), self.near_list,
-                   self.near_count], device=sim.device, block_dim=self.block_dim)
+                   self.near_count, 0, self._no_counts, self._no_counts, self._no_records], device=sim.device,
+                  block_dim=self.block_dim)
+
+    def contact_records(self, code0: int) -> np.ndarray:
+        """The wall contacts the next step applies, as contact records (:mod:`wdem.analysis.contacts`;
+        wall ``k`` coded ``j = code0 - k``), in sphere order: the step's contact kernel in its gather
+        modes on the current state, wall poses and wall history, writing none of them."""
+        sim = self.sim
+        dev = sim.device
+        n = sim.n
+        k = self.kernels
+        poses, prms = self.poses, self.prms
+        if self._moving:
+            # the poses of the next step's time (lag 1: the step counter has not moved yet)
+            poses = wp.clone(self.poses)
+            prms = wp.clone(self.prms)
+            wp.launch(k.update_motion, self.n_walls,
+                      [sim.status, sim.context.dt, self.motions, self.kt, self.kv, self.kc, poses, prms, 1],
+                      device=dev)
+        if self._g_counts is None or self._g_counts.shape[0] != n:
+            self._g_counts = wp.zeros(n, dtype=wp.int32, device=dev)
+            self._g_first = wp.zeros(n, dtype=wp.int32, device=dev)
+        counts, first = self._g_counts, self._g_first
+        counts.zero_()
+
+        def args(mode_out):
+            return [sim.state, sim.props, sim.status, sim.deg, self.mask, self.cand, self.cand_off, self.ncand,
+                    self.n_meshes, self.mesh_ids, poses, prms, self.beam_bvh, self.beam_pts, self.beam_seg,
+                    self.beam_rad, self.beam_wall, self.F(self._r_beam_max), self.hist, self.vert_force, self.couples,
+                    sim.context.forces, sim.context.torques, self.rec_f, self.rec_t, sim.context.dt,
+                    sim.context.params, self.laws, self.sel_parts, self.sel_ids, self.F(self._extra), self.near_list,
+                    self.near_count, int(code0), counts, first, mode_out]
+
+        wp.launch(k.gather_count, n, args(self._no_records), device=dev)
+        wp.utils.array_scan(counts, first, inclusive=False)
+        c = counts.numpy()
+        m = int(c.sum())
+        if m == 0:
+            return np.zeros(0, dtype=k.Rec.numpy_dtype())
+        records = wp.empty(m, dtype=k.Rec, device=dev)
+        wp.launch(k.gather_fill, n, args(records), device=dev)
+        return records.numpy()
 
     def checkpoint_arrays(self) -> dict:
         """Device arrays that determine the next steps (for snapshots) or take memory."""

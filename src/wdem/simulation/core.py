@@ -296,17 +296,19 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         self._check_status()
 
     def contacts(self, bonds: bool = True):
-        """The contact network of the current state: every touching pair, plane contact and liquid
-        bridge with its contact point, normal, overlap [length], normal and tangential force on
+        """The contact network of the current state: every touching pair, plane, mesh-wall and beam
+        contact and liquid bridge with its contact point, normal, overlap [length], normal and tangential force on
         sphere i [force] and state (sliding, wet, bonded), as a
         :class:`wdem.analysis.contacts.ContactNetwork` of numpy arrays.
 
         The forces are re-evaluated on the device from the current state and contact history
         with the step's own contact-law functions (the history is not written): they are exactly
         the contact forces the next :meth:`step` applies. ``bonds``: append the intact bonds
-        (their forces as recorded in the last step). Mesh walls and beams are not included
-        (see :meth:`wall_load`). One kernel pair, one read of the count and one copy of the
-        compacted records per call.
+        (their forces as recorded in the last step). Mesh walls and beams are included (the wall
+        kernel in its gather modes; wall ``k`` coded ``j = -1 - n_planes - k``,
+        :func:`wdem.analysis.wall_code`): their sum over wall ``k`` is the next step's
+        :meth:`wall_load` force. One kernel pair (two more with walls), one read of the count and
+        one copy of the compacted records per call.
         """
         from ..analysis.contacts import gather_contacts
 
