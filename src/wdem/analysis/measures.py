@@ -7,8 +7,8 @@ r"""Macroscopic measures of a packing or flow, from the contact network (:mod:`w
 - **Force distribution** ``P(f / <f>)``: the probability density of the normal contact force
   normalised by its mean (Radjai et al. 1996; Mueth, Jaeger and Nagel 1998): in a static packing
   it is about exponential above the mean and flat to slightly falling below it.
-- **Wall pressure profile**: the normal (and shear) traction on a plane wall, binned along a
-  direction (depth below the fill's surface in a silo).
+- **Wall pressure profile**: the normal (and shear) traction on a plane or mesh wall, binned
+  along a direction (depth below the fill's surface in a silo).
 - **Janssen** (1895): in a silo of hydraulic radius ``R_h = A / P`` (area over perimeter of the
   cross-section; ``D / 4`` for a circle of diameter D, ``a / 4`` for an a x a square), a fill of
   bulk density ``rho_b`` with wall friction ``mu_w`` and a ratio ``K`` of horizontal to vertical
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contacts import ContactNetwork, plane_code
+from .contacts import ContactNetwork, plane_code, wall_code
 
 __all__ = ["Coordination", "coordination_number", "force_distribution", "WallProfile", "wall_pressure_profile",
            "JanssenFit", "fit_janssen", "janssen_pressure"]
@@ -120,18 +120,22 @@ class WallProfile:
     contacts: np.ndarray
 
 
-def wall_pressure_profile(contacts: ContactNetwork, plane: int, axis, width: float, edges, *,
-                          top: "float | None" = None) -> WallProfile:
-    """Normal pressure and shear traction on plane wall ``plane`` as a function of position.
+def wall_pressure_profile(contacts: ContactNetwork, plane: "int | None", axis, width: float, edges, *,
+                          top: "float | None" = None, wall: "int | None" = None) -> WallProfile:
+    """Normal pressure and shear traction on a wall as a function of position.
 
     Args:
         contacts: the network.
-        plane: the plane's index (order of :meth:`wdem.Scene.add_plane`).
+        plane: the plane's index (order of :meth:`wdem.Scene.add_plane`), or None with ``wall``.
         axis: direction along the wall (a unit 3-vector, or 0, 1, 2 for x, y, z).
-        width: the wall's extent across ``axis`` [length] (bin area = width x bin height).
+        width: the wall's extent across ``axis`` [length] (bin area = width x bin height; the
+            perimeter for a cylindrical mesh wall along ``axis``).
         edges: bin edges along ``axis`` [length] (depth below ``top`` when ``top`` is given).
         top: the fill's surface coordinate along ``axis`` [length]: positions become depths
             ``top - x . axis``.
+        wall: instead of a plane, mesh wall or beam set ``wall`` (the index of
+            :meth:`wdem.Simulation.wall_load`); the traction is the contacts' normal force
+            ``force_n . normal`` per bin area, whatever the wall's local orientation.
     """
     if np.ndim(axis) == 0:
         e = np.zeros(3)
@@ -141,7 +145,10 @@ def wall_pressure_profile(contacts: ContactNetwork, plane: int, axis, width: flo
         e = e / np.linalg.norm(e)
     if not width > 0.0:
         raise ValueError(f"wall_pressure_profile: width must be > 0 [length], got {width!r}")
-    c = contacts.select((contacts.j == plane_code(int(plane))) & ~contacts.bonded)
+    if (plane is None) == (wall is None):
+        raise ValueError("wall_pressure_profile: give a plane index or wall= (a mesh wall), not both or neither")
+    code = plane_code(int(plane)) if wall is None else wall_code(int(wall), contacts.n_planes)
+    c = contacts.select((contacts.j == code) & ~contacts.bonded)
     s = c.point @ e
     if top is not None:
         s = float(top) - s
