@@ -99,6 +99,7 @@ def hammock(nx=12, cell=0.01, kd=1.0):
                      edge_ke=0.0, edge_kd=0.0, particle_radius=0.002)
     for c in (0, nx, nx * (nx + 1), (nx + 1) ** 2 - 1):  # pinned corners
         b.particle_mass[c] = 0.0
+    b.color()  # SolverVBD's particle colouring
     return b.finalize(device="cpu")
 
 
@@ -119,14 +120,32 @@ def cloth_height(model_q, tri, xy):
     return z
 
 
-def run_hammock(dem_steps, n_sub=4):
-    """A 16 x 16-cell VBD cloth (1 cm cells, pinned at its corners) under a 48-sphere pile
-    dropped from just above it; returns the history of (coupling force z / weight, spheres
-    below the fabric, spheres off the cloth) and the final kinetic energy."""
+def run_hammock(dem_steps, n_sub=2, damping=20.0):
+    """A 16 x 16-cell VBD cloth (1 cm cells, pinned at its corners), first sagged alone under
+    gravity, then loaded by a 48-sphere pile dropped from just above it. The cloth carries a
+    mass-proportional viscous damping ``-damping m v`` [1/s] (air drag; Newton's VBD cloth is
+    nearly undamped). Returns the history of (Newton step, coupling force z / pile weight,
+    spheres below the fabric, spheres off the cloth), the final kinetic energy and the weight."""
     model = hammock(nx=16, kd=0.01)
+    solver = newton.solvers.SolverVBD(model, iterations=5)
+    mass = model.particle_mass.numpy().astype(np.float64)[:, None]
+    st0, st1 = model.state(), model.state()
+
+    def damp(st):
+        st.particle_f.assign((-damping * mass * st.particle_qd.numpy()).astype(np.float32))
+
+    h = n_sub * 6.0e-4
+    for _ in range(400):  # the cloth sags and settles alone (1 s)
+        st0.clear_forces()
+        damp(st0)
+        solver.step(st0, st1, None, None, h)
+        st0, st1 = st1, st0
+    model.particle_q.assign(st0.particle_q)
+    model.particle_qd.zero_()
     r = 0.006
     g = np.stack(np.meshgrid(np.arange(4), np.arange(4), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
-    x = (g - [1.5, 1.5, 0.0]) * 2.2 * r + [0.0, 0.0, 0.012]
+    top = float(st0.particle_q.numpy()[:, 2].min())
+    x = (g - [1.5, 1.5, 0.0]) * 2.2 * r + [0.0, 0.0, top + 1.5 * r]
     x = x + np.random.default_rng(0).normal(0.0, 1e-4, x.shape)
     mat = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
     scene = wdem.Scene(gravity=(0.0, 0.0, -9.81),
@@ -134,16 +153,14 @@ def run_hammock(dem_steps, n_sub=4):
     scene.add_spheres(x, np.full(len(x), r), material=mat)
     link = wn.NewtonCoupling(scene, model)
     link.add_cloth(coupling=wdem.SurfaceCoupling(fric_s=0.5, fric_d=0.05, damp=0.7))
-    sim = link.build()
-    solver = newton.solvers.SolverVBD(model, iterations=5)
-    h = n_sub * sim.dt
+    sim = link.build(dt=h / n_sub)
     weight = sim.masses().sum() * 9.81
     tri = model.tri_indices.numpy().reshape(-1, 3)
-    st0, st1 = model.state(), model.state()
     hist = []
     steps = dem_steps // n_sub
     for k in range(steps):
         st0.clear_forces()
+        damp(st0)
         link.step(st0, h)
         solver.step(st0, st1, None, None, h)
         st0, st1 = st1, st0
@@ -160,8 +177,8 @@ def run_hammock(dem_steps, n_sub=4):
 def test_hammock_carries_the_pile():
     # a resting pile: the coupling forces on the cloth sum to its weight (Newton's third law,
     # the spheres at rest; 0.5%: the residual motion of the settled pile on the sagging
-    # fabric); no sphere ever gets below the fabric or off it in 1e4 DEM steps (4 per
-    # Newton step)
+    # fabric); no sphere ever gets below the fabric or off it in 1e4 DEM steps (2 per
+    # Newton step; at 4 the staggered coupling chatters: see wdem.newton.coupling)
     hist, ke, weight = run_hammock(10_000)
     assert hist[:, 2].max() == 0, "a sphere passed through the fabric"
     assert hist[:, 3].max() == 0, "a sphere left the cloth"

@@ -20,13 +20,15 @@ reactions to Newton's ``particle_f`` / ``body_f``. Kinematics and force transfer
 
 **Stability of the sub-stepping.** Within a Newton step the contact forces on the
 structure are held at their mean, and the structure's motion is extrapolated with its
-start velocity: an explicit, staggered coupling. With the contact stiffness ``K`` a wall
-vertex (or body) of mass ``M`` meets from the spheres resting on it, the Newton step must
-stay below the explicit limit ``h < 2 sqrt(M / K)`` of that oscillator, whatever Newton's
-own integrator (its implicit cloth solvers do not see the contact stiffness). With a
-cloth vertex as heavy as a sphere this is about the DEM step's own limit times the
-DEM safety factor's inverse: ``h = n dt`` with ``n`` up to about 5 at wdem's default
-``dt = 0.2 dt_crit``. The measured limits are in ``examples/bag_filling.py``'s docstring.
+start velocity: an explicit, staggered coupling, whatever Newton's own integrator (its
+implicit cloth solvers do not see the contact stiffness). Its limit is that of the
+oscillator of a structure mass ``M`` (a cloth vertex, a body) on the contact stiffness ``K``
+of the spheres it carries: ``h`` of the order of ``sqrt(M / K)``. Measured with the
+hammock of ``tests/test_newton.py`` (VBD cloth, 2 g vertices, 1 cm cells, a 48-sphere pile
+of 2.3 g spheres, ``K = 250 N/m``, so ``sqrt(M / K) = 2.8 ms``; DEM step 0.6 ms): 2 DEM steps
+per Newton step (``h = 1.2 ms``) carry the pile's weight to 1e-5; 4 (``h = 2.4 ms``) settle
+it, then chatter at +-2.5% of the weight. Keep ``h <= 0.4 sqrt(M / K)``. A rigid body is
+usually far heavier than a sphere: the box of the momentum test takes 4 sub-steps.
 """
 
 from __future__ import annotations
@@ -249,11 +251,20 @@ class NewtonCoupling:
         reactions over the step to ``state.particle_f`` and ``state.body_f`` (call
         ``state.clear_forces()`` before, Newton's solver step after).
 
-        The device status is read once at the end (an overflow is recovered inside: the
-        halted sub-steps are redone with the same wall kinematics)."""
+        On CUDA the sub-steps replay as one captured graph when their number is even (the
+        coupling's kernels read its own buffers, filled from ``state`` before the replay). The
+        device status is read once per call, the one host synchronisation of a coupled step
+        (an overflow is recovered inside: the halted sub-steps are redone with the same wall
+        kinematics)."""
         n = self.sub_steps(dt)
         self._check_state(state)
-        dev = self.sim.device
+        sim = self.sim
+        if sim.device.is_cuda and n % 2 == 0 and sim.graph_steps != n:
+            # the sub-steps of one Newton step as one captured CUDA graph (an even count keeps
+            # the state buffers' parity); an odd count steps without graphs
+            sim.graph_steps = n
+            sim.invalidate_graph()
+        dev = sim.device
         self._sub.zero_()
         for c in self._cloth:
             wp.launch(gather_cloth, len(c.idx), [state.particle_q, state.particle_qd, c.idx, c.x0, c.v0], device=dev)
