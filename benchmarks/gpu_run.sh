@@ -2,7 +2,9 @@
 # The GPU runs recorded in benchmarks/RESULTS.md, in one go (about 5-8 minutes on an H100).
 # Run from the project root on a CUDA host with warp-lang importable (pytest optional);
 # results go to ${OUT:-out}/. Options (environment): SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N),
-# PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1.
+# PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1,
+# NEWTON=1 (the wdem-Newton coupling's cost, 1e5 spheres on a 1e4-vertex cloth), ANALYSIS=1
+# (sim.contacts() and coarse graining on a 1M bed).
 # Issue 3 on an H100 (each under 10 minutes):
 #   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh             # acceptance 3 (3e9 at 1M), RESULTS.md
 #   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh    # the 1e7 figure (settling takes minutes)
@@ -37,6 +39,15 @@ if [ -n "${OLD:-}" ]; then
   done
   timeout 300 python3 benchmarks/throughput.py --device cuda:0 --side 100 --steps 1000 --settle 1.3333 \
     --bed-cache "$bed" --order morton --law hertz --json "$out/hertz.jsonl" 2>&1 | grep "N=" | sed "s/^/hertz: /"
+fi
+if [ -n "${NEWTON:-}" ]; then  # needs newton importable (pure Python: unzip its wheel onto PYTHONPATH)
+  timeout 300 python3 benchmarks/newton_coupling.py --device cuda:0 --spheres 100000 --cloth 100 --sub 2 \
+    --json "$out/newton.jsonl" 2>&1 | tail -1
+  (cd tests && timeout 200 python3 -m pytest -q test_newton.py -x 2>&1 | tail -3)
+fi
+if [ -n "${ANALYSIS:-}" ]; then
+  timeout 300 python3 benchmarks/analysis_bench.py --device cuda:0 --sides 100 --grid 100 --settle 0.05 \
+    --out "$out/analysis_cuda.json" 2>&1 | tail -3
 fi
 if [ -n "${SILO:-}" ]; then
   (cd benchmarks && timeout 240 python3 silo.py --device cuda:0 --n 100000 --triangles 10000 --steps 1000 \
