@@ -29,12 +29,16 @@ __version__ = "0.1.0"
 
 
 
+_LAZY = ("analysis", "io", "presets", "newton", "lsdyna", "bonds", "emitters", "coupling", "interactions")
+
+
 def __getattr__(name: str):
-    """``wdem.analysis`` is imported on first use (contact networks, coarse graining, measures)."""
-    if name == "analysis":
+    """Subpackages are imported on first use (``wdem.analysis``, ``wdem.io``, ``wdem.presets``,
+    ``wdem.newton``, ``wdem.lsdyna``, ...), so that ``import wdem`` needs only Warp and numpy."""
+    if name in _LAZY:
         import importlib
 
-        return importlib.import_module(".analysis", __name__)
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'wdem' has no attribute {name!r}")
 
 
