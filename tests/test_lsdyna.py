@@ -257,6 +257,47 @@ grains
     assert s["mass"][0] == pytest.approx(4 / 3 * math.pi * 0.125 * 7.8e-6, rel=1e-15)  # blank MASS: eq. 1
 
 
+def _node_sphere_deck(rows_node, rows_sphere) -> str:
+    return ("*KEYWORD\n*SECTION_SOLID\n1\n*MAT_ELASTIC\n1,2500.0,1.0e7,0.3\n*PART\ngrains\n1,1,1\n*NODE\n"
+            + "\n".join(rows_node) + "\n*ELEMENT_DISCRETE_SPHERE\n" + "\n".join(rows_sphere) + "\n*END\n")
+
+
+def test_large_free_format_blocks_read_as_fixed_format(tmp_path):
+    # 300 comma cards per block (above the size read in one numpy parse): the same values as the
+    # fixed-format cards with those numbers (written with repr, so they read back exactly), with
+    # trailing fields left out (TC, RC, and the sphere's INERTIA, RADIUS given: all of one card
+    # count); then irregular blocks (a blank entry, a Fortran exponent, a parameter) read the
+    # same per line, and a bad field names its own line
+    rng = np.random.default_rng(3)
+    n = 300
+    x = np.round(rng.uniform(-1, 1, (n, 3)), 10)  # repr within the 16 columns of a fixed field
+    r = np.round(rng.uniform(0.001, 0.002, n), 10)
+    xl, rl = x.tolist(), r.tolist()  # Python floats: repr is the shortest exact decimal
+    free_n = [f"{i + 1},{a!r},{b!r},{c!r}" for i, (a, b, c) in enumerate(xl)]
+    free_s = [f"{i + 1}, 1 ,0.0,\t0.0,{q!r}" for i, q in enumerate(rl)]
+    fixed_n = [f"{i + 1:8d}{a!r:>16}{b!r:>16}{c!r:>16}" for i, (a, b, c) in enumerate(xl)]
+    fixed_s = [f"{i + 1:8d}{1:8d}{'0.0':>16}{'0.0':>16}{q!r:>16}" for i, q in enumerate(rl)]
+    s_free = read_deck(deck(tmp_path, _node_sphere_deck(free_n, free_s), "free.k")).scene.sphere_arrays()
+    assert s_free["position"].tolist() == x.tolist() and s_free["radius"].tolist() == r.tolist()
+    s_fix = read_deck(deck(tmp_path, _node_sphere_deck(fixed_n, fixed_s), "fixed.k")).scene.sphere_arrays()
+    assert all(np.array_equal(s_free[k], s_fix[k]) for k in ("position", "radius", "mass", "inertia"))
+    irregular = list(free_n)
+    irregular[5] = f"6,{xl[5][0]!r},,{xl[5][2]!r}"  # a blank Y: the default 0
+    irregular[7] = "8,1.5-1,0.0,0.0"  # Fortran exponent: 0.15
+    pos = read_deck(deck(tmp_path, _node_sphere_deck(irregular, free_s), "irr.k")).scene.sphere_arrays()["position"]
+    assert pos[5].tolist() == [x[5, 0], 0.0, x[5, 2]] and pos[7].tolist() == [0.15, 0.0, 0.0]
+    assert pos[8:].tolist() == x[8:].tolist()
+    bad = list(free_n)
+    bad[200] = "201,0.1,0.2,0.3x"
+    with pytest.raises(DeckError, match=r"Z = '0.3x' is not a number") as err:
+        read_deck(deck(tmp_path, _node_sphere_deck(bad, free_s), "bad.k"))
+    assert err.value.line == 9 + 201  # the *NODE keyword is line 9
+    bad[200] = "201,0.1,1e999,0.3"
+    with pytest.raises(DeckError, match="not finite") as err:
+        read_deck(deck(tmp_path, _node_sphere_deck(bad, free_s), "inf.k"))
+    assert err.value.line == 210
+
+
 def test_keyword_long_option_and_skipped_warning(tmp_path):
     text = "*KEYWORD LONG=Y\n*SECTION_SOLID\n" + f"{1:>20}\n*MAT_ELASTIC\n{1:>20}{'1000.0':>20}{'1e6':>20}{'0.25':>20}\n" \
            "*PART\n\n" + f"{1:>20}{1:>20}{1:>20}\n*DAMPING_PART_STIFFNESS\n1,0.1\n"
@@ -427,6 +468,75 @@ def test_drop_deck_cli_free_fall(tmp_path):
     for t, m in frames[::10]:
         z = m.points[:, 2]
         assert z[0] == 0.0 and z[1] == pytest.approx(1.1 - 0.5 * 9.81 * t**2, abs=9.81 * t * dt + 2e-6)
+    _check_d3plot_against_vtk(tmp_path, "drop_test")
+
+
+def _check_d3plot_against_vtk(out: Path, stem: str) -> None:
+    # the d3plot of the same run, read back by lasso-python's own reader: one state per VTK frame,
+    # with the frame's time, centres and velocities to float32 (the d3plot's word size: the VTK
+    # centres are float64, so they are rounded to float32 before the exact comparison); a node per
+    # sphere id (id + 1), matched by the VTK frame's ids (deleted spheres are absent there)
+    pytest.importorskip("lasso")
+    from lasso.dyna import ArrayType, D3plot
+
+    frames = list(_frames(out, stem))
+    d = D3plot(str(out / f"{stem}_d3plot" / "d3plot"))
+    times = d.arrays[ArrayType.global_timesteps]
+    coords, vel = d.arrays[ArrayType.node_displacement], d.arrays[ArrayType.node_velocity]
+    nodes = d.arrays[ArrayType.node_ids]
+    assert len(times) == len(frames) > 1
+    for s, (t, m) in enumerate(frames):
+        assert times[s] == np.float32(t)
+        k = np.searchsorted(nodes, np.asarray(m.point_data["id"]) + 1)
+        assert np.array_equal(nodes[k], np.asarray(m.point_data["id"]) + 1)
+        assert np.array_equal(coords[s, k], m.points.astype(np.float32))
+        assert np.array_equal(vel[s, k], m.point_data["velocity"])
+
+
+def test_d3plot_writer_as_run_output(tmp_path):
+    # Simulation.run(output=D3plotWriter): the states lasso reads back are the centres and
+    # velocities the simulation had at each output step (recorded alongside), to float32
+    lasso = pytest.importorskip("lasso.dyna")
+    from wdem.io import D3plotWriter
+
+    scene = read_deck(deck(tmp_path, PAPER_PARTICLES)).scene
+    scene.gravity = (0.0, 0.0, -9.81)
+    sim = scene.build(device="cpu")
+    seen = []
+    writer = D3plotWriter(tmp_path / "run", prefix="spheres")
+
+    class Both:
+        @staticmethod
+        def write_frame(s):
+            writer.write_frame(s)
+            seen.append((s.time, s.positions().astype(np.float32), s.velocities().astype(np.float32)))
+
+    with writer:
+        sim.run(10 * sim.dt, output=Both, output_every=5)
+    d = lasso.D3plot(str(writer.path))
+    A = lasso.ArrayType
+    assert writer.path == tmp_path / "run" / "spheres" and len(seen) == writer.frames >= 2
+    assert d.arrays[A.node_ids].tolist() == [1, 2, 3]
+    for s, (t, x, v) in enumerate(seen):
+        assert d.arrays[A.global_timesteps][s] == np.float32(t)
+        assert np.array_equal(d.arrays[A.node_displacement][s], x)
+        assert np.array_equal(d.arrays[A.node_velocity][s], v)
+    assert not np.array_equal(seen[0][1], seen[-1][1])  # the spheres fell: the states differ
+
+
+def test_d3plot_writer_rejects_bad_frames_and_names_the_extra(tmp_path, monkeypatch):
+    pytest.importorskip("lasso")
+    from wdem.io import D3plotWriter
+
+    w = D3plotWriter(tmp_path)
+    w.write(1.0, np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="increasing time"):
+        w.write(0.5, np.zeros((2, 3)))
+    with pytest.raises(ValueError, match="distinct ids"):
+        w.write(2.0, np.zeros((2, 3)), ids=[3, 3])
+    monkeypatch.setitem(sys.modules, "lasso.dyna", None)
+    with pytest.raises(ImportError, match=r'pip install "wdem\[lsdyna\]"'):
+        D3plotWriter(tmp_path)
 
 
 def _apexes(zs):
@@ -508,20 +618,40 @@ def test_hopper_deck_cli_small(tmp_path):
     _cli(p, tmp_path, "--no-usd")
     t, m = _discharged(tmp_path, "hopper")
     assert len(t) == 11 and m[0] == 0.0 and np.all(np.diff(m) >= -1e-12) and m[-1] > 0.0
+    _check_d3plot_against_vtk(tmp_path, "hopper")  # with deleted spheres
+
+
+def _hopper_band(out: Path, stem: str, t_open: float, silo_d: float = 16.0, orifice_d: float = 6.0):
+    # the example's Beverloo band (hopper.run): hopper.BAND's (C, k) with the bulk density of the
+    # settled fill, measured by hopper.bulk_density on the frame at the opening
+    import hopper
+
+    frames = list(_frames(out, stem))
+    _, m = min(frames, key=lambda f: abs(f[0] - t_open))  # the frame nearest the opening
+    rho_b, _ = hopper.bulk_density(m.points, np.asarray(m.point_data["radius"], dtype=np.float64),
+                                   0.5 * silo_d * hopper.D_MEAN)
+    d = 2.0 * float(np.mean(m.point_data["radius"]))
+    return {name: hopper.beverloo(rho_b, orifice_d * hopper.D_MEAN, d, c, k) for name, (c, k) in hopper.BAND.items()}
 
 
 @pytest.mark.slow
 def test_hopper_deck_cli_beverloo(tmp_path):
-    # examples/decks/hopper.k at the default size: the steady rate lies in the Beverloo band of the
-    # example's test (C = 0.55, k = 1.6 to C = 0.65, k = 1.3, with the example's bulk density)
+    # the deck of examples/decks/hopper.k (make_decks.hopper: the example's 16 d silo and 6 d
+    # orifice, plug open at 0.45 s) with half its fill height (24 d, 1,021 spheres) and 1.5 s of
+    # discharge, so that it runs in about 4 CPU minutes (the full deck: about 7): the Beverloo
+    # rate does not depend on the fill height. The steady rate, fitted as the example fits it,
+    # lies in the Beverloo band of the example's test (C = 0.55, k = 1.6 to C = 0.65, k = 1.3),
+    # with the bulk density of this run's settled fill, measured as the example measures it
+    # (the full deck gave 0.207 kg/s in 0.191-0.267; this one 0.202 in 0.188-0.262)
     import hopper
+    from decks import make_decks
 
-    _cli(EXAMPLES / "decks" / "hopper.k", tmp_path, "--no-usd")
+    p = make_decks.hopper(tmp_path, height=24.0, duration=1.5)
+    _cli(p, tmp_path, "--no-usd", "--no-d3plot")
     t, m = _discharged(tmp_path, "hopper")
-    total = m.max() + 0.0
-    sel = t >= 0.45
-    rate, _ = hopper.steady_rate(t[sel] - 0.45, m[sel], float(read_deck(EXAMPLES / "decks" / "hopper.k").scene
-                                                               .sphere_arrays()["mass"].sum()))
-    res = hopper.run(device="cpu")
-    assert rate is not None and total > 0
-    assert res["beverloo_low_kg_s"] <= rate <= res["beverloo_high_kg_s"]
+    sel = t >= 0.45  # the plug opens at 0.45 s (the deck's curve)
+    total = float(read_deck(p).scene.sphere_arrays()["mass"].sum())
+    rate, _ = hopper.steady_rate(t[sel] - 0.45, m[sel], total)
+    band = _hopper_band(tmp_path, "hopper", 0.45)
+    assert rate is not None and m.max() > 0
+    assert band["low"] <= rate <= band["high"], (rate, band)
