@@ -4,7 +4,9 @@ The bed of ``benchmarks/bed.py`` (SIDE^3 spheres on a jittered lattice, dropped 
 settle so that the contacts are those of a packed bed) at several sizes; for each, the median
 wall time of ``sim.contacts()`` (the gather kernels, the count read and the host copy) and of
 ``coarse_grain(sim, Grid(..., (G, G, G)), width=r)`` with the contact stress (its contacts given,
-so the two are timed apart). Writes a JSON record with ``--out``.
+so the two are timed apart). ``--mesh-floor``: the floor is a mesh wall of 2 x 16^2 triangles
+instead of the plane, so ``sim.contacts()`` also runs the wall kernel's two gather modes (and the
+step time is reported beside it). Writes a JSON record with ``--out``.
 
     python benchmarks/analysis_bench.py --device cpu --sides 10 14 18 22
     python benchmarks/analysis_bench.py --device cuda:0 --sides 100 --grid 100
@@ -19,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 import warp as wp
+
+import wdem
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bed import R, bed_scene, lattice  # noqa: E402
@@ -38,6 +42,16 @@ def timed(fn, device, repeats):
     return statistics.median(times), out
 
 
+def floor_mesh(box: float, cells: int):
+    """A square grid of 2 cells^2 triangles at z = 0, a little wider than the box."""
+    u = np.linspace(-0.01, box + 0.01, cells + 1)
+    gx, gy = np.meshgrid(u, u, indexing="ij")
+    v = np.stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)], axis=1)
+    k = (np.arange(cells)[:, None] * (cells + 1) + np.arange(cells)[None, :]).ravel()
+    f = np.concatenate([np.stack([k, k + cells + 1, k + cells + 2], 1), np.stack([k, k + cells + 2, k + 1], 1)])
+    return v, f
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cpu")
@@ -45,21 +59,29 @@ def main(argv=None) -> dict:
     ap.add_argument("--grid", type=int, default=None, help="voxels per axis (default: side)")
     ap.add_argument("--settle", type=float, default=0.05, help="settling time before timing [s]")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--mesh-floor", action="store_true", help="floor as a mesh wall (wall contacts gathered)")
     ap.add_argument("--out", default=None, help="JSON record")
     args = ap.parse_args(argv)
     rows = []
     for side in args.sides:
         x, rad, box = lattice(side)
-        sim = bed_scene(x, rad, box).build(device=args.device, dt=1e-4)
+        scene = bed_scene(x, rad, box)
+        if args.mesh_floor:
+            scene.planes.pop(0)  # the floor plane (bed_scene adds it first)
+            scene.add_mesh(floor_mesh(box, 16), coupling=wdem.SurfaceCoupling(contact=scene.contact))
+        sim = scene.build(device=args.device, dt=1e-4)
         sim.run(args.settle)
         t_c, net = timed(sim.contacts, sim.device, args.repeats)
+        t_s, _ = timed(lambda: sim.step(1), sim.device, args.repeats)
         g = args.grid or side
         grid = Grid((0.0, 0.0, 0.0), (box, box, box), (g, g, g))
         t_g, _ = timed(lambda: coarse_grain(sim, grid, R, contacts=net), sim.device, args.repeats)
-        row = {"side": side, "n": sim.n, "contacts": len(net), "grid": g, "contacts_s": t_c, "coarse_s": t_g,
+        row = {"side": side, "n": sim.n, "contacts": len(net), "wall_contacts": int(np.sum(net.j < -sim.n_planes)),
+               "grid": g, "contacts_s": t_c, "step_s": t_s, "coarse_s": t_g,
                "contacts_ns_per_sphere": 1e9 * t_c / sim.n, "coarse_ns_per_sphere": 1e9 * t_g / sim.n}
         rows.append(row)
         print(f"N = {sim.n:>9d}  contacts {len(net):>9d}  sim.contacts() {1e3 * t_c:9.2f} ms  "
+              f"step {1e3 * t_s:9.2f} ms  "
               f"coarse_grain {g}^3 {1e3 * t_g:9.2f} ms  ({row['contacts_ns_per_sphere']:.0f}, "
               f"{row['coarse_ns_per_sphere']:.0f} ns/sphere)", flush=True)
     if len(rows) >= 2:
