@@ -265,3 +265,43 @@ def test_bad_input():
         link.step(state, 2.5 * sim.dt)
     with pytest.raises(ValueError, match="whole multiple"):
         wn.SolverDEM(particle_block_model(), dt=1e-4).step(state, state, None, None, 2.5e-4)
+
+
+def test_bag_filling_example_runs(tmp_path):
+    # the example at its tiny size: spheres poured into the hanging Newton bag end up inside it,
+    # load it (it bulges outwards: a positive radial displacement), and the plot, numbers and
+    # animated USD stage are written
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    ex = Path(__file__).resolve().parents[1] / "examples" / "bag_filling.py"
+    subprocess.run([sys.executable, str(ex), "--device", "cpu", "--out", str(tmp_path), "--small", "--materials",
+                    "dry_sand"], check=True, capture_output=True)
+    res = json.loads((tmp_path / "bag_filling.json").read_text())["materials"][0]
+    f = res["final"]
+    assert f["count"] > 0.8 * res["spheres"] and res["spheres"] > 0
+    assert f["mass_kg"] > 0.0 and f["bulge_mm"] > 0.0
+    assert (tmp_path / "bag_filling.png").stat().st_size > 10_000
+    assert (tmp_path / "bag_filling_dry_sand.usdc").stat().st_size > 0
+
+
+def test_body_in_bed_example_runs(tmp_path):
+    # the example at its tiny size: the driven Newton plate meets the settled bed, the beads push
+    # back on it (upward resisting force) once its edge is below the surface, and the files appear
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    ex = Path(__file__).resolve().parents[1] / "examples" / "body_in_bed.py"
+    subprocess.run([sys.executable, str(ex), "--device", "cpu", "--out", str(tmp_path), "--small"], check=True,
+                   capture_output=True)
+    res = json.loads((tmp_path / "body_in_bed.json").read_text())
+    d, f = np.array(res["depth_m"]), np.array(res["force_N"])
+    assert d[-1] > 0.002 and np.all(np.isfinite(f))
+    assert f.min() >= 0.0 and f[-1] > 0.0  # the beads push back (upward), never pull
+    assert f[d > 0.5 * d[-1]].mean() > f[d <= 0.5 * d[-1]].mean()  # and more deeper in
+    assert (tmp_path / "body_in_bed.png").stat().st_size > 10_000
+    assert (tmp_path / "body_in_bed.usdc").stat().st_size > 0
