@@ -24,6 +24,7 @@ by line in Python.
 from __future__ import annotations
 
 import ast
+import io
 import math
 import operator
 import os
@@ -249,10 +250,10 @@ def read_fields(block: Block, cards: np.ndarray | list[int], fields: list[Field]
         return values
     # which cards are free format (a comma anywhere on the line)
     free = np.zeros(n, dtype=bool)
-    has_comma = b"," in src.buf
-    if has_comma:
-        m = _fixed_matrix(src, rows, max(int((src.ends[rows] - src.starts[rows]).max()), 1))
-        free = np.any(m == COMMA, axis=1)
+    commas = None
+    if b"," in src.buf:
+        commas = _row_sums(src, rows, COMMA)
+        free = commas > 0
     fixed_idx = np.flatnonzero(~free)
     free_idx = np.flatnonzero(free)
     # --- fixed-format cards, vectorised
@@ -287,8 +288,8 @@ def read_fields(block: Block, cards: np.ndarray | list[int], fields: list[Field]
         for f in fields:
             if f.name not in values:
                 values[f.name] = _empty(f, n)
-        if free_idx.size >= _FREE_VECTOR_MIN and _free_block(block, m[free_idx], fields, values, free_idx,
-                                                             rows[free_idx]):
+        if free_idx.size >= _FREE_VECTOR_MIN and _free_block(src, rows[free_idx], commas[free_idx], fields, values,
+                                                             free_idx):
             return values
         for k in free_idx:
             card = int(cards[k])
@@ -306,55 +307,65 @@ def read_fields(block: Block, cards: np.ndarray | list[int], fields: list[Field]
 
 
 _FREE_VECTOR_MIN = 64  # free-format cards below this count are read line by line
-# the bytes a regular free-format block of plain numbers may hold: digits, sign, point, exponent,
-# comma and blanks (anything else, e.g. &parameters or Fortran exponents without e, goes the
-# line-by-line way, which also names the file and line of a bad field)
+# the bytes a regular free-format block of plain numbers may hold: digits, signs, point, exponent
+# letter, comma and blanks (text, &parameters, nan or inf go the line-by-line way, which also
+# names the file and line of a bad field)
 _FREE_OK = np.zeros(256, dtype=bool)
-_FREE_OK[np.frombuffer(b"0123456789+-.eE, \t\r", dtype=np.uint8)] = True
+_FREE_OK[np.frombuffer(b"0123456789+-.eE, \t\r\n", dtype=np.uint8)] = True
 
 
-def _free_block(block: Block, mat: np.ndarray, fields: list[Field], values: dict, where: np.ndarray,
-                rows: np.ndarray) -> bool:
-    """Read free-format cards that all have the same number of comma-separated numbers in one
-    numpy parse; ``mat``: the cards' bytes, blank padded. Fills ``values[name][where]`` and returns
-    True, or returns False (nothing changed) for a block that is not that regular: a blank entry,
-    a card with a different count, text, a parameter, or a field that is not a finite number."""
-    commas = np.count_nonzero(mat == COMMA, axis=1)
+def _row_sums(src: Source, rows: np.ndarray, byte: int) -> np.ndarray:
+    """How many times ``byte`` occurs on each of the lines ``rows`` (one pass over their span)."""
+    st, en = src.starts[rows], src.ends[rows]
+    order = np.argsort(st, kind="stable")
+    lo, hi = int(st.min()), int(en.max())
+    ind = np.zeros(hi - lo + 1, dtype=np.int32)
+    ind[:-1] = src.arr[lo:hi] == byte
+    idx = np.empty(2 * len(rows), dtype=np.int64)
+    idx[0::2], idx[1::2] = st[order] - lo, en[order] - lo
+    sums = np.empty(len(rows), dtype=np.int64)
+    sums[order] = np.add.reduceat(ind, idx)[0::2]
+    sums[en == st] = 0
+    return sums
+
+
+def _free_block(src: Source, rows: np.ndarray, commas: np.ndarray, fields: list[Field], values: dict,
+                where: np.ndarray) -> bool:
+    """Read free-format cards that all hold the same number of comma-separated plain numbers in one
+    numpy parse. Fills ``values[name][where]`` and returns True, or returns False (nothing
+    changed) for a block that is not that regular: a blank entry, a card with another count, text,
+    a parameter, a Fortran exponent without ``e``, a field that is not a finite number.
+
+    The parse is :func:`numpy.loadtxt` (comma delimiter), which reads each entry whole as a
+    number (blanks around it allowed) and refuses a blank entry or another count on a line."""
     c = int(commas[0])
     ntok = c + 1
     if ntok > len(fields) or np.any(commas != c) or any(f.kind == "s" for f in fields[:ntok]):
         return False
-    if not _FREE_OK[mat].all():
+    st, en = src.starts[rows], src.ends[rows]
+    gap = st[1:] - en[:-1]
+    if np.all((gap == 1) | ((gap == 2) & (src.arr[en[:-1]] == 13))):
+        text = src.buf[int(st[0]):int(en[-1])] + b"\n"
+    else:
+        text = b"\n".join(src.buf[int(a):int(b)] for a, b in zip(st.tolist(), en.tolist())) + b"\n"
+    if not _FREE_OK[np.frombuffer(text, dtype=np.uint8)].all():
         return False
-    # every entry non-blank: exactly c + 1 blank-separated tokens per card
-    blank = (mat == COMMA) | (mat == SPACE) | (mat == TAB) | (mat == 13)
-    starts = ~blank
-    starts[:, 1:] &= blank[:, :-1]
-    if np.any(np.count_nonzero(starts, axis=1) != ntok):
-        return False
-    padded = np.full((mat.shape[0], mat.shape[1] + 1), SPACE, dtype=np.uint8)
-    padded[:, :-1] = np.where(blank, SPACE, mat)
-    tokens = padded.tobytes().split()
-    if len(tokens) != mat.shape[0] * ntok:
-        return False
-    try:
-        flat = np.array(tokens).astype(np.float64)  # each token parsed whole, as float() does
+    try:  # numpy's C reader: each entry must be one whole number, the same count on every line
+        vals = np.loadtxt(io.BytesIO(text), delimiter=",", dtype=np.float64, ndmin=2, comments=None)
     except ValueError:
         return False
-    if not np.isfinite(flat).all():
+    if vals.shape != (len(rows), ntok) or not np.isfinite(vals).all():
         return False
-    vals = flat.reshape(-1, ntok)
-    ints = []
+    cols = []
     for j, f in enumerate(fields[:ntok]):
         v = vals[:, j]
         if f.kind == "i":
             iv = v.astype(np.int64)
             if np.any(iv != v) or np.any(np.abs(v) > 2**53):
                 return False
-            ints.append((f, iv))
-        else:
-            ints.append((f, v))
-    for f, v in ints:
+            v = iv
+        cols.append((f, v))
+    for f, v in cols:
         out = values[f.name]
         out[where] = v.tolist() if out.dtype == object else v
     return True
