@@ -1,7 +1,8 @@
 """LS-DYNA d3plot output of the sphere centres, written with lasso-python.
 
-:class:`D3plotWriter` collects frames and, on :meth:`~D3plotWriter.close`, writes them as one
-d3plot file with :meth:`lasso.dyna.D3plot.write_d3plot` (lasso-python, the optional dependency
+:class:`D3plotWriter` collects frames and, on :meth:`~D3plotWriter.close`, writes them as a d3plot
+(the geometry in ``<prefix>``, the states in ``<prefix>01``; open ``<prefix>``) with
+:meth:`lasso.dyna.D3plot.write_d3plot` (lasso-python, the optional dependency
 ``wdem[lsdyna]``, imported when a writer is created). The d3plot holds, per state, the time
 (``global_timesteps``), the node coordinates (lasso's ``node_displacement``: the d3plot's
 current coordinates) and the node velocities; the geometry holds the first coordinates of
@@ -45,7 +46,7 @@ def _lasso():
 
 
 class D3plotWriter:
-    """Write particle frames as the LS-DYNA d3plot file ``<directory>/<prefix>``.
+    """Write particle frames as the LS-DYNA d3plot ``<directory>/<prefix>`` (states in ``<prefix>01``).
 
     Args:
         directory: output folder (created).
