@@ -305,3 +305,23 @@ def test_body_in_bed_example_runs(tmp_path):
     assert f[d > 0.5 * d[-1]].mean() > f[d <= 0.5 * d[-1]].mean()  # and more deeper in
     assert (tmp_path / "body_in_bed.png").stat().st_size > 10_000
     assert (tmp_path / "body_in_bed.usdc").stat().st_size > 0
+
+
+def test_fabric_conveyor_example_runs(tmp_path):
+    # the example at its tiny size: the fed spheres land on the belt and ride with it (their mean
+    # x velocity is forward, towards the far roller), the belt sags under them, files appear
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    ex = Path(__file__).resolve().parents[1] / "examples" / "fabric_conveyor.py"
+    subprocess.run([sys.executable, str(ex), "--device", "cpu", "--out", str(tmp_path), "--small"], check=True,
+                   capture_output=True)
+    res = json.loads((tmp_path / "fabric_conveyor.json").read_text())
+    x = np.array(res["final_x"])
+    assert len(x) > 20 and np.all(np.isfinite(x))
+    assert x[:, 0].mean() > -0.35 * 300.0  # carried forward of the source's centre (x = -105 mm)
+    assert res["sag_mm"][-1] > res["sag_mm"][0] > 0.0  # the fabric sags, more so under the load
+    assert (tmp_path / "fabric_conveyor.png").stat().st_size > 10_000
+    assert (tmp_path / "fabric_conveyor.usdc").stat().st_size > 0

@@ -17,7 +17,8 @@ from pathlib import Path
 import pytest
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
-NAMES = ["drop_test", "hopper", "drum_mixer", "funnel_study", "force_chains"]
+NAMES = ["drop_test", "hopper", "drum_mixer", "funnel_study", "force_chains", "bag_filling", "fabric_conveyor",
+         "body_in_bed"]
 
 
 def _have_nbclient() -> bool:
