@@ -27,7 +27,7 @@ has 10 mm cells of a 1 kg/m^2 fabric (``M = 7e-5 kg``) and SFP 0.2: limit 0.2 ms
 
     python examples/bag_filling.py --device cpu --out out/
 
-The default size (about 1,000 spheres per material) runs in a few minutes on a laptop CPU;
+The default size (600 spheres per material) runs in a few minutes on a laptop CPU;
 ``--small`` is a seconds-long check; ``--spheres`` and ``--duration`` scale it.
 """
 
@@ -109,11 +109,11 @@ def make_coupled(name: str, device: str, spheres: int, duration: float):
     model, _ = newton_bag(device)
     scene = wdem.Scene(gravity=presets.GRAVITY, contact=p.contact)
     m1 = p.material.density * 4.0 / 3.0 * math.pi * (0.95 * RADIUS) ** 3
-    fill_time = 0.6 * duration
-    side = 1.2 * BAG_R  # the injection square, inside the opening
+    fill_time = 0.7 * duration
+    side = 0.7 * BAG_R  # a narrow stream into the middle of the opening, so that a heap forms
     scene.add_injection(center=(0.0, 0.0, 4.0 * RADIUS), size=(side, side), mass_rate=spheres * m1 / fill_time,
                         rmin=0.9 * RADIUS, rmax=1.0 * RADIUS, material=p.material,
-                        velocity=(0.0, 0.0, -2.0), t_end=fill_time)
+                        velocity=(0.0, 0.0, -3.0), t_end=fill_time)
     link = wn.NewtonCoupling(scene, model)
     link.add_cloth(coupling=dataclasses.replace(p.coupling, sfp=SFP), name="bag")
     sim = link.build(device=device, capacity=int(spheres * 1.15) + 64)
@@ -205,8 +205,8 @@ def main(argv=None) -> None:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--out", default="out")
     ap.add_argument("--materials", nargs="+", default=list(MATERIALS), choices=list(presets.PRESETS))
-    ap.add_argument("--spheres", type=int, default=1000, help="spheres poured per material")
-    ap.add_argument("--duration", type=float, default=400.0, help="simulated time per material [ms]")
+    ap.add_argument("--spheres", type=int, default=600, help="spheres poured per material")
+    ap.add_argument("--duration", type=float, default=350.0, help="simulated time per material [ms]")
     ap.add_argument("--samples", type=int, default=40)
     ap.add_argument("--small", action="store_true", help="a tiny, seconds-long run (tests)")
     ap.add_argument("--no-usd", action="store_true")
