@@ -287,6 +287,7 @@ def test_bag_filling_example_runs(tmp_path):
     assert (tmp_path / "bag_filling_dry_sand.usdc").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_body_in_bed_example_runs(tmp_path):
     # the example at its tiny size: the driven Newton plate meets the settled bed, the beads push
     # back on it (upward resisting force) once its edge is below the surface, and the files appear
@@ -307,6 +308,7 @@ def test_body_in_bed_example_runs(tmp_path):
     assert (tmp_path / "body_in_bed.usdc").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_fabric_conveyor_example_runs(tmp_path):
     # the example at its tiny size: the fed spheres land on the belt and ride with it (their mean
     # x velocity is forward, towards the far roller), the belt sags under them, files appear
