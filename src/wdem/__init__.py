@@ -1,7 +1,6 @@
 """wdem: the discrete element method on NVIDIA Warp.
 
-Loose (and, in later versions, bonded) spheres with the LS-DYNA DEM feature set,
-on CPU and CUDA. Build a :class:`Scene`, compile it with :meth:`Scene.build`, step
+Loose and bonded spheres with the LS-DYNA DEM feature set, on CPU and CUDA. Build a :class:`Scene`, compile it with :meth:`Scene.build`, step
 the returned :class:`Simulation`.
 
     import wdem
@@ -12,7 +11,28 @@ the returned :class:`Simulation`.
     scene.add_plane(point=(0, 0, 0), normal=(0, 0, 1))
     sim = scene.build(device="cpu")
     sim.run(duration=0.1)
+
+Warp's console output (its banner, one line per module load) is off from ``import wdem``
+on; :func:`verbose` switches it back on (or set ``WDEM_VERBOSE=1``).
 """
+
+import os as _os
+
+import warp as _wp
+
+_WARP_LOG_LEVEL = _wp.config.log_level
+
+
+def verbose(on: bool = True) -> None:
+    """Show (``on``) or hide Warp's console output: its start-up banner and module-load lines
+    (``warp.config.quiet``, ``warp.config.log_level``). wdem's own messages go through
+    :mod:`logging` (logger ``"wdem"``)."""
+    _wp.config.quiet = not bool(on)
+    _wp.config.log_level = _WARP_LOG_LEVEL if on else max(_WARP_LOG_LEVEL, _wp.LOG_WARNING)
+
+
+verbose(_os.environ.get("WDEM_VERBOSE", "") not in ("", "0"))
+
 
 from .bonds import ElasticBond, ParallelBond
 from .curves import Curve
@@ -42,5 +62,5 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'wdem' has no attribute {name!r}")
 
 
-__all__ = ["analysis", "ContactModel", "Curve", "ElasticBond", "HertzMindlin", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
+__all__ = ["analysis", "verbose", "ContactModel", "Curve", "ElasticBond", "HertzMindlin", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
            "Simulation", "SurfaceCoupling", "critical_time_step", "spatial_order", "__version__"]
