@@ -248,47 +248,70 @@ class ContactModel(ContactLaw):
         return critical_time_step(spheres, self, wall_scale)
 
     def normal_restitution(self) -> float | None:
-        """``exp(-pi z / sqrt(1 - z^2))`` with ``z = NDAMP`` for ``clamp_normal=False`` (the
-        linear spring-dashpot); with the clamp (the default) the contact ends when the force
-        reaches zero, before the overlap does, and the restitution is higher: this returns
-        the value of the clamped oscillator, integrated once here (it depends on NDAMP alone)."""
-        z = self.ndamp
-        if z >= 1.0:
+        """The normal restitution coefficient of this law's NDAMP: :meth:`restitution` with
+        its ``clamp_normal``."""
+        return ContactModel.restitution(self.ndamp, self.clamp_normal)
+
+    @staticmethod
+    def restitution(ndamp: float, clamp_normal: bool = True) -> float:
+        """Normal restitution coefficient [-] of the linear spring-dashpot with damping ratio
+        ``ndamp`` (NDAMP: ``c = 2 NDAMP sqrt(m* k)``), exact in continuous time.
+
+        - ``clamp_normal=False`` (the contact lasts until the overlap is zero):
+          ``e = exp(-pi z / sqrt(1 - z^2))`` for ``z < 1``, 0 from ``z = 1`` on (no rebound).
+        - ``clamp_normal=True`` (wdem's default: the force never pulls, so the contact ends when
+          it reaches zero, before the overlap does), after Schwager & Pöschel (2007),
+          *Coefficient of restitution and linear-dashpot model revisited*, Granular Matter 9:
+          with ``w = sqrt(1 - z^2)``, ``e = exp(-z/w (pi - atan(2 z w / (w^2 - z^2))))`` for
+          ``z < 1/sqrt(2)``, ``exp(-z/w atan(2 z w / (z^2 - w^2)))`` up to ``z = 1``, ``exp(-2)``
+          at 1 and ``exp(-z/W ln((z + W) / (z - W)))`` with ``W = sqrt(z^2 - 1)`` above: the
+          clamped law rebounds at any damping (0.210 at NDAMP 0.7, against 0.046 unclamped;
+          values of ``ndamp`` above 1, outside :class:`ContactModel`'s range, are accepted here).
+        """
+        z = float(ndamp)
+        if not math.isfinite(z) or z < 0.0:
+            raise ValueError(f"restitution: ndamp must be finite and >= 0, got {ndamp!r}")
+        if z == 0.0:
+            return 1.0
+        if not clamp_normal:
+            return math.exp(-math.pi * z / math.sqrt(1.0 - z * z)) if z < 1.0 else 0.0
+        if z < 1.0:
+            w = math.sqrt(1.0 - z * z)
+            # atan2 covers both branches: the angle of the force's zero lies in (0, pi)
+            return math.exp(-z / w * math.atan2(2.0 * z * w, z * z - w * w))
+        if z == 1.0:
+            return math.exp(-2.0)
+        big_w = math.sqrt(z * z - 1.0)
+        return math.exp(-z / big_w * math.log((z + big_w) / (z - big_w)))
+
+    @staticmethod
+    def ndamp_for_restitution(e: float, clamp_normal: bool = True) -> float:
+        """The NDAMP [-] that gives normal restitution ``e`` (inverse of :meth:`restitution`):
+        closed form for ``clamp_normal=False`` (``z = -ln e / sqrt(pi^2 + ln^2 e)``), a bracketed
+        root of the Schwager & Pöschel (2007) expression with the clamp. ``e`` in (0, 1]; with the
+        clamp at least ``exp(-2) = 0.1353``, its value at NDAMP = 1 (ValueError below: NDAMP is a
+        ratio of critical damping in [0, 1])."""
+        e = float(e)
+        if not (0.0 < e <= 1.0):
+            raise ValueError(f"ndamp_for_restitution: e must lie in (0, 1], got {e!r}")
+        if e == 1.0:
             return 0.0
-        if not self.clamp_normal:
-            return math.exp(-math.pi * z / math.sqrt(1.0 - z * z))
-        return _clamped_restitution(z)
+        if not clamp_normal:
+            ln = math.log(e)
+            return -ln / math.sqrt(math.pi ** 2 + ln * ln)
+        from scipy.optimize import brentq
+
+        if e < math.exp(-2.0):  # e(z) falls monotonically to exp(-2) at NDAMP = 1, the range's end
+            raise ValueError(f"ndamp_for_restitution: the clamped law cannot reach e = {e:.4g} with NDAMP <= 1 "
+                             f"(its smallest restitution is exp(-2) = {math.exp(-2.0):.4f}); use "
+                             "clamp_normal=False for lower restitution")
+        return brentq(lambda z: ContactModel.restitution(z, True) - e, 0.0, 1.0, xtol=1e-15, rtol=1e-15,
+                      maxiter=500)
 
     # ---------------------------------------------------------------- protocol (device)
     @staticmethod
     def make_functions(types: ParticleTypes, key: LawKey):
         return _make_functions(types, key)
-
-
-@lru_cache(maxsize=None)
-def _clamped_restitution(z: float) -> float:
-    """Restitution of ``x'' + 2 z x' + x = 0`` from ``x = 0, x' = 1`` until ``x + 2 z x' = 0``
-    (the clamped force vanishes), by the exact solution of the damped oscillator."""
-    if z == 0.0:
-        return 1.0
-    wd = math.sqrt(1.0 - z * z)
-
-    def state(t):
-        e = math.exp(-z * t)
-        x = e * math.sin(wd * t) / wd
-        v = e * (math.cos(wd * t) - z * math.sin(wd * t) / wd)
-        return x, v
-
-    # the force x + 2 z v changes sign once in (0, pi / wd]: bisect for it
-    lo, hi = 1e-12, math.pi / wd
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        x, v = state(mid)
-        if x + 2.0 * z * v > 0.0:
-            lo = mid
-        else:
-            hi = mid
-    return -state(hi)[1]
 
 
 @lru_cache(maxsize=None)
