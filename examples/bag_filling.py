@@ -10,10 +10,11 @@ motion moves the wall the spheres touch).
 For each material the script reports, against time: the mass inside the bag, the fill level
 (the 90th percentile of the heights of the spheres inside, above the bag's lowest point),
 the bulge (the largest radial displacement of the fabric from its unloaded radius) and, at
-the end, the heap's steepness (the mean height of the spheres within a third of the radius
-of the axis minus that of those beyond two thirds, over the radius: the slope of the fill's
-surface) and spread (the fill's radial second moment over the bag radius). Wet materials
-(capillary bridges) heap steeper and spread less than dry sand (paper Fig. 13). It plots
+the end, the heap's steepness (the height of the spheres within a third of the radius of
+the axis minus that of those beyond two thirds, each the 90th percentile of the heights in
+its band, over the radius: the slope of the fill's surface) and spread (the fill's radial
+second moment over the bag radius). Capillary bridges change the flow pattern (paper
+Fig. 13): wet materials should heap steeper and spread less than dry sand. It plots
 them (``bag_filling.png``), writes the numbers (``bag_filling.json``) and an animated USD
 stage per material (``bag_filling_<material>.usdc``: the cloth mesh and the particles).
 
@@ -135,9 +136,9 @@ def bag_measures(sim, cloth_q: np.ndarray, rest: np.ndarray) -> dict:
         rho = np.hypot(x[inside, 0], x[inside, 1])
         out["level_mm"] = float(np.percentile(z, 90))
         core, rim = rho < BAG_R / 3, rho > 2 * BAG_R / 3
-        if core.sum() and rim.sum():
-            # the fill's top surface: the highest sphere per radial band
-            out["slope"] = float((z[core].max() - z[rim].max()) / BAG_R)
+        if core.sum() >= 5 and rim.sum() >= 5:
+            # the fill's top surface: the 90th percentile of the heights per radial band
+            out["slope"] = float((np.percentile(z[core], 90) - np.percentile(z[rim], 90)) / BAG_R)
         out["spread"] = float(np.sqrt(np.mean(rho ** 2)) / BAG_R)
     return out
 
