@@ -10,7 +10,11 @@ The references:
   moment ``g sum m_i z_i`` for a floor at z = 0;
 - the coarse-grained density integrates to the total mass; in the resting bed the vertical stress
   is the weight of the material above (the horizontal average of the static momentum balance);
-- Janssen (1895): the wall pressure of a silo fill saturates with depth;
+- a mesh floor's contacts carry the weight of the bed on it and are minus the floor's load in the
+  next step (``sim.wall_load``); a sphere in the cradle of two frictionless beams is in the
+  statics of the symmetric cradle (each normal force ``W / (2 cos theta)``);
+- Janssen (1895; Sperl 2006): the wall pressure of a silo fill with mobilised wall friction
+  saturates with depth;
 - the coordination number against an independent count of overlaps from the positions, and
   Lacey's (1954) index of segregated and random mixtures.
 
@@ -33,7 +37,7 @@ from wdem.analysis import (Grid, coarse_grain, coordination_number, fit_janssen,
                            read_vti, wall_code, wall_pressure_profile, write_vti)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-from bed import E, NU, RHO, hooke_kn, lattice  # noqa: E402
+from bed import E, NU, RHO, R, hooke_kn, lattice  # noqa: E402
 
 G = 9.81
 
@@ -319,7 +323,7 @@ def test_beam_contacts_in_the_network():
     # would depend on the springs stored while settling (statically indeterminate)
     scene.add_beams(pts, [[0, 1], [2, 3]], rb, coupling=wdem.SurfaceCoupling(damp=0.5))
     sim = scene.build(device="cpu", dt=2e-5)
-    sim.run(0.1)
+    sim.run(0.03)
     net = sim.contacts()
     b = net.wall(1)
     assert len(b) == 2 and len(net) == 2 and np.all(b.j == wall_code(1, 1)) and np.all(b.j == -3)
@@ -334,7 +338,7 @@ def test_beam_contacts_in_the_network():
         assert np.allclose(b.normal[k], n, atol=1e-5)
         assert np.allclose(b.point[k], axis_pt + rb * n, atol=1e-7)
         assert b.overlap[k] == pytest.approx(r + rb - np.linalg.norm(d), abs=1e-8)
-    # statics (at rest after 0.1 s: the damped cradle oscillation decays in ~1 ms): the two
+    # statics (at rest after 0.03 s: the damped cradle oscillation decays in ~1 ms): the two
     # contacts carry the weight, 1e-4 (float32 state of a resting sphere)
     cos_t = b.normal[:, 2]
     assert np.all(b.ft == 0.0) and not b.sliding.any()
@@ -346,45 +350,92 @@ def test_beam_contacts_in_the_network():
     assert np.allclose(-total, sim.wall_load(1).force, rtol=1e-5, atol=1e-6 * weight)
 
 
+def _rained_column(box, layers, per_layer, seed=5):
+    """Random positions in horizontal layers of a square column of side ``box``: each layer up to
+    ``per_layer`` spheres placed at random without overlap (random sequential addition, 20000
+    tries per layer: near its jamming coverage a layer may hold fewer), 2.2 R apart vertically.
+    Released at once, the layers land one after another on the growing fill (a rain)."""
+    rng = np.random.default_rng(seed)
+    pos = []
+    for k in range(layers):
+        layer = []
+        for _ in range(20000):
+            if len(layer) == per_layer:
+                break
+            p = rng.uniform(R, box - R, 2)
+            if all(np.hypot(*(p - q)) > 2.05 * R for q in layer):
+                layer.append(p)
+        pos += [[p[0], p[1], R + 2.2 * R * k + rng.uniform(0.0, 0.1 * R)] for p in layer]
+    return np.asarray(pos), R * rng.uniform(0.9, 1.0, len(pos))
+
+
 @pytest.mark.slow
 def test_janssen_silo():
-    # a 6 x 6 x 30 column in a square silo of frictional plane walls (side a = 6.6 cm)
-    # a tall column: five copies of the 6 x 6 x 6 lattice block stacked
-    x, rad, box = lattice(6)
-    a = box / 6
-    pos = np.concatenate([x + [0, 0, 6 * a * k] for k in range(5)])
-    radii = np.concatenate([rad] * 5)
+    # Janssen (1895; English translation Sperl 2006): in a silo of hydraulic radius R_h whose
+    # wall friction is mobilised, the wall pressure saturates with depth z below the surface,
+    # p(z) = p_inf (1 - exp(-z / lambda)), p_inf = rho_b g R_h / mu_w, lambda = R_h / (mu_w K).
+    # The fill: 1125 spheres rained into a square silo (side a = 6.6 cm, R_h = a / 4) of
+    # frictional plane walls (the scene's law, FRIC 0.5), settled for 0.5 s. A poured fill alone
+    # mobilises little wall friction (measured: traction ratio ~0.04, a linear, hydrostatic-like
+    # profile): as in the experiments that test Janssen's law (Vanel and Clement 1999; Ovarlez,
+    # Fond and Clement 2003), the fill is then moved down along the walls, here by lowering the
+    # floor (a mesh wall) 2.9 mm (0.3 diameters) at 1 cm/s, and settled again.
+    box = 6 * 2.2 * R
+    pos, radii = _rained_column(box, 44, 28)
+    assert len(pos) == 1125
     mat = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU)
     contact = wdem.ContactModel(ndamp=0.215, tdamp=0.215, fric=0.5, normk=-hooke_kn())
     scene = wdem.Scene(gravity=(0.0, 0.0, -G), contact=contact)
     scene.add_spheres(pos, radii, material=mat)
-    for p, n in [((0, 0, 0), (0, 0, 1)), ((0, 0, 0), (1, 0, 0)), ((box, 0, 0), (-1, 0, 0)), ((0, 0, 0), (0, 1, 0)),
+    v = np.array([[-0.01, -0.01, 0.0], [box + 0.01, -0.01, 0.0], [box + 0.01, box + 0.01, 0.0],
+                  [-0.01, box + 0.01, 0.0]])
+    down = wdem.Curve([0.0, 0.5, 0.51, 0.79, 0.8], [[0, 0, 0], [0, 0, 0], [0, 0, -0.01], [0, 0, -0.01], [0, 0, 0]])
+    scene.add_mesh((v, np.array([[0, 1, 2], [0, 2, 3]])), coupling=wdem.SurfaceCoupling(contact=contact),
+                   motion=wdem.RigidMotion(velocity=down))
+    for p, n in [((0, 0, 0), (1, 0, 0)), ((box, 0, 0), (-1, 0, 0)), ((0, 0, 0), (0, 1, 0)),
                  ((0, box, 0), (0, -1, 0))]:
         scene.add_plane(p, n)
     sim = scene.build(device="cpu", dt=1e-4)
-    sim.run(0.6)
+    sim.run(0.9)
+    assert sim.kinetic_energy() < 1e-4  # at rest (the rain's impacts had ~0.7 J)
     net = sim.contacts()
-    x = sim.positions()
-    top = float(x[:, 2].max())
-    edges = np.arange(0.0, top - 0.01, 0.01)
-    prof = [wall_pressure_profile(net, q, 2, box, edges, top=top) for q in (1, 2, 3, 4)]
+    x = sim.positions().astype(np.float64)
+    floor_z = float(sim.wall_vertices(0)[:, 2].mean())
+    assert floor_z == pytest.approx(-0.0029, abs=2e-4)
+    # the surface: the mean height of the top layer's worth of spheres plus a radius
+    top = float(np.sort(x[:, 2])[-14:].mean()) + R
+    height = top - floor_z
+    # 2 cm bins (about 20 wall contacts each over the four walls), down to 1.5 cm above the floor
+    edges = np.arange(0.0, height - 0.015, 0.02)
+    prof = [wall_pressure_profile(net, q, 2, box, edges, top=top) for q in range(4)]
     depth = prof[0].position
     p = np.mean([pr.pressure for pr in prof], axis=0)
-    rho_b = sim.masses().sum() / (box * box * top)
+    shear = np.mean([pr.shear for pr in prof], axis=0)
+    rho_b = sim.masses().astype(np.float64).sum() / (box * box * height)
     fit = fit_janssen(depth, p, bulk_density=rho_b, gravity=G, hydraulic_radius=box / 4)
-    print(f"Janssen: K = {fit.k:.3f}, mu_w = {fit.wall_friction:.3f}, lambda = {fit.length:.4f} m, "
-          f"p_inf = {fit.p_inf:.1f} Pa, rms {fit.rms:.3f}")
-    # the pressure saturates: the deepest value is within the fit's p_inf and well below the
-    # hydrostatic K rho g z with the fitted K
+    mu_traction = shear.sum() / p.sum()  # the mobilised friction measured directly (upward shear / pressure)
+    print(f"Janssen: K = {fit.k:.3f}, mu_w = {fit.wall_friction:.3f} (traction ratio {mu_traction:.3f}, FRIC 0.5), "
+          f"lambda = {fit.length:.4f} m, fill {height:.3f} m, p_inf = {fit.p_inf:.1f} Pa, rms {fit.rms:.3f}")
+    # the profile follows Janssen's law: rms residual below 15% of p_inf (the bins' noise: ~20
+    # contacts per bin with exponentially distributed forces scatter a bin by ~1/sqrt(20) = 22%;
+    # measured 11%), and it saturates: the decay length is below 0.6 of the fill height (so
+    # p(H) > 0.81 p_inf; measured 0.48) and the deepest three bins are within 30% of p_inf (two
+    # standard deviations of their mean, 13%; measured 21% below)
     assert fit.rms < 0.15
+    assert fit.length < 0.6 * height
+    assert abs(p[-3:].mean() / fit.p_inf - 1.0) < 0.3
+    # well below the hydrostatic K rho g z with the fitted K
     assert p[-3:].mean() < 0.7 * fit.k * rho_b * G * depth[-3:].mean()
-    # the mobilised wall friction cannot exceed the Coulomb coefficient 0.5; K of a granular fill
-    assert 0.0 < fit.wall_friction <= 0.5 * 1.1
+    # the mobilised wall friction cannot exceed the walls' Coulomb coefficient 0.5 (spheres roll
+    # along the walls: measured ~0.2), and Janssen's mu_w = rho_b g R_h / p_inf agrees with the
+    # measured traction ratio (within 35%: the fit's p_inf and the ratio's bin noise); K of a fill
+    assert 0.05 < mu_traction < 0.5 and 0.0 < fit.wall_friction <= 0.5 * 1.1
+    assert abs(fit.wall_friction / mu_traction - 1.0) < 0.35
     assert 0.2 < fit.k < 1.5
-    # the floor holds what the walls do not: floor + wall friction = weight
-    weight = G * sim.masses().sum()
+    # the floor holds what the walls do not: floor + wall friction = weight; the walls hold most
+    weight = G * sim.masses().astype(np.float64).sum()
     assert abs(net.force[net.j < 0, 2].sum() / weight - 1.0) < 5e-3
-    assert net.plane(0).fn.sum() < 0.9 * weight
+    assert net.wall(0).fn.sum() < 0.5 * weight
 
 
 def test_lacey_index_limits():
