@@ -327,3 +327,26 @@ def test_fabric_conveyor_example_runs(tmp_path):
     assert res["sag_mm"][-1] > res["sag_mm"][0] > 0.0  # the fabric sags, more so under the load
     assert (tmp_path / "fabric_conveyor.png").stat().st_size > 10_000
     assert (tmp_path / "fabric_conveyor.usdc").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_bag_filling_capillarity_changes_the_fill(tmp_path):
+    # the example at its default size (paper Fig. 13's comparison): fresh concrete (strong
+    # capillary bridges, GAMMA 2e-6 kN/mm) heaps in the middle and spreads less than dry sand.
+    # Measured: heap slope +0.32 against -0.13, spread 0.614 against 0.663 of the bag radius;
+    # the margins below are half of those differences. Wet sand (water, GAMMA 7.2e-8 kN/mm, a
+    # capillary force about 0.7 of a grain's weight, and a tenth of dry sand's FRICR) fills
+    # like dry sand at this size: not asserted.
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    ex = Path(__file__).resolve().parents[1] / "examples" / "bag_filling.py"
+    subprocess.run([sys.executable, str(ex), "--device", "cpu", "--out", str(tmp_path), "--no-usd", "--materials",
+                    "dry_sand", "fresh_concrete"], check=True, capture_output=True)
+    res = {r["material"]: r["final"] for r in json.loads((tmp_path / "bag_filling.json").read_text())["materials"]}
+    dry, wet = res["dry_sand"], res["fresh_concrete"]
+    assert wet["count"] == dry["count"] > 500  # everything poured is inside
+    assert wet["slope"] > dry["slope"] + 0.22
+    assert wet["spread"] < dry["spread"] - 0.025
