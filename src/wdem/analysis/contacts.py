@@ -94,12 +94,12 @@ def plane_index(j):
 
 
 def wall_code(k, n_planes: int) -> int:
-    """The ``j`` code of mesh wall or beam set ``k`` in a scene of ``n_planes`` planes (``-1 - n_planes - k``)."""
+    """The ``j`` code [-] of mesh wall or beam set ``k`` in a scene of ``n_planes`` planes (``-1 - n_planes - k``)."""
     return -1 - int(n_planes) - int(k)
 
 
 def wall_index(j, n_planes: int):
-    """The mesh-wall index ``k`` of a wall code ``j`` (``-1 - n_planes - j``; planes give negative
+    """The mesh-wall index ``k`` [-] of a wall code ``j`` (``-1 - n_planes - j``; planes give negative
     values); works on arrays."""
     return -1 - int(n_planes) - j
 
