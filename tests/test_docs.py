@@ -32,7 +32,7 @@ def test_every_public_name_has_a_docstring():
 def test_public_docstrings_state_units():
     # a class or function that takes or returns physical values names its units, e.g. "[length]";
     # the ones listed here have none to state (pure containers or dimensionless transforms)
-    unitless = {"spatial_order", "analysis"}
+    unitless = {"spatial_order", "analysis", "verbose"}  # (takes and returns no physical values)
     lacking = [n for n in _public_names() if n not in unitless
                and not UNITS.search(inspect.getdoc(getattr(wdem, n)) or "")]
     assert not lacking, f"public docstrings without units: {lacking}"
