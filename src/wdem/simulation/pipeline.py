@@ -95,8 +95,11 @@ class PipelineMixin:
             feat.after_step(dst)  # tied spheres follow their walls, orientations advance
 
     def _capture(self) -> None:
-        # make sure every module is loaded before capture
-        with wp.ScopedCapture(device=self.device, force_module_load=True) as cap:
+        # Kernels load during the capture itself (CPU, and CUDA drivers from 12.3 on; older
+        # drivers load every module first, Warp's default there). Forcing that load everywhere
+        # would compile every Warp module the process has imported, e.g. all of Newton's when
+        # wdem is embedded in a Newton scene: minutes on a CPU.
+        with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
             for k in range(self.graph_steps):
                 self._launch_one(k % 2)
         self._graph = cap.graph
