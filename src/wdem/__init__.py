@@ -49,6 +49,16 @@ __version__ = "0.1.0"
 
 
 
+def resume(directory, device: str | None = None):
+    """The simulation of the newest checkpoint in ``directory`` (written by ``sim.run(duration,
+    checkpoint_every=[time], checkpoint_dir=directory)``), rebuilt and loaded: stepping on
+    continues bit for bit like the uninterrupted run on the same device
+    (:func:`wdem.io.checkpoint.resume`)."""
+    from .io.checkpoint import resume as _resume
+
+    return _resume(directory, device)
+
+
 _LAZY = ("analysis", "io", "presets", "newton", "lsdyna", "bonds", "emitters", "coupling", "interactions")
 
 
@@ -62,5 +72,5 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'wdem' has no attribute {name!r}")
 
 
-__all__ = ["analysis", "verbose", "ContactModel", "Curve", "ElasticBond", "HertzMindlin", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
+__all__ = ["analysis", "verbose", "resume", "ContactModel", "Curve", "ElasticBond", "HertzMindlin", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
            "Simulation", "SurfaceCoupling", "critical_time_step", "spatial_order", "__version__"]

@@ -50,6 +50,12 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
                  orientations=False, fast_math=None) -> None:
         wp.init()
         self.device = wp.get_device(device)
+        # what rebuilds this simulation (checkpoints: wdem.io.checkpoint)
+        self.scene = scene
+        self.build_options = dict(device=str(device), dt=dt, bsort=bsort, precision=precision, skin=skin, safe=safe,
+                                  dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
+                                  record_wall_forces=record_wall_forces, capacity=capacity,
+                                  orientations=orientations, fast_math=fast_math)
         n_spheres = scene.num_spheres
         # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
         self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)

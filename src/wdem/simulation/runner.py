@@ -20,7 +20,8 @@ class RunnerMixin:
     """Runs with callbacks, progress bars and outputs; overlap relaxation."""
 
     def run(self, duration: float, progress: bool = False, callbacks: list | tuple = (), every: int | None = None,
-            output: object = None, output_every: int | None = None) -> None:
+            output: object = None, output_every: int | None = None, checkpoint_every: float | None = None,
+            checkpoint_dir=None, checkpoint_keep: int = 2) -> None:
         """Advance by ``duration`` [time] (rounded to whole steps), with an optional progress bar,
         callbacks and output frames.
 
@@ -37,6 +38,9 @@ class RunnerMixin:
                 picks the writer (``.usdc``/``.usd``/``.usda``: USD; ``.pvd`` or a folder: VTK),
                 opened and closed by this call (:func:`wdem.io.open_writer`).
             output_every: steps between output frames (default ``every``).
+            checkpoint_every: simulated time between checkpoints [time] (rounded to whole steps),
+                written into ``checkpoint_dir`` atomically, the newest ``checkpoint_keep`` kept;
+                :func:`wdem.resume` continues from the newest (:mod:`wdem.io.checkpoint`).
 
         Intervals count absolute steps: an interval ``k`` fires whenever ``sim.steps`` reaches a
         multiple of ``k``, and at the start if the run begins at step 0, so the initial state is
@@ -81,6 +85,22 @@ class RunnerMixin:
                 writer.write_frame(sim)
 
             events.append((k_out, write))
+
+        if checkpoint_every is not None or checkpoint_dir is not None:
+            if checkpoint_every is None or checkpoint_dir is None:
+                raise ValueError("run: checkpoints need both checkpoint_every= [time] and checkpoint_dir=")
+            ce = float(checkpoint_every)
+            if not math.isfinite(ce) or ce <= 0.0:
+                raise ValueError(f"run: checkpoint_every must be a time > 0, got {checkpoint_every!r}")
+            from ..io.checkpoint import write_checkpoint
+
+            k_ck = max(1, int(round(ce / self.dt)))
+
+            def checkpoint(sim) -> None:
+                if sim.steps > 0:
+                    write_checkpoint(sim, checkpoint_dir, checkpoint_keep)
+
+            events.append((k_ck, checkpoint))
 
         def fire() -> bool:
             s, stop = self._steps, False
