@@ -36,8 +36,9 @@ from bed import E, NU, R, RHO, hooke_kn, lattice  # noqa: E402
 G = 9.81
 
 
-def build(side: int, load_density: float, device: str):
-    """The bed in a box of five planes, its top layer ``load_density / RHO`` times denser (the load)."""
+def make_scene(side: int, load_density: float):
+    """The bed in a box of five planes, its top layer ``load_density / RHO`` times denser (the load):
+    (scene, ``Scene.build`` options)."""
     x, rad, box = lattice(side)
     top = x[:, 2] > x[:, 2].max() - 1e-9 - 0.5 * 2.2 * R
     grain = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU, name="grain")
@@ -51,7 +52,13 @@ def build(side: int, load_density: float, device: str):
     scene.add_plane((box, 0, 0), (-1, 0, 0))
     scene.add_plane((0, 0, 0), (0, 1, 0))
     scene.add_plane((0, box, 0), (0, -1, 0))
-    return scene.build(device=device, dt=1e-4), box
+    return scene, {"dt": 1e-4}
+
+
+def build(side: int, load_density: float, device: str):
+    """The bed built on ``device``, and the box's side [m]."""
+    scene, options = make_scene(side, load_density)
+    return scene.build(device=device, **options), lattice(side)[2]
 
 
 def run(side: int = 14, settle: float = 0.6, load_density: float = 25000.0, device: str = "cpu",

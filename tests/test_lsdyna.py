@@ -397,6 +397,7 @@ def _cases():
         "funnel_study": lambda m: m.make_scene("wet_sand", 2),
         "precrack_glass": lambda m: m.make_scene(1.0, False),
         "usd_export": lambda m: (m.pour_scene(60), {}),
+        "force_chains": lambda m: m.make_scene(5, 25000.0),
         "concrete_cylinder": lambda m: m.make_scene(),
     }
 
