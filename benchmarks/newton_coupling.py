@@ -33,6 +33,8 @@ def main(argv=None) -> None:
     ap.add_argument("--cloth", type=int, default=20, help="cells per side (vertices: (n + 1)^2)")
     ap.add_argument("--sub", type=int, default=2, help="DEM steps per Newton step")
     ap.add_argument("--steps", type=int, default=200, help="Newton steps timed")
+    ap.add_argument("--no-solver", action="store_true",
+                    help="skip the VBD solver (its graph colouring runs Warp CPU kernels: a CUDA-only Warp lacks them)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     wp.config.quiet = True
@@ -48,7 +50,8 @@ def main(argv=None) -> None:
     n1 = args.cloth + 1
     for c in (0, args.cloth, args.cloth * n1, n1 * n1 - 1):
         b.particle_mass[c] = 0.0
-    b.color()
+    if not args.no_solver:
+        b.color()
     model = b.finalize(device=args.device)
     g = np.stack(np.meshgrid(np.arange(side), np.arange(side), np.arange(layers), indexing="ij"), -1)
     x = (g.reshape(-1, 3)[:args.spheres] - [(side - 1) / 2, (side - 1) / 2, 0.0]) * 2.2 * r + [0.0, 0.0, 2 * r]
@@ -58,7 +61,7 @@ def main(argv=None) -> None:
     link = wn.NewtonCoupling(scene, model)
     link.add_cloth(coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.7))
     sim = link.build(device=args.device)
-    solver = newton.solvers.SolverVBD(model, iterations=5)
+    solver = None if args.no_solver else newton.solvers.SolverVBD(model, iterations=5)
     st0, st1 = model.state(), model.state()
     h = args.sub * sim.dt
 
@@ -83,7 +86,8 @@ def main(argv=None) -> None:
         c.append(timed(coupled, args.steps))
         d.append(timed(lambda: sim.step(args.sub), args.steps))
     res["coupled_s"], res["dem_s"] = min(c), min(d)
-    res["newton_s"] = timed(lambda: solver.step(st0, st1, None, None, h), args.steps)
+    res["newton_s"] = (float("nan") if solver is None
+                       else timed(lambda: solver.step(st0, st1, None, None, h), args.steps))
     res["coupling_cost"] = res["coupled_s"] / res["dem_s"] - 1.0
     print(f"{res['device']}: {res['spheres']} spheres, {res['cloth_vertices']} cloth vertices, {args.sub} DEM steps "
           f"per Newton step: DEM {res['dem_s'] * 1e3:.3f} ms, coupled {res['coupled_s'] * 1e3:.3f} ms "
