@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 import wdem
+from wdem.io import open_usd
 
 E_MOD, NU, RHO, G = 30.0, 0.2, 2.4e-6, 9.81e-3  # GPa (= kN/mm^2), -, kg/mm^3, mm/ms^2
 H = 100.0  # section [mm]
@@ -59,7 +60,7 @@ def make_scene(n: int, precision: str = "float64"):
     return scene, {"dt_safety": 1.0, "precision": precision}
 
 
-def beam(n: int, device: str, duration: float | None, precision: str = "float64"):
+def beam(n: int, device: str, duration: float | None, precision: str = "float64", usd_path: str | None = None):
     x, d, n_len, span = lattice(n)
     scene, options = make_scene(n, precision)
     sim = scene.build(device=device, **options)
@@ -70,7 +71,10 @@ def beam(n: int, device: str, duration: float | None, precision: str = "float64"
     sim.bonds.global_damping = 2.0 * omega1
     t_run = 4.0 * 2.0 * math.pi / omega1 if duration is None else duration
     t0 = time.perf_counter()
-    sim.run(t_run)
+    writer = open_usd(usd_path, sim) if usd_path else None
+    sim.run(t_run, output=writer, output_every=max(1, int(t_run / sim.dt) // 50) if writer else None)
+    if writer is not None:
+        writer.close()
     wall = time.perf_counter() - t0
     u = sim.positions()[:nb] - x
     ends = np.isclose(x[:, 2], 0.0) & (np.isclose(x[:, 0], 0.0) | np.isclose(x[:, 0], span))
@@ -103,7 +107,8 @@ def main(argv=None):
     fig, ax = plt.subplots(figsize=(8, 4.5))
     res = None
     for n in args.levels:
-        res = beam(n, args.device, args.duration, args.precision)
+        res = beam(n, args.device, args.duration, args.precision,
+                   usd_path=os.path.join(args.out, f"bonded_beam_{n}.usdc"))
         ax.plot(res["s"], -res["deflection"] * 1e3, "o-", ms=3, label=f"{n} x {n} spheres per section")
         print(f"{n} x {n}: {res['spheres']} spheres, {res['bonds']} bonds, {res['steps']} steps in {res['wall']:.1f} s; "
               f"mid-span deflection {res['mid'] * 1e3:.4g} um, Timoshenko {res['timo'] * 1e3:.4g} um "

@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 import wdem
+from wdem.io import open_usd
 
 H, R = 100.0, 20.0  # [mm]
 V_IMPACT = 1.0  # [mm/ms]
@@ -99,14 +100,21 @@ def main(argv=None):
     sim, x0 = build(args.device, args.precision, args.seed)
     print(f"{sim.n} spheres, {sim.bonds.count} bonds ({2 * sim.bonds.count / sim.n:.1f} per sphere), dt = {sim.dt:.3g} ms")
     t0 = time.perf_counter()
+    writer = open_usd(os.path.join(args.out, "concrete_cylinder.usdc"), sim)  # a frame per chunk
+    if writer is not None:
+        writer.write_frame(sim)
     chunks = 6
     for k in range(chunks):
         sim.run(args.duration / chunks)
+        if writer is not None:
+            writer.write_frame(sim)
         f = sim.bonds.intact_fraction()
         print(f"t = {sim.time:.4f} ms: {sim.bonds.broken_count()} bonds broken, "
               f"{np.sum(f < 0.5)} spheres less than half bonded, "
               f"platen force {sim.wall_load(0).force[2]:.3g} kN")
     wall = time.perf_counter() - t0
+    if writer is not None:
+        writer.close()
     print(f"{sim.steps} steps in {wall:.1f} s ({sim.n * sim.steps / wall:.3g} particle-steps/s)")
     path = os.path.join(args.out, "concrete_cylinder.png")
     plot(sim, x0, path)

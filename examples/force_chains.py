@@ -30,6 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import wdem  # noqa: E402
 import wdem.io  # noqa: E402
+from wdem.io import open_usd  # noqa: E402
 from wdem.analysis import Grid, coarse_grain, coordination_number, force_distribution, write_vti  # noqa: E402
 from bed import E, NU, R, RHO, hooke_kn, lattice  # noqa: E402
 
@@ -65,6 +66,10 @@ def run(side: int = 14, settle: float = 0.6, load_density: float = 25000.0, devi
         out: str = "out", vtk: bool = False) -> dict:
     sim, box = build(side, load_density, device)
     sim.run(settle)
+    writer = open_usd(Path(out, "force_chains.usdc"), sim, contacts=True)  # the bed and its force chains
+    if writer is not None:
+        writer.write_frame(sim)
+        writer.close()
     net = sim.contacts()
     x = sim.positions().astype(np.float64)
     m = sim.masses().astype(np.float64)

@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 import wdem
+from wdem.io import open_usd
 from wdem import presets
 
 RADIUS = 2.5  # particle radius [mm] (0.9 to 1.0 of it); the funnel scales with it
@@ -65,20 +66,27 @@ def make_scene(name: str, layers: int):
     return scene, {}
 
 
-def run_one(name: str, device: str, layers: int, duration: float, samples: int = 40):
+def run_one(name: str, device: str, layers: int, duration: float, samples: int = 40, usd_path: str | None = None):
     scene, options = make_scene(name, layers)
     sim = scene.build(device=device, **options)
     mass = sim.masses()
     times, discharged = [0.0], [0.0]
     snap = None
     t0 = time.perf_counter()
+    writer = open_usd(usd_path, sim) if usd_path else None
+    if writer is not None:
+        writer.write_frame(sim)
     for k in range(samples):
         sim.run(duration / samples)
+        if writer is not None:
+            writer.write_frame(sim)
         z = sim.positions()[:, 2]
         times.append(sim.time)
         discharged.append(float(mass[z < -SPOUT].sum()))
         if k == samples // 2 - 1:
             snap = sim.positions()
+    if writer is not None:
+        writer.close()
     return {"name": name, "time_ms": times, "discharged_kg": discharged, "total_kg": float(mass.sum()),
             "n": int(sim.n), "dt_ms": sim.dt, "wall_s": time.perf_counter() - t0, "snapshot_ms": duration / 2,
             "snapshot": snap}
@@ -125,7 +133,8 @@ def main() -> None:
     ap.add_argument("--layers", type=int, default=8, help="lattice layers of the initial fill")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
-    results = [run_one(name, args.device, args.layers, args.duration) for name in presets.PRESETS]
+    results = [run_one(name, args.device, args.layers, args.duration,
+                       usd_path=os.path.join(args.out, f"funnel_study_{name}.usdc")) for name in presets.PRESETS]
     plot(results, os.path.join(args.out, "funnel_study.png"))
     summary = [{k: v for k, v in r.items() if k != "snapshot"} for r in results]
     with open(os.path.join(args.out, "funnel_study.json"), "w") as fh:

@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 import wdem
+from wdem.io import open_usd
 
 
 def shapes(scale: float):
@@ -84,6 +85,11 @@ def main(argv=None):
               f"{st.max_overlap:.2e} of the smaller radius, protrusion {st.max_protrusion:.2e} of the radius, "
               f"solid fraction {st.solid_fraction:.3f}")
         np.savez(os.path.join(args.out, f"pack_{name}.npz"), positions=x, radii=r)
+        writer = open_usd(os.path.join(args.out, f"pack_{name}.usdc"))  # the packing inside its body
+        if writer is not None:
+            writer.write(0.0, x, r)
+            writer.write_mesh(name, np.asarray(mesh.vertices), np.asarray(mesh.faces), time=0.0)
+            writer.close()
 
         cmap = plt.get_cmap("viridis")
         span = float(r.max() - r.min())

@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 import wdem
+from wdem.io import open_usd
 
 W = H = 40.0  # [mm]
 V_GRIP = 0.5  # [mm/ms] each grip
@@ -94,9 +95,14 @@ def main(argv=None):
     sim, x0, (c0, c1, y_c) = build(args.device, args.spacing, args.notch, args.precision)
     print(f"{sim.n} spheres, {sim.bonds.count} bonds, dt = {sim.dt:.3g} ms")
     t0 = time.perf_counter()
+    writer = open_usd(os.path.join(args.out, "precrack_glass.usdc"), sim)  # a frame per chunk
+    if writer is not None:
+        writer.write_frame(sim)
     chunks = 8
     for _ in range(chunks):
         sim.run(args.duration / chunks)
+        if writer is not None:
+            writer.write_frame(sim)
         br = sim.bonds.bond_pairs()[sim.bonds.broken_mask()]
         span = ""
         if len(br):
@@ -104,6 +110,8 @@ def main(argv=None):
             span = f", cracked between x = {mid[:, 0].min():.1f} and {mid[:, 0].max():.1f} mm"
         print(f"t = {sim.time:.4f} ms: {sim.bonds.broken_count()} bonds broken{span}")
     wall = time.perf_counter() - t0
+    if writer is not None:
+        writer.close()
     print(f"{sim.steps} steps in {wall:.1f} s")
     import matplotlib
 

@@ -113,6 +113,7 @@ def test_bonded_beam_example(tmp_path):
     # Fig. 14 at the coarsest level, briefly: the deflection is finite and of the order of beam theory
     out = run_script("bonded_beam", tmp_path, "--levels", "2", "--duration", "1")
     assert (tmp_path / "bonded_beam.png").stat().st_size > 10_000
+    assert (tmp_path / "bonded_beam_2.usdc").stat().st_size > 0  # the animated USD stage
     ratio = numbers_after(out, "(ratio")[0]
     assert 0.0 < ratio < 2.0
 
@@ -121,6 +122,7 @@ def test_concrete_cylinder_example(tmp_path):
     # Fig. 15 for the first 0.01 ms of the impact: the packing, bonds and stepping run, nothing breaks yet
     out = run_script("concrete_cylinder", tmp_path, "--duration", "0.01")
     assert (tmp_path / "concrete_cylinder.png").stat().st_size > 10_000
+    assert (tmp_path / "concrete_cylinder.usdc").stat().st_size > 0  # the animated USD stage
     broken = numbers_after(out, "ms:")
     assert broken and all(math.isfinite(b) and b >= 0 for b in broken)
 
@@ -129,6 +131,7 @@ def test_precrack_glass_example(tmp_path):
     # Fig. 16 for 0.01 ms: the pre-cracked plate pulled apart breaks bonds
     out = run_script("precrack_glass", tmp_path, "--duration", "0.01")
     assert (tmp_path / "precrack_glass.png").stat().st_size > 10_000
+    assert (tmp_path / "precrack_glass.usdc").stat().st_size > 0  # the animated USD stage
     assert numbers_after(out, "ms:")[-3] > 0  # bonds broken at the last report
 
 
@@ -138,6 +141,7 @@ def test_pack_shapes_example(tmp_path):
     assert (tmp_path / "pack_shapes.png").stat().st_size > 10_000
     for body in ("cylinder", "torus"):
         assert (tmp_path / f"pack_{body}.npz").exists()
+        assert (tmp_path / f"pack_{body}.usdc").stat().st_size > 0  # the packing and its body as USD
     assert all(x <= 1e-3 for x in numbers_after(out, "deepest overlap")[:1])
     for line in out.splitlines():
         if "protrusion" in line:

@@ -16,6 +16,7 @@ calls. The optional dependencies are imported only when a writer is created.
 
 from __future__ import annotations
 
+import logging
 import os
 from pathlib import Path
 
@@ -23,7 +24,9 @@ from .snapshot import load_snapshot, save_snapshot
 from .usd import UsdWriter
 from .vtk import VtkWriter
 
-__all__ = ["D3plotWriter", "UsdWriter", "VtkWriter", "load_snapshot", "open_writer", "save_snapshot"]
+__all__ = ["D3plotWriter", "UsdWriter", "VtkWriter", "load_snapshot", "open_usd", "open_writer", "save_snapshot"]
+
+log = logging.getLogger("wdem.io")
 
 
 def __getattr__(name: str):
@@ -51,3 +54,14 @@ def open_writer(path: str | os.PathLike, sim, **kwargs) -> UsdWriter | VtkWriter
     if p.suffix:
         raise ValueError(f"open_writer: unknown output type {p.suffix!r} (use .usdc, .usd, .usda, .pvd or a folder)")
     return VtkWriter.from_simulation(p, sim, **kwargs)
+
+
+def open_usd(path: str | os.PathLike, sim=None, **kwargs):
+    """A :class:`UsdWriter` at ``path`` (from ``sim`` when given: its prototypes and walls), or
+    ``None`` with a warning when usd-core is not installed, so that an example's plots and
+    numbers are still written (``pip install usd-core`` adds the stage)."""
+    try:
+        return UsdWriter.from_simulation(path, sim, **kwargs) if sim is not None else UsdWriter(path, **kwargs)
+    except ImportError as exc:
+        log.warning("wdem: no USD output (%s): pip install usd-core", exc)
+        return None
