@@ -43,6 +43,7 @@ import numpy as np
 import warp as wp
 
 import wdem
+from wdem.io import open_usd
 from wdem import presets
 
 RADIUS = 2.5  # sphere radius [mm] (0.9 to 1.0 of it)
@@ -150,14 +151,7 @@ def run_one(name: str, device: str, spheres: int, duration: float, samples: int,
     st0, st1 = model.state(), model.state()
     rest = model.particle_q.numpy().astype(np.float64)
     mass = model.particle_mass.numpy().astype(np.float64)[:, None]
-    writer = None
-    if usd_path:
-        try:
-            from wdem.io import UsdWriter
-
-            writer = UsdWriter.from_simulation(usd_path, sim)
-        except ImportError:
-            writer = None
+    writer = open_usd(usd_path, sim) if usd_path else None
     series = []
     every = max(1, steps // samples)
     t0 = time.perf_counter()

@@ -26,6 +26,7 @@ import numpy as np
 import warp as wp
 
 import wdem
+from wdem.io import open_usd
 
 RADIUS = 2.0e-3  # bead radius [m]
 RHO = 2500.0  # glass [kg/m^3]
@@ -91,14 +92,7 @@ def run(device: str, nx: int, nz: int, settle: float, depth: float, samples: int
     travel = (tip0 - surface) + depth
     steps = int(travel / SPEED / h)
     every = max(1, steps // samples)
-    writer = None
-    if usd_path:
-        try:
-            from wdem.io import UsdWriter
-
-            writer = UsdWriter.from_simulation(usd_path, sim)
-        except ImportError:
-            writer = None
+    writer = open_usd(usd_path, sim) if usd_path else None
     depth_hist, force_hist = [], []
     t0 = time.perf_counter()
     for k in range(steps):

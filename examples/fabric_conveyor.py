@@ -30,6 +30,7 @@ import numpy as np
 import warp as wp
 
 import wdem
+from wdem.io import open_usd
 from wdem import presets
 
 RADIUS = 2.5  # sphere radius [mm] (0.9 to 1.0 of it)
@@ -84,14 +85,7 @@ def run(device: str, rate_per_ms: float, duration: float, samples: int, usd_path
     every = max(1, steps // samples)
     st0, st1 = model.state(), model.state()
     mass = model.particle_mass.numpy().astype(np.float64)[:, None]
-    writer = None
-    if usd_path:
-        try:
-            from wdem.io import UsdWriter
-
-            writer = UsdWriter.from_simulation(usd_path, sim)
-        except ImportError:
-            writer = None
+    writer = open_usd(usd_path, sim) if usd_path else None
     t_hist, sag, present, fed = [], [], [], []
     t0 = time.perf_counter()
     for k in range(steps):
