@@ -265,6 +265,12 @@ def test_bad_input():
         link.step(state, 2.5 * sim.dt)
     with pytest.raises(ValueError, match="whole multiple"):
         wn.SolverDEM(particle_block_model(), dt=1e-4).step(state, state, None, None, 2.5e-4)
+    with pytest.raises(ValueError, match="float32"):
+        wn.SolverDEM(particle_block_model(), precision="float64")
+    with pytest.raises(TypeError, match="device"):
+        wn.SolverDEM(particle_block_model(), device="cpu")
+    with pytest.raises(ValueError, match="no particles"):
+        wn.SolverDEM(model)  # the box model has a body but no particles
 
 
 def test_bag_filling_example_runs(tmp_path):
