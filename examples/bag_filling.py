@@ -145,19 +145,20 @@ def bag_measures(sim, cloth_q: np.ndarray, rest: np.ndarray) -> dict:
 
 
 def run_one(name: str, device: str, spheres: int, duration: float, samples: int, usd_path: str | None):
+    import wdem.newton as wn
+
     link, sim, model, solver = make_coupled(name, device, spheres, duration)
     h = SUB_STEPS * sim.dt
     steps = max(1, int(round(duration / h)))
     st0, st1 = model.state(), model.state()
     rest = model.particle_q.numpy().astype(np.float64)
-    mass = model.particle_mass.numpy().astype(np.float64)[:, None]
     writer = open_usd(usd_path, sim) if usd_path else None
     series = []
     every = max(1, steps // samples)
     t0 = time.perf_counter()
     for k in range(steps):
         st0.clear_forces()
-        st0.particle_f.assign((-DRAG * mass * st0.particle_qd.numpy()).astype(np.float32))  # fabric drag
+        wn.apply_drag(model, st0, DRAG)  # fabric drag, on the device
         link.step(st0, h)
         solver.step(st0, st1, None, None, h)
         st0, st1 = st1, st0

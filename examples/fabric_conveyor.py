@@ -84,13 +84,12 @@ def run(device: str, rate_per_ms: float, duration: float, samples: int, usd_path
     steps = max(1, int(round(duration / h)))
     every = max(1, steps // samples)
     st0, st1 = model.state(), model.state()
-    mass = model.particle_mass.numpy().astype(np.float64)[:, None]
     writer = open_usd(usd_path, sim) if usd_path else None
     t_hist, sag, present, fed = [], [], [], []
     t0 = time.perf_counter()
     for k in range(steps):
         st0.clear_forces()
-        st0.particle_f.assign((-DRAG * mass * st0.particle_qd.numpy()).astype(np.float32))
+        wn.apply_drag(model, st0, DRAG)  # fabric drag, on the device
         link.step(st0, h)
         solver.step(st0, st1, None, None, h)
         st0, st1 = st1, st0

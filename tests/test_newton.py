@@ -128,11 +128,10 @@ def run_hammock(dem_steps, n_sub=2, damping=20.0):
     spheres below the fabric, spheres off the cloth), the final kinetic energy and the weight."""
     model = hammock(nx=16, kd=0.01)
     solver = newton.solvers.SolverVBD(model, iterations=5)
-    mass = model.particle_mass.numpy().astype(np.float64)[:, None]
     st0, st1 = model.state(), model.state()
 
     def damp(st):
-        st.particle_f.assign((-damping * mass * st.particle_qd.numpy()).astype(np.float32))
+        wn.apply_drag(model, st, damping)
 
     h = n_sub * 6.0e-4
     for _ in range(400):  # the cloth sags and settles alone (1 s)

@@ -17,8 +17,8 @@ try:
 except ImportError as exc:  # pragma: no cover - depends on the environment
     raise ImportError("wdem.newton needs Newton 1.8: pip install \"wdem[newton]\"") from exc
 
-from .coupling import CoupledBody, CoupledCloth, NewtonCoupling
+from .coupling import CoupledBody, CoupledCloth, NewtonCoupling, apply_drag
 from .shapes import body_shape_mesh, cloth_triangles
 from .solver import SolverDEM
 
-__all__ = ["NewtonCoupling", "CoupledCloth", "CoupledBody", "SolverDEM", "body_shape_mesh", "cloth_triangles"]
+__all__ = ["NewtonCoupling", "apply_drag", "CoupledCloth", "CoupledBody", "SolverDEM", "body_shape_mesh", "cloth_triangles"]

@@ -41,10 +41,10 @@ import warp as wp
 
 from ..feature import Feature
 from .kernels import (body_in, body_out, cloth_in, count_sub, gather_body, gather_cloth, make_coupling_kernels,
-                      particle_out)
+                      particle_drag, particle_out)
 from .shapes import body_shape_mesh, cloth_triangles
 
-__all__ = ["NewtonCoupling", "CoupledCloth", "CoupledBody"]
+__all__ = ["NewtonCoupling", "CoupledCloth", "CoupledBody", "apply_drag"]
 
 log = logging.getLogger("wdem")
 
@@ -312,3 +312,14 @@ class NewtonCoupling:
 def _alias(device) -> str:
     """A device's name ("cpu", "cuda:0") from a ``wp.Device`` or a string."""
     return str(getattr(device, "alias", device))
+
+
+def apply_drag(model, state, rate: float) -> None:
+    """Add a mass-proportional viscous drag ``-rate m v`` [force] to ``state.particle_f`` on the
+    device (``rate`` [1/time]; air drag on a fabric, which Newton's VBD cloth barely damps).
+    Call after ``state.clear_forces()``, before the coupling's and the solver's steps."""
+    rate = float(rate)
+    if not np.isfinite(rate) or rate < 0.0:
+        raise ValueError(f"apply_drag: rate must be finite and >= 0 [1/time], got {rate!r}")
+    wp.launch(particle_drag, model.particle_count, [state.particle_qd, model.particle_mass, rate, state.particle_f],
+              device=model.device)

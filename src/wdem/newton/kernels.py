@@ -156,3 +156,11 @@ def make_coupling_kernels(V):
         wp.atomic_add(acc, 1, t)
 
     return SimpleNamespace(cloth_sum=cloth_sum, body_sum=body_sum)
+
+
+@wp.kernel(enable_backward=False)
+def particle_drag(qd: wp.array(dtype=wp.vec3), mass: wp.array(dtype=float), rate: float,
+                  particle_f: wp.array(dtype=wp.vec3)):
+    """Viscous drag ``-rate m v`` on every Newton particle (zero for fixed ones, m = 0)."""
+    i = wp.tid()
+    particle_f[i] = particle_f[i] - rate * mass[i] * qd[i]
