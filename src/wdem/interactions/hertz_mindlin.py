@@ -131,6 +131,27 @@ class HertzMindlin(ContactLaw):
             return self.restitution
         return _clamped_restitution(self.normal_damping_ratio)
 
+    @staticmethod
+    def _wall_modulus(material, materials) -> np.ndarray:
+        """``E* = E / (1 - nu^2)`` of a sphere against a rigid wall [force/length^2]."""
+        ie = np.array([HertzMindlin._constants(m)[0] for m in materials], dtype=np.float64)
+        return 1.0 / ie[np.asarray(material)]
+
+    def wall_overlap(self, force, radius, material, materials):
+        """Hertz's static overlap ``(3 F / (4 E* sqrt r))^(2/3)`` [length] against a rigid wall."""
+        e_star = self._wall_modulus(material, materials)
+        return (3.0 * np.asarray(force, dtype=np.float64) / (4.0 * e_star * np.sqrt(radius))) ** (2.0 / 3.0)
+
+    def elastic_energy(self, overlap, radius, material, materials):
+        """``8/15 E* sqrt(r) d^(5/2)`` [energy] against a rigid wall."""
+        d = np.asarray(overlap, dtype=np.float64)
+        return 8.0 / 15.0 * self._wall_modulus(material, materials) * np.sqrt(radius) * d ** 2.5
+
+    def stiffness_hint(self, factor: float) -> str:
+        """Hertz overlaps scale as ``E^(-2/3)``: the Young's modulus that shrinks them by ``factor``."""
+        return (f"Hertz's overlap scales as E^(-2/3): a Young's modulus {factor ** -1.5:.3g} times the material's "
+                "(wdem.Material(youngs_modulus=...)) keeps it under 1%.")
+
     # ---------------------------------------------------------------- protocol (host)
     @staticmethod
     @lru_cache(maxsize=None)

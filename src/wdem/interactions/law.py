@@ -183,6 +183,22 @@ class ContactLaw:
         mapping (None otherwise)."""
         return None
 
+    def wall_overlap(self, force, radius, material, materials):
+        """Elastic overlap [length] of spheres of radius ``radius`` [length] and material indices
+        ``material`` (into ``materials``) pressed against a rigid wall by a steady normal force
+        ``force`` [force] (numpy arrays); None where the law has no closed form. Used by the
+        build-time soft-sphere check (:mod:`wdem.health`)."""
+        return None
+
+    def elastic_energy(self, overlap, radius, material, materials):
+        """Elastic energy [energy] of a wall contact at ``overlap`` [length] (numpy arrays, as
+        :meth:`wall_overlap`); an upper bound for a pair of the same spheres. None where unknown."""
+        return None
+
+    def stiffness_hint(self, factor: float) -> str:
+        """What to change so that static overlaps shrink by ``factor`` (< 1) [-]: a sentence."""
+        return f"Make the contact stiffer (overlaps must shrink by a factor {factor:.3g})."
+
     def describe(self) -> str:
         return repr(self)
 

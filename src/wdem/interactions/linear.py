@@ -252,6 +252,29 @@ class ContactModel(ContactLaw):
         its ``clamp_normal``."""
         return ContactModel.restitution(self.ndamp, self.clamp_normal)
 
+    def _wall_stiffness(self, radius, material, materials) -> np.ndarray:
+        """Normal stiffness against a plane [force/length]: ``NORMK kappa r``, or ``|NORMK|``."""
+        radius = np.asarray(radius, dtype=np.float64)
+        if self.normk < 0.0:
+            return np.full_like(radius, abs(self.normk))
+        kappa = np.array([m.bulk_modulus for m in materials], dtype=np.float64)[np.asarray(material)]
+        return self.normk * kappa * radius
+
+    def wall_overlap(self, force, radius, material, materials):
+        """Static overlap ``F / K_n`` [length] against a plane (see :meth:`ContactLaw.wall_overlap`)."""
+        return np.asarray(force, dtype=np.float64) / self._wall_stiffness(radius, material, materials)
+
+    def elastic_energy(self, overlap, radius, material, materials):
+        """``1/2 K_n d^2`` [energy] against a plane."""
+        d = np.asarray(overlap, dtype=np.float64)
+        return 0.5 * self._wall_stiffness(radius, material, materials) * d * d
+
+    def stiffness_hint(self, factor: float) -> str:
+        """The NORMK that shrinks the static overlaps by ``factor`` (the overlap is ``F / K_n``)."""
+        what = "|NORMK| (the stiffness itself)" if self.normk < 0.0 else "NORMK"
+        return (f"Raise {what} from {abs(self.normk):.4g} to at least {abs(self.normk) / factor:.4g} "
+                f"(ContactModel(normk={self.normk / factor:.4g})) to keep it under 1%.")
+
     @staticmethod
     def restitution(ndamp: float, clamp_normal: bool = True) -> float:
         """Normal restitution coefficient [-] of the linear spring-dashpot with damping ratio
