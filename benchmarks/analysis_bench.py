@@ -6,10 +6,18 @@ wall time of ``sim.contacts()`` (the gather kernels, the count read and the host
 ``coarse_grain(sim, Grid(..., (G, G, G)), width=r)`` with the contact stress (its contacts given,
 so the two are timed apart). ``--mesh-floor``: the floor is a mesh wall of 2 x 16^2 triangles
 instead of the plane, so ``sim.contacts()`` also runs the wall kernel's two gather modes (and the
-step time is reported beside it). Writes a JSON record with ``--out``.
+step time is reported beside it). ``--fabric`` also times ``coarse_grain(..., fabric=True)``.
+Writes a JSON record with ``--out``.
 
-    python benchmarks/analysis_bench.py --device cpu --sides 10 14 18 22
-    python benchmarks/analysis_bench.py --device cuda:0 --sides 100 --grid 100
+``--bed-cache FILE``: the bed is settled for ``--settle`` s once with ``bed.settled_bed_cached``
+(the lattice dropped at dt = 1e-4 s, friction 0.5) and kept in FILE (.npz); the timed simulation is
+built from the settled positions and velocities and stepped for 0.01 s so that its tangential
+contact histories exist. Without it the lattice is dropped for ``--settle`` s in the timed
+simulation itself (on the CPU keep it short; 0.05 s leaves the lattice barely in contact).
+
+    python benchmarks/analysis_bench.py --device cpu --sides 10 14 18 22 --settle 0.3
+    python benchmarks/analysis_bench.py --device cuda:0 --sides 100 --grid 100 --settle 1.3333 \
+        --bed-cache bed100_analysis.npz --fabric --out analysis_cuda.json
 """
 
 import argparse
@@ -25,7 +33,7 @@ import warp as wp
 import wdem
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bed import R, bed_scene, lattice  # noqa: E402
+from bed import R, bed_scene, lattice, settled_bed_cached  # noqa: E402
 
 from wdem.analysis import Grid, coarse_grain  # noqa: E402
 
@@ -60,17 +68,31 @@ def main(argv=None) -> dict:
     ap.add_argument("--settle", type=float, default=0.05, help="settling time before timing [s]")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--mesh-floor", action="store_true", help="floor as a mesh wall (wall contacts gathered)")
+    ap.add_argument("--bed-cache", default=None,
+                    help="settle each bed once and keep it in this .npz (one side per file: with several "
+                         "sides, the side is put before the suffix)")
+    ap.add_argument("--fabric", action="store_true", help="also time coarse_grain with the fabric tensor")
     ap.add_argument("--out", default=None, help="JSON record")
     args = ap.parse_args(argv)
     rows = []
     for side in args.sides:
-        x, rad, box = lattice(side)
-        scene = bed_scene(x, rad, box)
+        t0 = time.perf_counter()
+        if args.bed_cache:
+            cache = args.bed_cache
+            if len(args.sides) > 1:
+                p = Path(cache)
+                cache = str(p.with_name(f"{p.stem}_{side}{p.suffix or '.npz'}"))
+            x, rad, box, v, w = settled_bed_cached(side, args.device, args.settle, 0.0, cache)
+            scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w)
+        else:
+            x, rad, box = lattice(side)
+            scene = bed_scene(x, rad, box)
         if args.mesh_floor:
             scene.planes.pop(0)  # the floor plane (bed_scene adds it first)
             scene.add_mesh(floor_mesh(box, 16), coupling=wdem.SurfaceCoupling(contact=scene.contact))
         sim = scene.build(device=args.device, dt=1e-4)
-        sim.run(args.settle)
+        sim.run(0.01 if args.bed_cache else args.settle)
+        t_prep = time.perf_counter() - t0
         t_c, net = timed(sim.contacts, sim.device, args.repeats)
         t_s, _ = timed(lambda: sim.step(1), sim.device, args.repeats)
         g = args.grid or side
@@ -78,12 +100,18 @@ def main(argv=None) -> dict:
         t_g, _ = timed(lambda: coarse_grain(sim, grid, R, contacts=net), sim.device, args.repeats)
         row = {"side": side, "n": sim.n, "contacts": len(net), "wall_contacts": int(np.sum(net.j < -sim.n_planes)),
                "grid": g, "contacts_s": t_c, "step_s": t_s, "coarse_s": t_g,
-               "contacts_ns_per_sphere": 1e9 * t_c / sim.n, "coarse_ns_per_sphere": 1e9 * t_g / sim.n}
+               "contacts_ns_per_sphere": 1e9 * t_c / sim.n, "coarse_ns_per_sphere": 1e9 * t_g / sim.n,
+               "settle_s": args.settle, "bed_cache": bool(args.bed_cache), "prepare_s": t_prep}
+        fab = ""
+        if args.fabric:
+            t_f, _ = timed(lambda: coarse_grain(sim, grid, R, contacts=net, fabric=True), sim.device, args.repeats)
+            row["coarse_fabric_s"] = t_f
+            fab = f"  with fabric {1e3 * t_f:9.2f} ms"
         rows.append(row)
         print(f"N = {sim.n:>9d}  contacts {len(net):>9d}  sim.contacts() {1e3 * t_c:9.2f} ms  "
               f"step {1e3 * t_s:9.2f} ms  "
-              f"coarse_grain {g}^3 {1e3 * t_g:9.2f} ms  ({row['contacts_ns_per_sphere']:.0f}, "
-              f"{row['coarse_ns_per_sphere']:.0f} ns/sphere)", flush=True)
+              f"coarse_grain {g}^3 {1e3 * t_g:9.2f} ms{fab}  ({row['contacts_ns_per_sphere']:.0f}, "
+              f"{row['coarse_ns_per_sphere']:.0f} ns/sphere; bed ready in {t_prep:.0f} s)", flush=True)
     if len(rows) >= 2:
         n = np.array([r["n"] for r in rows], float)
         for key in ("contacts_s", "coarse_s"):

@@ -174,6 +174,71 @@ def test_density_integrates_to_the_mass(bed):
     assert np.allclose(gp.density, g.density[8:12, 8:12, 6].reshape(-1), rtol=0.05)
 
 
+def _brute_force_fields(sim, net, where, w, kernel):
+    """The coarse-grained density, contact stress and fabric of the module's definitions, summed
+    over every source for every voxel (point) with numpy: no binning, no cutoff shortcuts."""
+    from scipy.special import erf
+
+    x = sim.positions().astype(np.float64)
+    m = sim.masses().astype(np.float64)
+    vol = 4.0 / 3.0 * math.pi * sim.radii().astype(np.float64) ** 3
+    b = net.branch.astype(np.float64)
+    ns = np.clip(np.ceil(2.0 * np.linalg.norm(b, axis=1) / w), 1, 16).astype(int)
+    k = np.repeat(np.arange(len(net)), ns)
+    q = np.concatenate([np.arange(n) for n in ns])
+    sx = x[net.i[k]] - ((q + 0.5) / ns[k])[:, None] * b[k]
+    sval = -(net.force[k, :, None] * b[k, None, :]).reshape(-1, 9) / ns[k, None]
+    pair = net.j >= 0
+    fx = np.concatenate([x[net.i], x[net.j[pair]]])
+    fn = np.concatenate([net.normal, net.normal[pair]])
+    fv = np.concatenate([vol[net.i], vol[net.j[pair]]])
+    fval = (fv[:, None, None] * fn[:, :, None] * fn[:, None, :]).reshape(-1, 9)
+    if isinstance(where, Grid):
+        h = where.spacing
+        c = 3.0 * w
+
+        def weights(p):  # (S, n_a) voxel means of the truncated Gaussian, per axis
+            out = []
+            for a in range(3):
+                faces = where.lo[a] + np.arange(where.shape[a] + 1) * h[a]
+                e = erf(np.clip(faces[None, :] - p[:, a, None], -c, c) / (math.sqrt(2.0) * w))
+                out.append(np.diff(e, axis=1) / (2.0 * math.erf(3.0 / math.sqrt(2.0)) * h[a]))
+            return out
+
+        def field(p, val):
+            wx, wy, wz = weights(p)
+            return np.einsum("sa,sb,sc,sk->abck", wx, wy, wz, val, optimize=True)
+    else:
+        c = math.sqrt(12.0) * w
+
+        def field(p, val):
+            d2 = ((where[:, None, :] - p[None, :, :]) ** 2).sum(axis=2)
+            s = np.sqrt(d2) / c
+            phi = np.where(s < 1.0, 105.0 / (16.0 * math.pi * c**3) * (1 + s**2 * (-6 + s * (8 - 3 * s))), 0.0)
+            return phi @ val
+
+    return field(x, m[:, None])[..., 0], field(sx, sval), field(fx, fval)
+
+
+def test_binned_gather_is_the_sum_over_all_sources(bed):
+    sim, box = bed
+    net = sim.contacts()
+    w = 0.004
+    # a grid that cuts through the bed (sources outside it whose support reaches in, and sources
+    # out of reach on every side), anisotropic voxels: 4, 10 and 3 voxels of support window per
+    # axis, so bins of one and of two first voxels
+    grid = Grid((0.01, -0.02, 0.0), (0.08, 0.12, 0.06), (7, 47, 4))
+    pts = np.random.default_rng(3).uniform((-0.01, -0.01, -0.01), (box + 0.01, box + 0.01, 0.12), (80, 3))
+    for where, kernel in ((grid, "gaussian"), (pts, "lucy")):
+        cg = coarse_grain(sim, where, w, kernel=kernel, contacts=net, fabric=True)
+        rho, sig, fab = _brute_force_fields(sim, net, where, w, kernel)
+        # the same sums in another order: float64 rounding, 1e-12 of the field's largest value
+        for got, ref in ((cg.density, rho), (cg.contact_stress, sig), (cg.fabric, fab)):
+            ref = ref.reshape(got.shape)
+            assert np.abs(ref).max() > 0.0
+            assert np.abs(got - ref).max() < 1e-12 * np.abs(ref).max(), kernel
+
+
 def test_vertical_stress_is_the_weight_above(bed, tmp_path):
     sim, box = bed
     w = 0.005

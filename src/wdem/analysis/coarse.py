@@ -45,15 +45,28 @@ state: a static packing's ``sigma_c`` balances its weight exactly.
 Weinhart et al. find fields independent of ``w`` for ``w`` between about a particle radius and a
 diameter in a steady flow; smaller widths resolve layering, larger ones smooth gradients.
 
-**Evaluation** (on the device, float64 accumulation). On a :class:`Grid` (voxels), the fields are
-voxel averages: for the Gaussian the average of ``phi`` over each voxel is exact (a product of
-erf differences), so the fields summed over the voxels times the voxel volume give the totals to
-rounding (mass, momentum, ``-sum f (x) b``) when the kernel's support lies inside the grid. For
-Lucy the voxel centre's value stands for the voxel (the totals then hold to the quadrature
-error, about ``1e-4`` relative at ``c / h = 4`` and falling fast). At ``points``, the fields are
-the kernel's point values. Each sphere, contact sample and fabric entry is scattered onto the
-voxels (points) within the cutoff with atomic adds: the last bits of a CUDA result may vary from
-run to run.
+**Evaluation** (on the device, float64 accumulation, no atomics). On a :class:`Grid` (voxels), the
+fields are voxel averages: for the Gaussian the average of ``phi`` over each voxel is exact (a
+product of erf differences), so the fields summed over the voxels times the voxel volume give the
+totals to rounding (mass, momentum, ``-sum f (x) b``) when the kernel's support lies inside the
+grid. For Lucy the voxel centre's value stands for the voxel (the totals then hold to the
+quadrature error, about ``1e-4`` relative at ``c / h = 4`` and falling fast). At ``points``, the
+fields are the kernel's point values.
+
+The sources (spheres, contact-branch samples, fabric entries) are gathered, not scattered: one
+thread per source writes its value, a bin key and, for the Gaussian on a grid, its three per-axis
+tables of voxel weights (``K = floor(2 c / h) + 2`` voxels per axis from the voxel of ``x - c``,
+erf differences at shared voxel faces, so ``K + 1`` erf evaluations per axis instead of one per
+voxel touched); the keys are sorted with their source indices (a stable radix sort), the sorted
+runs give each bin its sources, and one thread per voxel (or point) sums the sources of the bins
+within its reach and writes its own sums. The bins are blocks of ``B = max(1, floor((K + 1) / 4))``
+first voxels per axis on a grid (so a voxel visits at most ``ceil((K - 1) / B) + 1`` bins per axis
+and rejects a source with three integer compares), cubes of half the cutoff around points. A
+contact's branch samples are gathered in one pass per sample index (at most 16). The bins, and the
+sources in a bin, are visited in a fixed order (source index within a bin), so a result repeats
+bitwise from run to run on a device, and no float64 atomic is issued (they are slow and contended
+on GPUs); on the CPU the work is the scatter's. The cost is linear in the sources and the voxels
+(points) for a fixed ``c / h``.
 
 :func:`write_vti` writes the fields of a grid as VTK image data (``.vti``) for ParaView.
 """
@@ -173,22 +186,23 @@ class CoarseFields:
         return a.sum(axis=(0, 1, 2)) * self.grid.voxel_volume
 
 
+BIG = 1.0e9  # clamp of the bin coordinate before its integer conversion (sources far outside)
+
+
 @lru_cache(maxsize=None)
 def _kernels(kind: str):
-    """Scatter kernels of one coarse-graining kernel (grid and point variants, three value sizes)."""
+    """Binning and gather kernels of one coarse-graining kernel (grid and point variants, three
+    value sizes): sources (spheres, contact-branch samples, fabric entries) are keyed by bin, sorted,
+    and one thread per output voxel (point) gathers the sources of the bins in its reach."""
     gauss = kind == "gaussian"
     zero = wp.float64(0.0)
     one = wp.float64(1.0)
+    half = wp.float64(0.5)
 
     @wp.func
     def g_cdf(u: wp.float64, w: wp.float64, c: wp.float64):
         # erf of the clipped offset: differences give the truncated Gaussian's voxel mass
         return wp.erf(wp.clamp(u, -c, c) / (wp.float64(1.4142135623730951) * w))
-
-    @wp.func
-    def axis_weight(x: wp.float64, a: wp.float64, h: wp.float64, w: wp.float64, c: wp.float64, e2h: wp.float64):
-        # mean of the 1D truncated Gaussian centred at x over the voxel [a, a + h]
-        return (g_cdf(a + h - x, w, c) - g_cdf(a - x, w, c)) * e2h
 
     @wp.func
     def lucy(r2: wp.float64, c: wp.float64, norm: wp.float64):
@@ -210,150 +224,261 @@ def _kernels(kind: str):
         return out
 
     @wp.func
-    def voxel_range(x: wp.float64, lo: wp.float64, h: wp.float64, c: wp.float64, n: int):
-        a = int(wp.floor((x - c - lo) / h))
-        b = int(wp.floor((x + c - lo) / h))
-        return wp.max(a, 0), wp.min(b, n - 1)
-
-    def make(Vk):
-        @wp.func
-        def splat_grid(acc: wp.array(dtype=Vk), x: vec3d, val: Vk, lo: vec3d, h: vec3d, dims: wp.vec3i,
-                       w: wp.float64, c: wp.float64, norm: wp.float64):
-            # norm: 1 / (2 erf(c / (sqrt 2 w)) h_a)^(per axis) folded into e2h for the Gaussian; Lucy's constant
-            x0, x1 = voxel_range(x[0], lo[0], h[0], c, dims[0])
-            y0, y1 = voxel_range(x[1], lo[1], h[1], c, dims[1])
-            z0, z1 = voxel_range(x[2], lo[2], h[2], c, dims[2])
-            for ix in range(x0, x1 + 1):
-                ax = lo[0] + wp.float64(ix) * h[0]
-                wx = one
-                if wp.static(gauss):
-                    wx = axis_weight(x[0], ax, h[0], w, c, norm / h[0])
-                for iy in range(y0, y1 + 1):
-                    ay = lo[1] + wp.float64(iy) * h[1]
-                    wy = one
-                    if wp.static(gauss):
-                        wy = axis_weight(x[1], ay, h[1], w, c, norm / h[1])
-                    for iz in range(z0, z1 + 1):
-                        az = lo[2] + wp.float64(iz) * h[2]
-                        wt = zero
-                        if wp.static(gauss):
-                            wt = wx * wy * axis_weight(x[2], az, h[2], w, c, norm / h[2])
-                        else:
-                            half = wp.float64(0.5)
-                            d = vec3d(ax + half * h[0], ay + half * h[1], az + half * h[2]) - x
-                            wt = lucy(wp.dot(d, d), c, norm)
-                        if wt != zero:
-                            wp.atomic_add(acc, (ix * dims[1] + iy) * dims[2] + iz, wt * val)
-
-        @wp.func
-        def splat_points(acc: wp.array(dtype=Vk), x: vec3d, val: Vk, grid: wp.uint64, pts: wp.array(dtype=vec3d),
-                         w: wp.float64, c: wp.float64, norm: wp.float64, reach: float):
-            xq = wp.vec3(wp.float32(x[0]), wp.float32(x[1]), wp.float32(x[2]))
-            for k in wp.hash_grid_query(grid, xq, reach):
-                wt = point_weight(pts[k] - x, w, c, norm)
-                if wt != zero:
-                    wp.atomic_add(acc, k, wt * val)
-
-        return splat_grid, splat_points
-
-    g11, p11 = make(vec11d)
-    g9, p9 = make(vec9d)
-    g6, p6 = make(vec6d)
+    def ifloor(u: wp.float64):
+        return int(wp.floor(wp.clamp(u, wp.float64(-BIG), wp.float64(BIG))))
 
     @wp.func
-    def particle_value(m: wp.float64, vol: wp.float64, v: vec3d):
+    def first_voxels(p: vec3d, lo: vec3d, h: vec3d, c: wp.float64):
+        # the first voxel of the source's support along each axis (the voxel of p - c)
+        return wp.vec3i(ifloor((p[0] - c - lo[0]) / h[0]), ifloor((p[1] - c - lo[1]) / h[1]),
+                        ifloor((p[2] - c - lo[2]) / h[2]))
+
+    @wp.func
+    def grid_key(p: vec3d, lo: vec3d, h: vec3d, c: wp.float64, dims: wp.vec3i, K: wp.vec3i, B: wp.vec3i,
+                 nb: wp.vec3i, sentinel: int):
+        # bin of the shifted first voxel u = k0 + K - 1 in [0, n + K - 2], B voxels per bin and axis;
+        # a source whose window of K voxels misses the grid gets the sentinel (sorted last, never read)
+        k0 = first_voxels(p, lo, h, c)
+        key = int(0)
+        ok = True
+        for a in range(3):
+            u = k0[a] + K[a] - 1
+            if u < 0 or k0[a] > dims[a] - 1:
+                ok = False
+            else:
+                key = key * nb[a] + u // B[a]
+        if not ok:
+            key = sentinel
+        return key, k0
+
+    @wp.func
+    def point_key(p: vec3d, plo: vec3d, s: wp.float64, nb: wp.vec3i, sentinel: int):
+        key = int(0)
+        ok = True
+        for a in range(3):
+            q = ifloor((p[a] - plo[a]) / s)
+            if q < 0 or q > nb[a] - 1:
+                ok = False
+            else:
+                key = key * nb[a] + q
+        if not ok:
+            key = sentinel
+        return key
+
+    @wp.func
+    def axis_table(table: wp.array(dtype=wp.float64), row: int, p: wp.float64, k0: int, Ka: int, lo: wp.float64,
+                   h: wp.float64, w: wp.float64, c: wp.float64, e2h: wp.float64):
+        # voxel means of the 1D truncated Gaussian centred at p over voxels k0 .. k0 + Ka - 1: erf
+        # differences at shared voxel faces (exactly zero beyond the cutoff)
+        e0 = g_cdf(lo + wp.float64(k0) * h - p, w, c)
+        for o in range(Ka):
+            e1 = g_cdf(lo + wp.float64(k0 + o + 1) * h - p, w, c)
+            table[row + o] = (e1 - e0) * e2h
+            e0 = e1
+
+    @wp.func
+    def key_source(i: int, p: vec3d, live: bool, points: int, lo: vec3d, h: vec3d, dims: wp.vec3i, K: wp.vec3i,
+                   B: wp.vec3i, nb: wp.vec3i, sentinel: int, w: wp.float64, c: wp.float64, norm: wp.float64,
+                   s: wp.float64, spos: wp.array(dtype=vec3d), keys: wp.array(dtype=int), ids: wp.array(dtype=int),
+                   k0s: wp.array(dtype=wp.vec3i), table: wp.array(dtype=wp.float64)):
+        # points: plo = lo, bin side s; grid: voxel lattice lo, h, dims with windows K and bins B
+        spos[i] = p
+        ids[i] = i
+        key = sentinel
+        if live:
+            if points != 0:
+                key = point_key(p, lo, s, nb, sentinel)
+            else:
+                key, k0 = grid_key(p, lo, h, c, dims, K, B, nb, sentinel)
+                if wp.static(gauss):
+                    if key != sentinel:
+                        k0s[i] = k0
+                        row = i * (K[0] + K[1] + K[2])
+                        axis_table(table, row, p[0], k0[0], K[0], lo[0], h[0], w, c, norm / h[0])
+                        axis_table(table, row + K[0], p[1], k0[1], K[1], lo[1], h[1], w, c, norm / h[1])
+                        axis_table(table, row + K[0] + K[1], p[2], k0[2], K[2], lo[2], h[2], w, c, norm / h[2])
+        keys[i] = key
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def particles_src(x: wp.array(dtype=vec3d), v: wp.array(dtype=vec3d), m: wp.array(dtype=wp.float64),
+                      vol: wp.array(dtype=wp.float64), points: int, lo: vec3d, h: vec3d, dims: wp.vec3i,
+                      K: wp.vec3i, B: wp.vec3i, nb: wp.vec3i, sentinel: int, w: wp.float64, c: wp.float64,
+                      norm: wp.float64, s: wp.float64, spos: wp.array(dtype=vec3d), keys: wp.array(dtype=int),
+                      ids: wp.array(dtype=int), k0s: wp.array(dtype=wp.vec3i), table: wp.array(dtype=wp.float64),
+                      vals: wp.array(dtype=vec11d)):
+        i = wp.tid()
+        mi = m[i]
+        vi = v[i]
         out = vec11d()
-        out[0] = m
-        out[1] = vol
-        out[2] = m * v[0]
-        out[3] = m * v[1]
-        out[4] = m * v[2]
-        out[5] = m * v[0] * v[0]
-        out[6] = m * v[1] * v[1]
-        out[7] = m * v[2] * v[2]
-        out[8] = m * v[0] * v[1]
-        out[9] = m * v[0] * v[2]
-        out[10] = m * v[1] * v[2]
-        return out
+        out[0] = mi
+        out[1] = vol[i]
+        out[2] = mi * vi[0]
+        out[3] = mi * vi[1]
+        out[4] = mi * vi[2]
+        out[5] = mi * vi[0] * vi[0]
+        out[6] = mi * vi[1] * vi[1]
+        out[7] = mi * vi[2] * vi[2]
+        out[8] = mi * vi[0] * vi[1]
+        out[9] = mi * vi[0] * vi[2]
+        out[10] = mi * vi[1] * vi[2]
+        vals[i] = out
+        key_source(i, x[i], True, points, lo, h, dims, K, B, nb, sentinel, w, c, norm, s, spos, keys, ids, k0s,
+                   table)
 
     @wp.func
     def samples(b: vec3d, w: wp.float64):
         ns = int(wp.ceil(wp.float64(2.0) * wp.length(b) / w))
         return wp.clamp(ns, 1, 16)
 
-    @wp.func
-    def contact_value(f: vec3d, b: vec3d, scale: wp.float64):
+    @wp.kernel(module="unique", enable_backward=False)
+    def max_samples(b: wp.array(dtype=vec3d), w: wp.float64, out: wp.array(dtype=int)):
+        k = wp.tid()
+        ns = samples(b[k], w)
+        if ns > out[0]:  # a stale read only costs an extra atomic; the atomic max decides
+            wp.atomic_max(out, 0, ns)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def contacts_src(x: wp.array(dtype=vec3d), ri: wp.array(dtype=int), b: wp.array(dtype=vec3d),
+                     f: wp.array(dtype=vec3d), q: int, points: int, lo: vec3d, h: vec3d, dims: wp.vec3i,
+                     K: wp.vec3i, B: wp.vec3i, nb: wp.vec3i, sentinel: int, w: wp.float64, c: wp.float64,
+                     norm: wp.float64, s: wp.float64, spos: wp.array(dtype=vec3d), keys: wp.array(dtype=int),
+                     ids: wp.array(dtype=int), k0s: wp.array(dtype=wp.vec3i), table: wp.array(dtype=wp.float64),
+                     vals: wp.array(dtype=vec9d)):
+        # sample q of contact k's branch line: x_i - (q + 1/2) / n_s b, carrying -f (x) b / n_s
+        k = wp.tid()
+        bk = b[k]
+        fk = f[k]
+        ns = samples(bk, w)
+        scale = one / wp.float64(ns)
         out = vec9d()
         for a in range(3):
-            for q in range(3):
-                out[a * 3 + q] = -scale * f[a] * b[q]
-        return out
+            for e in range(3):
+                out[a * 3 + e] = -scale * fk[a] * bk[e]
+        vals[k] = out
+        t = (wp.float64(q) + half) / wp.float64(ns)
+        key_source(k, x[ri[k]] - t * bk, q < ns, points, lo, h, dims, K, B, nb, sentinel, w, c, norm, s, spos,
+                   keys, ids, k0s, table)
 
-    @wp.func
-    def fabric_value(nrm: vec3d, vol: wp.float64):
+    @wp.kernel(module="unique", enable_backward=False)
+    def fabric_src(x: wp.array(dtype=vec3d), vol: wp.array(dtype=wp.float64), ri: wp.array(dtype=int),
+                   rj: wp.array(dtype=int), nrm: wp.array(dtype=vec3d), n_c: int, points: int, lo: vec3d, h: vec3d,
+                   dims: wp.vec3i, K: wp.vec3i, B: wp.vec3i, nb: wp.vec3i, sentinel: int, w: wp.float64,
+                   c: wp.float64, norm: wp.float64, s: wp.float64, spos: wp.array(dtype=vec3d),
+                   keys: wp.array(dtype=int), ids: wp.array(dtype=int), k0s: wp.array(dtype=wp.vec3i),
+                   table: wp.array(dtype=wp.float64), vals: wp.array(dtype=vec6d)):
+        # entry e < n_c: contact e at its sphere i; e >= n_c: contact e - n_c at sphere j (pairs only)
+        e = wp.tid()
+        k = e
+        row = int(0)
+        live = True
+        if e < n_c:
+            row = ri[k]
+        else:
+            k = e - n_c
+            row = rj[k]
+            if row < 0:
+                live = False
+                row = 0
+        nk = nrm[k]
+        vi = vol[row]
         out = vec6d()
-        out[0] = vol * nrm[0] * nrm[0]
-        out[1] = vol * nrm[1] * nrm[1]
-        out[2] = vol * nrm[2] * nrm[2]
-        out[3] = vol * nrm[0] * nrm[1]
-        out[4] = vol * nrm[0] * nrm[2]
-        out[5] = vol * nrm[1] * nrm[2]
-        return out
+        out[0] = vi * nk[0] * nk[0]
+        out[1] = vi * nk[1] * nk[1]
+        out[2] = vi * nk[2] * nk[2]
+        out[3] = vi * nk[0] * nk[1]
+        out[4] = vi * nk[0] * nk[2]
+        out[5] = vi * nk[1] * nk[2]
+        vals[e] = out
+        key_source(e, x[row], live, points, lo, h, dims, K, B, nb, sentinel, w, c, norm, s, spos, keys, ids, k0s,
+                   table)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def particles_grid(x: wp.array(dtype=vec3d), v: wp.array(dtype=vec3d), m: wp.array(dtype=wp.float64),
-                       vol: wp.array(dtype=wp.float64), lo: vec3d, h: vec3d, dims: wp.vec3i, w: wp.float64,
-                       c: wp.float64, norm: wp.float64, acc: wp.array(dtype=vec11d)):
+    def bin_ranges(keys: wp.array(dtype=int), n: int, start: wp.array(dtype=int), end: wp.array(dtype=int)):
+        # the sorted keys' runs: bin k holds sorted entries start[k] .. end[k] - 1 (empty: 0 .. -1)
         i = wp.tid()
-        g11(acc, x[i], particle_value(m[i], vol[i], v[i]), lo, h, dims, w, c, norm)
+        k = keys[i]
+        if i == 0:
+            start[k] = i
+        elif keys[i - 1] != k:
+            start[k] = i
+        if i == n - 1:
+            end[k] = i + 1
+        elif keys[i + 1] != k:
+            end[k] = i + 1
 
-    @wp.kernel(module="unique", enable_backward=False)
-    def particles_points(x: wp.array(dtype=vec3d), v: wp.array(dtype=vec3d), m: wp.array(dtype=wp.float64),
-                         vol: wp.array(dtype=wp.float64), grid: wp.uint64, pts: wp.array(dtype=vec3d), w: wp.float64,
-                         c: wp.float64, norm: wp.float64, reach: float, acc: wp.array(dtype=vec11d)):
-        i = wp.tid()
-        p11(acc, x[i], particle_value(m[i], vol[i], v[i]), grid, pts, w, c, norm, reach)
+    def make(Vk):
+        @wp.kernel(module="unique", enable_backward=False)
+        def gather_grid(start: wp.array(dtype=int), end: wp.array(dtype=int), ids: wp.array(dtype=int),
+                        spos: wp.array(dtype=vec3d), k0s: wp.array(dtype=wp.vec3i),
+                        table: wp.array(dtype=wp.float64), vals: wp.array(dtype=Vk), lo: vec3d, h: vec3d,
+                        dims: wp.vec3i, K: wp.vec3i, B: wp.vec3i, nb: wp.vec3i, c: wp.float64, norm: wp.float64,
+                        acc: wp.array(dtype=Vk)):
+            # one thread per voxel: the sources whose window of K voxels holds it lie in the bins of
+            # u = ix .. ix + K - 1 per axis; bins and each bin's sources (by index) in a fixed order
+            vid = wp.tid()
+            iz = vid % dims[2]
+            iy = (vid // dims[2]) % dims[1]
+            ix = vid // (dims[1] * dims[2])
+            rl = K[0] + K[1] + K[2]
+            ctr = vec3d(lo[0] + (wp.float64(ix) + half) * h[0], lo[1] + (wp.float64(iy) + half) * h[1],
+                        lo[2] + (wp.float64(iz) + half) * h[2])
+            tot = Vk()
+            for bx in range(ix // B[0], wp.min((ix + K[0] - 1) // B[0], nb[0] - 1) + 1):
+                for by in range(iy // B[1], wp.min((iy + K[1] - 1) // B[1], nb[1] - 1) + 1):
+                    for bz in range(iz // B[2], wp.min((iz + K[2] - 1) // B[2], nb[2] - 1) + 1):
+                        cell = (bx * nb[1] + by) * nb[2] + bz
+                        for j in range(start[cell], end[cell]):
+                            src = ids[j]
+                            wt = zero
+                            if wp.static(gauss):
+                                k0 = k0s[src]
+                                ox = ix - k0[0]
+                                oy = iy - k0[1]
+                                oz = iz - k0[2]
+                                if ox >= 0 and ox < K[0] and oy >= 0 and oy < K[1] and oz >= 0 and oz < K[2]:
+                                    row = src * rl
+                                    wt = table[row + ox] * table[row + K[0] + oy] * table[row + K[0] + K[1] + oz]
+                            else:
+                                d = ctr - spos[src]
+                                wt = lucy(wp.dot(d, d), c, norm)
+                            if wt != zero:
+                                tot = tot + wt * vals[src]
+            acc[vid] = acc[vid] + tot
 
-    @wp.kernel(module="unique", enable_backward=False)
-    def contacts_grid(xi: wp.array(dtype=vec3d), b: wp.array(dtype=vec3d), f: wp.array(dtype=vec3d), lo: vec3d,
-                      h: vec3d, dims: wp.vec3i, w: wp.float64, c: wp.float64, norm: wp.float64,
-                      acc: wp.array(dtype=vec9d)):
-        k = wp.tid()
-        bk = b[k]
-        ns = samples(bk, w)
-        val = contact_value(f[k], bk, one / wp.float64(ns))
-        for q in range(ns):
-            s = (wp.float64(q) + wp.float64(0.5)) / wp.float64(ns)
-            g9(acc, xi[k] - s * bk, val, lo, h, dims, w, c, norm)
+        @wp.kernel(module="unique", enable_backward=False)
+        def gather_points(start: wp.array(dtype=int), end: wp.array(dtype=int), ids: wp.array(dtype=int),
+                          spos: wp.array(dtype=vec3d), vals: wp.array(dtype=Vk), pts: wp.array(dtype=vec3d),
+                          plo: vec3d, s: wp.float64, nb: wp.vec3i, w: wp.float64, c: wp.float64, norm: wp.float64,
+                          acc: wp.array(dtype=Vk)):
+            # one thread per point: the bins within c of it (a small margin against rounding)
+            k = wp.tid()
+            p = pts[k]
+            r = c + wp.float64(1e-9) * s
+            b0 = wp.vec3i()
+            b1 = wp.vec3i()
+            for a in range(3):
+                b0[a] = wp.max(ifloor((p[a] - r - plo[a]) / s), 0)
+                b1[a] = wp.min(ifloor((p[a] + r - plo[a]) / s), nb[a] - 1)
+            tot = Vk()
+            for bx in range(b0[0], b1[0] + 1):
+                for by in range(b0[1], b1[1] + 1):
+                    for bz in range(b0[2], b1[2] + 1):
+                        cell = (bx * nb[1] + by) * nb[2] + bz
+                        for j in range(start[cell], end[cell]):
+                            src = ids[j]
+                            wt = point_weight(p - spos[src], w, c, norm)
+                            if wt != zero:
+                                tot = tot + wt * vals[src]
+            acc[k] = acc[k] + tot
 
-    @wp.kernel(module="unique", enable_backward=False)
-    def contacts_points(xi: wp.array(dtype=vec3d), b: wp.array(dtype=vec3d), f: wp.array(dtype=vec3d),
-                        grid: wp.uint64, pts: wp.array(dtype=vec3d), w: wp.float64, c: wp.float64, norm: wp.float64,
-                        reach: float, acc: wp.array(dtype=vec9d)):
-        k = wp.tid()
-        bk = b[k]
-        ns = samples(bk, w)
-        val = contact_value(f[k], bk, one / wp.float64(ns))
-        for q in range(ns):
-            s = (wp.float64(q) + wp.float64(0.5)) / wp.float64(ns)
-            p9(acc, xi[k] - s * bk, val, grid, pts, w, c, norm, reach)
+        return gather_grid, gather_points
 
-    @wp.kernel(module="unique", enable_backward=False)
-    def fabric_grid(x: wp.array(dtype=vec3d), nrm: wp.array(dtype=vec3d), vol: wp.array(dtype=wp.float64), lo: vec3d,
-                    h: vec3d, dims: wp.vec3i, w: wp.float64, c: wp.float64, norm: wp.float64,
-                    acc: wp.array(dtype=vec6d)):
-        k = wp.tid()
-        g6(acc, x[k], fabric_value(nrm[k], vol[k]), lo, h, dims, w, c, norm)
-
-    @wp.kernel(module="unique", enable_backward=False)
-    def fabric_points(x: wp.array(dtype=vec3d), nrm: wp.array(dtype=vec3d), vol: wp.array(dtype=wp.float64),
-                      grid: wp.uint64, pts: wp.array(dtype=vec3d), w: wp.float64, c: wp.float64, norm: wp.float64,
-                      reach: float, acc: wp.array(dtype=vec6d)):
-        k = wp.tid()
-        p6(acc, x[k], fabric_value(nrm[k], vol[k]), grid, pts, w, c, norm, reach)
-
-    return dict(particles_grid=particles_grid, particles_points=particles_points, contacts_grid=contacts_grid,
-                contacts_points=contacts_points, fabric_grid=fabric_grid, fabric_points=fabric_points)
+    g11, p11 = make(vec11d)
+    g9, p9 = make(vec9d)
+    g6, p6 = make(vec6d)
+    return dict(particles_src=particles_src, contacts_src=contacts_src, fabric_src=fabric_src,
+                max_samples=max_samples, bin_ranges=bin_ranges, gather_grid={11: g11, 9: g9, 6: g6},
+                gather_points={11: p11, 9: p9, 6: p6})
 
 
 def _sym(a: np.ndarray) -> np.ndarray:
@@ -373,6 +498,27 @@ def _rows_of_ids(sim) -> "np.ndarray | None":
     inv = np.full(int(ids.max(initial=-1)) + 1, -1, dtype=np.int64)
     inv[ids] = np.arange(len(ids))
     return inv
+
+
+def _bins_for_grid(grid: Grid, c: float) -> dict:
+    """Bin layout of a grid evaluation: per axis the window ``K`` of voxels a source's support can
+    touch (``2 c / h`` rounded down, plus two), ``B`` shifted first voxels per bin and ``nb`` bins."""
+    h = grid.spacing
+    K = [int(math.floor(2.0 * c / h[a])) + 2 for a in range(3)]
+    B = [max(1, (k + 1) // 4) for k in K]
+    nb = [-(-(grid.shape[a] + K[a] - 1) // B[a]) for a in range(3)]
+    return dict(K=K, B=B, nb=nb)
+
+
+def _bins_for_points(pts: np.ndarray, c: float, n_sources: int) -> dict:
+    """Bin layout of a point evaluation: cubes of side ``s`` (half the cutoff, coarser where the
+    points' box would need too many) over the points' box grown by the cutoff."""
+    lo = pts.min(axis=0) - c
+    span = pts.max(axis=0) + c - lo
+    cap = max(1 << 20, 4 * (n_sources + len(pts)))
+    s = max(0.5 * c, float(np.cbrt(np.prod(span + c) / cap)))
+    nb = [int(math.floor(span[a] / s)) + 1 for a in range(3)]
+    return dict(lo=lo, s=s, nb=nb)
 
 
 def coarse_grain(sim, where, width: float, kernel: str = "gaussian", *, contacts=None, fabric: bool = False,
@@ -409,61 +555,96 @@ def coarse_grain(sim, where, width: float, kernel: str = "gaussian", *, contacts
     else:
         norm_pt = norm_grid = 105.0 / (16.0 * math.pi * c**3)
 
+    net = sim.contacts() if contacts is None else contacts
+    n_c = len(net)
+    x = np.asarray(sim.positions(), dtype=np.float64)
     if isinstance(where, Grid):
         grid, pts = where, None
         n_out = int(np.prod(grid.shape))
-        geo = [vec3d(*grid.lo), vec3d(*grid.spacing), wp.vec3i(*grid.shape)]
-        tail = [wp.float64(w), wp.float64(c), wp.float64(norm_grid)]
-        mode = "grid"
+        lay = _bins_for_grid(grid, c)
+        lo, h, dims = vec3d(*grid.lo), vec3d(*grid.spacing), wp.vec3i(*grid.shape)
+        K, B, nb = wp.vec3i(*lay["K"]), wp.vec3i(*lay["B"]), wp.vec3i(*lay["nb"])
+        s = 1.0
+        norm = norm_grid
+        rowlen = sum(lay["K"]) if gauss else 0
+        mode = 0
     else:
         pts = np.ascontiguousarray(where, dtype=np.float64)
         if pts.ndim != 2 or pts.shape[1] != 3 or not np.all(np.isfinite(pts)):
             raise ValueError(f"coarse_grain: where must be a Grid or finite points of shape (P, 3), got {pts.shape}")
         grid = None
         n_out = pts.shape[0]
+        lay = _bins_for_points(pts, c, max(len(x), 2 * n_c)) if n_out else dict(lo=np.zeros(3), s=1.0, nb=[1, 1, 1])
+        lo, h, dims = vec3d(*lay["lo"]), vec3d(1.0, 1.0, 1.0), wp.vec3i(1, 1, 1)
+        K, B, nb = wp.vec3i(1, 1, 1), wp.vec3i(1, 1, 1), wp.vec3i(*lay["nb"])
+        s = lay["s"]
+        norm = norm_pt
+        rowlen = 0
+        mode = 1
         d_pts = wp.array(pts, dtype=vec3d, device=dev)
-        reach = c * (math.sqrt(3.0) if gauss else 1.0)
-        cell = max(reach, 1e-12)
-        hg = wp.HashGrid(64, 64, 64, device=dev)
-        hg.build(wp.array(pts.astype(np.float32), dtype=wp.vec3, device=dev), float(cell))
-        geo = [hg.id, d_pts]
-        tail = [wp.float64(w), wp.float64(c), wp.float64(norm_pt), float(reach * (1.0 + 1e-6) + 1e-7 * cell)]
-        mode = "points"
+    n_bins = int(np.prod(lay["nb"]))
+    if n_bins >= 2**31 - 1:
+        raise ValueError(f"coarse_grain: the evaluation needs {n_bins} bins; use fewer voxels or a wider kernel")
+    geo = [mode, lo, h, dims, K, B, nb, n_bins, wp.float64(w), wp.float64(c), wp.float64(norm), wp.float64(s)]
+    start = wp.empty(n_bins + 1, dtype=int, device=dev)
+    end = wp.empty(n_bins + 1, dtype=int, device=dev)
+    dummy_i = wp.empty(1, dtype=wp.vec3i, device=dev)
+    dummy_f = wp.empty(1, dtype=wp.float64, device=dev)
 
-    def run(name, dim, inputs, vec):
-        acc = wp.zeros(n_out, dtype=vec, device=dev)
-        if dim:
-            if mode == "grid":
-                wp.launch(k[f"{name}_grid"], dim, inputs + geo + tail + [acc], device=dev)
+    def accumulate(name, n_src, inputs, vec, acc, passes=1):
+        """Key, sort and bin ``n_src`` sources, then gather them into ``acc`` (``passes`` source sets)."""
+        if n_src == 0 or n_out == 0:
+            return
+        keys = wp.empty(2 * n_src, dtype=int, device=dev)
+        ids = wp.empty(2 * n_src, dtype=int, device=dev)
+        spos = wp.empty(n_src, dtype=vec3d, device=dev)
+        vals = wp.empty(n_src, dtype=vec, device=dev)
+        k0s = wp.empty(n_src, dtype=wp.vec3i, device=dev) if rowlen else dummy_i
+        table = wp.empty(n_src * rowlen, dtype=wp.float64, device=dev) if rowlen else dummy_f
+        gather = k["gather_grid" if mode == 0 else "gather_points"][vec._length_]
+        for q in range(passes):
+            pass_in = inputs + ([q] if name == "contacts_src" else [])
+            wp.launch(k[name], n_src, pass_in + geo + [spos, keys, ids, k0s, table, vals], device=dev)
+            wp.utils.radix_sort_pairs(keys, ids, n_src, 0, max(1, int(n_bins).bit_length()))
+            start.zero_()
+            end.zero_()
+            wp.launch(k["bin_ranges"], n_src, [keys, n_src, start, end], device=dev)
+            if mode == 0:
+                wp.launch(gather, n_out, [start, end, ids, spos, k0s, table, vals, lo, h, dims, K, B, nb,
+                                          wp.float64(c), wp.float64(norm), acc], device=dev)
             else:
-                wp.launch(k[f"{name}_points"], dim, inputs + geo + tail + [acc], device=dev)
-        return acc
+                wp.launch(gather, n_out, [start, end, ids, spos, vals, d_pts, lo, wp.float64(s), nb, wp.float64(w),
+                                          wp.float64(c), wp.float64(norm), acc], device=dev)
 
-    x = np.asarray(sim.positions(), dtype=np.float64)
     v = np.asarray(sim.velocities(), dtype=np.float64)
     m = np.asarray(sim.masses(), dtype=np.float64)
     r = np.asarray(sim.radii(), dtype=np.float64)
     vol = 4.0 / 3.0 * math.pi * r**3
     d_x = wp.array(x, dtype=vec3d, device=dev)
     d_vol = wp.array(vol, dtype=wp.float64, device=dev)
-    acc_p = run("particles", len(x), [d_x, wp.array(v, dtype=vec3d, device=dev), wp.array(m, dtype=wp.float64,
-                                                                                       device=dev), d_vol], vec11d)
-    net = sim.contacts() if contacts is None else contacts
+    acc_p = wp.zeros(n_out, dtype=vec11d, device=dev)
+    accumulate("particles_src", len(x), [d_x, wp.array(v, dtype=vec3d, device=dev),
+                                         wp.array(m, dtype=wp.float64, device=dev), d_vol], vec11d, acc_p)
     rows = _rows_of_ids(sim)
-    ri = net.i if rows is None else rows[net.i]
-    xi = x[ri] if len(net) else np.zeros((0, 3))
-    acc_c = run("contacts", len(net), [wp.array(xi, dtype=vec3d, device=dev),
-                                      wp.array(net.branch, dtype=vec3d, device=dev),
-                                      wp.array(net.force, dtype=vec3d, device=dev)], vec9d)
+    acc_c = wp.zeros(n_out, dtype=vec9d, device=dev)
     fab = None
+    if n_c:
+        ri = np.ascontiguousarray(net.i if rows is None else rows[net.i], dtype=np.int32)
+        d_ri = wp.array(ri, dtype=int, device=dev)
+        d_b = wp.array(np.ascontiguousarray(net.branch, dtype=np.float64), dtype=vec3d, device=dev)
+        n_s = wp.zeros(1, dtype=int, device=dev)
+        wp.launch(k["max_samples"], n_c, [d_b, wp.float64(w), n_s], device=dev)
+        accumulate("contacts_src", n_c, [d_x, d_ri, d_b, wp.array(np.ascontiguousarray(net.force, dtype=np.float64),
+                                                                   dtype=vec3d, device=dev)],
+                   vec9d, acc_c, passes=int(n_s.numpy()[0]))
     if fabric:
-        pair = net.j >= 0
-        rj = net.j[pair] if rows is None else rows[net.j[pair]]
-        fx = np.concatenate([xi, x[rj]]) if len(net) else np.zeros((0, 3))
-        fn = np.concatenate([net.normal, net.normal[pair]])
-        fv = np.concatenate([vol[ri], vol[rj]]) if len(net) else np.zeros(0)
-        acc_f = run("fabric", len(fx), [wp.array(fx, dtype=vec3d, device=dev), wp.array(fn, dtype=vec3d, device=dev),
-                                        wp.array(fv, dtype=wp.float64, device=dev)], vec6d)
+        acc_f = wp.zeros(n_out, dtype=vec6d, device=dev)
+        if n_c:
+            j = np.asarray(net.j)
+            rj = np.where(j >= 0, j if rows is None else rows[np.maximum(j, 0)], -1).astype(np.int32)
+            accumulate("fabric_src", 2 * n_c, [d_x, d_vol, d_ri, wp.array(rj, dtype=int, device=dev),
+                                               wp.array(np.ascontiguousarray(net.normal, dtype=np.float64),
+                                                        dtype=vec3d, device=dev), n_c], vec6d, acc_f)
         fab = acc_f.numpy()
     P = acc_p.numpy()
     C = acc_c.numpy()
