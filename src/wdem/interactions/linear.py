@@ -59,8 +59,10 @@ shared among a sphere's candidate contacts (``1/I`` is scaled by their number).
 The constant-torque model cannot hold a sphere exactly at rest (it lets resting
 piles jitter or creep slowly, worst at large FRICR).
 
-EPSD rolling resistance (``ContactModel(rolling="epsd")``, Ai et al. 2011 model C,
-as LIGGGHTS' ``epsd2``): a rolling spring torque ``M_r`` kept per contact,
+EPSD rolling resistance (``ContactModel(rolling="epsd")``, Ai et al. 2011 model C; in
+LIGGGHTS terms ``rolling_friction epsd`` with ``torsionTorque on``, not ``epsd2``, whose
+rolling stiffness is ``k_t R*^2`` with no dashpot and no twisting part): a rolling spring
+torque ``M_r`` kept per contact,
 ``M_r <- M_r - k_r w_r dt`` with ``k_r = 2.25 K_n (FRICR R*)^2`` [force length],
 capped at ``|M_r| <= FRICR F_n R*``; below the cap a dashpot
 ``-C_r w_r``, ``C_r = 2 ROLLING_DAMPING sqrt(I* k_r)``, with the pair's rotational

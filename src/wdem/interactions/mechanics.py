@@ -40,8 +40,9 @@ force acts at the contact point: the caller applies the torque ``(-r_i n) x F_t`
 - constant torque (Ai et al. 2011, model A): ``|M| = FRICR F_n R*`` against ``w_rel``,
   limited so that it cannot reverse ``w_rel`` within one step,
   ``|M| <= |w_rel| / (dt inv_i_sum)``;
-- EPSD (Ai et al. 2011, model C, as LIGGGHTS' ``epsd2``): a rolling spring torque kept per
-  contact, ``M_r <- M_r - k_r w_rel dt`` with ``k_r = 2.25 kn (FRICR R*)^2``
+- EPSD (Ai et al. 2011, model C; LIGGGHTS' ``rolling_friction epsd`` with ``torsionTorque on``,
+  not its ``epsd2``, which takes ``k_r = k_t R*^2`` with no dashpot and no twisting): a rolling
+  spring torque kept per contact, ``M_r <- M_r - k_r w_rel dt`` with ``k_r = 2.25 kn (FRICR R*)^2``
   [force length], capped at ``FRICR F_n R*``; below the cap a dashpot ``-C_r w_rel``,
   ``C_r = 2 ROLLING_DAMPING sqrt(I* k_r)``, ``I* = 1 / inv_i_sum``.
 
