@@ -21,6 +21,7 @@ import os
 import signal
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,3 +197,21 @@ def test_bad_input_gets_clear_errors(client):
     closed.close()
     with pytest.raises(ValueError, match="closed"):
         study.run(ok, client=closed)
+
+
+def test_parameter_study_example(tmp_path):
+    # examples/parameter_study.py as a user runs it, two NDAMP variants locally: the plot, the
+    # stage and the numbers are written; a sphere dropped onto a fixed one rebounds below its drop
+    # height (0 < e < 1), and more damping gives a smaller restitution (the dashpot dissipates more)
+    import json
+    import subprocess
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "parameter_study.py"
+    subprocess.run([sys.executable, str(example), "--device", "cpu", "--out", str(tmp_path), "--duration", "0.7",
+                    "--ndamp", "0.3", "0.7"], check=True, capture_output=True, timeout=WAIT)
+    rec = json.loads((tmp_path / "parameter_study.json").read_text())
+    assert (tmp_path / "parameter_study.png").stat().st_size > 10_000
+    assert (tmp_path / "parameter_study.usdc").stat().st_size > 0
+    e = rec["restitution"]
+    assert rec["ndamp"] == [0.3, 0.7] and rec["where"] == "local"
+    assert 0.0 < e[1] < e[0] < 1.0
