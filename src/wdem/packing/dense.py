@@ -56,6 +56,7 @@ import numpy as np
 import warp as wp
 
 from . import kernels
+from ..ordering import spatial_order
 from .geometry import Surface
 
 __all__ = ["DenseOptions", "pack_dense"]
@@ -64,6 +65,19 @@ log = logging.getLogger(__name__)
 
 # the clean-up removes at this share of the tolerances: float32 sweeps, float64 results
 _SAFETY = 0.9
+# the sweeps stop once the deepest overlap and protrusion are below this share of the tolerances
+_STOP = 0.8
+# a sphere near the wall that has moved less than this share of its radius since its last mesh
+# query uses that query's tangent plane
+_CREEP = 0.01
+# skin of the candidate lists [r_max]: from, to; widened when a list lasts fewer sweeps than the first
+# number, narrowed when it lasts more than the second
+_SKIN = (0.3, 1.0)
+_LIST_LIFE = (10, 40)
+# sweeps before a failed confirmation is tried again
+_RECHECK = 10
+# FIRE settings (Bitzek et al. 2006; time in units where a plain step of 1 moves a sphere by its push)
+_FIRE = dict(dt_start=0.3, dt_max=1.0, dt_min=0.02, delay=5, inc=1.1, dec=0.5, alpha=0.1, f_alpha=0.99)
 # more spheres than this are refused (the seeding alone would need tens of GB)
 _MAX_SPHERES = 200_000_000
 
@@ -127,9 +141,16 @@ class _Relaxer:
         self.r = wp.array(r.astype(np.float32), dtype=float, device=dev)
         self.wall_s = wp.full(self.n, -surface.far, dtype=float, device=dev)  # forces a first query
         self.wall_x = wp.array(x.astype(np.float32), dtype=wp.vec3, device=dev)
+        self.wall_n = wp.zeros(self.n, dtype=wp.vec3, device=dev)
         self.overlap = wp.empty(self.n, dtype=float, device=dev)
         self.protrusion = wp.empty(self.n, dtype=float, device=dev)
-        self.stats = wp.empty(2, dtype=float, device=dev)
+        self.stats = wp.empty(3, dtype=float, device=dev)
+        self.last = (math.inf, math.inf)
+        self.force = wp.zeros_like(self.x)
+        self.power = wp.zeros_like(self.x)
+        self.dt = _FIRE["dt_start"]
+        self.alpha = _FIRE["alpha"]
+        self.n_pos = 0
         self.flags = wp.empty(self.n, dtype=wp.int32, device=dev)
         ext = surface.hi - surface.lo
         cells = np.clip(np.ceil(ext / (2.0 * self.r_max)), 1, 128).astype(int)
@@ -138,8 +159,9 @@ class _Relaxer:
         self.off = wp.zeros(self.n, dtype=wp.int32, device=dev)
         self.nbr = wp.zeros(max(1, 16 * self.n), dtype=wp.int32, device=dev)
         self.x_ref = wp.empty_like(self.x)
-        self.drift = wp.zeros(1, dtype=float, device=dev)
         self.skin = 0.0
+        self.skin_next = _SKIN[0] * self.r_max
+        self.built_at = 0
         self.stale = True
         self.sweeps = 0
         self.builds = 0
@@ -160,24 +182,92 @@ class _Relaxer:
         self.stale = False
         self.builds += 1
 
-    def sweep(self, scale: float, omega: float, beta: float, count: int) -> None:
+    def sweep(self, scale: float, omega: float, beta: float, count: int, stop_overlap: float = -math.inf,
+              stop_protrusion: float = -math.inf) -> bool:
+        """Up to ``count`` sweeps; stops early, keeping the positions that met them, once the
+        deepest overlap (of the smaller radius) and protrusion (of the radius) that a sweep
+        reads are at most ``stop_overlap`` and ``stop_protrusion``. Returns whether it did."""
         margin = 0.25 * self.r_max
-        skin = 0.3 * self.r_max
         for _ in range(count):
             if self.stale:
-                self.build(scale, skin)
-            self.drift.zero_()
+                # a list that lasted few sweeps gets a wider skin next time (the early sweeps
+                # move spheres far), one that lasted long a narrower one (fewer candidates)
+                life = self.sweeps - self.built_at
+                if self.builds and life < _LIST_LIFE[0]:
+                    self.skin_next = min(1.5 * self.skin_next, _SKIN[1] * self.r_max)
+                elif life > _LIST_LIFE[1]:
+                    self.skin_next = max(self.skin_next / 1.5, _SKIN[0] * self.r_max)
+                self.build(scale, self.skin_next)
+                self.built_at = self.sweeps
+            self.stats.fill_(-1.0e30)
             wp.launch(
                 kernels.relax_step,
                 dim=self.n,
                 inputs=[self.surface.mesh.id, self.x, self.r, self.off, self.cnt, self.nbr, self.x_ref, scale, omega,
-                        beta, self.surface.far, margin, self.wall_s, self.wall_x, self.vel],
-                outputs=[self.x_next, self.drift],
+                        beta, self.surface.far, margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, self.vel],
+                outputs=[self.x_next, self.stats],
                 device=self.device,
             )
             self.x, self.x_next = self.x_next, self.x
-            self.stale = float(self.drift.numpy()[0]) > 0.5 * self.skin
-        self.sweeps += count
+            self.sweeps += 1
+            drift, ov, pr = (float(v) for v in self.stats.numpy())
+            self.stale = drift > 0.5 * self.skin
+            self.last = (ov, pr)
+            if ov <= stop_overlap and pr <= stop_protrusion:
+                # the positions this sweep read meet the bounds: keep them
+                self.x, self.x_next = self.x_next, self.x
+                return True
+        return False
+
+    def fire(self, scale: float, count: int, stop_overlap: float = -math.inf,
+             stop_protrusion: float = -math.inf) -> bool:
+        """Like :meth:`sweep`, with FIRE steps (:func:`wdem.packing.kernels.fire_move`)."""
+        margin = 0.25 * self.r_max
+        p = _FIRE
+        for _ in range(count):
+            if self.stale:
+                life = self.sweeps - self.built_at
+                if self.builds and life < _LIST_LIFE[0]:
+                    self.skin_next = min(1.5 * self.skin_next, _SKIN[1] * self.r_max)
+                elif life > _LIST_LIFE[1]:
+                    self.skin_next = max(self.skin_next / 1.5, _SKIN[0] * self.r_max)
+                self.build(scale, self.skin_next)
+                self.built_at = self.sweeps
+            self.stats.fill_(-1.0e30)
+            wp.launch(
+                kernels.push,
+                dim=self.n,
+                inputs=[self.surface.mesh.id, self.x, self.r, self.off, self.cnt, self.nbr, scale, self.surface.far,
+                        margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, self.vel],
+                outputs=[self.force, self.power, self.stats],
+                device=self.device,
+            )
+            pw = wp.utils.array_sum(self.power)
+            st = self.stats.numpy()
+            ov, pr = float(st[1]), float(st[2])
+            self.last = (ov, pr)
+            if ov <= stop_overlap and pr <= stop_protrusion:
+                return True
+            pv, ff, vv = float(pw[0]), float(pw[1]), float(pw[2])
+            back = 0.0
+            if pv > 0.0:
+                self.n_pos += 1
+                if self.n_pos > p["delay"]:
+                    self.dt = min(self.dt * p["inc"], p["dt_max"])
+                    self.alpha *= p["f_alpha"]
+                keep, mix = 1.0 - self.alpha, self.alpha * math.sqrt(vv / ff) if ff > 0.0 else 0.0
+            else:
+                self.n_pos = 0
+                self.dt = max(self.dt * p["dec"], p["dt_min"])
+                self.alpha = p["alpha"]
+                keep, mix, back = 0.0, 0.0, 0.5 * self.dt
+            wp.launch(kernels.fire_move, dim=self.n,
+                      inputs=[self.x, self.force, self.x_ref, keep, mix, self.dt, back, self.vel],
+                      outputs=[self.x_next, self.stats], device=self.device)
+            self.x, self.x_next = self.x_next, self.x
+            self.sweeps += 1
+            self.stale = float(self.stats.numpy()[0]) > 0.5 * self.skin
+        return False
 
     def measure(self) -> tuple[float, float]:
         """(deepest overlap / smaller radius, deepest protrusion / radius)."""
@@ -188,7 +278,7 @@ class _Relaxer:
             kernels.measure,
             dim=self.n,
             inputs=[self.grid.id, self.surface.mesh.id, self.x, self.r, reach, self.surface.far, self.wall_s,
-                    self.wall_x],
+                    self.wall_x, self.wall_n],
             outputs=[self.overlap, self.protrusion, self.stats],
             device=self.device,
         )
@@ -281,13 +371,22 @@ def pack_dense(surface: Surface, radii: np.ndarray, fractions: np.ndarray, rng: 
     """
     o = options
     x0, r = _seed(surface, radii, fractions, o.packing_fraction, o.wall_layer, rng, o.pad)
+    order = spatial_order(x0, cell=2.0 * float(r.max()))  # neighbours close in memory: faster sweeps
+    x0, r = x0[order], r[order]
     rel = _Relaxer(surface, x0, r)
     scale = 1.0 + o.pad
+    stop_ov, stop_pr = _STOP * o.overlap_tol, _STOP * o.protrusion_tol
+    done = False
+    while rel.sweeps < o.max_sweeps and not done:
+        done = rel.sweep(scale, o.omega, o.beta, min(o.check_every, o.max_sweeps - rel.sweeps), stop_ov, stop_pr)
+        log.debug("dense packing: %d sweeps, deepest overlap %.3g, protrusion %.3g", rel.sweeps, *rel.last)
+        if done:  # the sweep's own figures say so (tangent planes at the wall): confirm with full queries
+            ov, pr = rel.measure()
+            done = ov <= stop_ov and pr <= stop_pr
+            if not done:
+                log.debug("dense packing: not yet (deepest overlap %.3g, protrusion %.3g)", ov, pr)
+                rel.sweep(scale, o.omega, o.beta, min(_RECHECK, o.max_sweeps - rel.sweeps))
     ov, pr = rel.measure()
-    while rel.sweeps < o.max_sweeps and not (ov <= 0.5 * o.overlap_tol and pr <= 0.5 * o.protrusion_tol):
-        rel.sweep(scale, o.omega, o.beta, o.check_every)
-        ov, pr = rel.measure()
-        log.debug("dense packing: %d sweeps, deepest overlap %.3g, protrusion %.3g", rel.sweeps, ov, pr)
     log.info("dense packing: %d sweeps, deepest overlap %.3g, protrusion %.3g", rel.sweeps, ov, pr)
     x = rel.x.numpy().astype(np.float64)
     # remove what still breaks a tolerance (with a margin for float32 rounding)

@@ -55,6 +55,8 @@ __all__ = [
     "count_neighbors",
     "fill_neighbors",
     "relax_step",
+    "push",
+    "fire_move",
     "measure",
     "offenders",
 ]
@@ -180,24 +182,35 @@ def relax_step(
     margin: float,
     wall_s: wp.array(dtype=float),
     wall_x: wp.array(dtype=wp.vec3),
+    wall_n: wp.array(dtype=wp.vec3),
+    creep: float,
     vel: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
-    drift: wp.array(dtype=float),
+    stats: wp.array(dtype=float),
 ):
     """One Jacobi sweep (see the module docstring) over the candidate lists
     ``nbr[off[i] : off[i] + cnt[i]]`` built at ``x_ref``. ``scale`` = ``1 + p``,
     ``margin`` [length] the slack of the wall-distance cache, ``vel`` the previous
-    displacements (updated). ``drift[0]``: the largest distance a sphere has moved since
-    the build (the lists hold every contact while it is below half the skin)."""
+    displacements (updated). Reduced into ``stats`` (set to -1e30 before the launch):
+    ``stats[0]``, the largest distance a sphere has moved since the build (the lists
+    hold every contact while it is below half the skin); ``stats[1]``, the deepest
+    unpadded overlap of the positions read, ``max (r_i + r_j - |x_i - x_j|) /
+    min(r_i, r_j)`` over the pairs in contact at the padded radii (every pair that
+    overlaps, while the lists are fresh; the value is < 0 where nothing touches);
+    ``stats[2]``, the deepest protrusion ``(r_i - s(x_i)) / r_i`` among the spheres the
+    wall cache cannot clear (the others lie at least ``a_i + margin`` inside)."""
     i = wp.tid()
     xi = x[i]
-    ai = scale * r[i]
+    ri = r[i]
+    ai = scale * ri
     ai3 = ai * ai * ai
     dx = wp.vec3(0.0, 0.0, 0.0)
+    worst = float(-1.0)
     start = off[i]
     for k in range(start, start + cnt[i]):
         j = nbr[k]
-        aj = scale * r[j]
+        rj = r[j]
+        aj = scale * rj
         d = xi - x[j]
         contact = ai + aj
         dist2 = wp.dot(d, d)
@@ -210,21 +223,33 @@ def relax_step(
                 n = wp.vec3(0.0, 0.0, -1.0)
             aj3 = aj * aj * aj
             dx += (contact - dist) * aj3 / (ai3 + aj3) * n
+            worst = wp.max(worst, (ri + rj - dist) / wp.min(ri, rj))
     # wall: query again only if the cached bound cannot exclude contact
     moved = wp.length(xi - wall_x[i])
     if wall_s[i] - moved < ai + margin:
-        reach_w = ai + 3.0 * margin
-        s, nw, found = _query_near(mesh, xi, reach_w)
-        if not found:
-            if wall_s[i] > 0.0 and moved < reach_w:
-                # was inside, and no surface point on the way (it would lie within reach_w)
-                s = reach_w
-            else:
-                s, nw = _query(mesh, xi, far)
-        wall_s[i] = s
-        wall_x[i] = xi
+        s = float(0.0)
+        nw = wall_n[i]
+        if moved < creep * ai and wp.length_sq(nw) > 0.0:
+            # barely moved since a query that found the surface: its tangent plane
+            s = wall_s[i] + wp.dot(nw, xi - wall_x[i])
+        else:
+            reach_w = ai + 3.0 * margin
+            found = bool(False)
+            s, nw, found = _query_near(mesh, xi, reach_w)
+            if not found:
+                nw = wp.vec3(0.0, 0.0, 0.0)
+                if wall_s[i] > 0.0 and moved < reach_w:
+                    # was inside, and no surface point on the way (it would lie within reach_w)
+                    s = reach_w
+                else:
+                    s, nw = _query(mesh, xi, far)
+            wall_s[i] = s
+            wall_x[i] = xi
+            wall_n[i] = nw
         if s < ai:
             dx += (ai - s) * nw
+        if s < ri:
+            wp.atomic_max(stats, 2, (ri - s) / ri)
     # heavy-ball momentum, dropped where it opposes the current push
     step = omega * dx
     v = vel[i]
@@ -233,7 +258,120 @@ def relax_step(
     vel[i] = step
     xn = xi + step
     x_out[i] = xn
-    wp.atomic_max(drift, 0, wp.length(xn - x_ref[i]))
+    wp.atomic_max(stats, 0, wp.length(xn - x_ref[i]))
+    if worst > -1.0:
+        wp.atomic_max(stats, 1, worst)
+
+
+@wp.kernel
+def push(
+    mesh: wp.uint64,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=float),
+    off: wp.array(dtype=wp.int32),
+    cnt: wp.array(dtype=wp.int32),
+    nbr: wp.array(dtype=wp.int32),
+    scale: float,
+    far: float,
+    margin: float,
+    wall_s: wp.array(dtype=float),
+    wall_x: wp.array(dtype=wp.vec3),
+    wall_n: wp.array(dtype=wp.vec3),
+    creep: float,
+    vel: wp.array(dtype=wp.vec3),
+    force: wp.array(dtype=wp.vec3),
+    power: wp.array(dtype=wp.vec3),
+    stats: wp.array(dtype=float),
+):
+    """The push ``F_i = sum_j w_ij d_ij n_ij + d_w n_w`` on each sphere (the bracket of
+    the relaxation sweep, see the module docstring) into ``force``, with
+    ``power[i] = (F_i . v_i, |F_i|^2, |v_i|^2)`` for the FIRE controller, and
+    ``stats[1]``, ``stats[2]`` (deepest overlap and protrusion of the positions read) as
+    in :func:`relax_step`."""
+    i = wp.tid()
+    xi = x[i]
+    ri = r[i]
+    ai = scale * ri
+    ai3 = ai * ai * ai
+    dx = wp.vec3(0.0, 0.0, 0.0)
+    worst = float(-1.0)
+    start = off[i]
+    for k in range(start, start + cnt[i]):
+        j = nbr[k]
+        rj = r[j]
+        aj = scale * rj
+        d = xi - x[j]
+        contact = ai + aj
+        dist2 = wp.dot(d, d)
+        if dist2 < contact * contact:
+            dist = wp.sqrt(dist2)
+            n = wp.vec3(0.0, 0.0, 1.0)
+            if dist > 1.0e-9 * contact:
+                n = d / dist
+            elif j < i:
+                n = wp.vec3(0.0, 0.0, -1.0)
+            aj3 = aj * aj * aj
+            dx += (contact - dist) * aj3 / (ai3 + aj3) * n
+            worst = wp.max(worst, (ri + rj - dist) / wp.min(ri, rj))
+    moved = wp.length(xi - wall_x[i])
+    if wall_s[i] - moved < ai + margin:
+        s = float(0.0)
+        nw = wall_n[i]
+        if moved < creep * ai and wp.length_sq(nw) > 0.0:
+            s = wall_s[i] + wp.dot(nw, xi - wall_x[i])
+        else:
+            reach_w = ai + 3.0 * margin
+            found = bool(False)
+            s, nw, found = _query_near(mesh, xi, reach_w)
+            if not found:
+                nw = wp.vec3(0.0, 0.0, 0.0)
+                if wall_s[i] > 0.0 and moved < reach_w:
+                    s = reach_w
+                else:
+                    s, nw = _query(mesh, xi, far)
+            wall_s[i] = s
+            wall_x[i] = xi
+            wall_n[i] = nw
+        if s < ai:
+            dx += (ai - s) * nw
+        if s < ri:
+            wp.atomic_max(stats, 2, (ri - s) / ri)
+    force[i] = dx
+    v = vel[i]
+    power[i] = wp.vec3(wp.dot(dx, v), wp.dot(dx, dx), wp.dot(v, v))
+    if worst > -1.0:
+        wp.atomic_max(stats, 1, worst)
+
+
+@wp.kernel
+def fire_move(
+    x: wp.array(dtype=wp.vec3),
+    force: wp.array(dtype=wp.vec3),
+    x_ref: wp.array(dtype=wp.vec3),
+    keep: float,
+    mix: float,
+    dt: float,
+    back: float,
+    vel: wp.array(dtype=wp.vec3),
+    x_out: wp.array(dtype=wp.vec3),
+    stats: wp.array(dtype=float),
+):
+    """One FIRE step (Bitzek et al., Phys. Rev. Lett. 97, 170201 (2006)) with unit
+    masses: ``v <- keep v + mix F`` (``keep = 1 - alpha`` and ``mix = alpha |v| / |F|``
+    steer the velocity towards the push; both 0 after a restart, when the positions are
+    also moved back by ``back v``, half a step, as in FIRE 2.0, Guenole et al., Comput.
+    Mater. Sci. 175, 109584 (2020)), then the semi-implicit Euler step
+    ``v <- v + dt F``, ``x <- x + dt v``. ``stats[0]``: the largest distance moved since
+    the list build."""
+    i = wp.tid()
+    f = force[i]
+    v = vel[i]
+    xi = x[i] - back * v
+    v = keep * v + mix * f + dt * f
+    vel[i] = v
+    xn = xi + dt * v
+    x_out[i] = xn
+    wp.atomic_max(stats, 0, wp.length(xn - x_ref[i]))
 
 
 @wp.kernel
@@ -246,6 +384,7 @@ def measure(
     far: float,
     wall_s: wp.array(dtype=float),
     wall_x: wp.array(dtype=wp.vec3),
+    wall_n: wp.array(dtype=wp.vec3),
     overlap: wp.array(dtype=float),
     protrusion: wp.array(dtype=float),
     stats: wp.array(dtype=float),
@@ -277,6 +416,7 @@ def measure(
         s, nw = _query(mesh, xi, far)
         wall_s[i] = s
         wall_x[i] = xi
+        wall_n[i] = nw
     p = (ri - s) / ri
     overlap[i] = worst
     protrusion[i] = p
