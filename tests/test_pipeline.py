@@ -317,3 +317,61 @@ def test_cuda_fast_math_matches_ieee_math():
     b.step(100)
     np.testing.assert_allclose(a.positions(), b.positions(), atol=1e-5)
     np.testing.assert_allclose(a.velocities(), b.velocities(), atol=5e-4)
+
+
+def test_cpu_steps_replay_as_graphs_by_default():
+    """On the CPU the step loop replays as Warp's recorded graph by default (one native call per
+    ``graph_steps`` steps, no Python launch per kernel). Reference: the same run launched kernel by
+    kernel. Half lists (the CPU's schedule from 1000 spheres), 61 steps: an odd first step, three
+    graphs with rebuilds inside, a tail. Bitwise: the replay runs the very same kernels in the same
+    order on the same arrays."""
+    a = agitated_box(seed=5, speed=1.0, half_list=True)
+    b = agitated_box(seed=5, speed=1.0, half_list=True)
+    b.use_graph = False
+    assert a.use_graph  # the default
+    for sim in (a, b):
+        sim.step(1)
+        sim.step(60)
+    assert a.graph_launches >= 2 and b.graph_launches == 0
+    assert a.stats().list_builds == b.stats().list_builds > 1
+    assert np.array_equal(a.positions(), b.positions())
+    assert np.array_equal(a.velocities(), b.velocities())
+    assert np.array_equal(a.angular_velocities(), b.angular_velocities())
+
+
+@pytest.mark.parametrize("half_list", [True, False])
+def test_rows_on_a_wrapped_grid_match_brute_force(half_list):
+    """The 27-bucket scan on a hash grid that wraps: spheres spread over 3 m (negative coordinates
+    too) while the grid has far fewer cells along x, so each bucket holds several distant cells.
+    Reference: every pair with |x_i - x_j| < r_i + r_j + skin by a KD-tree (the definition of a
+    candidate); the rows must hold exactly these (both rows for full lists, the lower index's for
+    half lists). Exact: a set comparison."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(3)
+    r0 = 0.003
+    pts = rng.uniform((-1.5, 0.0, -0.02), (1.5, 0.03, 0.01), (6000, 3))
+    tree = cKDTree(pts)
+    keep = np.ones(len(pts), bool)
+    for i, j in tree.query_pairs(2.02 * r0):  # no initial overlaps: drop one of each close pair
+        if keep[i] and keep[j]:
+            keep[j] = False
+    x = pts[keep]
+    r = np.full(len(x), r0)
+    scene = wdem.Scene(gravity=(0, 0, 0), contact=wdem.ContactModel(ndamp=0.2, tdamp=0.2, fric=0.3, normk=0.1))
+    scene.add_spheres(x, r, material=MAT)
+    sim = scene.build(half_list=half_list)
+    assert sim._grid_dims[0] * sim._cell < 0.5 * 3.0  # the grid wraps along x several times
+    xr = sim.xref.numpy().astype(np.float64)
+    want = {tuple(p) for p in cKDTree(xr).query_pairs(2 * r0 + sim.skin, output_type="ndarray")
+            if np.linalg.norm(xr[p[0]] - xr[p[1]]) < 2 * r0 + sim.skin}
+    assert len(want) > 100
+    off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
+    got = set()
+    for i in range(sim.n):
+        for j in nbr[off[i]:off[i] + cnt[i]]:
+            got.add((i, int(j)))
+    if half_list:
+        assert got == want
+    else:
+        assert got == want | {(j, i) for i, j in want}

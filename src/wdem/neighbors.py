@@ -147,6 +147,25 @@ def make_cell_functions(F):
         bz = ((cz % g.dims[2]) + g.dims[2]) % g.dims[2]
         return bx + g.dims[0] * (by + g.dims[1] * bz)
 
+    @wp.func
+    def home(g: Grid, x: V):
+        """The wrapped bucket coordinates of the cell holding x (``bucket(g, x, 13)`` unflattened)."""
+        cx = int(wp.floor(x[0] * g.inv_cell))
+        cy = int(wp.floor(x[1] * g.inv_cell))
+        cz = int(wp.floor(x[2] * g.inv_cell))
+        return wp.vec3i(((cx % g.dims[0]) + g.dims[0]) % g.dims[0], ((cy % g.dims[1]) + g.dims[1]) % g.dims[1],
+                        ((cz % g.dims[2]) + g.dims[2]) % g.dims[2])
+
+    @wp.func
+    def shift(c: int, q: int, n: int):
+        """Bucket coordinate c (in [0, n)) moved by q - 1 (q in 0..2), wrapped: one compare, no modulo."""
+        b = c + q - 1
+        if b < 0:
+            b += n
+        elif b >= n:
+            b -= n
+        return b
+
     @wp.kernel(module="unique", enable_backward=False)
     def bin_points(xref: wp.array(dtype=V), g: Grid, status: wp.array(dtype=wp.int32)):
         i = wp.tid()
@@ -160,6 +179,8 @@ def make_cell_functions(F):
     out = SimpleNamespace()
     out.Grid = Grid
     out.bucket = bucket
+    out.home = home
+    out.shift = shift
     out.bin_points = bin_points
     return out
 
@@ -185,6 +206,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     cells = make_cell_functions(F)
     Grid = cells.Grid
     bucket = cells.bucket
+    home = cells.home
+    shift = cells.shift
     pfn = particle_functions(types)
 
     @wp.func
@@ -246,13 +269,19 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             for q in range(wp.static(n_planes)):
                 if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
                     c += 1
-            for q in range(27):
-                b = bucket(grid, xi, q)
-                m = wp.min(grid.counts[b], grid.cap)
-                for e in range(m):
-                    j = grid.bins[b * grid.cap + e]
-                    if candidate(i, j, free_i, pi.radius, xi, props, xref, skin, rows):
-                        c += 1
+            # the 27 buckets around xi, in the order of bucket(grid, xi, q), q = qx + 3 qy + 9 qz
+            hc = home(grid, xi)
+            for qz in range(3):
+                bz = shift(hc[2], qz, grid.dims[2])
+                for qy in range(3):
+                    row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
+                    for qx in range(3):
+                        b = shift(hc[0], qx, grid.dims[0]) + row
+                        m = wp.min(grid.counts[b], grid.cap)
+                        for e in range(m):
+                            j = grid.bins[b * grid.cap + e]
+                            if candidate(i, j, free_i, pi.radius, xi, props, xref, skin, rows):
+                                c += 1
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -316,14 +345,19 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         start = off[i]
         xi = xref[i]
         k = start
-        for q in range(27):
-            b = bucket(grid, xi, q)
-            m = wp.min(grid.counts[b], grid.cap)
-            for e in range(m):
-                j = grid.bins[b * grid.cap + e]
-                if candidate(i, j, free_i, pi.radius, xi, props, xref, skin, rows):
-                    nbr[k] = j
-                    k += 1
+        hc = home(grid, xi)  # the 27 buckets around xi, in the order of count_pairs
+        for qz in range(3):
+            bz = shift(hc[2], qz, grid.dims[2])
+            for qy in range(3):
+                row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
+                for qx in range(3):
+                    b = shift(hc[0], qx, grid.dims[0]) + row
+                    m = wp.min(grid.counts[b], grid.cap)
+                    for e in range(m):
+                        j = grid.bins[b * grid.cap + e]
+                        if candidate(i, j, free_i, pi.radius, xi, props, xref, skin, rows):
+                            nbr[k] = j
+                            k += 1
         if wp.static(not half):
             deg[i] = k - start
         n = xref.shape[0]

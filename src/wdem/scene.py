@@ -486,7 +486,8 @@ class Scene:
                 last build, so that no contact is ever missed (default on). With
                 ``safe=False`` lists are rebuilt exactly every ``bsort`` steps.
             dt_safety: fraction of the critical step used when ``dt`` is None.
-            use_graph: capture the step loop in a CUDA graph (default: on for CUDA devices).
+            use_graph: capture the step loop in a graph and replay it (default: on; a CUDA
+                graph on CUDA devices, Warp's recorded launches on the CPU).
             half_list: compute each contact once from a half neighbour list and scatter the
                 forces (default on the CPU from 1000 spheres), or gather per sphere from full
                 lists (default on CUDA: deterministic without atomics). Same physics either way.

@@ -15,9 +15,11 @@ Per step, on the device and without host synchronisation:
 3. ``step``: forces and integration, ``src -> dst`` (:mod:`wdem.step`): a per-sphere gather
    over full lists (CUDA), or a pair pass over half lists plus ``integrate`` (CPU).
 
-On CUDA the loop is captured into a CUDA graph (conditional nodes for step 2) and
-replayed; the host looks at the small status array only every ``check_interval``
-steps, to grow a list that overflowed (the steps it could not take are redone) or
+The loop is captured into a graph of ``graph_steps`` steps and replayed: a CUDA graph
+(conditional nodes for step 2) on CUDA; on the CPU Warp records the launches and replays
+them natively, which removes the Python cost of each launch (tens of microseconds, more than
+the kernels themselves take for a few thousand spheres). The host looks at the small status
+array only every ``check_interval`` steps, to grow a list that overflowed (the steps it could not take are redone) or
 to stop with the step and sphere index of a non-finite state.
 """
 

@@ -296,7 +296,9 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
 
         self._external = False
         self._compile()
-        self.use_graph = self.device.is_cuda if use_graph is None else bool(use_graph)
+        # the step loop replays as a captured graph on CUDA and on the CPU (Warp records CPU
+        # launches too): one native call per graph_steps steps instead of a Python launch per kernel
+        self.use_graph = True if use_graph is None else bool(use_graph)
         self._graph = None
         self.graph_launches = 0  # captured step graphs replayed (a count, for tests and profiling)
         self._check_status()
