@@ -10,6 +10,7 @@ marked slow: ``python -m pytest tests/test_notebooks.py --runslow``.
 
 import json
 import os
+import re
 import sys
 import types
 from pathlib import Path
@@ -70,8 +71,9 @@ def _execute_in_process(path: Path, monkeypatch) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_notebook_executes(name, monkeypatch, tmp_path):
-    # the notebooks write their figures next to themselves; run copies in a scratch folder with
-    # the repository's examples/ reachable (the notebooks look for it in the parents of their folder)
+    # run copies in a scratch repository with its examples/ reachable (the notebooks look for it in
+    # the parents of their folder); figures must go to the repository's out/ (ignored by git),
+    # never next to the notebook
     monkeypatch.setenv("WDEM_SMALL", "1")
     src = NOTEBOOKS / f"{name}.ipynb"
     work = tmp_path / "repo" / "notebooks"
@@ -83,6 +85,7 @@ def test_notebook_executes(name, monkeypatch, tmp_path):
         _execute_with_kernel(path)
     else:
         _execute_in_process(path, monkeypatch)
+    assert sorted(p.name for p in work.iterdir()) == [src.name], "the notebook wrote files into notebooks/"
 
 
 def test_notebooks_are_valid_json_with_clean_outputs():
@@ -93,5 +96,7 @@ def test_notebooks_are_valid_json_with_clean_outputs():
         assert nb["nbformat"] == 4
         code = [c for c in nb["cells"] if c["cell_type"] == "code"]
         assert code and all(c["outputs"] == [] and c["execution_count"] is None for c in code)
-        if name != "funnel_study":  # written before the switch existed
-            assert "WDEM_SMALL" in "".join(code[0]["source"])
+        assert "WDEM_SMALL" in "".join(code[0]["source"])
+        # no figure is written into (or read from) the notebook's own folder: paths go through OUT
+        text = "".join("".join(c["source"]) for c in code)
+        assert not re.findall(r"(?<!OUT / )'[^']*\.png'", text) and "'out/" not in text and "out='out'" not in text
