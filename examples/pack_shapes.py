@@ -10,7 +10,10 @@ radius 10, tube radius 4) equal spheres of radius 0.7. ``--scale`` multiplies th
 bodies' sizes (the sphere count grows as its cube). For each body the figure shows
 the spheres in 3D and a cut through a mid-plane, where every sphere the plane crosses
 is drawn as its circle of intersection; the numbers printed are the count, the deepest
-overlap and protrusion (as fractions of the radius) and the solid fraction.
+overlap and protrusion (as fractions of the radius) and the solid fraction. Colours give
+each sphere's radius (colour bar). The red outline of the body's section needs networkx
+(trimesh's path assembly), which the ``test`` and ``all`` extras install
+(``pip install -e ".[all]"``); without it the outline is skipped and the rest is drawn.
 """
 
 from __future__ import annotations
@@ -70,6 +73,8 @@ def main(argv=None):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
 
     fig = plt.figure(figsize=(11, 9))
     for row, (name, mesh, plane) in enumerate(shapes(args.scale)):
@@ -94,6 +99,9 @@ def main(argv=None):
         cmap = plt.get_cmap("viridis")
         span = float(r.max() - r.min())
         colors = cmap(0.5 + 0.0 * r if span == 0.0 else (r - r.min()) / span)
+        half = 0.5 * span if span > 0.0 else 0.05 * float(r.max())  # equal radii: a bar around the one value
+        norm = Normalize(float(r.min()) if span > 0.0 else float(r[0]) - half,
+                         float(r.max()) if span > 0.0 else float(r[0]) + half)
 
         ax = fig.add_subplot(2, 2, 2 * row + 1, projection="3d")
         size = (r / r.max()) ** 2 * 30.0 * min(1.0, 2000.0 / len(r))
@@ -104,6 +112,7 @@ def main(argv=None):
         cut(ax2, x, r, plane, colors)
         ax2.set_title(f"cut by the {plane} plane (solid fraction {st.solid_fraction:.3f})")
         outline(ax2, mesh, plane)
+        fig.colorbar(ScalarMappable(norm=norm, cmap=cmap), ax=ax2, label="sphere radius [length]", shrink=0.8)
     fig.tight_layout()
     path = os.path.join(args.out, "pack_shapes.png")
     fig.savefig(path, dpi=110)
@@ -112,7 +121,7 @@ def main(argv=None):
 
 def outline(ax, mesh, plane: str):
     """Frame the cut on the body's bounds and draw the body's section by the plane in
-    red (decoration only: skipped if trimesh cannot section without its optional extras)."""
+    red (decoration only: skipped when networkx, which trimesh needs for it, is missing)."""
     normal = NORMAL[plane]
     a, b = [k for k in range(3) if k != normal]
     lo, hi = mesh.bounds
