@@ -26,8 +26,9 @@ MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
 V0 = 0.5  # each sphere's approach speed [m/s]
 
 
-def collide(ndamp, clamp=True, fric=0.0, precision="float32", device="cpu", spin=None, steps_per_contact=400):
-    contact = wdem.ContactModel(ndamp=ndamp, fric=fric, clamp_normal=clamp)
+def collide(ndamp, clamp=True, fric=0.0, precision="float32", device="cpu", spin=None, steps_per_contact=400,
+            scheme="resolved"):
+    contact = wdem.ContactModel(ndamp=ndamp, fric=fric, clamp_normal=clamp, scheme=scheme)
     scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=contact)
     kw = {}
     if spin is not None:
@@ -72,14 +73,19 @@ def test_restitution_unclamped_matches_analytic(ndamp, steps_per_contact):
     assert duration == pytest.approx(math.pi / omega_d, rel=0.02)
 
 
-def test_central_force_path_has_no_rotational_state():
-    """FRIC = 0: 3 DOF per sphere; no angular velocity, inertia or tangential history on the device."""
-    sim, *_ = collide(0.3, fric=0.0)
+@pytest.mark.parametrize("scheme", ["resolved", "plain"])
+def test_central_force_path_has_no_rotational_state(scheme):
+    """FRIC = 0: 3 DOF per sphere; no angular velocity, inertia or tangential history on the device.
+    The resolved contact scheme keeps one rate per contact (``wn``), the plain one no history."""
+    sim, *_ = collide(0.3, fric=0.0, scheme=scheme)
     assert not sim.rotational
     assert "w" not in sim.types.State.numpy_dtype()["names"]
     assert "inv_inertia" not in sim.types.Props.numpy_dtype()["names"]
-    assert sim.hist.shape[0] == 1  # a placeholder, never indexed
-    assert not hasattr(sim, "old_hist")
+    if scheme == "plain":
+        assert sim.hist.shape[0] == 1  # a placeholder, never indexed
+        assert not hasattr(sim, "old_hist")
+    else:
+        assert sim.hist.dtype.vars.keys() == {"wn"}  # no tangential spring
     assert np.all(sim.angular_velocities() == 0)
 
 

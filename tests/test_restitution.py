@@ -83,4 +83,7 @@ def test_helpers_agree_with_a_measured_impact(clamp, z):
     else:
         raise AssertionError("the sphere never left the plane")
     assert v == pytest.approx(ContactModel.restitution(z, clamp), abs=1e-3)
-    assert z == pytest.approx(ContactModel.ndamp_for_restitution(v, clamp), abs=2e-3) if v > 0.01 else True
+    # the inverse is ill-conditioned at the clamped range's end (e = exp(-2) at NDAMP 1, where the
+    # measured e may fall a rounding below it): invert inside the range only
+    if v > 0.01 and not (clamp and z >= 1.0):
+        assert z == pytest.approx(ContactModel.ndamp_for_restitution(v, clamp), abs=2e-3)

@@ -409,6 +409,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 found = found or wp.length_sq(h.mr) > zero
             if wp.static("wet" in fields):
                 found = found or h.wet != 0
+            if wp.static("wn" in fields):
+                found = found or h.wn != zero  # the resolved contact scheme's rate memory
             return found
 
     @wp.kernel(module="unique", enable_backward=False)

@@ -82,6 +82,11 @@ def make_step_kernels(cfg: StepConfig):
     ext = cfg.external_force
     zero = F(0.0)
     one = F(1.0)
+    half_f = F(0.5)
+    # contact onset and release resolved inside the step (interactions/mechanics.py): a pair is
+    # evaluated while its gap closes within half a step, d + |v_n| dt / 2 > 0
+    resolved = dict(cfg.law.options).get("scheme") == "resolved"
+    history = history or resolved
 
     @wp.kernel(module="unique", enable_backward=False)
     def pre_step(status: wp.array(dtype=wp.int32), n: int, bsort: int):
@@ -106,7 +111,12 @@ def make_step_kernels(cfg: StepConfig):
         tj = V(zero, zero, zero)
         hn = H()
         dist_sq = wp.dot(dx, dx)
-        touching = dist_sq < reach * reach
+        geometric = dist_sq < reach * reach
+        touching = geometric
+        if wp.static(resolved):
+            if not geometric and dist_sq > zero:
+                dist0 = wp.sqrt(dist_sq)
+                touching = reach - dist0 + half_f * dt * wp.abs(wp.dot(s.v - sj.v, dx)) / dist0 > zero
         if touching:
             dist = wp.sqrt(dist_sq)
             nrm = dx * (one / dist)
@@ -127,11 +137,16 @@ def make_step_kernels(cfg: StepConfig):
                 tj = -pj.radius * lever - troll
                 hn = h_new
             else:
-                f = lf.pair_central(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, prm, dt) * nrm
+                if wp.static(resolved):
+                    fn, h_new = lf.pair_central_h(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, h, prm, dt)
+                    f = fn * nrm
+                    hn = h_new
+                else:
+                    f = lf.pair_central(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, prm, dt) * nrm
         if wp.static(cap):
             # liquid bridge: forms on touch, attracts until the rupture gap (interactions/capillary.py)
             wet = h.wet
-            if touching:
+            if geometric:
                 wet = 1
             if wet != 0:
                 dist = wp.sqrt(dist_sq)
@@ -152,6 +167,8 @@ def make_step_kernels(cfg: StepConfig):
         hq = H()
         if wp.static(rot):
             f, t, hq = pf.frictional(s.x, s.v, s.w, p, p.inv_inertia * n_share, pp, pn, h, prm, dt)
+        elif wp.static(resolved):
+            f, hq = pf.central_h(s.x, s.v, p, pp, pn, h, prm, dt)
         else:
             f = pf.central(s.x, s.v, p, pp, pn, prm, dt)
         if wp.static(cap):
@@ -313,7 +330,11 @@ def make_step_kernels(cfg: StepConfig):
                 # only the neighbour's position and radius, not its state, properties or history
                 dxj = s.x - src[j].x
                 reach_j = p.radius + props[j].radius
-                if wp.static(cap) or wp.dot(dxj, dxj) < reach_j * reach_j:
+                reach_t = reach_j
+                if wp.static(resolved):
+                    # the gap may close within half a step (the onset is resolved inside it)
+                    reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
+                if wp.static(cap) or wp.dot(dxj, dxj) < reach_t * reach_t:
                     fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
                                          f_acc, t_acc)
                     f += fij

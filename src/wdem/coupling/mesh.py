@@ -122,7 +122,8 @@ def make_wall_types(F):
         "voff": wp.int32,  # first vertex in the global vertex-force array
         "belt": V,  # current belt velocity [length/time]
     })
-    t.WallHist = make_struct(f"WallHist_{tag}", {"xi": V, "nrm": V, "wall": wp.int32, "wet": wp.int32})
+    # wn: the resolved contact scheme's rate memory [length/time] (wdem.interactions.mechanics)
+    t.WallHist = make_struct(f"WallHist_{tag}", {"xi": V, "nrm": V, "wall": wp.int32, "wet": wp.int32, "wn": F})
     return t
 
 
@@ -146,8 +147,12 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
     # in the wall history (capillary bridges are handled here)
     lf = law_functions(types, LawKey(law.law, law.clamp, True, False, False, law.options))
     Params = lf.Params
+    H = lf.H
     capf = make_capillary_functions(F)
-    hist_on = friction or cap  # wall-contact slots are kept
+    # contact onset and release resolved inside the step (the law's scheme): a contact is evaluated
+    # while its gap closes within half a step, and it keeps its rate memory wn
+    resolved = dict(law.options).get("scheme") == "resolved"
+    hist_on = friction or cap or resolved  # wall-contact slots are kept
     K = HISTORY_SLOTS
     M3 = wp.mat33f if F is wp.float32 else wp.mat33d  # K = 3 remembered springs, one per row
     zero = F(0.0)
@@ -290,18 +295,30 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         return a + u * ab, u
 
     @wp.func
+    def law_history(xi: V, wn: F):
+        h = H()
+        if wp.static(resolved):
+            if wp.static(rot):
+                h.xi = xi
+            h.wn = wn
+        else:
+            h = xi
+        return h
+
+    @wp.func
     def force_law(
         s: State, p: Props, c: V, nrm: V, d: F, v_wall: V, om_wall: V, wp_: WallParams, prm_w: Params, xi: V,
-        share: F, dt: F
+        wn: F, share: F, dt: F
     ):
-        """Force and torque on the sphere, the new spring and the couple on the wall (``prm_w``: the
-        law's parameters against this wall)."""
+        """Force and torque on the sphere, the new spring and rate memory, and the couple on the wall
+        (``prm_w``: the law's parameters against this wall)."""
         m = one / p.inv_mass
         prm = prm_w
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
         couple = V(zero, zero, zero)
         xi_new = V(zero, zero, zero)
+        wn_new = zero
         f_t = V(zero, zero, zero)
         mu = zero
         if wp.static(friction):
@@ -322,20 +339,31 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             inv_i = zero
             if wp.static(rot):
                 inv_i = p.inv_inertia * share
-            fc, ft, troll, h = lf.wall(nrm, d, v_rel, w_rel, m, p.inv_mass, inv_m_t, p.radius, inv_i, p, xi, prm,
-                                       dt)
+            fc, ft, troll, h = lf.wall(nrm, d, v_rel, w_rel, m, p.inv_mass, inv_m_t, p.radius, inv_i, p,
+                                       law_history(xi, wn), prm, dt)
             f = fc
             f_t = ft
             mu = prm.fric
-            xi_new = h
+            if wp.static(resolved):
+                if wp.static(rot):
+                    xi_new = h.xi
+                wn_new = h.wn
+            else:
+                xi_new = h
             if perimeter:
                 t = wp.cross(lever, ft) + troll
                 # on the wall: the rolling couple, and the moment that moves the reaction from the
                 # perimeter point x - r n to c (where the vertex forces act): (x - r n - c) x (-f)
                 couple = -troll + wp.cross(lever - (c - s.x), -f)
         else:
-            f = lf.wall_central(nrm, d, s.v - v_wall, m, p.inv_mass, p.radius, p, prm, dt) * nrm
-        return f, t, xi_new, couple, f_t, mu
+            if wp.static(resolved):
+                fn, hc = lf.wall_central_h(nrm, d, s.v - v_wall, m, p.inv_mass, p.radius, p, law_history(xi, wn), prm,
+                                           dt)
+                f = fn * nrm
+                wn_new = hc.wn
+            else:
+                f = lf.wall_central(nrm, d, s.v - v_wall, m, p.inv_mass, p.radius, p, prm, dt) * nrm
+        return f, t, xi_new, wn_new, couple, f_t, mu
 
     @wp.func
     def take_history(w: int, nrm: V, old_x: M3, old_n: M3, old_w: wp.vec3i):
@@ -371,7 +399,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
     face_mask = (1 << face_bits) - 1
 
     @wp.func
-    def keep_contact(hist: wp.array(dtype=WallHist), i: int, n_new: int, xi: V, nrm: V, w: int, wet: int):
+    def keep_contact(hist: wp.array(dtype=WallHist), i: int, n_new: int, xi: V, nrm: V, w: int, wet: int, wn: F):
         """Remember a wall contact of sphere i in its next free slot; returns the slots used."""
         if n_new < K:
             hn = WallHist()
@@ -379,6 +407,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             hn.nrm = nrm
             hn.wall = w
             hn.wet = wet
+            hn.wn = wn
             hist[i * K + n_new] = hn
             return n_new + 1
         return n_new
@@ -534,6 +563,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             old_n = M3()
             old_w = wp.vec3i(-1, -1, -1)
             old_wet = wp.vec3i(0, 0, 0)
+            old_wn = V(zero, zero, zero)
             if wp.static(hist_on):
                 for q in range(K):
                     h = hist[i * K + q]
@@ -541,7 +571,13 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                     old_n[q] = h.nrm
                     old_w[q] = h.wall
                     old_wet[q] = h.wet
+                    old_wn[q] = h.wn
             reach = r + extra  # mechanical contact below r, a liquid bridge up to r + s_crit
+            hh = half * dt
+            if wp.static(resolved):
+                # a contact whose gap closes within half a step acts (bounded by the sphere's speed
+                # and a rigid wall's translation; the exact test uses the normal rate below)
+                reach = reach + hh * wp.length(s.v)
             n_new = int(0)
             f = V(zero, zero, zero)
             t = V(zero, zero, zero)
@@ -558,6 +594,9 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                     pose = poses[w]
                     mid = mesh_ids[w]
                     xl = to_local(pose, s.x)
+                    reach_w = reach
+                    if wp.static(resolved):
+                        reach_w = reach + hh * wp.length(pose.vel)
                     # this wall's candidate triangles, from the cache (static walls) or a BVH query (moving
                     # walls; a sphere injected since the last rebuild, ncand = -1): pass 1, the closest
                     # feature of every candidate, once; the L nearest within reach are kept
@@ -571,7 +610,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                     nc = ncand[i]
                     cached = wpr.always == 0 and nc >= 0
                     o = cand_off[i]
-                    ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
+                    ext = wp.vec3f(wp.float32(reach_w), wp.float32(reach_w), wp.float32(reach_w))
                     xf = wp.vec3f(xl)
                     if not cached:
                         qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)  # (only read on this path)
@@ -597,7 +636,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                             continue
                         i0, i1, i2, a, b, c = tri(mid, face)
                         cl, bary, dist, nl, flat = triangle_contact(xl, a, b, c)
-                        if dist >= reach:
+                        if dist >= reach_w:
                             continue
                         slot = m
                         if m == L:
@@ -655,21 +694,28 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                         v_wall = v_wall + belt - wp.dot(belt, nrm) * nrm
                         xi, slot = take_history(w, nrm, old_x, old_n, old_w)
                         wet = int(0)
+                        wn = zero
                         if slot >= 0:
                             old_w[slot] = -2
                             wet = old_wet[slot]
-                        touching = dist < r
+                            wn = old_wn[slot]
+                        geometric = dist < r
+                        touching = geometric
+                        if wp.static(resolved and mode == 0):
+                            touching = r - dist + hh * wp.abs(wp.dot(s.v - v_wall, nrm)) > zero
                         fk = V(zero, zero, zero)
                         tk = V(zero, zero, zero)
                         xk = V(zero, zero, zero)
                         ck = V(zero, zero, zero)
                         ftk = V(zero, zero, zero)
                         muk = zero
+                        wk = zero
                         if touching:
-                            fk, tk, xk, ck, ftk, muk = force_law(s, p, cw, nrm, r - dist, v_wall, pose.omega, wpr, laws[w], xi, share, dt)
+                            fk, tk, xk, wk, ck, ftk, muk = force_law(s, p, cw, nrm, r - dist, v_wall, pose.omega, wpr,
+                                                                     laws[w], xi, wn, share, dt)
                         if wp.static(cap):
                             # wet wall (interactions/capillary.py): forms on touch, lives to s_crit
-                            if touching:
+                            if geometric:
                                 wet = 1
                             if wet != 0:
                                 fcap, alive = capf.wall_force(r, dist - r, cprm.gamma, cprm.cos_ang, cprm.vfac, cprm.crit)
@@ -683,7 +729,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                             f += fk
                             t += tk
                             if wp.static(hist_on):
-                                n_new = keep_contact(hist, i, n_new, xk, nrm, w, wet)
+                                n_new = keep_contact(hist, i, n_new, xk, nrm, w, wet, wk)
                             vo = wpr.voff
                             wp.atomic_add(vert_force, vo + i0, -bary[0] * fk)
                             wp.atomic_add(vert_force, vo + i1, -bary[1] * fk)
@@ -695,7 +741,11 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                             c_out += 1
             if wp.static(has_beams):
                 if (bits & (1 << 31)) != 0:
-                    ext = wp.vec3f(wp.float32(r + beam_r_max), wp.float32(r + beam_r_max), wp.float32(r + beam_r_max))
+                    r_b = r  # the reach of a contact (resolved scheme: closing within half a step)
+                    if wp.static(resolved and mode == 0):
+                        r_b = r + hh * wp.length(s.v)
+                    ext = wp.vec3f(wp.float32(r_b + beam_r_max), wp.float32(r_b + beam_r_max),
+                                   wp.float32(r_b + beam_r_max))
                     xf = wp.vec3f(s.x)
                     # (its own name: a mesh query above has another type)
                     q_beam = wp.bvh_query_aabb(beam_bvh, xf - ext, xf + ext)
@@ -705,8 +755,11 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                         rb = beam_rad[e]
                         cl, u = closest_on_segment(s.x, beam_pts[sg[0]], beam_pts[sg[1]])
                         dist = wp.length(s.x - cl)
-                        if dist >= r + rb or dist <= zero:
+                        if dist >= r_b + rb or dist <= zero:
                             continue
+                        if wp.static(resolved and mode == 0):
+                            if r + rb - dist + hh * wp.abs(wp.dot(s.v, s.x - cl)) / dist <= zero:
+                                continue
                         w = beam_wall[e]
                         if not in_slave_set(prms[w], i, p, sel_parts, sel_ids):
                             continue
@@ -734,15 +787,17 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                         cs = cl + rb * nrm  # contact point on the capsule's surface
                         v_wall = wpr.belt - wp.dot(wpr.belt, nrm) * nrm
                         xi, slot = take_history(w, nrm, old_x, old_n, old_w)
+                        wn = zero
                         if slot >= 0:
                             old_w[slot] = -2
-                        fk, tk, xk, ck, ftk, muk = force_law(s, p, cs, nrm, r + rb - dist, v_wall, V(zero, zero, zero), wpr, laws[w], xi,
-                                                   share, dt)
+                            wn = old_wn[slot]
+                        fk, tk, xk, wk, ck, ftk, muk = force_law(s, p, cs, nrm, r + rb - dist, v_wall, V(zero, zero, zero),
+                                                                 wpr, laws[w], xi, wn, share, dt)
                         if wp.static(mode == 0):
                             f += fk
                             t += tk
                             if wp.static(hist_on):
-                                n_new = keep_contact(hist, i, n_new, xk, nrm, w, 0)
+                                n_new = keep_contact(hist, i, n_new, xk, nrm, w, 0, wk)
                             vo = wpr.voff
                             wp.atomic_add(vert_force, vo + sg[0], -(one - u) * fk)
                             wp.atomic_add(vert_force, vo + sg[1], -u * fk)

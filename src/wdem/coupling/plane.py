@@ -14,6 +14,10 @@ The contact law is the scene's particle-particle law (:mod:`wdem.interactions.la
 
 A sphere whose centre has passed behind the plane still feels the half-space
 (``d > r_i``), so it is pushed back rather than released.
+
+With the resolved scheme (the law's ``scheme="resolved"``, :mod:`wdem.interactions.mechanics`)
+the contact is evaluated while ``d + |v_n| dt / 2 > 0`` (its gap closes within half a step) and
+the central-force contact keeps its history (the rate memory ``wn``).
 """
 
 
@@ -40,6 +44,16 @@ def make_plane_functions(types: ParticleTypes, law: LawKey):
     Params = lf.Params
     H = lf.H
     zero = F(0.0)
+    half = F(0.5)
+    resolved = dict(law.options).get("scheme") == "resolved"
+
+    @wp.func
+    def in_reach(d: F, v: V, n: V, dt: F):
+        # in touch, or (resolved scheme) closing within half a step
+        ok = d > zero
+        if wp.static(resolved):
+            ok = d + half * dt * wp.abs(wp.dot(v, n)) > zero
+        return ok
 
     @wp.func
     def central(x: V, v: V, p: Props, pp: V, n: V, prm: Params, dt: F):
@@ -53,6 +67,18 @@ def make_plane_functions(types: ParticleTypes, law: LawKey):
         return f
 
     @wp.func
+    def central_h(x: V, v: V, p: Props, pp: V, n: V, hist: H, prm: Params, dt: F):
+        r = p.radius
+        d = r - wp.dot(x - pp, n)
+        f = V(zero, zero, zero)
+        h = H()
+        if in_reach(d, v, n, dt):
+            inv_m = p.inv_mass
+            fn, h = lf.wall_central_h(n, d, v, F(1.0) / inv_m, inv_m, r, p, hist, prm, dt)
+            f = fn * n
+        return f, h
+
+    @wp.func
     def frictional(x: V, v: V, w: V, p: Props, inv_i_share: F, pp: V, n: V, xi: H, prm: Params, dt: F):
         # inv_i_share: 1/I times the number of contacts sharing the rolling-torque limiter
         r = p.radius
@@ -60,7 +86,7 @@ def make_plane_functions(types: ParticleTypes, law: LawKey):
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
         h = H()
-        if d > zero:
+        if in_reach(d, v, n, dt):
             inv_m = p.inv_mass
             v_rel = v - wp.cross(r * w, n)
             f, ft, troll, h = lf.wall(n, d, v_rel, w, F(1.0) / inv_m, inv_m, inv_m + r * r * p.inv_inertia, r,
@@ -70,5 +96,6 @@ def make_plane_functions(types: ParticleTypes, law: LawKey):
 
     funcs = SimpleNamespace()
     funcs.central = central
+    funcs.central_h = central_h
     funcs.frictional = frictional
     return funcs

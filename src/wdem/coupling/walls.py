@@ -67,7 +67,8 @@ class WallSystem(Feature):
         self.cap = contact.capillary
         # liquid bridges reach s_crit beyond contact (the sphere's own bridge volume, r_max)
         self._extra = (contact.rupture_distance(ctx.r_max, 0.0) if self.cap else 0.0)
-        self.hist_on = self.friction or self.cap
+        # the resolved contact scheme keeps each wall contact's rate memory (wdem.interactions.mechanics)
+        self.hist_on = self.friction or self.cap or dict(sim.law_key.options).get("scheme") == "resolved"
         wt = make_wall_types(F)
         self._wt = wt
         self.types = wt  # the wall structs (Pose, Motion, WallParams, WallHist)

@@ -83,6 +83,10 @@ class HertzMindlin(ContactLaw):
         rolling_damping: EPSD rolling damping ratio [-], in [0, 1].
         clamp_normal: clamp the total normal force at zero (no attraction from the dashpot at
             the end of a contact). Default False, as LIGGGHTS (``limitForce off``).
+        scheme: ``"resolved"`` (default): contact onset and release resolved inside the step,
+            ``F = 4/3 E* sqrt(R*) d^(3/2) + D_n(d) u`` integrated in closed form over the part of
+            the step in contact (:mod:`wdem.interactions.mechanics`); ``"plain"``: the force of the
+            overlap at the step (LIGGGHTS' scheme).
 
     Unknown keywords raise ``TypeError``.
     """
@@ -98,6 +102,7 @@ class HertzMindlin(ContactLaw):
     capang: float = 0.0
     rolling_damping: float = 0.3
     clamp_normal: bool = False
+    scheme: str = "resolved"
 
     family = "hertz_mindlin"
 
@@ -153,6 +158,9 @@ class HertzMindlin(ContactLaw):
                 "(wdem.Material(youngs_modulus=...)) keeps it under 1%.")
 
     # ---------------------------------------------------------------- protocol (host)
+    def compile_options(self) -> tuple:
+        return (("scheme", self.scheme),)
+
     @staticmethod
     @lru_cache(maxsize=None)
     def params_struct(F) -> type:
@@ -275,30 +283,47 @@ def _make_functions(types: ParticleTypes, key: LawKey):
     Props = types.Props
     Params = HertzMindlin.params_struct(F)
     Row = HertzMindlin.material_struct(F)
-    mech = make_mechanics(types, key.clamp, key.rolling, key.epsd, key.cap)
+    resolved = dict(key.options).get("scheme", "plain") == "resolved"
+    mech = make_mechanics(types, key.clamp, key.rolling, key.epsd, key.cap, resolved, 1.5, 0.25)
     H = mech.H
+    zero = F(0.0)
     one = F(1.0)
     two = F(2.0)
     four_thirds = F(4.0 / 3.0)
     eight = F(8.0)
 
     @wp.func
+    def coefficients(m_eff: F, e_star: F, r_eff: F, prm: Params):
+        # F_n = kh d^(3/2) + ch d^(1/4) u: the spring and the dashpot's d-dependence pulled out
+        rs = wp.sqrt(r_eff) * prm.kscale
+        return four_thirds * e_star * rs, two * prm.zn * wp.sqrt(m_eff * two * e_star * rs)
+
+    @wp.func
     def contact(n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m: F, inv_m_t: F, e_star: F, g_star: F, r_eff: F,
                 inv_i_sum: F, hist: H, prm: Params, dt: F):
-        a = wp.sqrt(r_eff * d) * prm.kscale  # contact radius [length], times the wall's SFP
+        a = wp.sqrt(r_eff * wp.max(d, zero)) * prm.kscale  # contact radius [length], times the wall's SFP
         kn = four_thirds * e_star * a  # secant: F_n = 4/3 E* sqrt(R*) d^(3/2)
         dn = two * prm.zn * wp.sqrt(m_eff * two * e_star * a)  # S_n = 2 E* sqrt(R* d)
         kt = eight * g_star * a
         dtd = two * prm.zt * wp.sqrt(m_eff * kt)
-        return mech.frictional(n, d, v_rel, w_rel, inv_m, inv_m_t, kn, dn, kt, dtd, prm.fric, prm.fricr, prm.rdamp,
-                               r_eff, inv_i_sum, hist, dt)
+        kh, ch = coefficients(m_eff, e_star, r_eff, prm)
+        return mech.frictional(n, d, v_rel, w_rel, inv_m, inv_m_t, kn, dn, kh, ch, kt, dtd, prm.fric, prm.fricr,
+                               prm.rdamp, r_eff, inv_i_sum, hist, dt)
 
     @wp.func
     def normal(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, e_star: F, r_eff: F, prm: Params, dt: F):
-        a = wp.sqrt(r_eff * d) * prm.kscale
+        a = wp.sqrt(r_eff * wp.max(d, zero)) * prm.kscale
         kn = four_thirds * e_star * a
         dn = two * prm.zn * wp.sqrt(m_eff * two * e_star * a)
         return mech.normal(n, d, v_rel, inv_m, kn, dn, dt)
+
+    @wp.func
+    def normal_h(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, e_star: F, r_eff: F, hist: H, prm: Params, dt: F):
+        a = wp.sqrt(r_eff * wp.max(d, zero)) * prm.kscale
+        kn = four_thirds * e_star * a
+        dn = two * prm.zn * wp.sqrt(m_eff * two * e_star * a)
+        kh, ch = coefficients(m_eff, e_star, r_eff, prm)
+        return mech.central(n, d, v_rel, inv_m, kn, dn, kh, ch, hist, dt)
 
     @wp.func
     def pair(n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m: F, inv_m_t: F, r_eff: F, inv_i_sum: F, pi: Props,
@@ -320,10 +345,20 @@ def _make_functions(types: ParticleTypes, key: LawKey):
         return normal(n, d, v_rel, m, inv_m, one / p.ie, r, prm, dt)
 
     @wp.func
+    def pair_central_h(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, r_eff: F, pi: Props, pj: Props, hist: H,
+                       prm: Params, dt: F):
+        return normal_h(n, d, v_rel, m_eff, inv_m, one / (pi.ie + pj.ie), r_eff, hist, prm, dt)
+
+    @wp.func
+    def wall_central_h(n: V, d: F, v_rel: V, m: F, inv_m: F, r: F, p: Props, hist: H, prm: Params, dt: F):
+        return normal_h(n, d, v_rel, m, inv_m, one / p.ie, r, hist, prm, dt)
+
+    @wp.func
     def init_sphere(p: Props, r: F, row: Row):
         q = p
         q.ie = row.ie
         q.ig = row.ig
         return q
 
-    return LawFunctions(Params, Row, H, pair, pair_central, wall, wall_central, init_sphere)
+    return LawFunctions(Params, Row, H, pair, pair_central, wall, wall_central, init_sphere, pair_central_h,
+                        wall_central_h)

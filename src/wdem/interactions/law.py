@@ -14,16 +14,20 @@ A contact law is one module (:mod:`wdem.interactions.linear`, the LS-DYNA linear
 - ``wall_params(coupling, F)``: the parameters against a mesh wall or beam of a
   :class:`wdem.SurfaceCoupling` (``*DEFINE_DE_TO_SURFACE_COUPLING``);
 - ``critical_time_step(spheres, materials, wall_scale)`` [time] and ``normal_restitution()``;
-- ``compile_options()``: what changes the generated code (beyond the shared flags).
+- ``compile_options()``: what changes the generated code (beyond the shared flags); every law
+  has ``scheme`` (``"resolved"``: contact onset and release resolved inside the step, the
+  default; ``"plain"``: LS-DYNA's scheme, :mod:`wdem.interactions.mechanics`).
 
 The device side, ``make_functions(types, key)`` (cached), returns Warp functions used by the
 step, plane, mesh-wall and beam kernels through ``wp.static``:
 
 - ``pair(n, d, v_rel, w_rel, m_eff, inv_m, inv_m_t, r_eff, inv_i_sum, p_i, p_j, hist, prm, dt)
   -> (force_i, friction_force, rolling_torque_i, hist_new)`` (rotational scenes) and
-  ``pair_central(n, d, v_rel, m_eff, inv_m, r_eff, p_i, p_j, prm, dt) -> F_n``;
+  ``pair_central(n, d, v_rel, m_eff, inv_m, r_eff, p_i, p_j, prm, dt) -> F_n`` and
+  ``pair_central_h(..., p_j, hist, prm, dt) -> (F_n, hist_new)`` (the same with the contact's
+  history, which the resolved scheme needs: the step calls this one);
 - ``wall(n, d, v_rel, w_rel, m, inv_m, inv_m_t, r, inv_i_share, p, hist, prm, dt)`` and
-  ``wall_central(n, d, v_rel, m, inv_m, r, p, prm, dt)``: the same for a wall (a body of
+  ``wall_central(n, d, v_rel, m, inv_m, r, p, prm, dt)`` (and ``wall_central_h``): the same for a wall (a body of
   infinite radius and mass; planes, meshes and beams all call these);
 - ``init_sphere(p, r, row) -> Props``: the law's fields of a sphere of radius ``r`` made on
   the device from a material row.
@@ -93,6 +97,9 @@ class ContactLaw:
             self._set(name, num(c, name, getattr(self, name)))
         if self.rolling not in ("constant", "epsd"):
             raise ValueError(f"{c}.rolling must be 'constant' or 'epsd', got {self.rolling!r}")
+        if self.scheme not in ("resolved", "plain"):
+            raise ValueError(f"{c}.scheme must be 'resolved' (contact onset and release resolved inside the "
+                             f"step, second order) or 'plain' (LS-DYNA's scheme), got {self.scheme!r}")
         if not 0.0 <= self.rolling_damping <= 1.0:
             raise ValueError(f"{c}.rolling_damping is a ratio of critical damping and must lie in [0, 1], got "
                              f"{self.rolling_damping!r}")
@@ -260,6 +267,9 @@ class LawFunctions:
     wall: object
     wall_central: object
     init_sphere: object
+    # with their contact history (the resolved scheme's rate memory): -> (F_n, hist_new)
+    pair_central_h: object = None  # (n, d, v_rel, m_eff, inv_m, r_eff, p_i, p_j, hist, prm, dt)
+    wall_central_h: object = None  # (n, d, v_rel, m, inv_m, r, p, hist, prm, dt)
 
 
 _cache: dict = {}

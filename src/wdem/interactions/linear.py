@@ -125,6 +125,11 @@ class ContactModel(ContactLaw):
         clamp_normal: if True (default) the total normal force spring + dashpot is
             clamped at zero: the dashpot never pulls spheres together. If False the
             linear spring-dashpot acts for as long as the spheres overlap.
+        scheme: ``"resolved"`` (default): contact onset and release resolved inside the step
+            and the dashpot's rate predicted at the full step, so that damped impacts converge
+            at second order (:mod:`wdem.interactions.mechanics`); ``"plain"``: LS-DYNA's
+            scheme (the force of the overlap at the step, first order for damped impacts), for
+            results identical to earlier wdem versions. Settled contacts are the same in both.
         frics: alias of ``fric`` (newer manuals' name).
 
     Unknown keywords raise ``TypeError``.
@@ -144,6 +149,7 @@ class ContactModel(ContactLaw):
     clamp_normal: bool = True
     rolling: str = "constant"
     rolling_damping: float = 0.3
+    scheme: str = "resolved"
     frics: float | None = field(default=None, repr=False)
 
     family = "linear"
@@ -178,7 +184,7 @@ class ContactModel(ContactLaw):
 
     # ---------------------------------------------------------------- protocol (host)
     def compile_options(self) -> tuple:
-        return (("normk_absolute", self.normk < 0),)
+        return (("normk_absolute", self.normk < 0), ("scheme", self.scheme))
 
     @staticmethod
     @lru_cache(maxsize=None)
@@ -346,9 +352,10 @@ def _make_functions(types: ParticleTypes, key: LawKey):
     Props = types.Props
     Params = ContactModel.params_struct(F)
     Row = ContactModel.material_struct(F)
-    mech = make_mechanics(types, key.clamp, key.rolling, key.epsd, key.cap)
+    opts = dict(key.options)
+    mech = make_mechanics(types, key.clamp, key.rolling, key.epsd, key.cap, opts.get("scheme", "plain") == "resolved")
     H = mech.H
-    normk_absolute = dict(key.options)["normk_absolute"]
+    normk_absolute = opts["normk_absolute"]
     two = F(2.0)
 
     @wp.func
@@ -374,8 +381,8 @@ def _make_functions(types: ParticleTypes, key: LawKey):
         dn = two * prm.ndamp * sq
         kt = prm.sheark * kn
         dtd = two * prm.tdamp * wp.sqrt(prm.sheark) * sq
-        return mech.frictional(n, d, v_rel, w_rel, inv_m, inv_m_t, kn, dn, kt, dtd, prm.fric, prm.fricr, prm.rdamp,
-                               r_eff, inv_i_sum, hist, dt)
+        return mech.frictional(n, d, v_rel, w_rel, inv_m, inv_m_t, kn, dn, kn, dn, kt, dtd, prm.fric, prm.fricr,
+                               prm.rdamp, r_eff, inv_i_sum, hist, dt)
 
     @wp.func
     def pair(n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m: F, inv_m_t: F, r_eff: F, inv_i_sum: F, pi: Props,
@@ -400,9 +407,23 @@ def _make_functions(types: ParticleTypes, key: LawKey):
         return mech.normal(n, d, v_rel, inv_m, kn, two * prm.ndamp * wp.sqrt(m * kn), dt)
 
     @wp.func
+    def pair_central_h(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, r_eff: F, pi: Props, pj: Props, hist: H,
+                       prm: Params, dt: F):
+        kn = stiffness(pi.kr, pj.kr, prm)
+        dn = two * prm.ndamp * wp.sqrt(m_eff * kn)
+        return mech.central(n, d, v_rel, inv_m, kn, dn, kn, dn, hist, dt)
+
+    @wp.func
+    def wall_central_h(n: V, d: F, v_rel: V, m: F, inv_m: F, r: F, p: Props, hist: H, prm: Params, dt: F):
+        kn = stiffness_wall(p.kr, prm)
+        dn = two * prm.ndamp * wp.sqrt(m * kn)
+        return mech.central(n, d, v_rel, inv_m, kn, dn, kn, dn, hist, dt)
+
+    @wp.func
     def init_sphere(p: Props, r: F, row: Row):
         q = p
         q.kr = row.kappa * r
         return q
 
-    return LawFunctions(Params, Row, H, pair, pair_central, wall, wall_central, init_sphere)
+    return LawFunctions(Params, Row, H, pair, pair_central, wall, wall_central, init_sphere, pair_central_h,
+                        wall_central_h)

@@ -46,8 +46,54 @@ force acts at the contact point: the caller applies the torque ``(-r_i n) x F_t`
   [force length], capped at ``FRICR F_n R*``; below the cap a dashpot ``-C_r w_rel``,
   ``C_r = 2 ROLLING_DAMPING sqrt(I* k_r)``, ``I* = 1 / inv_i_sum``.
 
-The history struct holds what the scene needs: ``xi`` (rotational scenes), ``mr`` (EPSD) and
-``wet`` (capillary bridges, :mod:`wdem.interactions.capillary`).
+**Contact onset and release resolved inside the step** (``scheme="resolved"``, the default of
+every law; ``scheme="plain"`` is the scheme above, LS-DYNA's). The leapfrog force at ``x_n``
+acts over ``[t_n - h/2, t_n + h/2]``; a contact that starts or ends inside that interval gets
+the spring and dashpot only for the part of it in contact, and the dashpot sees the normal rate
+at ``t_n`` to second order:
+
+- onset: a contact whose overlap ``d_n <= u_{n-1/2} h/2`` began inside the interval, at
+  ``s0 = -d_n / u_{n-1/2}`` (before contact the leapfrog position moved at that rate); the
+  force acts for ``L = h/2 - s0`` with the overlap growing at the rate ``u`` below:
+  ``F h = K u^p L^(p+1) / (p+1) + C u^(q+1) L^(q+1) / (q+1)``;
+- otherwise the overlap is taken linear over the interval, ``d(s) = d_n + u s`` (``s = t - t_n``,
+  ``u`` the approach rate ``-v_n`` predicted at ``t_n``), and the law's force
+  ``F(d, u) = K d^p + C d^q u`` (linear: ``p = 1, q = 0``, ``K = kn``, ``C = dn``; Hertz:
+  ``p = 3/2``, ``q = 1/4``) is integrated in closed form over the part of the interval where
+  ``d(s) > 0`` (and, with the clamp, ``F > 0``, whose edge ``d_c = (C |u| / K)^(1/(p - q))``
+  is known in closed form), divided by ``h``. A contact in touch over the whole interval gets
+  the midpoint value ``F(d_n, u)``, which for the linear law is that integral exactly, so
+  settled contacts see the plain law. A contact whose overlap ``d_n + |u| h/2`` is positive
+  is evaluated (the callers' touching tests include the approach speed); one that touches only
+  in the second half of the interval (``d_n <= 0``) gets no tangential or rolling force yet.
+- the rate at ``t_n``: ``u = (u_{n-1/2} + beta/2 - (h/2) K d_n^p / m*) /
+  (1 + (h/2) C d^q phi / m*)``, the contact's own spring and dashpot deceleration over the
+  half step (``phi`` the fraction of the interval in contact) plus ``beta``, the change of the
+  approach rate over the last step that this contact's own force did not cause (other
+  contacts, gravity, walls): ``beta = u_{n-1/2} - w`` with ``w = u_{n-3/2} - h F_{n-1} / m*``
+  kept in the contact history (``wn`` [length/time]; 0 marks a new contact, for which
+  ``beta = 0``). A resting contact has ``beta = h F / m*`` and the predicted rate is exactly
+  zero (no dashpot bias at rest); in an isolated impact ``beta = 0`` and the rate is the
+  second-order midpoint rate. This makes damped impacts second order in the step; the scheme
+  is more stable than the plain one (a damped resting contact stays stable to
+  ``h = 2 / omega`` at NDAMP 0.5-0.9, against 1.35-1.55 / omega).
+
+Tangential part of the resolved scheme: the Coulomb cap takes the normal force while in contact
+(``F_n / frac``, ``frac`` the fraction of the interval with a normal force) and the friction force
+is scaled by ``frac`` (its mean over the interval); at an onset the spring is the tangential
+displacement since the touch (``v_t (L - h/2)`` at ``t_n``) and its force is taken at the mean of
+the contact part (``v_t L / 2``); the tangential dashpot sees the rate at ``t_n`` predicted with
+the spring's own deceleration, ``v_t' = (v_t - (h/2) kt xi / m_t) / (1 + (h/2) dtd / m_t)``
+(on sliding, under the capped force). At rest (``v_t = 0``) this leaves the friction force equal
+to its load and the spring longer by the factor ``1 / (1 - TDAMP omega_t h)`` (about 6% at TDAMP 0.3
+and the default step): the friction forces of a resting packing are unchanged, its tangential
+compliance is that much larger. Oblique impacts (Chung & Ooi 2011 Test 6, TDAMP 0.3) are then
+within 1.4e-3 (tangential speed) and 3.4e-3 (spin) of the impact speed at the default step,
+against 4e-3 and 1e-2 with the plain scheme.
+
+The history struct holds what the scene needs: ``xi`` (rotational scenes), ``mr`` (EPSD),
+``wet`` (capillary bridges, :mod:`wdem.interactions.capillary`) and ``wn`` (the resolved
+scheme, central-force scenes included).
 
 Every term is odd under the exchange i <-> j, so the two directed copies of a contact
 compute exactly opposite forces (momentum is conserved and gathers need no atomics).
@@ -65,11 +111,12 @@ __all__ = ["history_type", "make_mechanics"]
 
 
 @lru_cache(maxsize=None)
-def history_type(types: ParticleTypes, epsd: bool, cap: bool = False):
+def history_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: bool = False):
     """Per-contact history: the tangential spring (vec3 [length]) alone, or a struct of what
     the scene needs: ``xi`` (the spring, rotational scenes), ``mr`` (the EPSD rolling spring
-    torque [force length]) and ``wet`` (1 while a liquid bridge lives, CAP = 1)."""
-    if not epsd and not cap:
+    torque [force length]), ``wet`` (1 while a liquid bridge lives, CAP = 1) and ``wn`` (the
+    resolved scheme's rate memory [length/time], see the module notes)."""
+    if not epsd and not cap and not resolved:
         return types.V
     fields = {}
     if types.rotational:
@@ -78,6 +125,8 @@ def history_type(types: ParticleTypes, epsd: bool, cap: bool = False):
         fields["mr"] = types.V
     if cap:
         fields["wet"] = wp.int32
+    if resolved:
+        fields["wn"] = types.F
     # the name carries the particle types' tag: Warp identifies kernels by source and struct names,
     # so structs of different specialisations must not share a name
     name = "ContactHistory_" + "_".join(fields) + "_" + (types.tag or ("f32" if types.F is wp.float32 else "f64"))
@@ -85,22 +134,38 @@ def history_type(types: ParticleTypes, epsd: bool, cap: bool = False):
 
 
 @lru_cache(maxsize=None)
-def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool = False, cap: bool = False):
+def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool = False, cap: bool = False,
+                   resolved: bool = False, p_exp: float = 1.0, q_exp: float = 0.0):
     """Warp functions of one specialisation (see the module notes):
 
-    - ``normal(n, d, v_rel, inv_m, kn, dn, dt) -> F_n`` [force], the normal force magnitude on i;
-    - ``frictional(n, d, v_rel, w_rel, inv_m, inv_m_t, kn, dn, kt, dtd, fric, fricr, rdamp, r_eff,
-      inv_i_sum, hist, dt) -> (force_i, friction_force, rolling_torque_i, hist_new)`` (rotational
-      scenes), ``hist`` of :func:`history_type`.
+    - ``normal(n, d, v_rel, inv_m, kn, dn, dt) -> F_n`` [force], the normal force magnitude on i
+      (the plain scheme);
+    - ``normal_resolved(n, d, v_rel, inv_m, kh, ch, wn, dt) -> (F_n, wn_new)``: the resolved
+      scheme's force, ``F = kh d^p + ch d^q u`` integrated over the step (``p_exp``, ``q_exp``);
+    - ``central(n, d, v_rel, inv_m, kn, dn, kh, ch, hist, dt) -> (F_n, hist_new)``: a
+      central-force contact of either scheme with its history;
+    - ``frictional(n, d, v_rel, w_rel, inv_m, inv_m_t, kn, dn, kh, ch, kt, dtd, fric, fricr, rdamp,
+      r_eff, inv_i_sum, hist, dt) -> (force_i, friction_force, rolling_torque_i, hist_new)``
+      (rotational scenes), ``hist`` of :func:`history_type`.
+
+    ``kn``, ``dn`` are the secant coefficients at ``max(d, 0)``; ``kh``, ``ch`` the coefficients of
+    ``d^p`` and ``d^q u``.
     """
     F = types.F
     V = types.V
-    H = history_type(types, epsd, cap)
+    H = history_type(types, epsd, cap, resolved)
     struct_h = H is not V
+    has_xi = struct_h and types.rotational
     zero = F(0.0)
     half = F(0.5)
     one = F(1.0)
     two = F(2.0)
+    pe = F(p_exp)
+    qe = F(q_exp)
+    p1 = F(p_exp + 1.0)
+    q1 = F(q_exp + 1.0)
+    inv_pq = F(1.0 / (p_exp - q_exp))
+    linear = p_exp == 1.0 and q_exp == 0.0
 
     @wp.func
     def normal(n: V, d: F, v_rel: V, inv_m: F, kn: F, dn: F, dt: F):
@@ -113,32 +178,160 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         return fn
 
     @wp.func
+    def power(x: F, e: F):
+        # x^e for x >= 0 (0 at 0)
+        r = zero
+        if x > zero:
+            r = wp.pow(x, e)
+        return r
+
+    @wp.func
+    def normal_resolved(n: V, d: F, v_rel: V, inv_m: F, kh: F, ch: F, wn: F, dt: F):
+        hh = half * dt
+        un = -wp.dot(v_rel, n)  # approach rate at the half step n - 1/2 [length/time]
+        au = wp.abs(un)
+        fn = zero
+        if d + au * hh <= zero:
+            return zero, zero, zero, -one
+        beta = zero
+        if wn != zero:
+            beta = un - wn  # what the other forces did to the rate over the last step
+        dp = wp.max(d, zero)
+        kd = zero
+        cq = ch
+        if wp.static(linear):
+            kd = kh * dp
+        else:
+            kd = kh * power(dp, pe)
+            cq = ch * power(wp.max(dp, half * (d + au * hh)), qe)
+        phi = one
+        if au > zero:
+            phi = wp.clamp(half + d / (au * dt), zero, one)
+        ue = (un + half * beta - hh * inv_m * kd) / (one + hh * inv_m * cq * phi)
+        if un > zero and d <= un * hh:
+            # onset inside the interval, at s0 = -d / un (the rate before contact; the leapfrog
+            # position moved at that rate): the force acts for L = h/2 - s0 with the rate ue
+            el = hh + d / un
+            ue = wp.max(ue, zero)
+            if wp.static(linear):
+                fn = (kh * half * ue * el * el + ch * ue * el) / dt
+            else:
+                fn = (kh * power(ue, pe) * power(el, p1) / p1 + ch * power(ue, q1) * power(el, q1) / q1) / dt
+            return fn, un - dt * fn * inv_m, wp.min(el / dt, one), el
+        aue = wp.abs(ue)
+        x_max = d + aue * hh
+        frac = zero  # the fraction of the interval with a force
+        if x_max > zero:
+            x_first = d - aue * hh
+            x_lo = wp.max(x_first, zero)
+            if wp.static(clamp):
+                if ue < zero:
+                    x_c = zero
+                    if wp.static(linear):
+                        x_c = ch * aue / kh
+                    else:
+                        x_c = power(ch * aue / kh, inv_pq)
+                    x_lo = wp.max(x_lo, x_c)
+            if x_lo <= x_first:
+                # in touch over the whole interval: the midpoint value
+                if wp.static(linear):
+                    fn = kh * d + ch * ue
+                else:
+                    fn = kh * power(d, pe) + ch * power(d, qe) * ue
+                if wp.static(clamp):
+                    fn = wp.max(fn, zero)
+                frac = one
+            elif x_lo < x_max:
+                frac = wp.min((x_max - x_lo) / (aue * dt), one)
+                # the part of the interval in contact: integrate over the overlap, ds = dd / |u|
+                sgn = one
+                if ue < zero:
+                    sgn = -one
+                if wp.static(linear):
+                    fn = (kh * half * (x_max * x_max - x_lo * x_lo) / aue + ch * sgn * (x_max - x_lo)) / dt
+                else:
+                    fn = (kh * (power(x_max, p1) - power(x_lo, p1)) / (p1 * aue)
+                          + ch * sgn * (power(x_max, q1) - power(x_lo, q1)) / q1) / dt
+        w_new = un - dt * fn * inv_m
+        return fn, w_new, frac, -one
+
+    @wp.func
+    def central(n: V, d: F, v_rel: V, inv_m: F, kn: F, dn: F, kh: F, ch: F, hist: H, dt: F):
+        hq = H()
+        fn = zero
+        if wp.static(resolved):
+            fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt)
+            hq.wn = w_new
+        else:
+            fn = normal(n, d, v_rel, inv_m, kn, dn, dt)
+        return fn, hq
+
+    @wp.func
     def frictional(
-        n: V, d: F, v_rel: V, w_rel: V, inv_m: F, inv_m_t: F, kn: F, dn: F, kt: F, dtd: F, fric: F, fricr: F,
-        rdamp: F, r_eff: F, inv_i_sum: F, hist: H, dt: F,
+        n: V, d: F, v_rel: V, w_rel: V, inv_m: F, inv_m_t: F, kn: F, dn: F, kh: F, ch: F, kt: F, dtd: F,
+        fric: F, fricr: F, rdamp: F, r_eff: F, inv_i_sum: F, hist: H, dt: F,
     ):
         xi = V(zero, zero, zero)
-        if wp.static(struct_h):
+        if wp.static(has_xi):
             xi = hist.xi
-        else:
+        elif wp.static(not struct_h):
             xi = hist
-        fn = normal(n, d, v_rel, inv_m, kn, dn, dt)
+        fn = zero
+        w_new = zero
+        frac = one  # the fraction of the interval in contact
+        fn_c = zero  # the normal force while in contact (the Coulomb cap's)
+        el = -one  # onset inside the interval: the time in contact L [time]
+        if wp.static(resolved):
+            fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt)
+            if frac > zero:
+                fn_c = fn / frac
+            if frac <= zero:
+                # no force (closing, or released by the clamp): no spring either
+                h0 = H()
+                h0.wn = w_new
+                return fn * n, V(zero, zero, zero), V(zero, zero, zero), h0
+        else:
+            fn = normal(n, d, v_rel, inv_m, kn, dn, dt)
+            fn_c = fn
         vt = v_rel - wp.dot(v_rel, n) * n
         # keep the spring in the current tangent plane, with its length
         h = xi - wp.dot(xi, n) * n
         l2_new = wp.dot(h, h)
         if l2_new > zero:
             h = h * wp.sqrt(wp.dot(xi, xi) / l2_new)
-        h = h + vt * dt
+        # the spring at t_n; with an onset at s0 = h/2 - L inside the interval it is the displacement
+        # since s0 (negative when s0 > 0), and the force takes its mean over the contact, h/2 - L/2 later
+        lag = zero
+        if wp.static(resolved):
+            if el >= zero:
+                h = h + vt * (el - half * dt)
+                lag = half * dt - half * el
+            else:
+                h = h + vt * dt
+        else:
+            h = h + vt * dt
         # semi-implicit dashpot with the contact point's tangential mobility inv_m_t
-        vt_full = vt * (one / (one + half * dt * inv_m_t * dtd))
-        ft = -kt * h - dtd * vt_full
+        vt_full = vt * (one / (one + half * dt * frac * inv_m_t * dtd))
+        if wp.static(resolved):
+            # the rate at the full step with the spring's own deceleration over the half step
+            vt_full = (vt - (half * dt * frac * inv_m_t * kt) * (h + lag * vt)) * (
+                one / (one + half * dt * frac * inv_m_t * dtd))
+        ft = -kt * (h + lag * vt) - dtd * vt_full
         ft_len = wp.length(ft)
-        ft_max = fric * fn
+        ft_max = fric * fn_c
         if ft_len > ft_max:
             if ft_len > zero:
                 ft = ft * (ft_max / ft_len)
-            h = (ft + dtd * vt_full) * (-one / kt)
+            if wp.static(resolved):
+                # sliding: the rate at the full step under the capped force
+                vt_full = vt + (half * dt * frac * inv_m_t) * ft
+            if kt > zero:
+                h = (ft + dtd * vt_full) * (-one / kt) - lag * vt
+            else:
+                h = V(zero, zero, zero)  # (Hertz-Mindlin at zero overlap: no tangential stiffness yet)
+        if wp.static(resolved):
+            # the contact acted for the fraction frac of the interval: its mean force
+            ft = ft * frac
         torque = V(zero, zero, zero)
         h_out = H()
         if wp.static(epsd):
@@ -165,14 +358,19 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
                     m_cap = wr_len / (dt * inv_i_sum)
                     m = wp.min(m, m_cap)
                     torque = wr * (-m / wr_len)
-            if wp.static(struct_h):
+            if wp.static(has_xi):
                 h_out.xi = h
-            else:
+            elif wp.static(not struct_h):
                 h_out = h
+        if wp.static(resolved):
+            h_out.wn = w_new
         return fn * n + ft, ft, torque, h_out
 
     out = SimpleNamespace()
     out.H = H
     out.normal = normal
+    out.normal_resolved = normal_resolved
+    out.central = central
     out.frictional = frictional
+    out.resolved = resolved
     return out

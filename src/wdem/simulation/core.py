@@ -181,8 +181,10 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
             self.xref = wp.zeros(n, dtype=V)
             self.off = wp.zeros(n, dtype=wp.int32)
             self.cnt = wp.zeros(n, dtype=wp.int32)
-            self._history = self.rotational or self.capillary
-            self._H = history_type(self.types, self.law_key.epsd, self.capillary)
+            # the resolved contact scheme keeps a rate per contact, central-force scenes too
+            resolved = dict(self.law_key.options).get("scheme") == "resolved"
+            self._history = self.rotational or self.capillary or resolved
+            self._H = history_type(self.types, self.law_key.epsd, self.capillary, resolved)
             self.history_type = self._H  # the per-contact history struct (wdem.interactions.mechanics)
             H = self._H
             planes = scene.planes
