@@ -59,7 +59,7 @@ def resume(directory, device: str | None = None):
     return _resume(directory, device)
 
 
-_LAZY = ("analysis", "io", "presets", "newton", "lsdyna", "bonds", "emitters", "coupling", "interactions", "study")
+_LAZY = ("analysis", "io", "presets", "newton", "lsdyna", "bonds", "emitters", "coupling", "interactions", "health", "study")
 
 
 def __getattr__(name: str):

@@ -468,6 +468,7 @@ class Scene:
         capacity: int | None = None,
         orientations: bool = False,
         fast_math: bool | None = None,
+        checks: str = "warn",
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -503,6 +504,12 @@ class Scene:
                 step kernel is about 4% faster on an H100
                 (``benchmarks/RESULTS.md``); ``False`` keeps IEEE-rounded division and roots.
                 Ignored on the CPU (the CPU kernels are always IEEE-rounded).
+            checks: health checks (:mod:`wdem.health`): ``"warn"`` (default) warns once per kind
+                of fault found (initial overlaps, spheres inside walls, a soft-sphere static
+                overlap at build; deep overlaps, energy rising without a source, spheres through
+                walls or out of the scene while running), ``"raise"`` raises
+                :class:`wdem.health.HealthError` at run time, ``"off"`` skips them. Coincident
+                spheres are an error whatever the policy.
         """
         from .simulation import Simulation
 
@@ -521,4 +528,5 @@ class Scene:
             capacity=capacity,
             orientations=orientations,
             fast_math=fast_math,
+            checks=checks,
         )

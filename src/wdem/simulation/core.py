@@ -47,15 +47,15 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
                  dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None,
-                 orientations=False, fast_math=None) -> None:
+                 orientations=False, fast_math=None, checks="warn") -> None:
         wp.init()
-        self.device = wp.get_device(device)
+        self.device = _get_device(device)
         # what rebuilds this simulation (checkpoints: wdem.io.checkpoint)
         self.scene = scene
         self.build_options = dict(device=str(device), dt=dt, bsort=bsort, precision=precision, skin=skin, safe=safe,
                                   dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
                                   record_wall_forces=record_wall_forces, capacity=capacity,
-                                  orientations=orientations, fast_math=fast_math)
+                                  orientations=orientations, fast_math=fast_math, checks=checks)
         n_spheres = scene.num_spheres
         # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
         self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
@@ -303,7 +303,13 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         self.use_graph = True if use_graph is None else bool(use_graph)
         self._graph = None
         self.graph_launches = 0  # captured step graphs replayed (a count, for tests and profiling)
+        self.health = None
         self._check_status()
+        # build-time and run-time health checks (wdem.health)
+        from ..health import HealthMonitor, check_setup
+
+        self.health = HealthMonitor(self, checks)
+        check_setup(self, self.health)
 
     def contacts(self, bonds: bool = True):
         """The contact network of the current state: every touching pair, plane, mesh-wall and beam
@@ -324,6 +330,19 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
 
         return gather_contacts(self, self._table, bonds=bonds)
 
+
+
+def _get_device(device):
+    """``wp.get_device`` with a wdem error that says what to pass instead."""
+    try:
+        return wp.get_device(device)
+    except (RuntimeError, ValueError) as exc:
+        have = [str(d) for d in wp.get_devices()]
+        hint = "pass device='cpu'" if not wp.is_cuda_available() else f"pass one of {have}"
+        raise ValueError(
+            f"device {device!r} is not available on this machine (Warp: {exc}); its devices are {have}: {hint}"
+            + ("" if wp.is_cuda_available() else " (no CUDA driver or GPU was found)")
+        ) from None
 
 
 def _pad_spheres(spheres: dict, capacity: int) -> dict:

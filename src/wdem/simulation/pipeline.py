@@ -162,6 +162,8 @@ class PipelineMixin:
         if not st[Status.OVERFLOW]:
             if done != self._steps:
                 raise RuntimeError(f"wdem: internal error: device ran {done} steps, host expected {self._steps}")
+            if self.health is not None and self._v_cap == 0.0 and self.health.due():
+                self.health.check()  # wdem.health: one survey kernel, then its small arrays are read
             return 0
         # an overflow: the device halted at step ``done``; grow what filled and redo the steps since
         if self._history and st[Status.BACKUP_NEED] > self.backup_capacity:
@@ -211,6 +213,8 @@ class PipelineMixin:
             V = self.types.V
             self._f_acc = wp.zeros(self.n, dtype=V, device=self.device)
             self._t_acc = wp.zeros(self.n if self.rotational else 1, dtype=V, device=self.device)
+        if forces and self.health is not None:
+            self.health.note_source(f"the force feature {feature.name!r}")
         if forces and not self._user_forces:
             self._user_forces = True
             self._compile()
@@ -277,6 +281,8 @@ class PipelineMixin:
             raise ValueError(f"restore_steps: steps must be >= 0, got {steps}")
         self._steps = steps
         self._graph = None
+        if self.health is not None:
+            self.health.baseline()  # the energy reference of the restored state
 
     def step(self, n: int = 1) -> None:
         """Advance ``n`` time steps."""
@@ -328,6 +334,8 @@ class PipelineMixin:
             self._f_ext = wp.zeros(self.n, dtype=self.types.V, device=self.device)
         if not self._external:
             self._external = True
+            if self.health is not None:
+                self.health.note_source("external forces")
             self._compile()
             self._graph = None
         return self._f_ext

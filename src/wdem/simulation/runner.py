@@ -129,6 +129,8 @@ class RunnerMixin:
                 if bar is not None:
                     bar.update(nxt - s)
                 stop = fire()
+            if self.health is not None and self._steps > (self.health._last or 0):
+                self.health.check()  # the state at the end of the run is surveyed (wdem.health)
         finally:
             if bar is not None:
                 bar.close()
@@ -196,6 +198,8 @@ class RunnerMixin:
         self.status.assign(st)
         self._steps = 0
         self._graph = None
+        if self.health is not None:
+            self.health.baseline()  # the energy reference of the relaxed state
         log.info("wdem: overlaps resolved in %d steps", done)
         return done
 
