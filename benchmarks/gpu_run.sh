@@ -4,7 +4,7 @@
 # results go to ${OUT:-out}/. Options (environment): SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N),
 # PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1,
 # NEWTON=1 (the wdem-Newton coupling's cost, 1e5 spheres on a 1e4-vertex cloth), ANALYSIS=1
-# (sim.contacts() and coarse graining on a 1M bed).
+# (sim.contacts() and coarse graining on a 1M bed), HEALTH=1 (the health checks' cost, 1M bed).
 # Issue 3 on an H100 (each under 10 minutes):
 #   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh             # acceptance 3 (3e9 at 1M), RESULTS.md
 #   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh    # the 1e7 figure (settling takes minutes)
@@ -13,9 +13,10 @@
 # see throughput.py --order). Compare with the CPU afterwards:
 #   python benchmarks/cpu_vs_cuda.py --device cpu --out cpu.npz
 #   python benchmarks/cpu_vs_cuda.py --compare cpu.npz out/cuda.npz
-# Contact-law protocol and Hertz-Mindlin (no speed lost against the tree before it, same bed):
-#   git archive 917bcf0 src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
-#   OLD=.gpu_old SIDES="" bash benchmarks/gpu_run.sh      # old, new, old, new, then Hertz-Mindlin, 1M bed
+# A change's cost against the tree before it, on the same settled 1M bed (old, new, old, new, then
+# Hertz-Mindlin); e.g. the resolved contact onset against a16bd41^ (the plain scheme's last tree):
+#   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
+#   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 set -u
 out=${OUT:-out}; mkdir -p "$out"
 export PYTHONPATH=$PWD/src:${PYTHONPATH:-}
@@ -45,9 +46,13 @@ if [ -n "${NEWTON:-}" ]; then  # needs newton importable (unzip its wheel onto P
     --json "$out/newton.jsonl" 2>&1 | tail -1
   (cd tests && timeout 200 python3 -m pytest -q test_newton.py -x 2>&1 | tail -3)
 fi
-if [ -n "${ANALYSIS:-}" ]; then
-  timeout 300 python3 benchmarks/analysis_bench.py --device cuda:0 --sides 100 --grid 100 --settle 0.05 \
-    --out "$out/analysis_cuda.json" 2>&1 | tail -3
+if [ -n "${ANALYSIS:-}" ]; then  # a settled 1M bed (FRICR 0: its own cache)
+  timeout 300 python3 benchmarks/analysis_bench.py --device cuda:0 --sides 100 --grid 100 --settle 1.3333 \
+    --bed-cache /tmp/bed100_frictionless_rolling.npz --fabric --out "$out/analysis_cuda.json" 2>&1 | tail -4
+fi
+if [ -n "${HEALTH:-}" ]; then  # the health checks' cost (wdem.health): on and off alternately, same bed
+  timeout 300 python3 benchmarks/health_cost.py --device cuda:0 --side 100 --settle 1.3333 \
+    --bed-cache "${BED:-/tmp/bed100.npz}" --json "$out/health.jsonl" 2>&1 | tail -1
 fi
 if [ -n "${SILO:-}" ]; then
   (cd benchmarks && timeout 240 python3 silo.py --device cuda:0 --n 100000 --triangles 10000 --steps 1000 \
