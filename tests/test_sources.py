@@ -182,3 +182,27 @@ def test_sphere_injected_at_a_plane_is_in_its_row_at_once():
     slot = int(np.flatnonzero(sim.props.numpy()["radius"] > 0)[0])
     off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
     assert sim.n + 0 in nbr[off[slot]: off[slot] + cnt[slot]]
+
+
+def test_count_means_the_same_with_and_without_sources():
+    """``sim.count`` counts the spheres free to move in every scene: fixed spheres (a row of
+    supports) are not counted, with or without a source, and neither are frozen ones; ``ids()``
+    lists every sphere that exists. Reference: counting by hand (4 fixed, 3 loose, then 3 loose
+    plus the injected ones the pool reports)."""
+    def scene(source: bool):
+        s = wdem.Scene(gravity=(0, 0, -9.81), contact=CONTACT)
+        s.add_spheres([[0.02 * k, 0.0, RMAX] for k in range(4)], RMAX, material=MAT, fixed=np.ones(4, bool))
+        s.add_spheres([[0.02 * k, 0.05, RMAX] for k in range(3)], RMAX, material=MAT)
+        if source:
+            s.add_injection(center=(0, 0, 0.2), size=(0.05, 0.05), mass_rate=0.05, rmin=RMIN, rmax=RMAX,
+                            material=MAT, t_end=0.05)
+        return s
+
+    plain = scene(False).build(device="cpu")
+    assert plain.count == 3 and len(plain.ids()) == 7
+    pooled = scene(True).build(device="cpu")
+    assert pooled.count == 3 and len(pooled.ids()) == 7
+    pooled.run(0.06)
+    injected = pooled.pool.injected_count(0)
+    assert injected > 0
+    assert pooled.count == 3 + injected and len(pooled.ids()) == 7 + injected

@@ -98,12 +98,13 @@ class FramesMixin:
 
     @property
     def count(self) -> int:
-        """Number of active spheres (pool scenes: not counting frozen ones or free slots)."""
+        """Number of spheres free to move, in every scene: not fixed (``add_spheres(fixed=)``,
+        spheres tied to a wall) and, with sources or an active region, not frozen and not a free
+        slot. ``len(sim.ids())`` counts every sphere that exists (the rows of :meth:`positions`,
+        fixed and frozen ones too)."""
         if not self.pooled:
-            return self.n
-        from ..emitters.kernels import Counter
-
-        return self.pool.counter(Counter.ACTIVE)
+            return int(self.n - np.count_nonzero(self._fixed))
+        return int(np.count_nonzero(~self.fixed()))
 
     def radii(self) -> np.ndarray:
         """Radii, (N,) numpy [length]."""
