@@ -108,10 +108,12 @@ def plot(results, path: str) -> None:
     ax.legend()
     ax.grid(alpha=0.3)
     prof = np.array([[OUT_R, -SPOUT], [OUT_R, 0.0], [TOP_R, CONE_H], [TOP_R, CONE_H + 12.0 * RADIUS]])
+    views = []
     for k, res in enumerate(results):
         a = fig.add_subplot(2, len(results), len(results) + k + 1)
+        views.append(a)
         x = res["snapshot"]
-        a.scatter(x[:, 0], x[:, 2], s=3, c=x[:, 1], cmap="viridis")
+        sc = a.scatter(x[:, 0], x[:, 2], s=3, c=x[:, 1], cmap="viridis", vmin=-TOP_R, vmax=TOP_R)
         a.plot(prof[:, 0], prof[:, 1], "k-", lw=1)
         a.plot(-prof[:, 0], prof[:, 1], "k-", lw=1)
         a.set_xlim(-TOP_R - 2 * RADIUS, TOP_R + 2 * RADIUS)
@@ -121,6 +123,8 @@ def plot(results, path: str) -> None:
         a.set_xticks([])
         a.set_yticks([])
     fig.tight_layout()
+    # one colour bar for the side views: the depth y of each sphere (the view is along y)
+    fig.colorbar(sc, ax=views, label="depth y [mm]", shrink=0.8, pad=0.01)
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

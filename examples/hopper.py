@@ -249,7 +249,7 @@ def plot(res: dict, path: str) -> None:
                         label=f"Beverloo band {lo:.3f}-{hi:.3f} kg/s")
         ax.plot([t_a, t_b], [m_a, m_a + res["rate_kg_s"] * (t_b - t_a)], "r--",
                 label=f"fit W = {res['rate_kg_s']:.3f} kg/s")
-    ax.axhline(res["total_kg"], color="0.5", lw=0.8, ls=":")
+    ax.axhline(res["total_kg"], color="0.5", lw=0.8, ls=":", label=f"mass of the fill {res['total_kg']:.3g} kg")
     ax.set_xlabel("time since opening [s]")
     ax.set_ylabel("discharged mass [kg]")
     ax.set_title(f"Silo discharge, D = {res['D_over_d']:.1f} d, rho_b = {res['bulk_density']:.0f} kg/m^3")
