@@ -25,8 +25,12 @@ class Curve:
     """
 
     def __init__(self, times, values) -> None:
-        t = np.asarray(times, dtype=np.float64).reshape(-1)
-        v = np.asarray(values, dtype=np.float64)
+        try:
+            t = np.asarray(times, dtype=np.float64).reshape(-1)
+            v = np.asarray(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise TypeError(f"Curve: times and values must be numbers (times (m,), values (m,) or (m, 3)), got "
+                            f"{times!r}, {values!r}") from None
         if t.size == 0:
             raise ValueError("Curve: needs at least one point")
         if v.ndim == 1:

@@ -56,6 +56,8 @@ class Material:
                 f"Material.poisson_ratio must lie in (-1, 0.5) (0.5 would make the bulk modulus infinite), got {nu!r}"
             )
         object.__setattr__(self, "poisson_ratio", nu)
+        if not isinstance(self.name, str):
+            raise TypeError(f"Material.name must be a string (a label for outputs), got {self.name!r}")
 
     @property
     def bulk_modulus(self) -> float:

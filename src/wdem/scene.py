@@ -37,6 +37,48 @@ def _as_array(name: str, value, shape_tail: tuple[int, ...], n: int | None, dtyp
     return arr
 
 
+def _per_sphere(name: str, value, n: int) -> np.ndarray:
+    """One value for all ``n`` spheres or one each, as a float array of shape (n,)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected one number or one per sphere ({n}), got {value!r}") from None
+    if arr.shape not in ((), (n,)):
+        raise ValueError(f"{name}: expected one value or shape ({n},), got shape {arr.shape}")
+    return np.broadcast_to(arr, (n,))
+
+
+def _check_build_options(**options) -> None:
+    """The types of :meth:`Scene.build`'s options (their values are checked where they are used),
+    so that a wrong one gets a wdem error before anything is compiled."""
+    def is_real(v) -> bool:
+        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+    def is_whole(v) -> bool:
+        return is_real(v) and math.isfinite(v) and float(v) == int(v)
+
+    for name in ("dt", "skin", "dt_safety"):
+        v = options[name]
+        if not (is_real(v) or (v is None and name != "dt_safety")):
+            raise TypeError(f"build: {name} must be a number{' or None' if name != 'dt_safety' else ''}, got {v!r}")
+    for name in ("bsort", "capacity"):
+        v = options[name]
+        if v is not None and not is_whole(v):
+            raise TypeError(f"build: {name} must be a whole number or None, got {v!r}")
+    for name in ("safe", "record_wall_forces", "orientations"):
+        if not isinstance(options[name], (bool, np.bool_)):
+            raise TypeError(f"build: {name} must be True or False, got {options[name]!r}")
+    for name in ("use_graph", "half_list", "fast_math"):
+        v = options[name]
+        if v is not None and not isinstance(v, (bool, np.bool_)):
+            raise TypeError(f"build: {name} must be True, False or None (automatic), got {v!r}")
+    if not isinstance(options["precision"], str):
+        raise TypeError(f"build: precision must be 'float32' or 'float64', got {options['precision']!r}")
+    device = options["device"]
+    if device is not None and not isinstance(device, str) and type(device).__name__ != "Device":
+        raise TypeError(f"build: device must be a Warp device name such as 'cpu' or 'cuda:0', got {device!r}")
+
+
 @dataclass(frozen=True)
 class Plane:
     """An analytic, infinite, static wall: the half-space ``(x - point) . normal < 0`` is solid.
@@ -197,7 +239,7 @@ class Scene:
         if mass is None:
             m = 4.0 / 3.0 * math.pi * rad**3 * rho
         else:
-            m = _as_array("add_spheres mass", np.broadcast_to(np.asarray(mass, dtype=np.float64), (n,)), (), n)
+            m = _as_array("add_spheres mass", _per_sphere("add_spheres mass", mass, n), (), n)
             bad = np.flatnonzero(m <= 0.0)
             if bad.size:
                 raise ValueError(f"add_spheres mass[{bad[0]}] = {m[bad[0]]!r}: masses must be > 0")
@@ -207,7 +249,7 @@ class Scene:
             inert = 0.4 * m * rad**2
         else:
             inert = _as_array(
-                "add_spheres inertia", np.broadcast_to(np.asarray(inertia, dtype=np.float64), (n,)), (), n
+                "add_spheres inertia", _per_sphere("add_spheres inertia", inertia, n), (), n
             )
             bad = np.flatnonzero(inert <= 0.0)
             if bad.size:
@@ -298,10 +340,11 @@ class Scene:
         """
         p = _as_array("add_plane point", point, (3,), None)[0]
         nrm = _as_array("add_plane normal", normal, (3,), None)[0]
-        ln = float(np.linalg.norm(nrm))
+        big = float(np.abs(nrm).max())  # scaled first: the length of (0, 0, 1e300) overflows
+        ln = float(np.linalg.norm(nrm / big)) * big if big > 0.0 else 0.0
         if ln < 1e-12:
             raise ValueError(f"add_plane: normal {tuple(nrm)} has zero length")
-        self.planes.append(Plane(tuple(float(x) for x in p), tuple(float(x) for x in nrm / ln)))
+        self.planes.append(Plane(tuple(float(x) for x in p), tuple(float(x) for x in (nrm / big) / (ln / big))))
         return len(self.planes) - 1
 
     def add_mesh(self, mesh, coupling=None, motion=None, deformable: bool = False, name: str = "") -> int:
@@ -370,9 +413,13 @@ class Scene:
         if not isinstance(model, (ParallelBond, ElasticBond)):
             raise TypeError(f"add_bonds: model must be a wdem.ParallelBond or wdem.ElasticBond, got "
                             f"{type(model).__name__}")
-        if dim not in (2, 3):
+        if isinstance(dim, (bool, np.bool_)) or not isinstance(dim, (int, np.integer)) or dim not in (2, 3):
             raise ValueError(f"add_bonds: dim must be 3 (solid) or 2 (plane stress), got {dim!r}")
-        sel = np.asarray(selection)
+        try:
+            sel = np.asarray(selection)
+        except (TypeError, ValueError):
+            raise TypeError("add_bonds: selection must be integer sphere ids or a bool mask, got "
+                            f"{selection!r}") from None
         if sel.dtype == bool:
             if sel.shape != (self._count,):
                 raise ValueError(
@@ -395,6 +442,8 @@ class Scene:
         if volume is not None:
             if isinstance(model, ParallelBond):
                 raise ValueError("add_bonds: volume= applies to ElasticBond only (parallel bonds need no volume)")
+            if isinstance(volume, (bool, np.bool_)) or not isinstance(volume, (int, float, np.integer, np.floating)):
+                raise TypeError(f"add_bonds: volume must be a number [length^3] or None, got {volume!r}")
             volume = float(volume)
             if not math.isfinite(volume) or volume <= 0.0:
                 raise ValueError(f"add_bonds: volume must be a finite volume > 0 [length^3], got {volume!r}")
@@ -513,6 +562,10 @@ class Scene:
         """
         from .simulation import Simulation
 
+        _check_build_options(device=device, dt=dt, bsort=bsort, precision=precision, skin=skin, safe=safe,
+                             dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
+                             record_wall_forces=record_wall_forces, capacity=capacity, orientations=orientations,
+                             fast_math=fast_math)
         return Simulation(
             self,
             device=device,

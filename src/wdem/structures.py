@@ -43,10 +43,30 @@ def _vector_or_curve(value, name: str):
         times = np.unique(np.concatenate([c.times for c in curves]))
         vals = np.stack([[c(t) for c in curves] for t in times])
         return Curve(times, vals)
-    arr = np.asarray(value, dtype=np.float64)
+    arr = _floats(name, value, "a finite 3-vector or a wdem.Curve")
     if arr.shape != (3,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected a finite 3-vector or a wdem.Curve, got {value!r}")
     return tuple(float(c) for c in arr)
+
+
+def _floats(name: str, value, want: str) -> np.ndarray:
+    """``value`` as a float64 array, or a TypeError naming the argument and what it takes."""
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"{name}: expected {want}, got {value!r}")
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected {want}, got {value!r}") from None
+
+
+def _unit(name: str, value) -> tuple:
+    """A finite non-zero 3-vector, normalised (scaled first, so that huge entries do not overflow)."""
+    a = _floats(name, value, "a finite non-zero 3-vector")
+    big = float(np.abs(a).max()) if a.shape == (3,) and np.all(np.isfinite(a)) else 0.0
+    if not big > 0.0:
+        raise ValueError(f"{name} must be a finite non-zero 3-vector, got {value!r}")
+    a = a / big
+    return tuple(a / np.linalg.norm(a))
 
 
 def _scalar_or_curve(value, name: str):
@@ -54,7 +74,10 @@ def _scalar_or_curve(value, name: str):
         if value.dim != 1:
             raise ValueError(f"{name}: a scalar Curve is needed")
         return value
-    v = float(value)
+    v = _floats(name, value, "a number or a scalar wdem.Curve")
+    if v.shape != ():
+        raise TypeError(f"{name}: expected a number or a scalar wdem.Curve, got {value!r}")
+    v = float(v)
     if not math.isfinite(v):
         raise ValueError(f"{name}: must be finite, got {value!r}")
     return v
@@ -122,10 +145,11 @@ class SurfaceCoupling:
             raise ValueError(f"SurfaceCoupling.sfp must be > 0, got {self.sfp}")
         if self.decay < 0.0:
             raise ValueError(f"SurfaceCoupling.decay must be >= 0, got {self.decay}")
-        if self.mode not in _MODES:
+        if not isinstance(self.mode, str) or self.mode not in _MODES:
             raise ValueError(f"SurfaceCoupling.mode must be one of {_MODES}, got {self.mode!r}")
-        if self.bsort is not None and int(self.bsort) < 1:
-            raise ValueError(f"SurfaceCoupling.bsort must be >= 1 or None, got {self.bsort}")
+        if self.bsort is not None and (isinstance(self.bsort, (bool, np.bool_))
+                                       or not isinstance(self.bsort, (int, np.integer)) or self.bsort < 1):
+            raise ValueError(f"SurfaceCoupling.bsort must be an integer >= 1 or None, got {self.bsort!r}")
         if self.contact is not None:
             from .interactions.law import ContactLaw
 
@@ -163,7 +187,10 @@ def _selection(sel):
         return (sel,)
     if isinstance(sel, (list, tuple)) and sel and all(isinstance(m, Material) for m in sel):
         return tuple(sel)
-    arr = np.asarray(sel)
+    try:
+        arr = np.asarray(sel)
+    except (TypeError, ValueError):
+        arr = np.asarray(None)  # ragged: refused below
     if arr.dtype == bool or not np.issubdtype(arr.dtype, np.integer) or arr.ndim != 1:
         raise TypeError("SurfaceCoupling.spheres must be sphere ids (a 1-D integer array), a wdem.Material or a "
                         f"list of materials, got {sel!r}")
@@ -201,11 +228,8 @@ class RigidMotion:
     def __post_init__(self) -> None:
         self.velocity = _vector_or_curve(self.velocity, "RigidMotion.velocity")
         self.angular_velocity = _scalar_or_curve(self.angular_velocity, "RigidMotion.angular_velocity")
-        a = np.asarray(self.axis, dtype=np.float64)
-        if a.shape != (3,) or not np.all(np.isfinite(a)) or np.linalg.norm(a) == 0.0:
-            raise ValueError(f"RigidMotion.axis must be a finite non-zero 3-vector, got {self.axis!r}")
-        self.axis = tuple(a / np.linalg.norm(a))
-        c = np.asarray(self.center, dtype=np.float64)
+        self.axis = _unit("RigidMotion.axis", self.axis)
+        c = _floats("RigidMotion.center", self.center, "a finite 3-vector")
         if c.shape != (3,) or not np.all(np.isfinite(c)):
             raise ValueError(f"RigidMotion.center must be a finite 3-vector, got {self.center!r}")
         self.center = tuple(c)
@@ -224,7 +248,10 @@ def _load_mesh(mesh):
     import trimesh  # lazy: only scenes with meshes need it
 
     if isinstance(mesh, (str, bytes)) or hasattr(mesh, "__fspath__"):
-        mesh = trimesh.load(mesh, force="mesh")
+        try:
+            mesh = trimesh.load(mesh, force="mesh")
+        except Exception as exc:  # trimesh raises ValueError, OSError, KeyError... by format
+            raise ValueError(f"add_mesh: trimesh cannot load {mesh!r} as a triangle mesh: {exc}") from None
     if not isinstance(mesh, trimesh.Trimesh):
         raise TypeError(f"add_mesh: expected a trimesh.Trimesh or a path trimesh can load, got {type(mesh).__name__}")
     return mesh
@@ -232,8 +259,11 @@ def _load_mesh(mesh):
 
 def clean_triangles(vertices, faces, name: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
     """Validate vertex/face arrays; drop degenerate triangles with a warning."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces)
+    v = _floats(f"{name}: vertices", vertices, "numbers of shape (n, 3)")
+    try:
+        f = np.asarray(faces)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: faces must be integer vertex indices of shape (m, 3), got {faces!r}") from None
     if v.ndim != 2 or v.shape[1] != 3:
         raise ValueError(f"{name}: vertices must have shape (n, 3), got {v.shape}")
     if f.ndim != 2 or f.shape[1] != 3:
@@ -302,8 +332,11 @@ class BeamSet:
 
     @classmethod
     def create(cls, points, segments, radius, coupling, name) -> "BeamSet":
-        p = np.asarray(points, dtype=np.float64)
-        s = np.asarray(segments)
+        p = _floats("add_beams: points", points, "numbers of shape (n, 3)")
+        try:
+            s = np.asarray(segments)
+        except (TypeError, ValueError):
+            raise TypeError(f"add_beams: segments must be integer pairs of shape (m, 2), got {segments!r}") from None
         if p.ndim != 2 or p.shape[1] != 3 or p.shape[0] < 2:
             raise ValueError(f"add_beams: points must have shape (n >= 2, 3), got {p.shape}")
         if not np.all(np.isfinite(p)):
@@ -312,7 +345,11 @@ class BeamSet:
             raise ValueError(f"add_beams: segments must be integer pairs of shape (m, 2), got {s.shape}")
         if s.min() < 0 or s.max() >= p.shape[0]:
             raise ValueError(f"add_beams: segment indices must lie in [0, {p.shape[0] - 1}]")
-        r = np.broadcast_to(np.asarray(radius, dtype=np.float64), (s.shape[0],)).copy()
+        r = _floats("add_beams: radius", radius, "one radius or one per segment")
+        if r.shape not in ((), (s.shape[0],)):
+            raise ValueError(f"add_beams: radius must be one value or one per segment ({s.shape[0]}), got shape "
+                             f"{r.shape}")
+        r = np.broadcast_to(r, (s.shape[0],)).copy()
         if not np.all(np.isfinite(r)) or np.any(r <= 0.0):
             raise ValueError("add_beams: radius must be finite and > 0 (one value or one per segment)")
         length = np.linalg.norm(p[s[:, 1]] - p[s[:, 0]], axis=1)

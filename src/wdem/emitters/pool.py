@@ -36,8 +36,18 @@ def pool_capacity(scene, n_initial: int, capacity: int | None) -> int:
                 "Scene.build(capacity=...) (with an active region deleting spheres, the pool only has to hold the "
                 "spheres alive at one time)"
             )
-        return int(n_initial + math.ceil(1.2 * expected) + 64)
+        size = int(n_initial + math.ceil(1.2 * expected) + 64)
+        if size >= 2**31:
+            raise ValueError(f"the sources inject about {expected:.3g} spheres, more than int32 sphere indices "
+                             "address: give Scene.build(capacity=...) (with an active region deleting spheres, the "
+                             "pool only has to hold the spheres alive at one time) or a shorter t_end")
+        return size
+    if isinstance(capacity, (bool, np.bool_)) or not isinstance(capacity, (int, np.integer, float, np.floating)) \
+            or not math.isfinite(capacity) or capacity != int(capacity):
+        raise TypeError(f"capacity must be a whole number of sphere slots, got {capacity!r}")
     capacity = int(capacity)
+    if capacity >= 2**31:
+        raise ValueError(f"capacity {capacity} exceeds the 2^31 - 1 slots that int32 sphere indices address")
     if capacity < n_initial:
         raise ValueError(f"capacity {capacity} is smaller than the {n_initial} spheres the scene starts with")
     if math.isfinite(expected) and capacity < n_initial + expected and (
@@ -112,7 +122,7 @@ class ParticlePool(Feature):
             d.rmin, d.rmax = F(s.rmin), F(s.rmax)
             d.gauss = 1 if s.distribution == "gaussian" else 0
             d.mean, d.sigma = F(0.5 * (s.rmin + s.rmax)), F(s.sigma)
-            d.seed = int(s.seed) * 7919 + k
+            d.seed = (int(s.seed) * 7919 + k) % 2_147_483_647  # an int32 on the device
             d.rho = F(s.material.density)
             d.m_max = s.max_mass
             d.mat = scene.materials.index(s.material)

@@ -22,10 +22,14 @@ from ..materials import Material
 __all__ = ["Injection", "ActiveRegion"]
 
 CELL_PITCH = 2.1  # injection cells are CELL_PITCH x RMAX apart (spheres of one batch never touch)
+MAX_CELLS = 1 << 24  # cells of one source (one sphere each per batch): beyond, the sizes are surely a unit slip
 
 
 def _vec(name: str, value, n: int = 3) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    try:
+        arr = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name}: expected {n} finite numbers, got {value!r}") from None
     if arr.shape != (n,) or not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected {n} finite numbers, got {value!r}")
     return arr
@@ -77,22 +81,25 @@ class Injection:
         if not isinstance(self.material, Material):
             raise TypeError("add_injection: material must be a wdem.Material")
         for name in ("mass_rate", "rmin", "rmax"):
-            v = float(getattr(self, name))
+            v = _float(f"add_injection: {name}", getattr(self, name))
             if not math.isfinite(v) or v <= 0.0:
                 raise ValueError(f"add_injection: {name} must be finite and > 0, got {getattr(self, name)!r}")
             setattr(self, name, v)
         if self.rmin > self.rmax:
             raise ValueError(f"add_injection: rmin = {self.rmin} > rmax = {self.rmax}")
-        self.t_begin, self.t_end = float(self.t_begin), float(self.t_end)
+        self.t_begin, self.t_end = _float("add_injection: t_begin", self.t_begin), _float("add_injection: t_end", self.t_end)
         if not math.isfinite(self.t_begin) or math.isnan(self.t_end) or self.t_end < self.t_begin:
             raise ValueError(f"add_injection: need a finite t_begin <= t_end, got {self.t_begin}, {self.t_end}")
-        if self.distribution not in ("uniform", "gaussian"):
+        if not isinstance(self.distribution, str) or self.distribution not in ("uniform", "gaussian"):
             raise ValueError(f"add_injection: distribution must be 'uniform' or 'gaussian', got {self.distribution!r}")
         if self.sigma is None:
             self.sigma = (self.rmax - self.rmin) / 4.0
-        self.sigma = float(self.sigma)
+        self.sigma = _float("add_injection: sigma", self.sigma)
         if not math.isfinite(self.sigma) or self.sigma < 0.0:
             raise ValueError(f"add_injection: sigma must be finite and >= 0, got {self.sigma!r}")
+        if isinstance(self.seed, (bool, np.bool_)) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise TypeError(f"add_injection: seed must be an integer >= 0, got {self.seed!r}")
+        self.seed = int(self.seed)
         self.axes = _axes(self.orientation)
         nu = int(self.size[0] // (CELL_PITCH * self.rmax))
         nv = int(self.size[1] // (CELL_PITCH * self.rmax))
@@ -100,6 +107,11 @@ class Injection:
             raise ValueError(
                 f"add_injection: a {self.size[0]:g} x {self.size[1]:g} rectangle holds no sphere of radius "
                 f"rmax = {self.rmax:g} (each needs a cell of {CELL_PITCH * self.rmax:g}); enlarge it or lower rmax"
+            )
+        if nu * nv > MAX_CELLS:
+            raise ValueError(
+                f"add_injection: a {self.size[0]:g} x {self.size[1]:g} rectangle holds {nu} x {nv} cells of "
+                f"{CELL_PITCH * self.rmax:g} (2.1 rmax), more than {MAX_CELLS}: is rmax in the scene's length unit?"
             )
         self.cells = (nu, nv)
 
@@ -160,14 +172,29 @@ class Injection:
         return np.array([self.center + x * u + y * v for y in b for x in a])
 
 
+def _float(name: str, value) -> float:
+    """``value`` as a float, or a TypeError naming the argument."""
+    if isinstance(value, (str, bytes)):
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise TypeError(f"{name} must be a number, got {value!r}") from None
+
+
 def _axes(orientation) -> np.ndarray:
     if orientation is None:
         return np.eye(3)
-    m = np.asarray(orientation, dtype=np.float64)
+    try:
+        m = np.asarray(orientation, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise TypeError("add_injection orientation: give None, a normal 3-vector or a 3x3 rotation matrix, got "
+                        f"{orientation!r}") from None
     if m.shape == (3,):
-        n = m / np.linalg.norm(m)
-        if not np.all(np.isfinite(n)):
-            raise ValueError("add_injection orientation: the normal must be a non-zero 3-vector")
+        big = float(np.abs(m).max()) if np.all(np.isfinite(m)) else 0.0
+        if not big > 0.0:
+            raise ValueError("add_injection orientation: the normal must be a finite non-zero 3-vector")
+        n = (m / big) / np.linalg.norm(m / big)
         helper = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
         u = np.cross(helper, n)
         u /= np.linalg.norm(u)
@@ -204,7 +231,7 @@ class ActiveRegion:
             raise ValueError(f"add_active_region: need lo < hi on every axis, got {tuple(self.lo)}, {tuple(self.hi)}")
         if np.any(self.margins < 0.0):
             raise ValueError("add_active_region: margins must be >= 0")
-        if self.outside not in ("delete", "freeze"):
+        if not isinstance(self.outside, str) or self.outside not in ("delete", "freeze"):
             raise ValueError(f"add_active_region: outside must be 'delete' or 'freeze', got {self.outside!r}")
 
     def contains(self, x: np.ndarray) -> np.ndarray:
