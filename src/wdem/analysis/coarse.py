@@ -481,13 +481,42 @@ def _kernels(kind: str):
                 gather_points={11: p11, 9: p9, 6: p6})
 
 
-def _sym(a: np.ndarray) -> np.ndarray:
-    """(..., 6) xx, yy, zz, xy, xz, yz -> (..., 3, 3)."""
-    out = np.empty(a.shape[:-1] + (3, 3))
-    for k, (p, q) in enumerate([(0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2)]):
-        out[..., p, q] = a[..., k]
-        out[..., q, p] = a[..., k]
-    return out
+@lru_cache(maxsize=None)
+def _finalize_kernels():
+    """Per-voxel (point) fields from the accumulated sums, on the device: velocity ``p / rho`` and
+    kinetic stress ``-(sum m v (x) v phi - p (x) V)`` from the particle sums, the symmetric fabric."""
+    zero = wp.float64(0.0)
+
+    @wp.func
+    def sym(a: wp.float64, b: wp.float64, c: wp.float64, d: wp.float64, e: wp.float64, f: wp.float64):
+        # xx, yy, zz, xy, xz, yz -> the symmetric 3 x 3 tensor
+        return wp.mat33d(a, d, e, d, b, f, e, f, c)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def particle_fields(acc: wp.array(dtype=vec11d), rho: wp.array(dtype=wp.float64),
+                        nu: wp.array(dtype=wp.float64), mom: wp.array(dtype=vec3d), vel: wp.array(dtype=vec3d),
+                        kin: wp.array(dtype=wp.mat33d)):
+        k = wp.tid()
+        a = acc[k]
+        r = a[0]
+        p = vec3d(a[2], a[3], a[4])
+        v = vec3d()
+        if r > zero:
+            v = vec3d(p[0] / r, p[1] / r, p[2] / r)
+        mvv = sym(a[5], a[6], a[7], a[8], a[9], a[10])
+        rho[k] = r
+        nu[k] = a[1]
+        mom[k] = p
+        vel[k] = v
+        kin[k] = -(mvv - wp.outer(p, v))
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def fabric_fields(acc: wp.array(dtype=vec6d), fab: wp.array(dtype=wp.mat33d)):
+        k = wp.tid()
+        a = acc[k]
+        fab[k] = sym(a[0], a[1], a[2], a[3], a[4], a[5])
+
+    return particle_fields, fabric_fields
 
 
 def _rows_of_ids(sim) -> "np.ndarray | None":
@@ -645,21 +674,22 @@ def coarse_grain(sim, where, width: float, kernel: str = "gaussian", *, contacts
             accumulate("fabric_src", 2 * n_c, [d_x, d_vol, d_ri, wp.array(rj, dtype=int, device=dev),
                                                wp.array(np.ascontiguousarray(net.normal, dtype=np.float64),
                                                         dtype=vec3d, device=dev), n_c], vec6d, acc_f)
-        fab = acc_f.numpy()
-    P = acc_p.numpy()
-    C = acc_c.numpy()
+        fab = wp.empty(n_out, dtype=wp.mat33d, device=dev)
+        if n_out:
+            wp.launch(_finalize_kernels()[1], n_out, [acc_f, fab], device=dev)
+        fab = fab.numpy()
+    rho, nu = (wp.empty(n_out, dtype=wp.float64, device=dev) for _ in range(2))
+    mom, vel = (wp.empty(n_out, dtype=vec3d, device=dev) for _ in range(2))
+    kin = wp.empty(n_out, dtype=wp.mat33d, device=dev)
+    if n_out:
+        wp.launch(_finalize_kernels()[0], n_out, [acc_p, rho, nu, mom, vel, kin], device=dev)
+    del acc_p
     shape = grid.shape if grid is not None else (n_out,)
-    rho = P[:, 0]
-    mom = P[:, 2:5]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        vel = np.where(rho[:, None] > 0.0, mom / np.where(rho > 0.0, rho, 1.0)[:, None], 0.0)
-    mvv = _sym(P[:, 5:11])
-    kin = -(mvv - np.einsum("pa,pb->pab", mom, vel))
     out = CoarseFields(
-        density=rho.reshape(shape), solid_fraction=P[:, 1].reshape(shape), momentum=mom.reshape(shape + (3,)),
-        velocity=vel.reshape(shape + (3,)), kinetic_stress=kin.reshape(shape + (3, 3)),
-        contact_stress=C.reshape(shape + (3, 3)), fabric=None if fab is None else _sym(fab).reshape(shape + (3, 3)),
-        width=w, kernel=kernel, grid=grid, points=pts,
+        density=rho.numpy().reshape(shape), solid_fraction=nu.numpy().reshape(shape),
+        momentum=mom.numpy().reshape(shape + (3,)), velocity=vel.numpy().reshape(shape + (3,)),
+        kinetic_stress=kin.numpy().reshape(shape + (3, 3)), contact_stress=acc_c.numpy().reshape(shape + (3, 3)),
+        fabric=None if fab is None else fab.reshape(shape + (3, 3)), width=w, kernel=kernel, grid=grid, points=pts,
     )
     return out
 
