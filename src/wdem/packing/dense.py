@@ -76,8 +76,14 @@ _SKIN = (0.3, 1.0)
 _LIST_LIFE = (10, 40)
 # sweeps before a failed confirmation is tried again
 _RECHECK = 10
-# FIRE settings (Bitzek et al. 2006; time in units where a plain step of 1 moves a sphere by its push)
-_FIRE = dict(dt_start=0.3, dt_max=1.0, dt_min=0.02, delay=5, inc=1.1, dec=0.5, alpha=0.1, f_alpha=0.99)
+# share of the spheres that may stay over 0.8 of the bounds when the sweeps stop (the clean-up removes
+# those over 0.9): cuts the long tail of the relaxation of large packings
+_ALLOW = 2e-4
+# jam detection: no check for _STALL sweeps has cut the count of spheres over the bounds below
+# _PROGRESS of its best; then the worst _JAM_SHARE of those (at least one) are removed
+_STALL = 1000
+_PROGRESS = 0.95
+_JAM_SHARE = 0.1
 # more spheres than this are refused (the seeding alone would need tens of GB)
 _MAX_SPHERES = 200_000_000
 
@@ -99,12 +105,12 @@ class DenseOptions:
         protrusion_tol: guaranteed bound on protrusion through the surface / radius.
     """
 
-    packing_fraction: float = 0.62
-    wall_layer: float = 0.45
+    packing_fraction: float = 0.625
+    wall_layer: float = 0.3
     max_sweeps: int = 20000
     omega: float = 0.5
     beta: float = 0.8
-    pad: float = 5e-4
+    pad: float = 5e-3
     check_every: int = 25
     overlap_tol: float = 1e-3
     protrusion_tol: float = 1e-2
@@ -144,13 +150,10 @@ class _Relaxer:
         self.wall_n = wp.zeros(self.n, dtype=wp.vec3, device=dev)
         self.overlap = wp.empty(self.n, dtype=float, device=dev)
         self.protrusion = wp.empty(self.n, dtype=float, device=dev)
-        self.stats = wp.empty(3, dtype=float, device=dev)
+        self.stats = wp.empty(4, dtype=float, device=dev)
         self.last = (math.inf, math.inf)
-        self.force = wp.zeros_like(self.x)
-        self.power = wp.zeros_like(self.x)
-        self.dt = _FIRE["dt_start"]
-        self.alpha = _FIRE["alpha"]
-        self.n_pos = 0
+        self.bad = self.n
+        self._stats0 = wp.array(np.array([-1.0e30, -1.0e30, -1.0e30, 0.0], dtype=np.float32), dtype=float, device=dev)
         self.flags = wp.empty(self.n, dtype=wp.int32, device=dev)
         ext = surface.hi - surface.lo
         cells = np.clip(np.ceil(ext / (2.0 * self.r_max)), 1, 128).astype(int)
@@ -183,7 +186,7 @@ class _Relaxer:
         self.builds += 1
 
     def sweep(self, scale: float, omega: float, beta: float, count: int, stop_overlap: float = -math.inf,
-              stop_protrusion: float = -math.inf) -> bool:
+              stop_protrusion: float = -math.inf, allow: int = -1) -> bool:
         """Up to ``count`` sweeps; stops early, keeping the positions that met them, once the
         deepest overlap (of the smaller radius) and protrusion (of the radius) that a sweep
         reads are at most ``stop_overlap`` and ``stop_protrusion``. Returns whether it did."""
@@ -199,74 +202,25 @@ class _Relaxer:
                     self.skin_next = max(self.skin_next / 1.5, _SKIN[0] * self.r_max)
                 self.build(scale, self.skin_next)
                 self.built_at = self.sweeps
-            self.stats.fill_(-1.0e30)
+            self.stats.assign(self._stats0)
             wp.launch(
                 kernels.relax_step,
                 dim=self.n,
                 inputs=[self.surface.mesh.id, self.x, self.r, self.off, self.cnt, self.nbr, self.x_ref, scale, omega,
-                        beta, self.surface.far, margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, self.vel],
+                        beta, self.surface.far, margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, stop_overlap, stop_protrusion, self.vel],
                 outputs=[self.x_next, self.stats],
                 device=self.device,
             )
             self.x, self.x_next = self.x_next, self.x
             self.sweeps += 1
-            drift, ov, pr = (float(v) for v in self.stats.numpy())
+            drift, ov, pr, bad = (float(v) for v in self.stats.numpy())
             self.stale = drift > 0.5 * self.skin
             self.last = (ov, pr)
-            if ov <= stop_overlap and pr <= stop_protrusion:
+            self.bad = int(bad)
+            if (ov <= stop_overlap and pr <= stop_protrusion) or self.bad <= allow:
                 # the positions this sweep read meet the bounds: keep them
                 self.x, self.x_next = self.x_next, self.x
                 return True
-        return False
-
-    def fire(self, scale: float, count: int, stop_overlap: float = -math.inf,
-             stop_protrusion: float = -math.inf) -> bool:
-        """Like :meth:`sweep`, with FIRE steps (:func:`wdem.packing.kernels.fire_move`)."""
-        margin = 0.25 * self.r_max
-        p = _FIRE
-        for _ in range(count):
-            if self.stale:
-                life = self.sweeps - self.built_at
-                if self.builds and life < _LIST_LIFE[0]:
-                    self.skin_next = min(1.5 * self.skin_next, _SKIN[1] * self.r_max)
-                elif life > _LIST_LIFE[1]:
-                    self.skin_next = max(self.skin_next / 1.5, _SKIN[0] * self.r_max)
-                self.build(scale, self.skin_next)
-                self.built_at = self.sweeps
-            self.stats.fill_(-1.0e30)
-            wp.launch(
-                kernels.push,
-                dim=self.n,
-                inputs=[self.surface.mesh.id, self.x, self.r, self.off, self.cnt, self.nbr, scale, self.surface.far,
-                        margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, self.vel],
-                outputs=[self.force, self.power, self.stats],
-                device=self.device,
-            )
-            pw = wp.utils.array_sum(self.power)
-            st = self.stats.numpy()
-            ov, pr = float(st[1]), float(st[2])
-            self.last = (ov, pr)
-            if ov <= stop_overlap and pr <= stop_protrusion:
-                return True
-            pv, ff, vv = float(pw[0]), float(pw[1]), float(pw[2])
-            back = 0.0
-            if pv > 0.0:
-                self.n_pos += 1
-                if self.n_pos > p["delay"]:
-                    self.dt = min(self.dt * p["inc"], p["dt_max"])
-                    self.alpha *= p["f_alpha"]
-                keep, mix = 1.0 - self.alpha, self.alpha * math.sqrt(vv / ff) if ff > 0.0 else 0.0
-            else:
-                self.n_pos = 0
-                self.dt = max(self.dt * p["dec"], p["dt_min"])
-                self.alpha = p["alpha"]
-                keep, mix, back = 0.0, 0.0, 0.5 * self.dt
-            wp.launch(kernels.fire_move, dim=self.n,
-                      inputs=[self.x, self.force, self.x_ref, keep, mix, self.dt, back, self.vel],
-                      outputs=[self.x_next, self.stats], device=self.device)
-            self.x, self.x_next = self.x_next, self.x
-            self.sweeps += 1
-            self.stale = float(self.stats.numpy()[0]) > 0.5 * self.skin
         return False
 
     def measure(self) -> tuple[float, float]:
@@ -376,16 +330,39 @@ def pack_dense(surface: Surface, radii: np.ndarray, fractions: np.ndarray, rng: 
     rel = _Relaxer(surface, x0, r)
     scale = 1.0 + o.pad
     stop_ov, stop_pr = _STOP * o.overlap_tol, _STOP * o.protrusion_tol
+    allow = int(_ALLOW * rel.n)  # spheres that may stay over the bounds (the clean-up removes them)
     done = False
+    best, best_at, removed = rel.n + 1, 0, 0
     while rel.sweeps < o.max_sweeps and not done:
-        done = rel.sweep(scale, o.omega, o.beta, min(o.check_every, o.max_sweeps - rel.sweeps), stop_ov, stop_pr)
-        log.debug("dense packing: %d sweeps, deepest overlap %.3g, protrusion %.3g", rel.sweeps, *rel.last)
+        done = rel.sweep(scale, o.omega, o.beta, min(o.check_every, o.max_sweeps - rel.sweeps), stop_ov, stop_pr,
+                         allow)
+        log.debug("dense packing: %d sweeps, deepest overlap %.3g, protrusion %.3g, %d over", rel.sweeps, *rel.last,
+                  rel.bad)
         if done:  # the sweep's own figures say so (tangent planes at the wall): confirm with full queries
             ov, pr = rel.measure()
-            done = ov <= stop_ov and pr <= stop_pr
+            bad = int(np.count_nonzero((rel.overlap.numpy() > stop_ov) | (rel.protrusion.numpy() > stop_pr)))
+            done = bad <= allow
             if not done:
-                log.debug("dense packing: not yet (deepest overlap %.3g, protrusion %.3g)", ov, pr)
+                log.debug("dense packing: not yet (deepest overlap %.3g, protrusion %.3g, %d over)", ov, pr, bad)
                 rel.sweep(scale, o.omega, o.beta, min(_RECHECK, o.max_sweeps - rel.sweeps))
+            continue
+        if rel.bad < _PROGRESS * best:
+            best, best_at = rel.bad, rel.sweeps
+        elif rel.sweeps - best_at > _STALL and rel.sweeps < o.max_sweeps:
+            # jammed: take out the worst offenders and relax the rest from where they are
+            rel.measure()
+            score = np.maximum(rel.overlap.numpy() / stop_ov, rel.protrusion.numpy() / stop_pr)
+            k = max(1, int(math.ceil(_JAM_SHARE * rel.bad)))
+            keep = np.sort(np.argsort(-score, kind="stable")[k:])
+            log.info("dense packing: jammed after %d sweeps (%d spheres over the bounds): removing the %d worst",
+                     rel.sweeps, rel.bad, k)
+            x_now = rel.x.numpy().astype(np.float64)
+            r = r[keep]
+            sweeps = rel.sweeps
+            rel = _Relaxer(surface, x_now[keep], r)
+            rel.sweeps = sweeps
+            removed += k
+            best, best_at = rel.n + 1, sweeps
     ov, pr = rel.measure()
     log.info("dense packing: %d sweeps, deepest overlap %.3g, protrusion %.3g", rel.sweeps, ov, pr)
     x = rel.x.numpy().astype(np.float64)

@@ -55,8 +55,6 @@ __all__ = [
     "count_neighbors",
     "fill_neighbors",
     "relax_step",
-    "push",
-    "fire_move",
     "measure",
     "offenders",
 ]
@@ -184,6 +182,8 @@ def relax_step(
     wall_x: wp.array(dtype=wp.vec3),
     wall_n: wp.array(dtype=wp.vec3),
     creep: float,
+    bad_overlap: float,
+    bad_protrusion: float,
     vel: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
     stats: wp.array(dtype=float),
@@ -206,6 +206,7 @@ def relax_step(
     ai3 = ai * ai * ai
     dx = wp.vec3(0.0, 0.0, 0.0)
     worst = float(-1.0)
+    bad = bool(False)
     start = off[i]
     for k in range(start, start + cnt[i]):
         j = nbr[k]
@@ -249,7 +250,10 @@ def relax_step(
         if s < ai:
             dx += (ai - s) * nw
         if s < ri:
-            wp.atomic_max(stats, 2, (ri - s) / ri)
+            p = (ri - s) / ri
+            wp.atomic_max(stats, 2, p)
+            if p > bad_protrusion:
+                bad = True
     # heavy-ball momentum, dropped where it opposes the current push
     step = omega * dx
     v = vel[i]
@@ -261,117 +265,8 @@ def relax_step(
     wp.atomic_max(stats, 0, wp.length(xn - x_ref[i]))
     if worst > -1.0:
         wp.atomic_max(stats, 1, worst)
-
-
-@wp.kernel
-def push(
-    mesh: wp.uint64,
-    x: wp.array(dtype=wp.vec3),
-    r: wp.array(dtype=float),
-    off: wp.array(dtype=wp.int32),
-    cnt: wp.array(dtype=wp.int32),
-    nbr: wp.array(dtype=wp.int32),
-    scale: float,
-    far: float,
-    margin: float,
-    wall_s: wp.array(dtype=float),
-    wall_x: wp.array(dtype=wp.vec3),
-    wall_n: wp.array(dtype=wp.vec3),
-    creep: float,
-    vel: wp.array(dtype=wp.vec3),
-    force: wp.array(dtype=wp.vec3),
-    power: wp.array(dtype=wp.vec3),
-    stats: wp.array(dtype=float),
-):
-    """The push ``F_i = sum_j w_ij d_ij n_ij + d_w n_w`` on each sphere (the bracket of
-    the relaxation sweep, see the module docstring) into ``force``, with
-    ``power[i] = (F_i . v_i, |F_i|^2, |v_i|^2)`` for the FIRE controller, and
-    ``stats[1]``, ``stats[2]`` (deepest overlap and protrusion of the positions read) as
-    in :func:`relax_step`."""
-    i = wp.tid()
-    xi = x[i]
-    ri = r[i]
-    ai = scale * ri
-    ai3 = ai * ai * ai
-    dx = wp.vec3(0.0, 0.0, 0.0)
-    worst = float(-1.0)
-    start = off[i]
-    for k in range(start, start + cnt[i]):
-        j = nbr[k]
-        rj = r[j]
-        aj = scale * rj
-        d = xi - x[j]
-        contact = ai + aj
-        dist2 = wp.dot(d, d)
-        if dist2 < contact * contact:
-            dist = wp.sqrt(dist2)
-            n = wp.vec3(0.0, 0.0, 1.0)
-            if dist > 1.0e-9 * contact:
-                n = d / dist
-            elif j < i:
-                n = wp.vec3(0.0, 0.0, -1.0)
-            aj3 = aj * aj * aj
-            dx += (contact - dist) * aj3 / (ai3 + aj3) * n
-            worst = wp.max(worst, (ri + rj - dist) / wp.min(ri, rj))
-    moved = wp.length(xi - wall_x[i])
-    if wall_s[i] - moved < ai + margin:
-        s = float(0.0)
-        nw = wall_n[i]
-        if moved < creep * ai and wp.length_sq(nw) > 0.0:
-            s = wall_s[i] + wp.dot(nw, xi - wall_x[i])
-        else:
-            reach_w = ai + 3.0 * margin
-            found = bool(False)
-            s, nw, found = _query_near(mesh, xi, reach_w)
-            if not found:
-                nw = wp.vec3(0.0, 0.0, 0.0)
-                if wall_s[i] > 0.0 and moved < reach_w:
-                    s = reach_w
-                else:
-                    s, nw = _query(mesh, xi, far)
-            wall_s[i] = s
-            wall_x[i] = xi
-            wall_n[i] = nw
-        if s < ai:
-            dx += (ai - s) * nw
-        if s < ri:
-            wp.atomic_max(stats, 2, (ri - s) / ri)
-    force[i] = dx
-    v = vel[i]
-    power[i] = wp.vec3(wp.dot(dx, v), wp.dot(dx, dx), wp.dot(v, v))
-    if worst > -1.0:
-        wp.atomic_max(stats, 1, worst)
-
-
-@wp.kernel
-def fire_move(
-    x: wp.array(dtype=wp.vec3),
-    force: wp.array(dtype=wp.vec3),
-    x_ref: wp.array(dtype=wp.vec3),
-    keep: float,
-    mix: float,
-    dt: float,
-    back: float,
-    vel: wp.array(dtype=wp.vec3),
-    x_out: wp.array(dtype=wp.vec3),
-    stats: wp.array(dtype=float),
-):
-    """One FIRE step (Bitzek et al., Phys. Rev. Lett. 97, 170201 (2006)) with unit
-    masses: ``v <- keep v + mix F`` (``keep = 1 - alpha`` and ``mix = alpha |v| / |F|``
-    steer the velocity towards the push; both 0 after a restart, when the positions are
-    also moved back by ``back v``, half a step, as in FIRE 2.0, Guenole et al., Comput.
-    Mater. Sci. 175, 109584 (2020)), then the semi-implicit Euler step
-    ``v <- v + dt F``, ``x <- x + dt v``. ``stats[0]``: the largest distance moved since
-    the list build."""
-    i = wp.tid()
-    f = force[i]
-    v = vel[i]
-    xi = x[i] - back * v
-    v = keep * v + mix * f + dt * f
-    vel[i] = v
-    xn = xi + dt * v
-    x_out[i] = xn
-    wp.atomic_max(stats, 0, wp.length(xn - x_ref[i]))
+    if bad or worst > bad_overlap:
+        wp.atomic_add(stats, 3, 1.0)
 
 
 @wp.kernel
