@@ -159,6 +159,22 @@ GRIDS = {
         "bond_bar": (4, 24),  # bond_elastic: nx (section nx x nx) and nz spheres
         "bond_half_periods": 2,  # bond_elastic: half periods L / c between the two crossings
     },
+    # the two contact schemes side by side, float64 convergence (float32 rounding spoils the
+    # single impacts below f ~ 0.0125), default neighbour settings only
+    "schemes": {
+        "fractions": [0.4, 0.2, 0.1, 0.05, 0.025],
+        "precisions": ["float64"],
+        "list_fractions": [],
+        "bsorts": [None],
+        "skins": [0.2],
+        "gas_duration": 1.25,
+        "bed_settle": 0.6,
+        "phases": 4,
+        "fine_fractions": {"impact": [0.0125], "chung_ooi": [0.0125]},
+        "bond_periods": 10,
+        "bond_bar": (3, 16),
+        "bond_half_periods": 1,
+    },
     "quick": {
         "fractions": [0.4, 0.2, 0.1, 0.05],
         "precisions": ["float32", "float64"],
@@ -174,6 +190,26 @@ GRIDS = {
         "bond_half_periods": 1,
     },
 }
+# the contact schemes compared (ContactLaw.scheme): every case runs with each, the bonded cases (no
+# contacts form: the scheme cannot change them) with the default only
+SCHEMES = ("resolved", "plain")
+NO_CONTACT_CASES = ("bond_parallel", "bond_elastic")
+SCHEME = "resolved"  # the scheme of the case being built (set by each job)
+
+
+def contact_model(**kw):
+    """``wdem.ContactModel(**kw)`` with the contact scheme of the job being run."""
+    return wdem.ContactModel(scheme=SCHEME, **kw)
+
+
+def with_scheme(scene):
+    """``scene`` with its contact law switched to the job's scheme (scenes built elsewhere)."""
+    import dataclasses
+
+    scene.contact = dataclasses.replace(scene.contact, scheme=SCHEME)
+    return scene
+
+
 # the tests' resolution of the single contacts [steps per contact duration]
 TEST_STEPS_PER_CONTACT = {"impact": 400, "drop": 100, "chung_ooi": 400}
 DEFAULT_SKIN = 0.2  # the library's default skin [median radii]
@@ -307,7 +343,7 @@ IMP_MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
 
 def impact_scene(ndamp, shift=0.0):
     """The test's pair; ``shift`` [m] moves each sphere further out (delays the touch-down)."""
-    contact = wdem.ContactModel(ndamp=ndamp, clamp_normal=True)
+    contact = contact_model(ndamp=ndamp, clamp_normal=True)
     scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=contact)
     r, gap = IMP_R, IMP_GAP + shift
     scene.add_spheres([[-r - gap, 0, 0], [r + gap, 0, 0]], r, material=IMP_MAT,
@@ -351,7 +387,7 @@ DROP_MAT = wdem.Material(density=2500.0, youngs_modulus=1.5e10, poisson_ratio=0.
 
 
 def drop_scene(gap0=DROP_GAP0):
-    contact = wdem.ContactModel(ndamp=DROP_NDAMP)
+    contact = contact_model(ndamp=DROP_NDAMP)
     scene = wdem.Scene(gravity=(0.0, 0.0, -G), contact=contact)
     r = DROP_R
     scene.add_spheres([[0, 0, 0], [0, 0, 2 * r + gap0]], r, material=DROP_MAT, fixed=np.array([True, False]))
@@ -406,7 +442,7 @@ CO_MAT = wdem.Material(density=4000.0, youngs_modulus=3.8e11, poisson_ratio=0.23
 
 
 def chung_ooi_scene(shift=0.0):
-    contact = wdem.ContactModel(ndamp=0.0, tdamp=0.0, fric=CO_MU)
+    contact = contact_model(ndamp=0.0, tdamp=0.0, fric=CO_MU)
     scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=contact)
     scene.add_spheres([[0.0, 0.0, CO_R + 1e-6 + shift]], CO_R, material=CO_MAT, velocities=[[0.0, 0.0, -CO_VN]],
                       angular_velocities=[[0.0, CO_W0, 0.0]])
@@ -447,7 +483,7 @@ CAP_MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
 def capillary_scene():
     """A wet sphere leaving a fixed one at CAP_V0 from touching: the bridge decelerates it until it
     ruptures at s_crit."""
-    contact = wdem.ContactModel(ndamp=0.0, fric=0.0, cap=1, gamma=CAP_GAMMA, capvol=CAP_VOL, capang=CAP_ANG)
+    contact = contact_model(ndamp=0.0, fric=0.0, cap=1, gamma=CAP_GAMMA, capvol=CAP_VOL, capang=CAP_ANG)
     scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=contact)
     scene.add_spheres([[0.0, 0.0, 0.0], [2 * CAP_R - 1e-9, 0.0, 0.0]], CAP_R, material=CAP_MAT,
                       velocities=[[0, 0, 0], [CAP_V0, 0, 0]], fixed=np.array([True, False]))
@@ -494,7 +530,7 @@ def gas_scene():
     x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     x += rng.uniform(-0.1, 0.1, x.shape) * GAS_R
     v = rng.normal(0.0, 0.1, x.shape)
-    contact = wdem.ContactModel(ndamp=0.0, fric=0.0)
+    contact = contact_model(ndamp=0.0, fric=0.0)
     scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=contact)
     scene.add_spheres(x, GAS_R, material=GAS_MAT, velocities=v)
     planes = []
@@ -557,7 +593,7 @@ def wall_springs(sim) -> np.ndarray:
 
 def run_bed(args, precision, fraction, bsort, skin, settle) -> Point:
     x0, rad, box = lattice(BED_SIDE)
-    scene = bed_scene(x0, rad, box)
+    scene = with_scheme(bed_scene(x0, rad, box))
     contact = scene.contact
     kappa = scene.sphere_arrays()["kappa"]
     kn = wall_kn(contact, kappa, rad)
@@ -644,7 +680,7 @@ def bond_parallel_scene(mode="stretch"):
     (``stretch``) or spins about the bond axis (``twist``). Returns the scene, the mode's
     stiffness k [N/m or N m/rad], the reduced mass or moment of inertia m* [kg or kg m^2] and
     the initial speed or spin given to each sphere."""
-    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=wdem.ContactModel(ndamp=0.0, fric=PB_FRIC))
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=contact_model(ndamp=0.0, fric=PB_FRIC))
     r = PB_R
     m = 4.0 / 3.0 * math.pi * r**3 * PB_MAT.density
     inertia = 0.4 * m * r**2
@@ -716,7 +752,7 @@ def bond_elastic_scene(nx, nz):
     c_est = math.sqrt(EB_MAT.youngs_modulus / (EB_MAT.density * math.pi / 6.0))
     vel = np.zeros_like(x)
     vel[:, 2] = EB_STRAIN * c_est * np.cos(math.pi * zeta / length)
-    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=wdem.ContactModel(ndamp=0.0, fric=0.0))
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=contact_model(ndamp=0.0, fric=0.0))
     ids = scene.add_spheres(x, EB_R, material=EB_MAT, velocities=vel)
     scene.add_bonds(ids, wdem.ElasticBond(1.0, 1.0, 0.0, 0.0, 1.5 * d, 0.0))
     return scene, x, length
@@ -797,7 +833,7 @@ def add_self_convergence(points: list[Point]) -> list[Point]:
 def warm_up(args, precisions) -> None:
     """Build and step every case once per precision: compiles / loads all kernels."""
     scenes = [impact_scene(0.3)[0], drop_scene()[0], chung_ooi_scene()[0], gas_scene()[0],
-              bed_scene(*lattice(BED_SIDE)), capillary_scene(), bond_parallel_scene()[0],
+              with_scheme(bed_scene(*lattice(BED_SIDE))), capillary_scene(), bond_parallel_scene()[0],
               bond_elastic_scene(3, 8)[0]]
     for precision in precisions:
         for scene in scenes:
@@ -1066,12 +1102,16 @@ def main(argv=None) -> list[Point]:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cpu", help="Warp device: cpu or cuda:0")
     ap.add_argument("--quick", action="store_true", help="reduced grid (< 3 min on a 2-core CPU)")
+    ap.add_argument("--grid", choices=list(GRIDS), default=None,
+                    help="a named grid (full, quick, schemes: both contact schemes in float64 at f = 0.4 ... 0.025)")
     ap.add_argument("--out", default=None, help="output prefix (default benchmarks/speed_vs_error, "
                                                 "or out/speed_vs_error_quick with --quick)")
     ap.add_argument("--cases", nargs="+", default=list(CASES),
                     help="subset of " + ",".join(CASES) + " (separated by spaces or commas)")
+    ap.add_argument("--schemes", nargs="+", default=list(SCHEMES), choices=list(SCHEMES),
+                    help="contact schemes to compare (ContactModel.scheme; default both)")
     args = ap.parse_args(argv)
-    grid_name = "quick" if args.quick else "full"
+    grid_name = args.grid or ("quick" if args.quick else "full")
     grid = GRIDS[grid_name]
     prefix = args.out or (os.path.join(ROOT, "out", "speed_vs_error_quick") if args.quick
                           else os.path.join(HERE, "speed_vs_error"))
@@ -1084,7 +1124,10 @@ def main(argv=None) -> list[Point]:
     wp.config.quiet = True
     wp.init()
     t_start = time.perf_counter()
-    warm_up(args, grid["precisions"])
+    global SCHEME
+    for scheme in args.schemes:
+        SCHEME = scheme
+        warm_up(args, grid["precisions"])
 
     fr, precs = grid["fractions"], grid["precisions"]
     lists = [(b, s) for b in grid["bsorts"] for s in grid["skins"] if not (b is None and s == DEFAULT_SKIN)]
@@ -1121,9 +1164,23 @@ def main(argv=None) -> list[Point]:
                     jobs.append(lambda prec=prec, f=f, b=b, s=s: run_gas(args, prec, f, b, s, grid["gas_duration"]))
                 if "bed" in cases:
                     jobs.append(lambda prec=prec, f=f, b=b, s=s: run_bed(args, prec, f, b, s, grid["bed_settle"]))
-    points = []
-    for k, job in enumerate(jobs):
+    def run_job(job, scheme):
+        global SCHEME
+        SCHEME = scheme
         q = job()
+        if q.case not in NO_CONTACT_CASES:
+            q.variant = f"{q.variant} {scheme}".strip()
+        q.extra["scheme"] = scheme
+        return q
+
+    def no_contact(job):  # a bonded case's job (its run_ function names it)
+        return any(name in job.__code__.co_names for name in ("run_bond_parallel", "run_bond_elastic"))
+
+    jobs = [(job, scheme) for scheme in args.schemes for job in jobs
+            if not (no_contact(job) and scheme != args.schemes[0])]
+    points = []
+    for k, (job, scheme) in enumerate(jobs):
+        q = run_job(job, scheme)
         points.append(q)
         print(f"[{k + 1}/{len(jobs)} {time.perf_counter() - t_start:6.0f} s] {q.case:9s} {q.variant:10s} "
               f"{q.precision} f={q.dt_fraction:<6g} bsort={q.bsort} skin={q.skin:g} steps={q.steps} "

@@ -165,9 +165,14 @@ def test_pair_linear(ndamp, clamp):
     check(e, dur, e_ref, t_ref, e_abs=2e-3 if (ndamp == 0.9 and not clamp) else 0.0)
 
 
+def slow_unless(keep):
+    """pytest params: ``keep`` in CI, the rest of a grid with ``--runslow``."""
+    return lambda v: v if v == keep else pytest.param(v, marks=pytest.mark.slow)
+
+
 @pytest.mark.parametrize("target", ["plane", "mesh"])
 @pytest.mark.parametrize("clamp", [True, False])
-@pytest.mark.parametrize("ndamp", [0.1, 0.5, 0.7])
+@pytest.mark.parametrize("ndamp", list(map(slow_unless(0.7), [0.1, 0.5, 0.7])))
 def test_wall_linear(ndamp, clamp, target):
     law = wdem.ContactModel(ndamp=ndamp, clamp_normal=clamp)
     e, dur, dt = impacts(law, target)
@@ -177,7 +182,7 @@ def test_wall_linear(ndamp, clamp, target):
 
 
 @pytest.mark.parametrize("clamp", [False, True])
-@pytest.mark.parametrize("restitution", [0.9, 0.5, 0.2])
+@pytest.mark.parametrize("restitution", list(map(slow_unless(0.5), [0.9, 0.5, 0.2])))
 @pytest.mark.parametrize("target", ["pair", "plane"])
 def test_hertz(restitution, clamp, target):
     law = wdem.HertzMindlin(restitution=restitution, fric=0.0, clamp_normal=clamp)

@@ -42,6 +42,10 @@ exactly one contact, while a concave corner (floor and side wall) keeps both.
   ``FRICD |F_n| r`` against ``w_i - Omega`` that cannot reverse it within a step,
 - ``"node_to_surface"`` mode: ``v_rel = v_i - v_w`` at the centre, no torque,
   ``mu = FD + (FS - FD) exp(-DC |v_t|)``.
+- the law's contact scheme (``scheme="resolved"``, :mod:`wdem.interactions.mechanics`): a
+  candidate acts while ``r - s + |v_n| dt / 2 > 0`` (its gap closes within half a step; the
+  search reach grows by ``dt / 2`` times the sphere's speed and the wall's translation speed),
+  and each remembered contact keeps its rate memory ``wn`` with its spring.
 
 **Reactions.** The force ``-F`` on the wall is split over the triangle's vertices with
 the barycentric weights of ``c`` (over a segment's two end points for beams), so the

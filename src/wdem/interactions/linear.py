@@ -37,6 +37,18 @@ never pulls the spheres together, the contact ends when the force reaches zero
 spring-dashpot acts for the whole overlap, and the restitution coefficient is the
 textbook ``e = exp(-pi z / sqrt(1 - z^2))`` with ``z = NDAMP``.
 
+Contact onset and release inside the step (``ContactModel.scheme``, default ``"resolved"``):
+the force above, evaluated at the step's overlap (``scheme="plain"``, LS-DYNA's), acts for whole
+steps, so a contact that starts or ends inside a step gets its spring and above all its dashpot
+for too long or too short, and the dashpot sees the rate half a step late (a stiffening by
+``NDAMP omega dt``): damped impacts converge at first order (at the default step NDAMP 0.7 is
+8% high in restitution on average over touch-down phases, 21% in the worst, the contact 8%
+short). The resolved scheme integrates ``K_n d + D_n u`` in closed form over the part of the
+step in contact, predicts the rate at the full step from a per-contact memory of the last
+step, and scales the friction by the fraction in contact
+(:mod:`wdem.interactions.mechanics`); settled contacts see the plain values, restitution and
+duration are then within 1% at the default step for NDAMP up to 0.9 (clamped) and 0.7 (plain).
+
 Tangential force (eq. 6, Cundall-Strack spring with history): the spring ``xi``
 [length] of each contact is first rotated into the current tangent plane
 (projected and rescaled to its old length), then incremented by ``v_t dt``. The
