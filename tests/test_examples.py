@@ -109,22 +109,77 @@ def test_drop_test_example(tmp_path):
     assert h and all(0.0 < x < 1.0 for x in h) and h == sorted(h, reverse=True)
 
 
+def beam_rows(out: str) -> list[list[float]]:
+    """Per discretisation: mid-span deflection, Timoshenko [um], their ratio, Euler-Bernoulli [um]."""
+    return [numbers_after(line, "deflection") for line in out.splitlines() if "mid-span deflection" in line]
+
+
 def test_bonded_beam_example(tmp_path):
-    # Fig. 14 at the coarsest level, briefly: the deflection is finite and of the order of beam theory
-    out = run_script("bonded_beam", tmp_path, "--levels", "2", "--duration", "1")
+    # Fig. 14 at the coarsest level (2 x 2 spheres per section), relaxed to rest (the example's
+    # default: four periods of the first bending mode under near-critical global damping).
+    # Reference: the simply supported beam under its weight, Timoshenko's mid-span deflection
+    # 5 q L^4 / (384 E I) + q L^2 / (8 k G A) (Euler-Bernoulli plus 2.3% of shear at span 10 h).
+    # A coarse section is all surface and soft: never stiffer than the continuum (ratio > 0.97,
+    # 3% for the sag left after four damped periods) and, at 2 x 2, at most 45% softer (test_bonds'
+    # convergence series measured 1.31, 1.10, 1.04 of Timoshenko at 2, 3, 4 spheres per section;
+    # measured here 1.29).
+    out = run_script("bonded_beam", tmp_path, "--levels", "2")
     assert (tmp_path / "bonded_beam.png").stat().st_size > 10_000
     assert (tmp_path / "bonded_beam_2.usdc").stat().st_size > 0  # the animated USD stage
-    ratio = numbers_after(out, "(ratio")[0]
-    assert 0.0 < ratio < 2.0
+    rows = beam_rows(out)
+    assert len(rows) == 1, out
+    mid, timo, ratio, eb = rows[0]
+    assert ratio == pytest.approx(mid / timo, rel=2e-3) and timo == pytest.approx(eb * 1.023, rel=2e-3)
+    assert 0.97 < ratio < 1.45, ratio
+
+
+@pytest.mark.slow
+def test_bonded_beam_example_converges(tmp_path):
+    # The same at 2 x 2 and 3 x 3 spheres per section: the error against Timoshenko falls with
+    # refinement and the 3 x 3 beam is within 15% (measured 1.29 and 1.07; test_bonds: 1.10 at
+    # 3 x 3 for nu = 0.3, 1.04 at 4 x 4 and 0.997 at 6 x 6).
+    out = run_script("bonded_beam", tmp_path, "--levels", "2", "3")
+    rows = beam_rows(out)
+    assert len(rows) == 2, out
+    (mid2, timo2, ratio2, eb2), (mid3, timo3, ratio3, eb3) = rows
+    assert abs(ratio3 - 1.0) < abs(ratio2 - 1.0), (ratio2, ratio3)
+    assert abs(ratio3 - 1.0) < 0.15, ratio3
+    assert mid3 > 0.97 * timo3, (mid3, timo3)
+
+
+def cylinder_reports(out: str) -> list[tuple[float, float, float, float]]:
+    """(time [ms], bonds broken, spheres less than half bonded, platen force [kN]) per report."""
+    rows = [numbers_after(line, "t =") for line in out.splitlines() if line.startswith("t = ")]
+    return [tuple(r[:4]) for r in rows]
 
 
 def test_concrete_cylinder_example(tmp_path):
-    # Fig. 15 for the first 0.01 ms of the impact: the packing, bonds and stepping run, nothing breaks yet
+    # Fig. 15 for the first 0.01 ms: the packing, bonds and stepping run. The platen starts 0.02 mm
+    # above the cylinder and moves at 1 mm/ms, so it touches nothing before t = 0.02 ms: its force
+    # is exactly 0 and the bonded body, at rest under gravity (strain ~1e-8, far below the failure
+    # strain of its fracture energy), keeps every bond.
     out = run_script("concrete_cylinder", tmp_path, "--duration", "0.01")
     assert (tmp_path / "concrete_cylinder.png").stat().st_size > 10_000
     assert (tmp_path / "concrete_cylinder.usdc").stat().st_size > 0  # the animated USD stage
-    broken = numbers_after(out, "ms:")
-    assert broken and all(math.isfinite(b) and b >= 0 for b in broken)
+    rows = cylinder_reports(out)
+    assert len(rows) == 6 and rows[-1][0] == pytest.approx(0.01, rel=0.01), out
+    assert all(broken == 0 and weak == 0 and force == 0 for _, broken, weak, force in rows), rows
+
+
+@pytest.mark.slow
+def test_concrete_cylinder_breaks_under_compression(tmp_path):
+    # Fig. 15 at the example's default 0.12 ms (0.1 ms of compression after contact at 0.02 ms):
+    # the platen pushes 0.1 mm into the 100 mm cylinder, a mean strain of 1e-3 (the impact stress
+    # rho c v = 8.5 MPa at its face, strain v / c = 2.8e-4), several times the failure strain of
+    # concrete in tension (~1e-4, what the 100 J/m^2 fracture energy gives): bonds must break,
+    # the broken count never decreases (a bond breaks once) and the platen presses (force > 0).
+    out = run_script("concrete_cylinder", tmp_path)
+    rows = cylinder_reports(out)
+    assert len(rows) == 6, out
+    broken = [b for _, b, _, _ in rows]
+    assert broken[-1] > 0, rows
+    assert broken == sorted(broken), rows
+    assert rows[-1][3] > 0.0, rows
 
 
 def test_precrack_glass_example(tmp_path):
