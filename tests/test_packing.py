@@ -146,6 +146,39 @@ def cylinder_core_box(radius: float, height: float, margin: float) -> tuple[np.n
     return np.array([-h, -h, -z]), np.array([h, h, z])
 
 
+def covered_fraction(x: np.ndarray, r: np.ndarray, pts: np.ndarray) -> float:
+    """Share of the points ``pts`` that lie inside at least one sphere (float64 KD-tree):
+    for uniform random points of a region, an unbiased estimate of its solid fraction with
+    standard error sqrt(phi (1 - phi) / M) for M points."""
+    d, idx = cKDTree(x).query(pts, k=8, distance_upper_bound=float(r.max()))
+    rk = np.where(idx < len(x), r[np.minimum(idx, len(x) - 1)], 0.0)
+    return float(np.mean(np.any(d < rk, axis=1)))
+
+
+def torus_core_points(major: float, tube: float, margin: float, count: int, seed: int = 0) -> np.ndarray:
+    """``count`` uniform random points at least ``margin`` inside the ideal torus (major
+    radius ``major``, tube radius ``tube``, axis z): distance to the tube's centre circle
+    at most ``tube - margin``."""
+    rng = np.random.default_rng(seed)
+    b = tube - margin
+    out, have = [], 0
+    while have < count:
+        p = rng.uniform([-major - b, -major - b, -b], [major + b, major + b, b], size=(count, 3))
+        p = p[np.hypot(np.hypot(p[:, 0], p[:, 1]) - major, p[:, 2]) <= b]
+        out.append(p)
+        have += len(p)
+    return np.concatenate(out)[:count]
+
+
+def max_protrusion_near(tm, x: np.ndarray, r: np.ndarray, ideal_depth: np.ndarray, sag: float) -> float:
+    """:func:`max_protrusion` over the spheres whose depth in the ideal body is below
+    ``r + 2 sag``: the mesh lies within ``sag`` of the ideal surface, so its signed
+    distance is within ``sag`` of the ideal one and every other sphere is inside by at
+    least ``sag`` (the reference's cost grows with spheres x faces)."""
+    near = ideal_depth < r + 2.0 * sag
+    return max_protrusion(tm, x[near], r[near]) if near.any() else -1.0
+
+
 # ---------------------------------------------------------------- shapes and packings
 
 R_CYL, H_CYL = 12.0, 24.0  # cylinder of 12 radii: the core box below holds ~300 spheres
@@ -229,14 +262,66 @@ def test_spheres_inside_and_apart(which, cylinder, request):
 
 
 def test_dense_interior_fraction(dense_mono):
-    """Acceptance 3, dense: the packing fraction of the core box two diameters (4 radii)
-    off every wall, measured exactly, is at least 0.58 (the issue's bound; random close
-    packing of equal spheres is 0.64, the target bulk fraction 0.62)."""
+    """Dense packing of equal spheres, cylinder: the solid fraction of the core box two
+    diameters (4 radii) off every wall, measured exactly, is at least 0.62 (the issue's
+    bound, between random loose packing, about 0.60, and random close packing, 0.64)
+    and at most 0.66 (no random packing is denser: the measure is sound)."""
     x, r = dense_mono
     lo, hi = cylinder_core_box(R_CYL, H_CYL, margin=4.0)
     phi = box_fraction(x, r, lo, hi)
-    assert phi >= 0.58, phi
-    assert phi <= 0.66  # not denser than a random packing can be: the measure is sound
+    assert 0.62 <= phi <= 0.66, phi
+
+
+def test_covered_fraction_matches_exact_box(dense_mono):
+    """The Monte Carlo interior measure used for curved cores (share of random points
+    inside a sphere) against the exact box measure on the same core box: they agree
+    within 4 standard errors of the estimate (4 sqrt(phi (1 - phi) / M), 0.003 for
+    M = 1e5 points)."""
+    x, r = dense_mono
+    lo, hi = cylinder_core_box(R_CYL, H_CYL, margin=4.0)
+    m = 100_000
+    pts = np.random.default_rng(5).uniform(lo, hi, size=(m, 3))
+    exact = box_fraction(x, r, lo, hi)
+    est = covered_fraction(x, r, pts)
+    assert abs(est - exact) <= 4.0 * math.sqrt(exact * (1.0 - exact) / m), (est, exact)
+
+
+def _torus_interior_case(major: float, tube: float, rad: float, sections: tuple[int, int], seed: int,
+                         margin_radii: float = 4.0, points: int = 200_000):
+    """Dense fill of a torus: (sphere count, interior fraction 4 radii in, deepest
+    overlap, deepest protrusion), all against the float64 references."""
+    tm = trimesh.creation.torus(major_radius=major, minor_radius=tube, major_sections=sections[0],
+                                minor_sections=sections[1])
+    x, r = packing.fill(tm, radius=rad, method="dense", seed=seed, device=DEVICE)
+    phi = covered_fraction(x, r, torus_core_points(major, tube, margin_radii * rad, points))
+    depth = tube - np.hypot(np.hypot(x[:, 0], x[:, 1]) - major, x[:, 2])
+    # chord sag of the tube's and the ring's polygons: the mesh lies within it of the ideal torus
+    sag = tube * (1.0 - math.cos(math.pi / sections[1])) + (major + tube) * (1.0 - math.cos(math.pi / sections[0]))
+    return len(r), phi, max_overlap(x, r), max_protrusion_near(tm, x, r, depth, sag)
+
+
+def test_dense_interior_fraction_torus():
+    """Dense packing of equal spheres, torus (major radius 20, tube radius 8, r = 1:
+    ~3,500 spheres): the solid fraction of the core tube 4 radii in from the wall (share
+    of 2e5 random points inside a sphere, standard error 0.001) is at least 0.62; every
+    sphere inside (1%) and apart (1e-3) by the float64 references."""
+    n, phi, ov, pr = _torus_interior_case(20.0, 8.0, 1.0, (64, 24), seed=1)
+    assert n > 3000
+    assert 0.62 <= phi <= 0.66, phi
+    assert ov <= 1e-3
+    assert pr <= 1e-2
+
+
+@pytest.mark.slow
+def test_dense_interior_fraction_large_torus():
+    """As above for the benchmark's torus (major radius 2, tube radius 1) with ~5e4
+    spheres (r = 0.0493, the tube 20 radii wide): core fraction >= 0.62, the bounds
+    hold."""
+    n, phi, ov, pr = _torus_interior_case(2.0, 1.0, 0.0493, (100, 50), seed=0, points=1_000_000)
+    assert n > 40_000
+    assert 0.62 <= phi <= 0.66, phi
+    assert ov <= 1e-3
+    assert pr <= 1e-2
 
 
 def test_lattice_interior_fraction(lattice_mono):

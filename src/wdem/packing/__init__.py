@@ -11,9 +11,10 @@ Two methods:
 
 * ``"dense"`` (:mod:`wdem.packing.dense`): random centres relaxed by Warp kernels until
   no two spheres overlap by more than 1e-3 of the smaller radius and none pokes through
-  the surface by more than 1% of its radius; bulk packing fraction about 0.62 (random
-  close packing of equal spheres is 0.64). Mixtures of radii with given shares of the
-  solid volume.
+  the surface by more than 1% of its radius; equal spheres fill the interior (4 radii in
+  from the wall) to a solid fraction of 0.62 to 0.625 (random loose packing is about
+  0.60, random close packing 0.64). Mixtures of radii with given shares of the solid
+  volume.
 * ``"lattice"`` (:mod:`wdem.packing.lattice`): hexagonal close packing (HCP or FCC,
   packing fraction 0.7405 in the bulk) of equal spheres, clipped to the volume.
 
@@ -123,9 +124,10 @@ def fill(
         fractions: each radius' share of the solid volume (summing to 1).
         method: ``"dense"`` (random dense packing) or ``"lattice"`` (HCP/FCC, equal spheres).
         seed: seed of the random centres (``"dense"``) and lattice offsets (``lattice_trials > 1``).
-        packing_fraction: target bulk packing fraction of ``"dense"`` (default 0.62, from
-            ``options``; at most about 0.64 for equal spheres, where the packing jams and
-            spheres get removed).
+        packing_fraction: target packing fraction of ``"dense"`` (default 0.625, from
+            ``options``; the interior of a fill of equal spheres comes out about 0.003
+            below it; above about 0.63 equal spheres near jamming and the relaxation
+            slows down, then drops spheres).
         lattice: ``"hcp"`` (ABAB stacking) or ``"fcc"`` (ABC) for ``"lattice"``; layers normal to z.
         lattice_trials: lattice offsets to try; the one keeping most spheres wins.
         device: Warp device (``"cpu"``, ``"cuda:0"``; default: Warp's default device).

@@ -4,7 +4,7 @@ Algorithm (the collective-rearrangement idea of Jodrey & Tory, Phys. Rev. A 32, 
 (1985), with the overlaps removed by minimising a soft-sphere penalty energy as in
 jamming studies, O'Hern et al., Phys. Rev. E 68, 011306 (2003)):
 
-1. **Count.** For a target bulk packing fraction ``phi`` and volume fractions ``f_k``
+1. **Count.** For a target packing fraction ``phi`` and volume fractions ``f_k``
    of the radii ``r_k`` the class counts are
 
        N_k = round(f_k * phi * V_w / (4/3 pi r_k^3)),
@@ -14,13 +14,17 @@ jamming studies, O'Hern et al., Phys. Rev. E 68, 011306 (2003)):
    bounding box (``V_w ~ V_box * share of points with s >= alpha r*``, ``s`` the signed
    distance). ``alpha`` sets how much of the wall layer counts as volume to fill: the
    relaxation presses spheres into a dense first layer at the wall, taking them from the
-   interior, so ``alpha = 1`` (the volume open to centres) leaves the interior about
-   0.03 below ``phi``. ``alpha = 0.45`` was measured with this algorithm in cylinders
-   of 12 and 20 radii (equal spheres, and radii 1.5/1/0.6): the interior then comes out
-   at 0.60 to 0.63 for ``phi = 0.62``.
+   interior. The interior solid fraction (the volume fraction of the core at least 4
+   radii inside the surface) grows with ``N`` until the bulk nears jamming (about 0.64
+   for equal spheres), and a body with more wall per volume needs relatively more
+   spheres for the same interior; ``alpha = 0.3`` with ``phi = 0.625`` gives equal
+   spheres an interior of 0.62 to 0.625 in cylinders of 12 and 14 radii and tori with
+   tubes of 8 and 26 radii (measured with this algorithm; ``alpha = 0.45`` with ``phi
+   = 0.62``, the earlier setting, gave 0.605 to 0.617).
 2. **Seed.** The same points, in random order, give the centres: a sphere of class
    ``k`` takes the next unused point with ``s >= r_k`` (largest spheres first). The
-   seeds overlap freely.
+   seeds overlap freely. They are then listed in Z-order (:func:`wdem.spatial_order`),
+   so that neighbours are close in memory.
 3. **Relax.** Jacobi sweeps (:func:`wdem.packing.kernels.relax_step`) move each sphere by
 
        dx_i = omega * [ sum_j w_ij d_ij n_ij + d_w n_w ] + beta * dx_i(previous sweep),
@@ -31,17 +35,34 @@ jamming studies, O'Hern et al., Phys. Rev. E 68, 011306 (2003)):
    normal ``n_w``. This is gradient descent on the penalty energy ``E = 1/2 sum d^2``
    with heavy-ball momentum ``beta``; the momentum of a sphere is dropped whenever it
    points against the current push (a local restart, as in FIRE). The padding
-   ``p`` aims the spheres slightly apart. Each sweep scans Verlet candidate lists
-   (skin 0.3 ``r_max``, rebuilt from Warp's hash grid once a sphere has drifted half
-   the skin) and queries the mesh only near the wall. Sweeps go on until the deepest overlap is
-   below half of ``overlap_tol`` (of the smaller radius) and the deepest protrusion
-   below half of ``protrusion_tol`` (of the radius), or ``max_sweeps`` is reached.
-   Below jamming (``phi`` < 0.64 for equal spheres, more for mixtures) ``E`` has
-   zero-overlap minima and the sweeps reach one.
-4. **Clean up.** Any sphere still protruding by more than ``protrusion_tol``, or
-   overlapping a higher-indexed sphere by more than ``overlap_tol``, is removed
+   ``p = 5e-3`` aims the spheres 1% of a radius apart: the sweeps stop on the real
+   overlaps, which fall below the tolerance long before the padded ones vanish (about
+   a quarter fewer sweeps than with ``p = 5e-4``). Each sweep scans Verlet candidate
+   lists (rebuilt from Warp's hash grid once a sphere has drifted half the skin; the
+   skin, 0.3 ``r_max`` at first, grows by half when a list lasted fewer than 10 sweeps,
+   as in the first sweeps from the random seeds, and shrinks back when one lasts more
+   than 40) and queries the mesh only near the wall; a sphere that has crept less than
+   1% of its radius since its last query uses that query's tangent plane (the queries
+   were half the cost of a sweep). Each sweep also reports the deepest overlap and
+   protrusion of the positions it read and how many spheres exceed 0.8 of a tolerance.
+   The sweeps stop when none does (confirmed by a measurement with full mesh queries)
+   or, in large packings, when at most ``1e-3 N`` do (those go in the clean-up, which
+   lowers the solid fraction by at most 0.0006; it cuts the long tail of the relaxation,
+   where a few spheres relax last: on 1e5 spheres the last 0.2% take a fifth of the
+   sweeps).
+   If the count over the tolerances has not fallen by 5% in 1,000 sweeps the packing is
+   jammed (too many spheres for a small body): the worst tenth of them (at least one)
+   is removed and the rest relax on. ``max_sweeps`` bounds the whole.
+
+   Tried and not kept: FIRE (global restart and adaptive step; Bitzek et al., Phys.
+   Rev. Lett. 97, 170201 (2006)) needed three times the sweeps on 1,500 spheres at
+   ``phi = 0.65``; a Lubachevsky-Stillinger-like growth of the radii from 0.9 or 0.95 to
+   1 over 300 to 1,000 sweeps before the relaxation saved none.
+4. **Clean up.** Any sphere still protruding by more than 0.9 ``protrusion_tol``, or
+   overlapping a higher-indexed sphere by more than 0.9 ``overlap_tol``, is removed
    (:func:`wdem.packing.kernels.offenders`); each offending pair loses at least one
-   member, so the result meets both tolerances. Radii are never changed.
+   member, so the result meets both tolerances (float32 sweeps, float64 results).
+   Radii are never changed.
 
 Lengths are in the mesh's units [length]; fractions are dimensionless.
 """
@@ -78,7 +99,7 @@ _LIST_LIFE = (10, 40)
 _RECHECK = 10
 # share of the spheres that may stay over 0.8 of the bounds when the sweeps stop (the clean-up removes
 # those over 0.9): cuts the long tail of the relaxation of large packings
-_ALLOW = 2e-4
+_ALLOW = 1e-3
 # jam detection: no check for _STALL sweeps has cut the count of spheres over the bounds below
 # _PROGRESS of its best; then the worst _JAM_SHARE of those (at least one) are removed
 _STALL = 1000
@@ -93,14 +114,16 @@ class DenseOptions:
     """Settings of :func:`pack_dense`.
 
     Attributes:
-        packing_fraction: target bulk packing fraction ``phi`` (0 < phi < 0.7).
+        packing_fraction: ``phi``, the packing fraction of the volume to fill (0 < phi < 0.7;
+            for equal spheres the interior comes out at about ``phi - 0.003``).
         wall_layer: ``alpha``, the depth (in radii) below the surface at which the
             volume to fill starts.
         max_sweeps: most relaxation sweeps before the clean-up.
         omega: step of a sweep (0 < omega <= 1).
         beta: momentum (0 <= beta < 1).
         pad: radii are padded by ``1 + pad`` during the sweeps.
-        check_every: sweeps between two overlap measurements.
+        check_every: sweeps between two checks of the jamming rule (the stopping rule is
+            checked after every sweep, from the figures the sweep itself reports).
         overlap_tol: guaranteed bound on overlap / smaller radius.
         protrusion_tol: guaranteed bound on protrusion through the surface / radius.
     """
