@@ -62,7 +62,11 @@ def make_scene(name: str, layers: int):
     scene = wdem.Scene(gravity=presets.GRAVITY, contact=p.contact)
     scene.add_spheres(pos, rad, material=p.material)
     scene.add_mesh(funnel_mesh(), coupling=p.coupling, name="funnel")
-    # the outlet is open; particles leave through it and fall freely (no floor)
+    # the outlet is open: spheres leave through it and fall freely (no floor) until they pass
+    # z = -44 radii, below the plotted range, where the active region freezes them (they stay in
+    # the outputs, counted as discharged, and cost nothing more)
+    box = TOP_R + 4.0 * RADIUS
+    scene.add_active_region(lo=(-box, -box, -44.0 * RADIUS), hi=(box, box, CONE_H + 40.0 * RADIUS), outside="freeze")
     return scene, {}
 
 
@@ -88,7 +92,7 @@ def run_one(name: str, device: str, layers: int, duration: float, samples: int =
     if writer is not None:
         writer.close()
     return {"name": name, "time_ms": times, "discharged_kg": discharged, "total_kg": float(mass.sum()),
-            "n": int(sim.n), "dt_ms": sim.dt, "wall_s": time.perf_counter() - t0, "snapshot_ms": duration / 2,
+            "n": int(len(mass)), "dt_ms": sim.dt, "wall_s": time.perf_counter() - t0, "snapshot_ms": duration / 2,
             "snapshot": snap}
 
 
