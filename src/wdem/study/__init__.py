@@ -321,8 +321,10 @@ def _run_dask(client, variants: list, retries: int, timeout: float | None, resou
         if f.status == "finished":
             results.append(next(values))
         else:
-            exc = f.exception()
-            tb = f.traceback()
+            try:
+                exc, tb = f.exception(), f.traceback()
+            except Exception as lost:  # cancelled, or its result lost with the cluster
+                exc, tb = lost, None
             text = "".join(traceback.format_exception(type(exc), exc, tb)) if tb is not None else ""
             results.append(_failure(i, v, exc, text))
     addr = getattr(client.scheduler, "address", None) or str(client)
