@@ -6,9 +6,10 @@ reported when the simulation is built and while it runs.
 - two spheres at the same position (no contact normal exists): a ``ValueError`` naming them,
   whatever the policy;
 - initial overlaps deeper than 1% of the smaller radius: their count, the deepest and its pair
-  (or wall), logged; beyond 5% (several times the static overlap of a sound set-up) a warning
-  pointing to :meth:`wdem.Simulation.resolve_overlaps` (penalty springs would shoot the spheres
-  apart); spheres whose centre lies behind a plane;
+  (or wall), logged; beyond 5% and beyond five times the estimated static overlap under gravity
+  (below, the state of a settled bed, whose force chains carry up to about five times the mean
+  force) a warning pointing to :meth:`wdem.Simulation.resolve_overlaps` (penalty springs would
+  shoot the spheres apart); spheres whose centre lies behind a plane;
 - the soft-sphere case: the static overlap under gravity of the bottom spheres of a bed
   resting on a wall, ``d = law.wall_overlap(n_layers m g, r)`` with ``n_layers`` the bed's
   height in diameters, logged beyond 1% of the radius and a warning beyond 5%, with the
@@ -358,13 +359,19 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
     pos = sim.state.numpy()["x"].astype(np.float64)
     radius = sim._radius.astype(np.float64)
     step = sim.steps
+    law = sim.contact_table.laws[0]
+    moving = ~sim._fixed
     over = ratio > 0.01
     if over.any():
         i = int(np.argmax(ratio))
         j = int(partner[i])
         text = (f"wdem health: {int(over.sum())} spheres start overlapping by more than 1% of the smaller radius; the "
                 f"deepest: sphere {_ids(sim, [i])} and {_partner_text(sim, j)}, by {ratio[i]:.3g}.")
-        if ratio[i] > INITIAL_OVERLAP_WARN:
+        # a state taken from a settled run rests at its static overlaps, whose force chains carry up to
+        # about five times the mean force (the exponential tail of P(f / <f>), Radjai et al., PRL 77,
+        # 274 (1996)): only deeper ones warn
+        settled = 5.0 * _static_overlap(sim, monitor, law, pos, radius, moving, report=False)
+        if ratio[i] > max(INITIAL_OVERLAP_WARN, settled):
             monitor._act(Finding(
                 "initial_overlap", step, (i, j) if j >= 0 else (i,), float(ratio[i]),
                 text + " The penalty springs would shoot them apart: call sim.resolve_overlaps() before running, or "
@@ -385,8 +392,6 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
         ), build=True)
     # the stored elastic energy (a bound: every contact of a sphere at its deepest overlap)
     e_el = 0.0
-    law = sim.contact_table.laws[0]
-    moving = ~sim._fixed
     mats = sim._material
     touching = (touch > 0) & moving
     if touching.any() and hasattr(law, "wall_overlap"):
@@ -419,13 +424,15 @@ def _coincident(sim) -> None:
         )
 
 
-def _static_overlap(sim, monitor, law, pos, radius, moving) -> None:
-    """Warn when the bottom spheres of a resting bed would sink into the wall (soft-sphere case)."""
+def _static_overlap(sim, monitor, law, pos, radius, moving, report: bool = True) -> float:
+    """The estimated static overlap of a resting bed's bottom spheres on its walls, a fraction of the
+    radius (0 where there is none); ``report``: log it, and warn when the spheres would sink into the
+    wall (the soft-sphere case)."""
     g = np.asarray(sim.scene.gravity, dtype=np.float64)
     gn = float(np.linalg.norm(g))
     scene = sim.scene
     if gn == 0.0 or not (scene.planes or scene.meshes) or not moving.any():
-        return
+        return 0.0
     idx = np.nonzero(moving)[0]
     heights = pos[idx] @ (-g / gn)
     r_med = float(np.median(radius[idx]))
@@ -434,9 +441,11 @@ def _static_overlap(sim, monitor, law, pos, radius, moving) -> None:
     load = layers * mass * gn
     d = law.wall_overlap(load, radius[idx], sim._material[idx], sim.materials)
     if d is None:
-        return
+        return 0.0
     frac = d / radius[idx]
     k = int(np.argmax(frac))
+    if not report:
+        return float(frac[k])
     if frac[k] > 0.01:
         log.info("wdem health: estimated static overlap of the bottom spheres under gravity: %.3g of the radius",
                  float(frac[k]))
@@ -449,3 +458,4 @@ def _static_overlap(sim, monitor, law, pos, radius, moving) -> None:
             f"{load[k]:.4g} [force]); a contact law stays valid to about 1%. "
             + law.stiffness_hint(0.01 / frac[k]),
         ), build=True)
+    return float(frac[k])
