@@ -66,10 +66,12 @@ Cases, references and units (SI: m, kg, s, N; errors are relative, dimensionless
    [4.5, 5] mm, rho = 2500, K_n = 2.9 kN/m absolute, NDAMP = TDAMP = 0.215, FRIC 0.5) dropped
    from a jittered lattice into a box of five planes and settled for 1.0 s (``--quick`` 0.6 s;
    the kinetic energy is then ~1e-5 of its peak). Reference: static balance of the wall
-   forces and the weight W = g sum m. The vertical force the walls carry is read from the
-   springs: floor ``sum K_n (r - z)`` over spheres with z < r, plus the side walls' vertical
-   friction ``sum -K_t xi_z`` (K_t = SHEARK K_n, xi the wall tangential springs, sim.plane_history());
-   error ``|F_walls,z - W| / W``. The side walls carry a history-dependent few percent of the
+   forces and the weight W = g sum m. The vertical force the walls carry is the force the step
+   applies, from ``sim.contacts()`` (the step's own contact functions): error ``|F_walls,z - W| / W``.
+   (Until the resolved contact scheme it was read from the springs, floor ``sum K_n (r - z)`` plus
+   the side walls' vertical friction ``sum -K_t xi_z``; that number is in the JSON as
+   ``springs_error``: the resolved scheme's tangential dashpot stretches a resting spring by about
+   TDAMP omega_t dt over the force it carries, so the springs overstate the side walls' share.) The side walls carry a history-dependent few percent of the
    weight by friction (Janssen), so the floor alone is no reference; both parts are in the
    JSON, with ``dashpot_bias_model`` (see ``run_bed``).
 
@@ -615,13 +617,22 @@ def run_bed(args, precision, fraction, bsort, skin, settle) -> Point:
         xi = wall_springs(sim)
         side = float(np.sum(-kt[:, None] * xi[:, 1:, 2]))  # side walls' vertical spring friction
         ke = sim.kinetic_energy()
-        err = abs(floor + side - weight) / weight
+        # the vertical force the walls apply (sim.contacts(): the step's own contact functions, dashpots
+        # and the Coulomb cap included); the springs above are that force only where the tangential
+        # dashpot sees no rate (the resolved scheme's predicted rate stretches a resting spring by
+        # ~TDAMP omega_t dt over the force it carries)
+        net = sim.contacts()
+        walls = net.j < 0
+        applied = float(np.sum(net.force[walls, 2]))
+        err = abs(applied - weight) / weight
         # a resting contact's semi-implicit dashpot sees the predicted velocity dt/2 K_n d / m*, so its
         # spring force exceeds the force it applies by the factor 1 + NDAMP omega dt (omega^2 = K_n / m*):
         # the floor-force-weighted mean of NDAMP omega dt, a model of the expected error
         on = d > 0
         bias = contact.ndamp * sim.dt * float(np.sum(np.sqrt(kn[on] / m[on]) * kn[on] * d[on])) / max(floor, 1e-300)
         return st, err, {"floor_over_W": floor / weight, "side_friction_over_W": side / weight,
+                         "springs_error": abs(floor + side - weight) / weight,
+                         "applied_floor_over_W": float(np.sum(net.force[net.j == -1, 2])) / weight,
                          "floor_only_error": abs(floor - weight) / weight, "kinetic_energy_J": ke,
                          "list_builds": sim.stats().list_builds,
                          "max_floor_overlap_over_r": float(np.max(d / rad)), "dashpot_bias_model": bias}
@@ -858,7 +869,7 @@ CASES = {
     "gas": "Elastic gas (512 spheres, six planes, NDAMP 0, FRIC 0), fixed simulated time of 5 s "
            "(quick: 1.25 s); error max |E / E0 - 1| over 10 samples.",
     "bed": "Settled bed (512 spheres, FRIC 0.5, five planes); reference: weight; error "
-           "|floor spring force + side-wall vertical spring friction - W| / W.",
+           "|vertical force the walls apply (sim.contacts()) - W| / W.",
     "capillary": "A wet sphere (r = 1 mm, GAMMA 0.072 N/m, CAPVOL 0.05, CAPANG 0.2) leaves a fixed one at "
                  "0.2 m/s from touching; reference: exit speed from energy, v^2 = v0^2 - 2 W / m with W the "
                  "integral of the bridge force to s_crit (scipy quad); error |v - v_ref| / v_ref. "

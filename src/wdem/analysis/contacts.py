@@ -27,7 +27,9 @@ host reads the count and copies the compacted records once.
 **What is a contact.** A pair or a sphere and a plane whose overlap is positive
 (``d = r_i + r_j - |x_i - x_j| > 0``, plane: ``d = r_i - (x_i - p) . n > 0``), and, with
 capillary bridges (CAP = 1), a wet pair whose bridge has not ruptured (``d`` then negative: the
-gap is ``-d``). Intact bonds (:mod:`wdem.bonds`) are appended with ``bonded`` set; their forces
+gap is ``-d``). With the resolved contact scheme (the laws' default, :mod:`wdem.interactions.mechanics`)
+also a pair, plane or wall contact whose gap closes within half a step (``d + |v_n| dt / 2 > 0``,
+``d`` then negative): the step applies its force. Intact bonds (:mod:`wdem.bonds`) are appended with ``bonded`` set; their forces
 are the bond system's record of the last step (:meth:`wdem.bonds.system.BondSystem.bond_forces`),
 not a re-evaluation. A sphere and a mesh wall or beam set (:mod:`wdem.coupling.mesh`) whose
 overlap is positive (``d = r_i - |x_i - c|`` with ``c`` the closest point of the triangle, ``d =
@@ -118,7 +120,8 @@ class ContactNetwork:
             for mesh wall or beam set ``k``.
         point: (M, 3) contact point [length].
         normal: (M, 3) unit normal from j to i [-].
-        overlap: (M,) overlap ``d`` [length] (negative: the gap of a capillary bridge or a bond).
+        overlap: (M,) overlap ``d`` [length] (negative: the gap of a capillary bridge, a bond, or a
+            contact that closes within half a step).
         force_n: (M, 3) normal force on i [force].
         force_t: (M, 3) tangential force on i [force].
         branch: (M, 3) branch vector ``x_i - x_j`` (walls: ``x_i - point``) [length].
@@ -226,6 +229,9 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
     one = F(1.0)
     half_f = F(0.5)
     tol = F(1.0 - 1e-5)
+    # the resolved contact scheme (wdem.interactions.mechanics): a contact acts while its gap closes
+    # within half a step, and a central-force contact reads its history too
+    resolved = dict(law.options).get("scheme") == "resolved"
 
     @wp.func
     def pair_record(i: int, j: int, s: State, p: Props, sj: State, pj: Props, h: H, n_share: F, prm: Params,
@@ -235,8 +241,12 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
         dx = s.x - sj.x
         reach = p.radius + pj.radius
         dist_sq = wp.dot(dx, dx)
-        touching = dist_sq < reach * reach
+        geometric = dist_sq < reach * reach
         dist = wp.sqrt(dist_sq)
+        touching = geometric
+        if wp.static(resolved):
+            if not geometric and dist > zero:
+                touching = reach - dist + half_f * dt * wp.abs(wp.dot(s.v - sj.v, dx)) / dist > zero
         nrm = dx * (one / dist)
         d = reach - dist
         f = V(zero, zero, zero)
@@ -255,11 +265,15 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
                 f = fij
                 ft = ftt
             else:
-                f = lf.pair_central(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, prm, dt) * nrm
+                if wp.static(resolved):
+                    fnc, hc = lf.pair_central_h(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, h, prm, dt)
+                    f = fnc * nrm
+                else:
+                    f = lf.pair_central(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, prm, dt) * nrm
         emit = touching
         if wp.static(cap):
             wet = h.wet
-            if touching:
+            if geometric:
                 wet = 1
             if wet != 0:
                 fc, alive = capf.pair_force(p.radius, pj.radius, dist - reach, prm.gamma, prm.cos_ang, prm.vfac,
@@ -294,6 +308,8 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
         dist = wp.dot(s.x - pp, pn)
         d = p.radius - dist
         touching = d > zero
+        if wp.static(resolved):
+            touching = d + half_f * dt * wp.abs(wp.dot(s.v, pn)) > zero
         flags = int(0)
         if wp.static(rot):
             if touching:
@@ -304,6 +320,8 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
                                              p.inv_inertia * n_share, p, h, prm, dt)
                 f = fw
                 ft = ftt
+        elif wp.static(resolved):
+            f, hc = pf.central_h(s.x, s.v, p, pp, pn, h, prm, dt)
         else:
             f = pf.central(s.x, s.v, p, pp, pn, prm, dt)
         emit = touching
@@ -344,7 +362,7 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
         emit = False
         rec = Rec()
         h = H()
-        if wp.static(rot or cap):
+        if wp.static(rot or cap or resolved):
             h = hist[k]
         if wp.static(n_planes > 0) and j >= n:
             q = j - n

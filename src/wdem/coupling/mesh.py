@@ -705,7 +705,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                             wn = old_wn[slot]
                         geometric = dist < r
                         touching = geometric
-                        if wp.static(resolved and mode == 0):
+                        if wp.static(resolved):
                             touching = r - dist + hh * wp.abs(wp.dot(s.v - v_wall, nrm)) > zero
                         fk = V(zero, zero, zero)
                         tk = V(zero, zero, zero)
@@ -746,7 +746,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             if wp.static(has_beams):
                 if (bits & (1 << 31)) != 0:
                     r_b = r  # the reach of a contact (resolved scheme: closing within half a step)
-                    if wp.static(resolved and mode == 0):
+                    if wp.static(resolved):
                         r_b = r + hh * wp.length(s.v)
                     ext = wp.vec3f(wp.float32(r_b + beam_r_max), wp.float32(r_b + beam_r_max),
                                    wp.float32(r_b + beam_r_max))
@@ -761,7 +761,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                         dist = wp.length(s.x - cl)
                         if dist >= r_b + rb or dist <= zero:
                             continue
-                        if wp.static(resolved and mode == 0):
+                        if wp.static(resolved):
                             if r + rb - dist + hh * wp.abs(wp.dot(s.v, s.x - cl)) / dist <= zero:
                                 continue
                         w = beam_wall[e]

@@ -84,9 +84,9 @@ class HertzMindlin(ContactLaw):
         clamp_normal: clamp the total normal force at zero (no attraction from the dashpot at
             the end of a contact). Default False, as LIGGGHTS (``limitForce off``).
         scheme: ``"resolved"`` (default): contact onset and release resolved inside the step,
-            ``F = 4/3 E* sqrt(R*) d^(3/2) + D_n(d) u`` integrated in closed form over the part of
-            the step in contact (:mod:`wdem.interactions.mechanics`); ``"plain"``: the force of the
-            overlap at the step (LIGGGHTS' scheme).
+            the dashpot ``D_n(d) u`` integrated in closed form over the part of the step in contact
+            at the rate predicted at the full step (:mod:`wdem.interactions.mechanics`);
+            ``"plain"``: the force of the overlap at the step (LIGGGHTS' scheme).
 
     Unknown keywords raise ``TypeError``.
     """

@@ -43,9 +43,10 @@ steps, so a contact that starts or ends inside a step gets its spring and above 
 for too long or too short, and the dashpot sees the rate half a step late (a stiffening by
 ``NDAMP omega dt``): damped impacts converge at first order (at the default step NDAMP 0.7 is
 8% high in restitution on average over touch-down phases, 21% in the worst, the contact 8%
-short). The resolved scheme integrates ``K_n d + D_n u`` in closed form over the part of the
-step in contact, predicts the rate at the full step from a per-contact memory of the last
-step, and scales the friction by the fraction in contact
+short). The resolved scheme keeps the spring ``K_n d`` of the step's overlap (undamped contacts
+are the plain, symplectic scheme), gives the dashpot only the part of the step in contact, at
+the rate predicted at the full step from a per-contact memory of the last step, and scales the
+friction by the fraction in contact
 (:mod:`wdem.interactions.mechanics`); settled contacts see the plain values, restitution and
 duration are then within 1% at the default step for NDAMP up to 0.9 (clamped) and 0.7 (plain).
 

@@ -48,24 +48,23 @@ force acts at the contact point: the caller applies the torque ``(-r_i n) x F_t`
 
 **Contact onset and release resolved inside the step** (``scheme="resolved"``, the default of
 every law; ``scheme="plain"`` is the scheme above, LS-DYNA's). The leapfrog force at ``x_n``
-acts over ``[t_n - h/2, t_n + h/2]``; a contact that starts or ends inside that interval gets
-the spring and dashpot only for the part of it in contact, and the dashpot sees the normal rate
-at ``t_n`` to second order:
+acts over ``[t_n - h/2, t_n + h/2]``. Write the law's force ``F = K d^p + C d^q u`` (linear:
+``p = 1, q = 0``, ``K = kn``, ``C = dn``; Hertz: ``p = 3/2``, ``q = 1/4``; ``u = -v_n`` the
+approach rate). The resolved scheme keeps the spring of the plain scheme, ``K max(d_n, 0)^p`` at
+the step's overlap (a potential force: for undamped contacts the scheme is the symplectic plain
+one, and energy is conserved as before), and gives the dashpot only the part of the interval in
+contact, at the rate predicted at ``t_n``:
 
+- a contact is evaluated while ``d_n + |u| h/2 > 0`` (its gap closes within half a step; the
+  callers' touching tests include the approach speed);
 - onset: a contact whose overlap ``d_n <= u_{n-1/2} h/2`` began inside the interval, at
-  ``s0 = -d_n / u_{n-1/2}`` (before contact the leapfrog position moved at that rate); the
-  force acts for ``L = h/2 - s0`` with the overlap growing at the rate ``u`` below:
-  ``F h = K u^p L^(p+1) / (p+1) + C u^(q+1) L^(q+1) / (q+1)``;
-- otherwise the overlap is taken linear over the interval, ``d(s) = d_n + u s`` (``s = t - t_n``,
-  ``u`` the approach rate ``-v_n`` predicted at ``t_n``), and the law's force
-  ``F(d, u) = K d^p + C d^q u`` (linear: ``p = 1, q = 0``, ``K = kn``, ``C = dn``; Hertz:
-  ``p = 3/2``, ``q = 1/4``) is integrated in closed form over the part of the interval where
-  ``d(s) > 0`` (and, with the clamp, ``F > 0``, whose edge ``d_c = (C |u| / K)^(1/(p - q))``
-  is known in closed form), divided by ``h``. A contact in touch over the whole interval gets
-  the midpoint value ``F(d_n, u)``, which for the linear law is that integral exactly, so
-  settled contacts see the plain law. A contact whose overlap ``d_n + |u| h/2`` is positive
-  is evaluated (the callers' touching tests include the approach speed); one that touches only
-  in the second half of the interval (``d_n <= 0``) gets no tangential or rolling force yet.
+  ``s0 = -d_n / u_{n-1/2}`` (before contact the leapfrog position moved at that rate), so the
+  dashpot acts for ``L = h/2 - s0`` with the overlap growing at the predicted rate ``u``:
+  its mean over the interval is ``C u L / h`` (Hertz: ``C u^(q+1) L^(q+1) / ((q+1) h)``);
+- release: with the overlap taken linear over the interval, ``d(s) = d_n + u s``, the dashpot
+  acts while ``d(s) > 0``, for the fraction ``frac = (d_n + |u| h/2) / (|u| h)`` (Hertz: the
+  integral of ``C d(s)^q u``); a contact in touch over the whole interval gets the midpoint
+  value ``C d_n^q u``. With the clamp the sum is clamped at zero as in the plain scheme;
 - the rate at ``t_n``: ``u = (u_{n-1/2} + beta/2 - (h/2) K d_n^p / m*) /
   (1 + (h/2) C d^q phi / m*)``, the contact's own spring and dashpot deceleration over the
   half step (``phi`` the fraction of the interval in contact) plus ``beta``, the change of the
@@ -73,10 +72,12 @@ at ``t_n`` to second order:
   contacts, gravity, walls): ``beta = u_{n-1/2} - w`` with ``w = u_{n-3/2} - h F_{n-1} / m*``
   kept in the contact history (``wn`` [length/time]; 0 marks a new contact, for which
   ``beta = 0``). A resting contact has ``beta = h F / m*`` and the predicted rate is exactly
-  zero (no dashpot bias at rest); in an isolated impact ``beta = 0`` and the rate is the
-  second-order midpoint rate. This makes damped impacts second order in the step; the scheme
-  is more stable than the plain one (a damped resting contact stays stable to
-  ``h = 2 / omega`` at NDAMP 0.5-0.9, against 1.35-1.55 / omega).
+  zero (no dashpot bias at rest: settled contacts see the plain force); in an isolated impact
+  ``beta = 0`` and the rate is the second-order midpoint rate. The dashpot's half-step lag,
+  which stiffens a damped contact by ``1 + NDAMP omega h`` in the plain scheme, is gone, and
+  damped impacts converge at second order. The scheme is also more stable than the plain one
+  (a damped resting contact stays stable to ``h = 2 / omega`` at NDAMP 0.5-0.9, against
+  1.35-1.55 / omega).
 
 Tangential part of the resolved scheme: the Coulomb cap takes the normal force while in contact
 (``F_n / frac``, ``frac`` the fraction of the interval with a normal force) and the friction force
@@ -162,9 +163,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
     two = F(2.0)
     pe = F(p_exp)
     qe = F(q_exp)
-    p1 = F(p_exp + 1.0)
     q1 = F(q_exp + 1.0)
-    inv_pq = F(1.0 / (p_exp - q_exp))
     linear = p_exp == 1.0 and q_exp == 0.0
 
     @wp.func
@@ -187,73 +186,64 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
 
     @wp.func
     def normal_resolved(n: V, d: F, v_rel: V, inv_m: F, kh: F, ch: F, wn: F, dt: F):
+        # -> (F_n [force], wn_new [length/time], frac [-] the fraction of the interval in contact,
+        #     L [time] the time in contact after an onset inside the interval, -1 otherwise)
         hh = half * dt
         un = -wp.dot(v_rel, n)  # approach rate at the half step n - 1/2 [length/time]
         au = wp.abs(un)
-        fn = zero
         if d + au * hh <= zero:
             return zero, zero, zero, -one
         beta = zero
         if wn != zero:
             beta = un - wn  # what the other forces did to the rate over the last step
         dp = wp.max(d, zero)
-        kd = zero
+        spring = zero  # the spring at the step's overlap: a potential force, as in the plain scheme
         cq = ch
         if wp.static(linear):
-            kd = kh * dp
+            spring = kh * dp
         else:
-            kd = kh * power(dp, pe)
+            spring = kh * power(dp, pe)
             cq = ch * power(wp.max(dp, half * (d + au * hh)), qe)
         phi = one
         if au > zero:
             phi = wp.clamp(half + d / (au * dt), zero, one)
-        ue = (un + half * beta - hh * inv_m * kd) / (one + hh * inv_m * cq * phi)
+        ue = (un + half * beta - hh * inv_m * spring) / (one + hh * inv_m * cq * phi)
+        el = -one
+        frac = zero
+        damp = zero  # the dashpot's mean over the interval
         if un > zero and d <= un * hh:
-            # onset inside the interval, at s0 = -d / un (the rate before contact; the leapfrog
-            # position moved at that rate): the force acts for L = h/2 - s0 with the rate ue
+            # onset inside the interval at s0 = -d / un (the leapfrog position moved at the rate un
+            # before contact): the dashpot acts for L = h/2 - s0, the overlap growing at ue
             el = hh + d / un
-            ue = wp.max(ue, zero)
+            uo = wp.max(ue, zero)
+            frac = wp.min(el / dt, one)
             if wp.static(linear):
-                fn = (kh * half * ue * el * el + ch * ue * el) / dt
+                damp = ch * uo * frac
             else:
-                fn = (kh * power(ue, pe) * power(el, p1) / p1 + ch * power(ue, q1) * power(el, q1) / q1) / dt
-            return fn, un - dt * fn * inv_m, wp.min(el / dt, one), el
-        aue = wp.abs(ue)
-        x_max = d + aue * hh
-        frac = zero  # the fraction of the interval with a force
-        if x_max > zero:
-            x_first = d - aue * hh
-            x_lo = wp.max(x_first, zero)
-            if wp.static(clamp):
-                if ue < zero:
-                    x_c = zero
+                damp = ch * power(uo, q1) * power(el, q1) / (q1 * dt)
+        else:
+            aue = wp.abs(ue)
+            if d - aue * hh >= zero:
+                frac = one  # in touch over the whole interval: the midpoint value
+                if wp.static(linear):
+                    damp = ch * ue
+                else:
+                    damp = ch * power(dp, qe) * ue
+            else:
+                x_max = d + aue * hh  # release inside the interval: in touch while the overlap is > 0
+                if x_max > zero:
+                    frac = wp.min(x_max / (aue * dt), one)
                     if wp.static(linear):
-                        x_c = ch * aue / kh
+                        damp = ch * ue * frac
                     else:
-                        x_c = power(ch * aue / kh, inv_pq)
-                    x_lo = wp.max(x_lo, x_c)
-            if x_lo <= x_first:
-                # in touch over the whole interval: the midpoint value
-                if wp.static(linear):
-                    fn = kh * d + ch * ue
-                else:
-                    fn = kh * power(d, pe) + ch * power(d, qe) * ue
-                if wp.static(clamp):
-                    fn = wp.max(fn, zero)
-                frac = one
-            elif x_lo < x_max:
-                frac = wp.min((x_max - x_lo) / (aue * dt), one)
-                # the part of the interval in contact: integrate over the overlap, ds = dd / |u|
-                sgn = one
-                if ue < zero:
-                    sgn = -one
-                if wp.static(linear):
-                    fn = (kh * half * (x_max * x_max - x_lo * x_lo) / aue + ch * sgn * (x_max - x_lo)) / dt
-                else:
-                    fn = (kh * (power(x_max, p1) - power(x_lo, p1)) / (p1 * aue)
-                          + ch * sgn * (power(x_max, q1) - power(x_lo, q1)) / q1) / dt
-        w_new = un - dt * fn * inv_m
-        return fn, w_new, frac, -one
+                        sgn = one
+                        if ue < zero:
+                            sgn = -one
+                        damp = ch * sgn * power(x_max, q1) / (q1 * dt)
+        fn = spring + damp
+        if wp.static(clamp):
+            fn = wp.max(fn, zero)
+        return fn, un - dt * fn * inv_m, frac, el
 
     @wp.func
     def central(n: V, d: F, v_rel: V, inv_m: F, kn: F, dn: F, kh: F, ch: F, hist: H, dt: F):
