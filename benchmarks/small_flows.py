@@ -4,7 +4,10 @@ and a flat-bottom silo discharging through a mesh floor.
     python benchmarks/small_flows.py --case collapse --repeat 3
     python benchmarks/small_flows.py --case silo --repeat 3
     python benchmarks/small_flows.py --case both --repeat 3 --json out/small_flows.jsonl
-    python benchmarks/small_flows.py --case collapse --profile      # wdem only: where the time goes
+    python benchmarks/small_flows.py --case collapse --profile      # wdem only: time per launch
+
+(``--profile`` steps without graph replay and times every ``wp.launch``: each launch's Python cost
+is included, which is what the CPU paid per step before graphs became the CPU default.)
 
 Scenes (SI units; both monodisperse, r = 5 mm, rho = 2500 kg/m^3, gravity 9.81 m/s^2, dt = 1e-5 s):
 
@@ -45,6 +48,12 @@ load excluded, like LIGGGHTS' "Loop time", which excludes set-up); both whole-pr
 times are recorded too. The two codes alternate, ``--repeat`` times, after one untimed wdem
 run that fills Warp's kernel cache; medians are reported. Every ``--sample`` steps both codes
 sample their state (LIGGGHTS: thermo output; wdem: a host copy of the positions).
+
+``--scheme plain`` runs wdem with the plain (LS-DYNA) contact scheme, the integration LIGGGHTS
+uses, where the installed wdem has a choice (``ContactModel.scheme``); by default the law's
+default scheme runs. ``--baseline-src OTHER/src`` times another wdem tree in the same alternation
+(A/B). CPU times (``time.process_time``; LIGGGHTS: its process's CPU time less a 0-step run's) are
+recorded beside the wall-clock times: on a shared machine they are the steadier ratio.
 
 Decks: ``benchmarks/peers/in.collapse``, ``in.silo``; the floor ``peers/silo_floor.stl``
 (written by :func:`write_stl` from :func:`silo_floor_mesh`).
@@ -110,11 +119,15 @@ def gammas() -> dict:
 
 # --------------------------------------------------------------------------- scenes (wdem)
 
+SCHEME = None  # the contact scheme (ContactModel.scheme) where the installed wdem has one; None: its default
+
+
 def contact_law():
     import wdem
 
+    extra = {} if SCHEME is None else {"scheme": SCHEME}
     return wdem.ContactModel(ndamp=NDAMP, tdamp=TDAMP, fric=MU, fricr=0.0, normk=-KN, sheark=KT / KN,
-                             clamp_normal=True)
+                             clamp_normal=True, **extra)
 
 
 def material():
@@ -286,7 +299,8 @@ def wdem_child(case: str, start: str, steps: int, sample: int, out: str, jitter:
     if jitter:
         x = x + np.random.default_rng(7).uniform(-jitter, jitter, x.shape)
     scene = collapse_scene(x) if case == "collapse" else silo_scene(x)
-    sim = scene.build(device="cpu", dt=DT)
+    # profile: direct launches (a captured graph replays natively and hides the per-kernel times)
+    sim = scene.build(device="cpu", dt=DT, **({"use_graph": False} if profile else {}))
     prof = None
     if profile:
         prof = install_launch_timer()
@@ -348,6 +362,8 @@ def run_wdem(case: str, work: str, start: str, steps: int, sample: int, jitter: 
     out = os.path.join(work, f"wdem_{case}.json")
     cmd = [sys.executable, os.path.abspath(__file__), "--child", case, "--start", start, "--steps", str(steps),
            "--sample", str(sample), "--out", out, "--jitter", repr(jitter)] + (["--profile"] if profile else [])
+    if SCHEME is not None:
+        cmd += ["--scheme", SCHEME]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([src or os.path.join(HERE, "..", "src"), env.get("PYTHONPATH", "")])
     t, cpu = time.perf_counter(), child_cpu()
@@ -380,9 +396,10 @@ def profile_diff(a: list, b: list) -> float:
     return float(np.mean(np.abs(pa - pb)))
 
 
-def compare_collapse(xw: np.ndarray, xl: np.ndarray) -> dict:
+def compare_collapse(xw: np.ndarray, xl: np.ndarray, other: str = "liggghts") -> dict:
+    """The deposit metrics of wdem's end state ``xw`` and another's ``xl`` (``other`` names it), and their differences."""
     mw, ml = collapse_metrics(xw), collapse_metrics(xl)
-    return {"wdem": mw, "liggghts": ml, "front_rel_diff": mw["front_m"] / ml["front_m"] - 1.0,
+    return {"wdem": mw, other: ml, "front_rel_diff": mw["front_m"] / ml["front_m"] - 1.0,
             "com_x_rel_diff": mw["com_x_m"] / ml["com_x_m"] - 1.0,
             "profile_mean_abs_diff_m": profile_diff(mw["profile_m"], ml["profile_m"])}
 
@@ -409,6 +426,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--spread", action="store_true", help="a second wdem run from a start perturbed by 1e-9 m")
     ap.add_argument("--profile", action="store_true", help="wdem only, one run: time per kernel launch")
     ap.add_argument("--wdem-only", action="store_true")
+    ap.add_argument("--scheme", default=None, choices=("plain", "resolved"),
+                    help="wdem's contact scheme (ContactModel.scheme); default: the law's default")
     ap.add_argument("--baseline-src", default=None,
                     help="the src folder of another wdem tree, timed in the same alternation (A/B)")
     # child mode
@@ -417,6 +436,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--out", default=None)
     ap.add_argument("--jitter", type=float, default=0.0)
     args = ap.parse_args(argv)
+    global SCHEME
+    SCHEME = args.scheme
     if args.child:
         wdem_child(args.child, args.start, args.steps, args.sample, args.out, args.jitter, args.profile)
         return {}
@@ -494,7 +515,7 @@ def main(argv=None) -> dict:
             else:
                 res["wdem_metrics"] = collapse_metrics(xw)
             if spread is not None:
-                res["spread"] = compare_collapse(xw, spread["x"])
+                res["spread"] = compare_collapse(xw, spread["x"], other="wdem_perturbed")
         else:
             res["wdem_counts"] = ws[-1]["counts"]
             res["wdem_flow_kg_s"] = flow_rate(ws[-1]["counts"], args.sample)
