@@ -7,6 +7,9 @@ wall time of ``sim.contacts()`` (the gather kernels, the count read and the host
 so the two are timed apart). ``--mesh-floor``: the floor is a mesh wall of 2 x 16^2 triangles
 instead of the plane, so ``sim.contacts()`` also runs the wall kernel's two gather modes (and the
 step time is reported beside it). ``--fabric`` also times ``coarse_grain(..., fabric=True)``.
+``--baseline FILE``: the ``coarse.py`` of another tree (``git show REV:src/wdem/analysis/coarse.py >
+FILE``) is timed against this one on the same bed and grid, alternating baseline, this, ``--repeats``
+times, with the largest difference of the contact stress and the density.
 Writes a JSON record with ``--out``.
 
 ``--bed-cache FILE``: the bed is settled for ``--settle`` s once with ``bed.settled_bed_cached``
@@ -38,7 +41,25 @@ from bed import R, bed_scene, lattice, settled_bed_cached  # noqa: E402
 from wdem.analysis import Grid, coarse_grain  # noqa: E402
 
 
+def load_baseline(path: str):
+    """Import another tree's ``coarse.py`` as a module of its own."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("coarse_baseline", path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules["coarse_baseline"] = mod  # dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def timed(fn, device, repeats):
+    """Median wall time of ``repeats`` calls after a warm-up (``repeats = 0``: one call, no warm-up)."""
+    if repeats == 0:
+        wp.synchronize_device(device)
+        t0 = time.perf_counter()
+        out = fn()
+        wp.synchronize_device(device)
+        return time.perf_counter() - t0, out
     out = fn()  # warm-up (kernel load)
     times = []
     for _ in range(repeats):
@@ -72,8 +93,10 @@ def main(argv=None) -> dict:
                     help="settle each bed once and keep it in this .npz (one side per file: with several "
                          "sides, the side is put before the suffix)")
     ap.add_argument("--fabric", action="store_true", help="also time coarse_grain with the fabric tensor")
+    ap.add_argument("--baseline", default=None, help="a coarse.py of another tree, timed against this one")
     ap.add_argument("--out", default=None, help="JSON record")
     args = ap.parse_args(argv)
+    base = load_baseline(args.baseline) if args.baseline else None
     rows = []
     for side in args.sides:
         t0 = time.perf_counter()
@@ -103,6 +126,21 @@ def main(argv=None) -> dict:
                "contacts_ns_per_sphere": 1e9 * t_c / sim.n, "coarse_ns_per_sphere": 1e9 * t_g / sim.n,
                "settle_s": args.settle, "bed_cache": bool(args.bed_cache), "prepare_s": t_prep}
         fab = ""
+        if base is not None:
+            bgrid = base.Grid(grid.lo, grid.hi, grid.shape)
+            base.coarse_grain(sim, bgrid, R, contacts=net)  # warm-up (kernel load)
+            t_old, t_new = [], []
+            for _ in range(args.repeats):
+                t, a = timed(lambda: base.coarse_grain(sim, bgrid, R, contacts=net), sim.device, 0)
+                t_old.append(t)
+                t, b = timed(lambda: coarse_grain(sim, grid, R, contacts=net), sim.device, 0)
+                t_new.append(t)
+            diff = {f: float(np.abs(getattr(a, f) - getattr(b, f)).max() / max(np.abs(getattr(a, f)).max(), 1e-300))
+                    for f in ("density", "contact_stress")}
+            row.update(baseline_s=t_old, this_s=t_new, baseline_rel_diff=diff)
+            print(f"baseline {[round(1e3 * t, 1) for t in t_old]} ms, this {[round(1e3 * t, 1) for t in t_new]} ms, "
+                  f"this / baseline {statistics.median(t_new) / statistics.median(t_old):.3f}; "
+                  f"largest differences {diff}", flush=True)
         if args.fabric:
             t_f, _ = timed(lambda: coarse_grain(sim, grid, R, contacts=net, fabric=True), sim.device, args.repeats)
             row["coarse_fabric_s"] = t_f
