@@ -171,12 +171,21 @@ def torus_core_points(major: float, tube: float, margin: float, count: int, seed
 
 
 def max_protrusion_near(tm, x: np.ndarray, r: np.ndarray, ideal_depth: np.ndarray, sag: float) -> float:
-    """:func:`max_protrusion` over the spheres whose depth in the ideal body is below
-    ``r + 2 sag``: the mesh lies within ``sag`` of the ideal surface, so its signed
-    distance is within ``sag`` of the ideal one and every other sphere is inside by at
-    least ``sag`` (the reference's cost grows with spheres x faces)."""
-    near = ideal_depth < r + 2.0 * sag
-    return max_protrusion(tm, x[near], r[near]) if near.any() else -1.0
+    """:func:`max_protrusion` for a mesh inscribed in an ideal body (its surface within
+    ``sag`` of the ideal one, inside it): the mesh's signed distance lies within ``sag``
+    below the ideal one, so only spheres with ideal depth below ``r + sag`` can poke
+    out, and a centre deeper than ``sag`` is inside the mesh (its signed distance is
+    then the plain distance to the nearest triangle: no winding number needed)."""
+    idx = np.nonzero(ideal_depth < r + sag)[0]
+    worst = -1.0
+    for s in range(0, len(idx), 200):  # in chunks: the naive closest point holds points x faces
+        k = idx[s:s + 200]
+        if np.all(ideal_depth[k] > sag):
+            _, dist, _ = trimesh.proximity.closest_point_naive(tm, x[k])
+            worst = max(worst, float(np.max((r[k] - dist) / r[k])))
+        else:
+            worst = max(worst, max_protrusion(tm, x[k], r[k]))
+    return worst
 
 
 # ---------------------------------------------------------------- shapes and packings

@@ -393,8 +393,12 @@ def pack_dense(surface: Surface, radii: np.ndarray, fractions: np.ndarray, rng: 
     safe_ov, safe_pr = _SAFETY * o.overlap_tol, _SAFETY * o.protrusion_tol
     if ov > safe_ov or pr > safe_pr:
         bad = rel.offenders(safe_ov, safe_pr)
-        level = logging.WARNING if bad.sum() > 0.01 * len(x) else logging.INFO
-        log.log(level, "dense packing: removing %d of %d spheres that still overlap or protrude "
-                "(packing_fraction %g may be above jamming)", int(bad.sum()), len(x), o.packing_fraction)
+        if bad.sum() <= max(allow, 1):
+            log.info("dense packing: removing %d of %d spheres that still overlap or protrude", int(bad.sum()), len(x))
+        else:
+            level = logging.WARNING if bad.sum() > 0.01 * len(x) else logging.INFO
+            log.log(level, "dense packing: removing %d of %d spheres that still overlap or protrude "
+                    "(packing_fraction %g may be above jamming, or max_sweeps too few)", int(bad.sum()), len(x),
+                    o.packing_fraction)
         x, r = x[~bad], r[~bad]
     return x, r

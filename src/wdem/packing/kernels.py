@@ -41,7 +41,16 @@ Wall-distance cache
     sign, cheap and reliable near the surface); if there is none and the sphere was
     inside and has moved less than ``a_i + 3m``, it is still inside at a depth of at
     least ``a_i + 3m`` (and skips the next queries until it has moved ``2m``); if not,
-    a full winding-number query decides.
+    a full winding-number query decides. A sphere that has moved less than ``creep a_i``
+    since a query that found the surface uses that query's tangent plane,
+    ``s(x) ~ s_k + n_k . (x - x_k)`` (exact while the closest point stays on the same
+    face); the figures it reports are then estimates, which the caller confirms with
+    :func:`measure` (full queries) before it stops.
+
+Reductions
+    The sweep reports, with one atomic per quantity and a plain read first so that most
+    threads skip it, the largest drift since the list build, the deepest overlap and
+    protrusion of the positions it read, and the count of spheres over given bounds.
 """
 
 from __future__ import annotations
@@ -251,7 +260,8 @@ def relax_step(
             dx += (ai - s) * nw
         if s < ri:
             p = (ri - s) / ri
-            wp.atomic_max(stats, 2, p)
+            if p > stats[2]:  # a plain read first: most threads skip the atomic
+                wp.atomic_max(stats, 2, p)
             if p > bad_protrusion:
                 bad = True
     # heavy-ball momentum, dropped where it opposes the current push
@@ -262,8 +272,10 @@ def relax_step(
     vel[i] = step
     xn = xi + step
     x_out[i] = xn
-    wp.atomic_max(stats, 0, wp.length(xn - x_ref[i]))
-    if worst > -1.0:
+    moved_ref = wp.length(xn - x_ref[i])
+    if moved_ref > stats[0]:
+        wp.atomic_max(stats, 0, moved_ref)
+    if worst > -1.0 and worst > stats[1]:
         wp.atomic_max(stats, 1, worst)
     if bad or worst > bad_overlap:
         wp.atomic_add(stats, 3, 1.0)
