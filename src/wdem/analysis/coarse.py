@@ -65,8 +65,10 @@ and rejects a source with three integer compares), cubes of half the cutoff arou
 contact's branch samples are gathered in one pass per sample index (at most 16). The bins, and the
 sources in a bin, are visited in a fixed order (source index within a bin), so a result repeats
 bitwise from run to run on a device, and no float64 atomic is issued (they are slow and contended
-on GPUs); on the CPU the work is the scatter's. The cost is linear in the sources and the voxels
-(points) for a fixed ``c / h``.
+on GPUs). The velocity, the kinetic stress and the symmetric tensors are finished on the device.
+The cost is linear in the sources and the voxels (points) for a fixed ``c / h``; on the CPU the
+gather takes about 0.6 of the time of a scatter onto the voxels (settled beds of 27,000 and
+216,000 spheres on a grid of one voxel per sphere, ``w = r``).
 
 :func:`write_vti` writes the fields of a grid as VTK image data (``.vti``) for ParaView.
 """
@@ -624,6 +626,9 @@ def coarse_grain(sim, where, width: float, kernel: str = "gaussian", *, contacts
         """Key, sort and bin ``n_src`` sources, then gather them into ``acc`` (``passes`` source sets)."""
         if n_src == 0 or n_out == 0:
             return
+        if n_src * max(rowlen, 1) >= 2**31 - 1 or 2 * n_src >= 2**31 - 1:
+            raise ValueError(f"coarse_grain: {n_src} sources with {rowlen} weights each exceed the 2^31 entries of "
+                             "a Warp array; use fewer voxels per kernel width (a coarser grid or a smaller width)")
         keys = wp.empty(2 * n_src, dtype=int, device=dev)
         ids = wp.empty(2 * n_src, dtype=int, device=dev)
         spos = wp.empty(n_src, dtype=vec3d, device=dev)
