@@ -29,7 +29,10 @@ import pytest
 import wdem
 from wdem import study
 
-distributed = pytest.importorskip("distributed")
+try:
+    import distributed
+except ImportError:  # the wdem[study] extra is missing: the local runs are still tested
+    distributed = None
 
 WAIT = 240.0  # the longest wait for one study on the cluster [s] (worker start-up, kernel loads)
 
@@ -102,6 +105,8 @@ def local():
 
 @pytest.fixture(scope="module")
 def client(local):
+    if distributed is None:
+        pytest.skip("needs dask.distributed (pip install 'wdem[study]')")
     # the workers unpickle this module's functions by value: they need not import the tests
     import cloudpickle
 
