@@ -18,9 +18,10 @@ jamming studies, O'Hern et al., Phys. Rev. E 68, 011306 (2003)):
    radii inside the surface) grows with ``N`` until the bulk nears jamming (about 0.64
    for equal spheres), and a body with more wall per volume needs relatively more
    spheres for the same interior; ``alpha = 0.3`` with ``phi = 0.625`` gives equal
-   spheres an interior of 0.62 to 0.625 in cylinders of 12 and 14 radii and tori with
-   tubes of 8 and 26 radii (measured with this algorithm; ``alpha = 0.45`` with ``phi
-   = 0.62``, the earlier setting, gave 0.605 to 0.617).
+   spheres an interior of 0.6175 to 0.627 (mean 0.622 over eight fills: cylinders of
+   radius 12 and 14 radii, tori with tubes of 8 and 26 radii; measured with this
+   algorithm; ``alpha = 0.45`` with ``phi = 0.62``, the earlier setting, gave 0.603 to
+   0.617 on the 12-radii cylinder and both tori).
 2. **Seed.** The same points, in random order, give the centres: a sphere of class
    ``k`` takes the next unused point with ``s >= r_k`` (largest spheres first). The
    seeds overlap freely. They are then listed in Z-order (:func:`wdem.spatial_order`),
