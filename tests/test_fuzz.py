@@ -557,9 +557,21 @@ def fuzz_build_options(data):
     kw.setdefault("device", "cpu")
     sim = accepts(lambda: scene.build(**kw), "build", "dt", "bsort", "skin", "safe", "capacity", "precision",
                   "use_graph", "half_list", "orientations", "record_wall_forces", "fast_math", "device")
-    if sim is not None:
+    if sim is None:
+        return
+    if sim.dt > sim.dt_critical:
+        # beyond the stability limit (warned at build) the run may blow up; it must then stop
+        # with wdem's error naming the step (FloatingPointError, or the health monitor's)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                sim.step(5)
+        except (FloatingPointError, RuntimeError) as e:
+            assert str(e).startswith("wdem"), e
+            return
+    else:
         sim.step(5)
-        assert finite(sim.positions(), sim.velocities())
+    assert finite(sim.positions(), sim.velocities())
 
 
 # ----------------------------------------------------------------------------- built scenes

@@ -56,6 +56,12 @@ class Material:
                 f"Material.poisson_ratio must lie in (-1, 0.5) (0.5 would make the bulk modulus infinite), got {nu!r}"
             )
         object.__setattr__(self, "poisson_ratio", nu)
+        kappa = self.bulk_modulus
+        if not (math.isfinite(kappa) and kappa > 0.0):
+            raise ValueError(
+                f"Material: E = {self.youngs_modulus!r}, nu = {nu!r} give the bulk modulus E / (3 (1 - 2 nu)) = "
+                f"{kappa!r}, which over- or underflows; check the units"
+            )
         if not isinstance(self.name, str):
             raise TypeError(f"Material.name must be a string (a label for outputs), got {self.name!r}")
 

@@ -207,10 +207,7 @@ class Scene:
         n = pos.shape[0]
         if n == 0:
             raise ValueError("add_spheres: positions is empty")
-        rad = np.asarray(radii, dtype=np.float64)
-        if rad.ndim == 0:
-            rad = np.full(n, float(rad))
-        rad = _as_array("add_spheres radii", rad, (), n)
+        rad = _as_array("add_spheres radii", _per_sphere("add_spheres radii", radii, n), (), n)
         bad = np.flatnonzero(rad <= 0.0)
         if bad.size:
             raise ValueError(f"add_spheres radii[{bad[0]}] = {rad[bad[0]]!r}: radii must be > 0")
@@ -225,7 +222,10 @@ class Scene:
                 "add_spheres: angular_velocities given, but the contact model has fric=0 (a central force "
                 "system without rotational degrees of freedom); set fric > 0 to model spin"
             )
-        fix = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed)
+        try:
+            fix = np.zeros(n, dtype=bool) if fixed is None else np.asarray(fixed)
+        except (TypeError, ValueError):
+            raise ValueError(f"add_spheres fixed: expected a bool mask of shape ({n},), got {fixed!r}") from None
         if fix.shape != (n,) or fix.dtype != bool:
             raise ValueError(f"add_spheres fixed: expected a bool mask of shape ({n},), got {fix.dtype} {fix.shape}")
         moving_fixed = np.flatnonzero(fix & (np.any(vel != 0, axis=1) | np.any(ang != 0, axis=1)))
@@ -256,6 +256,14 @@ class Scene:
                 raise ValueError(f"add_spheres inertia[{bad[0]}] = {inert[bad[0]]!r}: inertias must be > 0")
             if volume_form:
                 inert = inert * rho
+        for name, values in (("mass", m), ("inertia", inert)):
+            bad = np.flatnonzero(~np.isfinite(values) | (values <= 0.0))
+            if bad.size:
+                k = int(bad[0])
+                raise ValueError(
+                    f"add_spheres: sphere {k} gets the {name} {values[k]!r} (radius {rad[k]!r}, density {rho!r}): "
+                    "it over- or underflows double precision; check the units of the radii and the material"
+                )
         if material not in self.materials:
             self.materials.append(material)
         mi = self.materials.index(material)

@@ -314,6 +314,8 @@ class MeshWall:
             raise TypeError(f"add_mesh: coupling must be a wdem.SurfaceCoupling, got {type(coupling).__name__}")
         if motion is not None and not isinstance(motion, RigidMotion):
             raise TypeError(f"add_mesh: motion must be a wdem.RigidMotion or None, got {type(motion).__name__}")
+        if not isinstance(deformable, (bool, np.bool_)):
+            raise TypeError(f"add_mesh: deformable must be True or False, got {deformable!r}")
         if motion is not None and deformable:
             raise ValueError("add_mesh: a wall is either moved rigidly (motion=) or deformed by the user, not both")
         return cls(verts, faces, coupling, motion, bool(deformable), name)

@@ -147,7 +147,11 @@ def _shell(mesh) -> tuple[np.ndarray, np.ndarray]:
                 "ElasticBond.precrack must be a trimesh.Trimesh or a (vertices (n, 3), faces (m, 3)) tuple, "
                 f"got {type(mesh).__name__}"
             ) from None
-        v, f = np.asarray(v, dtype=np.float64), np.asarray(f)
+        try:
+            v, f = np.asarray(v, dtype=np.float64), np.asarray(f)
+        except (TypeError, ValueError):
+            raise TypeError("ElasticBond.precrack: vertices must be numbers of shape (n, 3) and faces integers of "
+                            "shape (m, 3)") from None
     if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 3 or not np.all(np.isfinite(v)):
         raise ValueError(f"ElasticBond.precrack: vertices must be finite with shape (n >= 3, 3), got {v.shape}")
     if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 1 or not np.issubdtype(f.dtype, np.integer):

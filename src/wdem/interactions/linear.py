@@ -171,7 +171,7 @@ class ContactModel(ContactLaw):
         c = "ContactModel"
         if self.frics is not None:
             frics = num(c, "frics", self.frics)
-            if self.fric not in (0.0, frics):
+            if num(c, "fric", self.fric) not in (0.0, frics):
                 raise ValueError(f"{c}: give fric or its alias frics, not both ({self.fric!r} vs {self.frics!r})")
             self._set("fric", frics)
             self._set("frics", None)

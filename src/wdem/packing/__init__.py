@@ -55,6 +55,7 @@ log = logging.getLogger(__name__)
 
 #: The packing methods of :func:`fill`.
 METHODS = ("dense", "lattice")
+MAX_SPHERES = 1e9  # packings beyond this many spheres are surely a unit slip (and exhaust memory)
 
 
 def _positive(name: str, value) -> float:
@@ -165,6 +166,15 @@ def fill(
 
     tm = as_trimesh(mesh)
     check_mesh(tm)
+    # the sphere count the volume asks for (at the densest packing, 0.74): refuse what no memory holds
+    r = float(np.min(rs))
+    r3 = r * r * r  # 0 or inf for absurd radii (a float product does not raise)
+    count = 0.74 * abs(float(tm.volume)) / (4.0 / 3.0 * math.pi * r3) if r3 > 0.0 else math.inf
+    if not count < MAX_SPHERES:
+        raise ValueError(
+            f"radius {float(np.min(rs)):.6g} would need about {count:.3g} spheres for the volume {float(tm.volume):.6g} "
+            f"(more than {MAX_SPHERES:.0e}): use larger spheres, or check the units of the mesh and the radius"
+        )
     dev = wp.get_device(device)
     surface = Surface.from_trimesh(tm, dev)
     rng = np.random.default_rng(seed)
