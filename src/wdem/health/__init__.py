@@ -196,7 +196,7 @@ class HealthMonitor:
             pts.append(np.array([scene.active_region.lo, scene.active_region.hi], dtype=np.float64))
         pts = np.vstack([p.reshape(-1, 3) for p in pts if len(p)]) if pts else np.zeros((1, 3))
         lo, hi = pts.min(axis=0), pts.max(axis=0)
-        pad = np.maximum((hi - lo).max(), 10.0 * sim._r_max)
+        pad = np.maximum((hi - lo).max(), 10.0 * sim.context.r_max)
         return lo - pad, hi + pad
 
     def _find_sources(self) -> list[str]:
@@ -235,7 +235,7 @@ class HealthMonitor:
         lo, hi = self._box
         extent = float(abs(np.dot(hi - lo, g / gn))) if gn > 0 else 0.0
         r = sim.radii()
-        r_med = float(np.median(r)) if r.size else sim._r_max
+        r_med = float(np.median(r)) if r.size else sim.context.r_max
         v_s = 1e-3 * r_med / sim.dt_critical if math.isfinite(sim.dt_critical) else 0.0
         self._e_el = float(e_el)
         self._scale = ke + float(m.sum()) * (gn * extent + 0.5 * v_s * v_s)
@@ -250,7 +250,7 @@ class HealthMonitor:
         lo, hi = self._box
         wp.launch(self._kernel, sim.n, [sim.state, sim.props, sim.off, sim.cnt, sim.nbr, sim.plane_p, sim.plane_n,
                                         self._mesh_ids, self._poses, self.side_known, self.side_pos,
-                                        V(*[F(x) for x in lo]), V(*[F(x) for x in hi]), sim._gravity,
+                                        V(*[F(x) for x in lo]), V(*[F(x) for x in hi]), V(*[F(x) for x in sim.scene.gravity]),
                                         self.ratio, self.partner, self.touch, self.sums, self.flags],
                   device=sim.device)
 
@@ -357,10 +357,9 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
     partner = monitor.partner.numpy()
     touch = monitor.touch.numpy()
     pos = sim.state.numpy()["x"].astype(np.float64)
-    radius = sim._radius.astype(np.float64)
+    radius, mass, moving, mats = _slot_arrays(sim)
     step = sim.steps
     law = sim.contact_table.laws[0]
-    moving = ~sim._fixed
     over = ratio > 0.01
     if over.any():
         i = int(np.argmax(ratio))
@@ -370,7 +369,7 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
         # a state taken from a settled run rests at its static overlaps, whose force chains carry up to
         # about five times the mean force (the exponential tail of P(f / <f>), Radjai et al., PRL 77,
         # 274 (1996)): only deeper ones warn
-        settled = 5.0 * _static_overlap(sim, monitor, law, pos, radius, moving, report=False)
+        settled = 5.0 * _static_overlap(sim, monitor, law, pos, radius, mass, moving, mats, report=False)
         if ratio[i] > max(INITIAL_OVERLAP_WARN, settled):
             monitor._act(Finding(
                 "initial_overlap", step, (i, j) if j >= 0 else (i,), float(ratio[i]),
@@ -392,7 +391,6 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
         ), build=True)
     # the stored elastic energy (a bound: every contact of a sphere at its deepest overlap)
     e_el = 0.0
-    mats = sim._material
     touching = (touch > 0) & moving
     if touching.any() and hasattr(law, "wall_overlap"):
         d = ratio[touching] * radius[touching]
@@ -400,18 +398,32 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
         if e is not None:
             e_el = float((touch[touching] * e).sum())
     monitor.baseline(e_el)
-    _static_overlap(sim, monitor, law, pos, radius, moving)
+    _static_overlap(sim, monitor, law, pos, radius, mass, moving, mats)
+
+
+def _slot_arrays(sim):
+    """Per slot of the device arrays: radius [length], mass [mass], moving (not fixed, frozen or a
+    free pool slot) and material index, from the simulation's public data."""
+    pr = sim.props.numpy()
+    radius = np.asarray(pr["radius"], dtype=np.float64)
+    inv_m = np.asarray(pr["inv_mass"], dtype=np.float64)
+    moving = inv_m > 0.0
+    if "flags" in pr.dtype.names:
+        moving &= pr["flags"] == 0
+    mass = np.where(moving, 1.0 / np.where(moving, inv_m, 1.0), 0.0)
+    mats = sim.pool.mats.numpy().astype(np.int64) if sim.pooled else sim.material_indices()
+    return radius, mass, moving, mats
 
 
 def _coincident(sim) -> None:
     """Two spheres at the same position (to 1e-6 of the smallest radius): no contact normal exists
     between them, and the first step would produce a NaN. An error whatever the policy."""
-    moving = ~sim._fixed if not sim.pooled else np.ones(sim.n, dtype=bool)
+    radius = np.asarray(sim.props.numpy()["radius"], dtype=np.float64)
     pos = sim.state.numpy()["x"].astype(np.float64)
-    keep = np.nonzero(moving & (sim._radius > 0))[0]
+    keep = np.nonzero(radius > 0)[0]  # free pool slots have radius 0
     if keep.size < 2:
         return
-    q = np.floor(pos[keep] / (1e-6 * float(sim._radius[keep].min()))).astype(np.int64)
+    q = np.floor(pos[keep] / (1e-6 * float(radius[keep].min()))).astype(np.int64)
     _, first, inverse, counts = np.unique(q, axis=0, return_index=True, return_inverse=True, return_counts=True)
     dup = np.nonzero(counts > 1)[0]
     if dup.size:
@@ -424,7 +436,7 @@ def _coincident(sim) -> None:
         )
 
 
-def _static_overlap(sim, monitor, law, pos, radius, moving, report: bool = True) -> float:
+def _static_overlap(sim, monitor, law, pos, radius, mass, moving, mats, report: bool = True) -> float:
     """The estimated static overlap of a resting bed's bottom spheres on its walls, a fraction of the
     radius (0 where there is none); ``report``: log it, and warn when the spheres would sink into the
     wall (the soft-sphere case)."""
@@ -437,9 +449,9 @@ def _static_overlap(sim, monitor, law, pos, radius, moving, report: bool = True)
     heights = pos[idx] @ (-g / gn)
     r_med = float(np.median(radius[idx]))
     layers = max(1.0, (float(heights.max() - heights.min()) + 2.0 * r_med) / (2.0 * r_med))
-    mass = sim._mass.astype(np.float64)[idx]
+    mass = mass[idx]
     load = layers * mass * gn
-    d = law.wall_overlap(load, radius[idx], sim._material[idx], sim.materials)
+    d = law.wall_overlap(load, radius[idx], mats[idx], sim.materials)
     if d is None:
         return 0.0
     frac = d / radius[idx]
