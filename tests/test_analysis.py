@@ -333,6 +333,7 @@ def test_contact_output_files(bed, tmp_path):
     assert curves.GetWidthsInterpolation() == UsdGeom.Tokens.uniform
 
 
+@pytest.mark.slow  # heavy (a minute or more on 2 cores); the plane floor's statics run in CI in test_statics_of_the_settled_bed
 def test_mesh_floor_contacts_carry_the_weight_and_are_the_wall_load():
     # the bed of the plane tests on a mesh floor of 32 triangles (4 x 4 cells; spheres sit on
     # shared edges and vertices): frictionless side planes and outer part, so the floor holds the

@@ -37,6 +37,7 @@ def poured_bed(n_small=1900, n_large=100, r_small=0.005, box=0.2, seed=5):
     return pos, radii, box
 
 
+@pytest.mark.slow  # heavy (a minute or more on 2 cores); a polydisperse bed settles in CI in test_stability.py::test_polydisperse_10_to_1_bed
 def test_polydisperse_bed_settles():
     pos, radii, box = poured_bed()
     assert len(radii) >= 2000 and radii.max() / radii.min() == pytest.approx(3.0)

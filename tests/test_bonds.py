@@ -341,6 +341,7 @@ def beam_deflection(nh: int, nu: float = 0.3, e_mod: float = 1.0e4, g: float = 1
     return delta, eb, eb + q * span**2 / (8 * k_shear * shear_mod * b * h)
 
 
+@pytest.mark.slow  # heavy (a minute or more on 2 cores); the bonded beam's deflection against Timoshenko runs in CI in test_examples.py::test_bonded_beam_example
 def test_beam_on_two_supports():
     """Fig. 14: sections of 2 x 2, 3 x 3 and 4 x 4 spheres (span 10 h). Reference: Timoshenko's
     mid-span deflection 5 q L^4 / (384 E I) + q L^2 / (8 k G A) of the simply supported beam

@@ -187,6 +187,7 @@ def pile_angle(name: str, nx: int = 10, nz: int = 6, duration: float = 300.0) ->
     return math.degrees(math.atan(-slope))
 
 
+@pytest.mark.slow  # heavy (a minute or more on 2 cores); wet cohesion runs in CI in the hanging-sphere and pull-off tests
 def test_wet_sand_pile_stands_steeper_than_dry():
     # the paper's presets (section 4.1): the same column of wet sand (liquid bridges, GAMMA =
     # 7.2e-8 kN/mm, about 4 times a grain's weight) and of dry sand collapses into a heap; the
@@ -197,6 +198,7 @@ def test_wet_sand_pile_stands_steeper_than_dry():
     assert wet > dry + 10.0
 
 
+@pytest.mark.slow  # heavy (a minute or more on 2 cores); the presets' bridges run in CI in the hanging-sphere and pull-off tests
 def test_funnel_example_runs(tmp_path):
     # issue 5 acceptance 6: the example runs at a tiny size and writes its plot and numbers
     import json

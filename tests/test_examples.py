@@ -59,6 +59,7 @@ def test_hopper_discharge_rate_in_beverloo_band(tmp_path):
     assert np.all(np.diff(m) >= 0.0) and m[-1] <= res["total_kg"]
 
 
+@pytest.mark.slow  # heavy (a minute or more on 2 cores); a turning drum runs in CI in test_parts.py::test_two_material_drum_with_per_part_friction
 def test_drum_mixer_example_runs(tmp_path):
     # a small bed turned half a revolution: the plot, the USD stage (two prototypes, one per
     # material) and the numbers are written; the Lacey index is finite, within [-0.2, 1.1]
@@ -182,6 +183,7 @@ def test_concrete_cylinder_breaks_under_compression(tmp_path):
     assert rows[-1][3] > 0.0, rows
 
 
+@pytest.mark.slow  # heavy (a minute or more on 2 cores); pre-cracked fracture runs in CI in test_bonds.py::test_precrack_no_bond_crosses_and_fracture_starts_at_tip
 def test_precrack_glass_example(tmp_path):
     # Fig. 16 for 0.01 ms: the pre-cracked plate pulled apart breaks bonds
     out = run_script("precrack_glass", tmp_path, "--duration", "0.01")
