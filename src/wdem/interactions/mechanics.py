@@ -88,9 +88,9 @@ the spring's own deceleration, ``v_t' = (v_t - (h/2) kt xi / m_t) / (1 + (h/2) d
 (on sliding, under the capped force). At rest (``v_t = 0``) this leaves the friction force equal
 to its load and the spring longer by the factor ``1 / (1 - TDAMP omega_t h)`` (about 6% at TDAMP 0.3
 and the default step): the friction forces of a resting packing are unchanged, its tangential
-compliance is that much larger. Oblique impacts (Chung & Ooi 2011 Test 6, TDAMP 0.3) are then
-within 1.4e-3 (tangential speed) and 3.4e-3 (spin) of the impact speed at the default step,
-against 4e-3 and 1e-2 with the plain scheme.
+compliance is that much larger. Oblique impacts (Chung & Ooi 2011 Test 6, NDAMP 0.5, TDAMP 0.3)
+are then within 1.7e-3 (tangential speed) and 4.3e-3 (spin) of the impact speed at the default
+step, against 4e-3 and 1e-2 with the plain scheme.
 
 The history struct holds what the scene needs: ``xi`` (rotational scenes), ``mr`` (EPSD),
 ``wet`` (capillary bridges, :mod:`wdem.interactions.capillary`) and ``wn`` (the resolved
