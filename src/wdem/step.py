@@ -330,11 +330,14 @@ def make_step_kernels(cfg: StepConfig):
                 # only the neighbour's position and radius, not its state, properties or history
                 dxj = s.x - src[j].x
                 reach_j = p.radius + props[j].radius
-                reach_t = reach_j
+                d2 = wp.dot(dxj, dxj)
+                near = d2 < reach_j * reach_j
                 if wp.static(resolved):
-                    # the gap may close within half a step (the onset is resolved inside it)
-                    reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
-                if wp.static(cap) or wp.dot(dxj, dxj) < reach_t * reach_t:
+                    if not near:
+                        # the gap may close within half a step (the onset is resolved inside it)
+                        reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
+                        near = d2 < reach_t * reach_t
+                if wp.static(cap) or near:
                     fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
                                          f_acc, t_acc)
                     f += fij

@@ -205,7 +205,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             spring = kh * power(dp, pe)
             cq = ch * power(wp.max(dp, half * (d + au * hh)), qe)
         phi = one
-        if au > zero:
+        if d < au * hh:
             phi = wp.clamp(half + d / (au * dt), zero, one)
         ue = (un + half * beta - hh * inv_m * spring) / (one + hh * inv_m * cq * phi)
         el = -one
@@ -273,7 +273,8 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         el = -one  # onset inside the interval: the time in contact L [time]
         if wp.static(resolved):
             fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt)
-            if frac > zero:
+            fn_c = fn
+            if frac < one and frac > zero:
                 fn_c = fn / frac
             if frac <= zero:
                 # no force (closing, or released by the clamp): no spring either
@@ -301,11 +302,13 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         else:
             h = h + vt * dt
         # semi-implicit dashpot with the contact point's tangential mobility inv_m_t
-        vt_full = vt * (one / (one + half * dt * frac * inv_m_t * dtd))
+        vt_full = vt
         if wp.static(resolved):
             # the rate at the full step with the spring's own deceleration over the half step
             vt_full = (vt - (half * dt * frac * inv_m_t * kt) * (h + lag * vt)) * (
                 one / (one + half * dt * frac * inv_m_t * dtd))
+        else:
+            vt_full = vt * (one / (one + half * dt * inv_m_t * dtd))
         ft = -kt * (h + lag * vt) - dtd * vt_full
         ft_len = wp.length(ft)
         ft_max = fric * fn_c
