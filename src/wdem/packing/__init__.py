@@ -12,7 +12,7 @@ Two methods:
 * ``"dense"`` (:mod:`wdem.packing.dense`): random centres relaxed by Warp kernels until
   no two spheres overlap by more than 1e-3 of the smaller radius and none pokes through
   the surface by more than 1% of its radius; equal spheres fill the interior (4 radii in
-  from the wall) to a solid fraction of about 0.62 (0.6175 to 0.627 measured; random
+  from the wall) to a solid fraction of about 0.62 (0.618 to 0.628 measured; random
   loose packing is about 0.60, random close packing 0.64). Mixtures of radii with given
   shares of the solid volume.
 * ``"lattice"`` (:mod:`wdem.packing.lattice`): hexagonal close packing (HCP or FCC,

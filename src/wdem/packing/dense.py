@@ -18,7 +18,7 @@ jamming studies, O'Hern et al., Phys. Rev. E 68, 011306 (2003)):
    radii inside the surface) grows with ``N`` until the bulk nears jamming (about 0.64
    for equal spheres), and a body with more wall per volume needs relatively more
    spheres for the same interior; ``alpha = 0.3`` with ``phi = 0.625`` gives equal
-   spheres an interior of 0.6175 to 0.627 (mean 0.622 over eight fills: cylinders of
+   spheres an interior of 0.618 to 0.628 (mean 0.6226 over eight fills: cylinders of
    radius 12 and 14 radii, tori with tubes of 8 and 26 radii; measured with this
    algorithm; ``alpha = 0.45`` with ``phi = 0.62``, the earlier setting, gave 0.603 to
    0.617 on the 12-radii cylinder and both tori).
@@ -47,10 +47,10 @@ jamming studies, O'Hern et al., Phys. Rev. E 68, 011306 (2003)):
    were half the cost of a sweep). Each sweep also reports the deepest overlap and
    protrusion of the positions it read and how many spheres exceed 0.8 of a tolerance.
    The sweeps stop when none does (confirmed by a measurement with full mesh queries)
-   or, in large packings, when at most ``1e-3 N`` do (those go in the clean-up, which
-   lowers the solid fraction by at most 0.0006; it cuts the long tail of the relaxation,
-   where a few spheres relax last: on 1e5 spheres the last 0.2% take a fifth of the
-   sweeps).
+   or, in large packings, when at most ``2e-3 N`` do (those go in the clean-up, which
+   lowers the solid fraction by at most 0.0013, by 0.0002 on the 1e5-sphere torus; it
+   cuts the long tail of the relaxation, where a few spheres relax last: on 1e5 spheres
+   the last 0.2% took a fifth of the sweeps).
    If the count over the tolerances has not fallen by 5% in 1,000 sweeps the packing is
    jammed (too many spheres for a small body): the worst tenth of them (at least one)
    is removed and the rest relax on. ``max_sweeps`` bounds the whole.
@@ -100,7 +100,7 @@ _LIST_LIFE = (10, 40)
 _RECHECK = 10
 # share of the spheres that may stay over 0.8 of the bounds when the sweeps stop (the clean-up removes
 # those over 0.9): cuts the long tail of the relaxation of large packings
-_ALLOW = 1e-3
+_ALLOW = 2e-3
 # jam detection: no check for _STALL sweeps has cut the count of spheres over the bounds below
 # _PROGRESS of its best; then the worst _JAM_SHARE of those (at least one) are removed
 _STALL = 1000
