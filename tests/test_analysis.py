@@ -245,8 +245,9 @@ def test_binned_gather_is_the_sum_over_all_sources(bed):
             assert np.abs(got - ref).max() < 1e-12 * np.abs(ref).max(), kernel
 
 
-def test_vertical_stress_is_the_weight_above(bed, tmp_path):
-    sim, box = bed
+def _stress_against_weight(sim, box):
+    """The bed's horizontally averaged vertical stress and the weight above, at the depths away from
+    the walls, the floor and the free surface: (grid, fields, z, -sigma_zz, weight above)."""
     w = 0.005
     h = 0.0025
     grid = Grid((0.0, 0.0, -0.02), (box, box, 0.15), (int(round(box / h)), int(round(box / h)), int(round(0.17 / h))))
@@ -264,14 +265,33 @@ def test_vertical_stress_is_the_weight_above(bed, tmp_path):
     # ordering) and the free surface (two diameters)
     depth_ok = (z > 6 * w) & (z < top - 4 * w)
     assert depth_ok.sum() >= 5
+    return grid, cg, z[depth_ok], -szz[depth_ok], above[depth_ok]
+
+
+@pytest.mark.slow
+def test_vertical_stress_is_the_weight_above_in_a_wider_bed():
+    # the 2% of the acceptance on a bed 16 spheres wide (2,560 spheres): the horizontal average then
+    # covers 2.9 times the spheres of the CI bed, and its packing-to-packing spread shrinks below 2%
+    # (measured 1.6%, the deficit largest at mid-depth)
+    scene, box = _bed_scene(side=16)
+    sim = scene.build(device="cpu", dt=1e-4)
+    sim.run(0.5)
+    _, _, _, szz, above = _stress_against_weight(sim, box)
+    assert np.abs(szz - above).max() / above.max() < 0.02
+
+
+def test_vertical_stress_is_the_weight_above(bed, tmp_path):
+    sim, box = bed
+    grid, cg, z, szz, above = _stress_against_weight(sim, box)
     # the vertical stress is compressive and equals the weight above: 3%, the spread from packing to
     # packing of this small bed (the frictional core leans on the outer shell a little: lattice seeds
     # 1 and 2 give +1.0% and -2.2% with the plain contact scheme, -2.2% and -2.1% with the resolved one)
-    err = np.abs(-szz[depth_ok] - above[depth_ok]) / above[depth_ok].max()
+    # (the 2% holds on a wider bed: test_vertical_stress_is_the_weight_above_in_a_wider_bed, slow)
+    err = np.abs(szz - above) / above.max()
     assert err.max() < 0.03
     # it rises linearly with depth in the bulk: a straight line fits to 2% of its range
-    fit = np.polyfit(z[depth_ok], -szz[depth_ok], 1)
-    resid = np.abs(np.polyval(fit, z[depth_ok]) + szz[depth_ok]).max() / (-szz[depth_ok]).max()
+    fit = np.polyfit(z, szz, 1)
+    resid = np.abs(np.polyval(fit, z) - szz).max() / szz.max()
     assert fit[0] < 0.0 and resid < 0.02
     # ParaView output round trip
     path = write_vti(tmp_path / "bed.vti", cg)
