@@ -400,6 +400,7 @@ def test_mesh_floor_contacts_carry_the_weight_and_are_the_wall_load():
     assert set(np.unique(net.j[net.j < 0])) <= {-1, -2, -3, -4, code}
 
 
+@pytest.mark.slow  # heavy (about 10 s or more on 2 cores); beams in CI: test_walls.py::test_sphere_on_beam; the network: the bed tests above
 def test_beam_contacts_in_the_network():
     # a sphere resting in the cradle of two parallel horizontal beams (one beam set, after a
     # mesh wall that it never touches): statics of the symmetric cradle, each contact's normal

@@ -556,6 +556,7 @@ def test_precrack_no_bond_crosses_and_fracture_starts_at_tip():
     assert np.min(dist_uncut) > 2 * 1.5 * d, dist_uncut
 
 
+@pytest.mark.slow  # heavy (about 10 s or more on 2 cores); the elastic bar's modulus and Poisson ratio run in CI in test_elastic_bar_tension_modulus_and_poisson
 def test_elastic_bar_float32_at_millimetre_radii_in_si_units():
     """BDFORM 2 in float32 with r = 1 mm in SI units: the shape tensor K ~ V r^2 ~ 1e-15 m^5 has a
     determinant ~ 1e-45, below float32's range, unless scaled first (before, the first step was

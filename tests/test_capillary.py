@@ -91,7 +91,8 @@ def test_bridge_hysteresis():
         assert pair.force(frac * s_crit) == 0.0
 
 
-@pytest.mark.parametrize("wall", ["plane", "mesh"])
+@pytest.mark.parametrize("wall", ["plane", pytest.param("mesh", marks=pytest.mark.slow)])  # the mesh case is heavy
+# (about 15 s on 2 cores): CI runs the plane's pull-off
 def test_wall_bridge_pull_off(wall):
     # a sphere touching a wet wall: pull-off force 4 pi GAMMA r cos(CAPANG) (r_bar = 2 r), 1e-4;
     # and the wall law of the gap with the sphere's own bridge volume

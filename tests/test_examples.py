@@ -23,6 +23,7 @@ def run_example(name: str, out: Path, *args: str) -> dict:
     return json.loads((out / f"{name}.json").read_text())
 
 
+@pytest.mark.slow  # heavy (about 10 s or more on 2 cores); the hopper deck runs in CI in test_lsdyna.py::test_hopper_deck_cli_small
 def test_hopper_example_runs(tmp_path):
     # a shallow fill in a narrow silo, briefly settled and discharged: the plot, the USD stage and
     # the numbers are written, the discharged mass is finite, never decreases (spheres that left

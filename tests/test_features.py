@@ -76,6 +76,7 @@ def _slab(scene, n=6):
     return ids, pos
 
 
+@pytest.mark.slow  # heavy (about 10 s or more on 2 cores); bonds with deletion run in CI in test_deleted_bonded_spheres_lose_their_bonds
 def test_bonds_and_sources_together():
     scene = wdem.Scene(contact=wdem.ContactModel(ndamp=0.5, tdamp=0.3, fric=0.4))
     ids, pos = _slab(scene)

@@ -63,7 +63,8 @@ def test_restitution_clamped_matches_ode(ndamp, steps_per_contact):
     assert duration == pytest.approx(t_ref, rel=0.02), (duration, t_ref)
 
 
-@pytest.mark.parametrize("ndamp,steps_per_contact", [(0.0, 400), (0.1, 400), (0.3, 400), (0.7, 2000), (0.9, 10000)])
+@pytest.mark.parametrize("ndamp,steps_per_contact", [(0.0, 400), (0.1, 400), (0.3, 400), (0.7, 2000),
+                                                    pytest.param(0.9, 10000, marks=pytest.mark.slow)])  # 1e4 steps per contact: slow
 def test_restitution_unclamped_matches_analytic(ndamp, steps_per_contact):
     sim, kn, m_eff, e, duration = collide(ndamp, clamp=False, steps_per_contact=steps_per_contact,
                                           precision="float64")

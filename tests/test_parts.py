@@ -180,7 +180,9 @@ def _impact(law, on_mesh: bool) -> float:
     return sim.velocities()[0], sim.angular_velocities()[0]
 
 
-@pytest.mark.parametrize("name", list(LAWS))
+# two of the linear cases are heavy (about 10 s each on 2 cores): --runslow; CI runs the other four
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in ("linear unclamped", "linear absolute")
+                                  else n for n in LAWS])
 def test_plane_and_mesh_give_the_same_impact(name):
     """Rebound velocity and spin on a plane and on a two-triangle mesh of it agree to 1e-6
     (relative to the impact speed; float64)."""
@@ -203,6 +205,7 @@ def test_unclamped_linear_mesh_restitution_is_the_textbook_value():
     assert v[2] / 0.5 == pytest.approx(law.normal_restitution(), rel=0.02)
 
 
+@pytest.mark.slow  # heavy (about 10 s or more on 2 cores); per-wall couplings run in CI in test_wall_coupled_with_one_part_lets_the_other_pass
 def test_sixty_four_mesh_walls():
     """64 separate floor tiles, one sphere resting on each: every sphere is held by its own
     tile at the static overlap m g / K_n (1%)."""
