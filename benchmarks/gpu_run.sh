@@ -41,7 +41,11 @@ if [ -n "${OLD:-}" ]; then
   timeout 300 python3 benchmarks/throughput.py --device cuda:0 --side 100 --steps 1000 --settle 1.3333 \
     --bed-cache "$bed" --order morton --law hertz --json "$out/hertz.jsonl" 2>&1 | grep "N=" | sed "s/^/hertz: /"
 fi
-if [ -n "${NEWTON:-}" ]; then  # needs newton importable (unzip its wheel onto PYTHONPATH) and a Warp WITH its CPU compiler (Newton colours graphs on the CPU)
+# NEWTON=1 needs newton importable (unzip its wheel onto PYTHONPATH) and a Warp WITH its CPU compiler
+# (Newton colours graphs on the CPU); an offline host's Warp pack drops it, so bring it separately:
+#   here:  xz -9 -c "$(python -c 'import warp, os; print(os.path.dirname(warp.__file__))')/bin/warp-clang.so" > warp-clang.so.xz
+#   there: xz -dc warp-clang.so.xz > "$(python3 -c 'import warp, os; print(os.path.dirname(warp.__file__))')/bin/warp-clang.so"
+if [ -n "${NEWTON:-}" ]; then
   timeout 300 python3 benchmarks/newton_coupling.py --device cuda:0 --spheres 100000 --cloth 100 --sub 2 \
     --json "$out/newton.jsonl" 2>&1 | tail -1
   (cd tests && timeout 200 python3 -m pytest -q test_newton.py -x 2>&1 | tail -3)
