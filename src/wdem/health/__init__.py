@@ -219,13 +219,15 @@ class HealthMonitor:
         if what not in self.energy_sources:
             self.energy_sources.append(what)
 
-    def baseline(self, e_el: float = 0.0) -> None:
+    def baseline(self, e_el: float = 0.0, survey: bool = True) -> None:
         """Take the energy reference ``E_0`` at the current state (build, after
-        ``resolve_overlaps``, after a restore); ``e_el`` bounds the stored elastic energy [energy]."""
+        ``resolve_overlaps``, after a restore); ``e_el`` bounds the stored elastic energy [energy];
+        ``survey=False``: the last survey is of this state already (its sums are used)."""
         if self.policy == "off":
             return
         sim = self.sim
-        self._survey()
+        if survey:
+            self._survey()
         ke, pe = (float(x) for x in self.sums.numpy())
         self._e0 = ke + pe
         moving = ~sim.fixed()
@@ -360,6 +362,8 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
     radius, mass, moving, mats = _slot_arrays(sim)
     step = sim.steps
     law = sim.contact_table.laws[0]
+    # the soft-sphere estimate (reported here), also the scale of a settled state's overlaps below
+    static = _static_overlap(sim, monitor, law, pos, radius, mass, moving, mats)
     over = ratio > 0.01
     if over.any():
         i = int(np.argmax(ratio))
@@ -369,7 +373,7 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
         # a state taken from a settled run rests at its static overlaps, whose force chains carry up to
         # about five times the mean force (the exponential tail of P(f / <f>), Radjai et al., PRL 77,
         # 274 (1996)): only deeper ones warn
-        settled = 5.0 * _static_overlap(sim, monitor, law, pos, radius, mass, moving, mats, report=False)
+        settled = 5.0 * static
         if ratio[i] > max(INITIAL_OVERLAP_WARN, settled):
             monitor._act(Finding(
                 "initial_overlap", step, (i, j) if j >= 0 else (i,), float(ratio[i]),
@@ -397,8 +401,7 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
         e = law.elastic_energy(d, radius[touching], mats[touching], sim.materials)
         if e is not None:
             e_el = float((touch[touching] * e).sum())
-    monitor.baseline(e_el)
-    _static_overlap(sim, monitor, law, pos, radius, mass, moving, mats)
+    monitor.baseline(e_el, survey=False)  # the survey above is of this state
 
 
 def _slot_arrays(sim):
@@ -436,9 +439,9 @@ def _coincident(sim) -> None:
         )
 
 
-def _static_overlap(sim, monitor, law, pos, radius, mass, moving, mats, report: bool = True) -> float:
+def _static_overlap(sim, monitor, law, pos, radius, mass, moving, mats) -> float:
     """The estimated static overlap of a resting bed's bottom spheres on its walls, a fraction of the
-    radius (0 where there is none); ``report``: log it, and warn when the spheres would sink into the
+    radius (0 where there is none); logged, and a warning when the spheres would sink into the
     wall (the soft-sphere case)."""
     g = np.asarray(sim.scene.gravity, dtype=np.float64)
     gn = float(np.linalg.norm(g))
@@ -456,8 +459,6 @@ def _static_overlap(sim, monitor, law, pos, radius, mass, moving, mats, report: 
         return 0.0
     frac = d / radius[idx]
     k = int(np.argmax(frac))
-    if not report:
-        return float(frac[k])
     if frac[k] > 0.01:
         log.info("wdem health: estimated static overlap of the bottom spheres under gravity: %.3g of the radius",
                  float(frac[k]))
