@@ -19,7 +19,8 @@ reported when the simulation is built and while it runs.
 
 **While running** (:class:`HealthMonitor`): every time the host reads the status words (the end
 of every chunk of :meth:`wdem.Simulation.step`, at most every ``Simulation.check_interval``
-steps) and at least ``every`` steps after the previous survey, one kernel
+steps) and at least ``every`` steps after the previous survey, and at the end of a ``sim.run``
+(:meth:`HealthMonitor.due_at_run_end`), one kernel
 (:mod:`wdem.health.kernels`) surveys the state. No host synchronisation is added per step; the
 survey costs about one pass over the neighbour rows per ``every`` steps (well under 1% of the
 stepping). It checks:
@@ -146,6 +147,7 @@ class HealthMonitor:
         self.findings: list[Finding] = []
         self._warned: set[str] = set()
         self._last = None  # step of the last survey
+        self._ran = False  # a run-time survey has happened
         self.energy_sources: list[str] = []
         self._e0 = None
         self._scale = 0.0
@@ -260,6 +262,16 @@ class HealthMonitor:
         """Is a survey due at this step?"""
         return self.policy != "off" and self._last is not None and self.sim.steps - self._last >= self.every
 
+    def due_at_run_end(self) -> bool:
+        """At the end of ``sim.run``: the first run since the build always ends with a survey (a short
+        run would otherwise have none); later ones when a tenth of ``every`` steps has passed, so a
+        loop of short runs pays at most one survey per ``every / 10`` steps (about 4% at 0.36 of a step
+        per survey, 0.2% for runs of ``every`` steps)."""
+        if self.policy == "off" or self._last is None:
+            return False
+        since = self.sim.steps - self._last
+        return since > 0 and (not self._ran or since >= max(1, self.every // 10))
+
     def check(self) -> list[Finding]:
         """Survey the current state now and act on what is found (the policy); returns the new findings."""
         if self.policy == "off":
@@ -267,6 +279,7 @@ class HealthMonitor:
         sim = self.sim
         self._survey()
         self._last = step = sim.steps
+        self._ran = True
         new = []
         dt_ratio = sim.dt / sim.dt_critical if math.isfinite(sim.dt_critical) else 0.0
         if not self.energy_sources and self._e0 is not None:

@@ -129,7 +129,7 @@ class RunnerMixin:
                 if bar is not None:
                     bar.update(nxt - s)
                 stop = fire()
-            if self.health is not None and self._steps > (self.health._last or 0):
+            if self.health is not None and self.health.due_at_run_end():
                 self.health.check()  # the state at the end of the run is surveyed (wdem.health)
         finally:
             if bar is not None:
