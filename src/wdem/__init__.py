@@ -41,6 +41,7 @@ from .models import ContactModel, HertzMindlin
 from .ordering import spatial_order
 from .scene import Plane, Scene
 from .simulation import Simulation
+from .batch import Batch, BatchSimulation
 from .structures import RigidMotion, SurfaceCoupling
 from .timestep import critical_time_step
 from . import packing
@@ -59,7 +60,7 @@ def resume(directory, device: str | None = None):
     return _resume(directory, device)
 
 
-_LAZY = ("analysis", "io", "presets", "newton", "lsdyna", "bonds", "emitters", "coupling", "interactions", "health", "study")
+_LAZY = ("analysis", "io", "presets", "newton", "lsdyna", "bonds", "emitters", "coupling", "interactions", "health", "study", "calibrate")
 
 
 def __getattr__(name: str):
@@ -72,5 +73,5 @@ def __getattr__(name: str):
     raise AttributeError(f"module 'wdem' has no attribute {name!r}")
 
 
-__all__ = ["analysis", "verbose", "resume", "ContactModel", "Curve", "ElasticBond", "HertzMindlin", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
+__all__ = ["analysis", "verbose", "resume", "Batch", "BatchSimulation", "ContactModel", "Curve", "ElasticBond", "HertzMindlin", "Material", "ParallelBond", "Plane", "RigidMotion", "Scene",
            "Simulation", "SurfaceCoupling", "critical_time_step", "spatial_order", "__version__"]

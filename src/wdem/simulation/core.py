@@ -74,22 +74,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         self.pooled = bool(scene.injections) or scene.active_region is not None
         self.types = particle_types(precision, self.rotational, tuple(law_cls.sphere_fields(wp.float32)),
                                     self.n_parts > 0, self.pooled)
-        spheres = scene.sphere_arrays()
-        if scene.constraints:
-            # tied spheres move with their wall (wdem.coupling.walls): fixed for the integrator
-            spheres["fixed"] = spheres["fixed"].copy()
-            for ids, _ in scene.constraints:
-                spheres["fixed"][ids] = True
-        n_initial = spheres["position"].shape[0]
-        estimate = spheres  # what the time step and search sizes are estimated from
-        if self.pooled:
-            from ..emitters.pool import pool_capacity, source_samples
-
-            samples = source_samples(scene)
-            estimate = {k: np.concatenate([spheres[k], samples[k]]) for k in spheres}
-            spheres = _pad_spheres(spheres, pool_capacity(scene, n_initial, capacity))
-        elif capacity is not None:
-            raise ValueError("capacity= is for scenes with sources or an active region")
+        spheres, estimate, n_initial = _build_spheres(scene, capacity)
         self.n = n = spheres["position"].shape[0]
         self._fixed = spheres["fixed"].copy()
         self._radius = spheres["radius"].copy()
@@ -99,26 +84,14 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         self.materials = list(scene.materials)
 
         # ---- time step
-        wall_scale = max([w.coupling.sfp for w in [*scene.meshes, *scene.beams]], default=1.0)
-        self.dt_critical = min(law.critical_time_step(estimate, scene.materials, wall_scale) for law in table.laws)
         # bonds are created here, on the host, once (they are never searched for again)
-        bond_plan = None
-        if scene.bonds:
-            from ..bonds.system import plan_bonds
-
-            bond_plan = plan_bonds(scene, spheres, self.rotational)
-            self.dt_critical = min(self.dt_critical, bond_plan.critical_time_step())
+        self.dt_critical, bond_plan = _critical_time_step(scene, table, spheres, estimate)
         if not 0.0 < dt_safety <= 1.0:
             raise ValueError(f"dt_safety must lie in (0, 1], got {dt_safety!r}")
         v0 = float(np.sqrt((estimate["velocity"] ** 2).sum(axis=1)).max())
         r_min = float(estimate["radius"].min())
         if dt is None:
-            if not math.isfinite(self.dt_critical):
-                raise ValueError("every sphere is fixed: nothing moves, give dt explicitly")
-            dt = dt_safety * self.dt_critical
-            if v0 > 0.0:
-                # no sphere moves more than 10% of the smallest radius per step at its initial speed
-                dt = min(dt, 0.1 * r_min / v0)
+            dt = _automatic_time_step(self.dt_critical, estimate, dt_safety)
         else:
             dt = float(dt)
             if not math.isfinite(dt) or dt <= 0.0:
@@ -330,6 +303,81 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
 
         return gather_contacts(self, self._table, bonds=bonds)
 
+
+
+def default_time_step(scene, dt_safety: float = 0.2, capacity: int | None = None) -> float:
+    """The time step [time] that ``scene.build(dt=None, dt_safety=dt_safety, capacity=capacity)``
+    chooses, computed on the host without allocating anything on a device (the same functions
+    as :class:`Simulation`'s constructor): ``dt_safety`` times the critical step estimate, and
+    at most the step in which the fastest initial sphere moves 10% of the smallest radius.
+    :class:`wdem.Batch` uses it to pick one step for all its variants."""
+    if not 0.0 < dt_safety <= 1.0:
+        raise ValueError(f"dt_safety must lie in (0, 1], got {dt_safety!r}")
+    table = ContactTable.from_scene(scene)
+    spheres, estimate, _ = _build_spheres(scene, capacity)
+    dt_critical, _ = _critical_time_step(scene, table, spheres, estimate)
+    return _automatic_time_step(dt_critical, estimate, dt_safety)
+
+
+def sphere_slots(scene, capacity: int | None = None) -> int:
+    """The number of sphere slots ``scene.build(capacity=capacity)`` allocates: the scene's spheres,
+    plus the free pool slots of a scene with sources or an active region (host only)."""
+    n0 = scene.num_spheres
+    if bool(scene.injections) or scene.active_region is not None:
+        from ..emitters.pool import pool_capacity
+
+        return int(pool_capacity(scene, n0, capacity))
+    return int(n0)
+
+
+def _build_spheres(scene, capacity):
+    """The per-sphere arrays a simulation is built from (tied spheres fixed; a pool padded with
+    free slots), the arrays its time step and search sizes are estimated from (a pool: with
+    samples of what its sources inject) and the number of initial spheres."""
+    spheres = scene.sphere_arrays()
+    if scene.constraints:
+        # tied spheres move with their wall (wdem.coupling.walls): fixed for the integrator
+        spheres["fixed"] = spheres["fixed"].copy()
+        for ids, _ in scene.constraints:
+            spheres["fixed"][ids] = True
+    n_initial = spheres["position"].shape[0]
+    estimate = spheres  # what the time step and search sizes are estimated from
+    if bool(scene.injections) or scene.active_region is not None:
+        from ..emitters.pool import pool_capacity, source_samples
+
+        samples = source_samples(scene)
+        estimate = {k: np.concatenate([spheres[k], samples[k]]) for k in spheres}
+        spheres = _pad_spheres(spheres, pool_capacity(scene, n_initial, capacity))
+    elif capacity is not None:
+        raise ValueError("capacity= is for scenes with sources or an active region")
+    return spheres, estimate, n_initial
+
+
+def _critical_time_step(scene, table, spheres, estimate):
+    """The critical time-step estimate [time] of the contact laws (and of the bonds), and the
+    bond plan (None without bonds)."""
+    wall_scale = max([w.coupling.sfp for w in [*scene.meshes, *scene.beams]], default=1.0)
+    dt_critical = min(law.critical_time_step(estimate, scene.materials, wall_scale) for law in table.laws)
+    bond_plan = None
+    if scene.bonds:
+        from ..bonds.system import plan_bonds
+
+        bond_plan = plan_bonds(scene, spheres, table.rotational)
+        dt_critical = min(dt_critical, bond_plan.critical_time_step())
+    return dt_critical, bond_plan
+
+
+def _automatic_time_step(dt_critical: float, estimate: dict, dt_safety: float) -> float:
+    """``dt_safety`` times the critical step, and at most the step in which the fastest initial
+    sphere moves 10% of the smallest radius [time]."""
+    if not math.isfinite(dt_critical):
+        raise ValueError("every sphere is fixed: nothing moves, give dt explicitly")
+    dt = dt_safety * dt_critical
+    v0 = float(np.sqrt((estimate["velocity"] ** 2).sum(axis=1)).max())
+    if v0 > 0.0:
+        # no sphere moves more than 10% of the smallest radius per step at its initial speed
+        dt = min(dt, 0.1 * float(estimate["radius"].min()) / v0)
+    return dt
 
 
 def _get_device(device):
