@@ -3,6 +3,8 @@
 The presets of :mod:`wdem.presets` (foamed clay, dry sand, wet sand, fresh concrete,
 "water"; kg-mm-ms-kN-GPa units) fill the same conical funnel (a ``trimesh`` surface of
 revolution, coupled with each preset's particle-wall friction) and are released. The
+presets run as one :class:`wdem.Batch` (one simulation of five variants that never interact,
+each bitwise its own single run, each with its own automatic time step). The
 script plots the discharged mass (particles below the outlet) against time for all five
 and a side view of each at the same instant, and writes the numbers as JSON.
 
@@ -70,30 +72,45 @@ def make_scene(name: str, layers: int):
     return scene, {}
 
 
-def run_one(name: str, device: str, layers: int, duration: float, samples: int = 40, usd_path: str | None = None):
-    scene, options = make_scene(name, layers)
-    sim = scene.build(device=device, **options)
-    mass = sim.masses()
-    times, discharged = [0.0], [0.0]
-    snap = None
+def run_all(names, device: str, layers: int, duration: float, samples: int = 40, usd_dir: str | None = None):
+    """All presets ``names`` through the funnel as one :class:`wdem.Batch` (each preset keeps its
+    own automatic time step, ``dt="own"``: every variant is bitwise its single run). Returns one
+    result dict per preset; ``wall_s`` is the batch's wall time (shared by all)."""
+    made = [make_scene(name, layers) for name in names]
+    batch = wdem.Batch(made, names=list(names)).build(device=device, dt="own")
+    masses = [batch.masses(k) for k in range(len(batch))]
+    times = [[0.0] for _ in names]
+    discharged = [[0.0] for _ in names]
+    snaps = [None] * len(names)
     t0 = time.perf_counter()
-    writer = open_usd(usd_path, sim) if usd_path else None
-    if writer is not None:
-        writer.write_frame(sim)
-    for k in range(samples):
-        sim.run(duration / samples)
-        if writer is not None:
-            writer.write_frame(sim)
-        z = sim.positions()[:, 2]
-        times.append(sim.time)
-        discharged.append(float(mass[z < -SPOUT].sum()))
-        if k == samples // 2 - 1:
-            snap = sim.positions()
-    if writer is not None:
-        writer.close()
-    return {"name": name, "time_ms": times, "discharged_kg": discharged, "total_kg": float(mass.sum()),
-            "n": int(len(mass)), "dt_ms": sim.dt, "wall_s": time.perf_counter() - t0, "snapshot_ms": duration / 2,
-            "snapshot": snap}
+    writers = [open_usd(os.path.join(usd_dir, f"funnel_study_{name}.usdc"), batch.sim(k)) if usd_dir else None
+               for k, name in enumerate(names)]
+    for k, w in enumerate(writers):
+        if w is not None:
+            w.write_frame(batch.sim(k))
+    for j in range(samples):
+        batch.run(duration / samples)
+        for k, w in enumerate(writers):
+            sim = batch.sim(k)
+            if w is not None:
+                w.write_frame(sim)
+            z = batch.positions(k)[:, 2]
+            times[k].append(sim.time)
+            discharged[k].append(float(masses[k][z < -SPOUT].sum()))
+            if j == samples // 2 - 1:
+                snaps[k] = batch.positions(k)
+    for w in writers:
+        if w is not None:
+            w.close()
+    wall = time.perf_counter() - t0
+    return [{"name": name, "time_ms": times[k], "discharged_kg": discharged[k], "total_kg": float(masses[k].sum()),
+             "n": int(len(masses[k])), "dt_ms": batch.dts[k], "wall_s": wall, "snapshot_ms": duration / 2,
+             "snapshot": snaps[k]} for k, name in enumerate(names)]
+
+
+def run_one(name: str, device: str, layers: int, duration: float, samples: int = 40, usd_dir: str | None = None):
+    """One preset alone (a batch of one): its result dict of :func:`run_all`."""
+    return run_all([name], device, layers, duration, samples, usd_dir=usd_dir)[0]
 
 
 def plot(results, path: str) -> None:
@@ -141,8 +158,7 @@ def main() -> None:
     ap.add_argument("--layers", type=int, default=8, help="lattice layers of the initial fill")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
-    results = [run_one(name, args.device, args.layers, args.duration,
-                       usd_path=os.path.join(args.out, f"funnel_study_{name}.usdc")) for name in presets.PRESETS]
+    results = run_all(presets.PRESETS, args.device, args.layers, args.duration, usd_dir=args.out)
     plot(results, os.path.join(args.out, "funnel_study.png"))
     summary = [{k: v for k, v in r.items() if k != "snapshot"} for r in results]
     with open(os.path.join(args.out, "funnel_study.json"), "w") as fh:
@@ -150,7 +166,8 @@ def main() -> None:
     for r in summary:
         frac = r["discharged_kg"][-1] / r["total_kg"]
         print(f"{r['name']:15s} {r['n']:5d} spheres, dt {r['dt_ms']:.3g} ms: {100 * frac:5.1f}% discharged after "
-              f"{r['time_ms'][-1]:.0f} ms ({r['wall_s']:.1f} s wall)")
+              f"{r['time_ms'][-1]:.0f} ms")
+    print(f"the five presets ran as one wdem.Batch in {summary[0]['wall_s']:.1f} s wall")
     print(f"wrote {os.path.join(args.out, 'funnel_study.png')}")
 
 
