@@ -38,14 +38,15 @@ def main(argv=None) -> dict:
     ap.add_argument("--chunk", type=int, default=100, help="steps per timed chunk")
     ap.add_argument("--rounds", type=int, default=12, help="alternating rounds (each times both schemes)")
     ap.add_argument("--precision", default="float32")
+    ap.add_argument("--fricr", type=float, default=0.0, help="rolling friction of the bed (0.01: throughput.py's bed)")
     ap.add_argument("--bed-cache", default=None, help=".npz of the settled bed (written if absent)")
     ap.add_argument("--json", default=None, help="write the result as JSON to this file")
     args = ap.parse_args(argv)
     wp.config.quiet = True
-    x, rad, box, v, w = settled_bed_cached(args.side, args.device, args.settle, 0.0, args.bed_cache)
+    x, rad, box, v, w = settled_bed_cached(args.side, args.device, args.settle, args.fricr, args.bed_cache)
     sims = {}
     for scheme in ("resolved", "plain"):
-        scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w)
+        scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr)
         scene.contact = dataclasses.replace(scene.contact, scheme=scheme)
         sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
         sim.step(args.chunk)  # load the kernels (and capture the CUDA graph) before timing

@@ -128,29 +128,32 @@ def test_statics_of_the_settled_bed(bed):
     sim, box = bed
     net = sim.contacts()
     m = sim.masses().astype(np.float64)
-    x = sim.positions().astype(np.float64)
     weight = G * m.sum()
     # the floor carries the weight (the side walls are frictionless for the outer part, so they
     # hold almost no vertical load). The frictionless outer spheres keep rattling (kinetic energy
     # ~3e-4 J), which moves the instantaneous floor force by ~0.2%: the floor force is averaged
     # over 0.05 s (the momentum balance: its time average is the weight minus the change of the
     # bed's momentum over the window)
-    floor, side = [], []
+    vir = net.virial()
+    grid = Grid((-0.03, -0.03, -0.03), (box + 0.03, box + 0.03, 0.15), (24, 24, 24))
+    cg = coarse_grain(sim, grid, 0.005, contacts=net)
+    floor, side, vir_zz, weight_z = [], [], [], []
     for _ in range(20):
         sample = sim.contacts()
         floor.append(sample.plane(0).fn.sum())
         side.append(sample.force[sample.j <= -2, 2].sum())
+        vir_zz.append(sample.virial()[2, 2])
+        weight_z.append(G * np.sum(m * sim.positions().astype(np.float64)[:, 2]))
         sim.step(25)
     assert abs(np.mean(side)) < 2e-3 * weight
     assert abs(np.mean(floor) / weight - 1.0) < 1e-3
     # the contact stress integrates to -sum f (x) b, exactly (Gaussian voxel averages)
-    vir = net.virial()
-    grid = Grid((-0.03, -0.03, -0.03), (box + 0.03, box + 0.03, 0.15), (24, 24, 24))
-    cg = coarse_grain(sim, grid, 0.005, contacts=net)
     assert np.abs(cg.integral("contact_stress") + vir).max() < 1e-9 * np.abs(vir).max()
     # its vertical part balances the weight: for spheres at rest on a floor at z = 0,
-    # sum f_z b_z = g sum m_i z_i (side-wall branch vectors are horizontal)
-    assert abs(vir[2, 2] / (G * np.sum(m * x[:, 2])) - 1.0) < 2e-3
+    # sum f_z b_z = g sum m_i z_i (side-wall branch vectors are horizontal). The rattling outer
+    # spheres move the instantaneous sum by up to 0.4%; its time average over the window balances
+    # up to the virial theorem's kinetic term, 2 <sum m v_z^2> / (g sum m z) ~ 1e-5 here
+    assert abs(np.mean(vir_zz) / np.mean(weight_z) - 1.0) < 2e-3
 
 
 def test_density_integrates_to_the_mass(bed):
@@ -268,12 +271,33 @@ def _stress_against_weight(sim, box):
     return grid, cg, z[depth_ok], -szz[depth_ok], above[depth_ok]
 
 
-@pytest.mark.slow
+def _section_force_against_weight(sim, box):
+    """The vertical force through horizontal planes, the coarse-grained stress integrated over the
+    whole cross-section (the grid reaches past the side walls), and the weight above: (z, -F_z,
+    weight above) at the depths away from the floor and the free surface."""
+    w = 0.005
+    h = 0.0025
+    pad = 0.02
+    n_xy = int(round((box + 2 * pad) / h))
+    grid = Grid((-pad, -pad, -0.02), (box + pad, box + pad, 0.15), (n_xy, n_xy, int(round(0.17 / h))))
+    cg = coarse_grain(sim, grid, w)
+    fz = cg.stress[:, :, :, 2, 2].sum(axis=(0, 1)) * h * h
+    mass_per_height = cg.density.sum(axis=(0, 1)) * h * h
+    z = grid.centres(2)
+    above = G * (np.cumsum(mass_per_height[::-1])[::-1] - 0.5 * mass_per_height) * h
+    top = float(sim.positions()[:, 2].max())
+    ok = (z > 6 * w) & (z < top - 4 * w)
+    return z[ok], -fz[ok], above[ok]
+
+
 def test_vertical_stress_is_the_weight_above_in_a_wider_bed():
-    # the 2% of the acceptance on a bed 16 spheres wide (2,560 spheres): the horizontal average then
-    # covers 2.9 times the spheres of the CI bed, and its packing-to-packing spread shrinks below 2%
-    # (measured 1.6%, the deficit largest at mid-depth)
-    scene, box = _bed_scene(side=16)
+    # the acceptance's 2%, in the core of a bed 20 spheres wide (4,000 spheres), away from the side
+    # walls by two diameters. A static frictional packing is hyperstatic: how the load splits between
+    # the core and the outer shell depends on the packing's history (Janssen-like arching one way or
+    # the other). In the 10-wide bed of the other tests the core's deviation from the weight above
+    # spreads over -3.3% to +6.7% across lattice seeds 1-4 (both contact schemes alike); at 20 wide
+    # the shell's share halves and seeds 1 and 2 give 0.5% and 0.9%
+    scene, box = _bed_scene(side=20)
     sim = scene.build(device="cpu", dt=1e-4)
     sim.run(0.5)
     _, _, _, szz, above = _stress_against_weight(sim, box)
@@ -282,14 +306,16 @@ def test_vertical_stress_is_the_weight_above_in_a_wider_bed():
 
 def test_vertical_stress_is_the_weight_above(bed, tmp_path):
     sim, box = bed
+    # statics: the vertical force through a horizontal plane is the weight above it (the side walls
+    # are frictionless and carry none, the bed is at rest). The coarse-grained stress integrated
+    # over the whole cross-section gives it to the rattling of the outer spheres (0.2% in the
+    # instantaneous floor force) and the kernel's smoothing: 0.5%. (The local stress of the core
+    # alone depends on the packing in so small a bed: test_vertical_stress_is_the_weight_above_in_a_
+    # wider_bed.)
+    z_f, f_z, weight_above = _section_force_against_weight(sim, box)
+    assert np.abs(f_z - weight_above).max() / weight_above.max() < 5e-3
     grid, cg, z, szz, above = _stress_against_weight(sim, box)
-    # the vertical stress is compressive and equals the weight above: 3%, the spread from packing to
-    # packing of this small bed (the frictional core leans on the outer shell a little: lattice seeds
-    # 1 and 2 give +1.0% and -2.2% with the plain contact scheme, -2.2% and -2.1% with the resolved one)
-    # (the 2% holds on a wider bed: test_vertical_stress_is_the_weight_above_in_a_wider_bed, slow)
-    err = np.abs(szz - above) / above.max()
-    assert err.max() < 0.03
-    # it rises linearly with depth in the bulk: a straight line fits to 2% of its range
+    # the core's vertical stress rises linearly with depth: a straight line fits to 2% of its range
     fit = np.polyfit(z, szz, 1)
     resid = np.abs(np.polyval(fit, z) - szz).max() / szz.max()
     assert fit[0] < 0.0 and resid < 0.02

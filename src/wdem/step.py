@@ -84,7 +84,8 @@ def make_step_kernels(cfg: StepConfig):
     one = F(1.0)
     half_f = F(0.5)
     # contact onset and release resolved inside the step (interactions/mechanics.py): a pair is
-    # evaluated while its gap closes within half a step, d + |v_n| dt / 2 > 0
+    # evaluated while it overlaps, as in the plain scheme (a late onset's first dashpot part is added
+    # to its first step), or, unclamped, while its gap closes within half a step, d + |v_n| dt / 2 > 0
     resolved = dict(cfg.law.options).get("scheme") == "resolved"
     history = history or resolved
 
@@ -113,7 +114,10 @@ def make_step_kernels(cfg: StepConfig):
         dist_sq = wp.dot(dx, dx)
         geometric = dist_sq < reach * reach
         touching = geometric
-        if wp.static(resolved):
+        if wp.static(resolved and not cfg.law.clamp):
+            # unclamped: the gap may close within half a step (the onset and the pulling release
+            # are resolved inside it); with the clamp a pair is evaluated once it overlaps and a
+            # late onset's first dashpot part is added to its first step (interactions/mechanics.py)
             if not geometric and dist_sq > zero:
                 dist0 = wp.sqrt(dist_sq)
                 touching = reach - dist0 + half_f * dt * wp.abs(wp.dot(s.v - sj.v, dx)) / dist0 > zero
@@ -332,9 +336,9 @@ def make_step_kernels(cfg: StepConfig):
                 reach_j = p.radius + props[j].radius
                 d2 = wp.dot(dxj, dxj)
                 near = d2 < reach_j * reach_j
-                if wp.static(resolved):
+                if wp.static(resolved and not cfg.law.clamp):
                     if not near:
-                        # the gap may close within half a step (the onset is resolved inside it)
+                        # the gap may close within half a step (unclamped: resolved inside it)
                         reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
                         near = d2 < reach_t * reach_t
                 if wp.static(cap) or near:

@@ -28,8 +28,8 @@ host reads the count and copies the compacted records once.
 (``d = r_i + r_j - |x_i - x_j| > 0``, plane: ``d = r_i - (x_i - p) . n > 0``), and, with
 capillary bridges (CAP = 1), a wet pair whose bridge has not ruptured (``d`` then negative: the
 gap is ``-d``). With the resolved contact scheme (the laws' default, :mod:`wdem.interactions.mechanics`)
-also a pair, plane or wall contact whose gap closes within half a step (``d + |v_n| dt / 2 > 0``,
-``d`` then negative): the step applies its force. Intact bonds (:mod:`wdem.bonds`) are appended with ``bonded`` set; their forces
+also a plane or wall contact, and a pair of an unclamped law, whose gap closes within half a step
+(``d + |v_n| dt / 2 > 0``, ``d`` then negative): the step applies its force. Intact bonds (:mod:`wdem.bonds`) are appended with ``bonded`` set; their forces
 are the bond system's record of the last step (:meth:`wdem.bonds.system.BondSystem.bond_forces`),
 not a re-evaluation. A sphere and a mesh wall or beam set (:mod:`wdem.coupling.mesh`) whose
 overlap is positive (``d = r_i - |x_i - c|`` with ``c`` the closest point of the triangle, ``d =
@@ -244,7 +244,7 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
         geometric = dist_sq < reach * reach
         dist = wp.sqrt(dist_sq)
         touching = geometric
-        if wp.static(resolved):
+        if wp.static(resolved and not law.clamp):
             if not geometric and dist > zero:
                 touching = reach - dist + half_f * dt * wp.abs(wp.dot(s.v - sj.v, dx)) / dist > zero
         nrm = dx * (one / dist)

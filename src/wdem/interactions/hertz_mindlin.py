@@ -300,7 +300,7 @@ def _make_functions(types: ParticleTypes, key: LawKey):
 
     @wp.func
     def contact(n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m: F, inv_m_t: F, e_star: F, g_star: F, r_eff: F,
-                inv_i_sum: F, hist: H, prm: Params, dt: F):
+                inv_i_sum: F, hist: H, prm: Params, dt: F, late: int):
         a = wp.sqrt(r_eff * wp.max(d, zero)) * prm.kscale  # contact radius [length], times the wall's SFP
         kn = four_thirds * e_star * a  # secant: F_n = 4/3 E* sqrt(R*) d^(3/2)
         dn = two * prm.zn * wp.sqrt(m_eff * two * e_star * a)  # S_n = 2 E* sqrt(R* d)
@@ -308,7 +308,7 @@ def _make_functions(types: ParticleTypes, key: LawKey):
         dtd = two * prm.zt * wp.sqrt(m_eff * kt)
         kh, ch = coefficients(m_eff, e_star, r_eff, prm)
         return mech.frictional(n, d, v_rel, w_rel, inv_m, inv_m_t, kn, dn, kh, ch, kt, dtd, prm.fric, prm.fricr,
-                               prm.rdamp, r_eff, inv_i_sum, hist, dt)
+                               prm.rdamp, r_eff, inv_i_sum, hist, dt, late)
 
     @wp.func
     def normal(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, e_star: F, r_eff: F, prm: Params, dt: F):
@@ -318,18 +318,19 @@ def _make_functions(types: ParticleTypes, key: LawKey):
         return mech.normal(n, d, v_rel, inv_m, kn, dn, dt)
 
     @wp.func
-    def normal_h(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, e_star: F, r_eff: F, hist: H, prm: Params, dt: F):
+    def normal_h(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, e_star: F, r_eff: F, hist: H, prm: Params, dt: F,
+                 late: int):
         a = wp.sqrt(r_eff * wp.max(d, zero)) * prm.kscale
         kn = four_thirds * e_star * a
         dn = two * prm.zn * wp.sqrt(m_eff * two * e_star * a)
         kh, ch = coefficients(m_eff, e_star, r_eff, prm)
-        return mech.central(n, d, v_rel, inv_m, kn, dn, kh, ch, hist, dt)
+        return mech.central(n, d, v_rel, inv_m, kn, dn, kh, ch, hist, dt, late)
 
     @wp.func
     def pair(n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m: F, inv_m_t: F, r_eff: F, inv_i_sum: F, pi: Props,
              pj: Props, hist: H, prm: Params, dt: F):
         return contact(n, d, v_rel, w_rel, m_eff, inv_m, inv_m_t, one / (pi.ie + pj.ie), one / (pi.ig + pj.ig),
-                       r_eff, inv_i_sum, hist, prm, dt)
+                       r_eff, inv_i_sum, hist, prm, dt, 1)
 
     @wp.func
     def pair_central(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, r_eff: F, pi: Props, pj: Props, prm: Params, dt: F):
@@ -338,7 +339,8 @@ def _make_functions(types: ParticleTypes, key: LawKey):
     @wp.func
     def wall(n: V, d: F, v_rel: V, w_rel: V, m: F, inv_m: F, inv_m_t: F, r: F, inv_i_share: F, p: Props, hist: H,
              prm: Params, dt: F):
-        return contact(n, d, v_rel, w_rel, m, inv_m, inv_m_t, one / p.ie, one / p.ig, r, inv_i_share, hist, prm, dt)
+        return contact(n, d, v_rel, w_rel, m, inv_m, inv_m_t, one / p.ie, one / p.ig, r, inv_i_share, hist, prm, dt,
+                       0)
 
     @wp.func
     def wall_central(n: V, d: F, v_rel: V, m: F, inv_m: F, r: F, p: Props, prm: Params, dt: F):
@@ -347,11 +349,11 @@ def _make_functions(types: ParticleTypes, key: LawKey):
     @wp.func
     def pair_central_h(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, r_eff: F, pi: Props, pj: Props, hist: H,
                        prm: Params, dt: F):
-        return normal_h(n, d, v_rel, m_eff, inv_m, one / (pi.ie + pj.ie), r_eff, hist, prm, dt)
+        return normal_h(n, d, v_rel, m_eff, inv_m, one / (pi.ie + pj.ie), r_eff, hist, prm, dt, 1)
 
     @wp.func
     def wall_central_h(n: V, d: F, v_rel: V, m: F, inv_m: F, r: F, p: Props, hist: H, prm: Params, dt: F):
-        return normal_h(n, d, v_rel, m, inv_m, one / p.ie, r, hist, prm, dt)
+        return normal_h(n, d, v_rel, m, inv_m, one / p.ie, r, hist, prm, dt, 0)
 
     @wp.func
     def init_sphere(p: Props, r: F, row: Row):

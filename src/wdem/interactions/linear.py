@@ -388,20 +388,20 @@ def _make_functions(types: ParticleTypes, key: LawKey):
 
     @wp.func
     def contact(n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m: F, inv_m_t: F, kn: F, r_eff: F, inv_i_sum: F,
-                hist: H, prm: Params, dt: F):
+                hist: H, prm: Params, dt: F, late: int):
         # one square root serves both dashpots: D_t = 2 TDAMP sqrt(SHEARK) sqrt(m* K_n)
         sq = wp.sqrt(m_eff * kn)
         dn = two * prm.ndamp * sq
         kt = prm.sheark * kn
         dtd = two * prm.tdamp * wp.sqrt(prm.sheark) * sq
         return mech.frictional(n, d, v_rel, w_rel, inv_m, inv_m_t, kn, dn, kn, dn, kt, dtd, prm.fric, prm.fricr,
-                               prm.rdamp, r_eff, inv_i_sum, hist, dt)
+                               prm.rdamp, r_eff, inv_i_sum, hist, dt, late)
 
     @wp.func
     def pair(n: V, d: F, v_rel: V, w_rel: V, m_eff: F, inv_m: F, inv_m_t: F, r_eff: F, inv_i_sum: F, pi: Props,
              pj: Props, hist: H, prm: Params, dt: F):
         return contact(n, d, v_rel, w_rel, m_eff, inv_m, inv_m_t, stiffness(pi.kr, pj.kr, prm), r_eff, inv_i_sum,
-                       hist, prm, dt)
+                       hist, prm, dt, 1)
 
     @wp.func
     def pair_central(n: V, d: F, v_rel: V, m_eff: F, inv_m: F, r_eff: F, pi: Props, pj: Props, prm: Params, dt: F):
@@ -412,7 +412,7 @@ def _make_functions(types: ParticleTypes, key: LawKey):
     def wall(n: V, d: F, v_rel: V, w_rel: V, m: F, inv_m: F, inv_m_t: F, r: F, inv_i_share: F, p: Props, hist: H,
              prm: Params, dt: F):
         return contact(n, d, v_rel, w_rel, m, inv_m, inv_m_t, stiffness_wall(p.kr, prm), r, inv_i_share, hist, prm,
-                       dt)
+                       dt, 0)
 
     @wp.func
     def wall_central(n: V, d: F, v_rel: V, m: F, inv_m: F, r: F, p: Props, prm: Params, dt: F):
@@ -424,13 +424,13 @@ def _make_functions(types: ParticleTypes, key: LawKey):
                        prm: Params, dt: F):
         kn = stiffness(pi.kr, pj.kr, prm)
         dn = two * prm.ndamp * wp.sqrt(m_eff * kn)
-        return mech.central(n, d, v_rel, inv_m, kn, dn, kn, dn, hist, dt)
+        return mech.central(n, d, v_rel, inv_m, kn, dn, kn, dn, hist, dt, 1)
 
     @wp.func
     def wall_central_h(n: V, d: F, v_rel: V, m: F, inv_m: F, r: F, p: Props, hist: H, prm: Params, dt: F):
         kn = stiffness_wall(p.kr, prm)
         dn = two * prm.ndamp * wp.sqrt(m * kn)
-        return mech.central(n, d, v_rel, inv_m, kn, dn, kn, dn, hist, dt)
+        return mech.central(n, d, v_rel, inv_m, kn, dn, kn, dn, hist, dt, 0)
 
     @wp.func
     def init_sphere(p: Props, r: F, row: Row):

@@ -55,8 +55,18 @@ the step's overlap (a potential force: for undamped contacts the scheme is the s
 one, and energy is conserved as before), and gives the dashpot only the part of the interval in
 contact, at the rate predicted at ``t_n``:
 
-- a contact is evaluated while ``d_n + |u| h/2 > 0`` (its gap closes within half a step; the
-  callers' touching tests include the approach speed);
+- a wall contact (plane, mesh wall, beam) is evaluated while ``d_n + |u| h/2 > 0`` (its gap
+  closes within half a step; the wall kernels' touching tests include the sphere's approach
+  speed), and so is a pair of an unclamped law. A pair of a clamped law (the default) is
+  evaluated only while it overlaps, ``d_n > 0``, as in the plain scheme: testing the approach
+  speed of every candidate pair would read the neighbour's velocity for the non-touching
+  third of a packing's candidates, which cost 12% of a settled bed's step on the CPU. Its onset
+  in the interval before the first overlapping step (``u h/2 < d_n <= 3 u h/2`` for a new
+  contact, whose rate memory ``wn`` is still 0) is then applied late: the first step's dashpot
+  covers the time since the touch, ``L = h/2 + d_n / u`` up to ``3h/2``, at the rate taken
+  linear from ``u_{n-1/2}`` at the touch to the predicted ``u`` at ``t_n`` (the dashpot impulse
+  is the same, one step later: an O(h^2) shift of the trajectory). A clamped release lost this
+  way (``d_n <= 0``) has no force to lose: the spring is zero there and the dashpot pulls;
 - onset: a contact whose overlap ``d_n <= u_{n-1/2} h/2`` began inside the interval, at
   ``s0 = -d_n / u_{n-1/2}`` (before contact the leapfrog position moved at that rate), so the
   dashpot acts for ``L = h/2 - s0`` with the overlap growing at the predicted rate ``u``:
@@ -185,9 +195,10 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         return r
 
     @wp.func
-    def normal_resolved(n: V, d: F, v_rel: V, inv_m: F, kh: F, ch: F, wn: F, dt: F):
-        # -> (F_n [force], wn_new [length/time], frac [-] the fraction of the interval in contact,
-        #     L [time] the time in contact after an onset inside the interval, -1 otherwise)
+    def normal_resolved(n: V, d: F, v_rel: V, inv_m: F, kh: F, ch: F, wn: F, dt: F, late: int):
+        # -> (F_n [force], wn_new [length/time], frac [-] the contact's time in this step's force over
+        #     the step (1: in touch over the whole interval), L [time] the time in contact after an
+        #     onset, -1 otherwise). late != 0: a pair, evaluated only while it overlaps (see the notes)
         hh = half * dt
         un = -wp.dot(v_rel, n)  # approach rate at the half step n - 1/2 [length/time]
         au = wp.abs(un)
@@ -211,12 +222,24 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         el = -one
         frac = zero
         damp = zero  # the dashpot's mean over the interval
-        if un > zero and d <= un * hh:
-            # onset inside the interval at s0 = -d / un (the leapfrog position moved at the rate un
-            # before contact): the dashpot acts for L = h/2 - s0, the overlap growing at ue
+        onset = un > zero and d <= un * hh
+        if wp.static(clamp):
+            if late != 0:
+                # a clamped pair is evaluated once it overlaps: a new contact (wn = 0) that touched in
+                # the last interval (d <= 3/2 un h) gets that interval's part of the dashpot now
+                if wn == zero and un > zero and d <= F(1.5) * un * dt:
+                    onset = True
+        if onset:
+            # onset at s0 = -d / un (the leapfrog position moved at the rate un before contact): the
+            # dashpot acts for L = h/2 - s0, the overlap growing at ue
             el = hh + d / un
             uo = wp.max(ue, zero)
-            frac = wp.min(el / dt, one)
+            if el > dt:
+                # a late onset: the last interval's part (L - h) at its midpoint's rate, linear from
+                # un at the touch to ue at t_n
+                u_m = ue + (un - ue) * el / (two * el - dt)
+                uo = wp.max((u_m * (el - dt) + ue * dt) / el, zero)
+            frac = el / dt
             if wp.static(linear):
                 damp = ch * uo * frac
             else:
@@ -232,7 +255,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             else:
                 x_max = d + aue * hh  # release inside the interval: in touch while the overlap is > 0
                 if x_max > zero:
-                    frac = wp.min(x_max / (aue * dt), one)
+                    frac = x_max / (aue * dt)
                     if wp.static(linear):
                         damp = ch * ue * frac
                     else:
@@ -246,11 +269,11 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         return fn, un - dt * fn * inv_m, frac, el
 
     @wp.func
-    def central(n: V, d: F, v_rel: V, inv_m: F, kn: F, dn: F, kh: F, ch: F, hist: H, dt: F):
+    def central(n: V, d: F, v_rel: V, inv_m: F, kn: F, dn: F, kh: F, ch: F, hist: H, dt: F, late: int):
         hq = H()
         fn = zero
         if wp.static(resolved):
-            fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt)
+            fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt, late)
             hq.wn = w_new
         else:
             fn = normal(n, d, v_rel, inv_m, kn, dn, dt)
@@ -259,7 +282,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
     @wp.func
     def frictional(
         n: V, d: F, v_rel: V, w_rel: V, inv_m: F, inv_m_t: F, kn: F, dn: F, kh: F, ch: F, kt: F, dtd: F,
-        fric: F, fricr: F, rdamp: F, r_eff: F, inv_i_sum: F, hist: H, dt: F,
+        fric: F, fricr: F, rdamp: F, r_eff: F, inv_i_sum: F, hist: H, dt: F, late: int,
     ):
         xi = V(zero, zero, zero)
         if wp.static(has_xi):
@@ -272,9 +295,9 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         fn_c = zero  # the normal force while in contact (the Coulomb cap's)
         el = -one  # onset inside the interval: the time in contact L [time]
         if wp.static(resolved):
-            fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt)
+            fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt, late)
             fn_c = fn
-            if frac < one and frac > zero:
+            if frac > zero and frac != one:
                 fn_c = fn / frac
             if frac <= zero:
                 # no force (closing, or released by the clamp): no spring either
