@@ -19,7 +19,7 @@ import pytest
 
 NOTEBOOKS = Path(__file__).resolve().parents[1] / "notebooks"
 NAMES = ["drop_test", "hopper", "drum_mixer", "funnel_study", "force_chains", "bag_filling", "fabric_conveyor",
-         "body_in_bed"]
+         "body_in_bed", "calibrate_repose"]
 
 
 def _have_nbclient() -> bool:

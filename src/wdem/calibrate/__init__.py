@@ -779,10 +779,6 @@ def plot_convergence(result: FitResult, path: str | None = None, targets: Sequen
     evaluation count (log scale), and each measured quantity with its target band (``targets``:
     the fit's :class:`Target` list, for the bands, in each experiment's unit, e.g. [degree]).
     Saves to ``path`` (a PNG) when given; returns the matplotlib figure (imported here)."""
-    import matplotlib
-
-    if path is not None:
-        matplotlib.use("Agg", force=False)
     import matplotlib.pyplot as plt
 
     hist = result.history
