@@ -49,6 +49,7 @@ def test_two_different_variants_bitwise_equal_to_single_runs():
     assert len(batch) == 2 and batch.names == ["rough", "smooth"]
     assert batch.dt == min(wdem.simulation.core.default_time_step(s) for s in (a, b))
     singles = [s.build(device="cpu", dt=batch.dt) for s in (a, b)]
+    cap0 = batch.sim(0).capacity
     batch.run(0.02)
     batch.step(7)
     for k, single in enumerate(singles):
@@ -59,6 +60,9 @@ def test_two_different_variants_bitwise_equal_to_single_runs():
         assert np.array_equal(batch.velocities(k), single.velocities())
         assert batch.count(k) == single.count
     assert np.array_equal(batch.wall_load(0, 0).force, singles[0].wall_load(0).force)
+    # the falling lattice compacts: variant 0's pair list overflowed and grew (its steps since
+    # the last status read were redone inside the batch's lockstep loop, as in a single run)
+    assert batch.sim(0).capacity > cap0
     # the spheres did move (the comparison is not of two untouched initial states)
     assert not np.array_equal(batch.positions(0), a.sphere_arrays()["position"])
 
