@@ -84,6 +84,7 @@ if [ -n "${STUDY:-}" ]; then
   timeout 300 python3 benchmarks/speed_vs_error.py --device cuda:0 --quick --out "$out/speed_vs_error_cuda" 2>&1 | tail -3
 fi
 if [ -n "${BATCH:-}" ]; then  # wdem.Batch: 100 variants of a 1e4-sphere bed, one alone, the 100 one after another
+  (cd tests && timeout 180 python3 -m pytest -q test_batch.py -k cuda 2>&1 | tail -3) | tee "$out/pytest_batch_cuda.log"
   timeout 540 python3 benchmarks/batch_throughput.py --device cuda:0 --variants ${BATCH_K:-100} --side 22 --steps 1000 \
     --repeat 3 --cache /tmp/bed22.npz --json "$out/batch.jsonl" 2>&1 | grep -v '^Module' | tail -3
 fi

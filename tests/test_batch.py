@@ -17,6 +17,8 @@ import pytest
 import wdem
 from wdem import presets
 
+from conftest import requires_cuda
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 sys.path.insert(0, str(EXAMPLES))
 
@@ -145,3 +147,20 @@ def test_too_large_variant_is_refused_before_allocation(monkeypatch):
     assert built == []  # nothing was built
     est = wdem.Batch([big]).estimate_bytes("cpu")[0]
     assert est == 1000 * wb.BYTES_PER_SPHERE["cpu"]
+
+
+@requires_cuda
+def test_cuda_batch_on_streams_equals_single_runs():
+    # on CUDA each variant replays its own step graph on its own stream; the gather schedule sums
+    # each sphere's forces in a fixed order without atomics, so streams change no result: every
+    # variant equals its single run on the same device bit for bit
+    scenes = [_box_scene(wdem.ContactModel(ndamp=0.3, tdamp=0.3, fric=f, fricr=0.02, rolling="epsd"), MAT_A,
+                         n_side=5, seed=k, with_mesh=bool(k % 2)) for k, f in enumerate((0.2, 0.4, 0.6))]
+    batch = wdem.Batch(scenes).build(device="cuda:0")
+    assert batch._streams is not None
+    batch.run(0.02)
+    for k, scene in enumerate(scenes):
+        single = scene.build(device="cuda:0", dt=batch.dt)
+        single.run(0.02)
+        assert single.graph_launches > 0 and batch.sim(k).graph_launches > 0
+        assert np.array_equal(batch.positions(k), single.positions()), k
