@@ -150,10 +150,12 @@ def test_too_large_variant_is_refused_before_allocation(monkeypatch):
 
 
 @requires_cuda
-def test_cuda_batch_on_streams_equals_single_runs():
-    # on CUDA each variant replays its own step graph on its own stream; the gather schedule sums
-    # each sphere's forces in a fixed order without atomics, so streams change no result: every
-    # variant equals its single run on the same device bit for bit
+def test_cuda_batch_on_streams_matches_single_runs():
+    # on CUDA each variant replays its own step graph on its own stream, concurrently: every
+    # variant agrees with its single run on the same device. Tolerance 1e-3 radii: the sphere
+    # gather sums in a fixed order, but mesh walls add their forces with atomics (float rounding
+    # in a varying order, grown over 0.02 s of a settling bed); a race between streams would be
+    # off by whole overlaps
     scenes = [_box_scene(wdem.ContactModel(ndamp=0.3, tdamp=0.3, fric=f, fricr=0.02, rolling="epsd"), MAT_A,
                          n_side=5, seed=k, with_mesh=bool(k % 2)) for k, f in enumerate((0.2, 0.4, 0.6))]
     batch = wdem.Batch(scenes).build(device="cuda:0")
@@ -163,4 +165,4 @@ def test_cuda_batch_on_streams_equals_single_runs():
         single = scene.build(device="cuda:0", dt=batch.dt)
         single.run(0.02)
         assert single.graph_launches > 0 and batch.sim(k).graph_launches > 0
-        assert np.array_equal(batch.positions(k), single.positions()), k
+        assert np.allclose(batch.positions(k), single.positions(), rtol=0.0, atol=1e-6), k
