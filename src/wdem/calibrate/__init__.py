@@ -42,7 +42,8 @@ with bounds, checked against the law's own valid ranges before anything runs; ta
 ``sum_i w_i ((measured_i - value_i) / tolerance_i)^2``. The optimiser asks for a *generation*
 of candidates at once, and each experiment evaluates the whole generation as one
 :class:`wdem.Batch` (one build, lockstep stepping): ``method="optuna"`` (a TPE sampler,
-``study.ask()`` / ``study.tell()``, the ``wdem[calibrate]`` extra) or ``method="scipy"``
+``study.ask()`` / ``study.tell()`` with the constant liar for the candidates asked together;
+the ``wdem[calibrate]`` extra) or ``method="scipy"``
 (:func:`scipy.optimize.differential_evolution`, vectorised: one population per call). The fit
 stops when every target lies within its tolerance, or after ``generations``.
 :func:`plot_convergence` draws the loss and each measured quantity against the evaluations.
@@ -665,7 +666,7 @@ def _check_bounds(contact: ContactLaw, parameters: Mapping[str, Sequence[float]]
 def fit(parameters: Mapping[str, Sequence[float]], targets: Sequence[Target], contact: ContactLaw,
         material: Material, device: str = "cpu", method: str = "optuna", generations: int = 8,
         population: int = 8, seed: int = 0, stop_within_tolerance: bool = True,
-        callback: Callable[[int, list], None] | None = None, **build_options) -> FitResult:
+        callback: Callable[[int, list], None] | None = None, sampler: Any = None, **build_options) -> FitResult:
     """Fit contact-law parameters to measured targets, a generation of candidates at a time.
 
     Args:
@@ -685,6 +686,8 @@ def fit(parameters: Mapping[str, Sequence[float]], targets: Sequence[Target], co
         stop_within_tolerance: stop after the first generation that has a candidate with every
             target within its tolerance.
         callback: ``fn(generation, rows)`` after each generation (rows: its history entries).
+        sampler: an optuna sampler to use instead of the default TPE sampler (``seed`` and its
+            start-up trials then come from it).
         build_options: :meth:`wdem.Batch.build` options of every experiment's batch.
 
     Returns a :class:`FitResult` (best parameters, their measured values, evaluations, history).
@@ -735,7 +738,13 @@ def fit(parameters: Mapping[str, Sequence[float]], targets: Sequence[Target], co
             raise ImportError("fit(method='optuna') needs optuna: pip install 'wdem[calibrate]' (or use "
                               "method='scipy')") from None
         optuna.logging.set_verbosity(optuna.logging.WARNING)
-        sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=max(int(population), 4))
+        if sampler is None:
+            # a generation is asked before any of it is told: the constant liar keeps the
+            # candidates of one generation apart (optuna's setting for batched evaluation)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # optuna flags constant_liar as experimental
+                sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=max(int(population), 4),
+                                                     constant_liar=True)
         study = optuna.create_study(direction="minimize", sampler=sampler)
         dists = {n: optuna.distributions.FloatDistribution(lo, hi) for n, (lo, hi) in bounds.items()}
         for _ in range(int(generations)):
