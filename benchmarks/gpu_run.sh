@@ -4,7 +4,8 @@
 # results go to ${OUT:-out}/. Options (environment): SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N),
 # PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1,
 # NEWTON=1 (the wdem-Newton coupling's cost, 1e5 spheres on a 1e4-vertex cloth), ANALYSIS=1
-# (sim.contacts() and coarse graining on a 1M bed), HEALTH=1 (the health checks' cost, 1M bed).
+# (sim.contacts() and coarse graining on a 1M bed), HEALTH=1 (the health checks' cost, 1M bed), COST=1
+# (the resolved contact scheme against the plain one on the 1M bed).
 # Issue 3 on an H100 (each under 10 minutes):
 #   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh             # acceptance 3 (3e9 at 1M), RESULTS.md
 #   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh    # the 1e7 figure (settling takes minutes)
@@ -53,6 +54,10 @@ fi
 if [ -n "${ANALYSIS:-}" ]; then  # a settled 1M bed (FRICR 0: its own cache)
   timeout 300 python3 benchmarks/analysis_bench.py --device cuda:0 --sides 100 --grid 100 --settle 1.3333 \
     --bed-cache /tmp/bed100_frictionless_rolling.npz --fabric --out "$out/analysis_cuda.json" 2>&1 | tail -4
+fi
+if [ -n "${COST:-}" ]; then  # the resolved contact scheme against the plain one, same bed, one process
+  timeout 300 python3 benchmarks/speed_vs_error_cost.py --device cuda:0 --side 100 --settle 1.3333 --fricr 0.01 \
+    --bed-cache "${BED:-/tmp/bed100.npz}" --json "$out/cost.json" 2>&1 | grep -E "ratio|s_per"
 fi
 if [ -n "${HEALTH:-}" ]; then  # the health checks' cost (wdem.health): on and off alternately, same bed
   timeout 300 python3 benchmarks/health_cost.py --device cuda:0 --side 100 --settle 1.3333 \

@@ -316,23 +316,28 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         # the spring at t_n; with an onset at s0 = h/2 - L inside the interval it is the displacement
         # since s0 (negative when s0 > 0), and the force takes its mean over the contact, h/2 - L/2 later
         lag = zero
+        hs = h  # the spring at the time the force is taken
         if wp.static(resolved):
             if el >= zero:
                 h = h + vt * (el - half * dt)
                 lag = half * dt - half * el
+                hs = h + lag * vt
             else:
                 h = h + vt * dt
+                hs = h
         else:
             h = h + vt * dt
+            hs = h
         # semi-implicit dashpot with the contact point's tangential mobility inv_m_t
         vt_full = vt
+        a_t = half * dt * inv_m_t
         if wp.static(resolved):
             # the rate at the full step with the spring's own deceleration over the half step
-            vt_full = (vt - (half * dt * frac * inv_m_t * kt) * (h + lag * vt)) * (
-                one / (one + half * dt * frac * inv_m_t * dtd))
+            a_t = a_t * frac
+            vt_full = (vt - (a_t * kt) * hs) * (one / (one + a_t * dtd))
         else:
-            vt_full = vt * (one / (one + half * dt * inv_m_t * dtd))
-        ft = -kt * (h + lag * vt) - dtd * vt_full
+            vt_full = vt * (one / (one + a_t * dtd))
+        ft = -kt * hs - dtd * vt_full
         ft_len = wp.length(ft)
         ft_max = fric * fn_c
         if ft_len > ft_max:
@@ -340,14 +345,18 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
                 ft = ft * (ft_max / ft_len)
             if wp.static(resolved):
                 # sliding: the rate at the full step under the capped force
-                vt_full = vt + (half * dt * frac * inv_m_t) * ft
+                vt_full = vt + a_t * ft
             if kt > zero:
-                h = (ft + dtd * vt_full) * (-one / kt) - lag * vt
+                h = (ft + dtd * vt_full) * (-one / kt)
+                if wp.static(resolved):
+                    if el >= zero:
+                        h = h - lag * vt
             else:
                 h = V(zero, zero, zero)  # (Hertz-Mindlin at zero overlap: no tangential stiffness yet)
         if wp.static(resolved):
             # the contact acted for the fraction frac of the interval: its mean force
-            ft = ft * frac
+            if frac != one:
+                ft = ft * frac
         torque = V(zero, zero, zero)
         h_out = H()
         if wp.static(epsd):
