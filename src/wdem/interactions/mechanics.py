@@ -202,6 +202,22 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         hh = half * dt
         un = -wp.dot(v_rel, n)  # approach rate at the half step n - 1/2 [length/time]
         au = wp.abs(un)
+        if wn != zero and d > au * dt:
+            # the common case, a contact deep enough to stay in touch over the whole interval: the
+            # branches below reduce to the midpoint value (bit for bit), taken here directly
+            sp = zero
+            cd = ch
+            if wp.static(linear):
+                sp = kh * d
+            else:
+                sp = kh * wp.pow(d, pe)
+                cd = ch * wp.pow(d, qe)
+            uf = (un + half * (un - wn) - hh * inv_m * sp) / (one + hh * inv_m * cd)
+            if d - wp.abs(uf) * hh >= zero:
+                ff = sp + cd * uf
+                if wp.static(clamp):
+                    ff = wp.max(ff, zero)
+                return ff, un - dt * ff * inv_m, one, -one
         if d + au * hh <= zero:
             return zero, zero, zero, -one
         beta = zero
