@@ -347,13 +347,18 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         # semi-implicit dashpot with the contact point's tangential mobility inv_m_t
         vt_full = vt
         a_t = half * dt * inv_m_t
+        ft = V(zero, zero, zero)
         if wp.static(resolved):
-            # the rate at the full step with the spring's own deceleration over the half step
+            # the rate at the full step with the spring's own deceleration over the half step,
+            # v' = (v_t - a kt xi) / (1 + a dtd) with a = h/2 frac / m_t, and F_t = -kt xi - dtd v':
+            # F_t = -kt (1 - a c) xi - c v_t with c = dtd / (1 + a dtd) (the vector work of the plain
+            # scheme; v' itself is needed only on sliding, where it is taken under the capped force)
             a_t = a_t * frac
-            vt_full = (vt - (a_t * kt) * hs) * (one / (one + a_t * dtd))
+            c_t = dtd / (one + a_t * dtd)
+            ft = -(kt * (one - a_t * c_t)) * hs - c_t * vt
         else:
             vt_full = vt * (one / (one + a_t * dtd))
-        ft = -kt * hs - dtd * vt_full
+            ft = -kt * hs - dtd * vt_full
         ft_len = wp.length(ft)
         ft_max = fric * fn_c
         if ft_len > ft_max:
