@@ -14,9 +14,9 @@ measure it (:mod:`wdem.calibrate`):
 - the drop test (:class:`wdem.calibrate.DropTest`): a 2 mm sphere dropped 50 mm onto a plane:
   the height of its first bounce [mm].
 
-The targets are 32 +- 1 deg and a 20 +- 0.5 mm bounce (a restitution of 0.63, values chosen for
-the example). ``wdem.calibrate.fit`` varies FRIC in [0.2, 1.2], FRICR (EPSD rolling resistance)
-in [0, 1] and NDAMP in [0.02, 0.9]; each optimiser generation is evaluated as two
+The targets are 32 +- 1 deg and a 12 +- 0.5 mm bounce (a restitution of 0.49, values chosen for
+the example). ``wdem.calibrate.fit`` varies FRIC in [0.3, 1.2], FRICR (EPSD rolling resistance)
+in [0.2, 1] and NDAMP in [0.05, 0.6]; each optimiser generation is evaluated as two
 :class:`wdem.Batch` simulations (all heaps in one, all drops in the other). The optimiser is
 optuna's TPE sampler (``--method scipy``: differential evolution). It stops once both targets
 are met, or after ``--generations``.
@@ -45,9 +45,9 @@ from wdem import calibrate as cal
 
 MATERIAL = wdem.Material(density=2500.0, youngs_modulus=2e7, poisson_ratio=0.3, name="glass_beads")
 BASE = wdem.ContactModel(ndamp=0.3, tdamp=0.3, fric=0.5, fricr=0.1, rolling="epsd")
-BOUNDS = {"fric": (0.2, 1.2), "fricr": (0.0, 1.0), "ndamp": (0.02, 0.9)}
+BOUNDS = {"fric": (0.3, 1.2), "fricr": (0.2, 1.0), "ndamp": (0.05, 0.6)}
 ANGLE, ANGLE_TOL = 32.0, 1.0  # target angle of repose [deg]
-BOUNCE, BOUNCE_TOL = 0.020, 0.0005  # target first bounce height [m] after a 50 mm drop
+BOUNCE, BOUNCE_TOL = 0.012, 0.0005  # target first bounce height [m] after a 50 mm drop
 
 
 def experiments(small: bool) -> tuple[cal.LiftedCylinder, cal.DropTest]:
@@ -138,7 +138,7 @@ def main(argv=None) -> None:
     ap.add_argument("--no-usd", action="store_true", help="skip the USD output")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
-    generations = args.generations or (2 if args.small else 8)
+    generations = args.generations or (2 if args.small else 10)
     population = args.population or (3 if args.small else 6)
     method = args.method
     if method is None:

@@ -195,7 +195,7 @@ def test_calibrate_repose_example_small(tmp_path):
     assert res["evaluations"] == len(res["history"]) == 6
     for h in res["history"]:
         assert set(h["measured"]) == {"repose angle [deg]", "bounce height [m]"}
-        assert 0.2 <= h["params"]["fric"] <= 1.2 and 0.02 <= h["params"]["ndamp"] <= 0.9
+        assert 0.3 <= h["params"]["fric"] <= 1.2 and 0.05 <= h["params"]["ndamp"] <= 0.6
         assert math.isfinite(h["loss"])
     try:
         import pxr  # noqa: F401
