@@ -59,6 +59,7 @@ import warp as wp
 from .scene import Scene
 from .simulation import Simulation
 from .simulation.core import _get_device, default_time_step, sphere_slots
+from .simulation.lockstep import advance
 
 __all__ = ["Batch", "BatchSimulation", "BYTES_PER_SPHERE"]
 
@@ -360,33 +361,5 @@ class BatchSimulation:
                 s.health.check()
 
     def _advance(self, counts: list[int]) -> None:
-        """The step loop of :meth:`wdem.Simulation.step` for every variant, chunk by chunk in
-        lockstep: launch every active variant's chunk (CUDA: each on its own stream), then read
-        each one's status (overflows add steps to redo)."""
-        sims = self._sims
-        remaining = list(counts)
-        while True:
-            active = [k for k, r in enumerate(remaining) if r > 0]
-            if not active:
-                return
-            chunks = {k: min(remaining[k], sims[k].check_interval) for k in active}
-            if self._streams is not None:
-                main = wp.get_stream(self.device)
-                for k in active:
-                    stream = self._streams[k]
-                    with wp.ScopedStream(stream, sync_enter=True):  # fork: waits for the work so far
-                        sims[k]._launch(chunks[k])
-                for k in active:
-                    main.wait_stream(self._streams[k])  # join before the status reads
-            else:
-                for k in active:
-                    sims[k]._launch(chunks[k])
-            for k in active:
-                sims[k]._steps += chunks[k]
-                remaining[k] -= chunks[k]
-                try:
-                    remaining[k] += sims[k]._check_status()
-                except Exception as exc:
-                    if hasattr(exc, "add_note"):
-                        exc.add_note(f"in variant {k} ({self.names[k]}) of the batch")
-                    raise
+        """Every variant by its count of steps, in lockstep chunks (:func:`wdem.simulation.lockstep.advance`)."""
+        advance(self._sims, counts, self._streams, self.names)
