@@ -25,9 +25,11 @@ Writes ``calibrate_repose.png`` (the convergence: loss and both measured quantit
 evaluations), ``calibrate_repose_heap.png`` (side view of the best heap),
 ``calibrate_repose.json`` (best parameters, measured values, evaluations, history) and, with
 usd-core, ``calibrate_repose.usdc`` (the best parameters' lift, animated). The default run (six
-candidates per generation, up to eight generations) takes about ten minutes on a 2-core laptop
-CPU (a heap is about 12 s; the drops add little); on a GPU all candidates of a generation run
-concurrently. ``--small`` runs a tiny heap for two generations (seconds; not converged).
+candidates per generation, up to ten generations) took 8.5 minutes on a 2-core Xeon CPU: it met
+both targets after 5 generations, 30 evaluations (FRIC 0.838, FRICR 0.917, NDAMP 0.265: 32.8 deg
+and an 11.7 mm bounce). A heap is about 15 s there, the drops add little; ten generations would
+be about 17 minutes. On a GPU the candidates of a generation run concurrently. ``--small`` runs
+a tiny heap for two generations (seconds; not converged).
 """
 
 from __future__ import annotations
