@@ -13,9 +13,10 @@ calibration generation). Timed, after a warm-up that captures the step graphs:
   its own stream, concurrently);
 - ``sequential``: the same K simulations stepped one after another, ``sim.step(steps)`` each.
 
-``--repeat`` rounds alternate batch and sequential (same process, same simulations), and the
-medians are reported: the per-variant ratio ``batch / sequential`` of wall times is the CPU
-acceptance figure (a batch no slower per variant than K single runs). Rates count every sphere
+``--repeat`` rounds alternate batch and sequential (same process, same simulations; the order
+swaps every round), and the medians are reported: the median over rounds of the ratio
+``batch / sequential`` of wall times is the CPU acceptance figure (a batch no slower per variant
+than K single runs). Rates count every sphere
 slot of every variant per step.
 """
 
@@ -84,24 +85,27 @@ def main(argv=None) -> dict:
     t_build = time.perf_counter() - t0
     batch.step(2 * batch.sim(0).graph_steps + 2)
     t_batch, t_seq = [], []
-    for _ in range(args.repeat):
-        t_batch.append(_timed(lambda: batch.step(steps), args.device))
-        t_seq.append(_timed(lambda: [s.step(steps) for s in batch.simulations], args.device))
+    for r in range(args.repeat):  # alternating, the order swapped every round (a drifting machine)
+        one = lambda: t_batch.append(_timed(lambda: batch.step(steps), args.device))  # noqa: E731
+        other = lambda: t_seq.append(_timed(lambda: [s.step(steps) for s in batch.simulations], args.device))  # noqa: E731
+        for fn in ((one, other) if r % 2 == 0 else (other, one)):
+            fn()
     tb, ts = statistics.median(t_batch), statistics.median(t_seq)
+    ratio = statistics.median(b / q for b, q in zip(t_batch, t_seq))
     res = {
         "device": str(dev), "device_name": getattr(dev, "name", str(dev)), "variants": k_var, "n_per_variant": n,
         "steps": steps, "repeat": args.repeat, "build_s": t_build,
         "single_particle_steps_per_s": n * steps / t_single,
         "batch_particle_steps_per_s": k_var * n * steps / tb,
         "sequential_particle_steps_per_s": k_var * n * steps / ts,
-        "batch_over_sequential_time": tb / ts,
+        "batch_over_sequential_time": ratio,
         "batch_s": t_batch, "sequential_s": t_seq, "single_s": t_single,
         "device_bytes_per_sphere": batch.device_bytes() / batch.n,
     }
     print(f"{k_var} variants x {n} spheres on {res['device']}: batch {res['batch_particle_steps_per_s']:.3g}, "
           f"sequential {res['sequential_particle_steps_per_s']:.3g}, one scene alone "
           f"{res['single_particle_steps_per_s']:.3g} particle-steps/s; batch / sequential wall time "
-          f"{res['batch_over_sequential_time']:.3f} (medians of {args.repeat}, {steps} steps)")
+          f"{res['batch_over_sequential_time']:.3f} (median of {args.repeat} alternating rounds of {steps} steps)")
     if args.json:
         with open(args.json, "a") as fh:
             fh.write(json.dumps(res) + "\n")
