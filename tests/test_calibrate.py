@@ -167,7 +167,8 @@ def test_discharge_rate_against_beverloo():
 def test_discharge_rate_in_beverloo_band_default_silo():
     # the default silo (10 d wide, orifice 5 d, fill 16 d): within the Beverloo band between
     # C = 0.55, k = 1.6 and C = 0.65, k = 1.3, widened by 15% for the short steady window of a
-    # silo this size
+    # silo this size (measured 0.1015 kg/s in a band of 0.0997-0.1454 kg/s: 0.90 of C = 0.58,
+    # k = 1.5; about 8 s on 2 cores)
     test = cal.SiloDischarge()
     law = wdem.ContactModel(ndamp=0.3, tdamp=0.3, fric=0.3, fricr=0.01, rolling="epsd")
     rec = test.evaluate_records([law], MAT, "cpu")[0]
