@@ -101,6 +101,8 @@ def main(argv=None) -> dict:
         "batch_over_sequential_time": ratio,
         "batch_s": t_batch, "sequential_s": t_seq, "single_s": t_single,
         "device_bytes_per_sphere": batch.device_bytes() / batch.n,
+        # CUDA runs kernels of at most this many streams concurrently (the driver's default 8)
+        "cuda_device_max_connections": os.environ.get("CUDA_DEVICE_MAX_CONNECTIONS"),
     }
     print(f"{k_var} variants x {n} spheres on {res['device']}: batch {res['batch_particle_steps_per_s']:.3g}, "
           f"sequential {res['sequential_particle_steps_per_s']:.3g}, one scene alone "

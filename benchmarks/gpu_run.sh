@@ -92,4 +92,8 @@ if [ -n "${BATCH:-}" ]; then  # wdem.Batch: 100 variants of a 1e4-sphere bed, on
   (cd tests && timeout 180 python3 -m pytest -q test_batch.py -k cuda 2>&1 | tail -3) | tee "$out/pytest_batch_cuda.log"
   timeout 540 python3 benchmarks/batch_throughput.py --device cuda:0 --variants ${BATCH_K:-100} --side 22 --steps 1000 \
     --repeat 3 --cache /tmp/bed22.npz --json "$out/batch.jsonl" 2>&1 | grep -v '^Module' | tail -3
+  # the same with 32 hardware queues instead of the driver's 8 (more variants' kernels at once)
+  CUDA_DEVICE_MAX_CONNECTIONS=32 timeout 540 python3 benchmarks/batch_throughput.py --device cuda:0 \
+    --variants ${BATCH_K:-100} --side 22 --steps 1000 --repeat 3 --cache /tmp/bed22.npz --json "$out/batch.jsonl" 2>&1 \
+    | grep -v '^Module' | tail -3
 fi
