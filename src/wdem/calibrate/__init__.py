@@ -184,9 +184,12 @@ def heap_angle(positions, radii, sectors: int = 16, lo: float = 0.15, hi: float 
     ``bin_width`` [length], default the mean diameter, then each sector's outer envelope) around
     the heap's axis (the centroid), and the
     least-squares slope of the surface points between ``lo`` and ``hi`` of the heap's height
-    (and at least 1.5 mean diameters up: the base layer of spheres that rolled out is left out)."""
+    (and at least 1.5 mean diameters up: the base layer of spheres that rolled out is left out;
+    spheres below the plane are ignored)."""
     x = _floats3(positions)
     r = np.asarray(radii, dtype=np.float64).reshape(-1)
+    on = x[:, 2] > 0.0  # spheres that fell off the base's edge are not part of the heap
+    x, r = x[on], r[on]
     if len(x) < 10:
         raise ValueError(f"heap_angle: a heap needs at least 10 spheres, got {len(x)}")
     d = float(2.0 * r.mean())
