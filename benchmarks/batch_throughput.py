@@ -62,7 +62,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--settle", type=float, default=None, help="settling time of the bed [s] (default 0.4 SIDE/30)")
     ap.add_argument("--cache", default=None, help=".npz cache of the settled bed")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
+    ap.add_argument("--funnel", action="store_true",
+                    help="instead: the funnel study's five presets (examples/funnel_study.py, each its own step), "
+                         "batch.run against the five single runs, alternating rounds of 4 x 17.5 ms")
     args = ap.parse_args(argv)
+    if args.funnel:
+        return funnel(args)
     dev = wp.get_device(args.device)
     steps = args.steps or (1000 if dev.is_cuda else 200)
     k_var = int(args.variants)
@@ -108,6 +113,37 @@ def main(argv=None) -> dict:
           f"sequential {res['sequential_particle_steps_per_s']:.3g}, one scene alone "
           f"{res['single_particle_steps_per_s']:.3g} particle-steps/s; batch / sequential wall time "
           f"{res['batch_over_sequential_time']:.3f} (median of {args.repeat} alternating rounds of {steps} steps)")
+    if args.json:
+        with open(args.json, "a") as fh:
+            fh.write(json.dumps(res) + "\n")
+    return res
+
+
+def funnel(args) -> dict:
+    """The funnel study's presets as one batch (``dt="own"``) against the same scenes built alone,
+    ``run`` in alternating rounds (the order swapped every round) after 5 ms of warm-up."""
+    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "examples"))
+    import funnel_study
+    from wdem import presets
+
+    made = [funnel_study.make_scene(name, 8) for name in presets.PRESETS]
+    batch = wdem.Batch(made).build(device=args.device, dt="own")
+    singles = [scene.build(device=args.device, **options) for scene, options in made]
+    batch.run(5.0)
+    for s in singles:
+        s.run(5.0)
+    t_batch, t_seq = [], []
+    for r in range(args.repeat):
+        one = lambda: t_batch.append(_timed(lambda: [batch.run(17.5) for _ in range(4)], args.device))  # noqa: E731
+        other = lambda: t_seq.append(_timed(lambda: [[s.run(17.5) for _ in range(4)] for s in singles],  # noqa: E731
+                                            args.device))
+        for fn in ((one, other) if r % 2 == 0 else (other, one)):
+            fn()
+    ratio = statistics.median(b / q for b, q in zip(t_batch, t_seq))
+    res = {"device": str(wp.get_device(args.device)), "case": "funnel", "variants": len(made), "batch_s": t_batch,
+           "singles_s": t_seq, "batch_over_singles_time": ratio}
+    print(f"funnel study, {len(made)} presets on {res['device']}: batch / single runs wall time {ratio:.3f} "
+          f"(median of {args.repeat} alternating rounds)")
     if args.json:
         with open(args.json, "a") as fh:
             fh.write(json.dumps(res) + "\n")
