@@ -295,7 +295,7 @@ def test_vertical_stress_is_the_weight_above_in_a_wider_bed():
     # walls by two diameters. A static frictional packing is hyperstatic: how the load splits between
     # the core and the outer shell depends on the packing's history (Janssen-like arching one way or
     # the other). In the 10-wide bed of the other tests the core's deviation from the weight above
-    # spreads over -3.3% to +6.7% across lattice seeds 1-4 (both contact schemes alike); at 20 wide
+    # deviates by 1.2% to 6.7%, of either sign, across lattice seeds 1-4 (both contact schemes alike); at 20 wide
     # the shell's share halves and seeds 1 and 2 give 0.5% and 0.9%
     scene, box = _bed_scene(side=20)
     sim = scene.build(device="cpu", dt=1e-4)
