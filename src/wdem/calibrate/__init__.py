@@ -362,10 +362,7 @@ class DropTest(Experiment):
         scene = Scene(gravity=(0.0, 0.0, -self.gravity), contact=contact)
         scene.add_spheres([[0.0, 0.0, self.radius + self.drop_height]], self.radius, material=material)
         scene.add_plane(point=(0.0, 0.0, 0.0), normal=(0.0, 0.0, 1.0))
-        # the health survey's escape check bounds the scene by its spheres and finite walls: a
-        # sphere bouncing above its start would be reported as lost (non-finite states are still
-        # caught by the status words)
-        return scene, {"checks": "off"}
+        return scene, {}
 
     def observe(self, sim, record: dict) -> None:
         record.setdefault("t", [0.0]).append(sim.time)

@@ -41,8 +41,8 @@ stepping). It checks:
 - **through a wall**: a centre behind a plane (planes push from their front side: the sphere
   went through), or a centre that crossed a mesh wall while touching it (the side of its
   closest face changed between two surveys);
-- **outside**: a centre outside the monitored box (the bounding box of the spheres, walls,
-  sources and active region at build, grown by its largest size and at least ten largest radii
+- **outside**: a centre outside the monitored box (the bounding box of the spheres, the planes'
+  points, the other walls, sources and active region at build, grown by its largest size and at least ten largest radii
   on every side): nothing in the scene can reach such a sphere again; a scene that throws
   spheres away should remove them with an active region (:meth:`wdem.Scene.add_active_region`);
 - non-finite values raise ``FloatingPointError`` (the step kernel flags them; unchanged).
@@ -188,6 +188,8 @@ class HealthMonitor:
     def _monitored_box(self):
         sim, scene = self.sim, self.sim.scene
         pts = [sim.positions()] if sim.count else []
+        for pl in scene.planes:
+            pts.append(np.asarray(pl.point, dtype=np.float64))  # a sphere falls onto its floor
         for w in scene.meshes:
             pts.append(np.asarray(w.vertices, dtype=np.float64))
         for b in scene.beams:
