@@ -40,6 +40,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 import wdem
+from wdem.calibrate import silo_mesh
 
 G = 9.81  # gravity [m/s^2]
 D_MEAN = 5e-3  # mean sphere diameter d [m]; radii uniform in (0.9, 1.1) d / 2
@@ -61,28 +62,6 @@ class Grains:
 def beverloo(rho_b: float, orifice: float, d: float, c: float, k: float, g: float = G) -> float:
     """Beverloo mass discharge rate ``C rho_b sqrt(g) (D - k d)^(5/2)`` [kg/s] (0 if D <= k d)."""
     return c * rho_b * math.sqrt(g) * max(orifice - k * d, 0.0) ** 2.5
-
-
-def silo_mesh(radius: float, height: float, orifice: float, sections: int = 48, rings: int = 4):
-    """A flat-bottomed cylinder open at the top: side wall from z = 0 to ``height`` and a floor
-    (an annulus of ``rings`` rings) with a central orifice of diameter ``orifice`` [m]."""
-    th = np.linspace(0.0, 2 * math.pi, sections, endpoint=False)
-    ring_r = np.linspace(orifice / 2, radius, rings + 1)
-    verts = [[r * math.cos(t), r * math.sin(t), 0.0] for r in ring_r for t in th]
-    faces = []
-
-    def band(lo: int, hi: int) -> None:  # quads between two rings of vertices
-        for s in range(sections):
-            s1 = (s + 1) % sections
-            faces.extend([[lo + s, lo + s1, hi + s1], [lo + s, hi + s1, hi + s]])
-
-    for k in range(rings):
-        band(k * sections, (k + 1) * sections)
-    n_side = max(2, int(round(height / (2 * math.pi * radius / sections))))
-    for k in range(1, n_side + 1):
-        verts += [[radius * math.cos(t), radius * math.sin(t), height * k / n_side] for t in th]
-        band((rings + k - 1) * sections, (rings + k) * sections)
-    return np.asarray(verts), np.asarray(faces)
 
 
 def plug_mesh(radius: float, sections: int = 24):
@@ -155,7 +134,7 @@ def make_scene(silo_d: float = 16.0, orifice_d: float = 6.0, height_d: float = 4
     scene.add_spheres(pos, rad, material=mat)
     wall = wdem.SurfaceCoupling(fric_s=g.wall_fric, fric_d=g.fricr, damp=g.damp)
     wall_h = 1.6 * height
-    scene.add_mesh(silo_mesh(silo_r, wall_h, orifice), coupling=wall, name="silo")
+    scene.add_mesh(silo_mesh(silo_r, wall_h, orifice, sections=48, rings=4), coupling=wall, name="silo")
     # the plug: at rest until t_open, then down at 2 m/s (faster than the spheres can follow)
     drop = wdem.Curve([0.0, t_open, t_open + 0.005], [[0, 0, 0], [0, 0, 0], [0, 0, -2.0]])
     scene.add_mesh(plug_mesh(0.5 * orifice + D_MEAN), coupling=wdem.SurfaceCoupling(damp=g.damp),

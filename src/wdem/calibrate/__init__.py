@@ -71,7 +71,7 @@ from ..materials import Material
 from ..scene import Scene
 from ..structures import RigidMotion, SurfaceCoupling
 
-__all__ = ["Experiment", "LiftedCylinder", "DropTest", "SiloDischarge", "repose_angle", "heap_angle",
+__all__ = ["silo_mesh", "Experiment", "LiftedCylinder", "DropTest", "SiloDischarge", "repose_angle", "heap_angle",
            "bounce_heights", "drop_restitution", "discharge_rate", "beverloo", "Target", "FitResult", "fit",
            "plot_convergence", "VALID_RANGES"]
 
@@ -421,8 +421,11 @@ def beverloo(bulk_density: float, orifice: float, d: float, c: float = 0.58, k: 
     return c * bulk_density * math.sqrt(g) * max(orifice - k * d, 0.0) ** 2.5
 
 
-def _silo_mesh(radius: float, height: float, orifice: float, sections: int = 32, rings: int = 3):
-    """A flat-bottomed cylinder open at the top with a central orifice of diameter ``orifice``."""
+def silo_mesh(radius: float, height: float, orifice: float, sections: int = 32, rings: int = 3):
+    """A flat-bottomed cylinder open at the top, as ``(vertices, faces)``: a side wall from z = 0 to
+    ``height`` [length] and a floor (an annulus of ``rings`` rings of ``sections`` quads) with a
+    central orifice of diameter ``orifice`` [length] (the silo of :class:`SiloDischarge` and of
+    ``examples/hopper.py``)."""
     th = np.linspace(0.0, 2 * math.pi, sections, endpoint=False)
     ring_r = np.linspace(orifice / 2, radius, rings + 1)
     verts = [[r * math.cos(t), r * math.sin(t), 0.0] for r in ring_r for t in th]
@@ -489,7 +492,7 @@ class SiloDischarge(Experiment):
         scene = Scene(gravity=(0.0, 0.0, -self.gravity), contact=contact)
         scene.add_spheres(pos, rad, material=material)
         wall = self.wall if self.wall is not None else SurfaceCoupling(fric_s=0.3, damp=0.3)
-        scene.add_mesh(_silo_mesh(radius, wall_h, orifice), coupling=wall, name="silo")
+        scene.add_mesh(silo_mesh(radius, wall_h, orifice), coupling=wall, name="silo")
         t0 = float(self.settle)
         drop = Curve([0.0, t0, t0 + 0.005], [[0, 0, 0], [0, 0, 0], [0, 0, -2.0]])
         th = np.linspace(0.0, 2 * math.pi, 24, endpoint=False)
