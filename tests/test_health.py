@@ -137,6 +137,16 @@ def test_spheres_leaving_the_scene_are_reported():
         sim.run(1.0)
 
 
+def test_a_sphere_dropped_onto_a_floor_stays_inside_the_monitored_region():
+    # the floor (a plane, infinite) bounds the scene too: a sphere dropped from 25 radii rebounds
+    # below its start height (a damped contact, e < 1), so it never leaves [floor, start] and
+    # "raise" must stay silent through the fall and the bounces
+    sc = one_sphere(0.25)
+    sim = sc.build(checks="raise")
+    sim.run(0.6)  # the fall takes 0.22 s, then bounces
+    assert 0.0 < sim.positions()[0, 2] < 0.25
+
+
 def test_off_and_bad_policy():
     sim = one_sphere(-0.05).build(checks="off")
     sim.run(0.01)
