@@ -479,7 +479,38 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             if j < n:
                 share[k] = wp.uint8(wp.min(wp.max(wp.max(deg_i, deg[j]), 1), SHARE_SATURATED))
 
+    @wp.kernel(module="unique", enable_backward=False)
+    def transpose_rows(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
+                       status: wp.array(dtype=wp.int32), toff: wp.array(dtype=wp.int32),
+                       tcnt: wp.array(dtype=wp.int32), tidx: wp.array(dtype=wp.int32)):
+        # one thread (half lists, the split step of wdem.step): for each sphere j the entries k of the
+        # lower-index rows that name it, in ascending owner order: tidx[toff[j] : toff[j] + tcnt[j]]
+        if status[Status.OVERFLOW] != 0:
+            return
+        n = toff.shape[0]
+        for j in range(n):
+            tcnt[j] = 0
+        for i in range(n):
+            start = off[i]
+            for k in range(start, start + cnt[i]):
+                j = nbr[k]
+                if j < n:
+                    tcnt[j] = tcnt[j] + 1
+        acc = int(0)
+        for j in range(n):
+            toff[j] = acc
+            acc += tcnt[j]
+            tcnt[j] = 0
+        for i in range(n):
+            start = off[i]
+            for k in range(start, start + cnt[i]):
+                j = nbr[k]
+                if j < n:
+                    tidx[toff[j] + tcnt[j]] = k
+                    tcnt[j] = tcnt[j] + 1
+
     ks = SimpleNamespace()
+    ks.transpose_rows = transpose_rows
     ks.pair_shares = pair_shares
     ks.gather_positions = gather_positions
     ks.bin_points = cells.bin_points

@@ -526,6 +526,7 @@ class Scene:
         orientations: bool = False,
         fast_math: bool | None = None,
         checks: str = "warn",
+        threads: int | None = None,
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -567,6 +568,11 @@ class Scene:
                 walls or out of the scene while running), ``"raise"`` raises
                 :class:`wdem.health.HealthError` at run time, ``"off"`` skips them. Coincident
                 spheres are an error whatever the policy.
+            threads: CPU threads of the step (:mod:`wdem.simulation.threads`). None (default):
+                all cores the process may use, as far as the scene has 4000 spheres per thread
+                (smaller steps gain too little). The results are bitwise the same for any
+                count. Only for ``device="cpu"`` with the half list; a CUDA device runs one GPU
+                thread per sphere.
         """
         from .simulation import Simulation
 
@@ -590,4 +596,5 @@ class Scene:
             orientations=orientations,
             fast_math=fast_math,
             checks=checks,
+            threads=threads,
         )

@@ -11,6 +11,14 @@ Two schedules of the same physics (``StepConfig.half_list``):
   contact is in the row of its lower-index sphere only and is computed once; the
   pair kernel adds the force to both spheres' accumulators, then an integration
   kernel advances every sphere. Half the contact arithmetic, serial, deterministic.
+- split half list (``StepConfig.split``, the CPU on several threads,
+  :mod:`wdem.simulation.threads`): the same half list in two passes that each write only
+  their own spheres and entries, so index ranges of spheres run on concurrent threads. The
+  pair pass stores each entry's reaction on ``j`` (``rf[k] = -f_ij``, ``rt[k] = t_j``) and
+  each row's own sum; the gather pass adds, per sphere, the accumulated wall and bond forces,
+  the reactions of the entries naming it (a transposed index built at each list build, in
+  ascending owner order) and its own row sum, then integrates. That is the serial half
+  list's order of additions term by term, so the results are bitwise those of one thread.
 
 Integration is the explicit central-difference (leapfrog / symplectic Euler)
 scheme LS-DYNA uses, with the velocity living at half steps:
@@ -56,13 +64,15 @@ class StepConfig:
     parts: int = 0  # > 0: per-pair parameters from a parts x parts table (Props.part), else one set
     max_registers: int = 0  # CUDA: registers per thread of the step kernel (0: the compiler's choice)
     fast_math: bool = False  # CUDA: compile the step kernel with fast math (approximate division and roots)
+    split: bool = False  # half list in two range-parallel passes (CPU threads), see the module docstring
 
 
 @lru_cache(maxsize=None)
 def make_step_kernels(cfg: StepConfig):
     """Return ``(pre_step, step, integrate)``: for the gather schedule ``step`` is the whole
     step and ``integrate`` is None; for the half list ``step`` computes the pair forces into
-    accumulators and ``integrate`` advances the spheres."""
+    accumulators and ``integrate`` advances the spheres; for the split half list ``step`` is
+    the pair pass and ``integrate`` the gather pass, both over ``dim`` spheres from ``base``."""
     types = cfg.types
     F = types.F
     V = types.V
@@ -222,6 +232,7 @@ def make_step_kernels(cfg: StepConfig):
             wp.atomic_min(status, Status.NAN_INDEX, i)
 
     half = cfg.half_list
+    split = cfg.split and half
 
     @wp.func
     def take_accumulated(i: int, f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V)):
@@ -270,11 +281,65 @@ def make_step_kernels(cfg: StepConfig):
         fij, ti, tj, h = pair(s, p, src[j], pj, dxj, reach_j, hist[k], n_share, prm_ij, dt)
         if wp.static(history):
             hist[k] = h
-        if wp.static(half):
+        if wp.static(split):
+            f_acc[k] = -fij  # split: f_acc, t_acc are the per-entry reaction buffers rf, rt
+            if wp.static(rot):
+                t_acc[k] = tj
+        elif wp.static(half):
             wp.atomic_add(f_acc, j, -fij)
             if wp.static(rot):
                 wp.atomic_add(t_acc, j, tj)
         return fij, ti
+
+    @wp.func
+    def row_sum(
+        i: int, s: State, p: Props, src: wp.array(dtype=State), props: wp.array(dtype=Props),
+        off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32),
+        nbr: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=H),
+        plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
+        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V),
+    ):
+        """Force and torque on sphere i (state s, properties p) from the entries of its row, summed
+        in row order; the history is updated (half list: reactions scattered, or stored per entry)."""
+        f = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        start = off[i]
+        deg_i = deg[i]
+        n = src.shape[0]
+        end = start + cnt[i]
+        for k in range(start, end):
+            j = nbr[k]
+            if wp.static(n_planes > 0) and j >= n:
+                # plane j - N (its entries come last in the row; only free spheres have them)
+                fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
+                f += fq
+                t += tq
+            else:
+                # a candidate that does not touch (about a third of a settled bed's entries) reads
+                # only the neighbour's position and radius, not its state, properties or history
+                dxj = s.x - src[j].x
+                reach_j = p.radius + props[j].radius
+                d2 = wp.dot(dxj, dxj)
+                near = d2 < reach_j * reach_j
+                if wp.static(resolved and not cfg.law.clamp):
+                    if not near:
+                        # the gap may close within half a step (unclamped: resolved inside it)
+                        reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
+                        near = d2 < reach_t * reach_t
+                if wp.static(cap) or near:
+                    fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
+                                         f_acc, t_acc)
+                    f += fij
+                    t += ti
+                else:
+                    if wp.static(history):
+                        hist[k] = H()  # apart: the spring is gone
+                    if wp.static(split):
+                        # no reaction: -0, the identity of floating-point addition (bitwise the serial sum)
+                        f_acc[k] = wp.neg(V(zero, zero, zero))
+                        if wp.static(rot):
+                            t_acc[k] = wp.neg(V(zero, zero, zero))
+        return f, t
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=cfg.max_registers or None,
                module_options={"fast_math": True} if cfg.fast_math else None)
@@ -316,38 +381,8 @@ def make_step_kernels(cfg: StepConfig):
                     take_accumulated(i, f_acc, t_acc)  # discarded: a fixed sphere does not move
                 dst[i] = s
                 return
-        f = V(zero, zero, zero)
-        t = V(zero, zero, zero)
-        start = off[i]
-        deg_i = deg[i]
-        n = src.shape[0]
-        end = start + cnt[i]
-        for k in range(start, end):
-            j = nbr[k]
-            if wp.static(n_planes > 0) and j >= n:
-                # plane j - N (its entries come last in the row; only free spheres have them)
-                fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
-                f += fq
-                t += tq
-            else:
-                # a candidate that does not touch (about a third of a settled bed's entries) reads
-                # only the neighbour's position and radius, not its state, properties or history
-                dxj = s.x - src[j].x
-                reach_j = p.radius + props[j].radius
-                d2 = wp.dot(dxj, dxj)
-                near = d2 < reach_j * reach_j
-                if wp.static(resolved and not cfg.law.clamp):
-                    if not near:
-                        # the gap may close within half a step (unclamped: resolved inside it)
-                        reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
-                        near = d2 < reach_t * reach_t
-                if wp.static(cap) or near:
-                    fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
-                                         f_acc, t_acc)
-                    f += fij
-                    t += ti
-                elif wp.static(history):
-                    hist[k] = H()  # apart: the spring is gone
+        f, t = row_sum(i, s, p, src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm, table, dt,
+                       f_acc, t_acc)
         if wp.static(half):
             wp.atomic_add(f_acc, i, f)
             if wp.static(rot):
@@ -364,6 +399,94 @@ def make_step_kernels(cfg: StepConfig):
 
     if not half:
         return pre_step, step, None
+
+    if split:
+
+        @wp.kernel(module="unique", enable_backward=False)
+        def pair_pass(
+            src: wp.array(dtype=State),
+            props: wp.array(dtype=Props),
+            off: wp.array(dtype=wp.int32),
+            cnt: wp.array(dtype=wp.int32),
+            deg: wp.array(dtype=wp.int32),
+            nbr: wp.array(dtype=wp.int32),
+            share: wp.array(dtype=wp.uint8),
+            hist: wp.array(dtype=H),
+            plane_p: wp.array(dtype=V),
+            plane_n: wp.array(dtype=V),
+            prm: Params,
+            table: wp.array(dtype=Params),
+            dt: F,
+            status: wp.array(dtype=wp.int32),
+            rf: wp.array(dtype=V),
+            rt: wp.array(dtype=V),
+            f_own: wp.array(dtype=V),
+            t_own: wp.array(dtype=V),
+            base: int,
+        ):
+            # split half list, first pass: the rows of spheres base .. base + dim, each entry's
+            # reaction on j into rf, rt and each row's own sum into f_own, t_own (no scatter)
+            i = wp.tid() + base
+            if status[Status.HALT] != 0:
+                return
+            f, t = row_sum(i, src[i], props[i], src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm,
+                           table, dt, rf, rt)
+            f_own[i] = f
+            if wp.static(rot):
+                t_own[i] = t
+
+        @wp.kernel(module="unique", enable_backward=False)
+        def gather_pass(
+            src: wp.array(dtype=State),
+            dst: wp.array(dtype=State),
+            props: wp.array(dtype=Props),
+            f_acc: wp.array(dtype=V),
+            t_acc: wp.array(dtype=V),
+            toff: wp.array(dtype=wp.int32),
+            tcnt: wp.array(dtype=wp.int32),
+            tidx: wp.array(dtype=wp.int32),
+            rf: wp.array(dtype=V),
+            rt: wp.array(dtype=V),
+            f_own: wp.array(dtype=V),
+            t_own: wp.array(dtype=V),
+            f_ext: wp.array(dtype=V),
+            xref: wp.array(dtype=V),
+            gravity: V,
+            dt: F,
+            half_skin_sq: F,
+            status: wp.array(dtype=wp.int32),
+            v_cap: F,
+            base: int,
+        ):
+            # split half list, second pass: sphere i's total in the serial half list's order (walls
+            # and bonds, then the reactions from lower-index rows in ascending order, then its own
+            # row), then the leapfrog update
+            i = wp.tid() + base
+            if status[Status.HALT] != 0:
+                return
+            s = src[i]
+            p = props[i]
+            f = V(zero, zero, zero)
+            t = V(zero, zero, zero)
+            if wp.static(cfg.extra_forces):
+                f, t = take_accumulated(i, f_acc, t_acc)  # walls, bonds (+0 otherwise: the same sums)
+            start = toff[i]
+            for e in range(start, start + tcnt[i]):
+                k = tidx[e]
+                f += rf[k]
+                if wp.static(rot):
+                    t += rt[k]
+            f += f_own[i]
+            if wp.static(rot):
+                t += t_own[i]
+            if not pfn.moves(p):  # fixed, frozen or a free pool slot
+                dst[i] = s
+                return
+            if wp.static(ext):
+                f += f_ext[i]
+            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+
+        return pre_step, pair_pass, gather_pass
 
     @wp.kernel(module="unique", enable_backward=False)
     def integrate(

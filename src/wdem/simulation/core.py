@@ -21,6 +21,7 @@ from .frames import FramesMixin
 from .lists import ListsMixin
 from .pipeline import PipelineMixin, SimStats
 from .runner import RunnerMixin
+from .threads import ThreadTeam, resolve_threads, split_ranges
 
 __all__ = ["Simulation", "SimStats"]
 
@@ -47,7 +48,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
                  dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None,
-                 orientations=False, fast_math=None, checks="warn") -> None:
+                 orientations=False, fast_math=None, checks="warn", threads=None) -> None:
         wp.init()
         self.device = _get_device(device)
         # what rebuilds this simulation (checkpoints: wdem.io.checkpoint)
@@ -55,10 +56,12 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         self.build_options = dict(device=str(device), dt=dt, bsort=bsort, precision=precision, skin=skin, safe=safe,
                                   dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
                                   record_wall_forces=record_wall_forces, capacity=capacity,
-                                  orientations=orientations, fast_math=fast_math, checks=checks)
+                                  orientations=orientations, fast_math=fast_math, checks=checks, threads=threads)
         n_spheres = scene.num_spheres
         # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
         self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
+        # CPU threads of the step (wdem.simulation.threads): the split half list over sphere ranges
+        self.threads = resolve_threads(threads, n_spheres, self.device.is_cpu, self.half_list)
         # the contact laws, resolved and frozen now (later changes to the scene do not leak in)
         table = ContactTable.from_scene(scene)
         self.contact_table = table  # the per-part laws (wdem.interactions.tables.ContactTable)
@@ -202,6 +205,16 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
             accumulate = self.half_list or bool(scene.meshes or scene.beams) or bond_plan is not None
             self._f_acc = wp.zeros(n if accumulate else 1, dtype=V)
             self._t_acc = wp.zeros(n if (accumulate and self.rotational) else 1, dtype=V)
+            self._team = None
+            if self.threads > 1:
+                # the split half list's per-sphere arrays (per-entry ones: _allocate_lists)
+                self._toff = wp.zeros(n, dtype=wp.int32)
+                self._tcnt = wp.zeros(n, dtype=wp.int32)
+                self._f_own = wp.zeros(n, dtype=V)
+                self._t_own = wp.zeros(n if self.rotational else 1, dtype=V)
+                self._ranges = split_ranges(n, self.threads)
+                self._team = ThreadTeam(self.threads)
+                log.info("wdem: the CPU step runs on %d threads", self.threads)
             extent = estimate["position"]
             if self.pooled:
                 extent = np.vstack([extent, *[src.cell_centres() for src in scene.injections]]

@@ -53,6 +53,11 @@ class ListsMixin:
                                           int(math.ceil(self.BACKUP_FRACTION * self.capacity))))
             else:
                 self.hist = self._dummy_v
+            if self.threads > 1:
+                # the split half list (wdem.step): transposed index and reactions, per entry
+                self._tidx = wp.zeros(self.capacity, dtype=wp.int32)
+                self._rf = wp.zeros(self.capacity, dtype=V)
+                self._rt = wp.zeros(self.capacity if self.rotational else 1, dtype=V)
         del old
         self._graph = None  # a captured step graph holds the old arrays
         log.debug("wdem: pair-list capacity %d", self.capacity)
@@ -117,8 +122,15 @@ class ListsMixin:
             wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
         wp.launch(nk.pair_shares, n, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share],
                   device=self.device)
+        if self.threads > 1:
+            self._transpose_rows()
         for feat in self.features:
             feat.after_rebuild(src)
+
+    def _transpose_rows(self) -> None:
+        """The split half list's transposed index of the rows (wdem.neighbors.transpose_rows)."""
+        wp.launch(self._nk.transpose_rows, 1, [self.off, self.cnt, self.nbr, self.status, self._toff, self._tcnt,
+                                               self._tidx], device=self.device)
 
     def resize_lists(self, capacity: int, backup: int | None = None) -> None:
         """Re-allocate the pair lists with ``capacity`` entries (and the history backup with

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from ..feature import Feature
 from ..neighbors import Status
 from ..step import StepConfig, make_step_kernels
+from .threads import ThreadPlan
 
 log = logging.getLogger("wdem")
 
@@ -60,11 +61,14 @@ class PipelineMixin:
             extra_forces=self.walls is not None or self.bonds is not None or self._user_forces,
             max_registers=self._max_registers,
             fast_math=self._fast_math and self.device.is_cuda,
+            split=self.threads > 1,
         )
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
+        self._graph = None  # a captured graph (or thread plan) holds the old kernels
 
-    def _launch_one(self, parity: int) -> None:
-        src, dst = self._bufs[parity], self._bufs[1 - parity]
+    def _launch_serial_head(self, src) -> None:
+        """The part of a step before the contact pass: book-keeping, sources, the list build when
+        due, walls and bonds (one thread, in this order)."""
         wp.launch(self._pre_step, 1, [self.status, self.n, self.bsort], device=self.device)
         for feat in self.features:
             feat.before_step(src)  # sources inject
@@ -72,6 +76,13 @@ class PipelineMixin:
         wp.capture_if(self._rebuild_flag, on_true=lambda: self._rebuild(src))
         for feat in self.features:
             feat.accumulate(src)  # walls, bonds: forces into ctx.forces / ctx.torques
+
+    def _launch_one(self, parity: int) -> None:
+        src, dst = self._bufs[parity], self._bufs[1 - parity]
+        if self._team is not None:  # the CPU on several threads (wdem.simulation.threads)
+            self._launch_threaded(parity, self._thread_plan())
+            return
+        self._launch_serial_head(src)
         f_ext = self._f_ext if self._external else self._dummy_v
         wp.launch(
             self._step_kernel,
@@ -94,6 +105,57 @@ class PipelineMixin:
         for feat in self.features:
             feat.after_step(dst)  # tied spheres follow their walls, orientations advance
 
+    def _thread_plan(self) -> "ThreadPlan":
+        """The threaded step's launches (wdem.simulation.threads), recorded once per set of arrays:
+        per parity the serial head and tail as captured CPU graphs (when graphs are on and no
+        feature is driven from the host) and the two passes' range launches."""
+        if self._graph is not None:
+            return self._graph
+        graphs = self.use_graph and not any(f.needs_host for f in self.features)
+        f_ext = self._f_ext if self._external else self._dummy_v
+        plan = ThreadPlan()
+        for parity in (0, 1):
+            src, dst = self._bufs[parity], self._bufs[1 - parity]
+            if graphs:
+                with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                    self._launch_serial_head(src)
+                plan.head.append(cap.graph)
+                with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                    for feat in self.features:
+                        feat.after_step(dst)
+                plan.tail.append(cap.graph)
+            pair, gather = [], []
+            for base, count in self._ranges:
+                pair.append(wp.launch(
+                    self._step_kernel, count,
+                    [src, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
+                     self.plane_n, self._params, self._table, self._dt_w, self.status, self._rf, self._rt,
+                     self._f_own, self._t_own, base],
+                    device=self.device, record_cmd=True).launch)
+                gather.append(wp.launch(
+                    self._integrate_kernel, count,
+                    [src, dst, self.props, self._f_acc, self._t_acc, self._toff, self._tcnt, self._tidx, self._rf,
+                     self._rt, self._f_own, self._t_own, f_ext, self.xref, self._gravity, self._dt_w,
+                     self._half_skin_sq, self.status, self._v_cap, base],
+                    device=self.device, record_cmd=True).launch)
+            plan.passes.append([pair, gather])
+        self._graph = plan
+        return plan
+
+    def _launch_threaded(self, parity: int, plan: "ThreadPlan") -> None:
+        """One step on several CPU threads: the serial head, the two range-parallel passes, the tail."""
+        src, dst = self._bufs[parity], self._bufs[1 - parity]
+        if plan.head:
+            wp.capture_launch(plan.head[parity])
+        else:
+            self._launch_serial_head(src)
+        self._team.run(plan.passes[parity])
+        if plan.tail:
+            wp.capture_launch(plan.tail[parity])
+        else:
+            for feat in self.features:
+                feat.after_step(dst)
+
     def _capture(self) -> None:
         # Kernels load during the capture itself (CPU, and CUDA drivers from 12.3 on; older
         # drivers load every module first, Warp's default there). Forcing that load everywhere
@@ -109,6 +171,14 @@ class PipelineMixin:
         parity = self._steps % 2
         k = 0
         host = [f for f in self.features if f.needs_host]
+        if self._team is not None:
+            # the CPU on several threads: a step at a time (host-driven walls updated before each)
+            plan = self._thread_plan()
+            for k in range(nsteps):
+                for p in host:
+                    p.host_step(self._steps + k)
+                self._launch_threaded((self._steps + k) % 2, plan)
+            return
         if host:
             # a Python callable drives a wall: the host updates it before every step (no graph)
             for k in range(nsteps):
@@ -153,6 +223,8 @@ class PipelineMixin:
         done = int(st[Status.STEPS])
         if st[Status.NAN_INDEX] < self.n:
             idx = int(st[Status.NAN_INDEX])
+            if self.threads > 1:
+                idx = self._first_non_finite(done, idx)
             self._steps = done
             raise FloatingPointError(
                 f"wdem: non-finite state at step {done} (t = {done * self.dt:.6g}) for sphere {idx}; "
@@ -194,6 +266,17 @@ class PipelineMixin:
         self.status.assign(st)
         self._graph = None
         return redo
+
+    def _first_non_finite(self, done: int, fallback: int) -> int:
+        """The smallest index of a sphere whose state after step ``done`` is not finite (on several
+        CPU threads the kernels' ``atomic_min`` of it is not thread-safe, so it is read here)."""
+        st = self._bufs[done % 2].numpy()
+        bad = np.zeros(self.n, dtype=bool)
+        for name in st.dtype.names:
+            col = st[name].reshape(self.n, -1)
+            bad |= ~np.isfinite(col).all(axis=1)
+        hits = np.flatnonzero(bad)
+        return int(hits[0]) if hits.size else fallback
 
     def invalidate_graph(self) -> None:
         """Drop the captured CUDA step graph: call after re-allocating or swapping a device array
@@ -281,6 +364,8 @@ class PipelineMixin:
             raise ValueError(f"restore_steps: steps must be >= 0, got {steps}")
         self._steps = steps
         self._graph = None
+        if self.threads > 1:
+            self._transpose_rows()  # the restored rows' transposed index (the split half list)
         if self.health is not None:
             self.health.baseline()  # the energy reference of the restored state
 

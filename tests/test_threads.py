@@ -1,0 +1,234 @@
+"""The CPU step on several threads (``Scene.build(threads=...)``, wdem.simulation.threads).
+
+Reference: the serial half list. The threaded step computes each sphere's total force with the
+same floating-point additions in the same order (wall and bond forces, the reactions of the
+lower-index rows in ascending order, the sphere's own row), so every result must be bitwise
+equal for 1, 2, 3 and 4 threads: ``np.array_equal`` on positions, velocities, spins and the
+contact history, no tolerance. The scenes cover what the threaded step treats differently:
+planes, rolling resistance and list rebuilds; mesh walls (forces accumulated before the pass);
+liquid bridges; bonds; a particle source (a pool of slots); snapshots, a pair list that
+overflows, a sphere whose state turns non-finite.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import threading
+
+import numpy as np
+import pytest
+
+import wdem
+from helpers import add_closed_box
+from wdem.simulation.threads import MIN_SPHERES_PER_THREAD, resolve_threads, split_ranges
+
+MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
+
+
+def shaken_box(n_side=10, seed=0, contact=None, **build):
+    """A dense box of 3-5 mm spheres with random velocities under gravity, six planes."""
+    rng = np.random.default_rng(seed)
+    pitch = 0.0105
+    g = (np.arange(n_side) + 0.5) * pitch
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    r = rng.uniform(0.003, 0.005, len(x))
+    v = rng.normal(0, 0.5, x.shape)
+    contact = contact or wdem.ContactModel(ndamp=0.2, tdamp=0.2, fric=0.4, fricr=0.01, normk=0.1)
+    scene = wdem.Scene(contact=contact)
+    scene.add_spheres(x, r, material=MAT, velocities=v)
+    add_closed_box(scene, n_side * pitch)
+    build.setdefault("half_list", True)
+    return scene.build(**build)
+
+
+def state_of(sim):
+    out = [sim.positions(), sim.velocities()]
+    if sim.rotational:
+        out.append(sim.angular_velocities())
+    if sim._history:
+        owner, pos = sim._row_entries()  # every row's entries in row order (capacity-independent)
+        out += [owner, sim.nbr.numpy()[pos], sim.hist.numpy()[pos].view(np.uint8)]
+    return out
+
+
+def assert_bitwise(a, b):
+    assert len(a) == len(b)
+    for p, q in zip(a, b):
+        assert np.array_equal(p, q)
+
+
+def test_threads_give_bitwise_the_serial_result_with_planes_rolling_and_rebuilds():
+    runs = {}
+    for threads in (1, 2, 3, 4):
+        sim = shaken_box(threads=threads, checks="off")
+        assert sim.threads == threads
+        sim.step(400)
+        assert sim.stats().list_builds > 3  # the shaken box rebuilds its lists several times
+        runs[threads] = state_of(sim)
+    for threads in (2, 3, 4):
+        assert_bitwise(runs[1], runs[threads])
+
+
+def test_threads_match_with_a_rotating_mesh_drum_and_hertz_mindlin():
+    import trimesh
+
+    drum = trimesh.creation.cylinder(radius=0.1, height=0.06, sections=24)
+    drum.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1, 0, 0]))
+    g = np.linspace(-0.05, 0.05, 9)
+    pos = np.array([[x, y, z] for x in g for y in (-0.015, 0.0, 0.015) for z in g - 0.02])
+    pos = pos[np.linalg.norm(pos[:, [0, 2]], axis=1) < 0.085]
+
+    def run(threads):
+        scene = wdem.Scene(gravity=(0, 0, -9.81), contact=wdem.HertzMindlin(restitution=0.5, fric=0.4, fricr=0.02))
+        scene.add_spheres(pos, 0.006, material=MAT)
+        scene.add_mesh(drum, coupling=wdem.SurfaceCoupling(fric_s=0.5, fric_d=0.05, damp=0.3),
+                       motion=wdem.RigidMotion(angular_velocity=2.0, axis=(0, 1, 0), center=(0, 0, 0)))
+        sim = scene.build(half_list=True, threads=threads, record_wall_forces=True)
+        sim.step(600)
+        return state_of(sim) + [sim.wall_load(0).force]
+
+    ref = run(1)
+    assert np.linalg.norm(ref[-1]) > 0.0  # the drum carries the spheres' weight
+    assert_bitwise(ref, run(2))
+    assert_bitwise(ref, run(4))
+
+
+def test_threads_match_with_liquid_bridges():
+    wet = wdem.ContactModel(ndamp=0.3, tdamp=0.3, fric=0.3, normk=0.1, cap=1, gamma=0.072, capvol=0.05, capang=0.2)
+    a = shaken_box(n_side=8, contact=wet, threads=1)
+    b = shaken_box(n_side=8, contact=wet, threads=2)
+    a.step(300)
+    b.step(300)
+    assert (a.hist.numpy()["wet"] != 0).any()
+    assert_bitwise(state_of(a), state_of(b))
+
+
+def test_threads_match_with_bonds_breaking():
+    # a bonded block falling on a floor (bond forces are accumulated before the contact pass)
+    g = np.arange(6) * 2.0
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + np.array([0.0, 0.0, 1.5])
+    mat = wdem.Material(density=1.0, youngs_modulus=1.0e3, poisson_ratio=0.25)
+
+    def run(threads):
+        scene = wdem.Scene(gravity=(0.0, 0.0, -50.0), contact=wdem.ContactModel(fric=0.3, ndamp=0.2, normk=200.0))
+        ids = scene.add_spheres(x, 1.0, mat)
+        scene.add_bonds(ids[:100], wdem.ElasticBond(1.0, 1.0, 1.0e-3, 1.0e-3, 3.0, 0.2))
+        scene.add_bonds(ids[100:], wdem.ParallelBond(1.0e3, 4.0e2, 2.0, 2.0, 1.0, 0.2, 0.01))
+        scene.add_plane()
+        sim = scene.build(half_list=True, threads=threads, checks="off")  # fragments fly off
+        sim.step(2500)
+        return state_of(sim) + [sim.bonds.broken_mask(), sim.bonds.bond_forces().force]
+
+    ref = run(1)
+    assert ref[-2].any()  # some bonds broke on impact
+    assert_bitwise(ref, run(3))
+
+
+def test_threads_match_with_a_particle_source():
+    def run(threads):
+        scene = wdem.Scene(gravity=(0, 0, -9.81), contact=wdem.ContactModel(ndamp=0.5, tdamp=0.3, fric=0.4))
+        scene.add_injection(center=(0, 0, 0.15), size=(0.1, 0.1), mass_rate=2.0, rmin=0.004, rmax=0.005,
+                            material=wdem.Material(density=2500.0, youngs_modulus=5e7, poisson_ratio=0.3),
+                            velocity=(0, 0, -0.5), t_begin=0.0, t_end=0.2, seed=3)
+        scene.add_plane((0, 0, 0), (0, 0, 1))
+        sim = scene.build(half_list=True, threads=threads)
+        sim.run(0.12)
+        return [sim.count, *state_of(sim)]
+
+    ref = run(1)
+    assert ref[0] > 100
+    assert_bitwise(ref, run(2))
+
+
+def test_snapshot_moves_between_thread_counts(tmp_path):
+    from wdem.io.snapshot import load_snapshot, save_snapshot
+
+    ref = shaken_box(n_side=8, threads=2)
+    ref.step(300)
+    a = shaken_box(n_side=8, threads=2)
+    a.step(150)
+    path = save_snapshot(a, tmp_path / "s.npz")
+    b = shaken_box(n_side=8, threads=1)
+    load_snapshot(b, path)
+    b.step(150)
+    c = shaken_box(n_side=8, threads=3)
+    load_snapshot(c, path)
+    c.step(150)
+    assert_bitwise(state_of(ref), state_of(b))
+    assert_bitwise(state_of(ref), state_of(c))
+
+
+def test_pair_list_overflow_on_threads_redoes_the_steps():
+    from wdem.neighbors import Status
+
+    ref = shaken_box(n_side=8, seed=2, threads=1)
+    ref.step(300)
+    sim = shaken_box(n_side=8, seed=2, threads=2)
+    sim._allocate_lists(16)  # too small: the next rebuild overflows, the lists grow, steps are redone
+    st = sim.status.numpy()
+    st[Status.REBUILD] = 1
+    sim.status.assign(st)
+    sim.step(300)
+    assert sim.capacity > 16 and sim.steps == 300
+    assert_bitwise(state_of(ref), state_of(sim))
+
+
+def test_a_non_finite_sphere_is_named_alike_on_any_thread_count():
+    messages = []
+    for threads in (1, 2):
+        sim = shaken_box(n_side=8, threads=threads, checks="off")
+        sim.step(20)
+        st = sim._bufs[sim.steps % 2].numpy()
+        st["v"][300] = np.nan
+        sim._bufs[sim.steps % 2].assign(st)
+        with pytest.raises(FloatingPointError, match="non-finite state") as err:
+            sim.step(40)
+        messages.append(str(err.value))
+    assert messages[0] == messages[1]
+
+
+def test_threads_none_uses_the_cores_for_large_scenes_only(monkeypatch):
+    import wdem.simulation.threads as th
+
+    monkeypatch.setattr(th, "available_cores", lambda: 8)
+    assert resolve_threads(None, 3 * MIN_SPHERES_PER_THREAD, True, True) == 3
+    assert resolve_threads(None, 100 * MIN_SPHERES_PER_THREAD, True, True) == 8
+    assert resolve_threads(None, 1000, True, True) == 1
+    assert resolve_threads(None, 10**6, False, False) == 1  # CUDA
+    assert resolve_threads(None, 10**6, True, False) == 1  # the CPU's gather schedule
+    sim = shaken_box(n_side=6)  # 216 spheres: one thread
+    assert sim.threads == 1 and sim._team is None
+
+
+@pytest.mark.parametrize("bad", [0, -2, 1.5, True, "2"])
+def test_threads_rejects_bad_values(bad):
+    with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+        shaken_box(n_side=4, threads=bad)
+
+
+def test_threads_need_the_cpu_and_the_half_list():
+    with pytest.raises(ValueError, match="needs the half-list schedule"):
+        shaken_box(n_side=4, threads=2, half_list=False)
+    with pytest.raises(ValueError, match="applies to device='cpu' only"):
+        resolve_threads(2, 1000, False, False)
+
+
+def test_split_ranges_cover_every_sphere_once():
+    for n, t in [(10, 3), (7, 7), (1000, 4), (5, 8)]:
+        ranges = split_ranges(n, t)
+        assert len(ranges) == t
+        covered = np.concatenate([np.arange(b, b + c) for b, c in ranges])
+        assert np.array_equal(covered, np.arange(n))
+
+
+def test_worker_threads_end_with_their_simulation():
+    gc.collect()  # simulations of earlier tests end first
+    before = threading.active_count()
+    for _ in range(3):
+        sim = shaken_box(n_side=4, threads=3)
+        sim.step(5)
+        assert threading.active_count() >= before + 2
+        del sim
+        gc.collect()
+    assert threading.active_count() == before
