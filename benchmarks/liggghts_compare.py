@@ -1,6 +1,14 @@
-"""wdem against LIGGGHTS on the same settled bed, same machine, one process each (SPEC 9).
+"""wdem against LIGGGHTS on the same settled bed, same machine, one process each.
 
     python benchmarks/liggghts_compare.py --side 30 --steps 2000 --repeat 3
+
+All cores (``--threads T``): wdem builds with ``threads=T`` (:mod:`wdem.simulation.threads`) and
+LIGGGHTS runs as T MPI ranks (``mpirun -np T``) with ``processors T 1 1``: the bed is a square
+column, so slabs across x balance the ranks (LIGGGHTS' default grid put the whole bed on one
+rank of two). wdem on one thread and LIGGGHTS on one rank are timed in the same run, for the
+parallel efficiencies::
+
+    python benchmarks/liggghts_compare.py --side 30 --steps 2000 --repeat 5 --threads 2 --bed-cache bed30.npz
 
 Needs ``liggghts`` on the PATH (Debian package ``liggghts``). The bed (bed.py) is
 settled once with wdem and written as a LIGGGHTS data file; then both codes run
@@ -55,7 +63,8 @@ import numpy as np  # noqa: E402
 import warp as wp  # noqa: E402
 
 import wdem  # noqa: E402
-from bed import E, NU, RHO, bed_scene, contacts_per_sphere, lattice, settled_bed  # noqa: E402
+from wdem.simulation.threads import available_cores  # noqa: E402
+from bed import E, NU, RHO, bed_scene, contacts_per_sphere, lattice, settled_bed_cached  # noqa: E402
 from records import append_jsonl
 
 DECK = """atom_style granular
@@ -102,13 +111,18 @@ def write_data(path: str, x: np.ndarray, r: np.ndarray, v: np.ndarray, box: floa
                 f.write(f"{i + 1} {vv[0]:.9g} {vv[1]:.9g} {vv[2]:.9g} {ww[0]:.9g} {ww[1]:.9g} {ww[2]:.9g}\n")
 
 
-def liggghts_rate(workdir: str, n: int, steps: int, box: float) -> float:
+def liggghts_rate(workdir: str, n: int, steps: int, box: float, ranks: int = 1) -> float:
     deck = os.path.join(workdir, "in.timed")
+    text = DECK.format(data=os.path.join(workdir, "bed.data"), L=box, steps=steps)
+    cmd = ["liggghts", "-in", deck, "-log", "none", "-echo", "none"]
+    if ranks > 1:
+        # slabs across x (the bed is a square column); must precede read_data
+        text = text.replace("read_data", f"processors {ranks} 1 1\nread_data", 1)
+        cmd = ["mpirun", "-np", str(ranks), "--allow-run-as-root", "--oversubscribe"] + cmd
     with open(deck, "w") as f:
-        f.write(DECK.format(data=os.path.join(workdir, "bed.data"), L=box, steps=steps))
-    out = subprocess.run(["liggghts", "-in", deck, "-log", "none", "-echo", "none"], cwd=workdir,
-                         capture_output=True, text=True, check=True).stdout
-    m = re.search(r"Loop time of ([0-9.eE+-]+) on 1 procs", out)
+        f.write(text)
+    out = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True, check=True).stdout
+    m = re.search(rf"Loop time of ([0-9.eE+-]+) on {ranks} procs", out)
     if not m:
         raise RuntimeError("no 'Loop time' in LIGGGHTS output:\n" + out[-2000:])
     return n * steps / float(m.group(1))
@@ -345,7 +359,10 @@ def main(argv=None) -> dict:
                     help="settling time [s]: hooke, wdem at dt = 1e-4 (default 0.4); hertz, LIGGGHTS (default 0.6)")
     ap.add_argument("--json", default=None)
     ap.add_argument("--model", choices=("hooke", "hertz"), default="hooke")
-    ap.add_argument("--bed-cache", default=None, help="hertz: .npz cache of the LIGGGHTS-settled bed")
+    ap.add_argument("--bed-cache", default=None,
+                    help=".npz cache of the settled bed (hooke: settled by wdem; hertz: by LIGGGHTS)")
+    ap.add_argument("--threads", type=int, default=1,
+                    help="hooke: wdem threads and LIGGGHTS MPI ranks (one thread and one rank are timed too)")
     ap.add_argument("--compare-steps", type=int, default=2000,
                     help="hertz: steps from the bed before comparing coordination number and floor force")
     ap.add_argument("--liggghts-only", action="store_true", help="hertz: the LIGGGHTS side alone")
@@ -359,29 +376,44 @@ def main(argv=None) -> dict:
     if args.model == "hertz":
         return hertz_main(args)
     wp.config.quiet = True
-    x, rad, box, v, w = settled_bed(args.side, settle_time=0.4 if args.settle is None else args.settle, fricr=0.0)
+    x, rad, box, v, w = settled_bed_cached(args.side, "cpu", 0.4 if args.settle is None else args.settle, 0.0,
+                                           args.bed_cache)
     x = x.astype(np.float64)
     v = v.astype(np.float64)
     work = tempfile.mkdtemp(prefix="wdem_lig_")
     write_data(os.path.join(work, "bed.data"), x, rad, v, box)
-    sim = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=0.0).build(dt=1e-5)
-    sim.step(200)
-    w_rates, l_rates = [], []
+    threads = max(1, args.threads)
+    sims = {t: bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=0.0).build(dt=1e-5, threads=t)
+            for t in sorted({1, threads})}
+    for sim in sims.values():
+        sim.step(200)
+    w_rates = {t: [] for t in sims}
+    l_rates = {r: [] for r in sorted({1, threads})}
     for _ in range(args.repeat):
-        t = time.perf_counter()
-        sim.step(args.steps)
-        w_rates.append(sim.n * args.steps / (time.perf_counter() - t))
-        l_rates.append(liggghts_rate(work, len(x), args.steps, box))
+        for t, sim in sims.items():
+            start = time.perf_counter()
+            sim.step(args.steps)
+            w_rates[t].append(sim.n * args.steps / (time.perf_counter() - start))
+        for r in l_rates:
+            l_rates[r].append(liggghts_rate(work, len(x), args.steps, box, ranks=r))
     res = {
         "n": len(x),
         "steps": args.steps,
+        "threads": threads,
+        "cores": available_cores(),
         "contacts_per_sphere": contacts_per_sphere(x, rad),
-        "wdem_particle_steps_per_s": statistics.median(w_rates),
-        "liggghts_particle_steps_per_s": statistics.median(l_rates),
-        "wdem_rates": w_rates,
-        "liggghts_rates": l_rates,
+        "wdem_particle_steps_per_s": statistics.median(w_rates[threads]),
+        "liggghts_particle_steps_per_s": statistics.median(l_rates[threads]),
+        "wdem_rates": w_rates[threads],
+        "liggghts_rates": l_rates[threads],
     }
     res["ratio_wdem_over_liggghts"] = res["wdem_particle_steps_per_s"] / res["liggghts_particle_steps_per_s"]
+    if threads > 1:
+        w1, l1 = statistics.median(w_rates[1]), statistics.median(l_rates[1])
+        res.update(wdem_one_thread=w1, liggghts_one_rank=l1, wdem_speedup=res["wdem_particle_steps_per_s"] / w1,
+                   liggghts_speedup=res["liggghts_particle_steps_per_s"] / l1,
+                   wdem_parallel_efficiency=res["wdem_particle_steps_per_s"] / w1 / threads,
+                   ratio_one_core=w1 / l1)
     print(json.dumps(res, indent=1))
     append_jsonl(args.json, res)
     shutil.rmtree(work, ignore_errors=True)

@@ -482,9 +482,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique", enable_backward=False)
     def transpose_rows(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
                        status: wp.array(dtype=wp.int32), toff: wp.array(dtype=wp.int32),
-                       tcnt: wp.array(dtype=wp.int32), tidx: wp.array(dtype=wp.int32)):
-        # one thread (half lists, the split step of wdem.step): for each sphere j the entries k of the
-        # lower-index rows that name it, in ascending owner order: tidx[toff[j] : toff[j] + tcnt[j]]
+                       tcnt: wp.array(dtype=wp.int32), tpos: wp.array(dtype=wp.int32)):
+        # one thread (half lists, the split step of wdem.step): the entries k of the lower-index rows
+        # that name sphere j get the slots toff[j] .. toff[j] + tcnt[j] of the transposed layout, in
+        # ascending owner order (tpos[k]; plane entries get none)
         if status[Status.OVERFLOW] != 0:
             return
         n = toff.shape[0]
@@ -506,7 +507,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             for k in range(start, start + cnt[i]):
                 j = nbr[k]
                 if j < n:
-                    tidx[toff[j] + tcnt[j]] = k
+                    tpos[k] = toff[j] + tcnt[j]
                     tcnt[j] = tcnt[j] + 1
 
     ks = SimpleNamespace()

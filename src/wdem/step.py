@@ -14,8 +14,8 @@ Two schedules of the same physics (``StepConfig.half_list``):
 - split half list (``StepConfig.split``, the CPU on several threads,
   :mod:`wdem.simulation.threads`): the same half list in two passes that each write only
   their own spheres and entries, so index ranges of spheres run on concurrent threads. The
-  pair pass stores each entry's reaction on ``j`` (``rf[k] = -f_ij``, ``rt[k] = t_j``) and
-  each row's own sum; the gather pass adds, per sphere, the accumulated wall and bond forces,
+  pair pass stores each entry's reaction on ``j`` (force ``-f_ij`` and torque ``t_j``, one
+  record per entry in its slot of a transposed layout) and each row's own sum; the gather pass adds, per sphere, the accumulated wall and bond forces,
   the reactions of the entries naming it (a transposed index built at each list build, in
   ascending owner order) and its own row sum, then integrates. That is the serial half
   list's order of additions term by term, so the results are bitwise those of one thread.
@@ -45,9 +45,21 @@ from .coupling.plane import make_plane_functions
 from .interactions.capillary import make_capillary_functions
 from .interactions.law import LawKey, law_functions
 from .neighbors import SHARE_SATURATED, Status
-from .particles import ParticleTypes, particle_functions
+from .particles import ParticleTypes, make_struct, particle_functions
 
-__all__ = ["StepConfig", "make_step_kernels"]
+__all__ = ["StepConfig", "make_step_kernels", "reaction_type"]
+
+
+@lru_cache(maxsize=None)
+def reaction_type(types: ParticleTypes):
+    """The split half list's per-entry record: the reaction force on the row's neighbour ``j``
+    (``f`` [force]) and, with rotation, its torque (``t`` [force length]); one record per entry
+    keeps the pair pass's scattered write and the gather's read to one place."""
+    fields = {"f": types.V}
+    if types.rotational:
+        fields["t"] = types.V
+    tag = f"{'f32' if types.F is wp.float32 else 'f64'}_{'rot' if types.rotational else 'pt'}"
+    return make_struct(f"Reaction_{tag}", fields)
 
 
 @dataclass(frozen=True)
@@ -233,6 +245,8 @@ def make_step_kernels(cfg: StepConfig):
 
     half = cfg.half_list
     split = cfg.split and half
+    Reaction = reaction_type(types)
+    RB = Reaction if split else V  # the reaction buffer's type (the serial kernels pass f_acc, unused)
 
     @wp.func
     def take_accumulated(i: int, f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V)):
@@ -264,7 +278,7 @@ def make_step_kernels(cfg: StepConfig):
         k: int, j: int, s: State, p: Props, dxj: V, reach_j: F, deg_i: int, src: wp.array(dtype=State),
         props: wp.array(dtype=Props), deg: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8),
         hist: wp.array(dtype=H), prm: Params, table: wp.array(dtype=Params), dt: F, f_acc: wp.array(dtype=V),
-        t_acc: wp.array(dtype=V),
+        t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
     ):
         """Row entry k of sphere i: sphere j, dx = x_i - x_j, reach = r_i + r_j. Force and torque on i;
         the history is updated (half list: the reaction is scattered onto j)."""
@@ -282,9 +296,12 @@ def make_step_kernels(cfg: StepConfig):
         if wp.static(history):
             hist[k] = h
         if wp.static(split):
-            f_acc[k] = -fij  # split: f_acc, t_acc are the per-entry reaction buffers rf, rt
+            # split: the reaction, in its slot of the transposed layout
+            r = Reaction()
+            r.f = -fij
             if wp.static(rot):
-                t_acc[k] = tj
+                r.t = tj
+            rbuf[tpos[k]] = r
         elif wp.static(half):
             wp.atomic_add(f_acc, j, -fij)
             if wp.static(rot):
@@ -297,17 +314,19 @@ def make_step_kernels(cfg: StepConfig):
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32),
         nbr: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=H),
         plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
-        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V),
+        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
     ):
         """Force and torque on sphere i (state s, properties p) from the entries of its row, summed
-        in row order; the history is updated (half list: reactions scattered, or stored per entry)."""
+        in row order; the history is updated (half list: reactions scattered onto the accumulators;
+        split: stored in the transposed layout, slot tpos[k])."""
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
         start = off[i]
         deg_i = deg[i]
         n = src.shape[0]
         end = start + cnt[i]
-        for k in range(start, end):
+        k = start
+        while k < end:  # (a while loop: Warp's CPU code runs it faster than a dynamic range)
             j = nbr[k]
             if wp.static(n_planes > 0) and j >= n:
                 # plane j - N (its entries come last in the row; only free spheres have them)
@@ -328,7 +347,7 @@ def make_step_kernels(cfg: StepConfig):
                         near = d2 < reach_t * reach_t
                 if wp.static(cap) or near:
                     fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
-                                         f_acc, t_acc)
+                                         f_acc, t_acc, tpos, rbuf)
                     f += fij
                     t += ti
                 else:
@@ -336,9 +355,12 @@ def make_step_kernels(cfg: StepConfig):
                         hist[k] = H()  # apart: the spring is gone
                     if wp.static(split):
                         # no reaction: -0, the identity of floating-point addition (bitwise the serial sum)
-                        f_acc[k] = wp.neg(V(zero, zero, zero))
+                        r = Reaction()
+                        r.f = wp.neg(V(zero, zero, zero))
                         if wp.static(rot):
-                            t_acc[k] = wp.neg(V(zero, zero, zero))
+                            r.t = wp.neg(V(zero, zero, zero))
+                        rbuf[tpos[k]] = r
+            k += 1
         return f, t
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=cfg.max_registers or None,
@@ -382,7 +404,7 @@ def make_step_kernels(cfg: StepConfig):
                 dst[i] = s
                 return
         f, t = row_sum(i, s, p, src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm, table, dt,
-                       f_acc, t_acc)
+                       f_acc, t_acc, nbr, f_acc)  # (tpos, rbuf: unused without the split)
         if wp.static(half):
             wp.atomic_add(f_acc, i, f)
             if wp.static(rot):
@@ -418,8 +440,8 @@ def make_step_kernels(cfg: StepConfig):
             table: wp.array(dtype=Params),
             dt: F,
             status: wp.array(dtype=wp.int32),
-            rf: wp.array(dtype=V),
-            rt: wp.array(dtype=V),
+            tpos: wp.array(dtype=wp.int32),
+            rbuf: wp.array(dtype=RB),
             f_own: wp.array(dtype=V),
             t_own: wp.array(dtype=V),
             base: int,
@@ -430,7 +452,7 @@ def make_step_kernels(cfg: StepConfig):
             if status[Status.HALT] != 0:
                 return
             f, t = row_sum(i, src[i], props[i], src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm,
-                           table, dt, rf, rt)
+                           table, dt, f_own, f_own, tpos, rbuf)  # (f_acc, t_acc: unused)
             f_own[i] = f
             if wp.static(rot):
                 t_own[i] = t
@@ -444,9 +466,7 @@ def make_step_kernels(cfg: StepConfig):
             t_acc: wp.array(dtype=V),
             toff: wp.array(dtype=wp.int32),
             tcnt: wp.array(dtype=wp.int32),
-            tidx: wp.array(dtype=wp.int32),
-            rf: wp.array(dtype=V),
-            rt: wp.array(dtype=V),
+            rbuf: wp.array(dtype=RB),
             f_own: wp.array(dtype=V),
             t_own: wp.array(dtype=V),
             f_ext: wp.array(dtype=V),
@@ -470,12 +490,14 @@ def make_step_kernels(cfg: StepConfig):
             t = V(zero, zero, zero)
             if wp.static(cfg.extra_forces):
                 f, t = take_accumulated(i, f_acc, t_acc)  # walls, bonds (+0 otherwise: the same sums)
-            start = toff[i]
-            for e in range(start, start + tcnt[i]):
-                k = tidx[e]
-                f += rf[k]
+            e = toff[i]
+            end = e + tcnt[i]
+            while e < end:
+                r = rbuf[e]
+                f += r.f
                 if wp.static(rot):
-                    t += rt[k]
+                    t += r.t
+                e += 1
             f += f_own[i]
             if wp.static(rot):
                 t += t_own[i]

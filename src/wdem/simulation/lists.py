@@ -11,6 +11,7 @@ import numpy as np
 import warp as wp
 
 from ..neighbors import Status, cell_grid_type
+from ..step import reaction_type
 
 log = logging.getLogger("wdem")
 
@@ -55,9 +56,8 @@ class ListsMixin:
                 self.hist = self._dummy_v
             if self.threads > 1:
                 # the split half list (wdem.step): transposed index and reactions, per entry
-                self._tidx = wp.zeros(self.capacity, dtype=wp.int32)
-                self._rf = wp.zeros(self.capacity, dtype=V)
-                self._rt = wp.zeros(self.capacity if self.rotational else 1, dtype=V)
+                self._tpos = wp.zeros(self.capacity, dtype=wp.int32)
+                self._rbuf = wp.zeros(self.capacity, dtype=reaction_type(self.types))
         del old
         self._graph = None  # a captured step graph holds the old arrays
         log.debug("wdem: pair-list capacity %d", self.capacity)
@@ -130,7 +130,7 @@ class ListsMixin:
     def _transpose_rows(self) -> None:
         """The split half list's transposed index of the rows (wdem.neighbors.transpose_rows)."""
         wp.launch(self._nk.transpose_rows, 1, [self.off, self.cnt, self.nbr, self.status, self._toff, self._tcnt,
-                                               self._tidx], device=self.device)
+                                               self._tpos], device=self.device)
 
     def resize_lists(self, capacity: int, backup: int | None = None) -> None:
         """Re-allocate the pair lists with ``capacity`` entries (and the history backup with

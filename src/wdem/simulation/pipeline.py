@@ -129,13 +129,13 @@ class PipelineMixin:
                 pair.append(wp.launch(
                     self._step_kernel, count,
                     [src, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
-                     self.plane_n, self._params, self._table, self._dt_w, self.status, self._rf, self._rt,
+                     self.plane_n, self._params, self._table, self._dt_w, self.status, self._tpos, self._rbuf,
                      self._f_own, self._t_own, base],
                     device=self.device, record_cmd=True).launch)
                 gather.append(wp.launch(
                     self._integrate_kernel, count,
-                    [src, dst, self.props, self._f_acc, self._t_acc, self._toff, self._tcnt, self._tidx, self._rf,
-                     self._rt, self._f_own, self._t_own, f_ext, self.xref, self._gravity, self._dt_w,
+                    [src, dst, self.props, self._f_acc, self._t_acc, self._toff, self._tcnt, self._rbuf,
+                     self._f_own, self._t_own, f_ext, self.xref, self._gravity, self._dt_w,
                      self._half_skin_sq, self.status, self._v_cap, base],
                     device=self.device, record_cmd=True).launch)
             plan.passes.append([pair, gather])
