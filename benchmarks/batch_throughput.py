@@ -15,7 +15,7 @@ calibration generation). Timed, after a warm-up that captures the step graphs:
 
 ``--repeat`` rounds alternate batch and sequential (same process, same simulations; the order
 swaps every round), and the medians are reported: the median over rounds of the ratio
-``batch / sequential`` of wall times is the CPU acceptance figure (a batch no slower per variant
+``batch / sequential`` of wall times is the CPU figure of merit (a batch no slower per variant
 than K single runs). Rates count every sphere
 slot of every variant per step.
 """

@@ -1,4 +1,4 @@
-"""Step rate of a bonded block (issue 7): particle-steps per second.
+"""Step rate of a bonded block: particle-steps per second.
 
     python benchmarks/bonds_bench.py --device cpu --n 10000
     python benchmarks/bonds_bench.py --device cuda:0 --n 1000000

@@ -1,4 +1,4 @@
-"""Same scene on two devices (issue 2 acceptance 7) and run-to-run determinism (acceptance 9).
+"""Same scene on two devices (results agree) and run-to-run determinism (runs repeat bitwise).
 
     python benchmarks/cpu_vs_cuda.py --device cpu --out cpu.npz
     python benchmarks/cpu_vs_cuda.py --device cuda:0 --out cuda.npz

@@ -6,8 +6,8 @@
 # NEWTON=1 (the wdem-Newton coupling's cost, 1e5 spheres on a 1e4-vertex cloth), ANALYSIS=1
 # (sim.contacts() and coarse graining on a 1M bed), HEALTH=1 (the health checks' cost, 1M bed), COST=1
 # (the resolved contact scheme against the plain one on the 1M bed).
-# Issue 3 on an H100 (each under 10 minutes):
-#   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh             # acceptance 3 (3e9 at 1M), RESULTS.md
+# Throughput on an H100 (each under 10 minutes):
+#   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh             # the 3e9 target at 1M, RESULTS.md
 #   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh    # the 1e7 figure (settling takes minutes)
 #   NAIVE=1 SIDES="" bash benchmarks/gpu_run.sh                       # the plain-Warp floor
 # (SETTLE: the bed's settling time [s], default 0.4 x SIDE / 30; ORDER: sphere listings to time,

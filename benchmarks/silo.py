@@ -1,4 +1,4 @@
-"""Silo benchmark (issue 4 acceptance 8): spheres in a triangle-mesh silo, wall cost vs particle cost.
+"""Silo benchmark: spheres in a triangle-mesh silo, wall cost vs particle cost.
 
 A closed cylindrical silo (radius 0.25 m, flat floor) tessellated into about
 ``--triangles`` triangles holds ``--n`` spheres (r = 5 mm, the settled-bed material of

@@ -1,4 +1,4 @@
-"""Throughput with a particle source running vs the same scene without one (issue 6 acceptance 6).
+"""Throughput with a particle source running vs the same scene without one.
 
 The settled bed of ``bed.py`` (SIDE^3 spheres, friction with history) is stepped for
 ``--steps`` steps as it is and with a source above it (a rectangle over the bed

@@ -79,8 +79,9 @@ def drop_apexes(k: float, m: float, z: float, gap0: float, g: float, n: int, cla
 
 
 def capillary_force(gamma: float, capvol: float, capang: float, r1: float, r2: float | None, s: float):
-    """Liquid-bridge force [N] at surface gap ``s`` (SPEC 2, paper eqs. 7-9, Rabinovich et al. 2005),
-    ``r2=None`` for a wall (r_bar = 2 r1, the sphere's own bridge volume); returns (F, s_crit)."""
+    """Liquid-bridge force [N] at surface gap ``s`` (paper eqs. 7-9, Karajan et al., as read with
+    Rabinovich et al. 2005), ``r2=None`` for a wall (r_bar = 2 r1, the sphere's own bridge
+    volume); returns (F, s_crit)."""
     if r2 is None:
         rbar, vol = 2.0 * r1, 4.0 / 3.0 * math.pi * r1**3 * capvol / 10.0
     else:

@@ -291,7 +291,7 @@ def _section_force_against_weight(sim, box):
 
 
 def test_vertical_stress_is_the_weight_above_in_a_wider_bed():
-    # the acceptance's 2%, in the core of a bed 20 spheres wide (4,000 spheres), away from the side
+    # the project's target of 2%, in the core of a bed 20 spheres wide (4,000 spheres), away from the side
     # walls by two diameters. A static frictional packing is hyperstatic: how the load splits between
     # the core and the outer shell depends on the packing's history (Janssen-like arching one way or
     # the other). In the 10-wide bed of the other tests the core's deviation from the weight above

@@ -1,10 +1,10 @@
-"""A polydisperse bed settles on a plane (issue 2 acceptance 5).
+"""A polydisperse bed settles on a plane.
 
 2000 spheres with radius ratio 3:1 (100 of 15 mm, 1900 of 5 mm: 58% / 42% of the
 volume) are poured from a loose random column (30% solid) onto a plane inside four side
-walls, with the issue's example contact model (NDAMP 0.7, TDAMP 0.4, FRIC 0.41, FRICR
+walls, with the README's example contact model (NDAMP 0.7, TDAMP 0.4, FRIC 0.41, FRICR
 0.001) except NORMK = 0.1 (with E = 5e6 Pa and NORMK = 0.01 a sphere arriving at 2 m/s
-would overlap the floor by half its radius). Criteria (the issue's): the kinetic energy
+would overlap the floor by half its radius). Criteria (the project's targets): the kinetic energy
 (translational + rotational) falls below 1e-6 of its peak and stays there for a
 further 0.5 s; no sphere centre ever crosses the plane (checked every 10 ms). Impact
 overlaps: a lone sphere landing at v has d / r = v sqrt(rho / (NORMK kappa)) = 0.15 at

@@ -1,4 +1,4 @@
-"""Bonded particles (issue 7): BDFORM 1 parallel bonds, BDFORM 2 elastic bonds, pre-cracks.
+"""Bonded particles (paper 2.4): BDFORM 1 parallel bonds, BDFORM 2 elastic bonds, pre-cracks.
 
 References per test are stated in each docstring. Driving: a sphere made heavy (mass and
 inertia 1e12 times the bond's scale) moves at a prescribed constant velocity or spin: the bond

@@ -1,6 +1,6 @@
-"""Capillary bridges, CAP = 1 (issue 5 acceptance 1-5).
+"""Capillary bridges, CAP = 1.
 
-Reference: the SPEC's reading of the paper's eqs. 7-9 (Rabinovich et al. 2005), written
+Reference: our reading of the paper's eqs. 7-9 (Karajan et al.; Rabinovich et al. 2005), written
 out independently below in float64:
 V = 4/3 pi (r1^3 + r2^3) CAPVOL / 10, s_crit = (1 + CAPANG/2) V^(1/3),
 r_bar = 2 r1 r2 / (r1 + r2), F = 2 pi GAMMA r_bar cos(CAPANG) / (1 + s / (2 d_sp)),
@@ -9,7 +9,7 @@ r_bar = 2 r1 r2 / (r1 + r2), F = 2 pi GAMMA r_bar cos(CAPANG) / (1 + s / (2 d_sp
 The force is measured kinematically: one sphere fixed, the other at rest at the prescribed
 gap; after one step of dt its velocity is dt F / m (no gravity, no contact). In float32
 the kernel's arithmetic and the velocity read-back are good to ~1e-6 relative, so the
-issue's 1e-4 is a real check of the formula.
+project's tolerance of 1e-4 is a real check of the formula.
 """
 
 import math
@@ -201,7 +201,7 @@ def test_wet_sand_pile_stands_steeper_than_dry():
 
 @pytest.mark.slow  # heavy (a minute or more on 2 cores); the presets' bridges run in CI in the hanging-sphere and pull-off tests
 def test_funnel_example_runs(tmp_path):
-    # issue 5 acceptance 6: the example runs at a tiny size and writes its plot and numbers
+    # the funnel example runs at a tiny size and writes its plot and numbers
     import json
     import subprocess
     import sys

@@ -1,4 +1,4 @@
-"""Chung & Ooi (2011) benchmark impacts with spin (issue 2 acceptance 4).
+"""Chung & Ooi (2011) benchmark impacts with spin.
 
 Test 6: a sphere spinning at w0 about a horizontal axis hits a rigid plane with normal
 speed vn and no tangential velocity. Test 7: two identical spheres collide head on with
@@ -14,7 +14,7 @@ is FRIC times the normal impulse, J_n = m* (1 + e) v_rel,n. For a solid sphere
   two spheres spinning in opposite senses: the contact points move together, no slip,
       velocities and spins are unchanged apart from the normal rebound.
 Gross sliding holds when w0 r > 7/2 FRIC (1 + e) vn (all cases below have margin >= 4x).
-e is the normal law's restitution (NDAMP = 0: e = 1). Tolerance 2% (the issue's).
+e is the normal law's restitution (NDAMP = 0: e = 1). Tolerance 2% (the project's target).
 Material and sizes after Chung & Ooi (aluminium oxide: E = 3.8e11 Pa, nu = 0.23,
 rho = 4000 kg/m^3, r = 2.55 mm; their friction 0.092).
 """

@@ -1,10 +1,9 @@
-"""Paper Fig. 2: a sphere dropped from 1 m onto a fixed sphere, for several NDAMP
-(issue 2 acceptance 2).
+"""Paper Fig. 2: a sphere dropped from 1 m onto a fixed sphere, for several NDAMP.
 
 Reference: the first three apex heights from the 1-D ODE of the same force law
 (clamped linear spring-dashpot, eq. 3-5, the fixed sphere acting with infinite mass so
 m* = m) with gravity during flight and contact (helpers.drop_apexes, scipy rtol 1e-11).
-Tolerance 2% (the issue's). Each contact is resolved with 400 steps: h3 ~ e^6 magnifies
+Tolerance 2% (the project's target). Each contact is resolved with 400 steps: h3 ~ e^6 magnifies
 the per-contact error of e six-fold, the error is first order in dt and depends on where
 touch-down falls within a step; at 100 steps per contact h3 is off by up to 3.4% over
 touch-down phases (benchmarks/speed_vs_error.md). Heights are read every 80 steps, where

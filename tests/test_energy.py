@@ -1,10 +1,10 @@
-"""Energy conservation of an undamped, frictionless gas in a closed box (issue 2 acceptance 3).
+"""Energy conservation of an undamped, frictionless gas in a closed box.
 
 Reference: with NDAMP = 0 and FRIC = 0 the system is conservative, so the total energy
 E = sum 1/2 m v^2 + sum_contacts 1/2 Kn d^2 is constant up to the integrator's
 bounded (non-secular) error. Velocities are at half steps; the kinetic energy is
 evaluated with v_n = (v_{n-1/2} + v_{n+1/2}) / 2 from two consecutive steps.
-Criterion: drift |E(t) - E(0)| / E(0) < 0.5% over 20000 steps (the issue's), at
+Criterion: drift |E(t) - E(0)| / E(0) < 0.5% over 20000 steps (the project's target), at
 dt = 0.1 of the critical-step estimate (31 steps per contact). The error of each
 collision is O((omega dt)^2) of its energy and does not cancel exactly; the drift of this
 chaotic gas varies with the trajectory: 0.1-0.7% at 0.2 of the estimate (the default),

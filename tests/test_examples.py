@@ -46,7 +46,7 @@ def test_hopper_example_runs(tmp_path):
 
 @pytest.mark.slow
 def test_hopper_discharge_rate_in_beverloo_band(tmp_path):
-    # issue 9 acceptance: at the default size (D = 6 d) the steady discharge rate lies between the
+    # at the default size (D = 6 d) the steady discharge rate lies between the
     # Beverloo correlation at the band's extremes, C = 0.55, k = 1.6 and C = 0.65, k = 1.3, with
     # the measured bulk density of the fill. The band is the tolerance: it is what the correlation
     # claims for real granular materials. The rate is fitted over the discharge of 10-50% of the

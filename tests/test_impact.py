@@ -1,10 +1,10 @@
-"""Two-sphere head-on impact (SPEC 8, issue 2 acceptance 1 and 6).
+"""Two-sphere head-on impact: restitution and contact duration.
 
 Reference: the linear spring-dashpot normal law of wdem.interactions.linear.
 - clamped (default): restitution and force duration from the ODE m* x'' = -max(Kn x + Dn x', 0)
   solved with scipy (rtol 1e-11);
 - unclamped: e = exp(-pi z / sqrt(1 - z^2)) and duration pi / omega_d.
-Tolerances: the issue's 1% (restitution) and 2% (duration); the duration is measured to
+Tolerances: the project's targets, 1% (restitution) and 2% (duration); the duration is measured to
 one step. The dashpot makes the error first order in dt (the velocity it sees lags half a
 step, and the force jumps at touch-down, wherever that falls within a step), and ln e
 is proportional to the damping, so the relative error of e grows like |ln e|: 400 steps

@@ -11,7 +11,7 @@ to its zero crossings; its restitution from the velocities after the contact.
 Each case runs the same impact at ``PHASES`` touch-down phases (the first touch placed at
 k / PHASES of a step, every phase one independent pair or sphere of one scene) at the default
 step (``dt=None``: 0.2 of the critical estimate, about 16 steps per contact). Tolerances (the
-acceptance of the scheme): restitution within 1% on average over the phases and 2% in the worst
+scheme's accuracy targets): restitution within 1% on average over the phases and 2% in the worst
 phase, duration within 1% on average. The plain scheme misses these by 3-30x (first order:
 ``benchmarks/speed_vs_error.md``), so the tests fail if the resolution is lost. The plain
 (unclamped) linear law at NDAMP 0.9 rebounds at e = 1.5e-3; its error is given in absolute

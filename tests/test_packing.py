@@ -255,11 +255,11 @@ def test_reference_signed_distance_on_a_box():
     np.testing.assert_allclose(reference_signed_distance(box, p), exact, atol=1e-9)
 
 
-# ---------------------------------------------------------------- acceptance 1-3: inside, no overlap, fractions
+# ---------------------------------------------------------------- inside, no overlap, fractions
 
 @pytest.mark.parametrize("which", ["dense_mono", "lattice_mono", "dense_mix"])
 def test_spheres_inside_and_apart(which, cylinder, request):
-    """Acceptance 1 and 2 on a 64-sided cylinder: every sphere protrudes through the mesh
+    """Inside and apart, on a 64-sided cylinder: every sphere protrudes through the mesh
     by at most 1% of its radius (reference signed distance), and no two overlap by more
     than 1e-3 of the smaller radius (float64 KD-tree). Both bounds are the guarantees of
     ``fill``; the lattice keeps spheres to within 0.1% of the radius (its clip tolerance)."""
@@ -272,7 +272,7 @@ def test_spheres_inside_and_apart(which, cylinder, request):
 
 def test_dense_interior_fraction(dense_mono):
     """Dense packing of equal spheres, cylinder: the solid fraction of the core box two
-    diameters (4 radii) off every wall, measured exactly, is at least 0.62 (the issue's
+    diameters (4 radii) off every wall, measured exactly, is at least 0.62 (the project's
     bound, between random loose packing, about 0.60, and random close packing, 0.64)
     and at most 0.66 (no random packing is denser: the measure is sound)."""
     x, r = dense_mono
@@ -334,7 +334,7 @@ def test_dense_interior_fraction_large_torus():
 
 
 def test_lattice_interior_fraction(lattice_mono):
-    """Acceptance 3, lattice: the core box's exact packing fraction is at least 0.70.
+    """Packing fraction, lattice: the core box's exact packing fraction is at least 0.70.
     An unbroken HCP lattice fills pi / (3 sqrt 2) = 0.7405; a box of ~10 layers catches
     part of a layer at each face, worth at most ~0.01, so 0.70 to 0.78 is the window."""
     x, r = lattice_mono
@@ -358,7 +358,7 @@ def test_lattice_neighbours_touch(lattice_mono):
 
 
 def test_mixture_volume_fractions(dense_mix):
-    """Acceptance 3, mixture: each radius' share of the solid volume is within 5%
+    """Packing fraction, mixture: each radius' share of the solid volume is within 5%
     (relative) of the requested fraction (class counts are rounded to whole spheres and
     a few may be removed in the clean-up; hundreds per class make both small)."""
     x, r = dense_mix
@@ -371,11 +371,11 @@ def test_mixture_volume_fractions(dense_mix):
     assert box_fraction(x, r, lo, hi) >= 0.58
 
 
-# ---------------------------------------------------------------- acceptance 4: holes
+# ---------------------------------------------------------------- holes
 
 @pytest.mark.parametrize("method", ["dense", "lattice"])
 def test_torus(method):
-    """Acceptance 4, torus (major radius 10, tube radius 4, r = 0.8): all spheres inside
+    """Holes, torus (major radius 10, tube radius 4, r = 0.8): all spheres inside
     (1%) and apart (1e-3); no sphere reaches into the hole, i.e. its inner edge stays
     beyond the hole radius 6 less the mesh's chord sag (48 x 24 sections: 0.04); and the
     ring is filled all round (each eighth of it holds 1/8 of the spheres within 25%)."""
@@ -395,7 +395,7 @@ def test_torus(method):
 
 @pytest.mark.parametrize("method", ["dense", "lattice"])
 def test_hollow_cylinder(method):
-    """Acceptance 4, hollow cylinder (radii 4 and 12, height 12, 48 sections, r = 1): all
+    """Holes, hollow cylinder (radii 4 and 12, height 12, 48 sections, r = 1): all
     spheres inside (1%) and apart (1e-3); every centre stays one radius off the bore (the
     inner wall's flat faces lie at 4 cos(pi/48) from the axis) and off the outer wall;
     the bore holds no sphere and the wall is filled up to near its inner face."""
@@ -412,7 +412,7 @@ def test_hollow_cylinder(method):
 
 
 def test_concrete_cylinder_api():
-    """Acceptance 6: the bonds issue's concrete cylinder, radius 20 and height 100 with
+    """The concrete cylinder of paper Fig. 15 (examples/concrete_cylinder.py), radius 20 and height 100 with
     radii 1.5 and 1.0, fills in one call with the default settings; bounds as above, and
     the solid fraction of the whole body (walls included) above 0.5."""
     tm = trimesh.creation.cylinder(radius=20, height=100)

@@ -1,5 +1,5 @@
 """The neighbour-list pipeline: completeness, growth on overflow, determinism,
-float64, external forces, non-finite states (issue 2)."""
+float64, external forces, non-finite states."""
 
 import numpy as np
 import pytest

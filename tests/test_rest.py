@@ -1,4 +1,4 @@
-"""Resting contacts carry the weight with the static spring overlap (SPEC 2, eq. 3).
+"""Resting contacts carry the weight with the static spring overlap (paper eq. 3).
 
 Reference: at rest the dashpot must add nothing, so a sphere resting on a plane overlaps it
 by d = m g / Kn with Kn = NORMK kappa r, and on a fixed sphere of the same size by

@@ -1,4 +1,4 @@
-"""Rolling resistance: a sphere rolling on a plane decelerates uniformly (issue 2, SPEC 2).
+"""Rolling resistance: a sphere rolling on a plane decelerates uniformly (paper 2.2).
 
 Reference: rolling without slip, with a resisting torque M = FRICR F_n R* (R* = r against a
 wall, F_n = m g), I = 2/5 m r^2: the speed falls linearly, dv/dt = -M r / (I + m r^2)

@@ -1,9 +1,9 @@
-"""Particle sources and active regions (issue 6 acceptance 1-4, and input checks).
+"""Particle sources and active regions (injected mass, no overlap, radii, active regions, and input checks).
 
 References:
 - injected mass: the source's definition, m(t) = RMASS (min(t, TEND) - TBEG); measured
   independently of the source's own bookkeeping, as the mass of the spheres with injected ids
-  (no sphere leaves); tolerance max(one sphere's mass, 1%) (issue);
+  (no sphere leaves); tolerance max(one sphere's mass, 1%) (the project's target);
 - no overlap: brute-force distances of every new sphere to all others at the step it appears;
 - radii: Kolmogorov-Smirnov test against U(rmin, rmax) at the 1% level (scipy);
 - active region: a frozen sphere takes no part in contact search, so a sphere thrown through
@@ -152,7 +152,7 @@ def test_source_validation():
 
 
 def test_conveyor_example_runs(tmp_path):
-    # issue 6 acceptance 5 at a tiny size: the belt carries the source's spheres off its end, the
+    # the conveyor example at a tiny size: the belt carries the source's spheres off its end, the
     # region deletes them; the count is finite, bounded by the pool and by what was injected
     import json
     import subprocess

@@ -1,4 +1,4 @@
-"""Numerical stability on hard cases (issue 3). Each test states what "stable" means in numbers.
+"""Numerical stability on hard cases. Each test states what "stable" means in numbers.
 
 CI-sized versions; the long versions run with --runslow.
 """

@@ -1,4 +1,4 @@
-"""Bad input gets a clear error naming the field and index (issue 2)."""
+"""Bad input gets a clear error naming the field and index."""
 
 import math
 
@@ -113,7 +113,8 @@ def test_spin_without_friction_rejected():
 
 
 def test_mass_and_inertia_forms():
-    """SPEC 1: eq. 1 defaults, explicit MASS/INERTIA, and the VOLUME form scaled by the density."""
+    """Masses and inertias: paper eq. 1 defaults, explicit MASS/INERTIA, and the VOLUME form
+    scaled by the density."""
     s = scene()
     s.add_spheres([[0, 0, 0]], 0.1, material=MAT)
     s.add_spheres([[1, 0, 0]], 0.1, material=MAT, mass=[2.0], inertia=[0.01])

@@ -1,4 +1,4 @@
-"""Mesh walls, belts, moving and deforming surfaces, beams (issue 4 acceptance 1-7).
+"""Mesh walls, belts, moving and deforming surfaces, beams.
 
 References (each test names its own):
 - static equilibrium on a wall: F_n = m g and overlap d = m g / K_n, K_n = SFP NORMK k r
@@ -86,12 +86,12 @@ def test_resting_on_shared_edge_and_vertex(where, cells, device):
     sim.run(0.1)
     x2 = sim.positions()[0]
     load = sim.wall_load(0)
-    # weight within 0.1% (issue); the overlap tells one contact from several (six contacts would
-    # each carry a sixth: d would be d_eq / 6)
+    # weight within 0.1% (the project's target); the overlap tells one contact from several (six
+    # contacts would each carry a sixth: d would be d_eq / 6)
     assert abs(-load.force[2] / (m * G) - 1.0) < 1e-3
     d = R - x2[2]
     assert abs(d / d_eq - 1.0) < 1e-3, f"overlap {d:.6g} vs m g / K_n = {d_eq:.6g}"
-    # no lateral drift: below 1e-6 radius per second over the last 0.1 s (issue)
+    # no lateral drift: below 1e-6 radius per second over the last 0.1 s (the project's target)
     drift = np.linalg.norm(x2[:2] - x1[:2]) / 0.1
     assert drift < 1e-6 * R
     assert np.linalg.norm(sim.velocities()[0, :2]) < 1e-6 * R
@@ -130,7 +130,7 @@ def incline(theta_deg: float, fric: float, mode: str = "perimeter", mat=STIFF):
 def test_incline_rolls_at_five_sevenths():
     # tan(10 deg) = 0.18 < 7/2 mu = 1.4: rolling without slip. Reference with the model's lever
     # l = r - d (the contact point on the surface): a = g sin / (1 + 0.4 r^2 / l^2), 0.1% from
-    # 5/7 g sin at this stiffness (d / r = 2.5e-4); 1% is the issue's tolerance
+    # 5/7 g sin at this stiffness (d / r = 2.5e-4); 1% is the project's tolerance
     a, w, sim, d = incline(10.0, 0.4)
     ref = 5.0 / 7.0 * G * math.sin(math.radians(10.0))
     assert abs(a / ref - 1.0) < 0.01, f"a = {a:.5g}, 5/7 g sin = {ref:.5g}"
@@ -138,7 +138,7 @@ def test_incline_rolls_at_five_sevenths():
 
 
 def test_incline_slides_when_steep():
-    # tan(30 deg) = 0.577 > 7/2 mu = 0.35: sliding, a = g (sin - mu cos) (Coulomb); 1% (issue)
+    # tan(30 deg) = 0.577 > 7/2 mu = 0.35: sliding, a = g (sin - mu cos) (Coulomb); 1% (our tolerance)
     a, w, sim, d = incline(30.0, 0.1)
     th = math.radians(30.0)
     ref = G * (math.sin(th) - 0.1 * math.cos(th))
@@ -160,7 +160,7 @@ def test_node_to_surface_never_rolls():
 @pytest.mark.parametrize("damp", [0.0, 0.3, 0.7])
 def test_wall_restitution_matches_ode(damp):
     # normal impact on a mesh (no gravity) at 400 steps per contact: restitution vs the ODE of the
-    # clamped spring-dashpot with K = NORMK k r, c = 2 DAMP sqrt(m K); 1% (issue), the accuracy
+    # clamped spring-dashpot with K = NORMK k r, c = 2 DAMP sqrt(m K); 1% (our tolerance), the accuracy
     # tests/test_impact.py establishes for this step count
     m = mass(MAT, R)
     kn = k_wall(MAT, R)
@@ -181,7 +181,7 @@ def test_wall_restitution_matches_ode(damp):
 def test_belt_carries_spheres_at_belt_speed(mode, device):
     # a static mesh with belt velocity V: friction drags the spheres until their contact point
     # moves with the belt. With the perimeter law a free sphere first rolls (it would end at
-    # 2/7 V without rolling resistance); FRICD removes the spin, so both modes end at V (1%, issue)
+    # 2/7 V without rolling resistance); FRICD removes the spin, so both modes end at V (1%, our tolerance)
     V = 0.3
     pos = [[x, 0.0, R + 0.002] for x in (-0.2, -0.1, 0.0)]
     scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
@@ -217,7 +217,7 @@ def drum_scene(n_side=4):
 def test_drum_action_equals_reaction(device):
     # Newton's third law: the per-vertex reactions on the rotating drum sum to minus the sum of
     # the wall forces on the spheres, and their moment about the axis to minus the spheres'
-    # (r x F + the contact torques); 1e-5 relative (issue): float32 sums of a few hundred terms
+    # (r x F + the contact torques); 1e-5 relative (our tolerance): float32 sums of a few hundred terms
     pytest.importorskip("trimesh")
     sim = drum_scene().build(device=device, record_wall_forces=True)
     sim.run(0.3)
@@ -369,7 +369,7 @@ def test_tied_spheres_follow_their_wall():
 
 
 def test_wall_api_input_errors():
-    # clear errors for bad input to the wall APIs (issue 4: "clear errors")
+    # clear errors for bad input to the wall APIs: each names what to change
     verts, faces = grid(1, 0.1)
     with pytest.raises(ValueError, match="axis"):
         wdem.RigidMotion(axis=(0, 0, 0))

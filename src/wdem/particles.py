@@ -13,7 +13,7 @@ Two structs per precision and degree-of-freedom set:
   ``part``, the sphere's row in the per-pair parameter table; in scenes with sources or an
   active region, ``flags`` (:class:`ParticleFlags`: a free pool slot, a frozen sphere).
 
-Masses and inertias follow paper eq. 1 unless given explicitly (SPEC 1).
+Masses and inertias follow paper eq. 1 unless given explicitly.
 """
 
 

@@ -1,4 +1,4 @@
-"""Scene description of structures: mesh walls, beams and their coupling (SPEC 3).
+"""Scene description of structures: mesh walls, beams and their coupling (paper 2.3).
 
 Pure Python, validated at the call. The kernels are in :mod:`wdem.coupling.mesh` and
 the device-side bookkeeping in :mod:`wdem.coupling.walls`.

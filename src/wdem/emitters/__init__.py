@@ -1,4 +1,4 @@
-"""Particle sources and active regions: a living particle population (SPEC 4).
+"""Particle sources and active regions: a living particle population.
 
 :class:`Injection` (``*DEFINE_DE_INJECTION``) and :class:`ActiveRegion`
 (``*DEFINE_DE_ACTIVE_REGION``) describe them (:meth:`wdem.Scene.add_injection`,

@@ -1,4 +1,4 @@
-"""Scene description of particle sources and active regions (SPEC 4), pure Python.
+"""Scene description of particle sources and active regions, pure Python.
 
 - :class:`Injection` mirrors ``*DEFINE_DE_INJECTION``: a rectangle (centre, lengths,
   orientation) that emits spheres of radii in [RMIN, RMAX] at a mass flow rate RMASS with
