@@ -1,4 +1,4 @@
-r"""Sphere-to-structure contact: triangle meshes and beams (paper 2.3, SPEC 3).
+r"""Sphere-to-structure contact: triangle meshes and beams (paper 2.3).
 
 ``*DEFINE_DE_TO_SURFACE_COUPLING`` / ``*DEFINE_DE_TO_BEAM_COUPLING`` /
 ``*CONTACT_AUTOMATIC_NODES_TO_SURFACE`` for sphere i of radius ``r`` against a wall.

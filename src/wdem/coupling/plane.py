@@ -1,4 +1,4 @@
-r"""Analytic plane walls: the wall as a sphere of infinite radius (paper 2.3, SPEC 3).
+r"""Analytic plane walls: the wall as a sphere of infinite radius (paper 2.3).
 
 A plane through ``p`` with unit normal ``n`` (pointing into the space the spheres
 occupy) is touched by sphere i with overlap ``d = r_i - (x_i - p) . n`` [length].

@@ -1,4 +1,4 @@
-r"""Capillary (liquid-bridge) forces between wet spheres and walls: CAP = 1 (paper eqs. 7-9, SPEC 2).
+r"""Capillary (liquid-bridge) forces between wet spheres and walls: CAP = 1 (paper eqs. 7-9, Karajan et al.).
 
 For spheres of radii ``r_1``, ``r_2`` [length] at surface gap ``s = |x_1 - x_2| - r_1 - r_2``
 [length] (negative in contact):
@@ -13,7 +13,7 @@ For spheres of radii ``r_1``, ``r_2`` [length] at surface gap ``s = |x_1 - x_2| 
 
 The paper's printed trailing term ``- 2 pi GAMMA r_bar cos(CAPANG)`` is read as
 Rabinovich's small ``2 pi R GAMMA sin(alpha) sin(theta + alpha)`` correction and
-omitted (SPEC 2). The force acts along the line of centres, on top of the mechanical
+omitted (our reading of the paper). The force acts along the line of centres, on top of the mechanical
 contact force (whose clamp at zero applies to the mechanical part only).
 
 Hysteresis (per pair, in the contact history): a bridge forms when the spheres touch,

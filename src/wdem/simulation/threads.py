@@ -12,11 +12,12 @@ another thread's range (and Warp's CPU ``atomic_add`` is a plain read-modify-wri
 thread-safe). The threaded step therefore splits it in two passes (:mod:`wdem.step`, the
 split half list), separated by a barrier:
 
-1. the pair pass, over ranges of spheres: each row's contacts, their history, each entry's
-   reaction in a per-entry buffer (24 B per entry with rotation) and the row's own sum;
+1. the pair pass, over ranges of spheres: each row's contacts and their history, each
+   entry's reaction on the neighbour (force and torque, one 24 B record with rotation) in its
+   slot of a transposed layout (the slots of the entries naming sphere ``j`` are contiguous,
+   in ascending owner order; built serially at each list build), and the row's own sum;
 2. the gather pass, over the same ranges: per sphere, the wall and bond forces, the
-   reactions of the entries naming it (a transposed index of the rows, built serially at
-   each list build, in ascending owner order), its own row sum, then the leapfrog update.
+   reactions in its contiguous slots, its own row sum, then the leapfrog update.
 
 Every thread writes only its own spheres and entries, with no atomics, and every sum is
 taken in the serial half list's order, so the results are bitwise those of one thread for
@@ -26,14 +27,16 @@ sources, the list build when due (cell binning, the count and fill kernels, the 
 merge, the transposed index), walls and bonds (their kernels scatter wall loads and bond
 forces with atomics) and the orientation update.
 
-**Cost.** Per step, three barrier waits (about 30 us each with two threads on a 2 GHz Xeon)
-and one captured-graph replay; the kernels' launch parameters are packed once
-(``wp.Launch`` records) and replayed for ~4 us each. Against the serial half list the
-two passes add the per-entry buffer's write and its gather (about 5-10% of the contact
-pass on a settled bed). A step of a few thousand spheres (under a millisecond) gains
-little, so ``threads=None`` uses all cores only from :data:`MIN_SPHERES_PER_THREAD`
-spheres per thread. The list build runs on one thread: it is amortised over the steps
-between builds (tens to hundreds in a settled bed or a slow flow).
+**Cost.** Per step, two fork-join hand-overs (about 15 us each with two threads) and one
+captured-graph replay; the range launches are recorded once (``wp.Launch``) and replayed for
+about 4 us each. Against the serial half list the two passes add the reaction records' writes
+and their gather: about 15% more work on a settled bed (27,000 spheres on an AMD EPYC core: the
+serial contact and integration kernels 6.7 + 1.3 ms, the two passes 7.1 + 1.7 ms), so two
+threads run such a bed about 1.4-1.6x faster than one (``benchmarks/RESULTS.md``). A step of
+a few thousand spheres (under a millisecond) gains little, so ``threads=None`` uses all cores
+only from :data:`MIN_SPHERES_PER_THREAD` spheres per thread. The list build runs on one
+thread: it is amortised over the steps between builds (tens to hundreds in a settled bed or a
+slow flow).
 """
 
 from __future__ import annotations
