@@ -51,7 +51,7 @@ log = logging.getLogger("wdem")
 
 __all__ = ["MIN_SPHERES_PER_THREAD", "ThreadPlan", "ThreadTeam", "available_cores", "resolve_threads", "split_ranges"]
 
-MIN_SPHERES_PER_THREAD = 4000  # threads=None: fewer spheres per thread gain too little to pay the barriers
+MIN_SPHERES_PER_THREAD = 1250  # threads=None: fewer spheres per thread gain too little to pay the hand-overs
 
 
 def available_cores() -> int:
