@@ -257,8 +257,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         plane_n: wp.array(dtype=V),
         status: wp.array(dtype=wp.int32),
         rows: BondRows,
+        base: int,
     ):
-        i = wp.tid()
+        i = wp.tid() + base  # (base: the first sphere of a range, CPU threads)
         if status[Status.OVERFLOW] != 0:
             return  # the history backup overflowed: keep the current lists
         pi = props[i]
@@ -331,10 +332,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         plane_n: wp.array(dtype=V),
         deg: wp.array(dtype=wp.int32),
         rows: BondRows,
+        base: int,
     ):
         # without history the four old_* arrays and hist are unused placeholders; full lists write
         # deg (the row's sphere entries), half lists leave it to the degree kernel
-        i = wp.tid()
+        i = wp.tid() + base
         if status[Status.OVERFLOW] != 0:
             return
         pi = props[i]
@@ -464,11 +466,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     @wp.kernel(module="unique", enable_backward=False)
     def pair_shares(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
-                    deg: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8)):
+                    deg: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8),
+                    base: int):
         # per sphere entry: max(deg_i, deg_j, 1), the count the rolling-torque limiter is shared by,
         # saturated at SHARE_SATURATED (the step kernel then reads deg[j] itself); stored next to the
         # row so the step needs no scattered load of the neighbour's degree
-        i = wp.tid()
+        i = wp.tid() + base
         if status[Status.OVERFLOW] != 0:
             return
         start = off[i]

@@ -4,6 +4,7 @@ their contact history, and growing them when they fill (:mod:`wdem.neighbors` ho
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 
@@ -89,10 +90,21 @@ class ListsMixin:
         self._grid.counts.zero_()
         wp.launch(self._nk.bin_points, self.n, [self.xref, self._grid, self.status], device=self.device)
 
-    def _rebuild(self, src) -> None:
+    def _rebuild(self, src, team=None) -> None:
+        """Rebuild the pair lists from the state ``src`` (inside the step graph when due). ``team``
+        (wdem.simulation.threads): launched directly, its per-sphere kernels over the team's ranges."""
         nk = self._nk
         F = self.types.F
         n = self.n
+
+        def per_sphere(kernel, args):
+            # a kernel whose thread i writes only sphere i's data: over ranges on several threads
+            if team is None:
+                wp.launch(kernel, n, args + [0], device=self.device)
+            else:
+                team.run([[functools.partial(wp.launch, kernel, count, args + [base], device=self.device)
+                           for base, count in self._ranges]])
+
         for feat in self.features:
             feat.before_rebuild(src)  # freed slots are recycled, the active region retires (wdem.emitters)
         wp.launch(nk.gather_positions, n, [src, self.xref], device=self.device)
@@ -104,8 +116,8 @@ class ListsMixin:
                                           self.old_off, self.old_cnt, self.old_nbr, self.old_hist], device=self.device)
             wp.launch(nk.finalize_backup, 1, [self.status, self.backup_capacity], device=self.device)
         r_max, skin = F(self._r_max), F(self._list_skin)
-        wp.launch(nk.count_pairs, n, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
-                                      self.plane_n, self.status] + self._nk_extra, device=self.device)
+        per_sphere(nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
+                                    self.plane_n, self.status] + self._nk_extra)
         wp.launch(nk.reset_word, 1, [self.status, Status.NEEDED], device=self.device)
         wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
         wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap],
@@ -115,13 +127,11 @@ class ListsMixin:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
-        wp.launch(nk.fill_pairs, n, args + [self.plane_p, self.plane_n, self.deg] + self._nk_extra,
-                  device=self.device)
+        per_sphere(nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg] + self._nk_extra)
         if self.half_list:
             self.deg.zero_()
             wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
-        wp.launch(nk.pair_shares, n, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share],
-                  device=self.device)
+        per_sphere(nk.pair_shares, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share])
         if self.threads > 1:
             self._transpose_rows()
         for feat in self.features:

@@ -70,11 +70,17 @@ class PipelineMixin:
     def _launch_serial_head(self, src) -> None:
         """The part of a step before the contact pass: book-keeping, sources, the list build when
         due, walls and bonds (one thread, in this order)."""
+        self._launch_book_keeping(src)
+        # the condition is the REBUILD word alone (a one-element view of the status array)
+        wp.capture_if(self._rebuild_flag, on_true=lambda: self._rebuild(src))
+        self._launch_accumulate(src)
+
+    def _launch_book_keeping(self, src) -> None:
         wp.launch(self._pre_step, 1, [self.status, self.n, self.bsort], device=self.device)
         for feat in self.features:
             feat.before_step(src)  # sources inject
-        # the condition is the REBUILD word alone (a one-element view of the status array)
-        wp.capture_if(self._rebuild_flag, on_true=lambda: self._rebuild(src))
+
+    def _launch_accumulate(self, src) -> None:
         for feat in self.features:
             feat.accumulate(src)  # walls, bonds: forces into ctx.forces / ctx.torques
 
@@ -115,12 +121,16 @@ class PipelineMixin:
         graphs = self.use_graph and not any(f.needs_host for f in self.features)
         f_ext = self._f_ext if self._external else self._dummy_v
         plan = ThreadPlan()
+        plan.status = self.status.numpy()  # on the CPU a view of the status words (no copy)
         for parity in (0, 1):
             src, dst = self._bufs[parity], self._bufs[1 - parity]
             if graphs:
                 with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
-                    self._launch_serial_head(src)
+                    self._launch_book_keeping(src)
                 plan.head.append(cap.graph)
+                with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                    self._launch_accumulate(src)
+                plan.forces.append(cap.graph)
                 with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
                     for feat in self.features:
                         feat.after_step(dst)
@@ -148,12 +158,19 @@ class PipelineMixin:
         return plan
 
     def _launch_threaded(self, parity: int, plan: "ThreadPlan") -> None:
-        """One step on several CPU threads: the serial head, the two range-parallel passes, the tail."""
+        """One step on several CPU threads: book-keeping and sources, the list build when due (its
+        per-sphere kernels over the threads), walls and bonds, the two range-parallel passes, the tail."""
         src, dst = self._bufs[parity], self._bufs[1 - parity]
         if plan.head:
             wp.capture_launch(plan.head[parity])
         else:
-            self._launch_serial_head(src)
+            self._launch_book_keeping(src)
+        if plan.status[Status.REBUILD]:
+            self._rebuild(src, team=self._team)
+        if plan.forces:
+            wp.capture_launch(plan.forces[parity])
+        else:
+            self._launch_accumulate(src)
         self._team.run(plan.passes[parity])
         if plan.tail:
             wp.capture_launch(plan.tail[parity])

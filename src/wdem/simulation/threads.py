@@ -21,11 +21,13 @@ split half list), separated by a barrier:
 
 Every thread writes only its own spheres and entries, with no atomics, and every sum is
 taken in the serial half list's order, so the results are bitwise those of one thread for
-any thread count (``tests/test_threads.py``). Everything else in a step stays on one
-thread, in order, as a captured CPU graph replayed by thread 0: the book-keeping kernel,
-sources, the list build when due (cell binning, the count and fill kernels, the history
-merge, the transposed index), walls and bonds (their kernels scatter wall loads and bond
-forces with atomics) and the orientation update.
+any thread count (``tests/test_threads.py``). The list build, when due (the host reads the
+rebuild flag between steps), runs its per-sphere kernels over the ranges too: the count and
+fill kernels (each writes its own row, and merges its own springs) and the rolling shares.
+Everything else stays on one thread, in order, as captured CPU graphs replayed by thread 0:
+the book-keeping kernel, sources, the build's cell binning, row placement, history backup,
+degrees and transposed layout (atomic counters, or serial by nature), walls and bonds (their
+kernels scatter wall loads and bond forces with atomics) and the orientation update.
 
 **Cost.** Per step, two fork-join hand-overs (about 15 us each with two threads) and one
 captured-graph replay; the range launches are recorded once (``wp.Launch``) and replayed for
@@ -34,9 +36,8 @@ and their gather: about 15% more work on a settled bed (27,000 spheres on an AMD
 serial contact and integration kernels 6.7 + 1.3 ms, the two passes 7.1 + 1.7 ms), so two
 threads run such a bed about 1.4-1.6x faster than one (``benchmarks/RESULTS.md``). A step of
 a few thousand spheres (under a millisecond) gains little, so ``threads=None`` uses all cores
-only from :data:`MIN_SPHERES_PER_THREAD` spheres per thread. The list build runs on one
-thread: it is amortised over the steps between builds (tens to hundreds in a settled bed or a
-slow flow).
+only from :data:`MIN_SPHERES_PER_THREAD` spheres per thread. A list build costs about
+10 ms at 27,000 spheres (every 100-250 steps in a settled bed, every 25-50 in a flow).
 """
 
 from __future__ import annotations
@@ -93,13 +94,15 @@ def split_ranges(n: int, threads: int) -> list[tuple[int, int]]:
 
 class ThreadPlan:
     """The recorded launches of a threaded step, per parity (state buffer ``parity`` -> ``1 - parity``):
-    ``head``/``tail`` captured CPU graphs of the serial parts (empty lists: launched directly) and
-    ``passes`` the two phases (pair pass, gather pass) of per-thread range launches."""
+    ``head``, ``forces`` and ``tail`` captured CPU graphs of the serial parts (empty lists: launched
+    directly) and ``passes`` the two phases (pair pass, gather pass) of per-thread range graphs."""
 
     def __init__(self) -> None:
-        self.head: list = []
+        self.head: list = []  # book-keeping and sources
+        self.forces: list = []  # walls and bonds (after the list build, when one is due)
         self.tail: list = []
         self.passes: list = []
+        self.status = None  # the host's view of the status words (the list build is decided there)
 
 
 class ThreadTeam:
