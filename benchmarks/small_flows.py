@@ -6,6 +6,10 @@ and a flat-bottom silo discharging through a mesh floor.
     python benchmarks/small_flows.py --case both --repeat 3 --json out/small_flows.jsonl
     python benchmarks/small_flows.py --case collapse --profile      # wdem only: time per launch
 
+``--threads T`` sets wdem's CPU threads (default: the library's, all cores from 1250 spheres per
+core, so two threads for both scenes on a 2-core machine; ``--threads 1`` for one core against
+LIGGGHTS' one process).
+
 (``--profile`` steps without graph replay and times every ``wp.launch``: each launch's Python cost
 is included, which is what the CPU paid per step before graphs became the CPU default.)
 
@@ -119,6 +123,7 @@ def gammas() -> dict:
 
 # --------------------------------------------------------------------------- scenes (wdem)
 
+THREADS = None  # wdem's CPU threads (Scene.build(threads=...)); None: the library's default
 SCHEME = None  # the contact scheme (ContactModel.scheme) where the installed wdem has one; None: its default
 
 
@@ -300,7 +305,10 @@ def wdem_child(case: str, start: str, steps: int, sample: int, out: str, jitter:
         x = x + np.random.default_rng(7).uniform(-jitter, jitter, x.shape)
     scene = collapse_scene(x) if case == "collapse" else silo_scene(x)
     # profile: direct launches (a captured graph replays natively and hides the per-kernel times)
-    sim = scene.build(device="cpu", dt=DT, **({"use_graph": False} if profile else {}))
+    opts = {"use_graph": False} if profile else {}
+    if THREADS is not None:
+        opts["threads"] = THREADS
+    sim = scene.build(device="cpu", dt=DT, **opts)
     prof = None
     if profile:
         prof = install_launch_timer()
@@ -315,6 +323,7 @@ def wdem_child(case: str, start: str, steps: int, sample: int, out: str, jitter:
     step_s, step_cpu_s = time.perf_counter() - t, time.process_time() - c
     st = sim.stats()
     res = {"step_s": step_s, "step_cpu_s": step_cpu_s, "n": sim.n, "steps": steps, "list_builds": st.list_builds, "skin": sim.skin,
+           "threads": getattr(sim, "threads", 1),
            "counts": counts}
     if prof is not None:
         res["profile"] = prof.report(steps)
@@ -364,6 +373,8 @@ def run_wdem(case: str, work: str, start: str, steps: int, sample: int, jitter: 
            "--sample", str(sample), "--out", out, "--jitter", repr(jitter)] + (["--profile"] if profile else [])
     if SCHEME is not None:
         cmd += ["--scheme", SCHEME]
+    if THREADS is not None:
+        cmd += ["--threads", str(THREADS)]
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([src or os.path.join(HERE, "..", "src"), env.get("PYTHONPATH", "")])
     t, cpu = time.perf_counter(), child_cpu()
@@ -430,14 +441,18 @@ def main(argv=None) -> dict:
                     help="wdem's contact scheme (ContactModel.scheme); default: the law's default")
     ap.add_argument("--baseline-src", default=None,
                     help="the src folder of another wdem tree, timed in the same alternation (A/B)")
+    ap.add_argument("--threads", type=int, default=None,
+                    help="wdem's CPU threads (Scene.build(threads=...)); default: the library's (all cores "
+                         "from 1250 spheres per core)")
     # child mode
     ap.add_argument("--child", default=None)
     ap.add_argument("--start", default=None)
     ap.add_argument("--out", default=None)
     ap.add_argument("--jitter", type=float, default=0.0)
     args = ap.parse_args(argv)
-    global SCHEME
+    global SCHEME, THREADS
     SCHEME = args.scheme
+    THREADS = args.threads
     if args.child:
         wdem_child(args.child, args.start, args.steps, args.sample, args.out, args.jitter, args.profile)
         return {}
@@ -489,6 +504,7 @@ def main(argv=None) -> dict:
         res["wdem_process_s"] = [w["process_s"] for w in ws]
         res["wdem_process_cpu_s"] = [w["process_cpu_s"] for w in ws]
         res["wdem_list_builds"] = ws[-1]["list_builds"]
+        res["wdem_threads"] = ws[-1]["threads"]
         res["wdem_skin_m"] = ws[-1]["skin"]
         res["wdem_step_s_median"] = statistics.median(res["wdem_step_s"])
         if ls:
