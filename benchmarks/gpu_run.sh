@@ -19,8 +19,9 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes on an H100:
+#   SIDES="100" ORDER="morton" COST=1 BATCH=1 bash benchmarks/gpu_run.sh   # the 1M rate at this tree (the step
+#                                       kernel's row loop changed), the resolved scheme's cost; 100 batched 1e4 variants
 #   SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh    # the health checks' cost; contacts and coarse graining at 1M
-#   SIDES="" COST=1 BATCH=1 bash benchmarks/gpu_run.sh         # the resolved scheme's cost; 100 batched 1e4 variants
 #   SIDES="" NEWTON=1 bash benchmarks/gpu_run.sh               # the Newton coupling (needs Warp's CPU compiler, above)
 #   OLD=.gpu_old SIDES="" bash benchmarks/gpu_run.sh           # the whole tree against a16bd41^ on the 1M bed
 #   PACK=1 SIDES="" bash benchmarks/gpu_run.sh                 # dense packing time on the GPU
