@@ -162,7 +162,19 @@ def test_pair_linear(ndamp, clamp):
     assert 15 < math.pi * math.sqrt(MASS / 2 / kn) / dt < 16.5  # the default step: ~16 steps per contact
     # the closed form of the restitution agrees with the ODE
     assert e_ref == pytest.approx(wdem.ContactModel.restitution(ndamp, clamp), rel=1e-6, abs=1e-9)
-    check(e, dur, e_ref, t_ref, e_abs=2e-3 if (ndamp == 0.9 and not clamp) else 0.0)
+    # unclamped NDAMP 0.9 (e = 1.5e-3): measured within 2.0e-4 of e_ref in every phase; 3e-4 guards it
+    check(e, dur, e_ref, t_ref, e_abs=3e-4 if (ndamp == 0.9 and not clamp) else 0.0)
+
+
+@pytest.mark.xfail(strict=True, reason="known gap: the unclamped law at NDAMP 0.9 (e = 1.5e-3) rebounds 12% low "
+                   "on average (2e-4 of the impact speed): the release step's pulling dashpot is resolved to first "
+                   "order within the step; the relative target needs that step integrated in closed form")
+def test_pair_linear_unclamped_ndamp_09_meets_the_relative_target():
+    law = wdem.ContactModel(ndamp=0.9, clamp_normal=False)
+    e, dur, dt = impacts(law, "pair")
+    kn = law.normk * MAT.bulk_modulus * R / 2.0
+    e_ref, t_ref = ode_impact(linear_force(kn, MASS / 2, 0.9, False), MASS / 2, 2 * V0)
+    check(e, dur, e_ref, t_ref)  # 1% mean, 2% worst phase, as for every other case
 
 
 def slow_unless(keep):
