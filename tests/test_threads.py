@@ -70,6 +70,15 @@ def test_threads_give_bitwise_the_serial_result_with_planes_rolling_and_rebuilds
         assert_bitwise(runs[1], runs[threads])
 
 
+def test_threads_match_with_direct_launches():
+    # use_graph=False (profiling): every launch from Python, the passes too
+    ref = shaken_box(n_side=8, threads=1)
+    ref.step(200)
+    sim = shaken_box(n_side=8, threads=2, use_graph=False)
+    sim.step(200)
+    assert_bitwise(state_of(ref), state_of(sim))
+
+
 def test_threads_match_with_a_rotating_mesh_drum_and_hertz_mindlin():
     import trimesh
 

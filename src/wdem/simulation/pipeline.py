@@ -137,22 +137,22 @@ class PipelineMixin:
                 plan.tail.append(cap.graph)
             pair, gather = [], []
             for base, count in self._ranges:
-                # each range's launch as its own captured CPU graph: a replay is one native call that
-                # releases the GIL (a recorded wp.Launch re-packs its ~20 arguments in Python each time)
-                with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
-                    wp.launch(self._step_kernel, count,
-                              [src, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist,
-                               self.plane_p, self.plane_n, self._params, self._table, self._dt_w, self.status,
-                               self._tpos, self._rbuf, self._f_own, self._t_own, base],
-                              device=self.device)
-                pair.append(functools.partial(wp.capture_launch, cap.graph))
-                with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
-                    wp.launch(self._integrate_kernel, count,
-                              [src, dst, self.props, self._f_acc, self._t_acc, self._toff, self._tcnt, self._rbuf,
+                pair_args = [src, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist,
+                             self.plane_p, self.plane_n, self._params, self._table, self._dt_w, self.status,
+                             self._tpos, self._rbuf, self._f_own, self._t_own, base]
+                gather_args = [src, dst, self.props, self._f_acc, self._t_acc, self._toff, self._tcnt, self._rbuf,
                                self._f_own, self._t_own, f_ext, self.xref, self._gravity, self._dt_w,
-                               self._half_skin_sq, self.status, self._v_cap, base],
-                              device=self.device)
-                gather.append(functools.partial(wp.capture_launch, cap.graph))
+                               self._half_skin_sq, self.status, self._v_cap, base]
+                for out, kernel, args in ((pair, self._step_kernel, pair_args),
+                                          (gather, self._integrate_kernel, gather_args)):
+                    launch = functools.partial(wp.launch, kernel, count, args, device=self.device)
+                    if self.use_graph:
+                        # each range's launch as its own captured CPU graph: a replay is one native call
+                        # that releases the GIL (wp.launch packs its ~20 arguments in Python each time)
+                        with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                            launch()
+                        launch = functools.partial(wp.capture_launch, cap.graph)
+                    out.append(launch)
             plan.passes.append([pair, gather])
         self._graph = plan
         return plan
