@@ -535,9 +535,13 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         rec.flags = flags
         return rec
 
-    def contacts_kernel(mode: int):
-        @wp.kernel(module="unique", enable_backward=False, module_options={"fast_math": True} if fast_math else None)
-        def contacts(
+    def contacts_kernel(mode: int, loop: bool = False):
+        # loop (CPU): one task walks the near list (launched with dim 1); otherwise one thread per
+        # slot of it. Warp copies a CPU kernel's argument block for every task, about 36 ns here,
+        # which a launch over all N spheres paid for every sphere away from the walls
+        @wp.func
+        def sphere_contacts(
+            t_id: int,
             src: wp.array(dtype=State), props: wp.array(dtype=Props), status: wp.array(dtype=wp.int32),
             deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
             cand_off: wp.array(dtype=wp.int32), ncand: wp.array(dtype=wp.int32), n_meshes: int,
@@ -550,7 +554,6 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             sel_ids: wp.array(dtype=wp.uint8), extra: F, near_list: wp.array(dtype=wp.int32), near_count: wp.array(dtype=wp.int32),
             code0: int, counts: wp.array(dtype=wp.int32), first: wp.array(dtype=wp.int32), records: wp.array(dtype=Rec),
         ):
-            t_id = wp.tid()
             if status[Status.HALT] != 0 or t_id >= near_count[0]:
                 return
             i = near_list[t_id]
@@ -822,9 +825,36 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             if wp.static(mode == 1):
                 counts[i] = c_out
 
+        @wp.kernel(module="unique", enable_backward=False, module_options={"fast_math": True} if fast_math else None)
+        def contacts(
+            src: wp.array(dtype=State), props: wp.array(dtype=Props), status: wp.array(dtype=wp.int32),
+            deg: wp.array(dtype=wp.int32), mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
+            cand_off: wp.array(dtype=wp.int32), ncand: wp.array(dtype=wp.int32), n_meshes: int,
+            mesh_ids: wp.array(dtype=wp.uint64), poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams),
+            beam_bvh: wp.uint64, beam_pts: wp.array(dtype=V), beam_seg: wp.array(dtype=wp.vec2i),
+            beam_rad: wp.array(dtype=F), beam_wall: wp.array(dtype=wp.int32), beam_r_max: F,
+            hist: wp.array(dtype=WallHist), vert_force: wp.array(dtype=V), couples: wp.array(dtype=V),
+            f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), rec_f: wp.array(dtype=V), rec_t: wp.array(dtype=V),
+            dt: F, cprm: Params, laws: wp.array(dtype=Params), sel_parts: wp.array(dtype=wp.int32),
+            sel_ids: wp.array(dtype=wp.uint8), extra: F, near_list: wp.array(dtype=wp.int32), near_count: wp.array(dtype=wp.int32),
+            code0: int, counts: wp.array(dtype=wp.int32), first: wp.array(dtype=wp.int32), records: wp.array(dtype=Rec),
+        ):
+            if wp.static(loop):
+                for t_id in range(near_count[0]):
+                    sphere_contacts(t_id, src, props, status, deg, mask, cand, cand_off, ncand, n_meshes,
+                                    mesh_ids, poses, prms, beam_bvh, beam_pts, beam_seg, beam_rad, beam_wall,
+                                    beam_r_max, hist, vert_force, couples, f_acc, t_acc, rec_f, rec_t, dt, cprm, laws,
+                                    sel_parts, sel_ids, extra, near_list, near_count, code0, counts, first, records)
+            else:
+                sphere_contacts(wp.tid(), src, props, status, deg, mask, cand, cand_off, ncand, n_meshes, mesh_ids,
+                                poses, prms, beam_bvh, beam_pts, beam_seg, beam_rad, beam_wall, beam_r_max, hist,
+                                vert_force, couples, f_acc, t_acc, rec_f, rec_t, dt, cprm, laws, sel_parts, sel_ids,
+                                extra, near_list, near_count, code0, counts, first, records)
+
         return contacts
 
     contacts = contacts_kernel(0)
+    contacts_loop = contacts_kernel(0, loop=True)  # the CPU's (one task over the near list)
 
     @wp.kernel(module="unique", enable_backward=False)
     def tie_setup(state: wp.array(dtype=State), ids: wp.array(dtype=wp.int32), walls: wp.array(dtype=wp.int32),
@@ -882,6 +912,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
     out.near = near
     out.finalize_near = finalize_near
     out.contacts = contacts
+    out.contacts_loop = contacts_loop
     out.gather_count = contacts_kernel(1)
     out.gather_fill = contacts_kernel(2)
     out.Rec = Rec

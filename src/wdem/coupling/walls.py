@@ -366,7 +366,9 @@ class WallSystem(Feature):
         if self.record:
             self.rec_f.zero_()
             self.rec_t.zero_()
-        wp.launch(self.kernels.contacts, sim.n,
+        # the CPU walks the near list in one task (wdem.coupling.mesh.contacts_kernel), CUDA a thread per sphere
+        kernel, dim = (self.kernels.contacts_loop, 1) if sim.device.is_cpu else (self.kernels.contacts, sim.n)
+        wp.launch(kernel, dim,
                   [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.cand_off, self.ncand, self.n_meshes,
                    self.mesh_ids, self.poses, self.prms,
                    self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
