@@ -445,17 +445,20 @@ def make_step_kernels(cfg: StepConfig):
             f_own: wp.array(dtype=V),
             t_own: wp.array(dtype=V),
             base: int,
+            count: int,
         ):
-            # split half list, first pass: the rows of spheres base .. base + dim, each entry's
-            # reaction on j into rf, rt and each row's own sum into f_own, t_own (no scatter)
-            i = wp.tid() + base
+            # split half list, first pass (one task, dim 1): the rows of spheres base .. base + count,
+            # each entry's reaction on j into its slot of rbuf and each row's own sum into f_own,
+            # t_own (no scatter). One task walks the range: Warp copies a CPU kernel's argument
+            # block for every task, which costs about a tenth of a sphere's row here
             if status[Status.HALT] != 0:
                 return
-            f, t = row_sum(i, src[i], props[i], src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm,
-                           table, dt, f_own, f_own, tpos, rbuf)  # (f_acc, t_acc: unused)
-            f_own[i] = f
-            if wp.static(rot):
-                t_own[i] = t
+            for i in range(base, base + count):
+                f, t = row_sum(i, src[i], props[i], src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n,
+                               prm, table, dt, f_own, f_own, tpos, rbuf)  # (f_acc, t_acc: unused)
+                f_own[i] = f
+                if wp.static(rot):
+                    t_own[i] = t
 
         @wp.kernel(module="unique", enable_backward=False)
         def gather_pass(
@@ -477,36 +480,37 @@ def make_step_kernels(cfg: StepConfig):
             status: wp.array(dtype=wp.int32),
             v_cap: F,
             base: int,
+            count: int,
         ):
-            # split half list, second pass: sphere i's total in the serial half list's order (walls
-            # and bonds, then the reactions from lower-index rows in ascending order, then its own
-            # row), then the leapfrog update
-            i = wp.tid() + base
+            # split half list, second pass (one task over base .. base + count): sphere i's total in
+            # the serial half list's order (walls and bonds, then the reactions from lower-index rows
+            # in ascending order, then its own row), then the leapfrog update
             if status[Status.HALT] != 0:
                 return
-            s = src[i]
-            p = props[i]
-            f = V(zero, zero, zero)
-            t = V(zero, zero, zero)
-            if wp.static(cfg.extra_forces):
-                f, t = take_accumulated(i, f_acc, t_acc)  # walls, bonds (+0 otherwise: the same sums)
-            e = toff[i]
-            end = e + tcnt[i]
-            while e < end:
-                r = rbuf[e]
-                f += r.f
+            for i in range(base, base + count):
+                s = src[i]
+                p = props[i]
+                f = V(zero, zero, zero)
+                t = V(zero, zero, zero)
+                if wp.static(cfg.extra_forces):
+                    f, t = take_accumulated(i, f_acc, t_acc)  # walls, bonds (+0 otherwise: the same sums)
+                e = toff[i]
+                end = e + tcnt[i]
+                while e < end:
+                    r = rbuf[e]
+                    f += r.f
+                    if wp.static(rot):
+                        t += r.t
+                    e += 1
+                f += f_own[i]
                 if wp.static(rot):
-                    t += r.t
-                e += 1
-            f += f_own[i]
-            if wp.static(rot):
-                t += t_own[i]
-            if not pfn.moves(p):  # fixed, frozen or a free pool slot
-                dst[i] = s
-                return
-            if wp.static(ext):
-                f += f_ext[i]
-            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+                    t += t_own[i]
+                if pfn.moves(p):
+                    if wp.static(ext):
+                        f += f_ext[i]
+                    advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+                else:  # fixed, frozen or a free pool slot
+                    dst[i] = s
 
         return pre_step, pair_pass, gather_pass
 

@@ -139,13 +139,14 @@ class PipelineMixin:
             for base, count in self._ranges:
                 pair_args = [src, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist,
                              self.plane_p, self.plane_n, self._params, self._table, self._dt_w, self.status,
-                             self._tpos, self._rbuf, self._f_own, self._t_own, base]
+                             self._tpos, self._rbuf, self._f_own, self._t_own, base, count]
                 gather_args = [src, dst, self.props, self._f_acc, self._t_acc, self._toff, self._tcnt, self._rbuf,
                                self._f_own, self._t_own, f_ext, self.xref, self._gravity, self._dt_w,
-                               self._half_skin_sq, self.status, self._v_cap, base]
+                               self._half_skin_sq, self.status, self._v_cap, base, count]
                 for out, kernel, args in ((pair, self._step_kernel, pair_args),
                                           (gather, self._integrate_kernel, gather_args)):
-                    launch = functools.partial(wp.launch, kernel, count, args, device=self.device)
+                    # one task per range (the kernels walk it): dim 1
+                    launch = functools.partial(wp.launch, kernel, 1, args, device=self.device)
                     if self.use_graph:
                         # each range's launch as its own captured CPU graph: a replay is one native call
                         # that releases the GIL (wp.launch packs its ~20 arguments in Python each time)
