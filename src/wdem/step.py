@@ -77,6 +77,7 @@ class StepConfig:
     max_registers: int = 0  # CUDA: registers per thread of the step kernel (0: the compiler's choice)
     fast_math: bool = False  # CUDA: compile the step kernel with fast math (approximate division and roots)
     split: bool = False  # half list in two range-parallel passes (CPU threads), see the module docstring
+    cpu_loop: bool = False  # half list on the CPU: the step and integrate kernels walk every sphere in one task
 
 
 @lru_cache(maxsize=None)
@@ -245,6 +246,7 @@ def make_step_kernels(cfg: StepConfig):
 
     half = cfg.half_list
     split = cfg.split and half
+    loop = cfg.cpu_loop and half and not split
     Reaction = reaction_type(types)
     RB = Reaction if split else V  # the reaction buffer's type (the serial kernels pass f_acc, unused)
 
@@ -391,6 +393,19 @@ def make_step_kernels(cfg: StepConfig):
     ):
         # gather: the whole step for sphere i; half list: pair forces into f_acc, t_acc (zero on
         # entry), integration in the next kernel
+        if wp.static(loop):
+            # the CPU's half list (launched with dim 1): one task walks every sphere in index order,
+            # as the tasks of a launch over N would (the same sums); Warp copies a CPU kernel's
+            # argument block for every task, about a tenth of a settled-bed sphere's row
+            if status[Status.HALT] != 0:
+                return
+            for i in range(src.shape[0]):
+                f, t = row_sum(i, src[i], props[i], src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n,
+                               prm, table, dt, f_acc, t_acc, nbr, f_acc)  # (tpos, rbuf: unused)
+                wp.atomic_add(f_acc, i, f)
+                if wp.static(rot):
+                    wp.atomic_add(t_acc, i, t)
+            return
         i = wp.tid()
         if status[Status.HALT] != 0:
             return
@@ -514,6 +529,23 @@ def make_step_kernels(cfg: StepConfig):
 
         return pre_step, pair_pass, gather_pass
 
+    @wp.func
+    def integrate_sphere(
+        i: int, src: wp.array(dtype=State), dst: wp.array(dtype=State), props: wp.array(dtype=Props),
+        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), f_ext: wp.array(dtype=V), xref: wp.array(dtype=V),
+        gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
+    ):
+        """The half list's integration of sphere i from its accumulated force and torque."""
+        s = src[i]
+        p = props[i]
+        f, t = take_accumulated(i, f_acc, t_acc)
+        if not pfn.moves(p):  # fixed, frozen or a free pool slot
+            dst[i] = s
+            return
+        if wp.static(ext):
+            f += f_ext[i]
+        advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+
     @wp.kernel(module="unique", enable_backward=False)
     def integrate(
         src: wp.array(dtype=State),
@@ -529,17 +561,14 @@ def make_step_kernels(cfg: StepConfig):
         status: wp.array(dtype=wp.int32),
         v_cap: F,
     ):
-        i = wp.tid()
         if status[Status.HALT] != 0:
             return
-        s = src[i]
-        p = props[i]
-        f, t = take_accumulated(i, f_acc, t_acc)
-        if not pfn.moves(p):  # fixed, frozen or a free pool slot
-            dst[i] = s
-            return
-        if wp.static(ext):
-            f += f_ext[i]
-        advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+        if wp.static(loop):
+            for i in range(src.shape[0]):  # the CPU's half list: one task (dim 1), see the step kernel
+                integrate_sphere(i, src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
+                                 v_cap)
+        else:
+            integrate_sphere(wp.tid(), src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
+                             v_cap)
 
     return pre_step, step, integrate

@@ -63,7 +63,10 @@ class PipelineMixin:
             max_registers=self._max_registers,
             fast_math=self._fast_math and self.device.is_cuda,
             split=self.threads > 1,
+            cpu_loop=self.device.is_cpu and self.half_list,
         )
+        # the CPU's serial half list walks every sphere in one task (wdem.step): launched with dim 1
+        self._serial_dim = 1 if (self.device.is_cpu and self.half_list and self.threads == 1) else self.n
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
         self._graph = None  # a captured graph (or thread plan) holds the old kernels
 
@@ -93,7 +96,7 @@ class PipelineMixin:
         f_ext = self._f_ext if self._external else self._dummy_v
         wp.launch(
             self._step_kernel,
-            self.n,
+            self._serial_dim,
             [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
              self.plane_n,
              f_ext, self.xref, self._params, self._table, self._gravity, self._dt_w, self._half_skin_sq,
@@ -104,7 +107,7 @@ class PipelineMixin:
         if self._integrate_kernel is not None:
             wp.launch(
                 self._integrate_kernel,
-                self.n,
+                self._serial_dim,
                 [src, dst, self.props, self._f_acc, self._t_acc, f_ext, self.xref, self._gravity, self._dt_w,
                  self._half_skin_sq, self.status, self._v_cap],
                 device=self.device,
