@@ -7,17 +7,21 @@ Two schedules of the same physics (``StepConfig.half_list``):
   is in both spheres' rows; the planes near it are entries of the row too), and writes its own state of step
   n + 1 (``dst``): buffers ping-pong, one launch is a whole step, no atomics
   (deterministic).
-- half list (default on the CPU, where Warp runs kernels on one thread): each
+- half list (default on the CPU, where Warp runs a kernel launch on one thread): each
   contact is in the row of its lower-index sphere only and is computed once; the
   pair kernel adds the force to both spheres' accumulators, then an integration
-  kernel advances every sphere. Half the contact arithmetic, serial, deterministic.
+  kernel advances every sphere. Half the contact arithmetic, serial, deterministic. On the
+  CPU (``StepConfig.cpu_loop``) both kernels are launched with one task that walks every
+  sphere in index order, as a launch over N tasks would: the same sums, without Warp's copy of
+  the kernel's argument block for every task.
 - split half list (``StepConfig.split``, the CPU on several threads,
   :mod:`wdem.simulation.threads`): the same half list in two passes that each write only
   their own spheres and entries, so index ranges of spheres run on concurrent threads. The
   pair pass stores each entry's reaction on ``j`` (force ``-f_ij`` and torque ``t_j``, one
-  record per entry in its slot of a transposed layout) and each row's own sum; the gather pass adds, per sphere, the accumulated wall and bond forces,
-  the reactions of the entries naming it (a transposed index built at each list build, in
-  ascending owner order) and its own row sum, then integrates. That is the serial half
+  record per entry in its slot of a transposed layout: the slots of the entries naming a
+  sphere are contiguous, in ascending owner order, built at each list build) and each row's
+  own sum; the gather pass adds, per sphere, the accumulated wall and bond forces, the
+  reactions in its slots and its own row sum, then integrates. That is the serial half
   list's order of additions term by term, so the results are bitwise those of one thread.
 
 Integration is the explicit central-difference (leapfrog / symplectic Euler)

@@ -29,15 +29,19 @@ the book-keeping kernel, sources, the build's cell binning, row placement, histo
 degrees and transposed layout (atomic counters, or serial by nature), walls and bonds (their
 kernels scatter wall loads and bond forces with atomics) and the orientation update.
 
-**Cost.** Per step, two fork-join hand-overs (about 15 us each with two threads) and one
-captured-graph replay; the range launches are recorded once (``wp.Launch``) and replayed for
-about 4 us each. Against the serial half list the two passes add the reaction records' writes
-and their gather: about 15% more work on a settled bed (27,000 spheres on an AMD EPYC core: the
-serial contact and integration kernels 6.7 + 1.3 ms, the two passes 7.1 + 1.7 ms), so two
-threads run such a bed about 1.4-1.6x faster than one (``benchmarks/RESULTS.md``). A step of
-a few thousand spheres (under a millisecond) gains little, so ``threads=None`` uses all cores
-only from :data:`MIN_SPHERES_PER_THREAD` spheres per thread. A list build costs about
-10 ms at 27,000 spheres (every 100-250 steps in a settled bed, every 25-50 in a flow).
+**Cost.** Per step, two fork-join hand-overs (15-90 us each with two threads on a 2-core VM;
+``threading.Barrier`` costs twice that, and a Python spin-wait far more, the GIL's switch
+interval being 5 ms) and three captured-graph replays. Each range's launch is its own captured
+CPU graph, one native call that releases the GIL (a recorded ``wp.Launch`` re-packs its ~20
+arguments in Python under the GIL, about 70 us), and walks its range in one task (Warp copies a
+CPU kernel's argument block for every task). Against the serial half list the two passes add
+the reaction records' writes and their gather: on a settled bed of 27,000 spheres (one AMD EPYC
+core) the serial contact and integration kernels take 6.7 + 1.3 ms, the two passes 6.6 + 1.8 ms
+on one thread and 3.4 + 0.9 ms on two; two threads run the bed 1.6-1.7x faster than one
+(``benchmarks/RESULTS.md``). A step of a few thousand spheres (under a millisecond) gains less,
+so ``threads=None`` uses all cores only from :data:`MIN_SPHERES_PER_THREAD` spheres per thread.
+A list build costs about 50 ms on one thread and 30 ms on two at 27,000 spheres (every 100-250
+steps in a settled bed, every 25-50 in a flow).
 """
 
 from __future__ import annotations
