@@ -70,6 +70,21 @@ def test_threads_give_bitwise_the_serial_result_with_planes_rolling_and_rebuilds
         assert_bitwise(runs[1], runs[threads])
 
 
+def test_list_builds_on_the_threads_match(monkeypatch):
+    # from THREADED_BUILD_MIN spheres the list build's per-sphere kernels run over the threads
+    import wdem.simulation.threads as th
+
+    monkeypatch.setattr(th, "THREADED_BUILD_MIN", 0)
+    ref = shaken_box(threads=1)
+    ref.step(300)
+    for threads in (2, 3):
+        sim = shaken_box(threads=threads)
+        sim.step(300)
+        assert sim._thread_plan().rebuild == []  # built on the threads
+        assert sim.stats().list_builds > 3
+        assert_bitwise(state_of(ref), state_of(sim))
+
+
 def test_threads_match_with_direct_launches():
     # use_graph=False (profiling): every launch from Python, the passes too
     ref = shaken_box(n_side=8, threads=1)

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from ..feature import Feature
 from ..neighbors import Status
 from ..step import StepConfig, make_step_kernels
+from . import threads as _threads
 from .threads import ThreadPlan
 
 log = logging.getLogger("wdem")
@@ -134,6 +135,11 @@ class PipelineMixin:
                 with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
                     self._launch_accumulate(src)
                 plan.forces.append(cap.graph)
+                if self.n < _threads.THREADED_BUILD_MIN:
+                    # a small scene's list build: one native replay beats the threads' Python launches
+                    with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                        self._rebuild(src)
+                    plan.rebuild.append(cap.graph)
                 with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
                     for feat in self.features:
                         feat.after_step(dst)
@@ -170,7 +176,10 @@ class PipelineMixin:
         else:
             self._launch_book_keeping(src)
         if plan.status[Status.REBUILD]:
-            self._rebuild(src, team=self._team)
+            if plan.rebuild:
+                wp.capture_launch(plan.rebuild[parity])
+            else:
+                self._rebuild(src, team=self._team)
         if plan.forces:
             wp.capture_launch(plan.forces[parity])
         else:

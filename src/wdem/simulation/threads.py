@@ -22,7 +22,8 @@ split half list), separated by a barrier:
 Every thread writes only its own spheres and entries, with no atomics, and every sum is
 taken in the serial half list's order, so the results are bitwise those of one thread for
 any thread count (``tests/test_threads.py``). The list build, when due (the host reads the
-rebuild flag between steps), runs its per-sphere kernels over the ranges too: the count and
+rebuild flag between steps), runs its per-sphere kernels over the ranges too (from
+:data:`THREADED_BUILD_MIN` spheres; smaller scenes replay it as one captured serial graph): the count and
 fill kernels (each writes its own row, and merges its own springs) and the rolling shares.
 Everything else stays on one thread, in order, as captured CPU graphs replayed by thread 0:
 the book-keeping kernel, sources, the build's cell binning, row placement, history backup,
@@ -54,9 +55,12 @@ import weakref
 
 log = logging.getLogger("wdem")
 
-__all__ = ["MIN_SPHERES_PER_THREAD", "ThreadPlan", "ThreadTeam", "available_cores", "resolve_threads", "split_ranges"]
+__all__ = ["MIN_SPHERES_PER_THREAD", "THREADED_BUILD_MIN", "ThreadPlan", "ThreadTeam", "available_cores", "resolve_threads", "split_ranges"]
 
 MIN_SPHERES_PER_THREAD = 1250  # threads=None: fewer spheres per thread gain too little to pay the hand-overs
+# below this many spheres a list build replays as one captured serial graph: its per-sphere kernels on the
+# threads would cost more in Python launches (about 15, 50-150 us each) than the second core saves
+THREADED_BUILD_MIN = 20000
 
 
 def available_cores() -> int:
@@ -105,6 +109,7 @@ class ThreadPlan:
         self.head: list = []  # book-keeping and sources
         self.forces: list = []  # walls and bonds (after the list build, when one is due)
         self.tail: list = []
+        self.rebuild: list = []  # small scenes: the serial list build, captured (else built on the threads)
         self.passes: list = []
         self.status = None  # the host's view of the status words (the list build is decided there)
 
