@@ -10,7 +10,7 @@ contact pass of the CPU's half list (each contact computed once, in the row of i
 lower-index sphere) scatters the reaction onto the other sphere, which is a write into
 another thread's range (and Warp's CPU ``atomic_add`` is a plain read-modify-write, not
 thread-safe). The threaded step therefore splits it in two passes (:mod:`wdem.step`, the
-split half list), separated by a barrier:
+split half list), separated by a fork-join:
 
 1. the pair pass, over ranges of spheres: each row's contacts and their history, each
    entry's reaction on the neighbour (force and torque, one 24 B record with rotation) in its
@@ -23,8 +23,9 @@ Every thread writes only its own spheres and entries, with no atomics, and every
 taken in the serial half list's order, so the results are bitwise those of one thread for
 any thread count (``tests/test_threads.py``). The list build, when due (the host reads the
 rebuild flag between steps), runs its per-sphere kernels over the ranges too (from
-:data:`THREADED_BUILD_MIN` spheres; smaller scenes replay it as one captured serial graph): the count and
-fill kernels (each writes its own row, and merges its own springs) and the rolling shares.
+:data:`THREADED_BUILD_MIN` spheres; smaller scenes replay it as one captured serial graph):
+the count and fill kernels (each writes its own row, and merges its own springs) and the
+rolling shares.
 Everything else stays on one thread, in order, as captured CPU graphs replayed by thread 0:
 the book-keeping kernel, sources, the build's cell binning, row placement, history backup,
 degrees and transposed layout (atomic counters, or serial by nature), walls and bonds (their
@@ -55,7 +56,8 @@ import weakref
 
 log = logging.getLogger("wdem")
 
-__all__ = ["MIN_SPHERES_PER_THREAD", "THREADED_BUILD_MIN", "ThreadPlan", "ThreadTeam", "available_cores", "resolve_threads", "split_ranges"]
+__all__ = ["MIN_SPHERES_PER_THREAD", "THREADED_BUILD_MIN", "ThreadPlan", "ThreadTeam", "available_cores",
+           "resolve_threads", "split_ranges"]
 
 MIN_SPHERES_PER_THREAD = 1250  # threads=None: fewer spheres per thread gain too little to pay the hand-overs
 # below this many spheres a list build replays as one captured serial graph: its per-sphere kernels on the
