@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gc
 import math
+import os
 import threading
 
 import numpy as np
@@ -244,6 +245,33 @@ def test_split_ranges_cover_every_sphere_once():
         assert len(ranges) == t
         covered = np.concatenate([np.arange(b, b + c) for b, c in ranges])
         assert np.array_equal(covered, np.arange(n))
+
+
+_FORKED = {}
+
+
+def _step_in_child():
+    sim = _FORKED["sim"]
+    sim.step(100)
+    return sim.positions()
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="needs os.fork")
+def test_a_forked_process_starts_its_own_worker_threads():
+    # a child forked after the build (a multiprocessing pool) has none of the parent's worker
+    # threads; its first step starts its own, and its result is the parent's, bitwise
+    import multiprocessing as mp
+
+    sim = shaken_box(n_side=8, threads=2)
+    sim.step(20)
+    _FORKED["sim"] = sim
+    try:
+        with mp.get_context("fork").Pool(1) as pool:
+            child = pool.apply_async(_step_in_child).get(timeout=120)  # without its own workers it would hang
+    finally:
+        _FORKED.clear()
+    sim.step(100)
+    assert np.array_equal(child, sim.positions())
 
 
 def test_worker_threads_end_with_their_simulation():

@@ -120,7 +120,7 @@ class ThreadTeam:
     """``threads - 1`` worker threads and the caller, running phases of range launches.
 
     :meth:`run` takes a list of phases, each a list of ``threads`` callables (one per thread,
-    typically ``wp.Launch.launch`` of a range); thread ``t`` runs ``phase[t]``, and no thread
+    typically the replay of a range's captured graph); thread ``t`` runs ``phase[t]``, and no thread
     starts phase ``p + 1`` before every thread has finished phase ``p``. Each phase is a fork
     and a join over a pair of locks per worker (a lock hand-over costs about 10 us, half a
     ``threading.Barrier`` wait)."""
@@ -129,6 +129,10 @@ class ThreadTeam:
         if threads < 2:
             raise ValueError(f"ThreadTeam needs at least 2 threads, got {threads}")
         self.threads = int(threads)
+        self._start()
+
+    def _start(self) -> None:
+        self._pid = os.getpid()  # a forked child has none of these threads: run() starts its own
         self._go = [_thread.allocate_lock() for _ in range(1, self.threads)]
         self._done = [_thread.allocate_lock() for _ in range(1, self.threads)]
         for lock in self._go + self._done:
@@ -163,6 +167,8 @@ class ThreadTeam:
 
     def run(self, phases: list) -> None:
         """Run the phases on all threads (this thread is thread 0); returns when all are done."""
+        if self._pid != os.getpid():
+            self._start()  # this process was forked from the one that started the workers
         state = self._state
         if state["stop"]:
             raise RuntimeError("wdem: the CPU thread team was closed")
