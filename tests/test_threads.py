@@ -262,7 +262,7 @@ def test_a_forked_process_starts_its_own_worker_threads():
     # threads; its first step starts its own, and its result is the parent's, bitwise
     import multiprocessing as mp
 
-    sim = shaken_box(n_side=8, threads=2)
+    sim = shaken_box(n_side=8, threads=2, checks="off")  # (no logging in the child)
     sim.step(20)
     _FORKED["sim"] = sim
     try:
