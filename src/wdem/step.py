@@ -331,8 +331,7 @@ def make_step_kernels(cfg: StepConfig):
         deg_i = deg[i]
         n = src.shape[0]
         end = start + cnt[i]
-        k = start
-        while k < end:  # (a while loop: Warp's CPU code runs it faster than a dynamic range)
+        for k in range(start, end):
             j = nbr[k]
             if wp.static(n_planes > 0) and j >= n:
                 # plane j - N (its entries come last in the row; only free spheres have them)
@@ -366,7 +365,6 @@ def make_step_kernels(cfg: StepConfig):
                         if wp.static(rot):
                             r.t = wp.neg(V(zero, zero, zero))
                         rbuf[tpos[k]] = r
-            k += 1
         return f, t
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=cfg.max_registers or None,

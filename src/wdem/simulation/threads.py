@@ -122,8 +122,8 @@ class ThreadTeam:
     :meth:`run` takes a list of phases, each a list of ``threads`` callables (one per thread,
     typically the replay of a range's captured graph); thread ``t`` runs ``phase[t]``, and no thread
     starts phase ``p + 1`` before every thread has finished phase ``p``. Each phase is a fork
-    and a join over a pair of locks per worker (a lock hand-over costs about 10 us, half a
-    ``threading.Barrier`` wait)."""
+    and a join over a pair of locks per worker (a hand-over costs 15-90 us on a 2-core VM, about
+    half a ``threading.Barrier`` wait)."""
 
     def __init__(self, threads: int) -> None:
         if threads < 2:
