@@ -49,9 +49,6 @@ def main(argv=None) -> dict:
     ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
                          "division and roots (0); several values: each is timed")
-    ap.add_argument("--two-pass", nargs="+", default=["auto"], choices=["auto", "on", "off"],
-                    help="the resolved scheme's rare contacts in a second kernel (Scene.build(two_pass=...); auto: "
-                         "on for CUDA); several values are timed on the same bed, each a fresh build")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
     ap.add_argument("--law", default="hooke", choices=["hooke", "hertz"],
                     help="contact law timed on the (hooke-settled) bed: the linear law or Hertz-Mindlin")
@@ -76,18 +73,9 @@ def main(argv=None) -> dict:
 
 
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
-    """Time the bed listed in one order, for every build and launch configuration asked for."""
-    results = []
-    for two_pass in args.two_pass:
-        results += timed_build(args, x, rad, box, v, w, settle, t_settle, order, two_pass)
-    return results
-
-
-def timed_build(args, x, rad, box, v, w, settle, t_settle, order, two_pass) -> list:
+    """Time the bed listed in one order, for every launch configuration asked for."""
     scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr, law=args.law)
-    sim = scene.build(device=args.device, dt=1e-5, precision=args.precision,
-                      two_pass={"auto": None, "on": True, "off": False}[two_pass],
-                      half_list=False if two_pass == "on" else None)  # (the two-pass step is a gather)
+    sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
     results = []
@@ -106,12 +94,8 @@ def timed_build(args, x, rad, box, v, w, settle, t_settle, order, two_pass) -> l
             rates.append(sim.n * args.steps / dt)
         builds = sim.stats().list_builds - b0
         kprops = {}
-        rare_regs = None
         if sim.device.is_cuda and hasattr(wp, "get_cuda_kernel_properties"):
             kprops = wp.get_cuda_kernel_properties(sim.step_kernel, sim.device, block_dim=block_dim)
-            if sim.rare_kernel is not None:
-                rare_regs = wp.get_cuda_kernel_properties(sim.rare_kernel, sim.device, block_dim=128).get(
-                    "register_count")
         res = {
             "device": str(sim.device),
             "device_name": sim.device.name,
@@ -126,9 +110,6 @@ def timed_build(args, x, rad, box, v, w, settle, t_settle, order, two_pass) -> l
             "fast_math": bool(fast),
             "step_kernel_registers": kprops.get("register_count"),
             "step_kernel_local_bytes": kprops.get("local_memory_size"),
-            "two_pass": sim.launch_options["two_pass"],
-            "rare_kernel_registers": rare_regs,
-            "rare_spheres_last_step": sim.rare_spheres(),
             "particle_steps_per_s": statistics.median(rates),
             "rates": rates,
             "contacts_per_sphere": contacts_per_sphere(sim.positions().astype(np.float64), rad),
@@ -143,8 +124,6 @@ def timed_build(args, x, rad, box, v, w, settle, t_settle, order, two_pass) -> l
         print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
               + (f", {kprops['register_count']} registers" if kprops else "")
-              + (f", two-pass ({rare_regs} registers, {res['rare_spheres_last_step']} rare spheres)"
-                 if res["two_pass"] else ", one pass")
               + (f", block_dim {block_dim}, max_registers {max_registers}, fast_math {fast}"
                  if max(len(args.block_dim), len(args.max_registers), len(args.fast_math)) > 1
                  else "")

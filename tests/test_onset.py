@@ -95,10 +95,9 @@ def default_dt(law, target):
     return scene.build().dt
 
 
-def impacts(law, target="pair", steps=80, **build):
+def impacts(law, target="pair", steps=80):
     """PHASES copies of one impact, the k-th with its first touch k / PHASES of a step later.
-    Returns (restitution per phase, overlap duration per phase, dt). ``build``: more options of
-    ``Scene.build``."""
+    Returns (restitution per phase, overlap duration per phase, dt)."""
     dt = default_dt(law, target)
     scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=law)
     k = np.arange(PHASES)
@@ -119,7 +118,7 @@ def impacts(law, target="pair", steps=80, **build):
         verts = np.array([[-1, -1, 0], [side, -1, 0], [side, 1, 0], [-1, 1, 0]], dtype=float)
         scene.add_mesh((verts, np.array([[0, 1, 2], [0, 2, 3]])), coupling=wdem.SurfaceCoupling(
             damp=getattr(law, "ndamp", 0.0)))
-    sim = scene.build(dt=dt, **build)
+    sim = scene.build(dt=dt)
     overlap = []
     for _ in range(steps):
         x = sim.positions()

@@ -13,8 +13,7 @@ contact appears twice, once in each sphere's row (directed pairs), so the force 
 a per-sphere gather with no atomics; rows of fixed spheres are empty. Half lists (CPU):
 a pair is only in the row of its lower index (none if both are fixed), computed once.
 ``deg[i]`` counts sphere i's sphere candidates in both directions (plane entries not included);
-``share[k]`` (uint8, next to the row) holds ``max(deg_i, deg_j, 1)`` for entry k, saturated at 127; its top bit (``RARE_MARK``)
-marks, within a step, an entry that the two-pass CUDA step leaves to its second kernel (:mod:`wdem.step`).
+``share[k]`` (uint8, next to the row) holds ``max(deg_i, deg_j, 1)`` for entry k, saturated at 255.
 A pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin`` at build time.
 
 Plane walls share the rows: a free sphere whose signed distance to plane ``q`` is below
@@ -60,7 +59,7 @@ import warp as wp
 
 from .particles import ParticleTypes, particle_functions, make_struct
 
-__all__ = ["BondRows", "RARE_MARK", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
+__all__ = ["BondRows", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
 
 
 class Status:
@@ -77,12 +76,10 @@ class Status:
     BIN_NEED = 8  # the fullest cell-grid bucket's count when it exceeded the bucket capacity
     BACKUP_NEED = 9  # entries with contact history at the last rebuild (the backup's size)
     WALL_NEED = 10  # static-wall candidate triangles cached at the last rebuild (wdem.coupling.walls)
-    RARE = 11  # spheres the two-pass step's first kernel left to its second this step (wdem.step)
     SIZE = 16
 
 
-SHARE_SATURATED = 127  # per-entry rolling shares (uint8) at or above this are read from the degrees
-RARE_MARK = 128  # the share byte's top bit: the entry is left to the two-pass step's second kernel (wdem.step)
+SHARE_SATURATED = 255  # per-entry rolling shares (uint8) at or above this are read from the degrees
 
 
 @wp.struct
@@ -484,8 +481,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             j = nbr[k]
             if j < n:
                 share[k] = wp.uint8(wp.min(wp.max(wp.max(deg_i, deg[j]), 1), SHARE_SATURATED))
-            else:
-                share[k] = wp.uint8(0)  # a plane entry (no share; no RARE_MARK left from an older row)
 
     @wp.kernel(module="unique", enable_backward=False)
     def transpose_rows(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),

@@ -68,7 +68,7 @@ def _check_build_options(**options) -> None:
     for name in ("safe", "record_wall_forces", "orientations"):
         if not isinstance(options[name], (bool, np.bool_)):
             raise TypeError(f"build: {name} must be True or False, got {options[name]!r}")
-    for name in ("use_graph", "half_list", "fast_math", "two_pass"):
+    for name in ("use_graph", "half_list", "fast_math"):
         v = options[name]
         if v is not None and not isinstance(v, (bool, np.bool_)):
             raise TypeError(f"build: {name} must be True, False or None (automatic), got {v!r}")
@@ -527,7 +527,6 @@ class Scene:
         fast_math: bool | None = None,
         checks: str = "warn",
         threads: int | None = None,
-        two_pass: bool | None = None,
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -574,20 +573,13 @@ class Scene:
                 (smaller steps gain too little). The results are bitwise the same for any
                 count. Only for ``device="cpu"`` with the half list; a CUDA device runs one GPU
                 thread per sphere.
-            two_pass: with the resolved contact scheme (the default), evaluate the contacts in
-                touch over the whole step in the step kernel and the rest (onsets, releases, new
-                contacts) in a second kernel over the spheres that have any (:mod:`wdem.step`).
-                None (default): on for CUDA devices, where the general branches in the one
-                kernel cost a fifth of its speed on an H100 (``benchmarks/RESULTS.md``); off on the
-                CPU. ``True`` needs the gather schedule (``half_list=False``). Same physics either
-                way; the sums are added in another order, so results differ in the last bits.
         """
         from .simulation import Simulation
 
         _check_build_options(device=device, dt=dt, bsort=bsort, precision=precision, skin=skin, safe=safe,
                              dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
                              record_wall_forces=record_wall_forces, capacity=capacity, orientations=orientations,
-                             fast_math=fast_math, two_pass=two_pass)
+                             fast_math=fast_math)
         return Simulation(
             self,
             device=device,
@@ -605,5 +597,4 @@ class Scene:
             fast_math=fast_math,
             checks=checks,
             threads=threads,
-            two_pass=two_pass,
         )

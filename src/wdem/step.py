@@ -42,14 +42,13 @@ whose state became non-finite.
 
 from dataclasses import dataclass
 from functools import lru_cache
-from types import SimpleNamespace
 
 import warp as wp
 
 from .coupling.plane import make_plane_functions
 from .interactions.capillary import make_capillary_functions
-from .interactions.law import LawKey, common_stage, law_functions
-from .neighbors import RARE_MARK, SHARE_SATURATED, Status
+from .interactions.law import LawKey, law_functions
+from .neighbors import SHARE_SATURATED, Status
 from .particles import ParticleTypes, make_struct, particle_functions
 
 __all__ = ["StepConfig", "make_step_kernels", "reaction_type"]
@@ -83,16 +82,14 @@ class StepConfig:
     fast_math: bool = False  # CUDA: compile the step kernel with fast math (approximate division and roots)
     split: bool = False  # half list in two range-parallel passes (CPU threads), see the module docstring
     cpu_loop: bool = False  # half list on the CPU: the step and integrate kernels walk every sphere in one task
-    two_pass: bool = False  # gather with the resolved scheme: rare contacts in a second kernel (module notes)
 
 
 @lru_cache(maxsize=None)
 def make_step_kernels(cfg: StepConfig):
-    """Return ``(pre_step, step, integrate, rare)``: for the gather schedule ``step`` is the whole
+    """Return ``(pre_step, step, integrate)``: for the gather schedule ``step`` is the whole
     step and ``integrate`` is None; for the half list ``step`` computes the pair forces into
     accumulators and ``integrate`` advances the spheres; for the split half list ``step`` is
-    the pair pass and ``integrate`` the gather pass, both over ``dim`` spheres from ``base``.
-    ``rare`` is the two-pass gather's second kernel (``StepConfig.two_pass``), else None."""
+    the pair pass and ``integrate`` the gather pass, both over ``dim`` spheres from ``base``."""
     types = cfg.types
     F = types.F
     V = types.V
@@ -118,7 +115,6 @@ def make_step_kernels(cfg: StepConfig):
     # to its first step), or, unclamped, while its gap closes within half a step, d + |v_n| dt / 2 > 0
     resolved = dict(cfg.law.options).get("scheme") == "resolved"
     history = history or resolved
-    two_pass = cfg.two_pass and resolved and not cfg.half_list
 
     @wp.kernel(module="unique", enable_backward=False)
     def pre_step(status: wp.array(dtype=wp.int32), n: int, bsort: int):
@@ -133,13 +129,93 @@ def make_step_kernels(cfg: StepConfig):
             if s % bsort == 0:
                 status[Status.REBUILD] = 1
         status[Status.STEPS] = s + 1
-        status[Status.RARE] = 0
 
-    half = cfg.half_list
-    split = cfg.split and half
-    loop = cfg.cpu_loop and half and not split
-    Reaction = reaction_type(types)
-    RB = Reaction if split else V  # the reaction buffer's type (the serial kernels pass f_acc, unused)
+    @wp.func
+    def pair(s: State, p: Props, sj: State, pj: Props, dx: V, reach: F, h: H, n_share: F, prm: Params, dt: F):
+        """Contact of sphere i (s, p) with j (dx = x_i - x_j, reach = r_i + r_j): force on i,
+        torques on i and j, new spring."""
+        f = V(zero, zero, zero)
+        ti = V(zero, zero, zero)
+        tj = V(zero, zero, zero)
+        hn = H()
+        dist_sq = wp.dot(dx, dx)
+        geometric = dist_sq < reach * reach
+        touching = geometric
+        if wp.static(resolved and not cfg.law.clamp):
+            # unclamped: the gap may close within half a step (the onset and the pulling release
+            # are resolved inside it); with the clamp a pair is evaluated once it overlaps and a
+            # late onset's first dashpot part is added to its first step (interactions/mechanics.py)
+            if not geometric and dist_sq > zero:
+                dist0 = wp.sqrt(dist_sq)
+                touching = reach - dist0 + half_f * dt * wp.abs(wp.dot(s.v - sj.v, dx)) / dist0 > zero
+        if touching:
+            dist = wp.sqrt(dist_sq)
+            nrm = dx * (one / dist)
+            d = reach - dist
+            inv_m = p.inv_mass + pj.inv_mass
+            m_eff = one / inv_m
+            r_eff = p.radius * pj.radius / reach
+            if wp.static(rot):
+                v_rel = s.v - sj.v - wp.cross(p.radius * s.w + pj.radius * sj.w, nrm)
+                inv_m_t = inv_m + p.radius * p.radius * p.inv_inertia + pj.radius * pj.radius * pj.inv_inertia
+                fij, ft, troll, h_new = lf.pair(
+                    nrm, d, v_rel, s.w - sj.w, m_eff, inv_m, inv_m_t, r_eff,
+                    (p.inv_inertia + pj.inv_inertia) * n_share, p, pj, h, prm, dt,
+                )
+                f = fij
+                lever = wp.cross(nrm, ft)
+                ti = -p.radius * lever + troll
+                tj = -pj.radius * lever - troll
+                hn = h_new
+            else:
+                if wp.static(resolved):
+                    fn, h_new = lf.pair_central_h(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, h, prm, dt)
+                    f = fn * nrm
+                    hn = h_new
+                else:
+                    f = lf.pair_central(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, prm, dt) * nrm
+        if wp.static(cap):
+            # liquid bridge: forms on touch, attracts until the rupture gap (interactions/capillary.py)
+            wet = h.wet
+            if geometric:
+                wet = 1
+            if wet != 0:
+                dist = wp.sqrt(dist_sq)
+                fc, alive = capf.pair_force(p.radius, pj.radius, dist - reach, prm.gamma, prm.cos_ang, prm.vfac,
+                                            prm.crit)
+                if alive:
+                    f = f - (fc / dist) * dx
+                else:
+                    wet = 0
+            hn.wet = wet
+        return f, ti, tj, hn
+
+    @wp.func
+    def plane(s: State, p: Props, pp: V, pn: V, h: H, n_share: F, prm: Params, dt: F):
+        """Contact of sphere i (s, p) with the plane through pp with normal pn: force, torque, new history."""
+        f = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        hq = H()
+        if wp.static(rot):
+            f, t, hq = pf.frictional(s.x, s.v, s.w, p, p.inv_inertia * n_share, pp, pn, h, prm, dt)
+        elif wp.static(resolved):
+            f, hq = pf.central_h(s.x, s.v, p, pp, pn, h, prm, dt)
+        else:
+            f = pf.central(s.x, s.v, p, pp, pn, prm, dt)
+        if wp.static(cap):
+            # wet wall: r_bar = 2 r, the sphere's own bridge volume
+            gap = wp.dot(s.x - pp, pn) - p.radius
+            wet = h.wet
+            if gap < zero:
+                wet = 1
+            if wet != 0:
+                fc, alive = capf.wall_force(p.radius, gap, prm.gamma, prm.cos_ang, prm.vfac, prm.crit)
+                if alive:
+                    f -= fc * pn
+                else:
+                    wet = 0
+            hq.wet = wet
+        return f, t, hq
 
     @wp.func
     def advance(
@@ -172,6 +248,12 @@ def make_step_kernels(cfg: StepConfig):
         if not finite:
             wp.atomic_min(status, Status.NAN_INDEX, i)
 
+    half = cfg.half_list
+    split = cfg.split and half
+    loop = cfg.cpu_loop and half and not split
+    Reaction = reaction_type(types)
+    RB = Reaction if split else V  # the reaction buffer's type (the serial kernels pass f_acc, unused)
+
     @wp.func
     def take_accumulated(i: int, f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V)):
         """Sphere i's accumulated force and torque (pair scatter, walls, bonds), cleared for the next step."""
@@ -183,282 +265,107 @@ def make_step_kernels(cfg: StepConfig):
             t_acc[i] = V(zero, zero, zero)
         return f, t
 
-    def make_rows(lf, pf, common: bool):
-        """The row functions over the law's functions ``lf`` and the plane functions ``pf``: with
-        ``common`` (the CUDA gather's first pass) the contact functions return one more value,
-        ``ok``, and the row's entries outside the common case are marked for the second pass."""
-        @wp.func
-        def pair(s: State, p: Props, sj: State, pj: Props, dx: V, reach: F, h: H, n_share: F, prm: Params, dt: F):
-            """Contact of sphere i (s, p) with j (dx = x_i - x_j, reach = r_i + r_j): force on i,
-            torques on i and j, new spring."""
-            f = V(zero, zero, zero)
-            ti = V(zero, zero, zero)
-            tj = V(zero, zero, zero)
-            hn = H()
-            ok = 1  # (common stage) 0: outside the common case, left to the second pass
-            dist_sq = wp.dot(dx, dx)
-            geometric = dist_sq < reach * reach
-            touching = geometric
-            if wp.static(resolved and not cfg.law.clamp):
-                # unclamped: the gap may close within half a step (the onset and the pulling release
-                # are resolved inside it); with the clamp a pair is evaluated once it overlaps and a
-                # late onset's first dashpot part is added to its first step (interactions/mechanics.py)
-                if not geometric and dist_sq > zero:
-                    dist0 = wp.sqrt(dist_sq)
-                    touching = reach - dist0 + half_f * dt * wp.abs(wp.dot(s.v - sj.v, dx)) / dist0 > zero
-            if touching:
-                dist = wp.sqrt(dist_sq)
-                nrm = dx * (one / dist)
-                d = reach - dist
-                inv_m = p.inv_mass + pj.inv_mass
-                m_eff = one / inv_m
-                r_eff = p.radius * pj.radius / reach
-                if wp.static(rot):
-                    v_rel = s.v - sj.v - wp.cross(p.radius * s.w + pj.radius * sj.w, nrm)
-                    inv_m_t = inv_m + p.radius * p.radius * p.inv_inertia + pj.radius * pj.radius * pj.inv_inertia
-                    fij = V(zero, zero, zero)
-                    ft = V(zero, zero, zero)
-                    troll = V(zero, zero, zero)
-                    h_new = H()
-                    if wp.static(common):
-                        fij, ft, troll, h_new, ok = lf.pair(
-                            nrm, d, v_rel, s.w - sj.w, m_eff, inv_m, inv_m_t, r_eff,
-                            (p.inv_inertia + pj.inv_inertia) * n_share, p, pj, h, prm, dt,
-                        )
-                    else:
-                        fij, ft, troll, h_new = lf.pair(
-                            nrm, d, v_rel, s.w - sj.w, m_eff, inv_m, inv_m_t, r_eff,
-                            (p.inv_inertia + pj.inv_inertia) * n_share, p, pj, h, prm, dt,
-                        )
-                    f = fij
-                    lever = wp.cross(nrm, ft)
-                    ti = -p.radius * lever + troll
-                    tj = -pj.radius * lever - troll
-                    hn = h_new
+    @wp.func
+    def plane_entry(
+        k: int, q: int, s: State, p: Props, deg_i: int, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
+        hist: wp.array(dtype=H), prm: Params, table: wp.array(dtype=Params), dt: F,
+    ):
+        """Row entry k of sphere i: plane q. Force and torque on i; the history is updated."""
+        prm_q = prm
+        if wp.static(parts > 0):
+            prm_q = table[p.part * wp.static(parts + 1)]  # the sphere's own part against a wall
+        fq, tq, hq = plane(s, p, plane_p[q], plane_n[q], hist[k], F(deg_i + wp.static(n_planes)), prm_q, dt)
+        if wp.static(history):
+            hist[k] = hq
+        return fq, tq
+
+    @wp.func
+    def pair_entry(
+        k: int, j: int, s: State, p: Props, dxj: V, reach_j: F, deg_i: int, src: wp.array(dtype=State),
+        props: wp.array(dtype=Props), deg: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8),
+        hist: wp.array(dtype=H), prm: Params, table: wp.array(dtype=Params), dt: F, f_acc: wp.array(dtype=V),
+        t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
+    ):
+        """Row entry k of sphere i: sphere j, dx = x_i - x_j, reach = r_i + r_j. Force and torque on i;
+        the history is updated (half list: the reaction is scattered onto j)."""
+        # the rolling-torque limiter is shared among the contacts of either sphere (its sphere
+        # candidates and every plane; max(deg_i, deg_j, 1) is stored with the entry)
+        sh = int(share[k])
+        if sh >= wp.static(SHARE_SATURATED):
+            sh = wp.max(wp.max(deg_i, deg[j]), 1)
+        n_share = F(sh + wp.static(n_planes))
+        pj = props[j]
+        prm_ij = prm
+        if wp.static(parts > 0):
+            prm_ij = table[p.part * wp.static(parts) + pj.part]  # per-pair parameters (Scene.set_pair_contact)
+        fij, ti, tj, h = pair(s, p, src[j], pj, dxj, reach_j, hist[k], n_share, prm_ij, dt)
+        if wp.static(history):
+            hist[k] = h
+        if wp.static(split):
+            # split: the reaction, in its slot of the transposed layout
+            r = Reaction()
+            r.f = -fij
+            if wp.static(rot):
+                r.t = tj
+            rbuf[tpos[k]] = r
+        elif wp.static(half):
+            wp.atomic_add(f_acc, j, -fij)
+            if wp.static(rot):
+                wp.atomic_add(t_acc, j, tj)
+        return fij, ti
+
+    @wp.func
+    def row_sum(
+        i: int, s: State, p: Props, src: wp.array(dtype=State), props: wp.array(dtype=Props),
+        off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32),
+        nbr: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=H),
+        plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
+        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
+    ):
+        """Force and torque on sphere i (state s, properties p) from the entries of its row, summed
+        in row order; the history is updated (half list: reactions scattered onto the accumulators;
+        split: stored in the transposed layout, slot tpos[k])."""
+        f = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        start = off[i]
+        deg_i = deg[i]
+        n = src.shape[0]
+        end = start + cnt[i]
+        for k in range(start, end):
+            j = nbr[k]
+            if wp.static(n_planes > 0) and j >= n:
+                # plane j - N (its entries come last in the row; only free spheres have them)
+                fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
+                f += fq
+                t += tq
+            else:
+                # a candidate that does not touch (about a third of a settled bed's entries) reads
+                # only the neighbour's position and radius, not its state, properties or history
+                dxj = s.x - src[j].x
+                reach_j = p.radius + props[j].radius
+                d2 = wp.dot(dxj, dxj)
+                near = d2 < reach_j * reach_j
+                if wp.static(resolved and not cfg.law.clamp):
+                    if not near:
+                        # the gap may close within half a step (unclamped: resolved inside it)
+                        reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
+                        near = d2 < reach_t * reach_t
+                if wp.static(cap) or near:
+                    fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
+                                         f_acc, t_acc, tpos, rbuf)
+                    f += fij
+                    t += ti
                 else:
-                    if wp.static(common):
-                        fn, h_new, ok = lf.pair_central_h(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, h, prm, dt)
-                        f = fn * nrm
-                        hn = h_new
-                    elif wp.static(resolved):
-                        fn, h_new = lf.pair_central_h(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, h, prm, dt)
-                        f = fn * nrm
-                        hn = h_new
-                    else:
-                        f = lf.pair_central(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, prm, dt) * nrm
-            if wp.static(cap):
-                # liquid bridge: forms on touch, attracts until the rupture gap (interactions/capillary.py)
-                wet = h.wet
-                if geometric:
-                    wet = 1
-                if wet != 0:
-                    dist = wp.sqrt(dist_sq)
-                    fc, alive = capf.pair_force(p.radius, pj.radius, dist - reach, prm.gamma, prm.cos_ang, prm.vfac,
-                                                prm.crit)
-                    if alive:
-                        f = f - (fc / dist) * dx
-                    else:
-                        wet = 0
-                hn.wet = wet
-                if wp.static(common):
-                    if ok == 0:  # left to the second pass, bridge included
-                        f = V(zero, zero, zero)
-                        hn = h
-            if wp.static(common):
-                return f, ti, tj, hn, ok
-            else:
-                return f, ti, tj, hn
-
-        @wp.func
-        def plane(s: State, p: Props, pp: V, pn: V, h: H, n_share: F, prm: Params, dt: F):
-            """Contact of sphere i (s, p) with the plane through pp with normal pn: force, torque, new history."""
-            f = V(zero, zero, zero)
-            t = V(zero, zero, zero)
-            hq = H()
-            ok = 1  # (common stage) 0: outside the common case, left to the second pass
-            if wp.static(rot and common):
-                f, t, hq, ok = pf.frictional(s.x, s.v, s.w, p, p.inv_inertia * n_share, pp, pn, h, prm, dt)
-            elif wp.static(rot):
-                f, t, hq = pf.frictional(s.x, s.v, s.w, p, p.inv_inertia * n_share, pp, pn, h, prm, dt)
-            elif wp.static(common):
-                f, hq, ok = pf.central_h(s.x, s.v, p, pp, pn, h, prm, dt)
-            elif wp.static(resolved):
-                f, hq = pf.central_h(s.x, s.v, p, pp, pn, h, prm, dt)
-            else:
-                f = pf.central(s.x, s.v, p, pp, pn, prm, dt)
-            if wp.static(cap):
-                # wet wall: r_bar = 2 r, the sphere's own bridge volume
-                gap = wp.dot(s.x - pp, pn) - p.radius
-                wet = h.wet
-                if gap < zero:
-                    wet = 1
-                if wet != 0:
-                    fc, alive = capf.wall_force(p.radius, gap, prm.gamma, prm.cos_ang, prm.vfac, prm.crit)
-                    if alive:
-                        f -= fc * pn
-                    else:
-                        wet = 0
-                hq.wet = wet
-                if wp.static(common):
-                    if ok == 0:  # left to the second pass, bridge included
-                        f = V(zero, zero, zero)
-                        hq = h
-            if wp.static(common):
-                return f, t, hq, ok
-            else:
-                return f, t, hq
-
-        @wp.func
-        def plane_entry(
-            k: int, q: int, s: State, p: Props, deg_i: int, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
-            hist: wp.array(dtype=H), prm: Params, table: wp.array(dtype=Params), dt: F,
-        ):
-            """Row entry k of sphere i: plane q. Force and torque on i; the history is updated (common
-            stage: only when ok, the third value)."""
-            prm_q = prm
-            if wp.static(parts > 0):
-                prm_q = table[p.part * wp.static(parts + 1)]  # the sphere's own part against a wall
-            if wp.static(common):
-                fq, tq, hq, ok = plane(s, p, plane_p[q], plane_n[q], hist[k], F(deg_i + wp.static(n_planes)), prm_q,
-                                       dt)
-                hist[k] = hq  # (ok = 0: unchanged)
-                return fq, tq, ok
-            else:
-                fq, tq, hq = plane(s, p, plane_p[q], plane_n[q], hist[k], F(deg_i + wp.static(n_planes)), prm_q, dt)
-                if wp.static(history):
-                    hist[k] = hq
-                return fq, tq
-
-        @wp.func
-        def pair_entry(
-            k: int, j: int, s: State, p: Props, dxj: V, reach_j: F, deg_i: int, src: wp.array(dtype=State),
-            props: wp.array(dtype=Props), deg: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8),
-            hist: wp.array(dtype=H), prm: Params, table: wp.array(dtype=Params), dt: F, f_acc: wp.array(dtype=V),
-            t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
-        ):
-            """Row entry k of sphere i: sphere j, dx = x_i - x_j, reach = r_i + r_j. Force and torque on i;
-            the history is updated (half list: the reaction is scattered onto j; common stage: only when
-            ok, the third value)."""
-            # the rolling-torque limiter is shared among the contacts of either sphere (its sphere
-            # candidates and every plane; max(deg_i, deg_j, 1) is stored with the entry)
-            sh = int(share[k])
-            if sh >= wp.static(SHARE_SATURATED):
-                sh = wp.max(wp.max(deg_i, deg[j]), 1)
-            n_share = F(sh + wp.static(n_planes))
-            pj = props[j]
-            prm_ij = prm
-            if wp.static(parts > 0):
-                prm_ij = table[p.part * wp.static(parts) + pj.part]  # per-pair parameters (Scene.set_pair_contact)
-            if wp.static(common):
-                # (ok = 0: a zero force and the history unchanged, stored without a branch)
-                fij, ti, tj, h, ok = pair(s, p, src[j], pj, dxj, reach_j, hist[k], n_share, prm_ij, dt)
-                hist[k] = h
-                return fij, ti, ok
-            else:
-                fij, ti, tj, h = pair(s, p, src[j], pj, dxj, reach_j, hist[k], n_share, prm_ij, dt)
-                if wp.static(history):
-                    hist[k] = h
-                if wp.static(split):
-                    # split: the reaction, in its slot of the transposed layout
-                    r = Reaction()
-                    r.f = -fij
-                    if wp.static(rot):
-                        r.t = tj
-                    rbuf[tpos[k]] = r
-                elif wp.static(half):
-                    wp.atomic_add(f_acc, j, -fij)
-                    if wp.static(rot):
-                        wp.atomic_add(t_acc, j, tj)
-                return fij, ti
-
-        @wp.func
-        def row_sum(
-            i: int, s: State, p: Props, src: wp.array(dtype=State), props: wp.array(dtype=Props),
-            off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32),
-            nbr: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=H),
-            plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
-            f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
-        ):
-            """Force and torque on sphere i (state s, properties p) from the entries of its row, summed
-            in row order; the history is updated (half list: reactions scattered onto the accumulators;
-            split: stored in the transposed layout, slot tpos[k]). Common stage: the sums of the
-            common contacts, and 1 when the row has others (marked in share for the second pass)."""
-            f = V(zero, zero, zero)
-            t = V(zero, zero, zero)
-            rare = int(0)
-            start = off[i]
-            deg_i = deg[i]
-            n = src.shape[0]
-            end = start + cnt[i]
-            for k in range(start, end):
-                j = nbr[k]
-                if wp.static(n_planes > 0) and j >= n:
-                    # plane j - N (its entries come last in the row; only free spheres have them)
-                    if wp.static(common):
-                        fq, tq, ok = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
-                        f += fq  # (zero when ok = 0)
-                        t += tq
-                        if ok == 0:
-                            share[k] = share[k] | wp.uint8(RARE_MARK)
-                            rare = 1
-                    else:
-                        fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
-                        f += fq
-                        t += tq
-                else:
-                    # a candidate that does not touch (about a third of a settled bed's entries) reads
-                    # only the neighbour's position and radius, not its state, properties or history
-                    dxj = s.x - src[j].x
-                    reach_j = p.radius + props[j].radius
-                    d2 = wp.dot(dxj, dxj)
-                    near = d2 < reach_j * reach_j
-                    if wp.static(resolved and not cfg.law.clamp):
-                        if not near:
-                            # the gap may close within half a step (unclamped: resolved inside it)
-                            reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
-                            near = d2 < reach_t * reach_t
-                    if wp.static(common):
-                        if wp.static(cap) or near:
-                            fij, ti, ok = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm,
-                                                     table, dt, f_acc, t_acc, tpos, rbuf)
-                            f += fij  # (zero when ok = 0)
-                            t += ti
-                            if ok == 0:
-                                share[k] = share[k] | wp.uint8(RARE_MARK)
-                                rare = 1
-                        else:
-                            if wp.static(history):
-                                hist[k] = H()  # apart: the spring is gone
-                    elif wp.static(cap) or near:
-                        fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
-                                             f_acc, t_acc, tpos, rbuf)
-                        f += fij
-                        t += ti
-                    else:
-                        if wp.static(history):
-                            hist[k] = H()  # apart: the spring is gone
-                        if wp.static(split):
-                            # no reaction: -0, the identity of floating-point addition (bitwise the serial sum)
-                            r = Reaction()
-                            r.f = wp.neg(V(zero, zero, zero))
-                            if wp.static(rot):
-                                r.t = wp.neg(V(zero, zero, zero))
-                            rbuf[tpos[k]] = r
-            if wp.static(common):
-                return f, t, rare
-            else:
-                return f, t
-
-
-        return SimpleNamespace(pair=pair, plane=plane, plane_entry=plane_entry, pair_entry=pair_entry,
-                               row_sum=row_sum)
-
-    rows = make_rows(lf, pf, False)
-    row_sum = rows.row_sum
-    rows_c = rows  # the two-pass gather's first pass: the common contacts only
-    if two_pass:
-        key_c = common_stage(cfg.law)
-        rows_c = make_rows(law_functions(types, key_c), make_plane_functions(types, key_c), True)
+                    if wp.static(history):
+                        hist[k] = H()  # apart: the spring is gone
+                    if wp.static(split):
+                        # no reaction: -0, the identity of floating-point addition (bitwise the serial sum)
+                        r = Reaction()
+                        r.f = wp.neg(V(zero, zero, zero))
+                        if wp.static(rot):
+                            r.t = wp.neg(V(zero, zero, zero))
+                        rbuf[tpos[k]] = r
+        return f, t
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=cfg.max_registers or None,
                module_options={"fast_math": True} if cfg.fast_math else None)
@@ -485,10 +392,8 @@ def make_step_kernels(cfg: StepConfig):
         v_cap: F,
         f_acc: wp.array(dtype=V),
         t_acc: wp.array(dtype=V),
-        rare_list: wp.array(dtype=wp.int32),
     ):
-        # gather: the whole step for sphere i (two-pass: a sphere with rare contacts is listed in
-        # rare_list, with its partial sums in dst[i]); half list: pair forces into f_acc, t_acc (zero on
+        # gather: the whole step for sphere i; half list: pair forces into f_acc, t_acc (zero on
         # entry), integration in the next kernel
         if wp.static(loop):
             # the CPU's half list (launched with dim 1): one task walks every sphere in index order,
@@ -515,15 +420,8 @@ def make_step_kernels(cfg: StepConfig):
                     take_accumulated(i, f_acc, t_acc)  # discarded: a fixed sphere does not move
                 dst[i] = s
                 return
-        rare = int(0)
-        f = V(zero, zero, zero)
-        t = V(zero, zero, zero)
-        if wp.static(two_pass):
-            f, t, rare = rows_c.row_sum(i, s, p, src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm,
-                                        table, dt, f_acc, t_acc, nbr, f_acc)
-        else:
-            f, t = row_sum(i, s, p, src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm, table, dt,
-                           f_acc, t_acc, nbr, f_acc)  # (tpos, rbuf: unused without the split)
+        f, t = row_sum(i, s, p, src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm, table, dt,
+                       f_acc, t_acc, nbr, f_acc)  # (tpos, rbuf: unused without the split)
         if wp.static(half):
             wp.atomic_add(f_acc, i, f)
             if wp.static(rot):
@@ -536,99 +434,10 @@ def make_step_kernels(cfg: StepConfig):
                 fa, ta = take_accumulated(i, f_acc, t_acc)
                 f += fa
                 t += ta
-            if wp.static(two_pass):
-                if rare != 0:
-                    # the second pass adds the rare contacts and advances the sphere: the partial
-                    # sums wait in dst[i] (its velocity and spin fields), the sphere in rare_list
-                    part = State()
-                    part.x = s.x
-                    part.v = f
-                    if wp.static(rot):
-                        part.w = t
-                    dst[i] = part
-                    rare_list[wp.atomic_add(status, Status.RARE, 1)] = i
-                    return
             advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
-
-    rare_pass = None
-    if two_pass:
-
-        @wp.func
-        def rare_sphere(
-            i: int, src: wp.array(dtype=State), dst: wp.array(dtype=State), props: wp.array(dtype=Props),
-            off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32),
-            nbr: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=H),
-            plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), xref: wp.array(dtype=V), prm: Params,
-            table: wp.array(dtype=Params), gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32),
-            v_cap: F,
-        ):
-            """The second pass for listed sphere i: its marked (rare) entries, evaluated with the law's
-            full functions, added in row order to the first pass's partial sums (waiting in dst[i]);
-            the marks cleared; the sphere advanced."""
-            s = src[i]
-            p = props[i]
-            part = dst[i]
-            f = part.v
-            t = V(zero, zero, zero)
-            if wp.static(rot):
-                t = part.w
-            start = off[i]
-            deg_i = deg[i]
-            n = src.shape[0]
-            for k in range(start, start + cnt[i]):
-                m = share[k]
-                if (m & wp.uint8(RARE_MARK)) != wp.uint8(0):
-                    share[k] = m & wp.uint8(SHARE_SATURATED)
-                    j = nbr[k]
-                    if wp.static(n_planes > 0) and j >= n:
-                        fq, tq = rows.plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
-                        f += fq
-                        t += tq
-                    else:
-                        fij, ti = rows.pair_entry(k, j, s, p, s.x - src[j].x, p.radius + props[j].radius, deg_i, src,
-                                                  props, deg, share, hist, prm, table, dt, xref, xref, nbr, xref)
-                        f += fij
-                        t += ti
-            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
-
-        @wp.kernel(module="unique", enable_backward=False,
-                   module_options={"fast_math": True} if cfg.fast_math else None)
-        def rare_pass(
-            src: wp.array(dtype=State),
-            dst: wp.array(dtype=State),
-            props: wp.array(dtype=Props),
-            off: wp.array(dtype=wp.int32),
-            cnt: wp.array(dtype=wp.int32),
-            deg: wp.array(dtype=wp.int32),
-            nbr: wp.array(dtype=wp.int32),
-            share: wp.array(dtype=wp.uint8),
-            hist: wp.array(dtype=H),
-            plane_p: wp.array(dtype=V),
-            plane_n: wp.array(dtype=V),
-            xref: wp.array(dtype=V),
-            prm: Params,
-            table: wp.array(dtype=Params),
-            gravity: V,
-            dt: F,
-            half_skin_sq: F,
-            status: wp.array(dtype=wp.int32),
-            v_cap: F,
-            rare_list: wp.array(dtype=wp.int32),
-            stride: int,
-        ):
-            # the two-pass gather's second pass, launched over ``stride`` threads: thread r takes the
-            # listed spheres r, r + stride, ... (a grid-stride loop, as the list's length is known on
-            # the device only)
-            if status[Status.HALT] != 0:
-                return
-            r = wp.tid()
-            while r < status[Status.RARE]:
-                rare_sphere(rare_list[r], src, dst, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, xref,
-                            prm, table, gravity, dt, half_skin_sq, status, v_cap)
-                r += stride
 
     if not half:
-        return pre_step, step, None, rare_pass
+        return pre_step, step, None
 
     if split:
 
@@ -720,7 +529,7 @@ def make_step_kernels(cfg: StepConfig):
                 else:  # fixed, frozen or a free pool slot
                     dst[i] = s
 
-        return pre_step, pair_pass, gather_pass, None
+        return pre_step, pair_pass, gather_pass
 
     @wp.func
     def integrate_sphere(
@@ -764,4 +573,4 @@ def make_step_kernels(cfg: StepConfig):
             integrate_sphere(wp.tid(), src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
                              v_cap)
 
-    return pre_step, step, integrate, None
+    return pre_step, step, integrate

@@ -36,9 +36,7 @@ __all__ = ["make_plane_functions"]
 def make_plane_functions(types: ParticleTypes, law: LawKey):
     """Warp functions for sphere-plane contact: ``central(x, v, p, pp, pn, prm, dt) -> force`` and,
     for rotational scenes, ``frictional(s, p, inv_i_share, pp, pn, hist, prm, dt) -> (force,
-    torque, hist_new)``; ``p`` the sphere's ``Props``. With a common-stage key
-    (:func:`wdem.interactions.law.common_stage`) ``central_h`` and ``frictional`` return one more
-    value, ``ok`` (0: the contact is left to the step's second pass)."""
+    torque, hist_new)``; ``p`` the sphere's ``Props``."""
     F = types.F
     V = types.V
     Props = types.Props
@@ -48,7 +46,6 @@ def make_plane_functions(types: ParticleTypes, law: LawKey):
     zero = F(0.0)
     half = F(0.5)
     resolved = dict(law.options).get("scheme") == "resolved"
-    common = resolved and dict(law.options).get("stage") == "common"  # see law.common_stage: one more value, ok
 
     @wp.func
     def in_reach(d: F, v: V, n: V, dt: F):
@@ -75,19 +72,11 @@ def make_plane_functions(types: ParticleTypes, law: LawKey):
         d = r - wp.dot(x - pp, n)
         f = V(zero, zero, zero)
         h = H()
-        ok = 1
         if in_reach(d, v, n, dt):
             inv_m = p.inv_mass
-            if wp.static(common):
-                fn, h, ok = lf.wall_central_h(n, d, v, F(1.0) / inv_m, inv_m, r, p, hist, prm, dt)
-                f = fn * n
-            else:
-                fn, h = lf.wall_central_h(n, d, v, F(1.0) / inv_m, inv_m, r, p, hist, prm, dt)
-                f = fn * n
-        if wp.static(common):
-            return f, h, ok
-        else:
-            return f, h
+            fn, h = lf.wall_central_h(n, d, v, F(1.0) / inv_m, inv_m, r, p, hist, prm, dt)
+            f = fn * n
+        return f, h
 
     @wp.func
     def frictional(x: V, v: V, w: V, p: Props, inv_i_share: F, pp: V, n: V, xi: H, prm: Params, dt: F):
@@ -97,23 +86,13 @@ def make_plane_functions(types: ParticleTypes, law: LawKey):
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
         h = H()
-        ok = 1
         if in_reach(d, v, n, dt):
             inv_m = p.inv_mass
             v_rel = v - wp.cross(r * w, n)
-            ft = V(zero, zero, zero)
-            troll = V(zero, zero, zero)
-            if wp.static(common):
-                f, ft, troll, h, ok = lf.wall(n, d, v_rel, w, F(1.0) / inv_m, inv_m, inv_m + r * r * p.inv_inertia,
-                                              r, inv_i_share, p, xi, prm, dt)
-            else:
-                f, ft, troll, h = lf.wall(n, d, v_rel, w, F(1.0) / inv_m, inv_m, inv_m + r * r * p.inv_inertia, r,
-                                          inv_i_share, p, xi, prm, dt)
+            f, ft, troll, h = lf.wall(n, d, v_rel, w, F(1.0) / inv_m, inv_m, inv_m + r * r * p.inv_inertia, r,
+                                      inv_i_share, p, xi, prm, dt)
             t = wp.cross(-r * n, ft) + troll
-        if wp.static(common):
-            return f, t, h, ok
-        else:
-            return f, t, h
+        return f, t, h
 
     funcs = SimpleNamespace()
     funcs.central = central

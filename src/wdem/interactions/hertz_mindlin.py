@@ -284,8 +284,7 @@ def _make_functions(types: ParticleTypes, key: LawKey):
     Params = HertzMindlin.params_struct(F)
     Row = HertzMindlin.material_struct(F)
     resolved = dict(key.options).get("scheme", "plain") == "resolved"
-    mech = make_mechanics(types, key.clamp, key.rolling, key.epsd, key.cap, resolved, 1.5, 0.25,
-                          stage=dict(key.options).get("stage", "full"))
+    mech = make_mechanics(types, key.clamp, key.rolling, key.epsd, key.cap, resolved, 1.5, 0.25)
     H = mech.H
     zero = F(0.0)
     one = F(1.0)

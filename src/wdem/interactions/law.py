@@ -32,11 +32,6 @@ step, plane, mesh-wall and beam kernels through ``wp.static``:
 - ``init_sphere(p, r, row) -> Props``: the law's fields of a sphere of radius ``r`` made on
   the device from a material row.
 
-A key's options may also carry ``stage="common"`` (:func:`common_stage`; the law passes it to
-:func:`wdem.interactions.mechanics.make_mechanics`): the resolved scheme's functions then
-evaluate only contacts in touch over the whole step and return one more value, ``ok`` (0 for a
-contact left to the CUDA step's second pass, :mod:`wdem.step`).
-
 Every parameter struct has the fields the shared mechanics and add-on forces read:
 ``fric``, ``fricr``, ``rdamp`` (rolling, :mod:`wdem.interactions.mechanics`) and ``gamma``,
 ``cos_ang``, ``vfac``, ``crit`` (capillary bridges, :mod:`wdem.interactions.capillary`).
@@ -55,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ContactLaw", "LawKey", "LawFunctions", "common_stage", "mixed", "law_functions"]
+__all__ = ["ContactLaw", "LawKey", "LawFunctions", "mixed", "law_functions"]
 
 
 def num(cls: str, name: str, value) -> float:
@@ -278,15 +273,6 @@ class LawFunctions:
 
 
 _cache: dict = {}
-
-
-def common_stage(key: LawKey) -> LawKey:
-    """``key`` with the ``stage="common"`` option: the law's functions for the common contacts
-    only (see the module notes; the resolved scheme's, otherwise the key itself)."""
-    opts = dict(key.options)
-    if opts.get("scheme") != "resolved" or opts.get("stage") == "common":
-        return key
-    return dataclasses.replace(key, options=key.options + (("stage", "common"),))
 
 
 def law_functions(types, key: LawKey):

@@ -366,8 +366,7 @@ def _make_functions(types: ParticleTypes, key: LawKey):
     Params = ContactModel.params_struct(F)
     Row = ContactModel.material_struct(F)
     opts = dict(key.options)
-    mech = make_mechanics(types, key.clamp, key.rolling, key.epsd, key.cap, opts.get("scheme", "plain") == "resolved",
-                          stage=opts.get("stage", "full"))
+    mech = make_mechanics(types, key.clamp, key.rolling, key.epsd, key.cap, opts.get("scheme", "plain") == "resolved")
     H = mech.H
     normk_absolute = opts["normk_absolute"]
     two = F(2.0)

@@ -118,9 +118,7 @@ import warp as wp
 
 from ..particles import ParticleTypes, make_struct
 
-__all__ = ["STAGES", "history_type", "make_mechanics"]
-
-STAGES = ("full", "common")  # the contacts a law's functions evaluate: all, or the common case alone
+__all__ = ["history_type", "make_mechanics"]
 
 
 @lru_cache(maxsize=None)
@@ -148,7 +146,7 @@ def history_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: 
 
 @lru_cache(maxsize=None)
 def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool = False, cap: bool = False,
-                   resolved: bool = False, p_exp: float = 1.0, q_exp: float = 0.0, stage: str = "full"):
+                   resolved: bool = False, p_exp: float = 1.0, q_exp: float = 0.0):
     """Warp functions of one specialisation (see the module notes):
 
     - ``normal(n, d, v_rel, inv_m, kn, dn, dt) -> F_n`` [force], the normal force magnitude on i
@@ -163,19 +161,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
 
     ``kn``, ``dn`` are the secant coefficients at ``max(d, 0)``; ``kh``, ``ch`` the coefficients of
     ``d^p`` and ``d^q u``.
-
-    ``stage="common"`` (resolved scheme only): the functions evaluate only the common case, a
-    contact in touch over the whole interval with its rate memory set (see :data:`STAGES`), and
-    return one more value, ``ok`` (int): 0 when the contact is outside it, and then the force is
-    zero and the history returned unchanged (so that the caller may add and store them without a
-    branch: a branch on ``ok`` there cost 8 registers). The CUDA step kernel uses these and evaluates the
-    rare contacts in a second pass with the full functions (:mod:`wdem.step`): the general branches
-    (onset, release, new contacts) raised the step kernel's registers from 64 to 94 on an H100,
-    and its speed by a fifth.
     """
-    if stage not in STAGES:
-        raise ValueError(f"make_mechanics: stage must be one of {STAGES}, got {stage!r}")
-    common = resolved and stage == "common"
     F = types.F
     V = types.V
     H = history_type(types, epsd, cap, resolved)
@@ -232,8 +218,6 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
                 if wp.static(clamp):
                     ff = wp.max(ff, zero)
                 return ff, un - dt * ff * inv_m, one, -one
-        if wp.static(common):
-            return zero, zero, -one, -one  # outside the common case: frac -1 (the second pass takes it)
         if d + au * hh <= zero:
             return zero, zero, zero, -one
         beta = zero
@@ -309,14 +293,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             hq.wn = w_new
         else:
             fn = normal(n, d, v_rel, inv_m, kn, dn, dt)
-        if wp.static(common):
-            ok = 1
-            if frac < zero:
-                ok = 0  # outside the common case: no force, the history unchanged (for the second pass)
-                hq = hist
-            return fn, hq, ok
-        else:
-            return fn, hq
+        return fn, hq
 
     @wp.func
     def frictional(
@@ -339,20 +316,10 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             if frac > zero and frac != one:
                 fn_c = fn / frac
             if frac <= zero:
-                # no force (closing, or released by the clamp): no spring either; in the common
-                # stage frac < 0: outside the common case (ok = 0)
+                # no force (closing, or released by the clamp): no spring either
                 h0 = H()
                 h0.wn = w_new
-                if wp.static(common):
-                    # outside the common case: no force, the history unchanged (for the second pass)
-                    return V(zero, zero, zero), V(zero, zero, zero), V(zero, zero, zero), hist, 0
-                else:
-                    return fn * n, V(zero, zero, zero), V(zero, zero, zero), h0
-            if wp.static(common):
-                # the common case: in touch over the whole interval (constants for the compiler)
-                frac = one
-                el = -one
-                fn_c = fn
+                return fn * n, V(zero, zero, zero), V(zero, zero, zero), h0
         else:
             fn = normal(n, d, v_rel, inv_m, kn, dn, dt)
             fn_c = fn
@@ -443,10 +410,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
                 h_out = h
         if wp.static(resolved):
             h_out.wn = w_new
-        if wp.static(common):
-            return fn * n + ft, ft, torque, h_out, 1
-        else:
-            return fn * n + ft, ft, torque, h_out
+        return fn * n + ft, ft, torque, h_out
 
     out = SimpleNamespace()
     out.H = H
@@ -455,5 +419,4 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
     out.central = central
     out.frictional = frictional
     out.resolved = resolved
-    out.common = common
     return out

@@ -48,7 +48,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
                  dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None,
-                 orientations=False, fast_math=None, checks="warn", threads=None, two_pass=None) -> None:
+                 orientations=False, fast_math=None, checks="warn", threads=None) -> None:
         wp.init()
         self.device = _get_device(device)
         # what rebuilds this simulation (checkpoints: wdem.io.checkpoint)
@@ -56,8 +56,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         self.build_options = dict(device=str(device), dt=dt, bsort=bsort, precision=precision, skin=skin, safe=safe,
                                   dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
                                   record_wall_forces=record_wall_forces, capacity=capacity,
-                                  orientations=orientations, fast_math=fast_math, checks=checks, threads=threads,
-                                  two_pass=two_pass)
+                                  orientations=orientations, fast_math=fast_math, checks=checks, threads=threads)
         n_spheres = scene.num_spheres
         # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
         self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
@@ -251,14 +250,6 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
             if fast_math is not None and not isinstance(fast_math, (bool, np.bool_)):
                 raise TypeError(f"fast_math must be True, False or None (on for CUDA), got {fast_math!r}")
             self._fast_math = self.device.is_cuda if fast_math is None else bool(fast_math)
-            # the resolved scheme's rare contacts in a second kernel (wdem.step; default on CUDA)
-            if two_pass is not None and not isinstance(two_pass, (bool, np.bool_)):
-                raise TypeError(f"two_pass must be True, False or None (on for CUDA), got {two_pass!r}")
-            if two_pass and self.half_list:
-                raise ValueError("two_pass=True needs the gather schedule: pass half_list=False too (the CPU "
-                                 "uses the half list from 1000 spheres)")
-            self._two_pass = (self.device.is_cuda if two_pass is None else bool(two_pass)) and not self.half_list
-            self._rare_list = None
             # features: the parts of the step beyond the contact kernel, called in this order
             # (wdem.feature: sources first, then walls, bonds, orientations)
             self._user_forces = False  # a feature added with add_feature accumulates forces

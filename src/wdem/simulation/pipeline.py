@@ -51,8 +51,6 @@ class SimStats:
 class PipelineMixin:
     """Compile, launch, capture and check the steps of a simulation."""
 
-    RARE_THREADS = 16384  # CUDA threads of the two-pass step's second kernel (a grid-stride loop)
-
     def _compile(self, speed_cap: bool = False) -> None:
         cfg = StepConfig(
             types=self.types,
@@ -67,15 +65,10 @@ class PipelineMixin:
             fast_math=self._fast_math and self.device.is_cuda,
             split=self.threads > 1,
             cpu_loop=self.device.is_cpu and self.half_list,
-            two_pass=self._two_pass,
         )
         # the CPU's serial half list walks every sphere in one task (wdem.step): launched with dim 1
         self._serial_dim = 1 if (self.device.is_cpu and self.half_list and self.threads == 1) else self.n
-        self._pre_step, self._step_kernel, self._integrate_kernel, self._rare_kernel = make_step_kernels(cfg)
-        if self._rare_list is None:
-            # the two-pass step's list of spheres with rare contacts (one slot each: never full)
-            self._rare_list = wp.zeros(self.n if self._rare_kernel is not None else 1, dtype=wp.int32,
-                                       device=self.device)
+        self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
         self._graph = None  # a captured graph (or thread plan) holds the old kernels
 
     def _launch_serial_head(self, src) -> None:
@@ -108,23 +101,10 @@ class PipelineMixin:
             [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
              self.plane_n,
              f_ext, self.xref, self._params, self._table, self._gravity, self._dt_w, self._half_skin_sq,
-             self.status, self._v_cap, self._f_acc, self._t_acc, self._rare_list],
+             self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
             block_dim=self._block_dim,
         )
-        if self._rare_kernel is not None:  # the two-pass step's second kernel (wdem.step)
-            # a grid-stride loop over the list (its length is known on the device only): a few
-            # percent of a settled bed's spheres have rare contacts, all of them at the first step
-            stride = self.n if self.device.is_cpu else min(self.n, self.RARE_THREADS)
-            wp.launch(
-                self._rare_kernel,
-                stride,
-                [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
-                 self.plane_n, self.xref, self._params, self._table, self._gravity, self._dt_w, self._half_skin_sq,
-                 self.status, self._v_cap, self._rare_list, stride],
-                device=self.device,
-                block_dim=128,
-            )
         if self._integrate_kernel is not None:
             wp.launch(
                 self._integrate_kernel,
@@ -389,28 +369,14 @@ class PipelineMixin:
 
     @property
     def launch_options(self) -> dict:
-        """The step kernel's launch options (``block_dim``, ``max_registers``, ``fast_math``) and
-        whether the step runs in two passes (``two_pass``, :mod:`wdem.step`)."""
+        """The step kernel's launch options (``block_dim``, ``max_registers``, ``fast_math``)."""
         return {"block_dim": self._block_dim, "max_registers": self._max_registers,
-                "fast_math": self._fast_math and self.device.is_cuda,
-                "two_pass": getattr(self, "_rare_kernel", None) is not None}
+                "fast_math": self._fast_math and self.device.is_cuda}
 
     @property
     def step_kernel(self):
         """The compiled step kernel (for profiling, e.g. ``wp.get_cuda_kernel_properties``)."""
         return self._step_kernel
-
-    @property
-    def rare_kernel(self):
-        """The two-pass step's second kernel (``Scene.build(two_pass=...)``, :mod:`wdem.step`), or None."""
-        return self._rare_kernel
-
-    def rare_spheres(self) -> int:
-        """Spheres whose rare contacts (onsets, releases, new contacts) the two-pass step's second
-        kernel took in the last step (0 without the two-pass step; one host read)."""
-        if self._rare_kernel is None:
-            return 0
-        return int(self.status.numpy()[Status.RARE])
 
     def stats(self) -> "SimStats":
         """Named counters of the run so far (one host read of the status words)."""
