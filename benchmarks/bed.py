@@ -47,15 +47,17 @@ def lattice(side: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray, float]:
 
 
 def bed_scene(positions: np.ndarray, radii: np.ndarray, box: float, velocities=None,
-              angular_velocities=None, fric: float = 0.5, fricr: float = 0.0, law: str = "hooke") -> wdem.Scene:
+              angular_velocities=None, fric: float = 0.5, fricr: float = 0.0, law: str = "hooke",
+              scheme: str = "resolved") -> wdem.Scene:
     """The bed's scene: ``law="hooke"`` (the linear law with the peer deck's hooke stiffness and
-    damping) or ``"hertz"`` (Hertz-Mindlin with the deck's E, nu, restitution 0.5 and friction)."""
+    damping) or ``"hertz"`` (Hertz-Mindlin with the deck's E, nu, restitution 0.5 and friction);
+    ``scheme``: the laws' contact scheme (``"resolved"``, the default, or ``"plain"``)."""
     mat = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU)
     if law == "hertz":
-        contact = wdem.HertzMindlin(restitution=0.5, fric=fric, fricr=fricr)
+        contact = wdem.HertzMindlin(restitution=0.5, fric=fric, fricr=fricr, scheme=scheme)
     elif law == "hooke":
         contact = wdem.ContactModel(ndamp=0.215, tdamp=0.215 if fric > 0 else 0.0, fric=fric, fricr=fricr,
-                                    normk=-hooke_kn(), sheark=2.0 / 7.0)
+                                    normk=-hooke_kn(), sheark=2.0 / 7.0, scheme=scheme)
     else:
         raise ValueError(f"bed_scene: law must be 'hooke' or 'hertz', got {law!r}")
     scene = wdem.Scene(gravity=(0.0, 0.0, -9.81), contact=contact)

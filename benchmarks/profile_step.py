@@ -27,12 +27,12 @@ from records import append_jsonl
 
 def build(args):
     if args.case == "bed":
-        from bed import bed_scene, settled_bed
+        from bed import bed_scene, settled_bed_cached
 
         settle = args.settle if args.settle is not None else 0.4 * max(1.0, args.side / 30.0)
-        x, rad, box, v, w = settled_bed(args.side, device=args.device, settle_time=settle, fricr=0.01)
-        return bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=0.01).build(device=args.device,
-                                                                                            dt=1e-5)
+        x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, 0.01, args.bed_cache)
+        return bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=0.01,
+                         scheme=args.scheme).build(device=args.device, dt=1e-5)
     from silo import silo_scene
 
     scene, _ = silo_scene(args.n, args.triangles)
@@ -52,6 +52,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--triangles", type=int, default=10_000, help="silo: triangles")
     ap.add_argument("--settle", type=float, default=None, help="settling time [s] (bed: 0.4 s x SIDE / 30)")
     ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--bed-cache", default=None, help="bed: settle once, keep the bed in this .npz (bed.py)")
+    ap.add_argument("--scheme", default="resolved", choices=["resolved", "plain"], help="bed: the contact scheme")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
     args = ap.parse_args(argv)
     wp.config.quiet = True

@@ -49,6 +49,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
                          "division and roots (0); several values: each is timed")
+    ap.add_argument("--scheme", nargs="+", default=["resolved"], choices=["resolved", "plain"],
+                    help="the contact scheme (several: each timed on the same bed, a fresh build each)")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
     ap.add_argument("--law", default="hooke", choices=["hooke", "hertz"],
                     help="contact law timed on the (hooke-settled) bed: the linear law or Hertz-Mindlin")
@@ -73,8 +75,15 @@ def main(argv=None) -> dict:
 
 
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
-    """Time the bed listed in one order, for every launch configuration asked for."""
-    scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr, law=args.law)
+    """Time the bed listed in one order, for every scheme and launch configuration asked for."""
+    results = []
+    for scheme in args.scheme:
+        results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme)
+    return results
+
+
+def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme) -> list:
+    scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr, law=args.law, scheme=scheme)
     sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
@@ -105,6 +114,7 @@ def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
             "fricr": args.fricr,
             "order": order,
             "law": args.law,
+            "scheme": scheme,
             "block_dim": block_dim,
             "max_registers": max_registers,
             "fast_math": bool(fast),
@@ -127,7 +137,8 @@ def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
               + (f", block_dim {block_dim}, max_registers {max_registers}, fast_math {fast}"
                  if max(len(args.block_dim), len(args.max_registers), len(args.fast_math)) > 1
                  else "")
-              + (f", {order} order" if len(args.order) > 1 else ""))
+              + (f", {order} order" if len(args.order) > 1 else "")
+              + (f", {scheme} scheme" if len(args.scheme) > 1 else ""))
         append_jsonl(args.json, res)
     return results
 

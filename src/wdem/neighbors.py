@@ -13,7 +13,9 @@ contact appears twice, once in each sphere's row (directed pairs), so the force 
 a per-sphere gather with no atomics; rows of fixed spheres are empty. Half lists (CPU):
 a pair is only in the row of its lower index (none if both are fixed), computed once.
 ``deg[i]`` counts sphere i's sphere candidates in both directions (plane entries not included);
-``share[k]`` (uint8, next to the row) holds ``max(deg_i, deg_j, 1)`` for entry k, saturated at 255.
+``share[k]`` (uint8, next to the row) holds ``max(deg_i, deg_j, 1)`` for entry k in its low 7 bits, saturated at 127;
+its top bit (``LIVE_MARK``) is set while the entry's contact history may be non-zero, so that the
+step kernel clears the history of an entry out of contact only when there is something to clear.
 A pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin`` at build time.
 
 Plane walls share the rows: a free sphere whose signed distance to plane ``q`` is below
@@ -59,7 +61,7 @@ import warp as wp
 
 from .particles import ParticleTypes, particle_functions, make_struct
 
-__all__ = ["BondRows", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
+__all__ = ["BondRows", "LIVE_MARK", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
 
 
 class Status:
@@ -79,7 +81,8 @@ class Status:
     SIZE = 16
 
 
-SHARE_SATURATED = 255  # per-entry rolling shares (uint8) at or above this are read from the degrees
+SHARE_SATURATED = 127  # per-entry rolling shares (the share byte's low 7 bits) at or above this are read from the degrees
+LIVE_MARK = 128  # the share byte's top bit: the entry's contact history may be non-zero (wdem.step)
 
 
 @wp.struct
@@ -467,7 +470,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique", enable_backward=False)
     def pair_shares(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
                     deg: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8),
-                    base: int):
+                    hist: wp.array(dtype=HistV), base: int):
         # per sphere entry: max(deg_i, deg_j, 1), the count the rolling-torque limiter is shared by,
         # saturated at SHARE_SATURATED (the step kernel then reads deg[j] itself); stored next to the
         # row so the step needs no scattered load of the neighbour's degree
@@ -479,8 +482,14 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         deg_i = deg[i]
         for k in range(start, start + cnt[i]):
             j = nbr[k]
+            live = int(0)  # LIVE_MARK on the entries whose history was carried over (exactly those)
+            if wp.static(history):
+                if has_history(hist[k]):
+                    live = LIVE_MARK
             if j < n:
-                share[k] = wp.uint8(wp.min(wp.max(wp.max(deg_i, deg[j]), 1), SHARE_SATURATED))
+                share[k] = wp.uint8(wp.min(wp.max(wp.max(deg_i, deg[j]), 1), SHARE_SATURATED) + live)
+            else:
+                share[k] = wp.uint8(live)
 
     @wp.kernel(module="unique", enable_backward=False)
     def transpose_rows(off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),

@@ -48,7 +48,7 @@ import warp as wp
 from .coupling.plane import make_plane_functions
 from .interactions.capillary import make_capillary_functions
 from .interactions.law import LawKey, law_functions
-from .neighbors import SHARE_SATURATED, Status
+from .neighbors import LIVE_MARK, SHARE_SATURATED, Status
 from .particles import ParticleTypes, make_struct, particle_functions
 
 __all__ = ["StepConfig", "make_step_kernels", "reaction_type"]
@@ -290,7 +290,7 @@ def make_step_kernels(cfg: StepConfig):
         the history is updated (half list: the reaction is scattered onto j)."""
         # the rolling-torque limiter is shared among the contacts of either sphere (its sphere
         # candidates and every plane; max(deg_i, deg_j, 1) is stored with the entry)
-        sh = int(share[k])
+        sh = int(share[k] & wp.uint8(SHARE_SATURATED))
         if sh >= wp.static(SHARE_SATURATED):
             sh = wp.max(wp.max(deg_i, deg[j]), 1)
         n_share = F(sh + wp.static(n_planes))
@@ -301,6 +301,9 @@ def make_step_kernels(cfg: StepConfig):
         fij, ti, tj, h = pair(s, p, src[j], pj, dxj, reach_j, hist[k], n_share, prm_ij, dt)
         if wp.static(history):
             hist[k] = h
+            raw = share[k]  # (read again: keeping the first read live costs registers)
+            if (raw & wp.uint8(LIVE_MARK)) == wp.uint8(0):
+                share[k] = raw | wp.uint8(LIVE_MARK)  # (a contact begins: its history may now be non-zero)
         if wp.static(split):
             # split: the reaction, in its slot of the transposed layout
             r = Reaction()
@@ -357,7 +360,12 @@ def make_step_kernels(cfg: StepConfig):
                     t += ti
                 else:
                     if wp.static(history):
-                        hist[k] = H()  # apart: the spring is gone
+                        # apart: the spring is gone; cleared only when it may be non-zero (LIVE_MARK),
+                        # which spares the write of a third of a settled bed's entries every step
+                        raw = share[k]
+                        if (raw & wp.uint8(LIVE_MARK)) != wp.uint8(0):
+                            hist[k] = H()
+                            share[k] = raw & wp.uint8(SHARE_SATURATED)
                     if wp.static(split):
                         # no reaction: -0, the identity of floating-point addition (bitwise the serial sum)
                         r = Reaction()

@@ -377,7 +377,7 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
             if wp.static(not half):
                 wanted = wanted or not pfn.moves(pj)  # a fixed sphere's row is empty: i reports the pair
             if wanted:
-                sh = int(share[k])
+                sh = int(share[k] & wp.uint8(SHARE_SATURATED))  # (the top bit: LIVE_MARK)
                 if sh >= wp.static(SHARE_SATURATED):
                     sh = wp.max(wp.max(deg_i, deg[j]), 1)
                 prm_ij = prm

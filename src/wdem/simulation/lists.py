@@ -131,7 +131,8 @@ class ListsMixin:
         if self.half_list:
             self.deg.zero_()
             wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
-        per_sphere(nk.pair_shares, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share])
+        per_sphere(nk.pair_shares, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share,
+                                    self.hist if self._history else self._dummy_v])
         if self.threads > 1:
             self._transpose_rows()
         for feat in self.features:
