@@ -41,8 +41,9 @@ def main(argv=None) -> dict:
                     help="settling time [s] before timing (default 0.4 s x max(1, SIDE / 30): a taller bed settles longer)")
     ap.add_argument("--precision", default="float32")
     ap.add_argument("--fricr", type=float, default=0.01)
-    ap.add_argument("--block-dim", type=int, nargs="+", default=[256],
-                    help="CUDA threads per block of the step kernel; several values: each is timed in turn")
+    ap.add_argument("--block-dim", type=int, nargs="+", default=[0],
+                    help="CUDA threads per block of the step kernel (0: wdem's choice by registers); several "
+                         "values: each is timed in turn")
     ap.add_argument("--max-registers", type=int, nargs="+", default=[0],
                     help="CUDA register cap per thread of the step kernel (0: the compiler's choice); several "
                          "values: each is timed with each --block-dim")
@@ -90,7 +91,8 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme) -> li
     results = []
     for block_dim, max_registers, fast in itertools.product(args.block_dim, args.max_registers, args.fast_math):
         # the step kernel with this register cap and math (recompiled if needed), graph recaptured
-        sim.set_launch(block_dim=block_dim, max_registers=max_registers, fast_math=bool(fast))
+        sim.set_launch(block_dim=block_dim or None, max_registers=max_registers, fast_math=bool(fast))
+        block_dim = sim.launch_options["block_dim"]
         sim.step(40)
         wp.synchronize_device(sim.device)
         rates = []
@@ -133,7 +135,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme) -> li
         print(json.dumps(res, indent=1))
         print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
-              + (f", {kprops['register_count']} registers" if kprops else "")
+              + (f", {kprops['register_count']} registers, block {block_dim}" if kprops else "")
               + (f", block_dim {block_dim}, max_registers {max_registers}, fast_math {fast}"
                  if max(len(args.block_dim), len(args.max_registers), len(args.fast_math)) > 1
                  else "")

@@ -253,7 +253,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
             # features: the parts of the step beyond the contact kernel, called in this order
             # (wdem.feature: sources first, then walls, bonds, orientations)
             self._user_forces = False  # a feature added with add_feature accumulates forces
-            self._block_dim = 256  # CUDA threads per block of the step kernel (set_launch)
+            self._block_dim = None  # CUDA threads per block of the step kernel (set_launch; None: by registers)
+            self._step_block = 256  # the block size in use (chosen when the step kernel compiles)
             self._max_registers = 0  # its register cap per thread, 0: the compiler's (set_launch)
             self.features = []
             self.context = StepContext(self)

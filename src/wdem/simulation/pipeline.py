@@ -69,7 +69,28 @@ class PipelineMixin:
         # the CPU's serial half list walks every sphere in one task (wdem.step): launched with dim 1
         self._serial_dim = 1 if (self.device.is_cpu and self.half_list and self.threads == 1) else self.n
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
+        self._step_block = self._choose_block_dim()
         self._graph = None  # a captured graph (or thread plan) holds the old kernels
+
+    # the step kernel's registers per thread above which 128 threads per block beat 256 on an H100
+    # (the resolved scheme's 95: 2.72e9 against 2.53e9 particle-steps/s on the 1M bed; the plain
+    # scheme's 64: 2.98e9 against 3.02e9; benchmarks/RESULTS.md)
+    SMALL_BLOCK_REGISTERS = 64
+
+    def _choose_block_dim(self) -> int:
+        """CUDA threads per block of the step kernel: the user's (``set_launch``), or by the
+        compiled kernel's registers per thread (loads its module): 128 above
+        :attr:`SMALL_BLOCK_REGISTERS`, else 256. 256 on the CPU (unused there)."""
+        if self._block_dim is not None:
+            return self._block_dim
+        if not self.device.is_cuda or not hasattr(wp, "get_cuda_kernel_properties"):
+            return 256
+        try:
+            regs = wp.get_cuda_kernel_properties(self._step_kernel, self.device, block_dim=256)["register_count"]
+        except Exception as exc:  # (an older Warp or driver: keep the plain scheme's choice)
+            log.debug("wdem: step kernel properties unavailable (%s)", exc)
+            return 256
+        return 128 if regs > self.SMALL_BLOCK_REGISTERS else 256
 
     def _launch_serial_head(self, src) -> None:
         """The part of a step before the contact pass: book-keeping, sources, the list build when
@@ -103,7 +124,7 @@ class PipelineMixin:
              f_ext, self.xref, self._params, self._table, self._gravity, self._dt_w, self._half_skin_sq,
              self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
-            block_dim=self._block_dim,
+            block_dim=self._step_block,
         )
         if self._integrate_kernel is not None:
             wp.launch(
@@ -347,12 +368,14 @@ class PipelineMixin:
     def set_launch(self, block_dim: int | None = None, max_registers: int | None = None,
                    fast_math: bool | None = None) -> None:
         """Launch options of the step kernel, for tuning and benchmarks (the defaults are tuned):
-        CUDA threads per block, a register cap per thread (0: the compiler's choice) and fast
-        math (see :meth:`wdem.Scene.build`). Recompiles as needed and drops the CUDA graph."""
+        CUDA threads per block (default: chosen by the kernel's registers, :meth:`_choose_block_dim`),
+        a register cap per thread (0: the compiler's choice) and fast math (see
+        :meth:`wdem.Scene.build`). Recompiles as needed and drops the CUDA graph."""
         if block_dim is not None:
             if int(block_dim) < 1:
                 raise ValueError(f"set_launch: block_dim must be >= 1, got {block_dim!r}")
             self._block_dim = int(block_dim)
+            self._step_block = self._block_dim
         recompile = False
         if max_registers is not None and int(max_registers) != self._max_registers:
             if int(max_registers) < 0:
@@ -370,7 +393,7 @@ class PipelineMixin:
     @property
     def launch_options(self) -> dict:
         """The step kernel's launch options (``block_dim``, ``max_registers``, ``fast_math``)."""
-        return {"block_dim": self._block_dim, "max_registers": self._max_registers,
+        return {"block_dim": self._step_block, "max_registers": self._max_registers,
                 "fast_math": self._fast_math and self.device.is_cuda}
 
     @property
