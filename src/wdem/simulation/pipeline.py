@@ -72,10 +72,13 @@ class PipelineMixin:
         self._step_block = self._choose_block_dim()
         self._graph = None  # a captured graph (or thread plan) holds the old kernels
 
-    # the step kernel's registers per thread above which 128 threads per block beat 256 on an H100
-    # (the resolved scheme's 95: 2.72e9 against 2.53e9 particle-steps/s on the 1M bed; the plain
-    # scheme's 64: 2.98e9 against 3.02e9; benchmarks/RESULTS.md)
-    SMALL_BLOCK_REGISTERS = 64
+    # the step kernel's registers per thread above which 128 threads per block beat 256: there two
+    # 256-thread blocks at most fit on an SM (65536 registers). Measured on the 1M bed
+    # (benchmarks/RESULTS.md): 95 registers (the resolved linear law) 2.72e9 against 2.53e9
+    # particle-steps/s on an H100, 101 registers 2.60e9 against 2.53e9; 64 (plain linear) 2.98e9
+    # against 3.02e9 on an H100 and 72 (plain Hertz) 3.48e9 against 3.56e9 on an H200, both better
+    # at 256; 117 (resolved Hertz) alike at both on an H200
+    SMALL_BLOCK_REGISTERS = 80
 
     def _choose_block_dim(self) -> int:
         """CUDA threads per block of the step kernel: the user's (``set_launch``), or by the
