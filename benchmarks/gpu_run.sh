@@ -10,7 +10,8 @@
 #   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh             # the 3e9 target at 1M, RESULTS.md
 #   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh    # the 1e7 figure (settling takes minutes)
 #   NAIVE=1 SIDES="" bash benchmarks/gpu_run.sh                       # the plain-Warp floor
-# (SETTLE: the bed's settling time [s], default 0.4 x SIDE / 30; ORDER: sphere listings to time,
+# (SETTLE: the bed's settling time [s], default 0.4 x SIDE / 30; SCHEME: contact schemes to time
+# (default both); ORDER: sphere listings to time,
 # see throughput.py --order). Compare with the CPU afterwards:
 #   python benchmarks/cpu_vs_cuda.py --device cpu --out cpu.npz
 #   python benchmarks/cpu_vs_cuda.py --compare cpu.npz out/cuda.npz
@@ -19,12 +20,10 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes on an H100:
-#   SIDES="100" ORDER="morton" COST=1 BATCH=1 bash benchmarks/gpu_run.sh   # the 1M rate at this tree (the step
-#                                       kernel's row loop changed), the resolved scheme's cost; 100 batched 1e4 variants
-#   SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh    # the health checks' cost; contacts and coarse graining at 1M
+#   PACK=1 SIDES="" bash benchmarks/gpu_run.sh                 # dense packing time on the GPU (the denser packer)
 #   SIDES="" NEWTON=1 bash benchmarks/gpu_run.sh               # the Newton coupling (needs Warp's CPU compiler, above)
-#   OLD=.gpu_old SIDES="" bash benchmarks/gpu_run.sh           # the whole tree against a16bd41^ on the 1M bed
-#   PACK=1 SIDES="" bash benchmarks/gpu_run.sh                 # dense packing time on the GPU
+#   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh   # the 1e7 figure (never finished in its limits)
+# (Measured on 2026-12-21, RESULTS.md: the 1M rate of both schemes, COST, HEALTH, ANALYSIS, BATCH, OLD.)
 set -u
 out=${OUT:-out}; mkdir -p "$out"
 export PYTHONPATH=$PWD/src:${PYTHONPATH:-}
@@ -36,7 +35,8 @@ fi
 timeout 120 python3 benchmarks/cpu_vs_cuda.py --device cuda:0 --out "$out/cuda.npz" 2>&1 | grep -v '^Module' | tee "$out/cpu_vs_cuda.log"
 for side in ${SIDES-100 50 200}; do
   timeout 540 python3 benchmarks/throughput.py --device cuda:0 --side "$side" --steps ${STEPS:-1000} ${SETTLE:+--settle $SETTLE} \
-    --order ${ORDER:-lattice} --block-dim 256 128 --json "$out/throughput.jsonl" 2>&1 | grep "N="
+    --order ${ORDER:-lattice} --block-dim 0 256 128 --scheme ${SCHEME:-resolved plain} --json "$out/throughput.jsonl" \
+    2>&1 | grep "N="
 done
 if [ -n "${OLD:-}" ]; then
   bed=${BED:-/tmp/bed100.npz}  # the settled 1M bed, shared by every run below
