@@ -61,18 +61,33 @@ def main(argv=None) -> dict:
     ap.add_argument("--bed-cache", default=None,
                     help="an .npz to reuse the settled bed from (written on first use): A/B runs of two source "
                          "trees then time the identical bed")
+    ap.add_argument("--tile", type=int, default=1,
+                    help="T: the settled bed repeated T x T times side by side (T^2 x SIDE^3 spheres, e.g. 3 x 3 "
+                         "of the 1M bed for 9M): a large bed without a long settling run; every column keeps its load")
     args = ap.parse_args(argv)
+    if args.tile < 1:
+        ap.error("--tile must be >= 1")
 
     wp.config.quiet = True
     t0 = time.perf_counter()
     settle = args.settle if args.settle is not None else 0.4 * max(1.0, args.side / 30.0)
     x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, args.fricr, args.bed_cache)
+    if args.tile > 1:
+        x, rad, v, w, box = tiled(x, rad, v, w, box, args.tile)
     t_settle = time.perf_counter() - t0
     results = []
     for order in args.order:
         idx = np.arange(len(x)) if order == "lattice" else wdem.spatial_order(x, cell=2.0 * float(rad.max()))
         results += timed(args, x[idx], rad[idx], box, v[idx], w[idx], settle, t_settle, order)
     return results
+
+
+def tiled(x, rad, v, w, box, t):
+    """The settled bed (in the square [0, box]^2 column) copied t x t times side by side: the copies
+    meet where the side planes were, which leave a bed-wide seam of wall-shaped gaps."""
+    shifts = [np.array([i * box, j * box, 0.0]) for i in range(t) for j in range(t)]
+    x = np.concatenate([x + s for s in shifts])
+    return x, np.tile(rad, t * t), np.tile(v, (t * t, 1)), np.tile(w, (t * t, 1)), box * t
 
 
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
