@@ -15,7 +15,8 @@ a pair is only in the row of its lower index (none if both are fixed), computed 
 ``deg[i]`` counts sphere i's sphere candidates in both directions (plane entries not included);
 ``share[k]`` (uint8, next to the row) holds ``max(deg_i, deg_j, 1)`` for entry k in its low 7 bits, saturated at 127;
 its top bit (``LIVE_MARK``) is set while the entry's contact history may be non-zero, so that the
-step kernel clears the history of an entry out of contact only when there is something to clear.
+CUDA step kernel clears the history of an entry out of contact only when there is something to clear
+(the CPU's step clears it every step and leaves the bit as the list build set it).
 A pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin`` at build time.
 
 Plane walls share the rows: a free sphere whose signed distance to plane ``q`` is below

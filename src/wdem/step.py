@@ -82,6 +82,7 @@ class StepConfig:
     fast_math: bool = False  # CUDA: compile the step kernel with fast math (approximate division and roots)
     split: bool = False  # half list in two range-parallel passes (CPU threads), see the module docstring
     cpu_loop: bool = False  # half list on the CPU: the step and integrate kernels walk every sphere in one task
+    live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
 
 
 @lru_cache(maxsize=None)
@@ -301,9 +302,10 @@ def make_step_kernels(cfg: StepConfig):
         fij, ti, tj, h = pair(s, p, src[j], pj, dxj, reach_j, hist[k], n_share, prm_ij, dt)
         if wp.static(history):
             hist[k] = h
-            raw = share[k]  # (read again: keeping the first read live costs registers)
-            if (raw & wp.uint8(LIVE_MARK)) == wp.uint8(0):
-                share[k] = raw | wp.uint8(LIVE_MARK)  # (a contact begins: its history may now be non-zero)
+            if wp.static(cfg.live_marks):
+                raw = share[k]  # (read again: keeping the first read live costs registers)
+                if (raw & wp.uint8(LIVE_MARK)) == wp.uint8(0):
+                    share[k] = raw | wp.uint8(LIVE_MARK)  # (a contact begins: its history may now be non-zero)
         if wp.static(split):
             # split: the reaction, in its slot of the transposed layout
             r = Reaction()
@@ -359,13 +361,16 @@ def make_step_kernels(cfg: StepConfig):
                     f += fij
                     t += ti
                 else:
-                    if wp.static(history):
+                    if wp.static(history and cfg.live_marks):
                         # apart: the spring is gone; cleared only when it may be non-zero (LIVE_MARK),
                         # which spares the write of a third of a settled bed's entries every step
+                        # (CUDA; on the CPU the plain write is cheaper than the test)
                         raw = share[k]
                         if (raw & wp.uint8(LIVE_MARK)) != wp.uint8(0):
                             hist[k] = H()
                             share[k] = raw & wp.uint8(SHARE_SATURATED)
+                    elif wp.static(history):
+                        hist[k] = H()  # apart: the spring is gone
                     if wp.static(split):
                         # no reaction: -0, the identity of floating-point addition (bitwise the serial sum)
                         r = Reaction()
