@@ -37,6 +37,12 @@ Fixed spheres (inverse mass 0) never move.
 The kernel also flags a list rebuild when a sphere has moved more than half the
 skin since the last build (safe mode) and records the smallest index of a sphere
 whose state became non-finite.
+
+A candidate entry out of contact gets a zero history (the spring is gone). On CUDA
+(``StepConfig.live_marks``) the kernel writes it only while the entry's ``LIVE_MARK``
+(:mod:`wdem.neighbors`) says the history may be non-zero: about a third of a settled bed's
+entries are apart, and sparing their writes made the H100 step 10-13% faster. The CPU
+writes every time (the write is cheaper there than the test); the results are the same bits.
 """
 
 
