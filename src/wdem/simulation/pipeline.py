@@ -372,7 +372,8 @@ class PipelineMixin:
     def set_launch(self, block_dim: int | None = None, max_registers: int | None = None,
                    fast_math: bool | None = None) -> None:
         """Launch options of the step kernel, for tuning and benchmarks (the defaults are tuned):
-        CUDA threads per block (default: chosen by the kernel's registers, :meth:`_choose_block_dim`),
+        CUDA threads per block (default: 128 when the compiled kernel needs more than 80 registers
+        per thread, else 256),
         a register cap per thread (0: the compiler's choice) and fast math (see
         :meth:`wdem.Scene.build`). Recompiles as needed and drops the CUDA graph."""
         if block_dim is not None:
