@@ -11,9 +11,10 @@ Two schedules of the same physics (``StepConfig.half_list``):
   contact is in the row of its lower-index sphere only and is computed once; the
   pair kernel adds the force to both spheres' accumulators, then an integration
   kernel advances every sphere. Half the contact arithmetic, serial, deterministic. On the
-  CPU (``StepConfig.cpu_loop``) both kernels are launched with one task that walks every
-  sphere in index order, as a launch over N tasks would: the same sums, without Warp's copy of
-  the kernel's argument block for every task.
+  CPU (``StepConfig.cpu_loop``) one kernel launched with one task walks every sphere in index
+  order, as a launch over N tasks would (the same sums, without Warp's copy of the kernel's
+  argument block for every task), and advances each sphere right after its row: by then the
+  lower rows have scattered onto it and no later row names it.
 - split half list (``StepConfig.split``, the CPU on several threads,
   :mod:`wdem.simulation.threads`): the same half list in two passes that each write only
   their own spheres and entries, so index ranges of spheres run on concurrent threads. The
@@ -386,6 +387,23 @@ def make_step_kernels(cfg: StepConfig):
                         rbuf[tpos[k]] = r
         return f, t
 
+    @wp.func
+    def integrate_sphere(
+        i: int, src: wp.array(dtype=State), dst: wp.array(dtype=State), props: wp.array(dtype=Props),
+        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), f_ext: wp.array(dtype=V), xref: wp.array(dtype=V),
+        gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
+    ):
+        """The half list's integration of sphere i from its accumulated force and torque."""
+        s = src[i]
+        p = props[i]
+        f, t = take_accumulated(i, f_acc, t_acc)
+        if not pfn.moves(p):  # fixed, frozen or a free pool slot
+            dst[i] = s
+            return
+        if wp.static(ext):
+            f += f_ext[i]
+        advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=cfg.max_registers or None,
                module_options={"fast_math": True} if cfg.fast_math else None)
     def step(
@@ -426,6 +444,11 @@ def make_step_kernels(cfg: StepConfig):
                 wp.atomic_add(f_acc, i, f)
                 if wp.static(rot):
                     wp.atomic_add(t_acc, i, t)
+                # sphere i's sum is complete: the rows before it have scattered onto it, the rows after
+                # it never name it (a pair is in its lower index's row). So it advances now, with the
+                # additions of a separate integration pass (the same bits), its data still in cache
+                integrate_sphere(i, src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
+                                 v_cap)
             return
         i = wp.tid()
         if status[Status.HALT] != 0:
@@ -550,23 +573,6 @@ def make_step_kernels(cfg: StepConfig):
 
         return pre_step, pair_pass, gather_pass
 
-    @wp.func
-    def integrate_sphere(
-        i: int, src: wp.array(dtype=State), dst: wp.array(dtype=State), props: wp.array(dtype=Props),
-        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), f_ext: wp.array(dtype=V), xref: wp.array(dtype=V),
-        gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
-    ):
-        """The half list's integration of sphere i from its accumulated force and torque."""
-        s = src[i]
-        p = props[i]
-        f, t = take_accumulated(i, f_acc, t_acc)
-        if not pfn.moves(p):  # fixed, frozen or a free pool slot
-            dst[i] = s
-            return
-        if wp.static(ext):
-            f += f_ext[i]
-        advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
-
     @wp.kernel(module="unique", enable_backward=False)
     def integrate(
         src: wp.array(dtype=State),
@@ -584,12 +590,9 @@ def make_step_kernels(cfg: StepConfig):
     ):
         if status[Status.HALT] != 0:
             return
-        if wp.static(loop):
-            for i in range(src.shape[0]):  # the CPU's half list: one task (dim 1), see the step kernel
-                integrate_sphere(i, src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
-                                 v_cap)
-        else:
-            integrate_sphere(wp.tid(), src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
-                             v_cap)
+        integrate_sphere(wp.tid(), src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
+                         v_cap)
 
+    if loop:
+        return pre_step, step, None  # (the loop integrates each sphere after its row)
     return pre_step, step, integrate
