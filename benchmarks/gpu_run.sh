@@ -20,11 +20,9 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes on an H100:
-#   PACK=1 SIDES="" bash benchmarks/gpu_run.sh                 # dense packing time on the GPU (the denser packer)
 #   SIDES="" NEWTON=1 bash benchmarks/gpu_run.sh               # the Newton coupling (needs Warp's CPU compiler, above)
-#   python3 benchmarks/throughput.py --device cuda:0 --side 100 --settle 1.3333 --bed-cache /tmp/bed100.npz \
-#     --tile 3 --order morton --scheme resolved plain --steps 500 --repeat 2   # 9M on an H100 (measured on an H200)
-# (Measured on 2026-12-21, RESULTS.md: the 1M rate of both schemes, COST, HEALTH, ANALYSIS, BATCH, OLD.)
+# (Measured on 2026-12-21, RESULTS.md: the 1M rate of both schemes, COST, HEALTH, ANALYSIS, BATCH, OLD, PACK,
+# 9M spheres: throughput.py --side 100 --tile 3.)
 set -u
 out=${OUT:-out}; mkdir -p "$out"
 export PYTHONPATH=$PWD/src:${PYTHONPATH:-}
