@@ -298,14 +298,10 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         u = wp.clamp(wp.dot(x - a, ab) / wp.dot(ab, ab), zero, one)
         return a + u * ab, u
 
-    fold = resolved and H is V  # the law keeps xi + dt wn n in one vec3 (wdem.interactions.mechanics)
-
     @wp.func
-    def law_history(xi: V, wn: F, nrm: V, dt: F):
+    def law_history(xi: V, wn: F):
         h = H()
-        if wp.static(fold):
-            h = xi + (dt * wn) * nrm
-        elif wp.static(resolved):
+        if wp.static(resolved):
             if wp.static(rot):
                 h.xi = xi
             h.wn = wn
@@ -348,14 +344,11 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             if wp.static(rot):
                 inv_i = p.inv_inertia * share
             fc, ft, troll, h = lf.wall(nrm, d, v_rel, w_rel, m, p.inv_mass, inv_m_t, p.radius, inv_i, p,
-                                       law_history(xi, wn, nrm, dt), prm, dt)
+                                       law_history(xi, wn), prm, dt)
             f = fc
             f_t = ft
             mu = prm.fric
-            if wp.static(fold):
-                wn_new = wp.dot(h, nrm) / dt
-                xi_new = h - wp.dot(h, nrm) * nrm
-            elif wp.static(resolved):
+            if wp.static(resolved):
                 if wp.static(rot):
                     xi_new = h.xi
                 wn_new = h.wn
@@ -368,13 +361,10 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                 couple = -troll + wp.cross(lever - (c - s.x), -f)
         else:
             if wp.static(resolved):
-                fn, hc = lf.wall_central_h(nrm, d, s.v - v_wall, m, p.inv_mass, p.radius, p, law_history(xi, wn, nrm, dt), prm,
+                fn, hc = lf.wall_central_h(nrm, d, s.v - v_wall, m, p.inv_mass, p.radius, p, law_history(xi, wn), prm,
                                            dt)
                 f = fn * nrm
-                if wp.static(fold):
-                    wn_new = wp.dot(hc, nrm) / dt
-                else:
-                    wn_new = hc.wn
+                wn_new = hc.wn
             else:
                 f = lf.wall_central(nrm, d, s.v - v_wall, m, p.inv_mass, p.radius, p, prm, dt) * nrm
         return f, t, xi_new, wn_new, couple, f_t, mu

@@ -106,18 +106,6 @@ The history struct holds what the scene needs: ``xi`` (rotational scenes), ``mr`
 ``wet`` (capillary bridges, :mod:`wdem.interactions.capillary`) and ``wn`` (the resolved
 scheme, central-force scenes included).
 
-**The rate memory folded into the spring.** A rotational scene of the resolved scheme without
-EPSD or bridges stores one vec3 per contact, ``v = xi + (h wn) n``: the spring lies in the
-tangent plane, so its normal component is free. The next step reads ``wn = (v . n') / h`` with its
-own normal ``n'`` and the spring as the projection ``v - (v . n') n'``. That keeps the record at
-the plain scheme's 12 B: on an H100 the 4 B more of a separate ``wn`` cost 22% of the settled
-bed's rate (the plain scheme padded to 16 B; benchmarks/RESULTS.md). What it changes: the spring
-is projected onto the new tangent plane without the rescale to its old length (its length shrinks
-by ``cos`` of the normal's turn per step, second order), the read ``wn`` carries ``xi . n' / h``
-(the spring times the normal's turn rate, zero when the normal does not turn) and the spring
-``h wn`` times the normal's turn. At rest both errors vanish; the impact, restitution and
-oblique-impact tests give the same figures to four digits.
-
 Every term is odd under the exchange i <-> j, so the two directed copies of a contact
 compute exactly opposite forces (momentum is conserved and gathers need no atomics).
 """
@@ -138,12 +126,9 @@ def history_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: 
     """Per-contact history: the tangential spring (vec3 [length]) alone, or a struct of what
     the scene needs: ``xi`` (the spring, rotational scenes), ``mr`` (the EPSD rolling spring
     torque [force length]), ``wet`` (1 while a liquid bridge lives, CAP = 1) and ``wn`` (the
-    resolved scheme's rate memory [length/time], see the module notes). A rotational scene of
-    the resolved scheme with neither keeps one vec3, ``xi + dt wn n`` (12 B instead of 16)."""
+    resolved scheme's rate memory [length/time], see the module notes)."""
     if not epsd and not cap and not resolved:
         return types.V
-    if resolved and types.rotational and not epsd and not cap:
-        return types.V  # the spring with the rate memory folded in, ``xi + dt wn n`` (see the module notes)
     fields = {}
     if types.rotational:
         fields["xi"] = types.V
@@ -181,7 +166,6 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
     V = types.V
     H = history_type(types, epsd, cap, resolved)
     struct_h = H is not V
-    fold = resolved and not struct_h  # the rate memory folded into the spring vector (module notes)
     has_xi = struct_h and types.rotational
     zero = F(0.0)
     half = F(0.5)
@@ -304,10 +288,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
     def central(n: V, d: F, v_rel: V, inv_m: F, kn: F, dn: F, kh: F, ch: F, hist: H, dt: F, late: int):
         hq = H()
         fn = zero
-        if wp.static(fold):
-            fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, wp.dot(hist, n) / dt, dt, late)
-            hq = (dt * w_new) * n
-        elif wp.static(resolved):
+        if wp.static(resolved):
             fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt, late)
             hq.wn = w_new
         else:
@@ -330,22 +311,14 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         fn_c = zero  # the normal force while in contact (the Coulomb cap's)
         el = -one  # onset inside the interval: the time in contact L [time]
         if wp.static(resolved):
-            wn_old = zero
-            if wp.static(fold):
-                wn_old = wp.dot(xi, n) / dt
-            else:
-                wn_old = hist.wn
-            fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, wn_old, dt, late)
+            fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt, late)
             fn_c = fn
             if frac > zero and frac != one:
                 fn_c = fn / frac
             if frac <= zero:
                 # no force (closing, or released by the clamp): no spring either
                 h0 = H()
-                if wp.static(fold):
-                    h0 = (dt * w_new) * n
-                else:
-                    h0.wn = w_new
+                h0.wn = w_new
                 return fn * n, V(zero, zero, zero), V(zero, zero, zero), h0
         else:
             fn = normal(n, d, v_rel, inv_m, kn, dn, dt)
@@ -353,10 +326,9 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         vt = v_rel - wp.dot(v_rel, n) * n
         # keep the spring in the current tangent plane, with its length
         h = xi - wp.dot(xi, n) * n
-        if wp.static(not fold):  # (folded: |xi| includes the rate memory; the projection alone)
-            l2_new = wp.dot(h, h)
-            if l2_new > zero:
-                h = h * wp.sqrt(wp.dot(xi, xi) / l2_new)
+        l2_new = wp.dot(h, h)
+        if l2_new > zero:
+            h = h * wp.sqrt(wp.dot(xi, xi) / l2_new)
         # the spring at t_n; with an onset at s0 = h/2 - L inside the interval it is the displacement
         # since s0 (negative when s0 > 0), and the force takes its mean over the contact, h/2 - L/2 later
         lag = zero
@@ -436,9 +408,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
                 h_out.xi = h
             elif wp.static(not struct_h):
                 h_out = h
-        if wp.static(fold):
-            h_out = h_out + (dt * w_new) * n
-        elif wp.static(resolved):
+        if wp.static(resolved):
             h_out.wn = w_new
         return fn * n + ft, ft, torque, h_out
 
