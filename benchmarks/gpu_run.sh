@@ -20,8 +20,6 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes on an H100:
-#   SIDES="100" ORDER="morton" COST=1 bash benchmarks/gpu_run.sh   # the resolved scheme with its folded 12 B record
-#                                       # (RESULTS.md, "GPU, 2026-12-21"): both schemes' 1M rates, B/sphere, the cost ratio
 #   SIDES="" NEWTON=1 bash benchmarks/gpu_run.sh               # the Newton coupling (needs Warp's CPU compiler, above)
 # (Measured on 2026-12-21, RESULTS.md: the 1M rate of both schemes, COST, HEALTH, ANALYSIS, BATCH, OLD, PACK,
 # 9M spheres: throughput.py --side 100 --tile 3.)
