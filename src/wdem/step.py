@@ -88,7 +88,7 @@ class StepConfig:
     max_registers: int = 0  # CUDA: registers per thread of the step kernel (0: the compiler's choice)
     fast_math: bool = False  # CUDA: compile the step kernel with fast math (approximate division and roots)
     split: bool = False  # half list in two range-parallel passes (CPU threads), see the module docstring
-    cpu_loop: bool = False  # half list on the CPU: the step and integrate kernels walk every sphere in one task
+    cpu_loop: bool = False  # half list on the CPU: one task walks every sphere, advancing each after its row
     live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
 
 
@@ -388,21 +388,28 @@ def make_step_kernels(cfg: StepConfig):
         return f, t
 
     @wp.func
+    def finish(
+        i: int, s: State, p: Props, f: V, t: V, f_ext: wp.array(dtype=V), dst: wp.array(dtype=State),
+        xref: wp.array(dtype=V), gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
+    ):
+        """Sphere i's new state from its total contact, wall and bond force f and torque t: the
+        external force added and the leapfrog update, or unchanged if it does not move."""
+        if pfn.moves(p):
+            if wp.static(ext):
+                f += f_ext[i]
+            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+        else:  # fixed, frozen or a free pool slot
+            dst[i] = s
+
+    @wp.func
     def integrate_sphere(
         i: int, src: wp.array(dtype=State), dst: wp.array(dtype=State), props: wp.array(dtype=Props),
         f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), f_ext: wp.array(dtype=V), xref: wp.array(dtype=V),
         gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
     ):
         """The half list's integration of sphere i from its accumulated force and torque."""
-        s = src[i]
-        p = props[i]
         f, t = take_accumulated(i, f_acc, t_acc)
-        if not pfn.moves(p):  # fixed, frozen or a free pool slot
-            dst[i] = s
-            return
-        if wp.static(ext):
-            f += f_ext[i]
-        advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+        finish(i, src[i], props[i], f, t, f_ext, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=cfg.max_registers or None,
                module_options={"fast_math": True} if cfg.fast_math else None)
@@ -564,12 +571,7 @@ def make_step_kernels(cfg: StepConfig):
                 f += f_own[i]
                 if wp.static(rot):
                     t += t_own[i]
-                if pfn.moves(p):
-                    if wp.static(ext):
-                        f += f_ext[i]
-                    advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
-                else:  # fixed, frozen or a free pool slot
-                    dst[i] = s
+                finish(i, s, p, f, t, f_ext, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
 
         return pre_step, pair_pass, gather_pass
 

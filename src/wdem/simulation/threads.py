@@ -38,7 +38,7 @@ CPU graph, one native call that releases the GIL (a recorded ``wp.Launch`` re-pa
 arguments in Python under the GIL, about 70 us), and walks its range in one task (Warp copies a
 CPU kernel's argument block for every task). Against the serial half list the two passes add
 the reaction records' writes and their gather: on a settled bed of 27,000 spheres (one AMD EPYC
-core) the serial contact and integration kernels take 6.7 + 1.3 ms, the two passes 6.6 + 1.8 ms
+core) the serial contact and integration kernels took 6.7 + 1.3 ms (one pass since), the two passes 6.6 + 1.8 ms
 on one thread and 3.4 + 0.9 ms on two; two threads run the bed 1.6-1.7x faster than one
 (``benchmarks/RESULTS.md``). A step of a few thousand spheres (under a millisecond) gains less,
 so ``threads=None`` uses all cores only from :data:`MIN_SPHERES_PER_THREAD` spheres per thread.
