@@ -5,7 +5,8 @@
 # PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1,
 # NEWTON=1 (the wdem-Newton coupling's cost, 1e5 spheres on a 1e4-vertex cloth), ANALYSIS=1
 # (sim.contacts() and coarse graining on a 1M bed), HEALTH=1 (the health checks' cost, 1M bed), COST=1
-# (the resolved contact scheme against the plain one on the 1M bed).
+# (the resolved contact scheme against the plain one on the 1M bed), FLOWING=1 (a discharging 1M hopper and a
+# turning 1M drum against the settled bed, with and without re-sorting: benchmarks/flowing.py).
 # Throughput on an H100 (each under 10 minutes):
 #   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh             # the 3e9 target at 1M, RESULTS.md
 #   SIDES="215" STEPS=500 SETTLE=1.3333 bash benchmarks/gpu_run.sh    # the 1e7 figure (settling takes minutes)
@@ -20,6 +21,7 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes on an H100:
+#   SIDES="" FLOWING=1 bash benchmarks/gpu_run.sh              # 1M hopper and drum, with and without re-sorting
 #   SIDES="" NEWTON=1 bash benchmarks/gpu_run.sh               # the Newton coupling (needs Warp's CPU compiler, above)
 # (Measured on 2026-12-21, RESULTS.md: the 1M rate of both schemes, COST, HEALTH, ANALYSIS, BATCH, OLD, PACK,
 # 9M spheres: throughput.py --side 100 --tile 3.)
@@ -102,4 +104,10 @@ if [ -n "${BATCH:-}" ]; then  # wdem.Batch: 100 variants of a 1e4-sphere bed, on
   CUDA_DEVICE_MAX_CONNECTIONS=32 timeout 540 python3 benchmarks/batch_throughput.py --device cuda:0 \
     --variants ${BATCH_K:-100} --side 22 --steps 1000 --repeat 3 --cache /tmp/bed22.npz --json "$out/batch.jsonl" 2>&1 \
     | grep -v '^Module' | tail -3
+fi
+if [ -n "${FLOWING:-}" ]; then  # flowing 1M scenes, rate against time, re-sorted every 1000 steps or never
+  (cd tests && timeout 120 python3 -m pytest -q test_reorder.py 2>&1 | tail -2) | tee "$out/pytest_reorder.log"
+  timeout 590 python3 benchmarks/flowing.py --device cuda:0 --side 100 --steps ${FLOW_STEPS:-150000} --chunk 5000 \
+    --probe 6 --bed-cache ${BED:-/tmp/bed100.npz} --case ${FLOW_CASES:-hopper drum} --json "$out/flowing.jsonl" 2>&1 \
+    | grep -v '^Module'
 fi

@@ -20,6 +20,10 @@ returns True, and the steps since the overflow are redone (results bitwise equal
 that never overflowed). ``host_step(step)`` runs on the host before each step for features
 with ``needs_host`` (a wall driven by a Python callable): no CUDA graph then.
 
+Re-sorting: with ``Scene.build(sort_every=...)`` the spheres move to new slots every so many
+steps (:mod:`wdem.simulation.reorder`); ``reorder(perm, inv)`` moves a feature's per-sphere
+state with them, and only features with ``supports_reorder`` may join such a simulation.
+
 Slots: in scenes with sources a retired sphere's slot is reused. ``reset_slots(slots, count)``
 is launched after each retirement with the freed slots; a feature with per-sphere state
 clears it there (bonds break, orientations reset), so every feature combines with sources.
@@ -44,6 +48,8 @@ class Feature:
     name = "feature"
     #: True: ``host_step`` must run before every step (no CUDA graph)
     needs_host = False
+    #: True: :meth:`reorder` moves this feature's per-sphere state (``Scene.build(sort_every=...)``)
+    supports_reorder = False
 
     def before_step(self, src: wp.array) -> None:
         """Every step, before the rebuild decision; ``src`` the state of this step."""
@@ -65,6 +71,13 @@ class Feature:
 
     def reset_slots(self, slots: wp.array, counters: wp.array, count_index: int) -> None:
         """Clear per-sphere state of the freed slots ``slots[:counters[count_index]]``."""
+
+    def reorder(self, perm: wp.array, inv: wp.array) -> None:
+        """The spheres were re-sorted (:mod:`wdem.simulation.reorder`): new slot ``k`` holds the
+        sphere of old slot ``perm[k]``, old slot ``i`` is now slot ``inv[i]`` (int32 device arrays).
+        Move per-sphere arrays (``wdem.simulation.reorder.permute``) and rename stored sphere
+        indices (``rename``); set ``supports_reorder = True`` once this is done."""
+        raise NotImplementedError(f"feature {self.name!r} does not support re-sorting the spheres")
 
     def check_status(self, status: np.ndarray) -> bool:
         """After a host read of the status words: return True if this feature grew a buffer that

@@ -50,6 +50,7 @@ class OrientationTracker(Feature):
     """Per-sphere orientation quaternions of a simulation (a feature that runs after each step)."""
 
     name = "orientations"
+    supports_reorder = True
 
     def __init__(self, sim) -> None:
         self.sim = sim
@@ -67,6 +68,12 @@ class OrientationTracker(Feature):
     def reset_slots(self, slots, counters, count_index: int) -> None:
         """A reused slot's sphere starts unrotated."""
         wp.launch(self._reset, self.sim.n, [slots, counters, count_index, self.quat], device=self.sim.device)
+
+    def reorder(self, perm, inv) -> None:
+        """Each quaternion follows its sphere to its new slot."""
+        from .simulation.reorder import permute
+
+        permute(self.quat, perm)
 
     def checkpoint_arrays(self) -> dict:
         return {"orientations": self.quat}

@@ -527,6 +527,7 @@ class Scene:
         fast_math: bool | None = None,
         checks: str = "warn",
         threads: int | None = None,
+        sort_every: int = 0,
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -573,6 +574,12 @@ class Scene:
                 (smaller steps gain too little). The results are bitwise the same for any
                 count. Only for ``device="cpu"`` with the half list; a CUDA device runs one GPU
                 thread per sphere.
+            sort_every: re-sort the spheres into Z-order every ``sort_every`` steps (0, the
+                default: never), for memory locality in flowing scenes (hoppers, drums) where
+                neighbours drift apart in memory (:mod:`wdem.simulation.reorder`). Histories
+                follow their spheres and host outputs keep the scene's order; the device arrays
+                are in slot order (``sim.slot_ids``). Not for scenes with sources, an active
+                region, bonds or a Newton coupling.
         """
         from .simulation import Simulation
 
@@ -597,4 +604,5 @@ class Scene:
             fast_math=fast_math,
             checks=checks,
             threads=threads,
+            sort_every=sort_every,
         )

@@ -487,9 +487,7 @@ def gather_contacts(sim, table, bonds: bool = True) -> ContactNetwork:
     rec = buf.records[:m].numpy() if m else np.zeros(0, dtype=Rec.numpy_dtype())
     if sim.walls is not None:
         rec = np.concatenate([rec, sim.walls.contact_records(wall_code(0, sim.n_planes))])
-    ids = None
-    if sim.pooled:
-        ids = sim.pool.ids.numpy().astype(np.int64)
+    ids = sim.slot_sphere_ids()  # pool scenes and re-sorted ones (wdem.simulation.reorder): the slots' sphere ids
     net = _from_records(sim.time, rec, ids, int(sim.n_planes))
     if bonds and sim.bonds is not None:
         net = _append_bonds(net, sim, ids)

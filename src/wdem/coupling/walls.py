@@ -154,6 +154,7 @@ class WallSystem(Feature):
             prms, motions, poses, laws = [], [], [], []
             walls = [*self.meshes, *self.beams]
             sel_parts, sel_ids = [], []
+            self._sel_id_rows = []  # offsets of the per-sphere selection rows in sel_ids (re-sorting)
             for k, w in enumerate(walls):
                 cp = w.coupling
                 laws.append(contact.wall_params(cp, F))  # the law against this wall
@@ -174,6 +175,7 @@ class WallSystem(Feature):
                         raise ValueError(f"wall {w.name or k}: SurfaceCoupling.spheres names sphere "
                                          f"{int(cp.spheres.max())}, but the scene has {n} spheres")
                     q.sel, q.sel_off = 2, len(sel_ids)
+                    self._sel_id_rows.append(len(sel_ids))
                     row = np.zeros(n, dtype=np.uint8)
                     row[cp.spheres] = 1
                     sel_ids.extend(row.tolist())
@@ -296,6 +298,23 @@ class WallSystem(Feature):
         return True
 
     # ------------------------------------------------------------- pipeline
+    supports_reorder = True
+
+    def reorder(self, perm, inv) -> None:
+        """The spheres were re-sorted (wdem.simulation.reorder): their wall contact histories,
+        selections and recorded wall forces follow them, tied spheres are renamed; the candidate
+        rows and the near list are rebuilt with the lists."""
+        from ..simulation.reorder import permute, rename
+
+        n = self.sim.n
+        permute(self.hist, perm, block=HISTORY_SLOTS)
+        for o in self._sel_id_rows:
+            permute(self.sel_ids[o:o + n], perm)
+        permute(self.rec_f, perm)
+        permute(self.rec_t, perm)
+        if self.ties:
+            rename(self.tie_ids, inv)
+
     @property
     def needs_host(self) -> bool:
         """Whether a Python callable drives a wall (the host updates it every step, no graph)."""

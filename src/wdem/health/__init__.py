@@ -105,7 +105,7 @@ class Finding:
 def _partner_text(sim, j: int) -> str:
     """Who gives an overlap: sphere j, plane q or mesh wall k."""
     if j >= 0:
-        return f"sphere {j}"
+        return f"sphere {_ids(sim, [j])}"
     q = -1 - j
     if q < sim.n_planes:
         return f"plane {q}"
@@ -118,7 +118,7 @@ def _vec(x) -> str:
 
 def _ids(sim, idx) -> str:
     """Sphere indices and, where they differ, the scene's ids."""
-    ids = sim.ids() if sim.pooled else None
+    ids = sim.slot_sphere_ids()  # pool scenes and re-sorted ones: the slot's sphere id
     if ids is None:
         return ", ".join(str(int(i)) for i in idx)
     return ", ".join(f"{int(i)} (id {int(ids[i])})" for i in idx)
@@ -223,6 +223,14 @@ class HealthMonitor:
         if what not in self.energy_sources:
             self.energy_sources.append(what)
 
+    def reorder(self, perm, inv) -> None:
+        """The spheres were re-sorted (wdem.simulation.reorder): the per-sphere wall sides follow them
+        (the survey's other per-sphere arrays are rewritten by each survey)."""
+        from ..simulation.reorder import permute
+
+        permute(getattr(self, "side_known", None), perm)  # (checks="off": no survey arrays)
+        permute(getattr(self, "side_pos", None), perm)
+
     def baseline(self, e_el: float = 0.0, survey: bool = True) -> None:
         """Take the energy reference ``E_0`` at the current state (build, after
         ``resolve_overlaps``, after a restore); ``e_el`` bounds the stored elastic energy [energy];
@@ -315,7 +323,7 @@ class HealthMonitor:
 
         if fl[FLAG_BEHIND] > 0:
             k = int(fl[FLAG_BEHIND + 1])
-            x = sim.positions()[k] if not sim.pooled else sim.state.numpy()["x"][k]
+            x = sim.state.numpy()["x"][k]  # (k: a device slot)
             h = [float(np.dot(x - p.point, p.normal)) for p in sim.scene.planes]
             q = int(np.argmin(h))
             new.append(Finding(
@@ -429,7 +437,7 @@ def _slot_arrays(sim):
     if "flags" in pr.dtype.names:
         moving &= pr["flags"] == 0
     mass = np.where(moving, 1.0 / np.where(moving, inv_m, 1.0), 0.0)
-    mats = sim.pool.mats.numpy().astype(np.int64) if sim.pooled else sim.material_indices()
+    mats = sim.pool.mats.numpy().astype(np.int64) if sim.pooled else sim.to_slot_order(sim.material_indices())
     return radius, mass, moving, mats
 
 

@@ -46,12 +46,16 @@ def _build_meta(sim) -> dict[str, np.ndarray]:
         "skin": np.float64(sim.skin),
         "bsort": np.int64(sim.bsort),
         "safe": np.bool_(sim.safe),
+        # a re-sorting simulation's device arrays are in slot order (wdem.simulation.reorder)
+        "resorting": np.bool_(sim.sort_every > 0),
     }
 
 
 def _check_arrays(sim) -> dict[str, np.ndarray]:
     """Constant device data that must be equal (the same scene)."""
-    return {"props": sim.props.numpy(), "plane_p": sim.plane_p.numpy(), "plane_n": sim.plane_n.numpy()}
+    # (the properties in the scene's sphere order: a re-sorted run holds them in slot order)
+    return {"props": sim.to_scene_order(sim.props.numpy()), "plane_p": sim.plane_p.numpy(),
+            "plane_n": sim.plane_n.numpy()}
 
 
 def save_snapshot(sim, path: str | os.PathLike, compressed: bool = False) -> Path:
@@ -94,7 +98,10 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
             raise ValueError(f"load_snapshot({str(path)!r}): unknown snapshot format {version!r}")
         wrong = []
         for k, v in _build_meta(sim).items():
-            saved = z[f"meta__{k}"][()]
+            if f"meta__{k}" not in keys and k == "resorting":
+                saved = np.bool_(False)  # (snapshots written before re-sorting existed)
+            else:
+                saved = z[f"meta__{k}"][()]
             if saved != v:
                 wrong.append(f"{k} {saved!r} (snapshot) != {v!r}")
         for k, v in _check_arrays(sim).items():

@@ -147,6 +147,8 @@ class SolverDEM(_solver_base()):
         return scene
 
     def _build(self, dt):
+        if self._options.get("sort_every"):
+            raise ValueError("SolverDEM: Newton's particles map one to one onto wdem's slots; sort_every must be 0")
         sim = self.scene.build(device=str(self.model.device), dt=dt, **self._options)
         sim.external_forces  # switch the external-force input on (Newton's particle_f)
         self._k = _copy_kernels(sim.types.State, sim.types.V)

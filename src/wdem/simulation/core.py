@@ -20,6 +20,7 @@ from ..particles import pack_particles, particle_types
 from .frames import FramesMixin
 from .lists import ListsMixin
 from .pipeline import PipelineMixin, SimStats
+from .reorder import ReorderMixin, check_sort_every
 from .runner import RunnerMixin
 from .threads import ThreadTeam, resolve_threads, split_ranges
 
@@ -28,7 +29,7 @@ __all__ = ["Simulation", "SimStats"]
 log = logging.getLogger("wdem")
 
 
-class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
+class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMixin):
     """A scene compiled onto a Warp device. Create with :meth:`wdem.Scene.build`.
 
     Attributes:
@@ -38,6 +39,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
         bsort: periodic rebuild interval in steps (0: only when needed).
         device: the Warp device.
         rotational: whether spheres carry rotational DOF (FRIC > 0).
+        sort_every: steps between Z-order re-sorts of the spheres (0: never; :mod:`.reorder`).
+        sorts: re-sorts done so far.
     """
 
     check_interval = 1000  # steps between host looks at the status array
@@ -48,15 +51,17 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
                  dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None,
-                 orientations=False, fast_math=None, checks="warn", threads=None) -> None:
+                 orientations=False, fast_math=None, checks="warn", threads=None, sort_every=0) -> None:
         wp.init()
+        check_sort_every(sort_every)
         self.device = _get_device(device)
         # what rebuilds this simulation (checkpoints: wdem.io.checkpoint)
         self.scene = scene
         self.build_options = dict(device=str(device), dt=dt, bsort=bsort, precision=precision, skin=skin, safe=safe,
                                   dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
                                   record_wall_forces=record_wall_forces, capacity=capacity,
-                                  orientations=orientations, fast_math=fast_math, checks=checks, threads=threads)
+                                  orientations=orientations, fast_math=fast_math, checks=checks, threads=threads,
+                                  sort_every=sort_every)
         n_spheres = scene.num_spheres
         # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
         self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
@@ -282,6 +287,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin):
                                          self._material)
                 self.pool.bind()
                 self.features.insert(0, self.pool)
+            self._init_reorder(sort_every, extent.min(axis=0))  # re-sorting in flowing scenes (wdem.simulation.reorder)
             self._rebuild(s0)  # a complete list from the start (cleared REBUILD flag)
 
         self._external = False

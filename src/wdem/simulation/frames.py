@@ -44,8 +44,10 @@ class FramesMixin:
         return np.flatnonzero((self.props.numpy()["flags"] & int(ParticleFlags.FREE)) == 0)
 
     def _rows(self, a: np.ndarray) -> np.ndarray:
+        """A per-slot host array as the outputs show it: pool scenes, the slots that hold a sphere;
+        re-sorted scenes (wdem.simulation.reorder), the scene's order."""
         idx = self._slots()
-        return a if idx is None else a[idx]
+        return self.to_scene_order(a) if idx is None else a[idx]
 
     def _pool_props(self):
         """(radius, mass, inertia, fixed) of every slot, from the device (pool scenes). Frozen

@@ -90,9 +90,10 @@ class ListsMixin:
         self._grid.counts.zero_()
         wp.launch(self._nk.bin_points, self.n, [self.xref, self._grid, self.status], device=self.device)
 
-    def _rebuild(self, src, team=None) -> None:
+    def _rebuild(self, src, team=None, backup: bool = True) -> None:
         """Rebuild the pair lists from the state ``src`` (inside the step graph when due). ``team``
-        (wdem.simulation.threads): launched directly, its per-sphere kernels over the team's ranges."""
+        (wdem.simulation.threads): launched directly, its per-sphere kernels over the team's ranges.
+        ``backup=False``: the history backup is already taken (a re-sort, :mod:`.reorder`)."""
         nk = self._nk
         F = self.types.F
         n = self.n
@@ -109,7 +110,7 @@ class ListsMixin:
             feat.before_rebuild(src)  # freed slots are recycled, the active region retires (wdem.emitters)
         wp.launch(nk.gather_positions, n, [src, self.xref], device=self.device)
         self._bin()
-        if self._history:
+        if self._history and backup:
             # the entries with contact history, compacted (wdem.neighbors: history backup)
             wp.launch(nk.reset_word, 1, [self.status, Status.BACKUP_NEED], device=self.device)
             wp.launch(nk.backup_rows, n, [self.off, self.cnt, self.nbr, self.hist, self.status, self.backup_capacity,
@@ -165,7 +166,7 @@ class ListsMixin:
         return owner, pos
 
     def plane_history(self) -> np.ndarray | None:
-        """Contact history of every (sphere, plane) pair, an (N, n_planes) numpy structured array
+        """Contact history of every (sphere, plane) pair (rows in the scene's sphere order), an (N, n_planes) numpy structured array
         (fields of the contact-history struct, e.g. ``xi`` the tangential spring [length]), or
         (N, n_planes, 3) when the history is the tangential spring alone; zero
         where a sphere has no entry for a plane (it is not near it). None without history
@@ -178,5 +179,5 @@ class ListsMixin:
         j = self.nbr.numpy()[pos]
         sel = j >= self.n
         out[owner[sel], j[sel] - self.n] = hist[pos[sel]]
-        return out
+        return self.to_scene_order(out)
 

@@ -286,6 +286,9 @@ class PipelineMixin:
             if self.threads > 1:
                 idx = self._first_non_finite(done, idx)
             self._steps = done
+            ids = self.slot_sphere_ids()
+            if ids is not None and not self.pooled:
+                idx = int(ids[idx])  # a re-sorted scene: the scene's index of the slot's sphere
             raise FloatingPointError(
                 f"wdem: non-finite state at step {done} (t = {done * self.dt:.6g}) for sphere {idx}; "
                 f"dt = {self.dt:.4g} against a critical estimate of {self.dt_critical:.4g}: reduce dt, or check "
@@ -352,6 +355,8 @@ class PipelineMixin:
             raise TypeError(f"add_feature: expected a wdem.feature.Feature, got {type(feature).__name__}")
         if feature in self.features:
             raise ValueError("add_feature: this feature is already part of the simulation")
+        if self.sort_every:
+            self._check_reorderable(feature)
         if forces and not (self.half_list or self.walls is not None or self.bonds is not None or self._user_forces):
             V = self.types.V
             self._f_acc = wp.zeros(self.n, dtype=V, device=self.device)
@@ -440,10 +445,16 @@ class PipelineMixin:
         remaining = n
         while remaining > 0:
             chunk = min(remaining, self.check_interval)
+            if self.sort_every:
+                # a re-sort (wdem.simulation.reorder) after every multiple of sort_every steps
+                chunk = min(chunk, self.sort_every - self._steps % self.sort_every)
             self._launch(chunk)
             self._steps += chunk
             remaining -= chunk
-            remaining += self._check_status()
+            redo = self._check_status()
+            remaining += redo
+            if self.sort_every and redo == 0 and self._steps % self.sort_every == 0:
+                self.resort()
 
     def checkpoint_arrays(self) -> dict[str, wp.array]:
         """The device arrays that, with ``steps`` and ``capacity``, determine every later step.
@@ -464,6 +475,9 @@ class PipelineMixin:
                           old_hist=self.old_hist)
         if self._f_ext is not None:
             arrays["f_ext"] = self._f_ext
+        if self._order is not None:
+            # a re-sorting simulation's slot-to-sphere table, and its properties in slot order
+            arrays.update(slot_ids=self._order, props=self.props)
         if self.pooled:
             # sources write sphere properties and read the cell bins between rebuilds
             arrays.update(props=self.props, cell_counts=self._grid.counts, cell_bins=self._grid.bins)
@@ -477,7 +491,9 @@ class PipelineMixin:
     @property
     def external_forces(self) -> wp.array:
         """Per-sphere external force, a (N,) device array of vec3 [force] (zero-copy, writable from
-        Warp code between steps). First access switches the feature on (one recompilation)."""
+        Warp code between steps), in slot order: entry k acts on sphere ``sim.slot_ids[k]`` when
+        the simulation re-sorts its spheres (``sort_every``), else on sphere k. First access
+        switches the feature on (one recompilation)."""
         if self._f_ext is None:
             self._f_ext = wp.zeros(self.n, dtype=self.types.V, device=self.device)
         if not self._external:
@@ -489,11 +505,12 @@ class PipelineMixin:
         return self._f_ext
 
     def set_external_forces(self, forces) -> None:
-        """Set the per-sphere external force [force]: a (N, 3) array, kept until changed."""
+        """Set the per-sphere external force [force]: a (N, 3) array in the scene's sphere order,
+        kept until changed (it follows the spheres through re-sorts)."""
         arr = np.asarray(forces, dtype=self._np_float)
         if arr.shape != (self.n, 3):
             raise ValueError(f"set_external_forces: expected shape ({self.n}, 3), got {arr.shape}")
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"set_external_forces: row {int(np.argwhere(~np.isfinite(arr))[0][0])} is not finite")
-        self.external_forces.assign(arr)
+        self.external_forces.assign(self.to_slot_order(arr))
 

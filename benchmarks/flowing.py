@@ -1,0 +1,217 @@
+"""Flowing scenes at scale: a discharging hopper and a rotating drum, the rate against time with
+and without re-sorting the spheres (``Scene.build(sort_every=...)``), against the settled bed.
+
+Every GPU throughput figure before this one is for a settled bed, where the spheres keep the
+spatial order they were listed in. Here the same spheres, law and step flow:
+
+- **settled**: the settled bed of ``benchmarks/bed.py`` (SIDE^3 spheres, hooke law of the
+  LIGGGHTS peer deck, dt = 1e-5 s), listed in Z-order: the yardstick, timed in the same process;
+- **hopper**: that bed with its floor plane replaced by a mesh floor with a square orifice
+  (side ``--orifice`` x the box) in its middle; the bed discharges into a bin below (the side
+  planes go on down to a floor plane one box height lower);
+- **drum**: a horizontal drum (a trimesh cylinder, radius from SIDE^3 at 40% fill, length half
+  the radius) filled on a jittered lattice, turning at ``--omega`` from the start: the fill
+  falls, then cascades.
+
+Each flowing case runs ``--steps`` steps for every ``--sort-every`` value (0: never re-sort) from
+the same start, listed in Z-order. Every ``--chunk`` steps it records the simulated time, the rate
+of that chunk [particle-steps/s], the list builds and re-sorts, and every ``--probe`` chunks the
+locality of the pair lists (median and 90th percentile of |i - j| over the candidate pairs) and,
+for the hopper, the fraction discharged.
+
+    python benchmarks/flowing.py --device cuda:0 --side 100 --steps 200000 --json out/flowing.jsonl
+
+Small runs on a CPU check the script (``--side 20 --steps 2000 --chunk 500``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+
+import numpy as np
+import warp as wp
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import wdem  # noqa: E402
+from bed import E, NU, R, RHO, bed_scene, hooke_kn, settled_bed_cached  # noqa: E402
+
+
+def contact_law(fricr: float) -> wdem.ContactModel:
+    """The settled bed's law (benchmarks/bed.py, ``law="hooke"``)."""
+    return wdem.ContactModel(ndamp=0.215, tdamp=0.215, fric=0.5, fricr=fricr, normk=-hooke_kn(), sheark=2.0 / 7.0)
+
+
+def holed_floor(box: float, hole: float):
+    """A square floor [0, box]^2 at z = 0 with a square hole of side ``hole`` in its middle:
+    (vertices, faces) of the eight triangles between the outer and the inner square."""
+    c, h = 0.5 * box, 0.5 * hole
+    outer = [(0, 0), (box, 0), (box, box), (0, box)]
+    inner = [(c - h, c - h), (c + h, c - h), (c + h, c + h), (c - h, c + h)]
+    verts = np.array([(x, y, 0.0) for x, y in outer + inner])
+    faces = []
+    for k in range(4):
+        a, b = k, (k + 1) % 4
+        faces += [(a, b, 4 + b), (a, 4 + b, 4 + a)]
+    return verts, np.array(faces)
+
+
+def hopper_scene(x, rad, v, w, box: float, orifice: float, fricr: float) -> wdem.Scene:
+    mat = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU)
+    scene = wdem.Scene(gravity=(0.0, 0.0, -9.81), contact=contact_law(fricr))
+    scene.add_spheres(x, rad, material=mat, velocities=v, angular_velocities=w)
+    scene.add_plane((0, 0, 0), (1, 0, 0))
+    scene.add_plane((box, 0, 0), (-1, 0, 0))
+    scene.add_plane((0, 0, 0), (0, 1, 0))
+    scene.add_plane((0, box, 0), (0, -1, 0))
+    scene.add_plane((0, 0, -box), (0, 0, 1))  # the bin's floor
+    scene.add_mesh(holed_floor(box, orifice * box), coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.215),
+                   name="floor")
+    return scene
+
+
+def drum_fill(n: int, seed: int = 0):
+    """About ``n`` sphere centres on a jittered cubic lattice (pitch 2.2 R) in the lower part of a
+    drum (axis y) of radius ``R_d`` and length ``R_d / 2`` filled to 40% at a packing of 0.6;
+    returns (positions, radii, R_d)."""
+    d = 2.0 * R
+    r_drum = (n * (math.pi / 6.0) * d**3 / (0.6 * 0.4 * math.pi * 0.5)) ** (1.0 / 3.0)
+    length = 0.5 * r_drum
+    a = 2.2 * R
+    rng = np.random.default_rng(seed)
+    r_in = r_drum - 0.7 * a
+    g = np.arange(-r_in, r_in + 1e-12, a)
+    gy = np.arange(-0.5 * length + 0.7 * a, 0.5 * length - 0.7 * a + 1e-12, a)
+    gx, gz = np.meshgrid(g, g, indexing="ij")
+    keep = gx**2 + gz**2 <= r_in**2
+    xz = np.column_stack([gx[keep], gz[keep]])
+    xz = xz[np.argsort(xz[:, 1], kind="stable")]  # lowest sites first
+    per_layer = len(gy)
+    sites = np.repeat(xz, per_layer, axis=0)
+    ys = np.tile(gy, len(xz))
+    pos = np.column_stack([sites[:, 0], ys, sites[:, 1]])[:n]
+    pos = pos + rng.uniform(-0.08, 0.08, pos.shape) * R
+    rad = R * rng.uniform(0.9, 1.0, len(pos))
+    return pos, rad, r_drum
+
+
+def drum_scene(x, rad, r_drum: float, omega: float, fricr: float) -> wdem.Scene:
+    import trimesh
+
+    mat = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU)
+    scene = wdem.Scene(gravity=(0.0, 0.0, -9.81), contact=contact_law(fricr))
+    scene.add_spheres(x, rad, material=mat)
+    drum = trimesh.creation.cylinder(radius=r_drum, height=0.5 * r_drum, sections=128)
+    drum.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1.0, 0.0, 0.0]))
+    scene.add_mesh(drum, coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.215),
+                   motion=wdem.RigidMotion(angular_velocity=omega, axis=(0.0, 1.0, 0.0), center=(0.0, 0.0, 0.0)),
+                   name="drum")
+    return scene
+
+
+def locality(sim) -> tuple[float, float]:
+    """Median and 90th percentile of |i - j| over the candidate pairs of the lists (device slots)."""
+    off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
+    owner = np.repeat(np.arange(sim.n), cnt)
+    first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+    j = nbr[np.repeat(off, cnt) + (np.arange(int(cnt.sum())) - first)]
+    pairs = j < sim.n
+    d = np.abs(owner[pairs] - j[pairs])
+    return float(np.median(d)), float(np.percentile(d, 90))
+
+
+def timed_run(scene, args, sort_every: int, case: str) -> dict:
+    sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off")
+    sim.step(200)  # compilation, first builds, graph capture
+    wp.synchronize_device(sim.device)
+    samples = []
+    done, k = 0, 0
+    t_all = time.perf_counter()
+    wall = 0.0
+    while done < args.steps:
+        b0 = sim.stats().list_builds
+        t = time.perf_counter()
+        sim.step(args.chunk)
+        wp.synchronize_device(sim.device)
+        dt = time.perf_counter() - t
+        wall += dt
+        done += args.chunk
+        s = {"t": sim.time, "rate": sim.n * args.chunk / dt, "builds": sim.stats().list_builds - b0,
+             "sorts": sim.sorts}
+        if args.probe and k % args.probe == 0:
+            s["locality_median"], s["locality_p90"] = locality(sim)
+            if case == "hopper":
+                s["discharged"] = float(np.mean(sim.positions()[:, 2] < 0.0))
+        samples.append(s)
+        k += 1
+        print(f"  {case} sort_every={sort_every}: t = {s['t']:.3f} s  {s['rate']:.3e} particle-steps/s  "
+              f"builds {s['builds']}" + (f"  |i-j| median {s['locality_median']:.0f}" if "locality_median" in s else "")
+              + (f"  discharged {s['discharged']:.3f}" if "discharged" in s else ""), flush=True)
+    rates = np.array([s["rate"] for s in samples])
+    return {"case": case, "sort_every": sort_every, "n": sim.n, "steps": done, "wall_s": wall,
+            "mean_rate": sim.n * done / wall, "min_rate": float(rates.min()), "sorts": sim.sorts,
+            "wall_total_s": time.perf_counter() - t_all, "samples": samples}
+
+
+def settled_rate(x, rad, box, v, w, args) -> float:
+    sim = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr).build(device=args.device,
+                                                                                                dt=1e-5)
+    sim.step(200)
+    wp.synchronize_device(sim.device)
+    t = time.perf_counter()
+    sim.step(args.settled_steps)
+    wp.synchronize_device(sim.device)
+    return sim.n * args.settled_steps / (time.perf_counter() - t)
+
+
+def main(argv=None) -> list:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--side", type=int, default=20, help="SIDE^3 spheres in the bed and the drum")
+    ap.add_argument("--case", nargs="+", default=["hopper", "drum"], choices=["hopper", "drum"])
+    ap.add_argument("--steps", type=int, default=2000, help="steps of each flowing run (dt = 1e-5 s)")
+    ap.add_argument("--chunk", type=int, default=500, help="steps per rate sample")
+    ap.add_argument("--probe", type=int, default=4, help="chunks between locality probes (0: none)")
+    ap.add_argument("--sort-every", type=int, nargs="+", default=[0, 1000], help="re-sort intervals to run [steps]")
+    ap.add_argument("--settled-steps", type=int, default=2000, help="steps of the settled bed's timing")
+    ap.add_argument("--orifice", type=float, default=0.3, help="hopper orifice side / box side")
+    ap.add_argument("--omega", type=float, default=1.5, help="drum angular velocity [rad/s]")
+    ap.add_argument("--fricr", type=float, default=0.01)
+    ap.add_argument("--bed-cache", default=None, help="an .npz for the settled bed (as throughput.py)")
+    ap.add_argument("--json", default=None, help="append each run as one JSON line to this file")
+    args = ap.parse_args(argv)
+    wp.config.quiet = True
+    settle = 0.4 * max(1.0, args.side / 30.0)
+    x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, args.fricr, args.bed_cache)
+    idx = wdem.spatial_order(x, cell=2.0 * float(rad.max()))
+    x, rad, v, w = x[idx], rad[idx], v[idx], w[idx]
+    ref = settled_rate(x, rad, box, v, w, args)
+    print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
+    results = []
+    for case in args.case:
+        for sort_every in args.sort_every:
+            if case == "hopper":
+                scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
+            else:
+                xd, rd, r_drum = drum_fill(len(x))
+                o = wdem.spatial_order(xd, cell=2.0 * float(rd.max()))
+                scene = drum_scene(xd[o], rd[o], r_drum, args.omega, args.fricr)
+            res = timed_run(scene, args, sort_every, case)
+            res.update(settled_rate=ref, device_name=wp.get_device(args.device).name,
+                       mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
+            print(f"{case} N={res['n']} sort_every={sort_every}: mean {res['mean_rate']:.3e} "
+                  f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
+                  f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
+            results.append(res)
+            if args.json:
+                with open(args.json, "a") as f:
+                    f.write(json.dumps(res) + "\n")
+    return results
+
+
+if __name__ == "__main__":
+    main()
