@@ -124,8 +124,38 @@ def locality(sim) -> tuple[float, float]:
     return float(np.median(d)), float(np.percentile(d, 90))
 
 
-def timed_run(scene, args, sort_every: int, case: str) -> dict:
-    sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off")
+def profile_rebuild(sim) -> dict:
+    """GPU time [ms] of each kernel of one list rebuild from the current state (launched directly,
+    timed with ``wp.timing_begin``), summed by kernel name."""
+    sim._rebuild(sim.state)  # warm: every kernel loaded
+    wp.synchronize_device(sim.device)
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    sim._rebuild(sim.state)
+    results = wp.timing_end()
+    out = {}
+    for r in results:
+        name = r.name.split("(")[0].replace("forward kernel ", "").strip()
+        out[name] = out.get(name, 0.0) + r.elapsed
+    return out
+
+
+def profile_steps(sim, steps: int = 20) -> dict:
+    """GPU time [ms] per step of each kernel over ``steps`` steps launched without a graph."""
+    graph = sim.use_graph
+    sim.use_graph = False
+    wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
+    sim.step(steps)
+    results = wp.timing_end()
+    sim.use_graph = graph
+    out = {}
+    for r in results:
+        name = r.name.split("(")[0].replace("forward kernel ", "").strip()
+        out[name] = out.get(name, 0.0) + r.elapsed / steps
+    return out
+
+
+def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None) -> dict:
+    sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off", skin=skin)
     sim.step(200)  # compilation, first builds, graph capture
     wp.synchronize_device(sim.device)
     samples = []
@@ -152,7 +182,18 @@ def timed_run(scene, args, sort_every: int, case: str) -> dict:
               f"builds {s['builds']}" + (f"  |i-j| median {s['locality_median']:.0f}" if "locality_median" in s else "")
               + (f"  discharged {s['discharged']:.3f}" if "discharged" in s else ""), flush=True)
     rates = np.array([s["rate"] for s in samples])
-    return {"case": case, "sort_every": sort_every, "n": sim.n, "steps": done, "wall_s": wall,
+    prof = {}
+    if args.profile and sim.device.is_cuda:
+        prof = profile_rebuild(sim)
+        total = sum(prof.values())
+        print(f"  one rebuild at t = {sim.time:.3f} s: {total:.3f} ms GPU time: "
+              + ", ".join(f"{k} {v:.3f}" for k, v in sorted(prof.items(), key=lambda kv: -kv[1])), flush=True)
+        per_step = profile_steps(sim)
+        prof = {"rebuild": prof, "per_step": per_step}
+        print(f"  per step (20 steps, no graph): {sum(per_step.values()):.3f} ms: "
+              + ", ".join(f"{k} {v:.3f}" for k, v in sorted(per_step.items(), key=lambda kv: -kv[1])[:8]), flush=True)
+    return {"case": case, "sort_every": sort_every, "skin": sim.skin, "rebuild_ms": prof, "n": sim.n, "steps": done,
+            "wall_s": wall,
             "mean_rate": sim.n * done / wall, "min_rate": float(rates.min()), "sorts": sim.sorts,
             "wall_total_s": time.perf_counter() - t_all, "samples": samples}
 
@@ -182,6 +223,9 @@ def main(argv=None) -> list:
     ap.add_argument("--omega", type=float, default=1.5, help="drum angular velocity [rad/s]")
     ap.add_argument("--fricr", type=float, default=0.01)
     ap.add_argument("--bed-cache", default=None, help="an .npz for the settled bed (as throughput.py)")
+    ap.add_argument("--skin", type=float, nargs="+", default=[0.0],
+                    help="neighbour-list skins to run, in median radii (0: wdem's default, 0.2)")
+    ap.add_argument("--profile", action="store_true", help="time one rebuild's kernels after each run (CUDA)")
     ap.add_argument("--json", default=None, help="append each run as one JSON line to this file")
     args = ap.parse_args(argv)
     wp.config.quiet = True
@@ -192,24 +236,24 @@ def main(argv=None) -> list:
     ref = settled_rate(x, rad, box, v, w, args)
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
     results = []
-    for case in args.case:
-        for sort_every in args.sort_every:
-            if case == "hopper":
-                scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
-            else:
-                xd, rd, r_drum = drum_fill(len(x))
-                o = wdem.spatial_order(xd, cell=2.0 * float(rd.max()))
-                scene = drum_scene(xd[o], rd[o], r_drum, args.omega, args.fricr)
-            res = timed_run(scene, args, sort_every, case)
-            res.update(settled_rate=ref, device_name=wp.get_device(args.device).name,
-                       mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
-            print(f"{case} N={res['n']} sort_every={sort_every}: mean {res['mean_rate']:.3e} "
-                  f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
-                  f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
-            results.append(res)
-            if args.json:
-                with open(args.json, "a") as f:
-                    f.write(json.dumps(res) + "\n")
+    runs = [(case, sort_every, skin) for case in args.case for skin in args.skin for sort_every in args.sort_every]
+    for case, sort_every, skin in runs:
+        if case == "hopper":
+            scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
+        else:
+            xd, rd, r_drum = drum_fill(len(x))
+            o = wdem.spatial_order(xd, cell=2.0 * float(rd.max()))
+            scene = drum_scene(xd[o], rd[o], r_drum, args.omega, args.fricr)
+        res = timed_run(scene, args, sort_every, case, skin * float(np.median(rad)) if skin > 0 else None)
+        res.update(settled_rate=ref, device_name=wp.get_device(args.device).name,
+                   mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
+        print(f"{case} N={res['n']} sort_every={sort_every} skin={res['skin']:.3g}: mean {res['mean_rate']:.3e} "
+              f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
+              f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
+        results.append(res)
+        if args.json:
+            with open(args.json, "a") as f:
+                f.write(json.dumps(res) + "\n")
     return results
 
 
