@@ -93,8 +93,9 @@ def test_a_resort_equals_a_list_rebuild_with_the_spheres_renamed(half_list, thre
 @pytest.mark.skipif(not wp.is_cuda_available(), reason="needs a CUDA device")
 def test_a_resort_on_cuda_equals_a_list_rebuild_with_the_spheres_renamed():
     # the device radix sort, the atomic placements and the LIVE_MARK bits of the CUDA lists
-    sim = shaken_box(n_side=10, device="cuda:0", sort_every=10**9)
-    twin = shaken_box(n_side=10, device="cuda:0")
+    # (full lists: CUDA half lists scatter with atomics, so two runs differ in rounding)
+    sim = shaken_box(n_side=10, device="cuda:0", half_list=False, sort_every=10**9)
+    twin = shaken_box(n_side=10, device="cuda:0", half_list=False)
     sim.step(300)
     twin.step(300)
     assert_bitwise(states(sim), states(twin))
@@ -104,9 +105,9 @@ def test_a_resort_on_cuda_equals_a_list_rebuild_with_the_spheres_renamed():
     assert_bitwise(states(sim), states(twin))
     assert pair_table(sim) == pair_table(twin)
     # three automatic re-sorts in 300 steps: rounding only (the bound of the CPU test below)
-    ref = shaken_box(n_side=10, device="cuda:0")
+    ref = shaken_box(n_side=10, device="cuda:0", half_list=False)
     ref.step(300)
-    run = shaken_box(n_side=10, device="cuda:0", sort_every=100)
+    run = shaken_box(n_side=10, device="cuda:0", half_list=False, sort_every=100)
     run.step(300)
     assert run.sorts == 3
     assert np.abs(run.positions() - ref.positions()).max() / R_MIN < 1e-3

@@ -214,12 +214,20 @@ def drum_scene(n_side=4):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_drum_action_equals_reaction(device):
+@pytest.mark.parametrize("copies", [None, 4])
+def test_drum_action_equals_reaction(device, copies, monkeypatch):
     # Newton's third law: the per-vertex reactions on the rotating drum sum to minus the sum of
     # the wall forces on the spheres, and their moment about the axis to minus the spheres'
-    # (r x F + the contact torques); 1e-5 relative (our tolerance): float32 sums of a few hundred terms
+    # (r x F + the contact torques); 1e-5 relative (our tolerance): float32 sums of a few hundred terms.
+    # copies: the reactions spread over that many copies and summed after the contact kernel
+    # (CUDA's default, forced here on any device)
     pytest.importorskip("trimesh")
+    if copies is not None:
+        from wdem.coupling.walls import WallSystem
+
+        monkeypatch.setattr(WallSystem, "_copies", lambda self, dev: copies)
     sim = drum_scene().build(device=device, record_wall_forces=True)
+    assert sim.walls.spread == (copies or sim.walls.spread)
     sim.run(0.3)
     for _ in range(3):
         sim.step(37)

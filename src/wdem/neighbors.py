@@ -216,20 +216,29 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     @wp.func
     def candidate(i: int, j: int, free_i: bool, ri: F, xi: V, props: wp.array(dtype=Props),
-                  xref: wp.array(dtype=V), skin: F, rows: BondRows):
-        """Does the pair (i, j) belong in sphere i's row (within reach + skin, list kind)?"""
-        pj = props[j]
+                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows):
+        """Does the pair (i, j) belong in sphere i's row (within reach + skin, list kind)? The
+        distance is tested against the largest radius first: most of the 27 cells' spheres are
+        out of reach, and their properties are then never loaded."""
         wanted = j != i
         if wp.static(half):
-            wanted = j > i and (free_i or pfn.moves(pj))
-        if wp.static(pool):
-            # free slots and frozen spheres are no candidates (ParticleFlags)
-            wanted = wanted and pfn.takes_part(props[i]) and pfn.takes_part(pj)
+            wanted = j > i
         result = False
         if wanted:
-            reach = ri + pj.radius + skin
             d = xi - xref[j]
-            result = wp.dot(d, d) < reach * reach
+            dd = wp.dot(d, d)
+            bound = ri + r_max + skin
+            if dd < bound * bound:
+                pj = props[j]
+                ok = True
+                if wp.static(half):
+                    ok = free_i or pfn.moves(pj)
+                if wp.static(pool):
+                    # free slots and frozen spheres are no candidates (ParticleFlags)
+                    ok = ok and pfn.takes_part(props[i]) and pfn.takes_part(pj)
+                if ok:
+                    reach = ri + pj.radius + skin
+                    result = dd < reach * reach
         if wp.static(bonded):
             if result:
                 result = not bond_intact(i, j, rows)
@@ -285,7 +294,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                         m = wp.min(grid.counts[b], grid.cap)
                         for e in range(m):
                             j = grid.bins[b * grid.cap + e]
-                            if candidate(i, j, free_i, pi.radius, xi, props, xref, skin, rows):
+                            if candidate(i, j, free_i, pi.radius, xi, props, xref, r_max, skin, rows):
                                 c += 1
         cnt[i] = c
 
@@ -361,7 +370,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     m = wp.min(grid.counts[b], grid.cap)
                     for e in range(m):
                         j = grid.bins[b * grid.cap + e]
-                        if candidate(i, j, free_i, pi.radius, xi, props, xref, skin, rows):
+                        if candidate(i, j, free_i, pi.radius, xi, props, xref, r_max, skin, rows):
                             nbr[k] = j
                             k += 1
         if wp.static(not half):

@@ -556,6 +556,13 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         ):
             if status[Status.HALT] != 0 or t_id >= near_count[0]:
                 return
+            # the wall reactions go to one of ``spread`` copies of the vertex forces and couples
+            # (their sizes over the walls' count): on CUDA thousands of spheres on a few vertices
+            # would otherwise queue on the same atomic addresses (WallSystem sums the copies)
+            spread = couples.shape[0] // prms.shape[0]
+            copy = t_id % spread
+            v_base = copy * (vert_force.shape[0] // spread)
+            c_base = copy * prms.shape[0]
             i = near_list[t_id]
             p = props[i]
             bits = mask[i]
@@ -737,11 +744,11 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                             t += tk
                             if wp.static(hist_on):
                                 n_new = keep_contact(hist, i, n_new, xk, nrm, w, wet, wk)
-                            vo = wpr.voff
+                            vo = v_base + wpr.voff
                             wp.atomic_add(vert_force, vo + i0, -bary[0] * fk)
                             wp.atomic_add(vert_force, vo + i1, -bary[1] * fk)
                             wp.atomic_add(vert_force, vo + i2, -bary[2] * fk)
-                            add_couple(couples, w, wpr, ck)
+                            add_couple(couples, c_base + w, wpr, ck)
                         else:
                             if wp.static(mode == 2):
                                 records[c_out] = wall_record(i, code0 - w, s.x, cw, nrm, r - dist, fk, ftk, muk, wet)
@@ -805,10 +812,10 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                             t += tk
                             if wp.static(hist_on):
                                 n_new = keep_contact(hist, i, n_new, xk, nrm, w, 0, wk)
-                            vo = wpr.voff
+                            vo = v_base + wpr.voff
                             wp.atomic_add(vert_force, vo + sg[0], -(one - u) * fk)
                             wp.atomic_add(vert_force, vo + sg[1], -u * fk)
-                            add_couple(couples, w, wpr, ck)
+                            add_couple(couples, c_base + w, wpr, ck)
                         else:
                             if wp.static(mode == 2):
                                 records[c_out] = wall_record(i, code0 - w, s.x, cs, nrm, r + rb - dist, fk, ftk, muk, 0)
@@ -854,6 +861,16 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         return contacts
 
     contacts = contacts_kernel(0)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def sum_copies(acc: wp.array(dtype=V), out: wp.array(dtype=V)):
+        # out[k] = the sum of the acc copies of entry k (the spread wall reactions, see sphere_contacts)
+        k = wp.tid()
+        m = out.shape[0]
+        total = V(zero, zero, zero)
+        for c in range(acc.shape[0] // m):
+            total += acc[c * m + k]
+        out[k] = total
     contacts_loop = contacts_kernel(0, loop=True)  # the CPU's (one task over the near list)
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -913,6 +930,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
     out.finalize_near = finalize_near
     out.contacts = contacts
     out.contacts_loop = contacts_loop
+    out.sum_copies = sum_copies
     out.gather_count = contacts_kernel(1)
     out.gather_fill = contacts_kernel(2)
     out.Rec = Rec

@@ -247,6 +247,15 @@ class WallSystem(Feature):
                 self.hist.assign(h)
             self.vert_force = wp.zeros(max(1, nv), dtype=V)
             self.couples = wp.zeros(max(1, self.n_walls), dtype=V)
+            # CUDA: the contact kernel adds the reactions into SPREAD copies (fewer threads on one
+            # atomic address; measured on the 1M hopper's 8-vertex floor: see benchmarks/RESULTS.md),
+            # summed into vert_force and couples after it; the CPU adds into them directly
+            self.spread = self._copies(sim.device)
+            if self.spread > 1:
+                self._vf_copies = wp.zeros(self.spread * self.vert_force.shape[0], dtype=V)
+                self._cp_copies = wp.zeros(self.spread * self.n_walls, dtype=V)
+            else:
+                self._vf_copies, self._cp_copies = self.vert_force, self.couples
             self.rec_f = wp.zeros(n if self.record else 1, dtype=V)
             self.rec_t = wp.zeros(n if self.record else 1, dtype=V)
             # the contact-network gather (contact_records): its per-sphere counts, allocated on first use
@@ -280,6 +289,13 @@ class WallSystem(Feature):
             sim.status.assign(before)
             self.allocate_candidates(int(need * 1.25) + 64)
 
+    def _copies(self, device) -> int:
+        """Copies of the wall reactions the contact kernel spreads its atomic adds over: 1 on the
+        CPU (one task walks the near list), up to SPREAD on CUDA."""
+        if not device.is_cuda:
+            return 1
+        return int(min(self.SPREAD, max(1, self.SPREAD_ENTRIES // self.vert_force.shape[0])))
+
     def allocate_candidates(self, capacity: int) -> None:
         """(Re)allocate the buffer of cached static-wall candidates (``capacity`` entries, at least 1)."""
         self.cand_capacity = int(capacity)
@@ -299,6 +315,8 @@ class WallSystem(Feature):
 
     # ------------------------------------------------------------- pipeline
     supports_reorder = True
+    SPREAD = 32  # copies of the wall reactions on CUDA (at most)
+    SPREAD_ENTRIES = 1 << 20  # and at most this many vertex entries in all the copies
 
     def reorder(self, perm, inv) -> None:
         """The spheres were re-sorted (wdem.simulation.reorder): their wall contact histories,
@@ -380,8 +398,8 @@ class WallSystem(Feature):
             wp.launch(self.kernels.update_motion, self.n_walls,
                       [sim.status, sim.context.dt, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0],
                       device=sim.device)
-        self.vert_force.zero_()
-        self.couples.zero_()
+        self._vf_copies.zero_()
+        self._cp_copies.zero_()
         if self.record:
             self.rec_f.zero_()
             self.rec_t.zero_()
@@ -391,10 +409,14 @@ class WallSystem(Feature):
                   [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.cand_off, self.ncand, self.n_meshes,
                    self.mesh_ids, self.poses, self.prms,
                    self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
-                   self.F(self._r_beam_max), self.hist, self.vert_force, self.couples, sim.context.forces, sim.context.torques,
+                   self.F(self._r_beam_max), self.hist, self._vf_copies, self._cp_copies, sim.context.forces, sim.context.torques,
                    self.rec_f, self.rec_t, sim.context.dt, sim.context.params, self.laws, self.sel_parts, self.sel_ids, self.F(self._extra), self.near_list,
                    self.near_count, 0, self._no_counts, self._no_counts, self._no_records], device=sim.device,
                   block_dim=self.block_dim)
+        if self.spread > 1:
+            wp.launch(self.kernels.sum_copies, self.vert_force.shape[0], [self._vf_copies, self.vert_force],
+                      device=sim.device)
+            wp.launch(self.kernels.sum_copies, self.n_walls, [self._cp_copies, self.couples], device=sim.device)
 
     def contact_records(self, code0: int) -> np.ndarray:
         """The wall contacts the next step applies, as contact records (:mod:`wdem.analysis.contacts`;
@@ -523,6 +545,8 @@ class WallSystem(Feature):
 
     def device_bytes(self) -> int:
         arrays = list(self.checkpoint_arrays().values()) + [self.rec_f, self.rec_t]
+        if self.spread > 1:
+            arrays += [self._vf_copies, self._cp_copies]
         return int(sum(a.capacity for a in arrays))
 
 
