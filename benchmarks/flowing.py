@@ -127,10 +127,10 @@ def locality(sim) -> tuple[float, float]:
 def profile_rebuild(sim) -> dict:
     """GPU time [ms] of each kernel of one list rebuild from the current state (launched directly,
     timed with ``wp.timing_begin``), summed by kernel name."""
-    sim._rebuild(sim.state)  # warm: every kernel loaded
+    sim.rebuild_lists()  # warm: every kernel loaded
     wp.synchronize_device(sim.device)
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL)
-    sim._rebuild(sim.state)
+    sim.rebuild_lists()
     results = wp.timing_end()
     out = {}
     for r in results:

@@ -21,7 +21,8 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes on an H100:
-#   SIDES="" FLOWING=1 bash benchmarks/gpu_run.sh              # 1M hopper and drum, with and without re-sorting
+#   SIDES="" FLOWING=1 bash benchmarks/gpu_run.sh              # 1M hopper and drum since rigid moving walls cache
+#                                                               # their candidates (RESULTS.md: flowing 1M scenes)
 #   SIDES="" NEWTON=1 bash benchmarks/gpu_run.sh               # the Newton coupling (needs Warp's CPU compiler, above)
 # (Measured on 2026-12-21, RESULTS.md: the 1M rate of both schemes, COST, HEALTH, ANALYSIS, BATCH, OLD, PACK,
 # 9M spheres: throughput.py --side 100 --tile 3.)
@@ -106,8 +107,8 @@ if [ -n "${BATCH:-}" ]; then  # wdem.Batch: 100 variants of a 1e4-sphere bed, on
     | grep -v '^Module' | tail -3
 fi
 if [ -n "${FLOWING:-}" ]; then  # flowing 1M scenes, rate against time, re-sorted every 1000 steps or never
-  (cd tests && timeout 120 python3 -m pytest -q test_reorder.py 2>&1 | tail -2) | tee "$out/pytest_reorder.log"
-  timeout 590 python3 benchmarks/flowing.py --device cuda:0 --side 100 --steps ${FLOW_STEPS:-150000} --chunk 5000 \
-    --probe 6 --bed-cache ${BED:-/tmp/bed100.npz} --case ${FLOW_CASES:-hopper drum} --json "$out/flowing.jsonl" 2>&1 \
-    | grep -v '^Module'
+  (cd tests && timeout 150 python3 -m pytest -q test_reorder.py test_walls.py -k cuda 2>&1 | tail -2) | tee "$out/pytest_reorder.log"
+  timeout 590 python3 benchmarks/flowing.py --device cuda:0 --side 100 --steps ${FLOW_STEPS:-60000} --chunk 5000 \
+    --probe 4 --profile --bed-cache ${BED:-/tmp/bed100.npz} --case ${FLOW_CASES:-hopper drum} \
+    --sort-every ${FLOW_SORT:-0 1000} --skin ${FLOW_SKIN:-0} --json "$out/flowing.jsonl" 2>&1 | grep -v '^Module'
 fi

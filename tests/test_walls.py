@@ -427,3 +427,96 @@ def test_wall_candidate_buffer_grows_without_losing_steps(device):
     assert int(sim.status.numpy()[Status.WALL_NEED]) >= 48
     np.testing.assert_array_equal(sim.positions(), ref.positions())
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
+
+
+def _records(sim):
+    rec = sim.walls.contact_records(-1)
+    order = np.lexsort((rec["j"], rec["i"]))
+    return rec[order]
+
+
+def turntable():
+    """Eight spheres resting without friction on a turning fan of 24 triangles (2 rad/s)."""
+    verts, faces = fan(24, 0.1)
+    scene = wdem.Scene(gravity=(0.0, 0.0, -G), contact=wdem.ContactModel(ndamp=0.7, fric=0.0))
+    ang = np.linspace(0.0, 2.0 * math.pi, 8, endpoint=False)
+    pos = np.column_stack([0.06 * np.cos(ang), 0.06 * np.sin(ang), np.full(8, R)])
+    scene.add_spheres(pos, R, material=MAT)
+    scene.add_mesh((verts, faces), coupling=wdem.SurfaceCoupling(fric_s=0.0, damp=0.7),
+                   motion=wdem.RigidMotion(angular_velocity=2.0, axis=(0, 0, 1), center=(0, 0, 0)))
+    return scene.build(dt=2e-4)
+
+
+def test_a_snapshot_without_wall_build_poses_rebuilds_on_load(tmp_path):
+    # snapshots written before rigid moving walls cached their candidates have no build poses:
+    # loading one rebuilds the lists at the next step, and the spheres stay carried
+    from wdem.io.snapshot import load_snapshot, save_snapshot
+
+    ref = turntable()
+    ref.step(1500)
+    path = save_snapshot(ref, tmp_path / "s.npz")
+    with np.load(path) as z:
+        old = {k: z[k] for k in z.files if k != "array__wall_built_poses"}
+    np.savez(tmp_path / "old.npz", **old)
+    sim = turntable()
+    load_snapshot(sim, tmp_path / "old.npz")
+    assert sim.status.numpy()[0] == 1  # Status.REBUILD
+    sim.step(1500)
+    ref.step(1500)
+    assert np.abs(sim.positions() - ref.positions()).max() < 1e-6
+    assert np.abs(sim.velocities()).max() < 1e-3
+
+
+def test_a_turntable_keeps_its_cached_candidates_complete():
+    # A rigidly moving wall caches its candidate triangles at each list build, in its own frame,
+    # and the lists are rebuilt once any point of it has moved half the skin (wdem.coupling.mesh).
+    # Spheres rest without friction on a turning fan of 24 triangles: they do not move, so only
+    # the wall's motion can refresh the cache, while the triangle under each sphere changes every
+    # 15 degrees. Reference: the per-step BVH search of every sphere (WallParams.always = 1, the
+    # deformable walls' path). At 10 states over 115 degrees of turn the contact records of the
+    # current state agree (the same spheres, forces equal to 1e-5 relative: the same law on the same
+    # closest points, float32), and every sphere is still carried (its weight, to 1e-3).
+    sim = turntable()
+    sim.step(250)  # settle onto the table
+    prms = sim.walls.prms.numpy()
+    assert prms["always"][0] == 0  # rigid motion: cached
+    builds = sim.stats().list_builds
+    for _ in range(10):
+        sim.step(500)  # 0.1 s, 11.5 degrees
+        cached = _records(sim)
+        searched = prms.copy()
+        searched["always"] = 1
+        sim.walls.prms.assign(searched)
+        full = _records(sim)
+        sim.walls.prms.assign(prms)
+        assert np.array_equal(cached["i"], np.arange(8)) and np.array_equal(full["i"], np.arange(8))
+        f_c, f_s = np.asarray(cached["fn"], float), np.asarray(full["fn"], float)
+        np.testing.assert_allclose(f_c, f_s, rtol=1e-5, atol=1e-5 * np.abs(f_s).max())
+        np.testing.assert_allclose(f_c[:, 2], mass(MAT, R) * G, rtol=1e-3)
+    assert sim.stats().list_builds - builds > 20  # rebuilt by the table's motion (spheres at rest)
+    # at rest: without those rebuilds the spheres drop off stale triangles (0.04 m/s here)
+    assert np.abs(sim.velocities()).max() < 1e-3
+
+
+def test_a_turning_drum_triggers_list_builds_by_its_own_motion():
+    # Spheres at rest without gravity, far from the wall: only the drum moves. Its points move
+    # half the skin each skin / (2 omega rho) of time (rho: its largest vertex distance from the
+    # axis), so the lists are rebuilt that often: T 2 omega rho / skin builds in time T (+- 1,
+    # and the first build).
+    pytest.importorskip("trimesh")
+    import trimesh
+
+    drum = trimesh.creation.cylinder(radius=0.1, height=0.06, sections=24)
+    drum.apply_transform(trimesh.transformations.rotation_matrix(math.pi / 2, [1, 0, 0]))
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=CONTACT)
+    scene.add_spheres(np.array([[0.0, 0.0, 0.0], [0.03, 0.0, 0.0]]), 0.008, material=MAT)
+    omega = 2.0
+    scene.add_mesh(drum, coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.3),
+                   motion=wdem.RigidMotion(angular_velocity=omega, axis=(0, 1, 0), center=(0, 0, 0)))
+    sim = scene.build(dt=1e-4)
+    rho = float(np.linalg.norm(drum.vertices, axis=1).max())
+    sim.step(2000)
+    expected = sim.time * 2.0 * omega * rho / sim.skin
+    builds = sim.stats().list_builds - 1
+    assert abs(builds - expected) <= 1.5, (builds, expected)
+    assert np.array_equal(sim.velocities(), np.zeros((2, 3)))

@@ -4,12 +4,16 @@ r"""Sphere-to-structure contact: triangle meshes and beams (paper 2.3).
 ``*CONTACT_AUTOMATIC_NODES_TO_SURFACE`` for sphere i of radius ``r`` against a wall.
 
 **Contact search.** For each wall near the sphere (a per-sphere bit mask refreshed with
-the particle lists; moving and deformable walls are searched every step), the
+the particle lists; deformable walls are searched every step), the
 candidate triangles are those whose bounding boxes meet the sphere's (a ``wp.Mesh`` BVH
-query, so the cost scales with the spheres near walls, not particles x triangles). A static
-wall's candidates within ``r + skin`` are cached at each list rebuild in a per-sphere row of a
-shared buffer (any number of them: the centre of a fan of triangles, like a cylinder's cap,
-touches them all), so a step only reads its row. On each candidate the closest point ``c_k`` [length] is found (face, edge or vertex region,
+query, so the cost scales with the spheres near walls, not particles x triangles). A rigid
+wall's candidates within ``r + skin`` are cached at each list rebuild, in the wall's own frame,
+in a per-sphere row of a shared buffer (any number of them: the centre of a fan of triangles,
+like a cylinder's cap, touches them all), so a step only reads its row. They stay valid while
+the sphere has moved at most half the skin (the particle lists' rule) and no point of a moving
+wall has moved more than half the skin since the build: a turning drum then triggers a rebuild
+every ``skin / (2 omega rho)`` of time (``rho`` its largest radius about the rotation centre)
+instead of searching its BVH for every sphere in every step. On each candidate the closest point ``c_k`` [length] is found (face, edge or vertex region,
 Ericson's *Real-Time Collision Detection* 5.1.5), with distance ``s_k = |x - c_k|``.
 Shells are two-sided: the normal ``n_k = (x - c_k) / s_k`` points from the wall to the
 sphere's centre. A candidate is a contact when ``s_k < r``. Of the candidates within reach the
@@ -121,7 +125,7 @@ def make_wall_types(F):
         "sel": wp.int32,  # SLAVE set: 0 every sphere, 1 by part (sel_parts row), 2 by sphere (sel_ids row)
         "sel_off": wp.int32,  # first entry of this wall's row in sel_parts or sel_ids
         "node": wp.int32,  # 1: node-to-surface mode
-        "always": wp.int32,  # 1: searched every step (moving or deformable)
+        "always": wp.int32,  # 1: searched every step (deformable; rigid motion keeps its cached candidates)
         "deform": wp.int32,  # 1: wall velocity from the mesh's vertex velocities
         "voff": wp.int32,  # first vertex in the global vertex-force array
         "belt": V,  # current belt velocity [length/time]
@@ -206,6 +210,23 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             q = prms[w]
             q.belt = b
             prms[w] = q
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def wall_moved(poses: wp.array(dtype=Pose), built: wp.array(dtype=Pose), rho: wp.array(dtype=F),
+                   half_skin: F, status: wp.array(dtype=wp.int32)):
+        # one thread per wall: a rigidly moving wall keeps the candidate triangles cached at the last
+        # list build (in its own frame) while no point of it has moved more than half the skin since
+        # (as a sphere's list entries): |(R(q) - R(q_b)) (p - c)| <= 2 |vec(q_b^-1 q)| |p - c| plus the
+        # translation; rho[w] = max |p - c| over the wall's vertices (0: a wall that does not move)
+        w = wp.tid()
+        if rho[w] < zero:
+            return
+        p = poses[w]
+        b = built[w]
+        dq = wp.mul(wp.quat_inverse(b.q), p.q)
+        turn = F(2.0) * wp.length(V(dq[0], dq[1], dq[2])) * rho[w]
+        if turn + wp.length(p.shift - b.shift) > half_skin:
+            status[Status.REBUILD] = 1
 
     @wp.func
     def to_local(p: Pose, x: V):
@@ -435,13 +456,14 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                           poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams), write: bool, o: int,
                           cand: wp.array(dtype=wp.int32)):
         """Count (and with ``write`` store from ``cand[o]`` on) the triangles of the static walls
-        within ``reach`` of xi; returns the count and the mask of walls met (moving walls always)."""
+        within ``reach`` of xi, in each wall's frame at its current pose; returns the count and the
+        mask of walls met (deformable walls always)."""
         bits = int(0)
         m = int(0)
         ext = wp.vec3f(wp.float32(reach), wp.float32(reach), wp.float32(reach))
         for w in range(n_meshes):
             if prms[w].always != 0:
-                bits = bits | (1 << wp.min(w, WALL_BIT_SHARED))  # moving or deformed: searched every step
+                bits = bits | (1 << wp.min(w, WALL_BIT_SHARED))  # deformed: searched every step
             else:
                 mid = mesh_ids[w]
                 xl = to_local(poses[w], xi)
@@ -924,6 +946,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
 
     out = SimpleNamespace()
     out.update_motion = update_motion
+    out.wall_moved = wall_moved
     out.tie_setup = tie_setup
     out.tie_step = tie_step
     out.near = near

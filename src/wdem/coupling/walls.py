@@ -185,7 +185,7 @@ class WallSystem(Feature):
                 q.node = 1 if cp.node_to_surface else 0
                 motion = getattr(w, "motion", None)
                 deformable = getattr(w, "deformable", False)
-                q.always = 1 if (motion is not None or deformable) else 0
+                q.always = 1 if deformable else 0  # (rigid motion: cached candidates, wdem.coupling.mesh)
                 q.deform = 1 if deformable else 0
                 q.voff = voff[k]
                 belt = cp.belt_velocity
@@ -221,6 +221,18 @@ class WallSystem(Feature):
                 poses.append(pose)
             if not knots_t:
                 knots_t, knots_v, knots_c = [0.0], [[0.0, 0.0, 0.0]], [[0.0, 0.0, 0.0]]
+            # rigidly moving walls: the largest distance of a vertex from the rotation centre, for the
+            # rebuild when the wall has moved half the skin since the last build (-1: a fixed or a
+            # deformable wall, which that test skips)
+            rho = []
+            for k, w in enumerate(walls):
+                motion = getattr(w, "motion", None)
+                if motion is None or getattr(w, "deformable", False):  # (beams do not move)
+                    rho.append(-1.0)
+                else:
+                    rho.append(float(np.linalg.norm(w.vertices - np.asarray(motion.center), axis=1).max()))
+            self._rigid_moving = any(v >= 0.0 for v in rho)
+            self.rho = wp.array(np.asarray(rho, dtype=npf), dtype=F)
             self.kt = wp.array(np.asarray(knots_t, dtype=npf), dtype=F)
             self.kv = wp.array(np.asarray(knots_v, dtype=npf), dtype=V)
             self.kc = wp.array(np.asarray(knots_c, dtype=npf), dtype=V)
@@ -230,6 +242,7 @@ class WallSystem(Feature):
             self.sel_ids = wp.array(np.asarray(sel_ids or [0], dtype=np.uint8), dtype=wp.uint8)
             self.motions = wp.array(motions, dtype=wt.Motion)
             self.poses = wp.array(poses, dtype=wt.Pose)
+            self.built_poses = wp.array(poses, dtype=wt.Pose)  # the poses at the last list build
             self._moving = any(getattr(w, "motion", None) is not None or isinstance(w.coupling.belt_velocity, Curve)
                                for w in walls)
             self.mask = wp.zeros(n, dtype=wp.int32)
@@ -383,6 +396,8 @@ class WallSystem(Feature):
 
     def after_rebuild(self, src) -> None:
         sim = self.sim
+        if self._rigid_moving:
+            wp.copy(self.built_poses, self.poses)  # the candidates below are cached at these poses
         self.near_count.zero_()
         sim.context.reset_word(Status.WALL_NEED)
         wp.launch(self.kernels.near, sim.n,
@@ -398,6 +413,10 @@ class WallSystem(Feature):
             wp.launch(self.kernels.update_motion, self.n_walls,
                       [sim.status, sim.context.dt, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0],
                       device=sim.device)
+        if self._rigid_moving:
+            # a rigid wall that moved half the skin since the build: rebuild before the next step
+            wp.launch(self.kernels.wall_moved, self.n_walls,
+                      [self.poses, self.built_poses, self.rho, self.F(0.5 * sim.skin), sim.status], device=sim.device)
         self._vf_copies.zero_()
         self._cp_copies.zero_()
         if self.record:
@@ -462,6 +481,7 @@ class WallSystem(Feature):
         """Device arrays that determine the next steps (for snapshots) or take memory."""
         return {"wall_mask": self.mask, "wall_near_list": self.near_list, "wall_near_count": self.near_count,
                 "wall_cand": self.cand, "wall_cand_off": self.cand_off, "wall_ncand": self.ncand, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
+                "wall_built_poses": self.built_poses,
                 "wall_kt": self.kt, "wall_kv": self.kv, "wall_kc": self.kc, "wall_motions": self.motions,
                 "wall_vert_force": self.vert_force, "wall_couples": self.couples}
 

@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
+from ..neighbors import Status
+
 __all__ = ["save_snapshot", "load_snapshot", "FORMAT_VERSION"]
 
 log = logging.getLogger("wdem.io")
@@ -122,6 +124,11 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
         if "f_ext" in saved_names:
             sim.external_forces  # switches the feature on (allocates and recompiles)
         arrays = sim.checkpoint_arrays()
+        # snapshots written before moving walls cached their candidates lack their build poses:
+        # the lists are rebuilt at the next step instead
+        stale_walls = "wall_built_poses" in arrays and "wall_built_poses" not in saved_names
+        if stale_walls:
+            arrays.pop("wall_built_poses")
         missing, extra = sorted(set(arrays) - saved_names), sorted(saved_names - set(arrays))
         if missing or extra:
             raise ValueError(f"load_snapshot({str(path)!r}): arrays differ: the simulation has {missing} in addition, "
@@ -133,5 +140,10 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
                 raise ValueError(f"load_snapshot({str(path)!r}): array {name!r} has shape {src.shape}, "
                                  f"the simulation's {dst.shape}")
             wp.copy(dst, src)
+        if stale_walls:
+            wp.copy(sim.walls.built_poses, sim.walls.poses)
+            st = sim.status.numpy()
+            st[Status.REBUILD] = 1
+            sim.status.assign(st)
     sim.restore_steps(steps)
     log.info("wdem: snapshot %s loaded (step %d)", path, steps)

@@ -139,6 +139,14 @@ class ListsMixin:
         for feat in self.features:
             feat.after_rebuild(src)
 
+    def rebuild_lists(self) -> None:
+        """Rebuild the candidate-pair lists (and the walls' candidates) from the current state now,
+        contact history carried over: after writing sphere positions into ``sim.state`` from
+        outside, or to time a rebuild (``benchmarks/flowing.py --profile``). A list that no longer
+        fits grows, as in a step."""
+        self._rebuild(self.state, team=self._team)
+        self._check_status()
+
     def _transpose_rows(self) -> None:
         """The split half list's transposed index of the rows (wdem.neighbors.transpose_rows)."""
         wp.launch(self._nk.transpose_rows, 1, [self.off, self.cnt, self.nbr, self.status, self._toff, self._tcnt,
