@@ -555,3 +555,16 @@ def test_wrong_mesh_type():
     """Anything but a Trimesh or a path is refused with a TypeError naming what to give."""
     with pytest.raises(TypeError, match="trimesh.Trimesh"):
         packing.fill(np.zeros((3, 3)), radius=1.0)
+
+
+def test_dense_sweeps_on_threads_give_the_serial_packing(cylinder):
+    # the Jacobi sweeps move each sphere from the previous positions only, so splitting them over
+    # CPU threads (DenseOptions.threads) must give bitwise the same packing as one thread
+    one = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
+    two = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=2))
+    three = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=3))
+    assert len(one[0]) > 1000
+    for got in (two, three):
+        assert np.array_equal(one[0], got[0]) and np.array_equal(one[1], got[1])
+    with pytest.raises(ValueError, match="threads must be an integer >= 1"):
+        packing.DenseOptions(threads=0)

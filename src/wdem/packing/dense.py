@@ -70,6 +70,7 @@ Lengths are in the mesh's units [length]; fractions are dimensionless.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass
@@ -79,6 +80,7 @@ import warp as wp
 
 from . import kernels
 from ..ordering import spatial_order
+from ..simulation.threads import MIN_SPHERES_PER_THREAD, ThreadTeam, available_cores, split_ranges
 from .geometry import Surface
 
 __all__ = ["DenseOptions", "pack_dense"]
@@ -127,6 +129,9 @@ class DenseOptions:
             checked after every sweep, from the figures the sweep itself reports).
         overlap_tol: guaranteed bound on overlap / smaller radius.
         protrusion_tol: guaranteed bound on protrusion through the surface / radius.
+        threads: CPU threads of the sweeps (None: every core the process may use, as far as
+            there are 1250 spheres per thread). The result does not depend on it: a sweep moves
+            each sphere from the previous positions only.
     """
 
     packing_fraction: float = 0.625
@@ -138,8 +143,12 @@ class DenseOptions:
     check_every: int = 25
     overlap_tol: float = 1e-3
     protrusion_tol: float = 1e-2
+    threads: int | None = None
 
     def __post_init__(self):
+        if self.threads is not None and (isinstance(self.threads, bool) or not isinstance(self.threads, int)
+                                         or self.threads < 1):
+            raise ValueError(f"DenseOptions.threads must be an integer >= 1 or None (all cores), got {self.threads!r}")
         checks = [
             ("packing_fraction", 0.0 < self.packing_fraction < 0.7, "in (0, 0.7)"),
             ("wall_layer", 0.0 <= self.wall_layer <= 2.0, "in [0, 2]"),
@@ -159,7 +168,7 @@ class DenseOptions:
 class _Relaxer:
     """Device buffers and the sweep loop for a fixed set of spheres."""
 
-    def __init__(self, surface: Surface, x: np.ndarray, r: np.ndarray):
+    def __init__(self, surface: Surface, x: np.ndarray, r: np.ndarray, team=None):
         dev = surface.device
         self.surface = surface
         self.device = dev
@@ -175,6 +184,11 @@ class _Relaxer:
         self.overlap = wp.empty(self.n, dtype=float, device=dev)
         self.protrusion = wp.empty(self.n, dtype=float, device=dev)
         self.stats = wp.empty(4, dtype=float, device=dev)
+        # the sweeps on CPU threads (wdem.simulation.threads.ThreadTeam): contiguous ranges of spheres
+        self.team = team if (team is not None and dev.is_cpu and self.n >= team.threads) else None
+        if self.team is not None:
+            self._ranges = split_ranges(self.n, self.team.threads)
+            self._range_stats = [wp.empty(4, dtype=float, device=dev) for _ in self._ranges]
         self.last = (math.inf, math.inf)
         self.bad = self.n
         self._stats0 = wp.array(np.array([-1.0e30, -1.0e30, -1.0e30, 0.0], dtype=np.float32), dtype=float, device=dev)
@@ -226,18 +240,25 @@ class _Relaxer:
                     self.skin_next = max(self.skin_next / 1.5, _SKIN[0] * self.r_max)
                 self.build(scale, self.skin_next)
                 self.built_at = self.sweeps
-            self.stats.assign(self._stats0)
-            wp.launch(
-                kernels.relax_step,
-                dim=self.n,
-                inputs=[self.surface.mesh.id, self.x, self.r, self.off, self.cnt, self.nbr, self.x_ref, scale, omega,
-                        beta, self.surface.far, margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, stop_overlap, stop_protrusion, self.vel],
-                outputs=[self.x_next, self.stats],
-                device=self.device,
-            )
+            inputs = [self.surface.mesh.id, self.x, self.r, self.off, self.cnt, self.nbr, self.x_ref, scale, omega,
+                      beta, self.surface.far, margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, stop_overlap,
+                      stop_protrusion, self.vel, self.x_next]
+            if self.team is None:
+                self.stats.assign(self._stats0)
+                wp.launch(kernels.relax_step, dim=self.n, inputs=inputs + [self.stats, 0], device=self.device)
+                drift, ov, pr, bad = (float(v) for v in self.stats.numpy())
+            else:
+                # CPU threads, a range of spheres each, each range into its own stats (a host view)
+                for st in self._range_stats:
+                    st.assign(self._stats0)
+                self.team.run([[functools.partial(wp.launch, kernels.relax_step, count, inputs + [st, base],
+                                                  device=self.device)
+                                for (base, count), st in zip(self._ranges, self._range_stats)]])
+                parts = np.array([st.numpy() for st in self._range_stats], dtype=np.float64)
+                drift, ov, pr = (float(v) for v in parts[:, :3].max(axis=0))
+                bad = float(parts[:, 3].sum())
             self.x, self.x_next = self.x_next, self.x
             self.sweeps += 1
-            drift, ov, pr, bad = (float(v) for v in self.stats.numpy())
             self.stale = drift > 0.5 * self.skin
             self.last = (ov, pr)
             self.bad = int(bad)
@@ -351,7 +372,18 @@ def pack_dense(surface: Surface, radii: np.ndarray, fractions: np.ndarray, rng: 
     x0, r = _seed(surface, radii, fractions, o.packing_fraction, o.wall_layer, rng, o.pad)
     order = spatial_order(x0, cell=2.0 * float(r.max()))  # neighbours close in memory: faster sweeps
     x0, r = x0[order], r[order]
-    rel = _Relaxer(surface, x0, r)
+    threads = o.threads if o.threads is not None else min(available_cores(), len(x0) // MIN_SPHERES_PER_THREAD)
+    team = ThreadTeam(threads) if (surface.device.is_cpu and threads > 1) else None
+    try:
+        return _relax(surface, x0, r, o, team)
+    finally:
+        if team is not None:
+            team.close()
+
+
+def _relax(surface: Surface, x0: np.ndarray, r: np.ndarray, o: DenseOptions, team) -> tuple[np.ndarray, np.ndarray]:
+    """The sweeps, the jam rule and the clean-up of :func:`pack_dense` from the seeds ``x0``."""
+    rel = _Relaxer(surface, x0, r, team)
     scale = 1.0 + o.pad
     stop_ov, stop_pr = _STOP * o.overlap_tol, _STOP * o.protrusion_tol
     allow = int(_ALLOW * rel.n)  # spheres that may stay over the bounds (the clean-up removes them)
@@ -383,7 +415,7 @@ def pack_dense(surface: Surface, radii: np.ndarray, fractions: np.ndarray, rng: 
             x_now = rel.x.numpy().astype(np.float64)
             r = r[keep]
             sweeps = rel.sweeps
-            rel = _Relaxer(surface, x_now[keep], r)
+            rel = _Relaxer(surface, x_now[keep], r, team)
             rel.sweeps = sweeps
             removed += k
             best, best_at = rel.n + 1, sweeps

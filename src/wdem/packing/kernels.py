@@ -196,6 +196,7 @@ def relax_step(
     vel: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
     stats: wp.array(dtype=float),
+    base: int,
 ):
     """One Jacobi sweep (see the module docstring) over the candidate lists
     ``nbr[off[i] : off[i] + cnt[i]]`` built at ``x_ref``. ``scale`` = ``1 + p``,
@@ -207,8 +208,11 @@ def relax_step(
     min(r_i, r_j)`` over the pairs in contact at the padded radii (every pair that
     overlaps, while the lists are fresh; the value is < 0 where nothing touches);
     ``stats[2]``, the deepest protrusion ``(r_i - s(x_i)) / r_i`` among the spheres the
-    wall cache cannot clear (the others lie at least ``a_i + margin`` inside)."""
-    i = wp.tid()
+    wall cache cannot clear (the others lie at least ``a_i + margin`` inside). ``base``: the
+    first sphere of the launch (CPU threads sweep ranges of spheres, each into its own
+    ``stats``; a sphere's update reads only the previous positions, so the result does not
+    depend on the split)."""
+    i = wp.tid() + base
     xi = x[i]
     ri = r[i]
     ai = scale * ri
