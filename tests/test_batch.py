@@ -166,3 +166,16 @@ def test_cuda_batch_on_streams_matches_single_runs():
         single.run(0.02)
         assert single.graph_launches > 0 and batch.sim(k).graph_launches > 0
         assert np.allclose(batch.positions(k), single.positions(), rtol=0.0, atol=1e-6), k
+
+
+def test_a_variant_that_re_sorts_its_spheres_matches_its_single_run():
+    # Scene.build(sort_every=...) in a batch: the lockstep loop re-sorts when due, as
+    # Simulation.step does, so the variant equals its single run bitwise (CPU)
+    a = _box_scene(wdem.ContactModel(ndamp=0.5, tdamp=0.3, fric=0.5), MAT_A)
+    batch = wdem.Batch([(a, {"sort_every": 40})]).build(device="cpu")
+    single = a.build(device="cpu", dt=batch.dt, sort_every=40)
+    batch.step(130)
+    single.step(130)
+    assert batch.sim(0).sorts == single.sorts == 3
+    assert np.array_equal(batch.positions(0), single.positions())
+    assert np.array_equal(batch.velocities(0), single.velocities())

@@ -73,7 +73,7 @@ BYTES_PER_SPHERE = {"cpu": 450, "cuda": 700}
 BYTES_PER_TRIANGLE = 400
 
 _OPTIONS = ("dt", "bsort", "precision", "skin", "safe", "dt_safety", "use_graph", "half_list",
-            "record_wall_forces", "capacity", "orientations", "fast_math", "checks", "threads")
+            "record_wall_forces", "capacity", "orientations", "fast_math", "checks", "threads", "sort_every")
 
 
 class Batch:

@@ -4,7 +4,8 @@
 chunk of ``check_interval`` steps, every simulation with steps left launches its chunk (its own
 captured step graph replayed; on CUDA each on a stream of its own, forked from the device's
 current stream and joined back before the status words are read), then each one reads its
-status words once (an overflow adds the steps to redo, a non-finite state raises). Each
+status words once (an overflow adds the steps to redo, a non-finite state raises) and re-sorts
+its spheres when due (``sort_every``). Each
 simulation takes exactly the launches of its own ``step``, so on the CPU its result is bitwise
 that of stepping it alone.
 """
@@ -28,7 +29,7 @@ def advance(sims: Sequence, counts: Sequence[int], streams: Sequence | None = No
         active = [k for k, r in enumerate(remaining) if r > 0]
         if not active:
             return
-        chunks = {k: min(remaining[k], sims[k].check_interval) for k in active}
+        chunks = {k: min(remaining[k], sims[k].check_interval, _to_sort(sims[k])) for k in active}
         if streams is not None:
             main = wp.get_stream(sims[active[0]].device)
             for k in active:
@@ -44,8 +45,18 @@ def advance(sims: Sequence, counts: Sequence[int], streams: Sequence | None = No
             sim._steps += chunks[k]
             remaining[k] -= chunks[k]
             try:
-                remaining[k] += sim._check_status()
+                redo = sim._check_status()
+                remaining[k] += redo
+                if sim.sort_every and redo == 0 and sim._steps % sim.sort_every == 0:
+                    sim.resort()  # as in Simulation.step (wdem.simulation.reorder)
             except Exception as exc:
                 if hasattr(exc, "add_note"):
                     exc.add_note(f"in {names[k] if names else f'simulation {k}'} of the batch")
                 raise
+
+
+def _to_sort(sim) -> int:
+    """Steps until ``sim``'s next re-sort (a large number when it does not re-sort)."""
+    if not sim.sort_every:
+        return 1 << 62
+    return sim.sort_every - sim._steps % sim.sort_every

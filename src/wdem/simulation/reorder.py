@@ -33,10 +33,13 @@ device arrays (``sim.state``, ``sim.props``, ``sim.external_forces``) are in slo
 ``sim.slot_ids`` maps each slot to its scene index.
 
 Cost: a handful of launches over the spheres and the backed-up history plus one host read of the
-backup's size (the backup may have to grow), about the cost of a few list rebuilds; at 1000
-steps between sorts it is well under 1% of the run (``benchmarks/flowing.py`` measures what it
-gains). Scenes with sources or an active region (slots are recycled), with bonds, or coupled
-to Newton keep their order: ``sort_every`` must be 0 there.
+backup's size (the backup may have to grow): about 19 ms for 1M spheres on an H200, four to five
+list builds' worth, 1.7% of 1000 steps of a discharging 1M hopper. What it gains
+(``benchmarks/flowing.py``, ``benchmarks/RESULTS.md``): in that hopper and a turning 1M drum it
+kept the lists' locality (median |i - j| of the candidate pairs 12 instead of 46 after 1.25 s
+of flow) but the rate moved by -1.6% to +3.8%, so it is off by default. Scenes with sources or
+an active region (slots are recycled), with bonds, or coupled to Newton keep their order:
+``sort_every`` must be 0 there.
 """
 
 import logging
