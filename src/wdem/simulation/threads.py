@@ -60,9 +60,12 @@ __all__ = ["MIN_SPHERES_PER_THREAD", "THREADED_BUILD_MIN", "ThreadPlan", "Thread
            "resolve_threads", "split_ranges"]
 
 MIN_SPHERES_PER_THREAD = 1250  # threads=None: fewer spheres per thread gain too little to pay the hand-overs
-# below this many spheres a list build replays as one captured serial graph: its per-sphere kernels on the
-# threads would cost more in Python launches (about 15, 50-150 us each) than the second core saves
-THREADED_BUILD_MIN = 20000
+# below this many spheres a list build replays as one captured serial graph (its per-sphere kernels on the
+# threads cost Python launches, about 15 of 50-150 us each). Measured on a 2-core AMD EPYC, 12,000 steps of
+# the small flows (benchmarks/small_flows.py, 2,600-2,700 spheres, 224-250 builds): built on the threads
+# the collapse took 0.87 and 0.92 of the serial-build time, the silo 0.97 and 0.97; so every threaded
+# scene (from 2 x MIN_SPHERES_PER_THREAD spheres) builds on the threads
+THREADED_BUILD_MIN = 2 * MIN_SPHERES_PER_THREAD
 
 
 def available_cores() -> int:
