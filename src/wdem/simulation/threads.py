@@ -63,8 +63,9 @@ MIN_SPHERES_PER_THREAD = 1250  # threads=None: fewer spheres per thread gain too
 # below this many spheres a list build replays as one captured serial graph (its per-sphere kernels on the
 # threads cost Python launches, about 15 of 50-150 us each). Measured on a 2-core AMD EPYC, 12,000 steps of
 # the small flows (benchmarks/small_flows.py, 2,600-2,700 spheres, 224-250 builds): built on the threads
-# the collapse took 0.87 and 0.92 of the serial-build time, the silo 0.97 and 0.97; so every threaded
-# scene (from 2 x MIN_SPHERES_PER_THREAD spheres) builds on the threads
+# the collapse took 0.87 and 0.92 of the serial-build time, the silo 0.97 and 0.97 (20,000 steps, 520
+# builds: collapse 0.92 and 0.97, silo 1.03 and 0.93); so every threaded scene (from
+# 2 x MIN_SPHERES_PER_THREAD spheres) builds on the threads
 THREADED_BUILD_MIN = 2 * MIN_SPHERES_PER_THREAD
 
 
