@@ -36,7 +36,7 @@ Cost: a handful of launches over the spheres and the backed-up history plus one 
 backup's size (the backup may have to grow): about 19 ms for 1M spheres on an H200, four to five
 list builds' worth, 1.7% of 1000 steps of a discharging 1M hopper. What it gains
 (``benchmarks/flowing.py``, ``benchmarks/RESULTS.md``): in that hopper and a turning 1M drum it
-kept the lists' locality (median |i - j| of the candidate pairs 12 instead of 46 after 1.25 s
+kept the lists' locality (median ``|i - j|`` of the candidate pairs 12 instead of 46 after 1.25 s
 of flow) but the rate moved by -1.6% to +3.8%, so it is off by default. Scenes with sources or
 an active region (slots are recycled), with bonds, or coupled to Newton keep their order:
 ``sort_every`` must be 0 there.
