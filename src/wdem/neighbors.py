@@ -191,7 +191,7 @@ def make_cell_functions(F):
 
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
-                          bonded: bool = False, pool: bool = False, n_planes: int = 0):
+                          bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -200,7 +200,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     candidates. ``pool``: slots of a particle pool (:mod:`wdem.emitters`) that are free
     or frozen (:class:`wdem.particles.ParticleFlags`) are no candidates. ``n_planes``: plane walls whose
     entries (``N + q``) join the rows of the free spheres near them (the ``plane_p``,
-    ``plane_n`` arguments)."""
+    ``plane_n`` arguments). ``keep``: the count kernel also keeps up to that many sphere
+    candidates per sphere (``kept[i * keep :]``, in scan order), and the fill kernel copies a
+    row that fitted instead of scanning the 27 cells again (the CPU: half a build's scan); 0
+    (CUDA) scans twice, the ``kept`` argument then an unused placeholder."""
     F = types.F
     V = types.V
     State = types.State
@@ -269,6 +272,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         plane_p: wp.array(dtype=V),
         plane_n: wp.array(dtype=V),
         status: wp.array(dtype=wp.int32),
+        kept: wp.array(dtype=wp.int32),
         rows: BondRows,
         base: int,
     ):
@@ -277,6 +281,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             return  # the history backup overflowed: keep the current lists
         pi = props[i]
         c = int(0)
+        ks = int(0)  # sphere candidates (kept while they fit)
         free_i = pfn.moves(pi)
         if free_i or wp.static(half):
             xi = xref[i]
@@ -296,6 +301,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                             j = grid.bins[b * grid.cap + e]
                             if candidate(i, j, free_i, pi.radius, xi, props, xref, r_max, skin, rows):
                                 c += 1
+                                if wp.static(keep > 0):
+                                    if ks < wp.static(keep):
+                                        kept[i * wp.static(keep) + ks] = j
+                                    ks += 1
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -344,6 +353,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         plane_p: wp.array(dtype=V),
         plane_n: wp.array(dtype=V),
         deg: wp.array(dtype=wp.int32),
+        kept: wp.array(dtype=wp.int32),
         rows: BondRows,
         base: int,
     ):
@@ -360,19 +370,32 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         start = off[i]
         xi = xref[i]
         k = start
-        hc = home(grid, xi)  # the 27 buckets around xi, in the order of count_pairs
-        for qz in range(3):
-            bz = shift(hc[2], qz, grid.dims[2])
-            for qy in range(3):
-                row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
-                for qx in range(3):
-                    b = shift(hc[0], qx, grid.dims[0]) + row
-                    m = wp.min(grid.counts[b], grid.cap)
-                    for e in range(m):
-                        j = grid.bins[b * grid.cap + e]
-                        if candidate(i, j, free_i, pi.radius, xi, props, xref, r_max, skin, rows):
-                            nbr[k] = j
-                            k += 1
+        scan = True
+        if wp.static(keep > 0):
+            # the count kept the row's sphere candidates, in this kernel's scan order, if they fitted
+            ks = cnt[i]
+            for q in range(wp.static(n_planes)):
+                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
+                    ks -= 1
+            if ks <= wp.static(keep):
+                scan = False
+                for a in range(ks):
+                    nbr[k] = kept[i * wp.static(keep) + a]
+                    k += 1
+        if scan:
+            hc = home(grid, xi)  # the 27 buckets around xi, in the order of count_pairs
+            for qz in range(3):
+                bz = shift(hc[2], qz, grid.dims[2])
+                for qy in range(3):
+                    row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
+                    for qx in range(3):
+                        b = shift(hc[0], qx, grid.dims[0]) + row
+                        m = wp.min(grid.counts[b], grid.cap)
+                        for e in range(m):
+                            j = grid.bins[b * grid.cap + e]
+                            if candidate(i, j, free_i, pi.radius, xi, props, xref, r_max, skin, rows):
+                                nbr[k] = j
+                                k += 1
         if wp.static(not half):
             deg[i] = k - start
         n = xref.shape[0]

@@ -189,6 +189,9 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
             self._v_cap = F(0.0)
 
+            # CPU: the list build's count keeps up to this many sphere candidates per sphere for the fill
+            # (wdem.neighbors; half rows hold about 7 in a packing); CUDA scans twice instead
+            self._keep = (16 if self.half_list else 32) if self.device.is_cpu else 0
             # bonds (wdem.bonds): device rows first, the pair-list kernels skip intact bonded pairs
             self.bonds = None
             if bond_plan is not None:
@@ -197,14 +200,17 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                 self.bonds = BondSystem(self, bond_plan)
                 self._nk_extra = [self.bonds.rows]
                 self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, bonded=True,
-                                                 pool=self.pooled, n_planes=self.n_planes)
+                                                 pool=self.pooled, n_planes=self.n_planes, keep=self._keep)
             else:
                 empty = BondRows()
                 empty.off = empty.cnt = empty.j = empty.bond = empty.broken = wp.zeros(1, dtype=wp.int32)
                 self._nk_extra = [empty]  # unused: the kernels compile without the bond test
                 self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, pool=self.pooled,
-                                                n_planes=self.n_planes)
+                                                n_planes=self.n_planes, keep=self._keep)
             self.deg = wp.zeros(n, dtype=wp.int32)  # sphere candidates per sphere (planes not counted)
+            # the count pass's kept candidates, which the fill copies (wdem.neighbors; CPU only: on a GPU
+            # the scratch would cost more memory traffic than the second scan)
+            self._kept = wp.zeros(n * self._keep if self._keep else 1, dtype=wp.int32)
             # per-sphere force/torque accumulators: the half-list pair pass and the force providers
             # (walls, bonds) add into them; the step kernel consumes and clears them
             accumulate = self.half_list or bool(scene.meshes or scene.beams) or bond_plan is not None
@@ -248,7 +254,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                     break
                 self._allocate_cells(int(need * 1.5) + 1)
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
-                                                self.cnt, self.plane_p, self.plane_n, self.status] + self._nk_extra + [0])
+                                                self.cnt, self.plane_p, self.plane_n, self.status, self._kept]
+                      + self._nk_extra + [0])
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)

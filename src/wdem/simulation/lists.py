@@ -118,7 +118,7 @@ class ListsMixin:
             wp.launch(nk.finalize_backup, 1, [self.status, self.backup_capacity], device=self.device)
         r_max, skin = F(self._r_max), F(self._list_skin)
         per_sphere(nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
-                                    self.plane_n, self.status] + self._nk_extra)
+                                    self.plane_n, self.status, self._kept] + self._nk_extra)
         wp.launch(nk.reset_word, 1, [self.status, Status.NEEDED], device=self.device)
         wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
         wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap],
@@ -128,7 +128,7 @@ class ListsMixin:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
-        per_sphere(nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg] + self._nk_extra)
+        per_sphere(nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept] + self._nk_extra)
         if self.half_list:
             self.deg.zero_()
             wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
