@@ -256,6 +256,30 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             result = wp.dot(xi - plane_p[q], plane_n[q]) < ri + skin
         return result
 
+    @wp.func
+    def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
+                 xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
+                 o: int, cap: int):
+        """Sphere i's sphere candidates in the 27 buckets around xi (in the order of
+        bucket(grid, xi, q), q = qx + 3 qy + 9 qz): the first ``cap`` of them written to
+        ``out[o:]``; returns how many there are."""
+        c = int(0)
+        hc = home(grid, xi)
+        for qz in range(3):
+            bz = shift(hc[2], qz, grid.dims[2])
+            for qy in range(3):
+                row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
+                for qx in range(3):
+                    b = shift(hc[0], qx, grid.dims[0]) + row
+                    m = wp.min(grid.counts[b], grid.cap)
+                    for e in range(m):
+                        j = grid.bins[b * grid.cap + e]
+                        if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows):
+                            if c < cap:
+                                out[o + c] = j
+                            c += 1
+        return c
+
     @wp.kernel(module="unique", enable_backward=False)
     def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
         i = wp.tid()
@@ -281,30 +305,15 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             return  # the history backup overflowed: keep the current lists
         pi = props[i]
         c = int(0)
-        ks = int(0)  # sphere candidates (kept while they fit)
         free_i = pfn.moves(pi)
         if free_i or wp.static(half):
             xi = xref[i]
             for q in range(wp.static(n_planes)):
                 if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
                     c += 1
-            # the 27 buckets around xi, in the order of bucket(grid, xi, q), q = qx + 3 qy + 9 qz
-            hc = home(grid, xi)
-            for qz in range(3):
-                bz = shift(hc[2], qz, grid.dims[2])
-                for qy in range(3):
-                    row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
-                    for qx in range(3):
-                        b = shift(hc[0], qx, grid.dims[0]) + row
-                        m = wp.min(grid.counts[b], grid.cap)
-                        for e in range(m):
-                            j = grid.bins[b * grid.cap + e]
-                            if candidate(i, j, free_i, pi.radius, xi, props, xref, r_max, skin, rows):
-                                c += 1
-                                if wp.static(keep > 0):
-                                    if ks < wp.static(keep):
-                                        kept[i * wp.static(keep) + ks] = j
-                                    ks += 1
+            # the sphere candidates, the first ``keep`` of them kept for the fill
+            c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept,
+                          i * wp.static(keep), wp.static(keep))
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -383,19 +392,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     nbr[k] = kept[i * wp.static(keep) + a]
                     k += 1
         if scan:
-            hc = home(grid, xi)  # the 27 buckets around xi, in the order of count_pairs
-            for qz in range(3):
-                bz = shift(hc[2], qz, grid.dims[2])
-                for qy in range(3):
-                    row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
-                    for qx in range(3):
-                        b = shift(hc[0], qx, grid.dims[0]) + row
-                        m = wp.min(grid.counts[b], grid.cap)
-                        for e in range(m):
-                            j = grid.bins[b * grid.cap + e]
-                            if candidate(i, j, free_i, pi.radius, xi, props, xref, r_max, skin, rows):
-                                nbr[k] = j
-                                k += 1
+            # the row has room for exactly the candidates the count found
+            k += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i])
         if wp.static(not half):
             deg[i] = k - start
         n = xref.shape[0]

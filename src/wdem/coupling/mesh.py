@@ -217,7 +217,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         # one thread per wall: a rigidly moving wall keeps the candidate triangles cached at the last
         # list build (in its own frame) while no point of it has moved more than half the skin since
         # (as a sphere's list entries): |(R(q) - R(q_b)) (p - c)| <= 2 |vec(q_b^-1 q)| |p - c| plus the
-        # translation; rho[w] = max |p - c| over the wall's vertices (0: a wall that does not move)
+        # translation; rho[w] = max |p - c| over the wall's vertices (-1: a fixed or deformable wall)
         w = wp.tid()
         if rho[w] < zero:
             return

@@ -29,7 +29,7 @@ def advance(sims: Sequence, counts: Sequence[int], streams: Sequence | None = No
         active = [k for k, r in enumerate(remaining) if r > 0]
         if not active:
             return
-        chunks = {k: min(remaining[k], sims[k].check_interval, _to_sort(sims[k])) for k in active}
+        chunks = {k: min(remaining[k], sims[k].check_interval, sims[k]._steps_to_sort()) for k in active}
         if streams is not None:
             main = wp.get_stream(sims[active[0]].device)
             for k in active:
@@ -47,16 +47,9 @@ def advance(sims: Sequence, counts: Sequence[int], streams: Sequence | None = No
             try:
                 redo = sim._check_status()
                 remaining[k] += redo
-                if sim.sort_every and redo == 0 and sim._steps % sim.sort_every == 0:
-                    sim.resort()  # as in Simulation.step (wdem.simulation.reorder)
+                sim._resort_if_due(redo)  # as in Simulation.step (wdem.simulation.reorder)
             except Exception as exc:
                 if hasattr(exc, "add_note"):
                     exc.add_note(f"in {names[k] if names else f'simulation {k}'} of the batch")
                 raise
 
-
-def _to_sort(sim) -> int:
-    """Steps until ``sim``'s next re-sort (a large number when it does not re-sort)."""
-    if not sim.sort_every:
-        return 1 << 62
-    return sim.sort_every - sim._steps % sim.sort_every

@@ -444,17 +444,14 @@ class PipelineMixin:
             raise ValueError(f"step: n must be >= 0, got {n}")
         remaining = n
         while remaining > 0:
-            chunk = min(remaining, self.check_interval)
-            if self.sort_every:
-                # a re-sort (wdem.simulation.reorder) after every multiple of sort_every steps
-                chunk = min(chunk, self.sort_every - self._steps % self.sort_every)
+            # (a chunk ends at a re-sort, wdem.simulation.reorder)
+            chunk = min(remaining, self.check_interval, self._steps_to_sort())
             self._launch(chunk)
             self._steps += chunk
             remaining -= chunk
             redo = self._check_status()
             remaining += redo
-            if self.sort_every and redo == 0 and self._steps % self.sort_every == 0:
-                self.resort()
+            self._resort_if_due(redo)
 
     def checkpoint_arrays(self) -> dict[str, wp.array]:
         """The device arrays that, with ``steps`` and ``capacity``, determine every later step.

@@ -296,6 +296,19 @@ class ReorderMixin:
         order = self.slot_sphere_ids() if not self.pooled else None
         return a if order is None else a[order]
 
+    def _steps_to_sort(self) -> int:
+        """Steps until the next re-sort (a large number when the simulation does not re-sort):
+        the step loops end their chunks there."""
+        if not self.sort_every:
+            return 1 << 62
+        return self.sort_every - self._steps % self.sort_every
+
+    def _resort_if_due(self, redo: int) -> None:
+        """After a chunk of steps and its status read (``redo`` steps to take again): re-sort at
+        every multiple of ``sort_every`` steps."""
+        if self.sort_every and redo == 0 and self._steps % self.sort_every == 0:
+            self.resort()
+
     def resort(self) -> None:
         """Re-sort the spheres into Z-order now (the simulation does it every ``sort_every``
         steps; see :mod:`wdem.simulation.reorder`). Nothing a step depends on changes but the
