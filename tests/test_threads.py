@@ -5,7 +5,8 @@ same floating-point additions in the same order (wall and bond forces, the react
 lower-index rows in ascending order, the sphere's own row), so every result must be bitwise
 equal for 1, 2, 3 and 4 threads: ``np.array_equal`` on positions, velocities, spins and the
 contact history, no tolerance. The scenes cover what the threaded step treats differently:
-planes, rolling resistance and list rebuilds; mesh walls (forces accumulated before the pass);
+planes, rolling resistance and list rebuilds; mesh walls (their contact kernel in shares beside
+the pair pass, the wall reactions streamed and added up in the near list's order);
 liquid bridges; bonds; a particle source (a pool of slots); snapshots, a pair list that
 overflows, a sphere whose state turns non-finite.
 """
@@ -111,12 +112,41 @@ def test_threads_match_with_a_rotating_mesh_drum_and_hertz_mindlin():
                        motion=wdem.RigidMotion(angular_velocity=2.0, axis=(0, 1, 0), center=(0, 0, 0)))
         sim = scene.build(half_list=True, threads=threads, record_wall_forces=True)
         sim.step(600)
-        return state_of(sim) + [sim.wall_load(0).force]
+        if threads > 1:  # the drum's contact kernel runs in shares on the threads (wdem.feature)
+            assert sim._thread_plan().split is sim.walls
+        load = sim.wall_load(0)
+        return state_of(sim) + [sim.walls.vertex_forces(0), load.force, load.torque]
 
     ref = run(1)
-    assert np.linalg.norm(ref[-1]) > 0.0  # the drum carries the spheres' weight
+    assert np.linalg.norm(ref[-2]) > 0.0  # the drum carries the spheres' weight
     assert_bitwise(ref, run(2))
     assert_bitwise(ref, run(4))
+
+
+def test_walls_stay_on_one_thread_when_bonds_add_forces_after_them():
+    # the walls' shares run beside the pair pass, after every serial force: with bonds after the
+    # walls in the feature list that would change the order of a sphere's additions, so the walls
+    # stay serial there (and the results stay bitwise those of one thread)
+    floor = (np.array([[-20, -20, 0], [30, -20, 0], [30, 30, 0], [-20, 30, 0]], float),
+             np.array([[0, 1, 2], [0, 2, 3]]))
+    g = np.arange(5) * 2.0
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + np.array([0.0, 0.0, 1.5])
+    mat = wdem.Material(density=1.0, youngs_modulus=1.0e3, poisson_ratio=0.25)
+
+    def run(threads):
+        scene = wdem.Scene(gravity=(0.0, 0.0, -50.0), contact=wdem.ContactModel(fric=0.3, ndamp=0.2, normk=200.0))
+        ids = scene.add_spheres(x, 1.0, mat)
+        scene.add_bonds(ids, wdem.ParallelBond(1.0e3, 4.0e2, 2.0, 2.0, 1.0, 0.2, 0.01))
+        scene.add_mesh(floor, coupling=wdem.SurfaceCoupling(fric_s=0.3, fric_d=0.3, damp=0.2))
+        sim = scene.build(half_list=True, threads=threads, checks="off")
+        sim.step(1500)
+        if threads > 1:
+            assert sim._thread_plan().split is None
+        return state_of(sim) + [sim.walls.vertex_forces(0), sim.bonds.bond_forces().force]
+
+    ref = run(1)
+    assert np.abs(ref[-2]).max() > 0.0  # the block landed on the floor
+    assert_bitwise(ref, run(2))
 
 
 def test_threads_match_with_liquid_bridges():
@@ -284,3 +314,40 @@ def test_worker_threads_end_with_their_simulation():
         del sim
         gc.collect()
     assert threading.active_count() == before
+
+
+def test_the_team_runs_phases_in_order_after_parking_and_restores_the_switch_interval():
+    # ThreadTeam: every thread's share of phase p ends before any share of phase p + 1 starts,
+    # whether the threads spin or have parked on their locks (idle longer than SPIN_S); an error
+    # in a worker reaches the caller; stepping() restores the interpreter's switch interval
+    import sys
+    import time
+
+    from wdem.simulation.threads import ThreadTeam
+
+    team = ThreadTeam(3)
+    log = []
+
+    def share(p, t):
+        def run():
+            log.append((p, t))
+        return run
+
+    saved = sys.getswitchinterval()
+    with team.stepping():
+        assert sys.getswitchinterval() == pytest.approx(min(saved, ThreadTeam.SWITCH_S))  # (kept in us)
+        for rnd in range(3):
+            log.clear()
+            team.run([[share(p, t) for t in range(3)] for p in range(4)])
+            assert [p for p, _ in log] == sorted(p for p, _ in log)  # phase by phase
+            assert sorted(log) == [(p, t) for p in range(4) for t in range(3)]
+            time.sleep(3 * ThreadTeam.SPIN_S)  # the workers park
+    assert sys.getswitchinterval() == pytest.approx(saved)
+
+    def fail():
+        raise ValueError("boom")
+
+    with pytest.raises(RuntimeError, match="worker thread failed"):
+        team.run([[lambda: None, fail, lambda: None]])
+    team.run([[share(9, t) for t in range(3)]])  # the team still works
+    team.close()

@@ -14,6 +14,13 @@ that order; a step reads, in :meth:`wdem.Simulation.step`'s terms:
    (walls, bonds); the step kernel then adds them to the contact forces and integrates;
 4. ``after_step(dst)``: after the integration (tied spheres follow their wall, orientations).
 
+On several CPU threads (:mod:`wdem.simulation.threads`) the last feature that adds forces may
+run its per-sphere work on the threads, beside the contact pass: if its ``splits`` is True, the
+step calls ``accumulate_head(src)`` on one thread where ``accumulate`` would run,
+``accumulate_part(src, k, parts)`` on thread ``k`` during the pair pass (each share writes only
+its own spheres), and ``accumulate_tail(src)`` on one thread after the passes. ``accumulate``
+must equal head, the parts in order, then tail, to the last bit.
+
 Between chunks of steps the host reads the status words once and calls
 ``check_status(status)`` of every feature: a feature whose buffer overflowed grows it and
 returns True, and the steps since the overflow are redone (results bitwise equal to a run
@@ -50,6 +57,8 @@ class Feature:
     needs_host = False
     #: True: :meth:`reorder` moves this feature's per-sphere state (``Scene.build(sort_every=...)``)
     supports_reorder = False
+    #: True: ``accumulate`` runs in shares on the CPU step's threads (head, parts, tail; see above)
+    splits = False
 
     def before_step(self, src: wp.array) -> None:
         """Every step, before the rebuild decision; ``src`` the state of this step."""
@@ -62,6 +71,16 @@ class Feature:
 
     def accumulate(self, src: wp.array) -> None:
         """Add this feature's forces and torques into ``ctx.forces`` and ``ctx.torques``."""
+
+    def accumulate_head(self, src: wp.array) -> None:
+        """With ``splits``: what ``accumulate`` does before its shares, on one thread."""
+        self.accumulate(src)
+
+    def accumulate_part(self, src: wp.array, part: int, parts: int) -> None:
+        """With ``splits``: share ``part`` of ``parts`` of ``accumulate``'s per-sphere work."""
+
+    def accumulate_tail(self, src: wp.array) -> None:
+        """With ``splits``: what ``accumulate`` does after its shares (reductions), on one thread."""
 
     def after_step(self, dst: wp.array) -> None:
         """After the integration; ``dst`` the state of the next step."""

@@ -80,6 +80,7 @@ from ..particles import ParticleTypes, make_struct, particle_functions
 __all__ = ["make_wall_types", "make_wall_kernels", "HISTORY_SLOTS"]
 
 HISTORY_SLOTS = 3  # wall contacts remembered per sphere
+STREAM_ITEMS = 4  # streamed reaction items per contact at most: three vertex forces and a couple
 LOCAL_FACES = 16  # nearest candidate triangles within reach one sphere examines per wall and step
 FACE_BITS = 26  # a cached candidate packs (wall << face_bits) | face; face_bits is 26 up to 31 walls
 WALL_BIT_SHARED = 30  # walls from this index on share one bit of the per-sphere wall mask (bit 31: beams)
@@ -452,6 +453,22 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                 wp.atomic_add(couples, w, ck)
 
     @wp.func
+    def push_item(s_idx: wp.array(dtype=wp.int32), s_val: wp.array(dtype=V), pos: int, e: int, val: V):
+        # a streamed reaction item (stream mode): vertex force entry e gets val
+        s_idx[pos] = e
+        s_val[pos] = val
+        return pos + 1
+
+    @wp.func
+    def push_couple(s_idx: wp.array(dtype=wp.int32), s_val: wp.array(dtype=V), pos: int, w: int, wpr: WallParams,
+                    ck: V):
+        # add_couple's streamed form: item -1 - c for couple entry c
+        if wp.static(rot and friction):
+            if wp.length_sq(ck) > zero:
+                return push_item(s_idx, s_val, pos, -1 - w, ck)
+        return pos
+
+    @wp.func
     def static_candidates(i: int, xi: V, reach: F, n_meshes: int, mesh_ids: wp.array(dtype=wp.uint64),
                           poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams), write: bool, o: int,
                           cand: wp.array(dtype=wp.int32)):
@@ -557,10 +574,14 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         rec.flags = flags
         return rec
 
-    def contacts_kernel(mode: int, loop: bool = False):
+    def contacts_kernel(mode: int, loop: bool = False, stream: bool = False):
         # loop (CPU): one task walks the near list (launched with dim 1); otherwise one thread per
         # slot of it. Warp copies a CPU kernel's argument block for every task, about 36 ns here,
-        # which a launch over all N spheres paid for every sphere away from the walls
+        # which a launch over all N spheres paid for every sphere away from the walls.
+        # stream (CPU, mode 0): the task walks share ``part`` of ``parts`` of the near list and
+        # writes the wall reactions as items (vertex or -1 - wall, value) into each sphere's region
+        # of the stream, which sum_stream adds up in the near list's order afterwards: the CPU
+        # step's threads each walk a share, and the sums are those of one task walking them all
         @wp.func
         def sphere_contacts(
             t_id: int,
@@ -575,6 +596,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             dt: F, cprm: Params, laws: wp.array(dtype=Params), sel_parts: wp.array(dtype=wp.int32),
             sel_ids: wp.array(dtype=wp.uint8), extra: F, near_list: wp.array(dtype=wp.int32), near_count: wp.array(dtype=wp.int32),
             code0: int, counts: wp.array(dtype=wp.int32), first: wp.array(dtype=wp.int32), records: wp.array(dtype=Rec),
+            s_idx: wp.array(dtype=wp.int32), s_val: wp.array(dtype=V), s_cnt: wp.array(dtype=wp.int32),
         ):
             if status[Status.HALT] != 0 or t_id >= near_count[0]:
                 return
@@ -620,6 +642,12 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             c_out = int(0)  # gather: records of this sphere so far (fill: its next record's place)
             if wp.static(mode == 2):
                 c_out = first[i]
+            # stream mode: this sphere's reaction items go to its own region of the stream, STREAM_ITEMS
+            # per cached candidate from its row's offset (a contact is a candidate: the region holds them)
+            s_pos = int(0)
+            if wp.static(stream):
+                s_pos = wp.static(STREAM_ITEMS) * cand_off[i]
+            s_first = s_pos
             if wp.static(has_meshes):
                 for w in range(n_meshes):
                     wpr = prms[w]
@@ -767,15 +795,21 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                             if wp.static(hist_on):
                                 n_new = keep_contact(hist, i, n_new, xk, nrm, w, wet, wk)
                             vo = v_base + wpr.voff
-                            wp.atomic_add(vert_force, vo + i0, -bary[0] * fk)
-                            wp.atomic_add(vert_force, vo + i1, -bary[1] * fk)
-                            wp.atomic_add(vert_force, vo + i2, -bary[2] * fk)
-                            add_couple(couples, c_base + w, wpr, ck)
+                            if wp.static(stream):
+                                s_pos = push_item(s_idx, s_val, s_pos, vo + i0, -bary[0] * fk)
+                                s_pos = push_item(s_idx, s_val, s_pos, vo + i1, -bary[1] * fk)
+                                s_pos = push_item(s_idx, s_val, s_pos, vo + i2, -bary[2] * fk)
+                                s_pos = push_couple(s_idx, s_val, s_pos, c_base + w, wpr, ck)
+                            else:
+                                wp.atomic_add(vert_force, vo + i0, -bary[0] * fk)
+                                wp.atomic_add(vert_force, vo + i1, -bary[1] * fk)
+                                wp.atomic_add(vert_force, vo + i2, -bary[2] * fk)
+                                add_couple(couples, c_base + w, wpr, ck)
                         else:
                             if wp.static(mode == 2):
                                 records[c_out] = wall_record(i, code0 - w, s.x, cw, nrm, r - dist, fk, ftk, muk, wet)
                             c_out += 1
-            if wp.static(has_beams):
+            if wp.static(has_beams and not stream):  # (no stream kernel is made for beams)
                 if (bits & (1 << 31)) != 0:
                     r_b = r  # the reach of a contact (resolved scheme: closing within half a step)
                     if wp.static(resolved):
@@ -845,6 +879,8 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             if wp.static(mode == 0):
                 if wp.static(hist_on):
                     clear_slots(hist, i, n_new)
+                if wp.static(stream):
+                    s_cnt[t_id] = s_pos - s_first
                 f_acc[i] = f_acc[i] + f
                 if wp.static(rot):
                     t_acc[i] = t_acc[i] + t
@@ -867,18 +903,28 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             dt: F, cprm: Params, laws: wp.array(dtype=Params), sel_parts: wp.array(dtype=wp.int32),
             sel_ids: wp.array(dtype=wp.uint8), extra: F, near_list: wp.array(dtype=wp.int32), near_count: wp.array(dtype=wp.int32),
             code0: int, counts: wp.array(dtype=wp.int32), first: wp.array(dtype=wp.int32), records: wp.array(dtype=Rec),
+            s_idx: wp.array(dtype=wp.int32), s_val: wp.array(dtype=V), s_cnt: wp.array(dtype=wp.int32),
+            part: int, parts: int,
         ):
             if wp.static(loop):
-                for t_id in range(near_count[0]):
+                lo = int(0)
+                hi = near_count[0]
+                if wp.static(stream):
+                    lo = part * hi // parts
+                    hi = (part + 1) * hi // parts
+                for t_id in range(lo, hi):
+                    if wp.static(stream):
+                        s_cnt[t_id] = 0  # (a sphere that returns early adds nothing)
                     sphere_contacts(t_id, src, props, status, deg, mask, cand, cand_off, ncand, n_meshes,
                                     mesh_ids, poses, prms, beam_bvh, beam_pts, beam_seg, beam_rad, beam_wall,
                                     beam_r_max, hist, vert_force, couples, f_acc, t_acc, rec_f, rec_t, dt, cprm, laws,
-                                    sel_parts, sel_ids, extra, near_list, near_count, code0, counts, first, records)
+                                    sel_parts, sel_ids, extra, near_list, near_count, code0, counts, first, records,
+                                    s_idx, s_val, s_cnt)
             else:
                 sphere_contacts(wp.tid(), src, props, status, deg, mask, cand, cand_off, ncand, n_meshes, mesh_ids,
                                 poses, prms, beam_bvh, beam_pts, beam_seg, beam_rad, beam_wall, beam_r_max, hist,
                                 vert_force, couples, f_acc, t_acc, rec_f, rec_t, dt, cprm, laws, sel_parts, sel_ids,
-                                extra, near_list, near_count, code0, counts, first, records)
+                                extra, near_list, near_count, code0, counts, first, records, s_idx, s_val, s_cnt)
 
         return contacts
 
@@ -894,6 +940,27 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             total += acc[c * m + k]
         out[k] = total
     contacts_loop = contacts_kernel(0, loop=True)  # the CPU's (one task over the near list)
+    # the CPU's with the reactions streamed (static and rigidly moving meshes only: a sphere's items
+    # then fit the region of its cached candidates; beams and deformed meshes are searched per step)
+    contacts_stream = None if has_beams else contacts_kernel(0, loop=True, stream=True)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def sum_stream(status: wp.array(dtype=wp.int32), near_list: wp.array(dtype=wp.int32),
+                   near_count: wp.array(dtype=wp.int32), cand_off: wp.array(dtype=wp.int32),
+                   s_idx: wp.array(dtype=wp.int32), s_val: wp.array(dtype=V), s_cnt: wp.array(dtype=wp.int32),
+                   vert_force: wp.array(dtype=V), couples: wp.array(dtype=V)):
+        # one task: the streamed reactions added in the near list's order, each sphere's in its own
+        # order (the sequence of adds of contacts_loop, so the same sums to the last bit)
+        if status[Status.HALT] != 0:
+            return
+        for t_id in range(near_count[0]):
+            base = wp.static(STREAM_ITEMS) * cand_off[near_list[t_id]]
+            for k in range(s_cnt[t_id]):
+                e = s_idx[base + k]
+                if e >= 0:
+                    vert_force[e] = vert_force[e] + s_val[base + k]
+                else:
+                    couples[-1 - e] = couples[-1 - e] + s_val[base + k]
 
     @wp.kernel(module="unique", enable_backward=False)
     def tie_setup(state: wp.array(dtype=State), ids: wp.array(dtype=wp.int32), walls: wp.array(dtype=wp.int32),
@@ -954,6 +1021,8 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
     out.contacts = contacts
     out.contacts_loop = contacts_loop
     out.sum_copies = sum_copies
+    out.contacts_stream = contacts_stream
+    out.sum_stream = sum_stream
     out.gather_count = contacts_kernel(1)
     out.gather_fill = contacts_kernel(2)
     out.Rec = Rec

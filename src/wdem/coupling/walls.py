@@ -23,7 +23,7 @@ import warp as wp
 from ..curves import Curve
 from ..neighbors import Status
 from ..feature import Feature
-from .mesh import face_bits_for, HISTORY_SLOTS, make_wall_kernels, make_wall_types
+from .mesh import face_bits_for, HISTORY_SLOTS, make_wall_kernels, make_wall_types, STREAM_ITEMS
 
 __all__ = ["WallSystem", "WallLoad"]
 
@@ -80,6 +80,12 @@ class WallSystem(Feature):
                                          self.selective)
         dev = sim.device
         n = sim.n
+        # the CPU streams the wall reactions (wdem.coupling.mesh, stream mode) so that the threaded
+        # step's threads can each take a share of the near list with the same sums to the last bit;
+        # beams, deformed meshes and spheres injected between list builds are searched per step
+        # and have no bounded region in the stream, so those scenes add them directly on one thread
+        self.streamed = (dev.is_cpu and not self.beams and not sim.pooled
+                         and not any(getattr(w, "deformable", False) for w in self.meshes))
         self._host_motion = []  # walls with a Python callable: (index, motion)
         self.block_dim = 256  # CUDA threads per block of the contact kernel (silo.py --wall-block-dim)
         with wp.ScopedDevice(dev):
@@ -310,9 +316,15 @@ class WallSystem(Feature):
         return int(min(self.SPREAD, max(1, self.SPREAD_ENTRIES // self.vert_force.shape[0])))
 
     def allocate_candidates(self, capacity: int) -> None:
-        """(Re)allocate the buffer of cached static-wall candidates (``capacity`` entries, at least 1)."""
+        """(Re)allocate the buffer of cached static-wall candidates (``capacity`` entries, at least 1)
+        and, on the CPU, the reaction stream that their regions index."""
         self.cand_capacity = int(capacity)
-        self.cand = wp.zeros(max(1, self.cand_capacity), dtype=wp.int32, device=self.sim.device)
+        dev = self.sim.device
+        self.cand = wp.zeros(max(1, self.cand_capacity), dtype=wp.int32, device=dev)
+        items = STREAM_ITEMS * self.cand_capacity if self.streamed else 0
+        self.s_idx = wp.zeros(max(1, items), dtype=wp.int32, device=dev)
+        self.s_val = wp.zeros(max(1, items), dtype=self.V, device=dev)
+        self.s_cnt = wp.zeros(self.sim.n if self.streamed else 1, dtype=wp.int32, device=dev)
         self.sim.invalidate_graph()  # a captured step graph holds the old buffer
         log.debug("wdem: wall candidate buffer %d entries", self.cand_capacity)
 
@@ -408,6 +420,19 @@ class WallSystem(Feature):
         wp.launch(self.kernels.finalize_near, 1, [sim.status, self.cand_capacity], device=sim.device)
 
     def accumulate(self, src) -> None:
+        self.accumulate_head(src)
+        if self.streamed:
+            self.accumulate_part(src, 0, 1)
+        else:
+            # CUDA: a thread per sphere of the near list; the CPU without the stream: one task walks it
+            kernel, dim = (self.kernels.contacts_loop, 1) if self.sim.device.is_cpu else (self.kernels.contacts,
+                                                                                        self.sim.n)
+            self._launch_contacts(src, kernel, dim, 0, 1)
+        self.accumulate_tail(src)
+
+    def accumulate_head(self, src) -> None:
+        """The part of :meth:`accumulate` before the contact kernel: wall poses, the moved-wall
+        rebuild test, the reactions zeroed."""
         sim = self.sim
         if self._moving:
             wp.launch(self.kernels.update_motion, self.n_walls,
@@ -422,20 +447,42 @@ class WallSystem(Feature):
         if self.record:
             self.rec_f.zero_()
             self.rec_t.zero_()
-        # the CPU walks the near list in one task (wdem.coupling.mesh.contacts_kernel), CUDA a thread per sphere
-        kernel, dim = (self.kernels.contacts_loop, 1) if sim.device.is_cpu else (self.kernels.contacts, sim.n)
-        wp.launch(kernel, dim,
-                  [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.cand_off, self.ncand, self.n_meshes,
-                   self.mesh_ids, self.poses, self.prms,
-                   self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
-                   self.F(self._r_beam_max), self.hist, self._vf_copies, self._cp_copies, sim.context.forces, sim.context.torques,
-                   self.rec_f, self.rec_t, sim.context.dt, sim.context.params, self.laws, self.sel_parts, self.sel_ids, self.F(self._extra), self.near_list,
-                   self.near_count, 0, self._no_counts, self._no_counts, self._no_records], device=sim.device,
-                  block_dim=self.block_dim)
+
+    @property
+    def splits(self) -> bool:
+        """Whether the threaded CPU step may run the contact kernel in shares
+        (:meth:`accumulate_part`) on its threads: the reactions are streamed."""
+        return self.streamed
+
+    def accumulate_part(self, src, part: int, parts: int) -> None:
+        """Streamed contact kernel (CPU) over share ``part`` of ``parts`` of the near list: the
+        spheres' wall forces, histories and reaction items, each sphere writing only its own; the
+        reactions are added up by :meth:`accumulate_tail`."""
+        self._launch_contacts(src, self.kernels.contacts_stream, 1, part, parts)
+
+    def accumulate_tail(self, src) -> None:
+        """The part of :meth:`accumulate` after the contact kernel(s): the reactions summed."""
+        sim = self.sim
+        if self.streamed:
+            wp.launch(self.kernels.sum_stream, 1,
+                      [sim.status, self.near_list, self.near_count, self.cand_off, self.s_idx, self.s_val, self.s_cnt,
+                       self._vf_copies, self._cp_copies], device=sim.device)
         if self.spread > 1:
             wp.launch(self.kernels.sum_copies, self.vert_force.shape[0], [self._vf_copies, self.vert_force],
                       device=sim.device)
             wp.launch(self.kernels.sum_copies, self.n_walls, [self._cp_copies, self.couples], device=sim.device)
+
+    def _launch_contacts(self, src, kernel, dim: int, part: int, parts: int) -> None:
+        sim = self.sim
+        wp.launch(kernel, dim,
+                  [src, sim.props, sim.status, sim.deg, self.mask, self.cand, self.cand_off, self.ncand, self.n_meshes,
+                   self.mesh_ids, self.poses, self.prms,
+                   self.beam_bvh, self.beam_pts, self.beam_seg, self.beam_rad, self.beam_wall,
+                   self.F(self._r_beam_max), self.hist, self._vf_copies, self._cp_copies, sim.context.forces,
+                   sim.context.torques, self.rec_f, self.rec_t, sim.context.dt, sim.context.params, self.laws,
+                   self.sel_parts, self.sel_ids, self.F(self._extra), self.near_list, self.near_count, 0,
+                   self._no_counts, self._no_counts, self._no_records, self.s_idx, self.s_val, self.s_cnt, part, parts],
+                  device=sim.device, block_dim=self.block_dim)
 
     def contact_records(self, code0: int) -> np.ndarray:
         """The wall contacts the next step applies, as contact records (:mod:`wdem.analysis.contacts`;
@@ -465,7 +512,7 @@ class WallSystem(Feature):
                     self.beam_rad, self.beam_wall, self.F(self._r_beam_max), self.hist, self.vert_force, self.couples,
                     sim.context.forces, sim.context.torques, self.rec_f, self.rec_t, sim.context.dt,
                     sim.context.params, self.laws, self.sel_parts, self.sel_ids, self.F(self._extra), self.near_list,
-                    self.near_count, int(code0), counts, first, mode_out]
+                    self.near_count, int(code0), counts, first, mode_out, self.s_idx, self.s_val, self.s_cnt, 0, 1]
 
         wp.launch(k.gather_count, n, args(self._no_records), device=dev)
         wp.utils.array_scan(counts, first, inclusive=False)
@@ -567,6 +614,8 @@ class WallSystem(Feature):
         arrays = list(self.checkpoint_arrays().values()) + [self.rec_f, self.rec_t]
         if self.spread > 1:
             arrays += [self._vf_copies, self._cp_copies]
+        if self.streamed:
+            arrays += [self.s_idx, self.s_val, self.s_cnt]
         return int(sum(a.capacity for a in arrays))
 
 

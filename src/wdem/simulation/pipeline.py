@@ -109,9 +109,25 @@ class PipelineMixin:
         for feat in self.features:
             feat.before_step(src)  # sources inject
 
-    def _launch_accumulate(self, src) -> None:
+    def _launch_accumulate(self, src, split=None) -> None:
         for feat in self.features:
-            feat.accumulate(src)  # walls, bonds: forces into ctx.forces / ctx.torques
+            if feat is split:
+                feat.accumulate_head(src)  # its shares run on the threads (wdem.feature)
+            else:
+                feat.accumulate(src)  # walls, bonds: forces into ctx.forces / ctx.torques
+
+    def _split_feature(self):
+        """The feature whose ``accumulate`` the threaded step runs in shares beside the pair pass
+        (wdem.feature): the last feature that adds forces, if it ``splits``; its adds into the
+        per-sphere accumulators then come last, as on one thread (else None)."""
+        adders = [f for f in self.features if type(f).accumulate is not Feature.accumulate]
+        return adders[-1] if adders and adders[-1].splits else None
+
+    def _launch_tail(self, src, dst, split) -> None:
+        if split is not None:
+            split.accumulate_tail(src)
+        for feat in self.features:
+            feat.after_step(dst)
 
     def _launch_one(self, parity: int) -> None:
         src, dst = self._bufs[parity], self._bufs[1 - parity]
@@ -150,6 +166,7 @@ class PipelineMixin:
         graphs = self.use_graph and not any(f.needs_host for f in self.features)
         f_ext = self._f_ext if self._external else self._dummy_v
         plan = ThreadPlan()
+        plan.split = split = self._split_feature()
         plan.status = self.status.numpy()  # on the CPU a view of the status words (no copy)
         for parity in (0, 1):
             src, dst = self._bufs[parity], self._bufs[1 - parity]
@@ -158,7 +175,7 @@ class PipelineMixin:
                     self._launch_book_keeping(src)
                 plan.head.append(cap.graph)
                 with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
-                    self._launch_accumulate(src)
+                    self._launch_accumulate(src, split)
                 plan.forces.append(cap.graph)
                 if self.n < _threads.THREADED_BUILD_MIN:
                     # a small scene's list build: one native replay beats the threads' Python launches
@@ -166,11 +183,10 @@ class PipelineMixin:
                         self._rebuild(src)
                     plan.rebuild.append(cap.graph)
                 with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
-                    for feat in self.features:
-                        feat.after_step(dst)
+                    self._launch_tail(src, dst, split)
                 plan.tail.append(cap.graph)
             pair, gather = [], []
-            for base, count in self._ranges:
+            for part, (base, count) in enumerate(self._ranges):
                 pair_args = [src, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist,
                              self.plane_p, self.plane_n, self._params, self._table, self._dt_w, self.status,
                              self._tpos, self._rbuf, self._f_own, self._t_own, base, count]
@@ -181,6 +197,9 @@ class PipelineMixin:
                                           (gather, self._integrate_kernel, gather_args)):
                     # one task per range (the kernels walk it): dim 1
                     launch = functools.partial(wp.launch, kernel, 1, args, device=self.device)
+                    if split is not None and out is pair:  # the split feature's share first
+                        launch = functools.partial(_in_turn, functools.partial(split.accumulate_part, src, part,
+                                                                               len(self._ranges)), launch)
                     if self.use_graph:
                         # each range's launch as its own captured CPU graph: a replay is one native call
                         # that releases the GIL (wp.launch packs its ~20 arguments in Python each time)
@@ -208,13 +227,12 @@ class PipelineMixin:
         if plan.forces:
             wp.capture_launch(plan.forces[parity])
         else:
-            self._launch_accumulate(src)
+            self._launch_accumulate(src, plan.split)
         self._team.run(plan.passes[parity])
         if plan.tail:
             wp.capture_launch(plan.tail[parity])
         else:
-            for feat in self.features:
-                feat.after_step(dst)
+            self._launch_tail(src, dst, plan.split)
 
     def _capture(self) -> None:
         # Kernels load during the capture itself (CPU, and CUDA drivers from 12.3 on; older
@@ -234,10 +252,11 @@ class PipelineMixin:
         if self._team is not None:
             # the CPU on several threads: a step at a time (host-driven walls updated before each)
             plan = self._thread_plan()
-            for k in range(nsteps):
-                for p in host:
-                    p.host_step(self._steps + k)
-                self._launch_threaded((self._steps + k) % 2, plan)
+            with self._team.stepping():
+                for k in range(nsteps):
+                    for p in host:
+                        p.host_step(self._steps + k)
+                    self._launch_threaded((self._steps + k) % 2, plan)
             return
         if host:
             # a Python callable drives a wall: the host updates it before every step (no graph)
@@ -511,3 +530,8 @@ class PipelineMixin:
             raise ValueError(f"set_external_forces: row {int(np.argwhere(~np.isfinite(arr))[0][0])} is not finite")
         self.external_forces.assign(self.to_slot_order(arr))
 
+
+def _in_turn(*calls) -> None:
+    """Call each of ``calls`` in order (one thread's launches of a phase)."""
+    for call in calls:
+        call()

@@ -26,14 +26,21 @@ rebuild flag between steps), runs its per-sphere kernels over the ranges too (fr
 :data:`THREADED_BUILD_MIN` spheres; smaller scenes replay it as one captured serial graph):
 the count and fill kernels (each writes its own row, and merges its own springs) and the
 rolling shares.
+The mesh walls' contact kernel runs in the pair pass too, each thread over its share of the
+spheres near a wall, beside its range of rows: each sphere writes its own wall force and history,
+and the reactions on the wall's vertices go as items into the sphere's own region of a stream,
+which one thread adds up after the passes in the order one thread would have added them
+(:mod:`wdem.coupling.mesh`, :meth:`wdem.feature.Feature.accumulate_part`). This needs the walls to
+be the last feature that adds forces (else they stay on one thread, as do beams, deformed
+meshes and scenes with sources, whose contacts are searched per step).
 Everything else stays on one thread, in order, as captured CPU graphs replayed by thread 0:
 the book-keeping kernel, sources, the build's cell binning, row placement, history backup,
-degrees and transposed layout (atomic counters, or serial by nature), walls and bonds (their
-kernels scatter wall loads and bond forces with atomics) and the orientation update.
+degrees and transposed layout (atomic counters, or serial by nature), bonds (their kernels
+scatter bond forces with atomics), the wall reactions' sum and the orientation update.
 
-**Cost.** Per step, two fork-join hand-overs (15-90 us each with two threads on a 2-core VM;
-``threading.Barrier`` costs twice that, and a Python spin-wait far more, the GIL's switch
-interval being 5 ms) and three captured-graph replays. Each range's launch is its own captured
+**Cost.** Per step, two hand-overs between the threads (:class:`ThreadTeam`: about 30 us each
+with two threads on a 2-core VM while they spin, 50-60 us when a woken thread must be scheduled)
+and three captured-graph replays. Each range's launch is its own captured
 CPU graph, one native call that releases the GIL (a recorded ``wp.Launch`` re-packs its ~20
 arguments in Python under the GIL, about 70 us), and walks its range in one task (Warp copies a
 CPU kernel's argument block for every task). Against the serial half list the two passes add
@@ -49,9 +56,12 @@ steps in a settled bed, every 25-50 in a flow).
 from __future__ import annotations
 
 import _thread
+import contextlib
 import logging
 import os
+import sys
 import threading
+import time
 import weakref
 
 log = logging.getLogger("wdem")
@@ -117,6 +127,7 @@ class ThreadPlan:
         self.tail: list = []
         self.rebuild: list = []  # small scenes: the serial list build, captured (else built on the threads)
         self.passes: list = []
+        self.split = None  # the feature whose accumulate runs in shares in the pair pass (wdem.feature)
         self.status = None  # the host's view of the status words (the list build is decided there)
 
 
@@ -125,9 +136,22 @@ class ThreadTeam:
 
     :meth:`run` takes a list of phases, each a list of ``threads`` callables (one per thread,
     typically the replay of a range's captured graph); thread ``t`` runs ``phase[t]``, and no thread
-    starts phase ``p + 1`` before every thread has finished phase ``p``. Each phase is a fork
-    and a join over a pair of locks per worker (a hand-over costs 15-90 us on a 2-core VM, about
-    half a ``threading.Barrier`` wait)."""
+    starts phase ``p + 1`` before every thread has finished phase ``p``.
+
+    **Hand-over.** A phase is published by bumping an epoch counter; each worker waits for it, runs
+    its share and records the epoch as done, and the caller waits for every worker's record. A
+    waiting thread first spins (``os.sched_yield``, which releases the GIL, in a loop) for up to
+    :attr:`SPIN_S` seconds and only then parks on a lock, which the other side releases as a
+    wake-up hint (the epoch, not the lock, says whether the phase came: a stale hint only costs one
+    more look). While :meth:`stepping` (the step loop), the interpreter's switch interval is
+    :attr:`SWITCH_S`, so that a spinning thread hands the GIL over within microseconds instead of
+    the default 5 ms. This is the spin-then-sleep wait of OpenMP runtimes (``OMP_WAIT_POLICY``,
+    ``GOMP_SPINCOUNT``). Measured on a 2-core AMD EPYC VM, a step's two phases of empty replays:
+    105-115 us with the locks alone (a thread woken from a lock takes 25-40 us there), 63-68 us
+    spinning with the shorter switch interval (``benchmarks/RESULTS.md``)."""
+
+    SPIN_S = 2e-3  # a waiting thread spins this long [s] before it parks on its lock
+    SWITCH_S = 1e-4  # the interpreter's switch interval while stepping [s] (Python's default: 5e-3)
 
     def __init__(self, threads: int) -> None:
         if threads < 2:
@@ -137,37 +161,65 @@ class ThreadTeam:
 
     def _start(self) -> None:
         self._pid = os.getpid()  # a forked child has none of these threads: run() starts its own
-        self._go = [_thread.allocate_lock() for _ in range(1, self.threads)]
-        self._done = [_thread.allocate_lock() for _ in range(1, self.threads)]
-        for lock in self._go + self._done:
-            lock.acquire()  # held: a worker waits on its go lock, the caller on the done locks
-        self._state = {"phase": None, "stop": False, "error": None}
+        w = self.threads - 1
+        self._go = [_thread.allocate_lock() for _ in range(w)]  # wake-up hints to the parked workers
+        self._wake = _thread.allocate_lock()  # the caller's wake-up hint (it waits for the workers)
+        for lock in self._go + [self._wake]:
+            lock.acquire()  # held: acquiring it parks a thread until the other side releases it
+        self._state = {"phase": None, "epoch": 0, "done": [0] * w, "parked": [False] * w, "caller_parked": False,
+                       "stop": False, "error": None}
         self._workers = [threading.Thread(target=ThreadTeam._work, name=f"wdem-cpu-{t}", daemon=True,
-                                          args=(t, self._go[t - 1], self._done[t - 1], self._state))
+                                          args=(t, self._go[t - 1], self._wake, self._state, self.SPIN_S))
                          for t in range(1, self.threads)]
         for w in self._workers:
             w.start()
         weakref.finalize(self, ThreadTeam._stop, self._state, self._go, self._workers)
 
     @staticmethod
+    def _hint(lock) -> None:
+        try:
+            lock.release()
+        except RuntimeError:  # a hint is pending already
+            pass
+
+    @staticmethod
     def _stop(state: dict, go: list, workers: list) -> None:
         state["stop"] = True
+        state["epoch"] += 1
         for lock in go:
-            lock.release()
+            ThreadTeam._hint(lock)
         for w in workers:
             w.join(timeout=1.0)
 
     @staticmethod
-    def _work(t: int, go, done, state: dict) -> None:
+    def _work(t: int, go, wake, state: dict, spin_s: float) -> None:
+        seen = 0
+        k = t - 1
+        clock = time.perf_counter
+        yield_ = os.sched_yield
         while True:
-            go.acquire()
+            if state["epoch"] == seen:
+                until = clock() + spin_s
+                n = 0
+                while state["epoch"] == seen:
+                    n += 1
+                    if n & 63 or clock() < until:
+                        yield_()
+                        continue
+                    state["parked"][k] = True
+                    if state["epoch"] == seen:
+                        go.acquire()  # parked: the caller's next phase releases it
+                    state["parked"][k] = False
+            seen = state["epoch"]
             if state["stop"]:
                 return
             try:
                 state["phase"][t]()
             except BaseException as exc:  # noqa: BLE001 (re-raised by the caller)
                 state["error"] = exc
-            done.release()
+            state["done"][k] = seen
+            if state["caller_parked"]:
+                ThreadTeam._hint(wake)
 
     def run(self, phases: list) -> None:
         """Run the phases on all threads (this thread is thread 0); returns when all are done."""
@@ -176,17 +228,35 @@ class ThreadTeam:
         state = self._state
         if state["stop"]:
             raise RuntimeError("wdem: the CPU thread team was closed")
+        done, parked = state["done"], state["parked"]
+        clock = time.perf_counter
+        yield_ = os.sched_yield
         for phase in phases:
             state["phase"] = phase
-            for lock in self._go:
-                lock.release()
+            epoch = state["epoch"] + 1
+            state["epoch"] = epoch
+            for k, lock in enumerate(self._go):
+                if parked[k]:
+                    ThreadTeam._hint(lock)
             own = None
             try:
                 phase[0]()
             except BaseException as exc:  # noqa: BLE001 (the workers finish this phase first)
                 own = exc
-            for lock in self._done:
-                lock.acquire()
+            for k in range(len(done)):
+                if done[k] == epoch:
+                    continue
+                until = clock() + self.SPIN_S
+                n = 0
+                while done[k] != epoch:
+                    n += 1
+                    if n & 63 or clock() < until:
+                        yield_()
+                        continue
+                    state["caller_parked"] = True
+                    if done[k] != epoch:
+                        self._wake.acquire()  # parked: the worker's record releases it
+                    state["caller_parked"] = False
             state["phase"] = None
             if own is not None:
                 raise own
@@ -194,7 +264,31 @@ class ThreadTeam:
                 err, state["error"] = state["error"], None
                 raise RuntimeError("wdem: a CPU worker thread failed") from err
 
+    @contextlib.contextmanager
+    def stepping(self):
+        """The step loop's context: the interpreter switches threads every :attr:`SWITCH_S` seconds
+        (restored after the outermost one ends)."""
+        global _switch_depth, _switch_saved
+        with _switch_lock:
+            if _switch_depth == 0:
+                _switch_saved = sys.getswitchinterval()
+                sys.setswitchinterval(min(_switch_saved, self.SWITCH_S))
+            _switch_depth += 1
+        try:
+            yield
+        finally:
+            with _switch_lock:
+                _switch_depth -= 1
+                if _switch_depth == 0:
+                    sys.setswitchinterval(_switch_saved)
+
     def close(self) -> None:
         """Stop the worker threads (also done when the team is garbage-collected)."""
         if not self._state["stop"]:
             ThreadTeam._stop(self._state, self._go, self._workers)
+
+
+# the switch interval saved by the outermost ThreadTeam.stepping() of this process
+_switch_lock = threading.Lock()
+_switch_depth = 0
+_switch_saved = 5e-3
