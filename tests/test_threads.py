@@ -82,9 +82,15 @@ def test_list_builds_on_the_threads_match(monkeypatch):
     for threads in (2, 3):
         sim = shaken_box(threads=threads)
         sim.step(300)
-        assert sim._thread_plan().rebuild == []  # built on the threads
+        # recorded with its per-sphere kernels as phases on the threads
+        assert any(kind == "phase" for kind, _ in sim._thread_plan().rebuild[0])
         assert sim.stats().list_builds > 3
         assert_bitwise(state_of(ref), state_of(sim))
+    monkeypatch.setattr(th, "THREADED_BUILD_MIN", 10 ** 9)  # below it: one serial segment
+    sim = shaken_box(threads=2)
+    sim.step(300)
+    assert [kind for kind, _ in sim._thread_plan().rebuild[0]] == ["serial"]
+    assert_bitwise(state_of(ref), state_of(sim))
 
 
 def test_threads_match_with_direct_launches():

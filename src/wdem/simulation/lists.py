@@ -94,50 +94,103 @@ class ListsMixin:
         """Rebuild the pair lists from the state ``src`` (inside the step graph when due). ``team``
         (wdem.simulation.threads): launched directly, its per-sphere kernels over the team's ranges.
         ``backup=False``: the history backup is already taken (a re-sort, :mod:`.reorder`)."""
+        n = self.n
+        for op in self._rebuild_ops(src, backup):
+            if op[0] == "serial":
+                op[1]()
+            elif team is None:
+                wp.launch(op[1], n, op[2] + [0], device=self.device)
+            else:
+                team.run([[functools.partial(wp.launch, op[1], count, op[2] + [base], device=self.device)
+                           for base, count in self._ranges]])
+
+    def _record_rebuild(self, src, threaded: bool = True) -> list:
+        """The list build from ``src`` recorded for the threaded step: a list of ``("serial", graph)``
+        (captured CPU graphs of the launches between the per-sphere kernels) and ``("phase", replays)``
+        (each per-sphere kernel over the team's ranges, one captured graph per range), replayed in
+        order by :meth:`_replay_rebuild`. ``threaded=False``: the per-sphere kernels over all spheres
+        inside the serial graphs (one segment)."""
+        segments, serial = [], []
+
+        def flush():
+            if serial:
+                with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                    for call in serial:
+                        call()
+                segments.append(("serial", cap.graph))
+                serial.clear()
+
+        for op in self._rebuild_ops(src, True):
+            if op[0] == "serial":
+                serial.append(op[1])
+            elif not threaded:
+                serial.append(functools.partial(wp.launch, op[1], self.n, op[2] + [0], device=self.device))
+            else:
+                flush()
+                replays = []
+                for base, count in self._ranges:
+                    with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                        wp.launch(op[1], count, op[2] + [base], device=self.device)
+                    replays.append(functools.partial(wp.capture_launch, cap.graph))
+                segments.append(("phase", replays))
+        flush()
+        return segments
+
+    def _replay_rebuild(self, segments: list) -> None:
+        """Replay a list build recorded by :meth:`_record_rebuild` (the per-sphere phases on the team)."""
+        for kind, seg in segments:
+            if kind == "serial":
+                wp.capture_launch(seg)
+            else:
+                self._team.run([seg])
+
+    def _rebuild_ops(self, src, backup: bool) -> list:
+        """The list build as a sequence of ``("serial", call)`` (launches on one thread, in order)
+        and ``("spheres", kernel, args)`` (a kernel whose thread ``i - base`` writes only sphere
+        ``i``'s data, launched as ``kernel(args + [base])`` over any split of the spheres into
+        ranges: the same rows for every split)."""
         nk = self._nk
         F = self.types.F
         n = self.n
+        dev = self.device
+        ops = []
 
-        def per_sphere(kernel, args):
-            # a kernel whose thread i writes only sphere i's data: over ranges on several threads
-            if team is None:
-                wp.launch(kernel, n, args + [0], device=self.device)
-            else:
-                team.run([[functools.partial(wp.launch, kernel, count, args + [base], device=self.device)
-                           for base, count in self._ranges]])
+        def serial(kernel, dim, args):
+            ops.append(("serial", functools.partial(wp.launch, kernel, dim, args, device=dev)))
 
         for feat in self.features:
-            feat.before_rebuild(src)  # freed slots are recycled, the active region retires (wdem.emitters)
-        wp.launch(nk.gather_positions, n, [src, self.xref], device=self.device)
-        self._bin()
+            # freed slots are recycled, the active region retires (wdem.emitters)
+            ops.append(("serial", functools.partial(feat.before_rebuild, src)))
+        serial(nk.gather_positions, n, [src, self.xref])
+        ops.append(("serial", self._bin))
         if self._history and backup:
             # the entries with contact history, compacted (wdem.neighbors: history backup)
-            wp.launch(nk.reset_word, 1, [self.status, Status.BACKUP_NEED], device=self.device)
-            wp.launch(nk.backup_rows, n, [self.off, self.cnt, self.nbr, self.hist, self.status, self.backup_capacity,
-                                          self.old_off, self.old_cnt, self.old_nbr, self.old_hist], device=self.device)
-            wp.launch(nk.finalize_backup, 1, [self.status, self.backup_capacity], device=self.device)
+            serial(nk.reset_word, 1, [self.status, Status.BACKUP_NEED])
+            serial(nk.backup_rows, n, [self.off, self.cnt, self.nbr, self.hist, self.status, self.backup_capacity,
+                                       self.old_off, self.old_cnt, self.old_nbr, self.old_hist])
+            serial(nk.finalize_backup, 1, [self.status, self.backup_capacity])
         r_max, skin = F(self._r_max), F(self._list_skin)
-        per_sphere(nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
-                                    self.plane_n, self.status, self._kept] + self._nk_extra)
-        wp.launch(nk.reset_word, 1, [self.status, Status.NEEDED], device=self.device)
-        wp.launch(nk.assign_rows, n, [self.cnt, self.status, self.off], device=self.device)
-        wp.launch(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap],
-                  device=self.device)
+        ops.append(("spheres", nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
+                                                self.plane_n, self.status, self._kept] + self._nk_extra))
+        serial(nk.reset_word, 1, [self.status, Status.NEEDED])
+        serial(nk.assign_rows, n, [self.cnt, self.status, self.off])
+        serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap])
         args = [self._grid, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
         if self._history:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
-        per_sphere(nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept] + self._nk_extra)
+        ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept] + self._nk_extra))
         if self.half_list:
-            self.deg.zero_()
-            wp.launch(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg], device=self.device)
-        per_sphere(nk.pair_shares, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share,
-                                    self.hist if self._history else self._dummy_v])
+            ops.append(("serial", self.deg.zero_))
+            serial(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg])
+        ops.append(("spheres", nk.pair_shares, [self.off, self.cnt, self.nbr, self.deg, self.status, self.share,
+                                                self.hist if self._history else self._dummy_v]))
         if self.threads > 1:
-            self._transpose_rows()
+            ops.append(("serial", self._transpose_rows))
         for feat in self.features:
-            feat.after_rebuild(src)
+            ops.append(("serial", functools.partial(feat.after_rebuild, src)))
+        return ops
 
     def rebuild_lists(self) -> None:
         """Rebuild the candidate-pair lists (and the walls' candidates) from the current state now,

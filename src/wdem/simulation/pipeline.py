@@ -177,11 +177,9 @@ class PipelineMixin:
                 with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
                     self._launch_accumulate(src, split)
                 plan.forces.append(cap.graph)
-                if self.n < _threads.THREADED_BUILD_MIN:
-                    # a small scene's list build: one native replay beats the threads' Python launches
-                    with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
-                        self._rebuild(src)
-                    plan.rebuild.append(cap.graph)
+                # the list build as captured graphs, its per-sphere kernels over the threads' ranges
+                # (a small scene's in one serial graph: a phase's hand-over would cost more)
+                plan.rebuild.append(self._record_rebuild(src, threaded=self.n >= _threads.THREADED_BUILD_MIN))
                 with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
                     self._launch_tail(src, dst, split)
                 plan.tail.append(cap.graph)
@@ -221,7 +219,7 @@ class PipelineMixin:
             self._launch_book_keeping(src)
         if plan.status[Status.REBUILD]:
             if plan.rebuild:
-                wp.capture_launch(plan.rebuild[parity])
+                self._replay_rebuild(plan.rebuild[parity])
             else:
                 self._rebuild(src, team=self._team)
         if plan.forces:

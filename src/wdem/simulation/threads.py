@@ -125,7 +125,7 @@ class ThreadPlan:
         self.head: list = []  # book-keeping and sources
         self.forces: list = []  # walls and bonds (after the list build, when one is due)
         self.tail: list = []
-        self.rebuild: list = []  # small scenes: the serial list build, captured (else built on the threads)
+        self.rebuild: list = []  # the list build, recorded (wdem.simulation.lists: _record_rebuild)
         self.passes: list = []
         self.split = None  # the feature whose accumulate runs in shares in the pair pass (wdem.feature)
         self.status = None  # the host's view of the status words (the list build is decided there)
