@@ -568,3 +568,24 @@ def test_dense_sweeps_on_threads_give_the_serial_packing(cylinder):
         assert np.array_equal(one[0], got[0]) and np.array_equal(one[1], got[1])
     with pytest.raises(ValueError, match="threads must be an integer >= 1"):
         packing.DenseOptions(threads=0)
+
+
+def test_dense_sweeps_in_device_batches_give_the_same_packing(cylinder, monkeypatch):
+    # on a GPU the sweeps run in batches that stop on the device (wdem.packing.kernels.sweep_end:
+    # at a stale list, or at the sweep that meets the bounds) with one host read per batch; the
+    # same sweeps and decisions as the loop with a read after each, so the same packing, bitwise
+    # (run here on the CPU, where the loop is the default)
+    from wdem.packing import dense
+
+    one = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
+
+    class Batched(dense._Relaxer):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.batched = True
+
+    monkeypatch.setattr(dense, "_Relaxer", Batched)
+    monkeypatch.setattr(dense, "_BATCH", 7)  # batches that end between the loop's checks too
+    got = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
+    assert len(one[0]) > 1000
+    assert np.array_equal(one[0], got[0]) and np.array_equal(one[1], got[1])

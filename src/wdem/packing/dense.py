@@ -100,6 +100,8 @@ _SKIN = (0.3, 1.0)
 _LIST_LIFE = (10, 40)
 # sweeps before a failed confirmation is tried again
 _RECHECK = 10
+# sweeps launched back to back on a GPU between two host reads (each read waits for the GPU)
+_BATCH = 50
 # share of the spheres that may stay over 0.8 of the bounds when the sweeps stop (the clean-up removes
 # those over 0.9): cuts the long tail of the relaxation of large packings
 _ALLOW = 2e-3
@@ -184,6 +186,11 @@ class _Relaxer:
         self.overlap = wp.empty(self.n, dtype=float, device=dev)
         self.protrusion = wp.empty(self.n, dtype=float, device=dev)
         self.stats = wp.empty(4, dtype=float, device=dev)
+        # CUDA: sweeps in batches launched without a host read each (kernels.sweep_end)
+        self.batched = dev.is_cuda
+        self.gate = wp.zeros(2, dtype=wp.int32, device=dev)
+        self.open_gate = wp.zeros(2, dtype=wp.int32, device=dev)  # (always 0: the unbatched sweeps')
+        self.kept = wp.zeros(4, dtype=float, device=dev)
         # the sweeps on CPU threads (wdem.simulation.threads.ThreadTeam): contiguous ranges of spheres
         self.team = team if (team is not None and dev.is_cpu and self.n >= team.threads) else None
         if self.team is not None:
@@ -229,29 +236,22 @@ class _Relaxer:
         deepest overlap (of the smaller radius) and protrusion (of the radius) that a sweep
         reads are at most ``stop_overlap`` and ``stop_protrusion``. Returns whether it did."""
         margin = 0.25 * self.r_max
+        if self.batched:
+            return self._sweep_batched(scale, omega, beta, count, stop_overlap, stop_protrusion, allow, margin)
         for _ in range(count):
-            if self.stale:
-                # a list that lasted few sweeps gets a wider skin next time (the early sweeps
-                # move spheres far), one that lasted long a narrower one (fewer candidates)
-                life = self.sweeps - self.built_at
-                if self.builds and life < _LIST_LIFE[0]:
-                    self.skin_next = min(1.5 * self.skin_next, _SKIN[1] * self.r_max)
-                elif life > _LIST_LIFE[1]:
-                    self.skin_next = max(self.skin_next / 1.5, _SKIN[0] * self.r_max)
-                self.build(scale, self.skin_next)
-                self.built_at = self.sweeps
-            inputs = [self.surface.mesh.id, self.x, self.r, self.off, self.cnt, self.nbr, self.x_ref, scale, omega,
-                      beta, self.surface.far, margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, stop_overlap,
-                      stop_protrusion, self.vel, self.x_next]
+            self._rebuild_if_stale(scale)
+            inputs = self._inputs(scale, omega, beta, margin, stop_overlap, stop_protrusion, self.x, self.x_next)
             if self.team is None:
                 self.stats.assign(self._stats0)
-                wp.launch(kernels.relax_step, dim=self.n, inputs=inputs + [self.stats, 0], device=self.device)
+                wp.launch(kernels.relax_step, dim=self.n, inputs=inputs + [self.stats, 0, self.open_gate],
+                          device=self.device)
                 drift, ov, pr, bad = (float(v) for v in self.stats.numpy())
             else:
                 # CPU threads, a range of spheres each, each range into its own stats (a host view)
                 for st in self._range_stats:
                     st.assign(self._stats0)
-                self.team.run([[functools.partial(wp.launch, kernels.relax_step, count, inputs + [st, base],
+                self.team.run([[functools.partial(wp.launch, kernels.relax_step, count, inputs + [st, base,
+                                                                                                  self.open_gate],
                                                   device=self.device)
                                 for (base, count), st in zip(self._ranges, self._range_stats)]])
                 parts = np.array([st.numpy() for st in self._range_stats], dtype=np.float64)
@@ -266,6 +266,59 @@ class _Relaxer:
                 # the positions this sweep read meet the bounds: keep them
                 self.x, self.x_next = self.x_next, self.x
                 return True
+        return False
+
+    def _rebuild_if_stale(self, scale: float) -> None:
+        if self.stale:
+            # a list that lasted few sweeps gets a wider skin next time (the early sweeps
+            # move spheres far), one that lasted long a narrower one (fewer candidates)
+            life = self.sweeps - self.built_at
+            if self.builds and life < _LIST_LIFE[0]:
+                self.skin_next = min(1.5 * self.skin_next, _SKIN[1] * self.r_max)
+            elif life > _LIST_LIFE[1]:
+                self.skin_next = max(self.skin_next / 1.5, _SKIN[0] * self.r_max)
+            self.build(scale, self.skin_next)
+            self.built_at = self.sweeps
+
+    def _inputs(self, scale, omega, beta, margin, stop_overlap, stop_protrusion, x, x_out) -> list:
+        return [self.surface.mesh.id, x, self.r, self.off, self.cnt, self.nbr, self.x_ref, scale, omega, beta,
+                self.surface.far, margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, stop_overlap,
+                stop_protrusion, self.vel, x_out]
+
+    def _sweep_batched(self, scale, omega, beta, count, stop_overlap, stop_protrusion, allow, margin) -> bool:
+        """:meth:`sweep` in batches of up to :data:`_BATCH` sweeps launched back to back, each
+        followed by ``kernels.sweep_end``, which stops the batch on the device (at a list that
+        needs rebuilding, or at the sweep that meets the bounds); one host read per batch
+        instead of one per sweep (a GPU otherwise waits for the host between sweeps). The
+        same sweeps and decisions as the loop of :meth:`sweep`, so the same packing."""
+        left = count
+        while left > 0:
+            self._rebuild_if_stale(scale)
+            half_skin = 0.5 * self.skin
+            batch = min(left, _BATCH)
+            self.gate.zero_()
+            bufs = (self.x, self.x_next)
+            for j in range(batch):
+                self.stats.assign(self._stats0)
+                wp.launch(kernels.relax_step, dim=self.n,
+                          inputs=self._inputs(scale, omega, beta, margin, stop_overlap, stop_protrusion,
+                                              bufs[j % 2], bufs[(j + 1) % 2]) + [self.stats, 0, self.gate],
+                          device=self.device)
+                wp.launch(kernels.sweep_end, 1, [self.stats, half_skin, stop_overlap, stop_protrusion, float(allow),
+                                                 self.gate, self.kept], device=self.device)
+            gate = self.gate.numpy()
+            drift, ov, pr, bad = (float(v) for v in self.kept.numpy())
+            done = int(gate[1])  # the sweeps that ran
+            self.sweeps += done
+            left -= done
+            self.last = (ov, pr)
+            self.bad = int(bad)
+            self.stale = drift > half_skin
+            if gate[0] == 2:
+                # the positions the last sweep read meet the bounds: keep them
+                self.x, self.x_next = bufs[(done - 1) % 2], bufs[done % 2]
+                return True
+            self.x, self.x_next = bufs[done % 2], bufs[(done + 1) % 2]
         return False
 
     def measure(self) -> tuple[float, float]:

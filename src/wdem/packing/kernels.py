@@ -197,6 +197,7 @@ def relax_step(
     x_out: wp.array(dtype=wp.vec3),
     stats: wp.array(dtype=float),
     base: int,
+    gate: wp.array(dtype=wp.int32),
 ):
     """One Jacobi sweep (see the module docstring) over the candidate lists
     ``nbr[off[i] : off[i] + cnt[i]]`` built at ``x_ref``. ``scale`` = ``1 + p``,
@@ -211,7 +212,10 @@ def relax_step(
     wall cache cannot clear (the others lie at least ``a_i + margin`` inside). ``base``: the
     first sphere of the launch (CPU threads sweep ranges of spheres, each into its own
     ``stats``; a sphere's update reads only the previous positions, so the result does not
-    depend on the split)."""
+    depend on the split). ``gate[0] != 0``: the sweeps of this batch have stopped
+    (:func:`sweep_end`), and the sweep does nothing."""
+    if gate[0] != 0:
+        return
     i = wp.tid() + base
     xi = x[i]
     ri = r[i]
@@ -283,6 +287,26 @@ def relax_step(
         wp.atomic_max(stats, 1, worst)
     if bad or worst > bad_overlap:
         wp.atomic_add(stats, 3, 1.0)
+
+
+@wp.kernel
+def sweep_end(stats: wp.array(dtype=float), half_skin: float, stop_overlap: float, stop_protrusion: float,
+              allow: float, gate: wp.array(dtype=wp.int32), kept: wp.array(dtype=float)):
+    """After a sweep of a batch launched without host reads (one thread): unless the batch has
+    stopped, count the sweep (``gate[1]``), keep its ``stats`` in ``kept``, and stop the batch
+    (``gate[0]``) at the sweep whose read positions meet the bounds (2: ``stats[1] <=
+    stop_overlap`` and ``stats[2] <= stop_protrusion``, or at most ``allow`` spheres over them)
+    or after a sweep that left a sphere more than ``half_skin`` from its list's build (1:
+    the lists must be rebuilt). The sweeps after a stop return at once."""
+    if gate[0] != 0:
+        return
+    gate[1] = gate[1] + 1
+    for k in range(4):
+        kept[k] = stats[k]
+    if (stats[1] <= stop_overlap and stats[2] <= stop_protrusion) or stats[3] <= allow:
+        gate[0] = 2
+    elif stats[0] > half_skin:
+        gate[0] = 1
 
 
 @wp.kernel
