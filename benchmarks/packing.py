@@ -84,20 +84,24 @@ def interior_fraction(x: np.ndarray, r: np.ndarray, pts: np.ndarray) -> float:
     return float(np.mean(np.any(d < rk, axis=1)))
 
 
-def load_baseline(rev: str):
-    """The ``wdem.packing`` package of git revision ``rev``, imported from a temporary folder."""
+def load_baseline(rev: str, folder: str | None = None):
+    """The ``wdem.packing`` package of git revision ``rev``, imported from a temporary folder
+    (or from ``folder``, where an earlier call wrote it as ``packing_<rev>``: a host without git)."""
     import importlib
     import sys
     import tempfile
 
+    if folder is not None and os.path.isdir(os.path.join(folder, f"packing_{rev}")):
+        sys.path.insert(0, folder)
+        return importlib.import_module(f"packing_{rev}"), rev
     root = subprocess.run(["git", "rev-parse", "--show-toplevel"], capture_output=True, text=True,
                           check=True).stdout.strip()
     short = subprocess.run(["git", "rev-parse", "--short", rev], capture_output=True, text=True, check=True,
                            cwd=root).stdout.strip()
     names = subprocess.run(["git", "ls-tree", "--name-only", rev, "src/wdem/packing/"], capture_output=True,
                            text=True, check=True, cwd=root).stdout.split()
-    folder = tempfile.mkdtemp(prefix="wdem_baseline_")
-    pkg = f"packing_{short}"
+    folder = folder or tempfile.mkdtemp(prefix="wdem_baseline_")
+    pkg = f"packing_{rev if folder else short}"
     os.makedirs(os.path.join(folder, pkg))
     for name in names:
         if not name.endswith(".py"):
@@ -131,6 +135,9 @@ def main(argv=None) -> list[dict]:
     ap.add_argument("--interior-margin", type=float, default=4.0, help="depth of the core [sphere radii]")
     ap.add_argument("--interior-points", type=int, default=1_000_000)
     ap.add_argument("--baseline", default=None, help="git revision whose packing code to time alongside")
+    ap.add_argument("--baseline-dir", default=None,
+                    help="a folder for the baseline's code: written there if missing, read from it if present "
+                         "(so that a host without git can time it)")
     ap.add_argument("--repeat", type=int, default=1, help="rounds of (working tree, baseline)")
     ap.add_argument("--json", default=None, help="append one JSON line per method to this file")
     ap.add_argument("-v", "--verbose", action="store_true", help="log the packer's progress")
@@ -144,7 +151,7 @@ def main(argv=None) -> list[dict]:
 
     codes = [("tree", wdem.packing)]
     if args.baseline:
-        base, short = load_baseline(args.baseline)
+        base, short = load_baseline(args.baseline, args.baseline_dir)
         codes.append((short, base))
     t0 = time.perf_counter()
     small = trimesh.creation.cylinder(radius=3.0, height=3.0, sections=16)
