@@ -95,10 +95,10 @@ def default_dt(law, target):
     return scene.build().dt
 
 
-def impacts(law, target="pair", steps=80):
+def impacts(law, target="pair", steps=80, dt=None):
     """PHASES copies of one impact, the k-th with its first touch k / PHASES of a step later.
     Returns (restitution per phase, overlap duration per phase, dt)."""
-    dt = default_dt(law, target)
+    dt = dt or default_dt(law, target)
     scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=law)
     k = np.arange(PHASES)
     if target == "pair":
@@ -167,14 +167,29 @@ def test_pair_linear(ndamp, clamp):
 
 
 @pytest.mark.xfail(strict=True, reason="known gap: the unclamped law at NDAMP 0.9 (e = 1.5e-3) rebounds 12% low "
-                   "on average (2e-4 of the impact speed): the release step's pulling dashpot is resolved to first "
-                   "order within the step; the relative target needs that step integrated in closed form")
+                   "on average, 1.8e-4 of the impact speed: the second-order scheme's error at the default step "
+                   "(2-6e-4 of the impact speed at NDAMP 0.3-0.9 too), which only a tiny e turns into 12%; 1% "
+                   "needs a quarter of the step (see the convergence test below) or a higher-order scheme")
 def test_pair_linear_unclamped_ndamp_09_meets_the_relative_target():
     law = wdem.ContactModel(ndamp=0.9, clamp_normal=False)
     e, dur, dt = impacts(law, "pair")
     kn = law.normk * MAT.bulk_modulus * R / 2.0
     e_ref, t_ref = ode_impact(linear_force(kn, MASS / 2, 0.9, False), MASS / 2, 2 * V0)
     check(e, dur, e_ref, t_ref)  # 1% mean, 2% worst phase, as for every other case
+
+
+def test_pair_linear_unclamped_ndamp_09_converges_at_second_order():
+    # the gap above is the scheme's own O(h^2) error, not a first-order onset or release: the
+    # rebound's error against the ODE falls 4x per halving of the step (measured 3.95 and 3.96 from
+    # the default step down to a quarter of it: 1.80e-4, 4.55e-5, 1.15e-5 of the impact speed);
+    # 3.5-4.5 bounds a second-order ratio, 2 would be first order
+    law = wdem.ContactModel(ndamp=0.9, clamp_normal=False)
+    kn = law.normk * MAT.bulk_modulus * R / 2.0
+    e_ref, _ = ode_impact(linear_force(kn, MASS / 2, 0.9, False), MASS / 2, 2 * V0)
+    e1, _, dt = impacts(law, "pair")
+    e2, _, _ = impacts(law, "pair", steps=160, dt=0.5 * dt)
+    ratio = abs((e1 - e_ref).mean()) / abs((e2 - e_ref).mean())
+    assert 3.5 < ratio < 4.5, ratio
 
 
 def slow_unless(keep):
