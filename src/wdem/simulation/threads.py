@@ -10,7 +10,7 @@ contact pass of the CPU's half list (each contact computed once, in the row of i
 lower-index sphere) scatters the reaction onto the other sphere, which is a write into
 another thread's range (and Warp's CPU ``atomic_add`` is a plain read-modify-write, not
 thread-safe). The threaded step therefore splits it in two passes (:mod:`wdem.step`, the
-split half list), separated by a fork-join:
+split half list), separated by a hand-over between the threads:
 
 1. the pair pass, over ranges of spheres: each row's contacts and their history, each
    entry's reaction on the neighbour (force and torque, one 24 B record with rotation) in its
@@ -25,7 +25,8 @@ any thread count (``tests/test_threads.py``). The list build, when due (the host
 rebuild flag between steps), runs its per-sphere kernels over the ranges too (from
 :data:`THREADED_BUILD_MIN` spheres; smaller scenes replay it as one captured serial graph):
 the count and fill kernels (each writes its own row, and merges its own springs) and the
-rolling shares.
+rolling shares. It is recorded once as captured graphs (the serial launches between those
+kernels as one graph each, the kernels as one graph per range) and replayed.
 The mesh walls' contact kernel runs in the pair pass too, each thread over its share of the
 spheres near a wall, beside its range of rows: each sphere writes its own wall force and history,
 and the reactions on the wall's vertices go as items into the sphere's own region of a stream,
@@ -70,12 +71,12 @@ __all__ = ["MIN_SPHERES_PER_THREAD", "THREADED_BUILD_MIN", "ThreadPlan", "Thread
            "resolve_threads", "split_ranges"]
 
 MIN_SPHERES_PER_THREAD = 1250  # threads=None: fewer spheres per thread gain too little to pay the hand-overs
-# below this many spheres a list build replays as one captured serial graph (its per-sphere kernels on the
-# threads cost Python launches, about 15 of 50-150 us each). Measured on a 2-core AMD EPYC, 12,000 steps of
-# the small flows (benchmarks/small_flows.py, 2,600-2,700 spheres, 224-250 builds): built on the threads
-# the collapse took 0.87 and 0.92 of the serial-build time, the silo 0.97 and 0.97 (20,000 steps, 520
-# builds: collapse 0.92 and 0.97, silo 1.03 and 0.93); so every threaded scene (from
-# 2 x MIN_SPHERES_PER_THREAD spheres) builds on the threads
+# below this many spheres a list build replays as one captured serial graph (on the threads each of its three
+# per-sphere kernels costs a hand-over). Measured on a 2-core AMD EPYC, 12,000 steps of the small flows
+# (benchmarks/small_flows.py, 2,600-2,700 spheres, 224-250 builds), when the threads still launched the
+# kernels from Python: built on the threads the collapse took 0.87 and 0.92 of the serial-build time, the silo
+# 0.97 and 0.97 (20,000 steps, 520 builds: collapse 0.92 and 0.97, silo 1.03 and 0.93); so every threaded
+# scene (from 2 x MIN_SPHERES_PER_THREAD spheres) builds on the threads, now from recorded graphs
 THREADED_BUILD_MIN = 2 * MIN_SPHERES_PER_THREAD
 
 
