@@ -583,6 +583,7 @@ def test_dense_sweeps_in_device_batches_give_the_same_packing(cylinder, monkeypa
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)
             self.batched = True
+            self.use_graphs = True  # (CPU graphs: the captured batches of a GPU, replayed)
 
     monkeypatch.setattr(dense, "_Relaxer", Batched)
     monkeypatch.setattr(dense, "_BATCH", 7)  # batches that end between the loop's checks too

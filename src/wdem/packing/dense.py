@@ -191,6 +191,8 @@ class _Relaxer:
         self.gate = wp.zeros(2, dtype=wp.int32, device=dev)
         self.open_gate = wp.zeros(2, dtype=wp.int32, device=dev)  # (always 0: the unbatched sweeps')
         self.kept = wp.zeros(4, dtype=float, device=dev)
+        self.use_graphs = dev.is_cuda  # full batches replayed as captured graphs (_sweep_batched)
+        self._graphs = {}
         # the sweeps on CPU threads (wdem.simulation.threads.ThreadTeam): contiguous ranges of spheres
         self.team = team if (team is not None and dev.is_cpu and self.n >= team.threads) else None
         if self.team is not None:
@@ -224,6 +226,7 @@ class _Relaxer:
         total = int(self.off.numpy()[-1] + self.cnt.numpy()[-1]) if self.n else 0
         if total > len(self.nbr):
             self.nbr = wp.zeros(int(1.25 * total) + 1, dtype=wp.int32, device=self.device)
+            self._graphs.clear()  # (captured with the old rows)
         wp.launch(kernels.fill_neighbors, dim=self.n, inputs=args + [self.off], outputs=[self.nbr, self.x_ref],
                   device=self.device)
         self.skin = skin
@@ -289,23 +292,38 @@ class _Relaxer:
         """:meth:`sweep` in batches of up to :data:`_BATCH` sweeps launched back to back, each
         followed by ``kernels.sweep_end``, which stops the batch on the device (at a list that
         needs rebuilding, or at the sweep that meets the bounds); one host read per batch
-        instead of one per sweep (a GPU otherwise waits for the host between sweeps). The
-        same sweeps and decisions as the loop of :meth:`sweep`, so the same packing."""
+        instead of one per sweep. A full batch is captured once as a graph (per order of the two
+        position buffers and per set of lists) and replayed: a GPU sweep of 1e5 spheres takes
+        about 80 us, a Python launch of its kernels longer. The same sweeps and decisions as
+        the loop of :meth:`sweep`, so the same packing."""
         left = count
         while left > 0:
             self._rebuild_if_stale(scale)
-            half_skin = 0.5 * self.skin
             batch = min(left, _BATCH)
             self.gate.zero_()
+            self.stats.assign(self._stats0)  # (then reset by each sweep_end)
             bufs = (self.x, self.x_next)
-            for j in range(batch):
-                self.stats.assign(self._stats0)
-                wp.launch(kernels.relax_step, dim=self.n,
-                          inputs=self._inputs(scale, omega, beta, margin, stop_overlap, stop_protrusion,
-                                              bufs[j % 2], bufs[(j + 1) % 2]) + [self.stats, 0, self.gate],
-                          device=self.device)
-                wp.launch(kernels.sweep_end, 1, [self.stats, half_skin, stop_overlap, stop_protrusion, float(allow),
-                                                 self.gate, self.kept], device=self.device)
+            key = (id(self.x), self.skin, scale, omega, beta, margin, stop_overlap, stop_protrusion,
+                   allow, batch)
+
+            def launch_batch():
+                for j in range(batch):
+                    wp.launch(kernels.relax_step, dim=self.n,
+                              inputs=self._inputs(scale, omega, beta, margin, stop_overlap, stop_protrusion,
+                                                  bufs[j % 2], bufs[(j + 1) % 2]) + [self.stats, 0, self.gate],
+                              device=self.device)
+                    wp.launch(kernels.sweep_end, 1, [self.stats, 0.5 * self.skin, stop_overlap, stop_protrusion,
+                                                     float(allow), self.gate, self.kept], device=self.device)
+
+            if self.use_graphs and batch == _BATCH:
+                graph = self._graphs.get(key)
+                if graph is None:
+                    with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                        launch_batch()
+                    graph = self._graphs[key] = cap.graph
+                wp.capture_launch(graph)
+            else:
+                launch_batch()
             gate = self.gate.numpy()
             drift, ov, pr, bad = (float(v) for v in self.kept.numpy())
             done = int(gate[1])  # the sweeps that ran
@@ -313,7 +331,7 @@ class _Relaxer:
             left -= done
             self.last = (ov, pr)
             self.bad = int(bad)
-            self.stale = drift > half_skin
+            self.stale = drift > 0.5 * self.skin
             if gate[0] == 2:
                 # the positions the last sweep read meet the bounds: keep them
                 self.x, self.x_next = bufs[(done - 1) % 2], bufs[done % 2]
