@@ -20,11 +20,17 @@
 # Hertz-Mindlin); e.g. the resolved contact onset against a16bd41^ (the plain scheme's last tree):
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
-# Owed (not yet measured on a GPU), most valuable first, each a few minutes on an H100:
-#   SIDES="" FLOWING=1 bash benchmarks/gpu_run.sh              # 1M hopper and drum since rigid moving walls cache
-#                                                               # their candidates (RESULTS.md: flowing 1M scenes)
-#   SIDES="" NEWTON=1 bash benchmarks/gpu_run.sh               # the Newton coupling (needs Warp's CPU compiler, above)
-# (Measured on 2026-12-21, RESULTS.md: the 1M rate of both schemes, COST, HEALTH, ANALYSIS, BATCH, OLD, PACK,
+# Owed (not yet measured on a GPU), most valuable first, each a few minutes:
+#   SIDES="" PACK=1 bash benchmarks/gpu_run.sh                 # the dense packer with its sweep batches replayed as
+#                                                               # graphs, against 3d29fc4's (RESULTS_packing.md aim:
+#                                                               # no slower); on a host without git, first here:
+#                                                               # python -c "import sys; sys.path.insert(0, 'benchmarks');
+#                                                               #   import packing; packing.load_baseline('3d29fc4', 'base')"
+#                                                               # and PACK_BASE=base there
+#   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh      # on an H100: both schemes' 1M rate (the 4e9 aim, and
+#                                                               # the resolved scheme's cost against the plain one)
+# (Measured on 2026-12-24 on an H200, RESULTS.md: FLOWING (the drum with cached moving-wall candidates), NEWTON.
+# Measured on 2026-12-21, RESULTS.md: the 1M rate of both schemes, COST, HEALTH, ANALYSIS, BATCH, OLD, PACK,
 # 9M spheres: throughput.py --side 100 --tile 3.)
 set -u
 out=${OUT:-out}; mkdir -p "$out"
@@ -84,6 +90,9 @@ if [ -n "${BONDS:-}" ]; then
 fi
 if [ -n "${PACK:-}" ]; then
   timeout 240 python3 benchmarks/packing.py --device cuda:0 --json "$out/packing.jsonl" 2>&1 | tail -3
+  # the dense packer against 3d29fc4's, alternating (PACK_BASE: a folder holding its code, see above)
+  timeout 240 python3 benchmarks/packing.py --device cuda:0 --methods dense --baseline 3d29fc4 \
+    ${PACK_BASE:+--baseline-dir $PACK_BASE} --repeat 2 --json "$out/packing.jsonl" 2>&1 | tail -4
 fi
 if [ -n "${NAIVE:-}" ]; then
   (cd benchmarks && timeout 300 python3 naive_warp.py --device cuda:0 --side 100 --settle 1.3333 --steps 200 --repeat 2 --json "$out/naive.jsonl" 2>&1 | tail -1)
