@@ -129,19 +129,24 @@ def test_threads_match_with_a_rotating_mesh_drum_and_hertz_mindlin():
     assert_bitwise(ref, run(4))
 
 
+def bonded_block_scene(n_side: int):
+    """A block of n_side^3 unit spheres on a 2-unit lattice 1.5 above z = 0, under gravity 50."""
+    g = np.arange(n_side) * 2.0
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + np.array([0.0, 0.0, 1.5])
+    mat = wdem.Material(density=1.0, youngs_modulus=1.0e3, poisson_ratio=0.25)
+    scene = wdem.Scene(gravity=(0.0, 0.0, -50.0), contact=wdem.ContactModel(fric=0.3, ndamp=0.2, normk=200.0))
+    return scene, scene.add_spheres(x, 1.0, mat)
+
+
 def test_walls_stay_on_one_thread_when_bonds_add_forces_after_them():
     # the walls' shares run beside the pair pass, after every serial force: with bonds after the
     # walls in the feature list that would change the order of a sphere's additions, so the walls
     # stay serial there (and the results stay bitwise those of one thread)
     floor = (np.array([[-20, -20, 0], [30, -20, 0], [30, 30, 0], [-20, 30, 0]], float),
              np.array([[0, 1, 2], [0, 2, 3]]))
-    g = np.arange(5) * 2.0
-    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + np.array([0.0, 0.0, 1.5])
-    mat = wdem.Material(density=1.0, youngs_modulus=1.0e3, poisson_ratio=0.25)
 
     def run(threads):
-        scene = wdem.Scene(gravity=(0.0, 0.0, -50.0), contact=wdem.ContactModel(fric=0.3, ndamp=0.2, normk=200.0))
-        ids = scene.add_spheres(x, 1.0, mat)
+        scene, ids = bonded_block_scene(5)
         scene.add_bonds(ids, wdem.ParallelBond(1.0e3, 4.0e2, 2.0, 2.0, 1.0, 0.2, 0.01))
         scene.add_mesh(floor, coupling=wdem.SurfaceCoupling(fric_s=0.3, fric_d=0.3, damp=0.2))
         sim = scene.build(half_list=True, threads=threads, checks="off")
@@ -167,13 +172,8 @@ def test_threads_match_with_liquid_bridges():
 
 def test_threads_match_with_bonds_breaking():
     # a bonded block falling on a floor (bond forces are accumulated before the contact pass)
-    g = np.arange(6) * 2.0
-    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3) + np.array([0.0, 0.0, 1.5])
-    mat = wdem.Material(density=1.0, youngs_modulus=1.0e3, poisson_ratio=0.25)
-
     def run(threads):
-        scene = wdem.Scene(gravity=(0.0, 0.0, -50.0), contact=wdem.ContactModel(fric=0.3, ndamp=0.2, normk=200.0))
-        ids = scene.add_spheres(x, 1.0, mat)
+        scene, ids = bonded_block_scene(6)
         scene.add_bonds(ids[:100], wdem.ElasticBond(1.0, 1.0, 1.0e-3, 1.0e-3, 3.0, 0.2))
         scene.add_bonds(ids[100:], wdem.ParallelBond(1.0e3, 4.0e2, 2.0, 2.0, 1.0, 0.2, 0.01))
         scene.add_plane()
