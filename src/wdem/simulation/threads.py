@@ -141,15 +141,18 @@ class ThreadTeam:
 
     **Hand-over.** A phase is published by bumping an epoch counter; each worker waits for it, runs
     its share and records the epoch as done, and the caller waits for every worker's record. A
-    waiting thread first spins (``os.sched_yield``, which releases the GIL, in a loop) for up to
+    waiting thread first spins (``os.sched_yield``, which releases the GIL, in a loop; ``time.sleep(0)``
+    where the platform has no ``sched_yield``) for up to
     :attr:`SPIN_S` seconds and only then parks on a lock, which the other side releases as a
     wake-up hint (the epoch, not the lock, says whether the phase came: a stale hint only costs one
     more look). While :meth:`stepping` (the step loop), the interpreter's switch interval is
     :attr:`SWITCH_S`, so that a spinning thread hands the GIL over within microseconds instead of
     the default 5 ms. This is the spin-then-sleep wait of OpenMP runtimes (``OMP_WAIT_POLICY``,
     ``GOMP_SPINCOUNT``). Measured on a 2-core AMD EPYC VM, a step's two phases of empty replays:
-    105-115 us with the locks alone (a thread woken from a lock takes 25-40 us there), 63-68 us
-    spinning with the shorter switch interval (``benchmarks/RESULTS.md``)."""
+    105-125 us with the locks alone (a thread woken from a lock takes 25-40 us there), 58-105 us
+    spinning with the shorter switch interval, in two modes that alternate from run to run
+    (``benchmarks/RESULTS.md``). A spinning thread burns its core: the process's CPU time exceeds
+    its wall time while it steps."""
 
     SPIN_S = 2e-3  # a waiting thread spins this long [s] before it parks on its lock
     SWITCH_S = 1e-4  # the interpreter's switch interval while stepping [s] (Python's default: 5e-3)
@@ -197,7 +200,7 @@ class ThreadTeam:
         seen = 0
         k = t - 1
         clock = time.perf_counter
-        yield_ = os.sched_yield
+        yield_ = _yield
         while True:
             if state["epoch"] == seen:
                 until = clock() + spin_s
@@ -231,7 +234,7 @@ class ThreadTeam:
             raise RuntimeError("wdem: the CPU thread team was closed")
         done, parked = state["done"], state["parked"]
         clock = time.perf_counter
-        yield_ = os.sched_yield
+        yield_ = _yield
         for phase in phases:
             state["phase"] = phase
             epoch = state["epoch"] + 1
@@ -288,6 +291,13 @@ class ThreadTeam:
         if not self._state["stop"]:
             ThreadTeam._stop(self._state, self._go, self._workers)
 
+
+def _sleep0() -> None:
+    time.sleep(0)  # (releases the GIL too)
+
+
+# a spinning thread's pause: gives up the core and the GIL (Windows has no sched_yield)
+_yield = getattr(os, "sched_yield", None) or _sleep0
 
 # the switch interval saved by the outermost ThreadTeam.stepping() of this process
 _switch_lock = threading.Lock()
