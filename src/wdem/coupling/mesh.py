@@ -58,7 +58,11 @@ to the moment of the contact forces at ``c``. Rolling-resistance couples, and th
 ``(x - r n - c) x (-F)`` that carries the friction from the sphere's perimeter point to ``c``,
 go into a per-wall couple [force length], so the wall's load is exactly minus what the spheres
 feel (angular momentum is exchanged exactly). Both are per step (the last step), in world axes; float atomics
-make their last bits order-dependent on the GPU.
+make their last bits order-dependent on the GPU. On the CPU (static and rigidly moving meshes) the
+kernel writes each contact's vertex forces and couple as items into its sphere's own region of a
+stream (four items per cached candidate triangle, so a region cannot overflow), and ``sum_stream``
+adds them up in the near list's order: the sums of one task walking the near list, to the last
+bit, however many threads computed the contacts (:mod:`wdem.simulation.threads`).
 
 **History.** Each sphere keeps up to three wall contacts (wall index, normal, tangential
 spring). A new contact takes the spring of the old contact of the same wall whose normal

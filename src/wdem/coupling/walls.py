@@ -4,11 +4,12 @@
 parameters, the per-sphere wall-contact history and the per-vertex reaction forces,
 and plugs into the step pipeline of :class:`wdem.Simulation` as a force provider:
 
-- ``rebuild(src)`` runs inside the list-rebuild branch: which spheres are near which
+- ``after_rebuild(src)`` runs inside the list-rebuild branch: which spheres are near which
   static wall;
-- ``apply(src)`` runs before the step kernel every step: wall poses from their motion
+- ``accumulate(src)`` runs before the step kernel every step: wall poses from their motion
   curves (one thread per wall), then the contact kernel adds the wall forces and torques
-  to the simulation's per-sphere accumulators.
+  to the simulation's per-sphere accumulators (on several CPU threads in shares, with
+  ``accumulate_head``, ``accumulate_part`` and ``accumulate_tail``: :mod:`wdem.feature`).
 
 Physics: :mod:`wdem.coupling.mesh`.
 """
