@@ -500,8 +500,9 @@ def test_a_turntable_keeps_its_cached_candidates_complete():
 
 def test_a_turning_drum_triggers_list_builds_by_its_own_motion():
     # Spheres at rest without gravity, far from the wall: only the drum moves. Its points move
-    # half the skin each skin / (2 omega rho) of time (rho: its largest vertex distance from the
-    # axis), so the lists are rebuilt that often: T 2 omega rho / skin builds in time T (+- 1,
+    # half the skin plus the wall's margin m (WallSystem.wall_margin, its candidates' extra reach)
+    # each (skin + 2 m) / (2 omega rho) of time (rho: its largest vertex distance from the axis),
+    # so the lists are rebuilt that often: T 2 omega rho / (skin + 2 m) builds in time T (+- 1,
     # and the first build).
     pytest.importorskip("trimesh")
     import trimesh
@@ -516,7 +517,8 @@ def test_a_turning_drum_triggers_list_builds_by_its_own_motion():
     sim = scene.build(dt=1e-4)
     rho = float(np.linalg.norm(drum.vertices, axis=1).max())
     sim.step(2000)
-    expected = sim.time * 2.0 * omega * rho / sim.skin
+    assert sim.walls.wall_margin == pytest.approx(sim.walls.WALL_MARGIN * sim.skin) and sim.walls.wall_margin > 0
+    expected = sim.time * 2.0 * omega * rho / (sim.skin + 2.0 * sim.walls.wall_margin)
     builds = sim.stats().list_builds - 1
     assert abs(builds - expected) <= 1.5, (builds, expected)
     assert np.array_equal(sim.velocities(), np.zeros((2, 3)))

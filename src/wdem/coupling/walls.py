@@ -239,6 +239,11 @@ class WallSystem(Feature):
                 else:
                     rho.append(float(np.linalg.norm(w.vertices - np.asarray(motion.center), axis=1).max()))
             self._rigid_moving = any(v >= 0.0 for v in rho)
+            # a rigidly moving wall's candidates are cached this much farther out [length], and the
+            # lists are rebuilt once a point of it has moved half the skin plus this much: a sphere
+            # moves at most half the skin between builds, so sphere and wall together stay within
+            # the cached reach; a turning drum then rebuilds (1 + 2 WALL_MARGIN) times less often
+            self.wall_margin = self.WALL_MARGIN * sim.skin if self._rigid_moving else 0.0
             self.rho = wp.array(np.asarray(rho, dtype=npf), dtype=F)
             self.kt = wp.array(np.asarray(knots_t, dtype=npf), dtype=F)
             self.kv = wp.array(np.asarray(knots_v, dtype=npf), dtype=V)
@@ -342,6 +347,7 @@ class WallSystem(Feature):
     # ------------------------------------------------------------- pipeline
     supports_reorder = True
     SPREAD = 32  # copies of the wall reactions on CUDA (at most)
+    WALL_MARGIN = 1.0  # a rigidly moving wall's extra candidate reach, in skins (see wall_margin)
     SPREAD_ENTRIES = 1 << 20  # and at most this many vertex entries in all the copies
 
     def reorder(self, perm, inv) -> None:
@@ -414,7 +420,8 @@ class WallSystem(Feature):
         self.near_count.zero_()
         sim.context.reset_word(Status.WALL_NEED)
         wp.launch(self.kernels.near, sim.n,
-                  [sim.xref, sim.props, self.F(sim.skin), self.n_meshes, self.mesh_ids, self.poses, self.prms,
+                  [sim.xref, sim.props, self.F(sim.skin + self.wall_margin), self.n_meshes, self.mesh_ids, self.poses,
+                   self.prms,
                    self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.cand_off, self.ncand,
                    self.cand_capacity, sim.status, self.F(self._extra), self.near_list, self.near_count, self.hist],
                   device=sim.device)
@@ -442,7 +449,8 @@ class WallSystem(Feature):
         if self._rigid_moving:
             # a rigid wall that moved half the skin since the build: rebuild before the next step
             wp.launch(self.kernels.wall_moved, self.n_walls,
-                      [self.poses, self.built_poses, self.rho, self.F(0.5 * sim.skin), sim.status], device=sim.device)
+                      [self.poses, self.built_poses, self.rho, self.F(0.5 * sim.skin + self.wall_margin), sim.status],
+                      device=sim.device)
         self._vf_copies.zero_()
         self._cp_copies.zero_()
         if self.record:
