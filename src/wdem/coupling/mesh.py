@@ -7,13 +7,15 @@ r"""Sphere-to-structure contact: triangle meshes and beams (paper 2.3).
 the particle lists; deformable walls are searched every step), the
 candidate triangles are those whose bounding boxes meet the sphere's (a ``wp.Mesh`` BVH
 query, so the cost scales with the spheres near walls, not particles x triangles). A rigid
-wall's candidates within ``r + skin`` are cached at each list rebuild, in the wall's own frame,
-in a per-sphere row of a shared buffer (any number of them: the centre of a fan of triangles,
-like a cylinder's cap, touches them all), so a step only reads its row. They stay valid while
-the sphere has moved at most half the skin (the particle lists' rule) and no point of a moving
-wall has moved more than half the skin since the build: a turning drum then triggers a rebuild
-every ``skin / (2 omega rho)`` of time (``rho`` its largest radius about the rotation centre)
-instead of searching its BVH for every sphere in every step. On each candidate the closest point ``c_k`` [length] is found (face, edge or vertex region,
+wall's candidates within ``r + skin + m`` are cached at each list rebuild, in the wall's own
+frame, in a per-sphere row of a shared buffer (any number of them: the centre of a fan of
+triangles, like a cylinder's cap, touches them all), so a step only reads its row; ``m`` is 0 for
+static walls and one skin when a wall moves rigidly (``WallSystem.wall_margin``). They stay valid
+while the sphere has moved at most half the skin (the particle lists' rule) and no point of a
+moving wall has moved more than ``skin / 2 + m`` since the build: together they have then closed
+at most the cached reach. A turning drum triggers a rebuild every ``(skin + 2 m) / (2 omega rho)``
+of time (``rho`` its largest radius about the rotation centre) instead of searching its BVH for
+every sphere in every step. On each candidate the closest point ``c_k`` [length] is found (face, edge or vertex region,
 Ericson's *Real-Time Collision Detection* 5.1.5), with distance ``s_k = |x - c_k|``.
 Shells are two-sided: the normal ``n_k = (x - c_k) / s_k`` points from the wall to the
 sphere's centre. A candidate is a contact when ``s_k < r``. Of the candidates within reach the
