@@ -27,6 +27,8 @@
 #                                                               # python -c "import sys; sys.path.insert(0, 'benchmarks');
 #                                                               #   import packing; packing.load_baseline('3d29fc4', 'base')"
 #                                                               # and PACK_BASE=base there
+#   SIDES="" FLOWING=1 FLOW_SORT=0 bash benchmarks/gpu_run.sh  # the 1M drum since moving walls cache one skin farther
+#                                                               # and rebuild at 1.5 skins (0.47 of settled before)
 #   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh      # on an H100: both schemes' 1M rate (the 4e9 aim, and
 #                                                               # the resolved scheme's cost against the plain one)
 # (Measured on 2026-12-24 on an H200, RESULTS.md: FLOWING (the drum with cached moving-wall candidates), NEWTON.
