@@ -315,12 +315,20 @@ class _Relaxer:
                     wp.launch(kernels.sweep_end, 1, [self.stats, 0.5 * self.skin, stop_overlap, stop_protrusion,
                                                      float(allow), self.gate, self.kept], device=self.device)
 
+            graph = None
             if self.use_graphs and batch == _BATCH:
                 graph = self._graphs.get(key)
                 if graph is None:
-                    with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
-                        launch_batch()
-                    graph = self._graphs[key] = cap.graph
+                    try:
+                        with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                            launch_batch()
+                        graph = self._graphs[key] = cap.graph
+                    except RuntimeError as exc:  # e.g. a driver that cannot capture: launch directly
+                        log.warning("dense packing: graph capture failed (%s); sweeping without graphs", exc)
+                        self.use_graphs = False
+                        self.gate.zero_()  # (nothing ran)
+                        self.stats.assign(self._stats0)
+            if graph is not None:
                 wp.capture_launch(graph)
             else:
                 launch_batch()
