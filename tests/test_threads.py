@@ -357,3 +357,17 @@ def test_the_team_runs_phases_in_order_after_parking_and_restores_the_switch_int
         team.run([[lambda: None, fail, lambda: None]])
     team.run([[share(9, t) for t in range(3)]])  # the team still works
     team.close()
+
+
+def test_wdem_cpu_threads_caps_the_default(monkeypatch):
+    # threads=None uses at most WDEM_CPU_THREADS cores (one process per core in a study)
+    from wdem.simulation.threads import available_cores
+
+    monkeypatch.setenv("WDEM_CPU_THREADS", "1")
+    assert available_cores() == 1
+    assert resolve_threads(None, 10 ** 6, True, True) == 1
+    monkeypatch.setenv("WDEM_CPU_THREADS", "0")
+    with pytest.raises(ValueError, match="WDEM_CPU_THREADS must be an integer >= 1"):
+        available_cores()
+    monkeypatch.delenv("WDEM_CPU_THREADS")
+    assert available_cores() >= 1

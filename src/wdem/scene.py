@@ -570,7 +570,8 @@ class Scene:
                 :class:`wdem.health.HealthError` at run time, ``"off"`` skips them. Coincident
                 spheres are an error whatever the policy.
             threads: CPU threads of the step (:mod:`wdem.simulation.threads`). None (default):
-                all cores the process may use, as far as the scene has 1250 spheres per thread
+                all cores the process may use (at most the environment variable
+                ``WDEM_CPU_THREADS`` when set), as far as the scene has 1250 spheres per thread
                 (smaller steps gain too little). The results are bitwise the same for any
                 count. Only for ``device="cpu"`` with the half list; a CUDA device runs one GPU
                 thread per sphere.

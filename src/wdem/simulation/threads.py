@@ -81,11 +81,24 @@ THREADED_BUILD_MIN = 2 * MIN_SPHERES_PER_THREAD
 
 
 def available_cores() -> int:
-    """Cores this process may run on (its CPU affinity where the platform reports it)."""
+    """Cores this process may run on (its CPU affinity where the platform reports it), at most
+    the environment variable ``WDEM_CPU_THREADS`` when it is set: ``threads=None`` uses this many.
+    Set it to 1 in the workers of a multi-process study (one process per core), where every
+    process using every core would oversubscribe them."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        cores = max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # macOS, Windows
-        return max(1, os.cpu_count() or 1)
+        cores = max(1, os.cpu_count() or 1)
+    cap = os.environ.get("WDEM_CPU_THREADS", "").strip()
+    if cap:
+        try:
+            limit = int(cap)
+        except ValueError:
+            limit = 0
+        if limit < 1:
+            raise ValueError(f"WDEM_CPU_THREADS must be an integer >= 1, got {cap!r}: unset it to use all cores")
+        cores = min(cores, limit)
+    return cores
 
 
 def resolve_threads(threads, n_spheres: int, is_cpu: bool, half_list: bool) -> int:
