@@ -21,6 +21,11 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
+#   SIDES="" COST=1 bash benchmarks/gpu_run.sh                 # on an H100, FIRST: the CUDA tests (the folded 12 B
+#                                                               # history record, new and never run on a GPU) and the
+#                                                               # resolved scheme's cost against the plain one (aim:
+#                                                               # <= 5%; 1.21x with the 16 B record); OLD=<tree before
+#                                                               # the fold> for the A/B on the same bed
 #   SIDES="" PACK=1 bash benchmarks/gpu_run.sh                 # the dense packer with its sweep batches replayed as
 #                                                               # graphs, against 3d29fc4's (RESULTS_packing.md aim:
 #                                                               # no slower); on a host without git, first here:
@@ -40,7 +45,8 @@ export PYTHONPATH=$PWD/src:${PYTHONPATH:-}
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
 if python3 -c "import pytest" 2>/dev/null; then
-  (cd tests && timeout 180 python3 -m pytest -q test_pipeline.py test_walls.py -k cuda 2>&1 | tail -8) | tee "$out/pytest_cuda.log"
+  (cd tests && timeout 240 python3 -m pytest -q test_pipeline.py test_walls.py test_io.py test_reorder.py -k cuda 2>&1 \
+    | tail -8) | tee "$out/pytest_cuda.log"
 fi
 timeout 120 python3 benchmarks/cpu_vs_cuda.py --device cuda:0 --out "$out/cuda.npz" 2>&1 | grep -v '^Module' | tee "$out/cpu_vs_cuda.log"
 for side in ${SIDES-100 50 200}; do

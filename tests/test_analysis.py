@@ -392,24 +392,35 @@ def test_mesh_floor_contacts_carry_the_weight_and_are_the_wall_load():
     weight = G * sim.masses().astype(np.float64).sum()
     code = wall_code(0, sim.n_planes)
     assert sim.n_planes == 4 and code == -5
-    floor, worst = [], 0.0
-    for _ in range(10):
+    m = sim.masses().astype(np.float64)
+    p0 = float((m * sim.velocities()[:, 2]).sum())  # the bed's vertical momentum (half-step velocities)
+    worst, impulse, sides, steps = 0.0, 0.0, 0.0, 0
+    for k in range(250):
         net = sim.contacts()
         w = net.wall(0)
         assert np.all(net.j[net.j < 0] >= code) and np.all(w.j == code)
-        floor.append(w.fn.sum())
         total = w.force.sum(axis=0)
-        # the network holds the forces the next step applies: the wall's load of that step is
-        # minus their sum (float32 per-vertex atomics: rounding, 1e-6 of the load)
+        sides += sum(float(net.plane(q).force[:, 2].sum()) for q in range(4)) * sim.dt
         sim.step(1)
         load = sim.wall_load(0).force
+        # the network holds the forces the next step applies: the wall's load of that step is
+        # minus their sum (float32 per-vertex atomics: rounding, 1e-6 of the load)
         worst = max(worst, float(np.abs(total + load).max() / np.abs(load).max()))
-        sim.step(24)
+        impulse -= float(load[2]) * sim.dt  # the floor's push on the bed over that step
+        steps += 1
     assert worst < 1e-5
-    # statics: the floor's normal forces carry the weight. The side walls and the outer part are
-    # frictionless, so only the floor holds the bed; averaged over 0.025 s (the outer spheres'
-    # rattling moves the instantaneous sum by ~0.5%): within 0.1%
-    assert abs(np.mean(floor) / weight - 1.0) < 1e-3
+    # statics: the floor's normal forces carry the weight. Over the 0.025 s the floor's and the
+    # side planes' vertical impulses are the weight's plus the bed's momentum change (Newton's
+    # second law for the bed, exact up to float32 rounding of the loads and velocities: 1e-4 of the
+    # weight bounds it). The side planes carry 0.1-0.2% (friction on the spheres touching them); the
+    # momentum change comes from the outer spheres' rattling and depends on the run's rounding: at
+    # 1e-9 m perturbations of the start the mean floor force moved by -0.04% to +1.55% of the weight
+    # (8 runs before the folded history record, 5 with it), so 2% bounds the floor's share
+    p1 = float((m * sim.velocities()[:, 2]).sum())
+    span = steps * sim.dt
+    mean_floor = impulse / span
+    assert abs(mean_floor + sides / span - weight - (p1 - p0) / span) < 1e-4 * weight
+    assert abs(mean_floor / weight - 1.0) < 2e-2
     # one contact per sphere on the flat floor (one per smooth patch, across edges and vertices),
     # on the floor (z = 0), with the branch vector from the contact point up to the centre
     net = sim.contacts()

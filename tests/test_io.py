@@ -222,6 +222,43 @@ def test_restart_is_bit_for_bit(tmp_path, device, half_list):
     assert not np.array_equal(a.angular_velocities(), d.angular_velocities())
 
 
+def test_the_folded_history_matches_the_struct_and_snapshots_move_between_them(tmp_path, monkeypatch):
+    """On CUDA the rows store the spring and the rate memory folded into one vector
+    (wdem.interactions.mechanics.storage_type); the CPU keeps the struct (xi, wn). Run on the CPU
+    both ways (FOLD_ON_CPU), the agitated box's 300 steps agree up to the fold's rounding: the
+    positions differ by less than 1% of what dropping the contact history halfway does (measured
+    1.5e-4 of it). A snapshot of either form loads into the other, converted with the normals the
+    next step reads the history with, and the run goes on within the same bound."""
+    from wdem.interactions import mechanics
+
+    scene = box_scene(200)
+    ref = scene.build()
+    assert not ref.history_folded and ref.hist.dtype != ref.types.V  # the CPU's default: the struct
+    ref.step(150)
+    snap_struct = save_snapshot(ref, tmp_path / "struct.npz")
+    dropped = scene.build()
+    load_snapshot(dropped, snap_struct)
+    dropped.hist.zero_()
+    dropped.old_hist.zero_()
+    monkeypatch.setattr(mechanics, "FOLD_ON_CPU", True)
+    fold = scene.build()
+    assert fold.history_folded and fold.hist.dtype == fold.types.V
+    fold.step(150)
+    snap_fold = save_snapshot(fold, tmp_path / "fold.npz")
+    struct_into_fold = scene.build()
+    load_snapshot(struct_into_fold, snap_struct)
+    monkeypatch.setattr(mechanics, "FOLD_ON_CPU", False)
+    fold_into_struct = scene.build()
+    load_snapshot(fold_into_struct, snap_fold)
+    assert np.count_nonzero(ref.hist.numpy()["wn"]) > 100
+    for sim in (ref, dropped, fold, struct_into_fold, fold_into_struct):
+        sim.step(150)
+    x = ref.positions()
+    bound = 1e-2 * np.abs(dropped.positions() - x).max()
+    for sim in (fold, struct_into_fold, fold_into_struct):
+        assert np.abs(sim.positions() - x).max() < bound
+
+
 def wall_scene() -> wdem.Scene:
     """The 200-sphere box with a static floor mesh and a rising, frictional ramp mesh."""
     scene = box_scene(200)

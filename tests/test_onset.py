@@ -284,3 +284,22 @@ def test_oblique_plain_scheme_is_worse():
     ref_vt, ref_w = oblique("resolved", 0.01, 1, angles)
     vt, w = oblique("plain", 1.0, 4, angles)
     assert np.abs(w - ref_w).max() > 5e-3
+
+
+@pytest.mark.parametrize("ndamp", [0.3, 0.7])
+def test_pair_impacts_with_the_folded_history_record(ndamp, monkeypatch):
+    # CUDA's rows store the spring and the rate memory folded into one vector, read back with the
+    # pair's normal one step back (wdem.interactions.mechanics.storage_type); run on the CPU
+    # (FOLD_ON_CPU) the impacts rebound as with the struct the CPU keeps: restitution and duration
+    # per phase within 1e-6 of the impact speed and 1e-6 relative (the fold's float32 rounding)
+    from wdem.interactions import mechanics
+
+    law = wdem.ContactModel(ndamp=ndamp, clamp_normal=True, fric=0.3)  # (friction: a rotational scene)
+    e_struct, dur_struct, _ = impacts(law, "pair")
+    monkeypatch.setattr(mechanics, "FOLD_ON_CPU", True)
+    probe = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=law)
+    probe.add_spheres(np.zeros((1, 3)), R, material=MAT)
+    assert probe.build().history_folded
+    e_fold, dur_fold, _ = impacts(law, "pair")
+    assert np.abs(e_fold - e_struct).max() < 1e-6
+    assert np.abs(dur_fold / dur_struct - 1.0).max() < 1e-6

@@ -123,7 +123,7 @@ def test_history_backup_grows_on_overflow_without_losing_steps(device, half_list
     sim = agitated_box(seed=5, half_list=half_list, device=device)
     sim.step(100)
     hist = sim.hist.numpy()
-    xi = hist["xi"] if hist.dtype.names else hist  # the spring (the resolved scheme stores a rate beside it)
+    xi = hist["xi"] if hist.dtype.names else hist  # the spring (with the resolved scheme's rate folded in)
     springs = int(np.count_nonzero(np.linalg.norm(xi, axis=1)))
     assert springs > 64  # more than the smallest backup holds
     sim._allocate_backup(1)  # the minimum, 64 entries: the next (scheduled) rebuild overflows it

@@ -55,6 +55,7 @@ import warp as wp
 from .coupling.plane import make_plane_functions
 from .interactions.capillary import make_capillary_functions
 from .interactions.law import LawKey, law_functions
+from .interactions.mechanics import make_fold_functions, storage_type
 from .neighbors import LIVE_MARK, SHARE_SATURATED, Status
 from .particles import ParticleTypes, make_struct, particle_functions
 
@@ -90,6 +91,7 @@ class StepConfig:
     split: bool = False  # half list in two range-parallel passes (CPU threads), see the module docstring
     cpu_loop: bool = False  # half list on the CPU: one task walks every sphere, advancing each after its row
     live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
+    fold_history: bool = False  # the rows store the spring and rate memory folded (mechanics.storage_type)
 
 
 @lru_cache(maxsize=None)
@@ -123,6 +125,11 @@ def make_step_kernels(cfg: StepConfig):
     # to its first step), or, unclamped, while its gap closes within half a step, d + |v_n| dt / 2 > 0
     resolved = dict(cfg.law.options).get("scheme") == "resolved"
     history = history or resolved
+    # the rows store the history folded into one vector where it is the spring and the rate memory
+    # alone (interactions/mechanics.py: storage_type); pair() and plane() unfold and fold it
+    folded = cfg.fold_history
+    HS = storage_type(types, cfg.law.epsd, cap, resolved, folded)
+    fold_f = make_fold_functions(types) if folded else None
 
     @wp.kernel(module="unique", enable_backward=False)
     def pre_step(status: wp.array(dtype=wp.int32), n: int, bsort: int):
@@ -139,13 +146,25 @@ def make_step_kernels(cfg: StepConfig):
         status[Status.STEPS] = s + 1
 
     @wp.func
-    def pair(s: State, p: Props, sj: State, pj: Props, dx: V, reach: F, h: H, n_share: F, prm: Params, dt: F):
+    def pair(s: State, p: Props, sj: State, pj: Props, dx: V, reach: F, hs: HS, n_share: F, prm: Params, dt: F):
         """Contact of sphere i (s, p) with j (dx = x_i - x_j, reach = r_i + r_j): force on i,
-        torques on i and j, new spring."""
+        torques on i and j, new history (as stored)."""
         f = V(zero, zero, zero)
         ti = V(zero, zero, zero)
         tj = V(zero, zero, zero)
         hn = H()
+        n_new = V(zero, zero, zero)  # (folded: the normal the new history is stored with)
+        h = H()
+        if wp.static(folded):
+            # the normal the stored history was written with: the offset one step back
+            back = dx - dt * (s.v - sj.v)
+            lb = wp.length(back)
+            n_back = V(zero, zero, zero)
+            if lb > zero:
+                n_back = back * (one / lb)
+            h = fold_f.unfold(hs, n_back, dt)
+        else:
+            h = hs
         dist_sq = wp.dot(dx, dx)
         geometric = dist_sq < reach * reach
         touching = geometric
@@ -175,6 +194,7 @@ def make_step_kernels(cfg: StepConfig):
                 ti = -p.radius * lever + troll
                 tj = -pj.radius * lever - troll
                 hn = h_new
+                n_new = nrm
             else:
                 if wp.static(resolved):
                     fn, h_new = lf.pair_central_h(nrm, d, s.v - sj.v, m_eff, inv_m, r_eff, p, pj, h, prm, dt)
@@ -196,14 +216,23 @@ def make_step_kernels(cfg: StepConfig):
                 else:
                     wet = 0
             hn.wet = wet
-        return f, ti, tj, hn
+        if wp.static(folded):
+            return f, ti, tj, fold_f.fold(hn, n_new, dt)
+        else:
+            return f, ti, tj, hn
 
     @wp.func
-    def plane(s: State, p: Props, pp: V, pn: V, h: H, n_share: F, prm: Params, dt: F):
-        """Contact of sphere i (s, p) with the plane through pp with normal pn: force, torque, new history."""
+    def plane(s: State, p: Props, pp: V, pn: V, hs: HS, n_share: F, prm: Params, dt: F):
+        """Contact of sphere i (s, p) with the plane through pp with normal pn: force, torque, new
+        history (as stored)."""
         f = V(zero, zero, zero)
         t = V(zero, zero, zero)
         hq = H()
+        h = H()
+        if wp.static(folded):
+            h = fold_f.unfold(hs, pn, dt)  # (a plane's normal does not turn: read exactly)
+        else:
+            h = hs
         if wp.static(rot):
             f, t, hq = pf.frictional(s.x, s.v, s.w, p, p.inv_inertia * n_share, pp, pn, h, prm, dt)
         elif wp.static(resolved):
@@ -223,7 +252,10 @@ def make_step_kernels(cfg: StepConfig):
                 else:
                     wet = 0
             hq.wet = wet
-        return f, t, hq
+        if wp.static(folded):
+            return f, t, fold_f.fold(hq, pn, dt)
+        else:
+            return f, t, hq
 
     @wp.func
     def advance(
@@ -276,7 +308,7 @@ def make_step_kernels(cfg: StepConfig):
     @wp.func
     def plane_entry(
         k: int, q: int, s: State, p: Props, deg_i: int, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
-        hist: wp.array(dtype=H), prm: Params, table: wp.array(dtype=Params), dt: F,
+        hist: wp.array(dtype=HS), prm: Params, table: wp.array(dtype=Params), dt: F,
     ):
         """Row entry k of sphere i: plane q. Force and torque on i; the history is updated."""
         prm_q = prm
@@ -291,7 +323,7 @@ def make_step_kernels(cfg: StepConfig):
     def pair_entry(
         k: int, j: int, s: State, p: Props, dxj: V, reach_j: F, deg_i: int, src: wp.array(dtype=State),
         props: wp.array(dtype=Props), deg: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8),
-        hist: wp.array(dtype=H), prm: Params, table: wp.array(dtype=Params), dt: F, f_acc: wp.array(dtype=V),
+        hist: wp.array(dtype=HS), prm: Params, table: wp.array(dtype=Params), dt: F, f_acc: wp.array(dtype=V),
         t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
     ):
         """Row entry k of sphere i: sphere j, dx = x_i - x_j, reach = r_i + r_j. Force and torque on i;
@@ -330,7 +362,7 @@ def make_step_kernels(cfg: StepConfig):
     def row_sum(
         i: int, s: State, p: Props, src: wp.array(dtype=State), props: wp.array(dtype=Props),
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32),
-        nbr: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=H),
+        nbr: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=HS),
         plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
         f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
     ):
@@ -374,10 +406,10 @@ def make_step_kernels(cfg: StepConfig):
                         # (CUDA; on the CPU the plain write is cheaper than the test)
                         raw = share[k]
                         if (raw & wp.uint8(LIVE_MARK)) != wp.uint8(0):
-                            hist[k] = H()
+                            hist[k] = HS()
                             share[k] = raw & wp.uint8(SHARE_SATURATED)
                     elif wp.static(history):
-                        hist[k] = H()  # apart: the spring is gone
+                        hist[k] = HS()  # apart: the spring is gone
                     if wp.static(split):
                         # no reaction: -0, the identity of floating-point addition (bitwise the serial sum)
                         r = Reaction()
@@ -422,7 +454,7 @@ def make_step_kernels(cfg: StepConfig):
         deg: wp.array(dtype=wp.int32),
         nbr: wp.array(dtype=wp.int32),
         share: wp.array(dtype=wp.uint8),
-        hist: wp.array(dtype=H),
+        hist: wp.array(dtype=HS),
         plane_p: wp.array(dtype=V),
         plane_n: wp.array(dtype=V),
         f_ext: wp.array(dtype=V),
@@ -499,7 +531,7 @@ def make_step_kernels(cfg: StepConfig):
             deg: wp.array(dtype=wp.int32),
             nbr: wp.array(dtype=wp.int32),
             share: wp.array(dtype=wp.uint8),
-            hist: wp.array(dtype=H),
+            hist: wp.array(dtype=HS),
             plane_p: wp.array(dtype=V),
             plane_n: wp.array(dtype=V),
             prm: Params,

@@ -74,6 +74,7 @@ import warp as wp
 from ..coupling.plane import make_plane_functions
 from ..interactions.capillary import make_capillary_functions
 from ..interactions.law import law_functions
+from ..interactions.mechanics import make_fold_functions, storage_type
 from ..neighbors import SHARE_SATURATED
 from ..particles import make_struct, particle_functions
 
@@ -213,7 +214,7 @@ def record_type(types):
 
 
 @lru_cache(maxsize=None)
-def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
+def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool, folded: bool = False):
     """``(count, fill)`` kernels of one specialisation (the step kernel's: :class:`wdem.step.StepConfig`)."""
     F, V = types.F, types.V
     State, Props = types.State, types.Props
@@ -223,6 +224,11 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
     pf = make_plane_functions(types, law)
     capf = make_capillary_functions(F)
     Params, H = lf.Params, lf.H
+    resolved_law = dict(law.options).get("scheme") == "resolved"
+    # the rows' stored form of the history (folded into one vector where it is the spring and the
+    # rate memory alone: wdem.interactions.mechanics.storage_type), read as the step kernel reads it
+    HS = storage_type(types, law.epsd, cap, resolved_law, folded)
+    fold_f = make_fold_functions(types) if folded else None
     pfn = particle_functions(types)
     Rec = record_type(types)
     zero = F(0.0)
@@ -357,12 +363,24 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
     @wp.func
     def entry(i: int, k: int, j: int, n: int, s: State, p: Props, deg_i: int, src: wp.array(dtype=State),
               props: wp.array(dtype=Props), deg: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8),
-              hist: wp.array(dtype=H), plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), prm: Params,
+              hist: wp.array(dtype=HS), plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), prm: Params,
               table: wp.array(dtype=Params), dt: F):
         emit = False
         rec = Rec()
         h = H()
-        if wp.static(rot or cap or resolved):
+        if wp.static(folded):
+            # unfolded with the normal it was stored with (the step kernel's pair() and plane())
+            n_back = V(zero, zero, zero)
+            if j >= n:
+                n_back = plane_n[j - n]
+            else:
+                sj = src[j]
+                back = (s.x - sj.x) - dt * (s.v - sj.v)
+                lb = wp.length(back)
+                if lb > zero:
+                    n_back = back * (one / lb)
+            h = fold_f.unfold(hist[k], n_back, dt)
+        elif wp.static(rot or cap or resolved):
             h = hist[k]
         if wp.static(n_planes > 0) and j >= n:
             q = j - n
@@ -389,7 +407,7 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
     @wp.kernel(module="unique", enable_backward=False)
     def count(src: wp.array(dtype=State), props: wp.array(dtype=Props), off: wp.array(dtype=wp.int32),
               cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
-              share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=H), plane_p: wp.array(dtype=V),
+              share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=HS), plane_p: wp.array(dtype=V),
               plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
               counts: wp.array(dtype=wp.int32)):
         i = wp.tid()
@@ -413,7 +431,7 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool):
     @wp.kernel(module="unique", enable_backward=False)
     def fill(src: wp.array(dtype=State), props: wp.array(dtype=Props), off: wp.array(dtype=wp.int32),
              cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
-             share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=H), plane_p: wp.array(dtype=V),
+             share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=HS), plane_p: wp.array(dtype=V),
              plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
              first: wp.array(dtype=wp.int32), records: wp.array(dtype=Rec)):
         i = wp.tid()
@@ -455,7 +473,7 @@ def gather_contacts(sim, table, bonds: bool = True) -> ContactNetwork:
     """
     types = sim.types
     count, total, fill = make_contact_kernels(types, sim.law_key, int(sim.n_parts), int(sim.n_planes),
-                                              bool(sim.half_list))
+                                              bool(sim.half_list), bool(getattr(sim, "history_folded", False)))
     Rec = record_type(types)
     n = sim.n
     dev = sim.device

@@ -104,7 +104,8 @@ step, against 4e-3 and 1e-2 with the plain scheme.
 
 The history struct holds what the scene needs: ``xi`` (rotational scenes), ``mr`` (EPSD),
 ``wet`` (capillary bridges, :mod:`wdem.interactions.capillary`) and ``wn`` (the resolved
-scheme, central-force scenes included).
+scheme, central-force scenes included). Where it is ``xi`` and ``wn`` alone (the default) the
+contact rows store it folded into one vector, ``xi + FOLD_STEPS dt wn n`` (:func:`storage_type`).
 
 Every term is odd under the exchange i <-> j, so the two directed copies of a contact
 compute exactly opposite forces (momentum is conserved and gathers need no atomics).
@@ -118,7 +119,7 @@ import warp as wp
 
 from ..particles import ParticleTypes, make_struct
 
-__all__ = ["history_type", "make_mechanics"]
+__all__ = ["FOLD_ON_CPU", "FOLD_STEPS", "folds", "history_type", "make_fold_functions", "make_mechanics", "storage_type"]
 
 
 @lru_cache(maxsize=None)
@@ -142,6 +143,69 @@ def history_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: 
     # so structs of different specialisations must not share a name
     name = "ContactHistory_" + "_".join(fields) + "_" + (types.tag or ("f32" if types.F is wp.float32 else "f64"))
     return make_struct(name, fields, __name__)
+
+
+FOLD_STEPS = 10  # the rate memory's lever in the folded record, in steps (see storage_type)
+FOLD_ON_CPU = False  # fold on the CPU too (the GPU's record; the tests run it on the CPU this way)
+
+
+def folds(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: bool = False, cuda: bool = True) -> bool:
+    """Whether a simulation's rows store the history folded into one vector (:func:`storage_type`):
+    on CUDA (or with :data:`FOLD_ON_CPU`) where the history is the spring and the rate memory alone."""
+    return bool(types.rotational and resolved and not epsd and not cap and (cuda or FOLD_ON_CPU))
+
+
+@lru_cache(maxsize=None)
+def storage_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: bool = False, folded: bool = False):
+    """The per-contact history as the contact rows store it: :func:`history_type`, or with
+    ``folded`` (:func:`folds`: on CUDA, where the history is the spring ``xi`` and the rate memory
+    ``wn`` alone: rotational scenes of the resolved scheme, no EPSD rolling, no bridges; the
+    default) one vector (12 B instead of 16 B),
+
+        ``v = xi + S wn n``,  ``S = FOLD_STEPS dt`` [time],
+
+    with ``n`` the contact normal of the step that wrote it. The spring is tangent to that normal,
+    so the next step reads ``wn = (v . n') / S`` and ``xi = v - (v . n') n'``, where ``n'`` is the
+    same normal recomputed: for a plane its normal; for a pair the centres' offset one step back,
+    ``(x_i - dt v_i) - (x_j - dt v_j)`` (the leapfrog positions ``x_n = x_{n-1} + dt v_{n-1/2}``),
+    exact up to float rounding of the positions, about ``ulp(x) / (r_i + r_j)`` of a radian. The
+    read is exact where ``n' = n``: a resting contact, a plane. ``S`` balances what that rounding
+    does to the two parts: ``wn`` errs by ``|xi| delta / S`` (1e-5 radians of rounding give 4e-5 of
+    a resting contact's ``wn`` at the default step), the spring by ``S |wn| delta`` (in an impact
+    6e-5 of the spring). On the GPU the contact record is the step's memory traffic: the 4 B of a
+    separate ``wn`` cost 22% of the settled bed's rate on an H100 (``benchmarks/RESULTS.md``). On the
+    CPU, whose step is bound by arithmetic rather than memory, the read's normalisation cost 8% of
+    an 8,000-sphere bed's rate, so the CPU keeps the struct (:data:`FOLD_ON_CPU`)."""
+    if folded:
+        return types.V
+    return history_type(types, epsd, cap, resolved)
+
+
+@lru_cache(maxsize=None)
+def make_fold_functions(types: ParticleTypes):
+    """``fold(h, n, dt) -> v`` and ``unfold(v, n_prev, dt) -> h`` between the law's history struct
+    ``h`` (``xi``, ``wn``) and its stored vector (:func:`storage_type`)."""
+    F, V = types.F, types.V
+    H = history_type(types, False, False, True)
+    steps = F(FOLD_STEPS)
+
+    @wp.func
+    def fold(h: H, n: V, dt: F):
+        return h.xi + (steps * dt * h.wn) * n
+
+    @wp.func
+    def unfold(v: V, n_prev: V, dt: F):
+        w = wp.dot(v, n_prev)
+        h = H()
+        h.xi = v - w * n_prev
+        h.wn = w / (steps * dt)
+        return h
+
+    out = SimpleNamespace()
+    out.fold = fold
+    out.unfold = unfold
+    out.H = H
+    return out
 
 
 @lru_cache(maxsize=None)

@@ -133,8 +133,14 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
         if missing or extra:
             raise ValueError(f"load_snapshot({str(path)!r}): arrays differ: the simulation has {missing} in addition, "
                              f"the snapshot {extra} (features switched on in only one of them)")
+        legacy = {}
         for name, dst in arrays.items():
             data = z[f"array__{name}"]
+            if name in ("hist", "old_hist") and bool(data.dtype.names) != bool(dst.dtype is not sim.types.V):
+                # the history folded into one vector on one side only (a CUDA snapshot on the CPU, or
+                # one written before CUDA rows folded it): converted below
+                legacy[name] = data
+                continue
             src = wp.array(data, dtype=dst.dtype, device=dst.device)
             if src.shape != dst.shape:
                 raise ValueError(f"load_snapshot({str(path)!r}): array {name!r} has shape {src.shape}, "
@@ -146,4 +152,45 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
             st[Status.REBUILD] = 1
             sim.status.assign(st)
     sim.restore_steps(steps)
+    if legacy:
+        _convert_history(sim, legacy)
     log.info("wdem: snapshot %s loaded (step %d)", path, steps)
+
+
+def _convert_history(sim, saved: dict) -> None:
+    """Histories saved in the other form (:func:`wdem.interactions.mechanics.storage_type`): the
+    law's struct (``xi``, ``wn``) folded into ``xi + FOLD_STEPS dt wn n``, or the reverse, with the
+    normal the next step reads them with: a plane's, or the pair's centres one step back."""
+    from ..interactions.mechanics import FOLD_STEPS
+
+    st = sim.state.numpy()
+    dt = sim.dt
+    lever = FOLD_STEPS * dt
+    back = (st["x"].astype(np.float64) - dt * st["v"].astype(np.float64))
+    planes = sim.plane_n.numpy().astype(np.float64) if sim.n_planes else np.zeros((0, 3))
+    rows = {"hist": ("off", "cnt", "nbr"), "old_hist": ("old_off", "old_cnt", "old_nbr")}
+    for name, data in saved.items():
+        dst = getattr(sim, name)
+        off_a, cnt_a, nbr_a = (getattr(sim, a).numpy() for a in rows[name])
+        n = len(off_a)
+        cnt = np.maximum(cnt_a[:n], 0)
+        owner = np.repeat(np.arange(n), cnt)
+        first = np.repeat(off_a[:n] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+        pos = first + np.arange(len(owner))
+        j = nbr_a[pos]
+        normal = np.zeros((len(pos), 3))
+        wall = j >= n
+        normal[wall] = planes[j[wall] - n]
+        d = back[owner[~wall]] - back[j[~wall]]
+        ln = np.linalg.norm(d, axis=1, keepdims=True)
+        normal[~wall] = np.divide(d, ln, out=np.zeros_like(d), where=ln > 0)
+        if data.dtype.names:  # struct -> folded vector
+            out = np.zeros((len(data), 3), dtype=data["xi"].dtype)
+            out[pos] = data["xi"][pos] + (lever * data["wn"][pos])[:, None] * normal
+        else:  # folded vector -> struct
+            out = np.zeros(len(data), dtype=dst.dtype.numpy_dtype())
+            v = data[pos].astype(np.float64)
+            w = (v * normal).sum(axis=1)
+            out["xi"][pos] = v - w[:, None] * normal
+            out["wn"][pos] = w / lever
+        wp.copy(dst, wp.array(out, dtype=dst.dtype, device=dst.device))

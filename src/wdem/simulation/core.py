@@ -13,7 +13,7 @@ import numpy as np
 import warp as wp
 
 from ..feature import StepContext
-from ..interactions.mechanics import history_type
+from ..interactions.mechanics import folds, storage_type
 from ..interactions.tables import ContactTable
 from ..neighbors import BondRows, Status, make_neighbor_kernels
 from ..particles import pack_particles, particle_types
@@ -165,8 +165,12 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             # the resolved contact scheme keeps a rate per contact, central-force scenes too
             resolved = dict(self.law_key.options).get("scheme") == "resolved"
             self._history = self.rotational or self.capillary or resolved
-            self._H = history_type(self.types, self.law_key.epsd, self.capillary, resolved)
-            self.history_type = self._H  # the per-contact history struct (wdem.interactions.mechanics)
+            # the per-contact history as the rows store it (wdem.interactions.mechanics.storage_type:
+            # the law's struct, or the spring and rate memory folded into one vector)
+            self.history_folded = folds(self.types, self.law_key.epsd, self.capillary, resolved,
+                                        cuda=self.device.is_cuda)
+            self._H = storage_type(self.types, self.law_key.epsd, self.capillary, resolved, self.history_folded)
+            self.history_type = self._H
             H = self._H
             planes = scene.planes
             self.n_planes = len(planes)

@@ -228,7 +228,9 @@ class ListsMixin:
 
     def plane_history(self) -> np.ndarray | None:
         """Contact history of every (sphere, plane) pair (rows in the scene's sphere order), an (N, n_planes) numpy structured array
-        (fields of the contact-history struct, e.g. ``xi`` the tangential spring [length]), or
+        (fields of the contact-history struct, e.g. ``xi`` the tangential spring [length] and ``wn``
+        the resolved scheme's rate memory [length/time]; read back from the rows' folded record
+        where they store one), or
         (N, n_planes, 3) when the history is the tangential spring alone; zero
         where a sphere has no entry for a plane (it is not near it). None without history
         (FRIC = 0 and no capillarity). Plane contacts are entries ``N + q`` of the pair rows."""
@@ -240,5 +242,16 @@ class ListsMixin:
         j = self.nbr.numpy()[pos]
         sel = j >= self.n
         out[owner[sel], j[sel] - self.n] = hist[pos[sel]]
+        if self.history_folded:
+            # stored as xi + FOLD_STEPS dt wn n (wdem.interactions.mechanics.storage_type): read back
+            # with each plane's normal, as the step does
+            from ..interactions.mechanics import FOLD_STEPS
+
+            normals = self.plane_n.numpy()[:self.n_planes].reshape(1, -1, 3).astype(out.dtype)
+            w = (out * normals).sum(axis=2)
+            struct = np.zeros(out.shape[:2], dtype=[("xi", out.dtype, (3,)), ("wn", out.dtype)])
+            struct["xi"] = out - w[:, :, None] * normals
+            struct["wn"] = w / (FOLD_STEPS * self.dt)
+            out = struct
         return self.to_scene_order(out)
 

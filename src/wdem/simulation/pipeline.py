@@ -65,6 +65,7 @@ class PipelineMixin:
             fast_math=self._fast_math and self.device.is_cuda,
             split=self.threads > 1,
             cpu_loop=self.device.is_cpu and self.half_list,
+            fold_history=self.history_folded,
             live_marks=self._live_marks,
         )
         # the CPU's serial half list walks every sphere in one task (wdem.step): launched with dim 1
