@@ -104,8 +104,9 @@ step, against 4e-3 and 1e-2 with the plain scheme.
 
 The history struct holds what the scene needs: ``xi`` (rotational scenes), ``mr`` (EPSD),
 ``wet`` (capillary bridges, :mod:`wdem.interactions.capillary`) and ``wn`` (the resolved
-scheme, central-force scenes included). Where it is ``xi`` and ``wn`` alone (the default) the
-contact rows store it folded into one vector, ``xi + FOLD_STEPS dt wn n`` (:func:`storage_type`).
+scheme, central-force scenes included). Where it is ``xi`` and ``wn`` alone (the default law)
+the contact rows on CUDA store it folded into one vector, ``xi + FOLD_STEPS dt wn n``
+(:func:`storage_type`).
 
 Every term is odd under the exchange i <-> j, so the two directed copies of a contact
 compute exactly opposite forces (momentum is conserved and gathers need no atomics).
