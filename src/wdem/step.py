@@ -155,15 +155,7 @@ def make_step_kernels(cfg: StepConfig):
         hn = H()
         n_new = V(zero, zero, zero)  # (folded: the normal the new history is stored with)
         h = H()
-        if wp.static(folded):
-            # the normal the stored history was written with: the offset one step back
-            back = dx - dt * (s.v - sj.v)
-            lb = wp.length(back)
-            n_back = V(zero, zero, zero)
-            if lb > zero:
-                n_back = back * (one / lb)
-            h = fold_f.unfold(hs, n_back, dt)
-        else:
+        if wp.static(not folded):
             h = hs
         dist_sq = wp.dot(dx, dx)
         geometric = dist_sq < reach * reach
@@ -176,6 +168,15 @@ def make_step_kernels(cfg: StepConfig):
                 dist0 = wp.sqrt(dist_sq)
                 touching = reach - dist0 + half_f * dt * wp.abs(wp.dot(s.v - sj.v, dx)) / dist0 > zero
         if touching:
+            if wp.static(folded):
+                # unfolded with the normal it was written with: the offset one step back (read only
+                # for touching pairs, like the neighbour's velocity)
+                back = dx - dt * (s.v - sj.v)
+                lb = wp.length(back)
+                n_back = V(zero, zero, zero)
+                if lb > zero:
+                    n_back = back * (one / lb)
+                h = fold_f.unfold(hs, n_back, dt)
             dist = wp.sqrt(dist_sq)
             nrm = dx * (one / dist)
             d = reach - dist
