@@ -169,8 +169,9 @@ def storage_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: 
     so the next step reads ``wn = (v . n') / S`` and ``xi = v - (v . n') n'``, where ``n'`` is the
     same normal recomputed: for a plane its normal; for a pair the centres' offset one step back,
     ``(x_i - dt v_i) - (x_j - dt v_j)`` (the leapfrog positions ``x_n = x_{n-1} + dt v_{n-1/2}``),
-    exact up to float rounding of the positions, about ``ulp(x) / (r_i + r_j)`` of a radian. The
-    read is exact where ``n' = n``: a resting contact, a plane. ``S`` balances what that rounding
+    exact up to float rounding of the positions, about ``ulp(x) / (r_i + r_j)`` of a radian (a
+    state written from outside between steps, such as positions moved by the user, is read with
+    its own offset for that step). The read is exact where ``n' = n``: a resting contact, a plane. ``S`` balances what that rounding
     does to the two parts: ``wn`` errs by ``|xi| delta / S`` (1e-5 radians of rounding give 4e-5 of
     a resting contact's ``wn`` at the default step), the spring by ``S |wn| delta`` (in an impact
     6e-5 of the spring). On the GPU the contact record is the step's memory traffic: the 4 B of a
