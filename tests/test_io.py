@@ -228,7 +228,8 @@ def test_the_folded_history_matches_the_struct_and_snapshots_move_between_them(t
     both ways (FOLD_ON_CPU), the agitated box's 300 steps agree up to the fold's rounding: the
     positions differ by less than 1% of what dropping the contact history halfway does (measured
     1.5e-4 of it). A snapshot of either form loads into the other, converted with the normals the
-    next step reads the history with, and the run goes on within the same bound."""
+    next step reads the history with, and the run goes on within the same bound; the contact
+    network of a converted state equals the original's."""
     from wdem.interactions import mechanics
 
     scene = box_scene(200)
@@ -251,6 +252,11 @@ def test_the_folded_history_matches_the_struct_and_snapshots_move_between_them(t
     fold_into_struct = scene.build()
     load_snapshot(fold_into_struct, snap_fold)
     assert np.count_nonzero(ref.hist.numpy()["wn"]) > 100
+    # the contact network reads the folded record as the step does: the same contacts and forces
+    # from the same state (to float32 rounding of the fold, 1e-5 of the largest force)
+    a, b = ref.contacts(), struct_into_fold.contacts()
+    assert np.array_equal(a.i, b.i) and np.array_equal(a.j, b.j)
+    np.testing.assert_allclose(b.force, a.force, rtol=0, atol=1e-5 * np.abs(a.force).max())
     for sim in (ref, dropped, fold, struct_into_fold, fold_into_struct):
         sim.step(150)
     x = ref.positions()

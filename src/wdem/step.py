@@ -169,14 +169,9 @@ def make_step_kernels(cfg: StepConfig):
                 touching = reach - dist0 + half_f * dt * wp.abs(wp.dot(s.v - sj.v, dx)) / dist0 > zero
         if touching:
             if wp.static(folded):
-                # unfolded with the normal it was written with: the offset one step back (read only
+                # unfolded with the normal it was written with, the offset one step back (read only
                 # for touching pairs, like the neighbour's velocity)
-                back = dx - dt * (s.v - sj.v)
-                lb = wp.length(back)
-                n_back = V(zero, zero, zero)
-                if lb > zero:
-                    n_back = back * (one / lb)
-                h = fold_f.unfold(hs, n_back, dt)
+                h = fold_f.unfold_pair(hs, dx, s.v - sj.v, dt)
             dist = wp.sqrt(dist_sq)
             nrm = dx * (one / dist)
             d = reach - dist

@@ -370,16 +370,11 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool, fold
         h = H()
         if wp.static(folded):
             # unfolded with the normal it was stored with (the step kernel's pair() and plane())
-            n_back = V(zero, zero, zero)
             if j >= n:
-                n_back = plane_n[j - n]
+                h = fold_f.unfold(hist[k], plane_n[j - n], dt)
             else:
                 sj = src[j]
-                back = (s.x - sj.x) - dt * (s.v - sj.v)
-                lb = wp.length(back)
-                if lb > zero:
-                    n_back = back * (one / lb)
-            h = fold_f.unfold(hist[k], n_back, dt)
+                h = fold_f.unfold_pair(hist[k], s.x - sj.x, s.v - sj.v, dt)
         elif wp.static(rot or cap or resolved):
             h = hist[k]
         if wp.static(n_planes > 0) and j >= n:

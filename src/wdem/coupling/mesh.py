@@ -585,7 +585,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         # slot of it. Warp copies a CPU kernel's argument block for every task, about 36 ns here,
         # which a launch over all N spheres paid for every sphere away from the walls.
         # stream (CPU, mode 0): the task walks share ``part`` of ``parts`` of the near list and
-        # writes the wall reactions as items (vertex or -1 - wall, value) into each sphere's region
+        # writes the wall reactions as items (vertex entry, or -1 - couple entry; value) into each sphere's region
         # of the stream, which sum_stream adds up in the near list's order afterwards: the CPU
         # step's threads each walk a share, and the sums are those of one task walking them all
         @wp.func

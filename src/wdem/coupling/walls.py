@@ -347,8 +347,8 @@ class WallSystem(Feature):
     # ------------------------------------------------------------- pipeline
     supports_reorder = True
     SPREAD = 32  # copies of the wall reactions on CUDA (at most)
-    WALL_MARGIN = 1.0  # a rigidly moving wall's extra candidate reach, in skins (see wall_margin)
     SPREAD_ENTRIES = 1 << 20  # and at most this many vertex entries in all the copies
+    WALL_MARGIN = 1.0  # a rigidly moving wall's extra candidate reach, in skins (see wall_margin)
 
     def reorder(self, perm, inv) -> None:
         """The spheres were re-sorted (wdem.simulation.reorder): their wall contact histories,
@@ -447,7 +447,7 @@ class WallSystem(Feature):
                       [sim.status, sim.context.dt, self.motions, self.kt, self.kv, self.kc, self.poses, self.prms, 0],
                       device=sim.device)
         if self._rigid_moving:
-            # a rigid wall that moved half the skin since the build: rebuild before the next step
+            # a rigid wall that moved half the skin plus its margin since the build: rebuild first
             wp.launch(self.kernels.wall_moved, self.n_walls,
                       [self.poses, self.built_poses, self.rho, self.F(0.5 * sim.skin + self.wall_margin), sim.status],
                       device=sim.device)

@@ -171,8 +171,8 @@ def storage_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: 
     ``(x_i - dt v_i) - (x_j - dt v_j)`` (the leapfrog positions ``x_n = x_{n-1} + dt v_{n-1/2}``),
     exact up to float rounding of the positions, about ``ulp(x) / (r_i + r_j)`` of a radian (a
     state written from outside between steps, such as positions moved by the user, is read with
-    its own offset for that step). The read is exact where ``n' = n``: a resting contact, a plane. ``S`` balances what that rounding
-    does to the two parts: ``wn`` errs by ``|xi| delta / S`` (1e-5 radians of rounding give 4e-5 of
+    its own offset for that step). The read is exact where ``n' = n``: a resting contact, a plane.
+    ``S`` balances what that rounding does to the two parts: ``wn`` errs by ``|xi| delta / S`` (1e-5 radians of rounding give 4e-5 of
     a resting contact's ``wn`` at the default step), the spring by ``S |wn| delta`` (in an impact
     6e-5 of the spring). On the GPU the contact record is the step's memory traffic: the 4 B of a
     separate ``wn`` cost 22% of the settled bed's rate on an H100 (``benchmarks/RESULTS.md``). On the
@@ -186,7 +186,8 @@ def storage_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: 
 @lru_cache(maxsize=None)
 def make_fold_functions(types: ParticleTypes):
     """``fold(h, n, dt) -> v`` and ``unfold(v, n_prev, dt) -> h`` between the law's history struct
-    ``h`` (``xi``, ``wn``) and its stored vector (:func:`storage_type`)."""
+    ``h`` (``xi``, ``wn``) and its stored vector (:func:`storage_type`); ``unfold_pair(v, dx, dv, dt)``
+    reads a pair's record with the normal of its offset one step back, ``dx - dt dv``."""
     F, V = types.F, types.V
     H = history_type(types, False, False, True)
     steps = F(FOLD_STEPS)
@@ -203,9 +204,20 @@ def make_fold_functions(types: ParticleTypes):
         h.wn = w / (steps * dt)
         return h
 
+    @wp.func
+    def unfold_pair(v: V, dx: V, dv: V, dt: F):
+        # a pair's record (dx = x_i - x_j, dv = v_i - v_j): read with the offset one step back
+        back = dx - dt * dv
+        lb = wp.length(back)
+        n_back = V(F(0.0), F(0.0), F(0.0))
+        if lb > F(0.0):
+            n_back = back * (F(1.0) / lb)
+        return unfold(v, n_back, dt)
+
     out = SimpleNamespace()
     out.fold = fold
     out.unfold = unfold
+    out.unfold_pair = unfold_pair
     out.H = H
     return out
 

@@ -209,24 +209,33 @@ class ThreadTeam:
             w.join(timeout=1.0)
 
     @staticmethod
+    def _wait(ready, lock, park, spin_s: float) -> None:
+        """Until ``ready()``: spin (yielding the core and the GIL) for up to ``spin_s`` seconds, then
+        park on ``lock``, announced by ``park(True)`` (whoever makes ``ready()`` true releases a
+        parked thread's lock; a stale release only costs one more look)."""
+        until = time.perf_counter() + spin_s
+        n = 0
+        while not ready():
+            n += 1
+            if n & 63 or time.perf_counter() < until:
+                _yield()
+                continue
+            park(True)
+            if not ready():
+                lock.acquire()
+            park(False)
+
+    @staticmethod
     def _work(t: int, go, wake, state: dict, spin_s: float) -> None:
         seen = 0
         k = t - 1
-        clock = time.perf_counter
-        yield_ = _yield
+        parked = state["parked"]
+
+        def park(flag: bool) -> None:
+            parked[k] = flag
+
         while True:
-            if state["epoch"] == seen:
-                until = clock() + spin_s
-                n = 0
-                while state["epoch"] == seen:
-                    n += 1
-                    if n & 63 or clock() < until:
-                        yield_()
-                        continue
-                    state["parked"][k] = True
-                    if state["epoch"] == seen:
-                        go.acquire()  # parked: the caller's next phase releases it
-                    state["parked"][k] = False
+            ThreadTeam._wait(lambda: state["epoch"] != seen, go, park, spin_s)  # the caller's next phase
             seen = state["epoch"]
             if state["stop"]:
                 return
@@ -246,8 +255,10 @@ class ThreadTeam:
         if state["stop"]:
             raise RuntimeError("wdem: the CPU thread team was closed")
         done, parked = state["done"], state["parked"]
-        clock = time.perf_counter
-        yield_ = _yield
+
+        def park(flag: bool) -> None:
+            state["caller_parked"] = flag
+
         for phase in phases:
             state["phase"] = phase
             epoch = state["epoch"] + 1
@@ -261,19 +272,7 @@ class ThreadTeam:
             except BaseException as exc:  # noqa: BLE001 (the workers finish this phase first)
                 own = exc
             for k in range(len(done)):
-                if done[k] == epoch:
-                    continue
-                until = clock() + self.SPIN_S
-                n = 0
-                while done[k] != epoch:
-                    n += 1
-                    if n & 63 or clock() < until:
-                        yield_()
-                        continue
-                    state["caller_parked"] = True
-                    if done[k] != epoch:
-                        self._wake.acquire()  # parked: the worker's record releases it
-                    state["caller_parked"] = False
+                ThreadTeam._wait(lambda: done[k] == epoch, self._wake, park, self.SPIN_S)  # worker k's record
             state["phase"] = None
             if own is not None:
                 raise own
