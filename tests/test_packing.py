@@ -590,3 +590,30 @@ def test_dense_sweeps_in_device_batches_give_the_same_packing(cylinder, monkeypa
     got = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
     assert len(one[0]) > 1000
     assert np.array_equal(one[0], got[0]) and np.array_equal(one[1], got[1])
+
+
+def test_dense_sweeps_reduced_per_block_give_the_same_packing(cylinder, monkeypatch):
+    # on a GPU a sweep's four reductions (drift, overlap, protrusion: maxima; spheres over the
+    # bounds: a count) are made over each block of threads with tile reductions before one atomic
+    # per block (kernels.relax_step_blocks); maxima and whole-number counts do not depend on the
+    # order, so the packing is bitwise the per-sphere kernel's. Run here on the CPU with real
+    # blocks of 64 threads (Warp's CPU blocks), the last block partly past the spheres.
+    from wdem.packing import dense
+
+    one = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
+
+    class Blocks(dense._Relaxer):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.batched = True
+            self.use_graphs = False
+            self.block_reduce = True
+
+    monkeypatch.setattr(dense, "_Relaxer", Blocks)
+    monkeypatch.setattr(dense, "_BLOCK", 64)
+    import warp as wp
+
+    monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
+    got = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
+    assert len(one[0]) % 64 != 0
+    assert np.array_equal(one[0], got[0]) and np.array_equal(one[1], got[1])

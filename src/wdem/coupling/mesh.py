@@ -927,10 +927,17 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                                     sel_parts, sel_ids, extra, near_list, near_count, code0, counts, first, records,
                                     s_idx, s_val, s_cnt)
             else:
-                sphere_contacts(wp.tid(), src, props, status, deg, mask, cand, cand_off, ncand, n_meshes, mesh_ids,
-                                poses, prms, beam_bvh, beam_pts, beam_seg, beam_rad, beam_wall, beam_r_max, hist,
-                                vert_force, couples, f_acc, t_acc, rec_f, rec_t, dt, cprm, laws, sel_parts, sel_ids,
-                                extra, near_list, near_count, code0, counts, first, records, s_idx, s_val, s_cnt)
+                # CUDA: ``parts`` threads stride over the near list (launched with dim = parts, far
+                # fewer than the spheres: a launch over all N spent its time in blocks that exit)
+                t_id = wp.tid()
+                hi = near_count[0]
+                while t_id < hi:
+                    sphere_contacts(t_id, src, props, status, deg, mask, cand, cand_off, ncand, n_meshes, mesh_ids,
+                                    poses, prms, beam_bvh, beam_pts, beam_seg, beam_rad, beam_wall, beam_r_max, hist,
+                                    vert_force, couples, f_acc, t_acc, rec_f, rec_t, dt, cprm, laws, sel_parts,
+                                    sel_ids, extra, near_list, near_count, code0, counts, first, records, s_idx,
+                                    s_val, s_cnt)
+                    t_id += parts
 
         return contacts
 

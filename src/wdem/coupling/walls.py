@@ -89,6 +89,9 @@ class WallSystem(Feature):
                          and not any(getattr(w, "deformable", False) for w in self.meshes))
         self._host_motion = []  # walls with a Python callable: (index, motion)
         self.block_dim = 256  # CUDA threads per block of the contact kernel (silo.py --wall-block-dim)
+        # CUDA threads of the contact kernel, striding over the near list (a few per SM: the spheres
+        # near a wall are a few % of a large scene, and a launch over all of them idled in exits)
+        self.cuda_threads = min(n, self.CUDA_THREADS_PER_SM * max(1, getattr(dev, "sm_count", 1) or 1)) or 1
         with wp.ScopedDevice(dev):
             # meshes in their rest frame (rigid motion is applied to the spheres' query points)
             self._wp_meshes = []
@@ -349,6 +352,7 @@ class WallSystem(Feature):
     SPREAD = 32  # copies of the wall reactions on CUDA (at most)
     SPREAD_ENTRIES = 1 << 20  # and at most this many vertex entries in all the copies
     WALL_MARGIN = 1.0  # a rigidly moving wall's extra candidate reach, in skins (see wall_margin)
+    CUDA_THREADS_PER_SM = 1024  # threads of the CUDA contact kernel per multiprocessor (cuda_threads)
 
     def reorder(self, perm, inv) -> None:
         """The spheres were re-sorted (wdem.simulation.reorder): their wall contact histories,
@@ -432,10 +436,12 @@ class WallSystem(Feature):
         if self.streamed:
             self.accumulate_part(src, 0, 1)
         else:
-            # CUDA: a thread per sphere of the near list; the CPU without the stream: one task walks it
-            kernel, dim = (self.kernels.contacts_loop, 1) if self.sim.device.is_cpu else (self.kernels.contacts,
-                                                                                        self.sim.n)
-            self._launch_contacts(src, kernel, dim, 0, 1)
+            # CUDA: threads striding over the near list (the kernel's ``parts``); the CPU without the
+            # stream: one task walks it
+            if self.sim.device.is_cpu:
+                self._launch_contacts(src, self.kernels.contacts_loop, 1, 0, 1)
+            else:
+                self._launch_contacts(src, self.kernels.contacts, self.cuda_threads, 0, self.cuda_threads)
         self.accumulate_tail(src)
 
     def accumulate_head(self, src) -> None:
@@ -521,7 +527,7 @@ class WallSystem(Feature):
                     self.beam_rad, self.beam_wall, self.F(self._r_beam_max), self.hist, self.vert_force, self.couples,
                     sim.context.forces, sim.context.torques, self.rec_f, self.rec_t, sim.context.dt,
                     sim.context.params, self.laws, self.sel_parts, self.sel_ids, self.F(self._extra), self.near_list,
-                    self.near_count, int(code0), counts, first, mode_out, self.s_idx, self.s_val, self.s_cnt, 0, 1]
+                    self.near_count, int(code0), counts, first, mode_out, self.s_idx, self.s_val, self.s_cnt, 0, n]
 
         wp.launch(k.gather_count, n, args(self._no_records), device=dev)
         wp.utils.array_scan(counts, first, inclusive=False)

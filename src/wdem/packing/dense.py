@@ -102,6 +102,8 @@ _LIST_LIFE = (10, 40)
 _RECHECK = 10
 # sweeps launched back to back on a GPU between two host reads (each read waits for the GPU)
 _BATCH = 50
+# CUDA threads per block of a sweep (its reductions are made per block: kernels.relax_step_blocks)
+_BLOCK = 256
 # share of the spheres that may stay over 0.8 of the bounds when the sweeps stop (the clean-up removes
 # those over 0.9): cuts the long tail of the relaxation of large packings
 _ALLOW = 2e-3
@@ -192,6 +194,7 @@ class _Relaxer:
         self.open_gate = wp.zeros(2, dtype=wp.int32, device=dev)  # (always 0: the unbatched sweeps')
         self.kept = wp.zeros(4, dtype=float, device=dev)
         self.use_graphs = dev.is_cuda  # full batches replayed as captured graphs (_sweep_batched)
+        self.block_reduce = dev.is_cuda  # the batched sweeps' reductions made per block first
         self._graphs = {}
         # the sweeps on CPU threads (wdem.simulation.threads.ThreadTeam): contiguous ranges of spheres
         self.team = team if (team is not None and dev.is_cpu and self.n >= team.threads) else None
@@ -308,10 +311,16 @@ class _Relaxer:
 
             def launch_batch():
                 for j in range(batch):
-                    wp.launch(kernels.relax_step, dim=self.n,
-                              inputs=self._inputs(scale, omega, beta, margin, stop_overlap, stop_protrusion,
-                                                  bufs[j % 2], bufs[(j + 1) % 2]) + [self.stats, 0, self.gate],
-                              device=self.device)
+                    inputs = self._inputs(scale, omega, beta, margin, stop_overlap, stop_protrusion,
+                                          bufs[j % 2], bufs[(j + 1) % 2])
+                    if self.block_reduce:  # the reductions made per block first (one atomic per block)
+                        b = _BLOCK if (self.device.is_cuda or wp.config.enable_cpu_blocks) else 1
+                        wp.launch_tiled(kernels.relax_step_blocks, dim=[(self.n + b - 1) // b],
+                                        inputs=inputs + [self.stats, self.n, self.gate], block_dim=b,
+                                        device=self.device)
+                    else:
+                        wp.launch(kernels.relax_step, dim=self.n, inputs=inputs + [self.stats, 0, self.gate],
+                                  device=self.device)
                     wp.launch(kernels.sweep_end, 1, [self.stats, 0.5 * self.skin, stop_overlap, stop_protrusion,
                                                      float(allow), self.gate, self.kept], device=self.device)
 

@@ -49,7 +49,7 @@ Wall-distance cache
 
 Reductions
     The sweep reports, with one atomic per quantity and a plain read first so that most
-    threads skip it, the largest drift since the list build, the deepest overlap and
+    threads skip it (on a GPU reduced over each block of threads first), the largest drift since the list build, the deepest overlap and
     protrusion of the positions it read, and the count of spheres over given bounds.
 """
 
@@ -173,8 +173,12 @@ def fill_neighbors(
     x_ref[i] = xi
 
 
-@wp.kernel
-def relax_step(
+NONE = wp.constant(-1.0e30)  # a reduction's neutral value (stats start there)
+
+
+@wp.func
+def relax_sphere(
+    i: int,
     mesh: wp.uint64,
     x: wp.array(dtype=wp.vec3),
     r: wp.array(dtype=float),
@@ -195,34 +199,18 @@ def relax_step(
     bad_protrusion: float,
     vel: wp.array(dtype=wp.vec3),
     x_out: wp.array(dtype=wp.vec3),
-    stats: wp.array(dtype=float),
-    base: int,
-    gate: wp.array(dtype=wp.int32),
 ):
-    """One Jacobi sweep (see the module docstring) over the candidate lists
-    ``nbr[off[i] : off[i] + cnt[i]]`` built at ``x_ref``. ``scale`` = ``1 + p``,
-    ``margin`` [length] the slack of the wall-distance cache, ``vel`` the previous
-    displacements (updated). Reduced into ``stats`` (set to -1e30 before the launch):
-    ``stats[0]``, the largest distance a sphere has moved since the build (the lists
-    hold every contact while it is below half the skin); ``stats[1]``, the deepest
-    unpadded overlap of the positions read, ``max (r_i + r_j - |x_i - x_j|) /
-    min(r_i, r_j)`` over the pairs in contact at the padded radii (every pair that
-    overlaps, while the lists are fresh; the value is < 0 where nothing touches);
-    ``stats[2]``, the deepest protrusion ``(r_i - s(x_i)) / r_i`` among the spheres the
-    wall cache cannot clear (the others lie at least ``a_i + margin`` inside). ``base``: the
-    first sphere of the launch (CPU threads sweep ranges of spheres, each into its own
-    ``stats``; a sphere's update reads only the previous positions, so the result does not
-    depend on the split). ``gate[0] != 0``: the sweeps of this batch have stopped
-    (:func:`sweep_end`), and the sweep does nothing."""
-    if gate[0] != 0:
-        return
-    i = wp.tid() + base
+    """Sphere ``i``'s move in a sweep (see :func:`relax_step`): writes its new position,
+    displacement and wall cache; returns (its distance from the list's build position, its
+    deepest overlap in contact or ``NONE``, its protrusion or ``NONE``, 1 if it is over a
+    bound else 0), the values the sweep reduces."""
     xi = x[i]
     ri = r[i]
     ai = scale * ri
     ai3 = ai * ai * ai
     dx = wp.vec3(0.0, 0.0, 0.0)
     worst = float(-1.0)
+    pr = float(NONE)
     bad = bool(False)
     start = off[i]
     for k in range(start, start + cnt[i]):
@@ -267,10 +255,8 @@ def relax_step(
         if s < ai:
             dx += (ai - s) * nw
         if s < ri:
-            p = (ri - s) / ri
-            if p > stats[2]:  # a plain read first: most threads skip the atomic
-                wp.atomic_max(stats, 2, p)
-            if p > bad_protrusion:
+            pr = (ri - s) / ri
+            if pr > bad_protrusion:
                 bad = True
     # heavy-ball momentum, dropped where it opposes the current push
     step = omega * dx
@@ -280,13 +266,116 @@ def relax_step(
     vel[i] = step
     xn = xi + step
     x_out[i] = xn
-    moved_ref = wp.length(xn - x_ref[i])
-    if moved_ref > stats[0]:
-        wp.atomic_max(stats, 0, moved_ref)
-    if worst > -1.0 and worst > stats[1]:
-        wp.atomic_max(stats, 1, worst)
+    if worst <= -1.0:
+        worst = NONE  # (no pair in contact)
+    over = float(0.0)
     if bad or worst > bad_overlap:
-        wp.atomic_add(stats, 3, 1.0)
+        over = 1.0
+    return wp.vec4(wp.length(xn - x_ref[i]), worst, pr, over)
+
+
+@wp.func
+def reduce_into(stats: wp.array(dtype=float), q: wp.vec4):
+    # a plain read first: most threads skip the atomic (a float atomic max is a CAS loop)
+    for k in range(3):
+        if q[k] > stats[k]:
+            wp.atomic_max(stats, k, q[k])
+    if q[3] > 0.0:
+        wp.atomic_add(stats, 3, q[3])
+
+
+@wp.kernel
+def relax_step(
+    mesh: wp.uint64,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=float),
+    off: wp.array(dtype=wp.int32),
+    cnt: wp.array(dtype=wp.int32),
+    nbr: wp.array(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3),
+    scale: float,
+    omega: float,
+    beta: float,
+    far: float,
+    margin: float,
+    wall_s: wp.array(dtype=float),
+    wall_x: wp.array(dtype=wp.vec3),
+    wall_n: wp.array(dtype=wp.vec3),
+    creep: float,
+    bad_overlap: float,
+    bad_protrusion: float,
+    vel: wp.array(dtype=wp.vec3),
+    x_out: wp.array(dtype=wp.vec3),
+    stats: wp.array(dtype=float),
+    base: int,
+    gate: wp.array(dtype=wp.int32),
+):
+    """One Jacobi sweep (see the module docstring) over the candidate lists
+    ``nbr[off[i] : off[i] + cnt[i]]`` built at ``x_ref``. ``scale`` = ``1 + p``,
+    ``margin`` [length] the slack of the wall-distance cache, ``vel`` the previous
+    displacements (updated). Reduced into ``stats`` (set to -1e30 before the launch):
+    ``stats[0]``, the largest distance a sphere has moved since the build (the lists
+    hold every contact while it is below half the skin); ``stats[1]``, the deepest
+    unpadded overlap of the positions read, ``max (r_i + r_j - |x_i - x_j|) /
+    min(r_i, r_j)`` over the pairs in contact at the padded radii (every pair that
+    overlaps, while the lists are fresh; the value is < 0 where nothing touches);
+    ``stats[2]``, the deepest protrusion ``(r_i - s(x_i)) / r_i`` among the spheres the
+    wall cache cannot clear (the others lie at least ``a_i + margin`` inside). ``base``: the
+    first sphere of the launch (CPU threads sweep ranges of spheres, each into its own
+    ``stats``; a sphere's update reads only the previous positions, so the result does not
+    depend on the split). ``gate[0] != 0``: the sweeps of this batch have stopped
+    (:func:`sweep_end`), and the sweep does nothing."""
+    if gate[0] != 0:
+        return
+    i = wp.tid() + base
+    reduce_into(stats, relax_sphere(i, mesh, x, r, off, cnt, nbr, x_ref, scale, omega, beta, far, margin, wall_s, wall_x, wall_n, creep, bad_overlap, bad_protrusion, vel, x_out))
+
+
+@wp.kernel
+def relax_step_blocks(
+    mesh: wp.uint64,
+    x: wp.array(dtype=wp.vec3),
+    r: wp.array(dtype=float),
+    off: wp.array(dtype=wp.int32),
+    cnt: wp.array(dtype=wp.int32),
+    nbr: wp.array(dtype=wp.int32),
+    x_ref: wp.array(dtype=wp.vec3),
+    scale: float,
+    omega: float,
+    beta: float,
+    far: float,
+    margin: float,
+    wall_s: wp.array(dtype=float),
+    wall_x: wp.array(dtype=wp.vec3),
+    wall_n: wp.array(dtype=wp.vec3),
+    creep: float,
+    bad_overlap: float,
+    bad_protrusion: float,
+    vel: wp.array(dtype=wp.vec3),
+    x_out: wp.array(dtype=wp.vec3),
+    stats: wp.array(dtype=float),
+    n: int,
+    gate: wp.array(dtype=wp.int32),
+):
+    """:func:`relax_step` over ``n`` spheres launched in blocks (``wp.launch_tiled``, one
+    thread per sphere): the four reductions are made over each block first (tile
+    reductions), so one thread per block, not per sphere, meets the atomics. On a GPU the
+    per-sphere float atomic max (a compare-and-swap loop on one address) made the 1e5
+    spheres' sweep wait on each other. Same result: maxima and a count of whole numbers
+    do not depend on the order."""
+    if gate[0] != 0:
+        return
+    blk, lane = wp.tid()
+    i = blk * wp.block_dim() + lane
+    q = wp.vec4(NONE, NONE, NONE, 0.0)
+    if i < n:
+        q = relax_sphere(i, mesh, x, r, off, cnt, nbr, x_ref, scale, omega, beta, far, margin, wall_s, wall_x, wall_n, creep, bad_overlap, bad_protrusion, vel, x_out)
+    m0 = wp.tile_max(wp.tile(q[0]))
+    m1 = wp.tile_max(wp.tile(q[1]))
+    m2 = wp.tile_max(wp.tile(q[2]))
+    c3 = wp.tile_sum(wp.tile(q[3]))
+    if lane == 0:
+        reduce_into(stats, wp.vec4(m0[0], m1[0], m2[0], c3[0]))
 
 
 @wp.kernel
@@ -360,8 +449,10 @@ def measure(
     p = (ri - s) / ri
     overlap[i] = worst
     protrusion[i] = p
-    wp.atomic_max(stats, 0, worst)
-    wp.atomic_max(stats, 1, p)
+    if worst > stats[0]:  # (a plain read first, as in relax_step)
+        wp.atomic_max(stats, 0, worst)
+    if p > stats[1]:
+        wp.atomic_max(stats, 1, p)
 
 
 @wp.kernel
