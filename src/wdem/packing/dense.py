@@ -100,8 +100,9 @@ _SKIN = (0.3, 1.0)
 _LIST_LIFE = (10, 40)
 # sweeps before a failed confirmation is tried again
 _RECHECK = 10
-# sweeps launched back to back on a GPU between two host reads (each read waits for the GPU)
-_BATCH = 50
+# sweeps launched back to back on a GPU between two host reads (each read waits for the GPU); the
+# jam rule's checks ask for DenseOptions.check_every (25) at a time
+_BATCH = 25
 # CUDA threads per block of a sweep (its reductions are made per block: kernels.relax_step_blocks)
 _BLOCK = 256
 # share of the spheres that may stay over 0.8 of the bounds when the sweeps stop (the clean-up removes
@@ -190,10 +191,10 @@ class _Relaxer:
         self.stats = wp.empty(4, dtype=float, device=dev)
         # CUDA: sweeps in batches launched without a host read each (kernels.sweep_end)
         self.batched = dev.is_cuda
-        self.gate = wp.zeros(2, dtype=wp.int32, device=dev)
-        self.open_gate = wp.zeros(2, dtype=wp.int32, device=dev)  # (always 0: the unbatched sweeps')
+        self.gate = wp.zeros(3, dtype=wp.int32, device=dev)
+        self.open_gate = wp.zeros(3, dtype=wp.int32, device=dev)  # (always 0: the unbatched sweeps')
         self.kept = wp.zeros(4, dtype=float, device=dev)
-        self.use_graphs = dev.is_cuda  # full batches replayed as captured graphs (_sweep_batched)
+        self.use_graphs = dev.is_cuda  # the batches replayed as captured graphs (_sweep_batched)
         self.block_reduce = dev.is_cuda  # the batched sweeps' reductions made per block first
         self._graphs = {}
         # the sweeps on CPU threads (wdem.simulation.threads.ThreadTeam): contiguous ranges of spheres
@@ -294,23 +295,26 @@ class _Relaxer:
     def _sweep_batched(self, scale, omega, beta, count, stop_overlap, stop_protrusion, allow, margin) -> bool:
         """:meth:`sweep` in batches of up to :data:`_BATCH` sweeps launched back to back, each
         followed by ``kernels.sweep_end``, which stops the batch on the device (at a list that
-        needs rebuilding, or at the sweep that meets the bounds); one host read per batch
-        instead of one per sweep. A full batch is captured once as a graph (per order of the two
-        position buffers and per set of lists) and replayed: a GPU sweep of 1e5 spheres takes
-        about 80 us, a Python launch of its kernels longer. The same sweeps and decisions as
-        the loop of :meth:`sweep`, so the same packing."""
+        needs rebuilding, at the sweep that meets the bounds, or after the sweeps asked for); one
+        host read per batch instead of one per sweep. A batch of :data:`_BATCH` sweeps is
+        captured once as a graph (per order of the two position buffers and per skin) and
+        replayed for every batch, its sweeps past the count asked for returning at once: on an
+        H200 a sweep of 1e5 spheres takes about 45 us of GPU time, a Python launch of its two
+        kernels longer. The same sweeps and decisions as the loop of :meth:`sweep`, so the same
+        packing."""
         left = count
         while left > 0:
             self._rebuild_if_stale(scale)
             batch = min(left, _BATCH)
-            self.gate.zero_()
+            # gate: [stop, sweeps done, sweeps allowed]; a graph always holds _BATCH sweeps, and
+            # those past the allowed count return at once (the callers ask for fewer: check_every)
+            self.gate.assign(np.array([0, 0, batch], dtype=np.int32))
             self.stats.assign(self._stats0)  # (then reset by each sweep_end)
             bufs = (self.x, self.x_next)
-            key = (id(self.x), self.skin, scale, omega, beta, margin, stop_overlap, stop_protrusion,
-                   allow, batch)
+            key = (id(self.x), self.skin, scale, omega, beta, margin, stop_overlap, stop_protrusion, allow)
 
-            def launch_batch():
-                for j in range(batch):
+            def launch_batch(sweeps):
+                for j in range(sweeps):
                     inputs = self._inputs(scale, omega, beta, margin, stop_overlap, stop_protrusion,
                                           bufs[j % 2], bufs[(j + 1) % 2])
                     if self.block_reduce:  # the reductions made per block first (one atomic per block)
@@ -325,22 +329,22 @@ class _Relaxer:
                                                      float(allow), self.gate, self.kept], device=self.device)
 
             graph = None
-            if self.use_graphs and batch == _BATCH:
+            if self.use_graphs:
                 graph = self._graphs.get(key)
                 if graph is None:
                     try:
                         with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
-                            launch_batch()
+                            launch_batch(_BATCH)
                         graph = self._graphs[key] = cap.graph
                     except RuntimeError as exc:  # e.g. a driver that cannot capture: launch directly
                         log.warning("dense packing: graph capture failed (%s); sweeping without graphs", exc)
                         self.use_graphs = False
-                        self.gate.zero_()  # (nothing ran)
+                        self.gate.assign(np.array([0, 0, batch], dtype=np.int32))  # (nothing ran)
                         self.stats.assign(self._stats0)
             if graph is not None:
                 wp.capture_launch(graph)
             else:
-                launch_batch()
+                launch_batch(batch)
             gate = self.gate.numpy()
             drift, ov, pr, bad = (float(v) for v in self.kept.numpy())
             done = int(gate[1])  # the sweeps that ran

@@ -386,7 +386,8 @@ def sweep_end(stats: wp.array(dtype=float), half_skin: float, stop_overlap: floa
     (``gate[0]``) at the sweep whose read positions meet the bounds (2: ``stats[1] <=
     stop_overlap`` and ``stats[2] <= stop_protrusion``, or at most ``allow`` spheres over them)
     or after a sweep that left a sphere more than ``half_skin`` from its list's build (1:
-    the lists must be rebuilt). The sweeps after a stop return at once. ``stats`` is reset for
+    the lists must be rebuilt), or after ``gate[2]`` sweeps (3: a graph of more sweeps than
+    asked for). The sweeps after a stop return at once. ``stats`` is reset for
     the next sweep (so that a batch can be replayed as one captured graph)."""
     if gate[0] != 0:
         return
@@ -397,6 +398,8 @@ def sweep_end(stats: wp.array(dtype=float), half_skin: float, stop_overlap: floa
         gate[0] = 2
     elif stats[0] > half_skin:
         gate[0] = 1
+    elif gate[1] >= gate[2]:
+        gate[0] = 3
     # the next sweep's reductions start afresh
     for k in range(3):
         stats[k] = -1.0e30
