@@ -581,8 +581,9 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         return rec
 
     def contacts_kernel(mode: int, loop: bool = False, stream: bool = False):
-        # loop (CPU): one task walks the near list (launched with dim 1); otherwise one thread per
-        # slot of it. Warp copies a CPU kernel's argument block for every task, about 36 ns here,
+        # loop (CPU): one task walks the near list (launched with dim 1); otherwise ``parts``
+        # threads stride over it (CUDA: WallSystem.cuda_threads; the contact network's gathers: one
+        # thread per sphere, parts = N). Warp copies a CPU kernel's argument block for every task, about 36 ns here,
         # which a launch over all N spheres paid for every sphere away from the walls.
         # stream (CPU, mode 0): the task walks share ``part`` of ``parts`` of the near list and
         # writes the wall reactions as items (vertex entry, or -1 - couple entry; value) into each sphere's region
