@@ -27,6 +27,7 @@ Small runs on a CPU check the script (``--side 20 --steps 2000 --chunk 500``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -154,7 +155,15 @@ def profile_steps(sim, steps: int = 20) -> dict:
     return out
 
 
+def with_scheme(scene, scheme: str | None):
+    """The scene with its contact law's onset scheme set (None: the default)."""
+    if scheme:
+        scene.contact = dataclasses.replace(scene.contact, scheme=scheme)
+    return scene
+
+
 def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None) -> dict:
+    scene = with_scheme(scene, args.scheme)
     sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off", skin=skin)
     sim.step(200)  # compilation, first builds, graph capture
     wp.synchronize_device(sim.device)
@@ -199,8 +208,8 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
 
 
 def settled_rate(x, rad, box, v, w, args) -> float:
-    sim = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr).build(device=args.device,
-                                                                                                dt=1e-5)
+    scene = with_scheme(bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr), args.scheme)
+    sim = scene.build(device=args.device, dt=1e-5)
     sim.step(200)
     wp.synchronize_device(sim.device)
     t = time.perf_counter()
@@ -222,6 +231,8 @@ def main(argv=None) -> list:
     ap.add_argument("--orifice", type=float, default=0.3, help="hopper orifice side / box side")
     ap.add_argument("--omega", type=float, default=1.5, help="drum angular velocity [rad/s]")
     ap.add_argument("--fricr", type=float, default=0.01)
+    ap.add_argument("--scheme", default=None, choices=["resolved", "plain"],
+                    help="the contact law's onset scheme in every scene, the settled bed's too (default: wdem's)")
     ap.add_argument("--bed-cache", default=None, help="an .npz for the settled bed (as throughput.py)")
     ap.add_argument("--skin", type=float, nargs="+", default=[0.0],
                     help="neighbour-list skins to run, in median radii (0: wdem's default, 0.2)")
@@ -245,7 +256,7 @@ def main(argv=None) -> list:
             o = wdem.spatial_order(xd, cell=2.0 * float(rd.max()))
             scene = drum_scene(xd[o], rd[o], r_drum, args.omega, args.fricr)
         res = timed_run(scene, args, sort_every, case, skin * float(np.median(rad)) if skin > 0 else None)
-        res.update(settled_rate=ref, device_name=wp.get_device(args.device).name,
+        res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
         print(f"{case} N={res['n']} sort_every={sort_every} skin={res['skin']:.3g}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
