@@ -522,3 +522,48 @@ def test_a_turning_drum_triggers_list_builds_by_its_own_motion():
     builds = sim.stats().list_builds - 1
     assert abs(builds - expected) <= 1.5, (builds, expected)
     assert np.array_equal(sim.velocities(), np.zeros((2, 3)))
+
+
+def test_the_cuda_launch_of_the_wall_kernel_matches_the_near_list_loop():
+    # On CUDA a few threads per multiprocessor stride over the spheres near a wall (WallSystem.
+    # cuda_threads); here that launch runs on the CPU with 3 threads over a near list of dozens, so
+    # each thread takes several spheres. Every sphere's own wall force, torque, history and recorded
+    # force come from the same function with the same inputs as in the CPU's one-task loop:
+    # bitwise equal. The wall's vertex reactions are float sums in another order: 1e-5 relative
+    # (float32 sums of a few hundred terms, as in the action-reaction test above).
+    import warp as wp
+
+    pytest.importorskip("trimesh")
+    sim = drum_scene(n_side=6).build(device="cpu", record_wall_forces=True)
+    sim.run(0.2)
+    W = sim.walls
+    near = int(W.near_count.numpy()[0])
+    assert near >= 12  # (at least 4 spheres per thread)
+    src = sim.state
+    hist0 = wp.clone(W.hist)
+    outputs = (sim.context.forces, sim.context.torques, W.hist, W.rec_f, W.rec_t, W.vert_force, W.couples)
+
+    def run(launch):
+        W.hist.assign(hist0)
+        sim.context.forces.zero_()
+        sim.context.torques.zero_()
+        launch()
+        return [a.numpy().copy() for a in outputs]
+
+    loop = run(lambda: W.accumulate(src))
+    streamed = W.streamed
+    W.streamed = False  # (the strided kernel adds its reactions directly: nothing to sum from a stream)
+    try:
+        def cuda_shape():
+            W.accumulate_head(src)
+            W._launch_contacts(src, W.kernels.contacts, 3, 0, 3)
+            W.accumulate_tail(src)
+
+        strided = run(cuda_shape)
+    finally:
+        W.streamed = streamed
+    assert np.abs(loop[0]).max() > 0.0  # the drum carries the spheres
+    for a, b in zip(loop[:5], strided[:5]):
+        assert np.array_equal(a, b)
+    for a, b in zip(loop[5:], strided[5:]):
+        np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
