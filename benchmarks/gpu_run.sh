@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The GPU runs recorded in benchmarks/RESULTS.md, in one go (about 5-8 minutes on an H100).
 # Run from the project root on a CUDA host with warp-lang importable (pytest optional);
-# results go to ${OUT:-out}/. Options (environment): SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N),
+# results go to ${OUT:-out}/. Options (environment): SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N), PACK_SHAPE,
 # PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1,
 # NEWTON=1 (the wdem-Newton coupling's cost, 1e5 spheres on a 1e4-vertex cloth), ANALYSIS=1
 # (sim.contacts() and coarse graining on a 1M bed), HEALTH=1 (the health checks' cost, 1M bed), COST=1
@@ -21,21 +21,18 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   SIDES="" COST=1 bash benchmarks/gpu_run.sh                 # on an H100, FIRST: the CUDA tests (the folded 12 B
-#                                                               # history record, new and never run on a GPU) and the
-#                                                               # resolved scheme's cost against the plain one (aim:
-#                                                               # <= 5%; 1.21x with the 16 B record); OLD=<tree before
-#                                                               # the fold> for the A/B on the same bed
-#   SIDES="" PACK=1 bash benchmarks/gpu_run.sh                 # the dense packer with its sweep batches replayed as
-#                                                               # graphs, against 3d29fc4's (RESULTS_packing.md aim:
-#                                                               # no slower); on a host without git, first here:
+#   SIDES="" PACK=1 PACK_SHAPE=cylinder bash benchmarks/gpu_run.sh  # on an H100: the 1e5 cylinder's dense packing
+#                                                               # against 3d29fc4's (timed on an H200 only; the torus
+#                                                               # was timed on both); on a host without git, first here:
 #                                                               # python -c "import sys; sys.path.insert(0, 'benchmarks');
 #                                                               #   import packing; packing.load_baseline('3d29fc4', 'base')"
 #                                                               # and PACK_BASE=base there
-#   SIDES="" FLOWING=1 FLOW_SORT=0 bash benchmarks/gpu_run.sh  # the 1M drum since moving walls cache one skin farther
-#                                                               # and rebuild at 1.5 skins (0.47 of settled before)
-#   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh      # on an H100: both schemes' 1M rate (the 4e9 aim, and
-#                                                               # the resolved scheme's cost against the plain one)
+#   SIDES="" FLOWING=1 FLOW_SORT=0 FLOW_CASES=drum bash benchmarks/gpu_run.sh  # with a step-kernel change aimed at
+#                                                               # flowing beds (the drum's step kernel is 1.65x the
+#                                                               # settled bed's at t = 0.3 s, with either onset scheme)
+# (Measured on 2026-12-24 (later) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (later)": the CUDA tests with
+# the folded record, COST, the 1M rate of both schemes, OLD (the tree before the fold), FLOWING with both sort
+# settings and both onset schemes, PACK (torus on both cards, cylinder on the H200).
 # (Measured on 2026-12-24 on an H200, RESULTS.md: FLOWING (the drum with cached moving-wall candidates), NEWTON.
 # Measured on 2026-12-21, RESULTS.md: the 1M rate of both schemes, COST, HEALTH, ANALYSIS, BATCH, OLD, PACK,
 # 9M spheres: throughput.py --side 100 --tile 3.)
@@ -100,7 +97,8 @@ if [ -n "${PACK:-}" ]; then
   timeout 240 python3 benchmarks/packing.py --device cuda:0 --json "$out/packing.jsonl" 2>&1 | tail -3
   # the dense packer against 3d29fc4's, alternating (PACK_BASE: a folder holding its code, see above)
   timeout 240 python3 benchmarks/packing.py --device cuda:0 --methods dense --baseline 3d29fc4 \
-    ${PACK_BASE:+--baseline-dir $PACK_BASE} --repeat 2 --json "$out/packing.jsonl" 2>&1 | tail -4
+    --shape ${PACK_SHAPE:-torus} ${PACK_BASE:+--baseline-dir $PACK_BASE} --repeat 2 --json "$out/packing.jsonl" 2>&1 \
+    | tail -4
 fi
 if [ -n "${NAIVE:-}" ]; then
   (cd benchmarks && timeout 300 python3 naive_warp.py --device cuda:0 --side 100 --settle 1.3333 --steps 200 --repeat 2 --json "$out/naive.jsonl" 2>&1 | tail -1)
