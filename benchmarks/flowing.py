@@ -11,7 +11,9 @@ spatial order they were listed in. Here the same spheres, law and step flow:
   planes go on down to a floor plane one box height lower);
 - **drum**: a horizontal drum (a trimesh cylinder, radius from SIDE^3 at 40% fill, length half
   the radius) filled on a jittered lattice, turning at ``--omega`` from the start: the fill
-  falls, then cascades.
+  falls, then cascades;
+- **mesh-floor**, **idle-wall** (diagnostics): the settled bed on a mesh floor without a hole
+  (walls in contact, no flow), or with a mesh wall far below it (the wall path's own cost).
 
 Each flowing case runs ``--steps`` steps for every ``--sort-every`` value (0: never re-sort) from
 the same start, listed in Z-order. Every ``--chunk`` steps it records the simulated time, the rate
@@ -61,6 +63,12 @@ def holed_floor(box: float, hole: float):
     return verts, np.array(faces)
 
 
+def full_floor(box: float, z: float = 0.0):
+    """A square floor [0, box]^2 at height ``z``: (vertices, faces) of two triangles."""
+    verts = np.array([(0.0, 0.0, z), (box, 0.0, z), (box, box, z), (0.0, box, z)])
+    return verts, np.array([(0, 1, 2), (0, 2, 3)])
+
+
 def hopper_scene(x, rad, v, w, box: float, orifice: float, fricr: float) -> wdem.Scene:
     mat = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU)
     scene = wdem.Scene(gravity=(0.0, 0.0, -9.81), contact=contact_law(fricr))
@@ -70,8 +78,8 @@ def hopper_scene(x, rad, v, w, box: float, orifice: float, fricr: float) -> wdem
     scene.add_plane((0, 0, 0), (0, 1, 0))
     scene.add_plane((0, box, 0), (0, -1, 0))
     scene.add_plane((0, 0, -box), (0, 0, 1))  # the bin's floor
-    scene.add_mesh(holed_floor(box, orifice * box), coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.215),
-                   name="floor")
+    floor = holed_floor(box, orifice * box) if orifice > 0 else full_floor(box)
+    scene.add_mesh(floor, coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.215), name="floor")
     return scene
 
 
@@ -222,7 +230,10 @@ def main(argv=None) -> list:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--side", type=int, default=20, help="SIDE^3 spheres in the bed and the drum")
-    ap.add_argument("--case", nargs="+", default=["hopper", "drum"], choices=["hopper", "drum"])
+    ap.add_argument("--case", nargs="+", default=["hopper", "drum"],
+                    choices=["hopper", "drum", "mesh-floor", "idle-wall"],
+                    help="mesh-floor, idle-wall: the settled bed on a mesh floor, or with a mesh wall far away "
+                         "(what walls cost without flow)")
     ap.add_argument("--steps", type=int, default=2000, help="steps of each flowing run (dt = 1e-5 s)")
     ap.add_argument("--chunk", type=int, default=500, help="steps per rate sample")
     ap.add_argument("--probe", type=int, default=4, help="chunks between locality probes (0: none)")
@@ -251,6 +262,12 @@ def main(argv=None) -> list:
     for case, sort_every, skin in runs:
         if case == "hopper":
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
+        elif case == "mesh-floor":  # the settled bed on a mesh floor without a hole: walls at work, no flow
+            scene = hopper_scene(x, rad, v, w, box, 0.0, args.fricr)
+        elif case == "idle-wall":  # the settled bed with a mesh wall far below it: the wall path's own cost
+            scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr)
+            scene.add_mesh(full_floor(box, z=-box), coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.215),
+                           name="idle")
         else:
             xd, rd, r_drum = drum_fill(len(x))
             o = wdem.spatial_order(xd, cell=2.0 * float(rd.max()))

@@ -27,6 +27,13 @@
 #                                                               # python -c "import sys; sys.path.insert(0, 'benchmarks');
 #                                                               #   import packing; packing.load_baseline('3d29fc4', 'base')"
 #                                                               # and PACK_BASE=base there
+#   SIDES="" FLOWING=1 FLOW_SORT=0 FLOW_STEPS=10000 FLOW_CASES="idle-wall mesh-floor hopper" bash benchmarks/gpu_run.sh
+#                                                               # FIRST: where the 1M hopper's step kernel loses 1.6x
+#                                                               # against the settled bed's (0.47 against ~0.29 ms on
+#                                                               # an H100): the bed with an idle mesh far away (the
+#                                                               # wall path's own cost), the bed on a mesh floor (walls
+#                                                               # at work, no flow), the hopper; on the CPU the three
+#                                                               # run at 0.99, 0.95, 0.93 of the settled bed
 #   SIDES="" FLOWING=1 FLOW_SORT=0 FLOW_CASES=drum bash benchmarks/gpu_run.sh  # with a step-kernel change aimed at
 #                                                               # flowing beds (the drum's step kernel is 1.65x the
 #                                                               # settled bed's at t = 0.3 s, with either onset scheme)
