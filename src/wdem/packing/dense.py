@@ -288,9 +288,13 @@ class _Relaxer:
             self.built_at = self.sweeps
 
     def _inputs(self, scale, omega, beta, margin, stop_overlap, stop_protrusion, x, x_out) -> list:
-        return [self.surface.mesh.id, x, self.r, self.off, self.cnt, self.nbr, self.x_ref, scale, omega, beta,
-                self.surface.far, margin, self.wall_s, self.wall_x, self.wall_n, _CREEP, stop_overlap,
-                stop_protrusion, self.vel, x_out]
+        a = kernels.Sweep()
+        a.mesh, a.x, a.r, a.off, a.cnt, a.nbr, a.x_ref = self.surface.mesh.id, x, self.r, self.off, self.cnt, self.nbr, \
+            self.x_ref
+        a.scale, a.omega, a.beta, a.far, a.margin, a.creep = scale, omega, beta, self.surface.far, margin, _CREEP
+        a.wall_s, a.wall_x, a.wall_n, a.vel, a.x_out = self.wall_s, self.wall_x, self.wall_n, self.vel, x_out
+        a.bad_overlap, a.bad_protrusion = stop_overlap, stop_protrusion
+        return [a]
 
     def _sweep_batched(self, scale, omega, beta, count, stop_overlap, stop_protrusion, allow, margin) -> bool:
         """:meth:`sweep` in batches of up to :data:`_BATCH` sweeps launched back to back, each

@@ -176,34 +176,47 @@ def fill_neighbors(
 NONE = wp.constant(-1.0e30)  # a reduction's neutral value (stats start there)
 
 
+@wp.struct
+class Sweep:
+    """The inputs of a relaxation sweep (:func:`relax_step`): the mesh, the positions read
+    (``x``) and written (``x_out``), radii, the candidate rows ``nbr[off[i] : off[i] + cnt[i]]``
+    built at ``x_ref``, ``scale`` = ``1 + p``, the step ``omega`` and momentum ``beta``, the far
+    query distance and the wall cache's slack ``margin`` [length], the cache itself (``wall_s``,
+    ``wall_x``, ``wall_n``), the tangent-plane ``creep`` share, the bounds a sphere is counted
+    over (``bad_overlap``, ``bad_protrusion``) and the previous displacements ``vel``."""
+
+    mesh: wp.uint64
+    x: wp.array(dtype=wp.vec3)
+    r: wp.array(dtype=float)
+    off: wp.array(dtype=wp.int32)
+    cnt: wp.array(dtype=wp.int32)
+    nbr: wp.array(dtype=wp.int32)
+    x_ref: wp.array(dtype=wp.vec3)
+    scale: float
+    omega: float
+    beta: float
+    far: float
+    margin: float
+    wall_s: wp.array(dtype=float)
+    wall_x: wp.array(dtype=wp.vec3)
+    wall_n: wp.array(dtype=wp.vec3)
+    creep: float
+    bad_overlap: float
+    bad_protrusion: float
+    vel: wp.array(dtype=wp.vec3)
+    x_out: wp.array(dtype=wp.vec3)
+
+
 @wp.func
-def relax_sphere(
-    i: int,
-    mesh: wp.uint64,
-    x: wp.array(dtype=wp.vec3),
-    r: wp.array(dtype=float),
-    off: wp.array(dtype=wp.int32),
-    cnt: wp.array(dtype=wp.int32),
-    nbr: wp.array(dtype=wp.int32),
-    x_ref: wp.array(dtype=wp.vec3),
-    scale: float,
-    omega: float,
-    beta: float,
-    far: float,
-    margin: float,
-    wall_s: wp.array(dtype=float),
-    wall_x: wp.array(dtype=wp.vec3),
-    wall_n: wp.array(dtype=wp.vec3),
-    creep: float,
-    bad_overlap: float,
-    bad_protrusion: float,
-    vel: wp.array(dtype=wp.vec3),
-    x_out: wp.array(dtype=wp.vec3),
-):
+def relax_sphere(i: int, a: Sweep):
     """Sphere ``i``'s move in a sweep (see :func:`relax_step`): writes its new position,
     displacement and wall cache; returns (its distance from the list's build position, its
     deepest overlap in contact or ``NONE``, its protrusion or ``NONE``, 1 if it is over a
     bound else 0), the values the sweep reduces."""
+    x, r, off, cnt, nbr, x_ref, vel, x_out = a.x, a.r, a.off, a.cnt, a.nbr, a.x_ref, a.vel, a.x_out
+    wall_s, wall_x, wall_n, mesh = a.wall_s, a.wall_x, a.wall_n, a.mesh
+    scale, omega, beta, far, margin, creep = a.scale, a.omega, a.beta, a.far, a.margin, a.creep
+    bad_overlap, bad_protrusion = a.bad_overlap, a.bad_protrusion
     xi = x[i]
     ri = r[i]
     ai = scale * ri
@@ -286,34 +299,13 @@ def reduce_into(stats: wp.array(dtype=float), q: wp.vec4):
 
 @wp.kernel
 def relax_step(
-    mesh: wp.uint64,
-    x: wp.array(dtype=wp.vec3),
-    r: wp.array(dtype=float),
-    off: wp.array(dtype=wp.int32),
-    cnt: wp.array(dtype=wp.int32),
-    nbr: wp.array(dtype=wp.int32),
-    x_ref: wp.array(dtype=wp.vec3),
-    scale: float,
-    omega: float,
-    beta: float,
-    far: float,
-    margin: float,
-    wall_s: wp.array(dtype=float),
-    wall_x: wp.array(dtype=wp.vec3),
-    wall_n: wp.array(dtype=wp.vec3),
-    creep: float,
-    bad_overlap: float,
-    bad_protrusion: float,
-    vel: wp.array(dtype=wp.vec3),
-    x_out: wp.array(dtype=wp.vec3),
+    a: Sweep,
     stats: wp.array(dtype=float),
     base: int,
     gate: wp.array(dtype=wp.int32),
 ):
-    """One Jacobi sweep (see the module docstring) over the candidate lists
-    ``nbr[off[i] : off[i] + cnt[i]]`` built at ``x_ref``. ``scale`` = ``1 + p``,
-    ``margin`` [length] the slack of the wall-distance cache, ``vel`` the previous
-    displacements (updated). Reduced into ``stats`` (set to -1e30 before the launch):
+    """One Jacobi sweep (see the module docstring) with the inputs ``a`` (:class:`Sweep`),
+    the displacements ``a.vel`` updated. Reduced into ``stats`` (set to -1e30 before the launch):
     ``stats[0]``, the largest distance a sphere has moved since the build (the lists
     hold every contact while it is below half the skin); ``stats[1]``, the deepest
     unpadded overlap of the positions read, ``max (r_i + r_j - |x_i - x_j|) /
@@ -328,31 +320,12 @@ def relax_step(
     if gate[0] != 0:
         return
     i = wp.tid() + base
-    reduce_into(stats, relax_sphere(i, mesh, x, r, off, cnt, nbr, x_ref, scale, omega, beta, far, margin, wall_s, wall_x, wall_n, creep, bad_overlap, bad_protrusion, vel, x_out))
+    reduce_into(stats, relax_sphere(i, a))
 
 
 @wp.kernel
 def relax_step_blocks(
-    mesh: wp.uint64,
-    x: wp.array(dtype=wp.vec3),
-    r: wp.array(dtype=float),
-    off: wp.array(dtype=wp.int32),
-    cnt: wp.array(dtype=wp.int32),
-    nbr: wp.array(dtype=wp.int32),
-    x_ref: wp.array(dtype=wp.vec3),
-    scale: float,
-    omega: float,
-    beta: float,
-    far: float,
-    margin: float,
-    wall_s: wp.array(dtype=float),
-    wall_x: wp.array(dtype=wp.vec3),
-    wall_n: wp.array(dtype=wp.vec3),
-    creep: float,
-    bad_overlap: float,
-    bad_protrusion: float,
-    vel: wp.array(dtype=wp.vec3),
-    x_out: wp.array(dtype=wp.vec3),
+    a: Sweep,
     stats: wp.array(dtype=float),
     n: int,
     gate: wp.array(dtype=wp.int32),
@@ -369,7 +342,7 @@ def relax_step_blocks(
     i = blk * wp.block_dim() + lane
     q = wp.vec4(NONE, NONE, NONE, 0.0)
     if i < n:
-        q = relax_sphere(i, mesh, x, r, off, cnt, nbr, x_ref, scale, omega, beta, far, margin, wall_s, wall_x, wall_n, creep, bad_overlap, bad_protrusion, vel, x_out)
+        q = relax_sphere(i, a)
     m0 = wp.tile_max(wp.tile(q[0]))
     m1 = wp.tile_max(wp.tile(q[1]))
     m2 = wp.tile_max(wp.tile(q[2]))
