@@ -583,8 +583,8 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
     def contacts_kernel(mode: int, loop: bool = False, stream: bool = False):
         # loop (CPU): one task walks the near list (launched with dim 1); otherwise ``parts``
         # threads stride over it (CUDA: WallSystem.cuda_threads; the contact network's gathers: one
-        # thread per sphere, parts = N). Warp copies a CPU kernel's argument block for every task, about 36 ns here,
-        # which a launch over all N spheres paid for every sphere away from the walls.
+        # thread per sphere, parts = N). Warp copies a CPU kernel's argument block for every task,
+        # about 36 ns here, which a launch over all N spheres paid for every sphere away from the walls.
         # stream (CPU, mode 0): the task walks share ``part`` of ``parts`` of the near list and
         # writes the wall reactions as items (vertex entry, or -1 - couple entry; value) into each sphere's region
         # of the stream, which sum_stream adds up in the near list's order afterwards: the CPU
@@ -928,8 +928,9 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                                     sel_parts, sel_ids, extra, near_list, near_count, code0, counts, first, records,
                                     s_idx, s_val, s_cnt)
             else:
-                # CUDA: ``parts`` threads stride over the near list (launched with dim = parts, far
-                # fewer than the spheres: a launch over all N spent its time in blocks that exit)
+                # CUDA: ``parts`` threads stride over the near list (launched with dim = parts). With
+                # it the 1M drum's wall kernel took 0.046 ms per step on an H100 where one thread
+                # per sphere, each calling sphere_contacts once, took 0.22 ms (benchmarks/RESULTS.md)
                 t_id = wp.tid()
                 hi = near_count[0]
                 while t_id < hi:

@@ -89,8 +89,8 @@ class WallSystem(Feature):
                          and not any(getattr(w, "deformable", False) for w in self.meshes))
         self._host_motion = []  # walls with a Python callable: (index, motion)
         self.block_dim = 256  # CUDA threads per block of the contact kernel (silo.py --wall-block-dim)
-        # CUDA threads of the contact kernel, striding over the near list (a few per SM: the spheres
-        # near a wall are a few % of a large scene, and a launch over all of them idled in exits)
+        # CUDA threads of the contact kernel, striding over the near list (a few per multiprocessor:
+        # the spheres near a wall are a few % of a large scene)
         self.cuda_threads = min(n, self.CUDA_THREADS_PER_SM * max(1, getattr(dev, "sm_count", 1) or 1)) or 1
         with wp.ScopedDevice(dev):
             # meshes in their rest frame (rigid motion is applied to the spheres' query points)

@@ -49,8 +49,9 @@ Wall-distance cache
 
 Reductions
     The sweep reports, with one atomic per quantity and a plain read first so that most
-    threads skip it (on a GPU reduced over each block of threads first), the largest drift since the list build, the deepest overlap and
-    protrusion of the positions it read, and the count of spheres over given bounds.
+    threads skip it (on a GPU reduced over each block of threads first), the largest drift
+    since the list build, the deepest overlap and protrusion of the positions it read, and
+    the count of spheres over given bounds.
 """
 
 from __future__ import annotations
