@@ -371,3 +371,86 @@ def test_wdem_cpu_threads_caps_the_default(monkeypatch):
         available_cores()
     monkeypatch.delenv("WDEM_CPU_THREADS")
     assert available_cores() >= 1
+
+
+def _adaptive_team(monkeypatch, window=6, backoff=10):
+    from wdem.simulation.threads import ThreadTeam
+
+    monkeypatch.setattr(ThreadTeam, "WINDOW", window)
+    monkeypatch.setattr(ThreadTeam, "BACKOFF", backoff)
+    return ThreadTeam(2, adaptive=True)
+
+
+def test_an_adaptive_team_runs_alone_while_its_worker_is_held_up(monkeypatch):
+    # A worker that the host does not schedule (simulated: a share that sleeps 3 ms whenever it
+    # runs off the caller's thread) makes every phase wait for it; run on the caller alone the
+    # phase takes microseconds. After its warm-up window, one window alone and one more on the team,
+    # the team gives way; the shares still all run, in phase order; after the back-off it tries the
+    # team again, stops that trial early (clearly slower) and runs alone twice as long
+    import threading
+    import time
+
+    team = _adaptive_team(monkeypatch)
+    main = threading.get_ident()
+    log = []
+
+    def share(p, t):
+        def run():
+            if threading.get_ident() != main:
+                time.sleep(3e-3)
+            log.append((p, t))
+        return run
+
+    for _ in range(6 + 6 + 6):  # warm-up, the window alone, a window on the team
+        team.run([[share(p, t) for t in range(2)] for p in range(2)], timed=True)
+    assert team.solo
+    log.clear()
+    team.run([[share(p, t) for t in range(2)] for p in range(2)], timed=True)
+    assert log == [(0, 0), (0, 1), (1, 0), (1, 1)]  # alone: thread order within each phase
+    runs = team.team_runs
+    for _ in range(10 + 6):  # the back-off, then the team's trial
+        team.run([[share(p, t) for t in range(2)] for p in range(2)], timed=True)
+    assert team.solo and 0 < team.team_runs - runs < 6  # the trial stopped early
+    assert team._ctl["backoff"] == 20
+    team.close()
+
+
+def test_an_adaptive_team_keeps_its_threads_while_they_pay(monkeypatch):
+    # Shares that each take 2 ms of waiting (time.sleep releases the GIL, as a Warp launch does)
+    # run side by side on the team (about 2 ms a phase) and one after another alone (about 4 ms):
+    # the team stays. Untimed runs (list builds) follow the choice without counting
+    import time
+
+    team = _adaptive_team(monkeypatch)
+
+    def share():
+        time.sleep(2e-3)
+
+    for _ in range(6 + 6 + 6):
+        team.run([[share, share]], timed=True)
+        team.run([[share, share]])  # untimed
+    assert not team.solo and team.solo_runs == 6  # alone only in the window that measured it
+    team.close()
+
+
+def test_threads_none_steps_bitwise_alike_whichever_way_the_team_runs(monkeypatch):
+    # threads=None gives an adaptive team, which may run the passes on the caller alone (each
+    # phase's shares one after another); the shares write disjoint spheres, so the result is
+    # bitwise that of one thread however the runs alternate (a window alone every 10 steps here)
+    import wdem.simulation.threads as th
+
+    monkeypatch.setattr(th, "available_cores", lambda: 2)
+    monkeypatch.setattr(th.ThreadTeam, "WINDOW", 3)
+    monkeypatch.setattr(th.ThreadTeam, "RECHECK", 10)
+    monkeypatch.setattr(th.ThreadTeam, "BACKOFF", 4)
+    one = shaken_box(n_side=14, threads=1, checks="off")
+    auto = shaken_box(n_side=14, threads=None, checks="off")
+    named = shaken_box(n_side=14, threads=2, checks="off")
+    assert auto.threads == 2 and auto._team.adaptive and not named._team.adaptive
+    for sim in (one, auto, named):
+        sim.step(300)
+    assert one.stats().list_builds > 3
+    assert auto._team.solo_runs > 0 and auto._team.team_runs > 0  # both ways were taken
+    assert named._team.solo_runs == 0
+    assert_bitwise(state_of(one), state_of(auto))
+    assert_bitwise(state_of(one), state_of(named))

@@ -228,7 +228,9 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                 self._f_own = wp.zeros(n, dtype=V)
                 self._t_own = wp.zeros(n if self.rotational else 1, dtype=V)
                 self._ranges = split_ranges(n, self.threads)
-                self._team = ThreadTeam(self.threads)
+                # threads=None: the team may run the passes on one thread while that is faster (a host
+                # whose cores are busy with other work); a count the user names is kept
+                self._team = ThreadTeam(self.threads, adaptive=threads is None)
                 log.info("wdem: the CPU step runs on %d threads", self.threads)
             extent = estimate["position"]
             if self.pooled:

@@ -227,7 +227,7 @@ class PipelineMixin:
             wp.capture_launch(plan.forces[parity])
         else:
             self._launch_accumulate(src, plan.split)
-        self._team.run(plan.passes[parity])
+        self._team.run(plan.passes[parity], timed=True)
         if plan.tail:
             wp.capture_launch(plan.tail[parity])
         else:

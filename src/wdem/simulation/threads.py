@@ -52,6 +52,13 @@ on one thread and 3.4 + 0.9 ms on two; two threads run the bed 1.6-1.7x faster t
 so ``threads=None`` uses all cores only from :data:`MIN_SPHERES_PER_THREAD` spheres per thread.
 A list build costs about 50 ms on one thread and 30 ms on two at 27,000 spheres (every 100-250
 steps in a settled bed, every 25-50 in a flow).
+
+**A busy host.** When other work takes the cores, a hand-over waits for the descheduled partner's
+next time slice: with two busy processes on the 2-core VM, two threads ran the small column
+collapse 10-30 times slower than one in half of the runs (``benchmarks/contention.py``). So
+``threads=None`` makes the team adaptive (:meth:`ThreadTeam.run`): it times the step's passes and
+runs them on the calling thread alone (each phase's shares in thread order, the same bits) while
+the team is far slower, trying the team again now and then. A thread count the user names is kept.
 """
 
 from __future__ import annotations
@@ -59,6 +66,7 @@ from __future__ import annotations
 import _thread
 import contextlib
 import logging
+import math
 import os
 import sys
 import threading
@@ -169,11 +177,27 @@ class ThreadTeam:
 
     SPIN_S = 2e-3  # a waiting thread spins this long [s] before it parks on its lock
     SWITCH_S = 1e-4  # the interpreter's switch interval while stepping [s] (Python's default: 5e-3)
+    # adaptive teams (see run): timed runs per window, the team's runs between two measurements of the
+    # run alone, the first stretch alone after the team lost, and the margin of a switch
+    WINDOW = 100
+    RECHECK = 20000
+    BACKOFF = 2000
+    GIVE_WAY = 1.5  # the team gives way when its median run takes this many times the run alone
+    SOLO_GAIN = 0.95  # and comes back when a trial of it takes less than this share of the run alone
 
-    def __init__(self, threads: int) -> None:
+    def __init__(self, threads: int, adaptive: bool = False) -> None:
         if threads < 2:
             raise ValueError(f"ThreadTeam needs at least 2 threads, got {threads}")
         self.threads = int(threads)
+        self.adaptive = bool(adaptive)
+        self.solo = False  # the caller runs every share alone (an adaptive team's choice)
+        self.solo_runs = 0  # timed runs made alone so far (trials included)
+        self.team_runs = 0  # and on the team
+        self._solo_ref = None  # the median run alone [s], last measured
+        # runs: timed runs so far; trial: the window being timed; until: the runs alone before the team's
+        # next trial; recheck: the run at which the team's solo reference is measured again
+        self._ctl = {"runs": 0, "trial": None, "times": [], "backoff": self.BACKOFF, "until": 0,
+                     "recheck": self.RECHECK}
         self._start()
 
     def _start(self) -> None:
@@ -247,8 +271,95 @@ class ThreadTeam:
             if state["caller_parked"]:
                 ThreadTeam._hint(wake)
 
-    def run(self, phases: list) -> None:
-        """Run the phases on all threads (this thread is thread 0); returns when all are done."""
+    def run(self, phases: list, timed: bool = False) -> None:
+        """Run the phases on all threads (this thread is thread 0); returns when all are done.
+
+        An ``adaptive`` team may run them on this thread alone instead, each phase's shares one
+        after another in thread order (the same results: a phase's shares are independent). It
+        decides from the ``timed`` runs (the step's passes, one per step), in windows of
+        :attr:`WINDOW` runs: the median run alone is measured once after a warm-up (and again
+        every :attr:`RECHECK` runs); the team gives way when the median of a window of its runs
+        exceeds :attr:`GIVE_WAY` times that, and is tried again after :attr:`BACKOFF` runs alone
+        (doubling, up to 64 times, while a trial does not beat :attr:`SOLO_GAIN` times the run
+        alone; a window of the team ends early once it has taken twice its allowance in all). On a host whose other work takes the cores, a
+        thread that waits for a descheduled partner loses far more than the team gains (two
+        busy processes on a 2-core VM slowed two threads' small flows 30-fold)."""
+        if not (self.adaptive and timed):
+            if self.solo:
+                self._run_solo(phases)
+            else:
+                self._run_team(phases)
+            return
+        self._schedule()
+        c = self._ctl
+        trial = c["trial"]  # None, "solo" or "team": the kind of window being timed
+        alone = trial == "solo" or (trial is None and self.solo)
+        t = time.perf_counter()
+        if alone:
+            self.solo_runs += 1
+            self._run_solo(phases)
+        else:
+            self.team_runs += 1
+            self._run_team(phases)
+        c["times"].append(time.perf_counter() - t)
+        c["runs"] += 1
+        ref = self._solo_ref
+        if not alone and ref is not None and sum(c["times"]) > 2.0 * self.GIVE_WAY * self.WINDOW * ref:
+            # a window (or trial) of the team already took twice what it may in all: far slower than
+            # running alone (a descheduled partner), so decide now rather than after the window
+            self._decide(team=math.inf)
+        elif len(c["times"]) >= self.WINDOW:
+            m = sorted(c["times"])[len(c["times"]) // 2]
+            if trial == "solo" or (trial is None and self.solo):
+                self._solo_ref = m
+                if trial == "solo":
+                    self._decide(solo=m)
+            else:
+                self._decide(team=m)
+            c["times"] = []
+
+    def _decide(self, team: float | None = None, solo: float | None = None) -> None:
+        """The adaptive controller's step after a window of the team's runs (median ``team`` [s]) or
+        a trial alone (median ``solo``): see :meth:`run`."""
+        c = self._ctl
+        trial, c["trial"], c["times"] = c["trial"], None, []
+        was = self.solo
+        ref = self._solo_ref
+        if solo is not None or ref is None:
+            self.solo = False  # a measurement alone (or the warm-up) is followed by the team
+        elif trial == "team":  # a trial of the team while running alone: back only if clearly faster
+            self.solo = not team < self.SOLO_GAIN * ref
+            if self.solo:
+                c["backoff"] = min(64 * self.BACKOFF, 2 * c["backoff"])
+                c["until"] = c["runs"] + c["backoff"]
+        elif team > self.GIVE_WAY * ref:  # the team has become far slower than running alone
+            self.solo = True
+            c["backoff"] = self.BACKOFF
+            c["until"] = c["runs"] + c["backoff"]
+        if self.solo != was:
+            log.debug("wdem: the CPU step now runs %s (%.3g ms a step on the team, %.3g ms alone)",
+                      "on one thread" if self.solo else f"on {self.threads} threads", 1e3 * (team or math.nan),
+                      1e3 * ref if ref is not None else math.nan)
+
+    def _schedule(self) -> None:
+        """Start the next trial window when one is due (called before every timed run)."""
+        c = self._ctl
+        if c["trial"] is not None:
+            return
+        if c["runs"] == self.WINDOW or (not self.solo and c["runs"] >= c["recheck"]):
+            c["trial"] = "solo"  # (after the warm-up, and every RECHECK runs on the team)
+            c["recheck"] = c["runs"] + self.RECHECK
+            c["times"] = []
+        elif self.solo and c["runs"] >= c["until"]:
+            c["trial"] = "team"
+            c["times"] = []
+
+    def _run_solo(self, phases: list) -> None:
+        for phase in phases:
+            for task in phase:
+                task()
+
+    def _run_team(self, phases: list) -> None:
         if self._pid != os.getpid():
             self._start()  # this process was forked from the one that started the workers
         state = self._state
