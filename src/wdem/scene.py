@@ -572,9 +572,11 @@ class Scene:
             threads: CPU threads of the step (:mod:`wdem.simulation.threads`). None (default):
                 all cores the process may use (at most the environment variable
                 ``WDEM_CPU_THREADS`` when set), as far as the scene has 1250 spheres per thread
-                (smaller steps gain too little). The results are bitwise the same for any
-                count. Only for ``device="cpu"`` with the half list; a CUDA device runs one GPU
-                thread per sphere.
+                (smaller steps gain too little); while other work on the host makes the threads
+                wait for each other, the step runs on one of them (it times itself and tries the
+                threads again now and then). A count you name is kept. The results are bitwise
+                the same for any count. Only for ``device="cpu"`` with the half list; a CUDA
+                device runs one GPU thread per sphere.
             sort_every: re-sort the spheres into Z-order every ``sort_every`` steps (0, the
                 default: never), for memory locality in flowing scenes (hoppers, drums) where
                 neighbours drift apart in memory (:mod:`wdem.simulation.reorder`). Histories
