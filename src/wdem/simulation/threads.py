@@ -281,9 +281,10 @@ class ThreadTeam:
         every :attr:`RECHECK` runs); the team gives way when the median of a window of its runs
         exceeds :attr:`GIVE_WAY` times that, and is tried again after :attr:`BACKOFF` runs alone
         (doubling, up to 64 times, while a trial does not beat :attr:`SOLO_GAIN` times the run
-        alone; a window of the team ends early once it has taken twice its allowance in all). On a host whose other work takes the cores, a
-        thread that waits for a descheduled partner loses far more than the team gains (two
-        busy processes on a 2-core VM slowed two threads' small flows 30-fold)."""
+        alone; a window of the team ends early once it has taken twice its allowance in all).
+        On a host whose other work takes the cores, a thread that waits for a descheduled
+        partner loses far more than the team gains (two busy processes on a 2-core VM slowed
+        two threads' small flows 10-30-fold)."""
         if not (self.adaptive and timed):
             if self.solo:
                 self._run_solo(phases)
