@@ -170,6 +170,15 @@ def with_scheme(scene, scheme: str | None):
     return scene
 
 
+def kernel_props(sim) -> dict:
+    """The step kernel's registers and local memory per thread and its block size (CUDA; else {})."""
+    if not sim.device.is_cuda or not hasattr(wp, "get_cuda_kernel_properties"):
+        return {}
+    block = sim.launch_options["block_dim"]
+    p = wp.get_cuda_kernel_properties(sim.step_kernel, sim.device, block_dim=block)
+    return {"registers": p.get("register_count"), "local_bytes": p.get("local_memory_size"), "block_dim": block}
+
+
 def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None) -> dict:
     scene = with_scheme(scene, args.scheme)
     sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off", skin=skin)
@@ -209,7 +218,12 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
         prof = {"rebuild": prof, "per_step": per_step}
         print(f"  per step (20 steps, no graph): {sum(per_step.values()):.3f} ms: "
               + ", ".join(f"{k} {v:.3f}" for k, v in sorted(per_step.items(), key=lambda kv: -kv[1])[:8]), flush=True)
+    kp = kernel_props(sim)
+    if kp:
+        print(f"  step kernel: {kp['registers']} registers, {kp['local_bytes']} B local, block {kp['block_dim']}",
+              flush=True)
     return {"case": case, "sort_every": sort_every, "skin": sim.skin, "rebuild_ms": prof, "n": sim.n, "steps": done,
+            "step_kernel": kp,
             "wall_s": wall,
             "mean_rate": sim.n * done / wall, "min_rate": float(rates.min()), "sorts": sim.sorts,
             "wall_total_s": time.perf_counter() - t_all, "samples": samples}
@@ -223,7 +237,12 @@ def settled_rate(x, rad, box, v, w, args) -> float:
     t = time.perf_counter()
     sim.step(args.settled_steps)
     wp.synchronize_device(sim.device)
-    return sim.n * args.settled_steps / (time.perf_counter() - t)
+    rate = sim.n * args.settled_steps / (time.perf_counter() - t)
+    kp = kernel_props(sim)
+    if kp:
+        print(f"  settled bed's step kernel: {kp['registers']} registers, {kp['local_bytes']} B local, "
+              f"block {kp['block_dim']}", flush=True)
+    return rate
 
 
 def main(argv=None) -> list:
