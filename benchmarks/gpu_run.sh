@@ -34,8 +34,8 @@
 #                                                               # wall path's own cost), the bed on a mesh floor (walls
 #                                                               # at work, no flow), the hopper; on the CPU the three
 #                                                               # run at 0.99, 0.95, 0.93 of the settled bed (with the
-#                                                               # GPU's full lists too); it prints each step kernel's
-#                                                               # registers and block size (occupancy?)
+#                                                               # GPU's full lists too; both step kernels have 96
+#                                                               # registers: not occupancy)
 #   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size; on an H200
 #    64 and 128 threads were 10-30% faster than the default 256 for the 1M drum and hopper, 0.03 against 0.04 ms)
 #   SIDES="" FLOWING=1 FLOW_SORT=0 FLOW_CASES=drum bash benchmarks/gpu_run.sh  # with a step-kernel change aimed at
