@@ -224,10 +224,12 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool, fold
     pf = make_plane_functions(types, law)
     capf = make_capillary_functions(F)
     Params, H = lf.Params, lf.H
-    resolved_law = dict(law.options).get("scheme") == "resolved"
+    # the resolved contact scheme (wdem.interactions.mechanics): a contact acts while its gap closes
+    # within half a step, and a central-force contact reads its history too
+    resolved = dict(law.options).get("scheme") == "resolved"
     # the rows' stored form of the history (folded into one vector where it is the spring and the
     # rate memory alone: wdem.interactions.mechanics.storage_type), read as the step kernel reads it
-    HS = storage_type(types, law.epsd, cap, resolved_law, folded)
+    HS = storage_type(types, law.epsd, cap, resolved, folded)
     fold_f = make_fold_functions(types) if folded else None
     pfn = particle_functions(types)
     Rec = record_type(types)
@@ -235,9 +237,6 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool, fold
     one = F(1.0)
     half_f = F(0.5)
     tol = F(1.0 - 1e-5)
-    # the resolved contact scheme (wdem.interactions.mechanics): a contact acts while its gap closes
-    # within half a step, and a central-force contact reads its history too
-    resolved = dict(law.options).get("scheme") == "resolved"
 
     @wp.func
     def pair_record(i: int, j: int, s: State, p: Props, sj: State, pj: Props, h: H, n_share: F, prm: Params,

@@ -116,11 +116,13 @@ compute exactly opposite forces (momentum is conserved and gathers need no atomi
 from functools import lru_cache
 from types import SimpleNamespace
 
+import numpy as np
 import warp as wp
 
 from ..particles import ParticleTypes, make_struct
 
-__all__ = ["FOLD_ON_CPU", "FOLD_STEPS", "folds", "history_type", "make_fold_functions", "make_mechanics", "storage_type"]
+__all__ = ["FOLD_ON_CPU", "FOLD_STEPS", "fold_host", "folds", "history_type", "make_fold_functions",
+           "make_mechanics", "storage_type", "unfold_host"]
 
 
 @lru_cache(maxsize=None)
@@ -181,6 +183,19 @@ def storage_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: 
     if folded:
         return types.V
     return history_type(types, epsd, cap, resolved)
+
+
+def fold_host(xi: np.ndarray, wn: np.ndarray, normal: np.ndarray, dt: float) -> np.ndarray:
+    """Host copy of the stored vector ``xi + FOLD_STEPS dt wn n`` (:func:`storage_type`) of
+    springs ``xi`` (..., 3), rate memories ``wn`` (...) and contact normals ``n`` (..., 3)."""
+    return xi + (FOLD_STEPS * dt * wn)[..., None] * normal
+
+
+def unfold_host(v: np.ndarray, normal: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """(``xi``, ``wn``) of stored vectors ``v`` (..., 3) read with the normals ``n`` (..., 3), as
+    the step reads them (:func:`storage_type`)."""
+    w = (v * normal).sum(axis=-1)
+    return v - w[..., None] * normal, w / (FOLD_STEPS * dt)
 
 
 @lru_cache(maxsize=None)

@@ -161,22 +161,19 @@ def _convert_history(sim, saved: dict) -> None:
     """Histories saved in the other form (:func:`wdem.interactions.mechanics.storage_type`): the
     law's struct (``xi``, ``wn``) folded into ``xi + FOLD_STEPS dt wn n``, or the reverse, with the
     normal the next step reads them with: a plane's, or the pair's centres one step back."""
-    from ..interactions.mechanics import FOLD_STEPS
+    from ..interactions.mechanics import fold_host, unfold_host
+    from ..simulation.lists import row_entries
 
     st = sim.state.numpy()
     dt = sim.dt
-    lever = FOLD_STEPS * dt
     back = (st["x"].astype(np.float64) - dt * st["v"].astype(np.float64))
     planes = sim.plane_n.numpy().astype(np.float64) if sim.n_planes else np.zeros((0, 3))
     rows = {"hist": ("off", "cnt", "nbr"), "old_hist": ("old_off", "old_cnt", "old_nbr")}
+    n = sim.n
     for name, data in saved.items():
         dst = getattr(sim, name)
         off_a, cnt_a, nbr_a = (getattr(sim, a).numpy() for a in rows[name])
-        n = len(off_a)
-        cnt = np.maximum(cnt_a[:n], 0)
-        owner = np.repeat(np.arange(n), cnt)
-        first = np.repeat(off_a[:n] - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
-        pos = first + np.arange(len(owner))
+        owner, pos = row_entries(off_a[:n], cnt_a[:n])
         j = nbr_a[pos]
         normal = np.zeros((len(pos), 3))
         wall = j >= n
@@ -186,11 +183,8 @@ def _convert_history(sim, saved: dict) -> None:
         normal[~wall] = np.divide(d, ln, out=np.zeros_like(d), where=ln > 0)
         if data.dtype.names:  # struct -> folded vector
             out = np.zeros((len(data), 3), dtype=data["xi"].dtype)
-            out[pos] = data["xi"][pos] + (lever * data["wn"][pos])[:, None] * normal
+            out[pos] = fold_host(data["xi"][pos], data["wn"][pos], normal, dt)
         else:  # folded vector -> struct
             out = np.zeros(len(data), dtype=dst.dtype.numpy_dtype())
-            v = data[pos].astype(np.float64)
-            w = (v * normal).sum(axis=1)
-            out["xi"][pos] = v - w[:, None] * normal
-            out["wn"][pos] = w / lever
+            out["xi"][pos], out["wn"][pos] = unfold_host(data[pos].astype(np.float64), normal, dt)
         wp.copy(dst, wp.array(out, dtype=dst.dtype, device=dst.device))

@@ -17,6 +17,16 @@ from ..step import reaction_type
 log = logging.getLogger("wdem")
 
 
+def row_entries(off: np.ndarray, cnt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(owner sphere, list position) of every entry of pair rows ``nbr[off[i] : off[i] + cnt[i]]``
+    (host arrays, one row per sphere), in row order."""
+    cnt = np.maximum(cnt, 0)
+    total = int(cnt.sum())
+    owner = np.repeat(np.arange(len(cnt)), cnt)
+    first = np.repeat(np.cumsum(cnt) - cnt, cnt)
+    return owner, np.repeat(off, cnt) + (np.arange(total) - first)
+
+
 class ListsMixin:
     """The pair lists of a simulation: grid, rows, history backup, their (re)allocation and rebuild."""
 
@@ -219,12 +229,7 @@ class ListsMixin:
 
     def _row_entries(self) -> tuple[np.ndarray, np.ndarray]:
         """(owner sphere, list position) of every entry in the pair rows (host copies)."""
-        off, cnt = self.off.numpy(), self.cnt.numpy()
-        total = int(cnt.sum())
-        owner = np.repeat(np.arange(self.n), cnt)
-        first = np.repeat(np.cumsum(cnt) - cnt, cnt)
-        pos = np.repeat(off, cnt) + (np.arange(total) - first)
-        return owner, pos
+        return row_entries(self.off.numpy(), self.cnt.numpy())
 
     def plane_history(self) -> np.ndarray | None:
         """Contact history of every (sphere, plane) pair (rows in the scene's sphere order), an (N, n_planes) numpy structured array
@@ -245,13 +250,11 @@ class ListsMixin:
         if self.history_folded:
             # stored as xi + FOLD_STEPS dt wn n (wdem.interactions.mechanics.storage_type): read back
             # with each plane's normal, as the step does
-            from ..interactions.mechanics import FOLD_STEPS
+            from ..interactions.mechanics import unfold_host
 
             normals = self.plane_n.numpy()[:self.n_planes].reshape(1, -1, 3).astype(out.dtype)
-            w = (out * normals).sum(axis=2)
             struct = np.zeros(out.shape[:2], dtype=[("xi", out.dtype, (3,)), ("wn", out.dtype)])
-            struct["xi"] = out - w[:, :, None] * normals
-            struct["wn"] = w / (FOLD_STEPS * self.dt)
+            struct["xi"], struct["wn"] = unfold_host(out, normals, self.dt)
             out = struct
         return self.to_scene_order(out)
 

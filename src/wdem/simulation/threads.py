@@ -196,7 +196,7 @@ class ThreadTeam:
         self._solo_ref = None  # the median run alone [s], last measured
         # runs: timed runs so far; trial: the window being timed; until: the runs alone before the team's
         # next trial; recheck: the run at which the team's solo reference is measured again
-        self._ctl = {"runs": 0, "trial": None, "times": [], "backoff": self.BACKOFF, "until": 0,
+        self._ctl = {"runs": 0, "trial": None, "times": [], "total": 0.0, "backoff": self.BACKOFF, "until": 0,
                      "recheck": self.RECHECK}
         self._start()
 
@@ -302,28 +302,30 @@ class ThreadTeam:
         else:
             self.team_runs += 1
             self._run_team(phases)
-        c["times"].append(time.perf_counter() - t)
+        took = time.perf_counter() - t
+        c["times"].append(took)
+        c["total"] += took
         c["runs"] += 1
         ref = self._solo_ref
-        if not alone and ref is not None and sum(c["times"]) > 2.0 * self.GIVE_WAY * self.WINDOW * ref:
+        if not alone and ref is not None and c["total"] > 2.0 * self.GIVE_WAY * self.WINDOW * ref:
             # a window (or trial) of the team already took twice what it may in all: far slower than
             # running alone (a descheduled partner), so decide now rather than after the window
             self._decide(team=math.inf)
         elif len(c["times"]) >= self.WINDOW:
             m = sorted(c["times"])[len(c["times"]) // 2]
-            if trial == "solo" or (trial is None and self.solo):
+            if alone:
                 self._solo_ref = m
                 if trial == "solo":
                     self._decide(solo=m)
             else:
                 self._decide(team=m)
-            c["times"] = []
+            c["times"], c["total"] = [], 0.0
 
     def _decide(self, team: float | None = None, solo: float | None = None) -> None:
         """The adaptive controller's step after a window of the team's runs (median ``team`` [s]) or
         a trial alone (median ``solo``): see :meth:`run`."""
         c = self._ctl
-        trial, c["trial"], c["times"] = c["trial"], None, []
+        trial, c["trial"], c["times"], c["total"] = c["trial"], None, [], 0.0
         was = self.solo
         ref = self._solo_ref
         if solo is not None or ref is None:
@@ -350,10 +352,10 @@ class ThreadTeam:
         if c["runs"] == self.WINDOW or (not self.solo and c["runs"] >= c["recheck"]):
             c["trial"] = "solo"  # (after the warm-up, and every RECHECK runs on the team)
             c["recheck"] = c["runs"] + self.RECHECK
-            c["times"] = []
+            c["times"], c["total"] = [], 0.0
         elif self.solo and c["runs"] >= c["until"]:
             c["trial"] = "team"
-            c["times"] = []
+            c["times"], c["total"] = [], 0.0
 
     def _run_solo(self, phases: list) -> None:
         for phase in phases:
