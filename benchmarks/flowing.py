@@ -222,7 +222,10 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
     if kp:
         print(f"  step kernel: {kp['registers']} registers, {kp['local_bytes']} B local, block {kp['block_dim']}",
               flush=True)
+    entries = sim.stats().pair_list_entries / sim.n
+    print(f"  row entries per sphere at the last build: {entries:.2f}", flush=True)
     return {"case": case, "sort_every": sort_every, "skin": sim.skin, "rebuild_ms": prof, "n": sim.n, "steps": done,
+            "entries_per_sphere": entries,
             "step_kernel": kp,
             "wall_s": wall,
             "mean_rate": sim.n * done / wall, "min_rate": float(rates.min()), "sorts": sim.sorts,
@@ -238,6 +241,12 @@ def settled_rate(x, rad, box, v, w, args) -> float:
     sim.step(args.settled_steps)
     wp.synchronize_device(sim.device)
     rate = sim.n * args.settled_steps / (time.perf_counter() - t)
+    print(f"  settled bed: row entries per sphere at the last build: {sim.stats().pair_list_entries / sim.n:.2f}",
+          flush=True)
+    if args.profile and sim.device.is_cuda:
+        per_step = profile_steps(sim)
+        print(f"  settled bed per step (20 steps, no graph): {sum(per_step.values()):.3f} ms: "
+              + ", ".join(f"{k} {v:.3f}" for k, v in sorted(per_step.items(), key=lambda kv: -kv[1])[:8]), flush=True)
     kp = kernel_props(sim)
     if kp:
         print(f"  settled bed's step kernel: {kp['registers']} registers, {kp['local_bytes']} B local, "
