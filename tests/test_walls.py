@@ -567,3 +567,32 @@ def test_the_cuda_launch_of_the_wall_kernel_matches_the_near_list_loop():
         assert np.array_equal(a, b)
     for a, b in zip(loop[5:], strided[5:]):
         np.testing.assert_allclose(b, a, rtol=1e-5, atol=1e-5 * np.abs(a).max())
+
+
+def test_wall_forces_are_consumed_once_per_step_in_the_gather_schedule():
+    # The gather schedule (CUDA's, and the CPU's below 1000 spheres) reads the walls' accumulated
+    # forces without clearing them; the step clears them before the walls add the next ones.
+    # Reference: the half-list schedule, which takes and clears them in its integration. With no
+    # sphere-sphere contact both add the same terms (row sum 0 + wall force), so two bouncing
+    # spheres (normal and oblique, with spin) and a fixed one pressed into the mesh must follow
+    # bitwise the same trajectories; a wall force left over from a step would add again in the next
+    # (the bounce's rebound and the free flight after it would differ).
+    def run(half):
+        scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
+        scene.add_spheres([[-0.2, 0.0, R + 1e-3], [0.0, 0.0, R + 2e-3], [0.2, 0.0, 0.99 * R]], R, material=MAT,
+                          velocities=[[0.0, 0.0, -0.4], [0.3, 0.0, -0.5], [0.0, 0.0, 0.0]],
+                          fixed=[False, False, True])
+        scene.add_mesh(grid(4, 0.5), coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.3))
+        sim = scene.build(device="cpu", half_list=half, threads=1)
+        out = []
+        for _ in range(30):
+            sim.step(50)
+            out.append(np.concatenate([sim.positions(), sim.velocities(), sim.angular_velocities()]))
+        return sim, np.array(out)
+
+    sim_gather, gather = run(False)
+    sim_half, half = run(True)
+    assert not sim_gather.half_list and sim_half.half_list
+    np.testing.assert_array_equal(gather, half)
+    assert np.all(gather[:, 3:5, 2].max(axis=0) > 0.0)  # both free spheres have bounced (moving up)
+    assert np.all(gather[:, 2] == gather[0, 2])  # the fixed sphere stays put

@@ -84,7 +84,11 @@ class StepConfig:
     external_force: bool
     speed_cap: bool = False  # cap speeds at v_cap (overlap relaxation only)
     half_list: bool = False  # half neighbour list with scatter (CPU) instead of the gather
-    extra_forces: bool = False  # force providers (walls, bonds) add into f_acc / t_acc before the step
+    # force providers (walls, bonds, user features) add into f_acc / t_acc before the step. The half
+    # list's integration takes and clears them; the gather schedule only reads them, and the pipeline
+    # clears both with a memset before the providers run: clearing them in the CUDA step kernel (two
+    # 12 B stores per sphere) made it 1.6x slower on an H100 (benchmarks/RESULTS.md)
+    extra_forces: bool = False
     parts: int = 0  # > 0: per-pair parameters from a parts x parts table (Props.part), else one set
     max_registers: int = 0  # CUDA: registers per thread of the step kernel (0: the compiler's choice)
     fast_math: bool = False  # CUDA: compile the step kernel with fast math (approximate division and roots)
@@ -302,6 +306,17 @@ def make_step_kernels(cfg: StepConfig):
         return f, t
 
     @wp.func
+    def read_accumulated(i: int, f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V)):
+        """Sphere i's accumulated wall and bond force and torque (the gather schedule: the step
+        clears the accumulators with a memset before the force providers add into them, see
+        ``StepConfig.extra_forces``)."""
+        f = f_acc[i]
+        t = V(zero, zero, zero)
+        if wp.static(rot):
+            t = t_acc[i]
+        return f, t
+
+    @wp.func
     def plane_entry(
         k: int, q: int, s: State, p: Props, deg_i: int, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
         hist: wp.array(dtype=HS), prm: Params, table: wp.array(dtype=Params), dt: F,
@@ -493,9 +508,7 @@ def make_step_kernels(cfg: StepConfig):
         free = pfn.moves(p)  # not fixed, not a free pool slot, not frozen
         if wp.static(not half):
             if not free:
-                if wp.static(cfg.extra_forces):
-                    take_accumulated(i, f_acc, t_acc)  # discarded: a fixed sphere does not move
-                dst[i] = s
+                dst[i] = s  # (its accumulated force, if any, is cleared before the next step's providers)
                 return
         f, t = row_sum(i, s, p, src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm, table, dt,
                        f_acc, t_acc, nbr, f_acc)  # (tpos, rbuf: unused without the split)
@@ -508,7 +521,7 @@ def make_step_kernels(cfg: StepConfig):
                 f += f_ext[i]
             if wp.static(cfg.extra_forces):
                 # walls, bonds: computed by their own kernels before this one
-                fa, ta = take_accumulated(i, f_acc, t_acc)
+                fa, ta = read_accumulated(i, f_acc, t_acc)
                 f += fa
                 t += ta
             advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)

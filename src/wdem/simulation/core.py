@@ -216,7 +216,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             # the scratch would cost more memory traffic than the second scan)
             self._kept = wp.zeros(n * self._keep if self._keep else 1, dtype=wp.int32)
             # per-sphere force/torque accumulators: the half-list pair pass and the force providers
-            # (walls, bonds) add into them; the step kernel consumes and clears them
+            # (walls, bonds) add into them; the step consumes them (cleared before the next step's adds)
             accumulate = self.half_list or bool(scene.meshes or scene.beams) or bond_plan is not None
             self._f_acc = wp.zeros(n if accumulate else 1, dtype=V)
             self._t_acc = wp.zeros(n if (accumulate and self.rotational) else 1, dtype=V)

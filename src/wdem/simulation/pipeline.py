@@ -68,6 +68,9 @@ class PipelineMixin:
             fold_history=self.history_folded,
             live_marks=self._live_marks,
         )
+        # the gather schedule's step kernel reads the walls' and bonds' accumulated forces without
+        # clearing them (wdem.step.StepConfig.extra_forces): they are cleared before the providers add
+        self._clear_accumulators = cfg.extra_forces and not cfg.half_list
         # the CPU's serial half list walks every sphere in one task (wdem.step): launched with dim 1
         self._serial_dim = 1 if (self.device.is_cpu and self.half_list and self.threads == 1) else self.n
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
@@ -111,6 +114,10 @@ class PipelineMixin:
             feat.before_step(src)  # sources inject
 
     def _launch_accumulate(self, src, split=None) -> None:
+        if self._clear_accumulators:  # the gather schedule reads the accumulators without clearing them
+            self._f_acc.zero_()
+            if self.rotational:
+                self._t_acc.zero_()
         for feat in self.features:
             if feat is split:
                 feat.accumulate_head(src)  # its shares run on the threads (wdem.feature)
