@@ -196,8 +196,9 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
         dt = time.perf_counter() - t
         wall += dt
         done += args.chunk
-        s = {"t": sim.time, "rate": sim.n * args.chunk / dt, "builds": sim.stats().list_builds - b0,
-             "sorts": sim.sorts}
+        st = sim.stats()
+        s = {"t": sim.time, "rate": sim.n * args.chunk / dt, "builds": st.list_builds - b0,
+             "sorts": sim.sorts, "redone": st.steps_redone}
         if args.probe and k % args.probe == 0:
             s["locality_median"], s["locality_p90"] = locality(sim)
             if case == "hopper":
@@ -205,7 +206,7 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
         samples.append(s)
         k += 1
         print(f"  {case} sort_every={sort_every}: t = {s['t']:.3f} s  {s['rate']:.3e} particle-steps/s  "
-              f"builds {s['builds']}" + (f"  |i-j| median {s['locality_median']:.0f}" if "locality_median" in s else "")
+              f"builds {s['builds']}  redone {s['redone']}" + (f"  |i-j| median {s['locality_median']:.0f}" if "locality_median" in s else "")
               + (f"  discharged {s['discharged']:.3f}" if "discharged" in s else ""), flush=True)
     rates = np.array([s["rate"] for s in samples])
     prof = {}

@@ -35,6 +35,8 @@ class SimStats:
         cell_capacity: slots per hash-grid bucket.
         graph_launches: captured CUDA step graphs replayed.
         pool_full: a source found no free slot (the pool capacity is too small).
+        steps_redone: steps computed again because a buffer (pair list, history backup, cell grid,
+            wall candidates) filled and grew; each growth also re-captures the CUDA step graph.
     """
 
     steps: int
@@ -45,6 +47,7 @@ class SimStats:
     cell_capacity: int
     graph_launches: int
     pool_full: bool
+    steps_redone: int = 0
 
 
 
@@ -347,6 +350,7 @@ class PipelineMixin:
             log.info("wdem: pair list from %d to %d entries", self.capacity, grown)
             self._allocate_lists(grown, keep=True)
         redo = self._steps - done
+        self.steps_redone += redo
         self._steps = done
         st[Status.OVERFLOW] = 0
         st[Status.HALT] = 0
@@ -448,6 +452,7 @@ class PipelineMixin:
             cell_capacity=int(self._grid.cap),
             graph_launches=int(self.graph_launches),
             pool_full=bool(st[Status.POOL]),
+            steps_redone=int(self.steps_redone),
         )
 
     def restore_steps(self, steps: int) -> None:
