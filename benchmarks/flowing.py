@@ -13,7 +13,8 @@ spatial order they were listed in. Here the same spheres, law and step flow:
   the radius) filled on a jittered lattice, turning at ``--omega`` from the start: the fill
   falls, then cascades;
 - **mesh-floor**, **idle-wall** (diagnostics): the settled bed on a mesh floor without a hole
-  (walls in contact, no flow), or with a mesh wall far below it (the wall path's own cost).
+  (walls in contact, no flow), or with a mesh wall far below it (the wall path's own cost);
+  **settled**: the yardstick bed run as a case (e.g. at another ``--skin``).
 
 Each flowing case runs ``--steps`` steps for every ``--sort-every`` value (0: never re-sort) from
 the same start, listed in Z-order. Every ``--chunk`` steps it records the simulated time, the rate
@@ -260,9 +261,10 @@ def main(argv=None) -> list:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--side", type=int, default=20, help="SIDE^3 spheres in the bed and the drum")
     ap.add_argument("--case", nargs="+", default=["hopper", "drum"],
-                    choices=["hopper", "drum", "mesh-floor", "idle-wall"],
+                    choices=["hopper", "drum", "mesh-floor", "idle-wall", "settled"],
                     help="mesh-floor, idle-wall: the settled bed on a mesh floor, or with a mesh wall far away "
-                         "(what walls cost without flow)")
+                         "(what walls cost without flow); settled: the settled bed itself, timed as the flowing "
+                         "cases (e.g. at another --skin)")
     ap.add_argument("--steps", type=int, default=2000, help="steps of each flowing run (dt = 1e-5 s)")
     ap.add_argument("--chunk", type=int, default=500, help="steps per rate sample")
     ap.add_argument("--probe", type=int, default=4, help="chunks between locality probes (0: none)")
@@ -293,6 +295,8 @@ def main(argv=None) -> list:
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
         elif case == "mesh-floor":  # the settled bed on a mesh floor without a hole: walls at work, no flow
             scene = hopper_scene(x, rad, v, w, box, 0.0, args.fricr)
+        elif case == "settled":
+            scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr)
         elif case == "idle-wall":  # the settled bed with a mesh wall far below it: the wall path's own cost
             scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr)
             scene.add_mesh(full_floor(box, z=-box), coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.215),
