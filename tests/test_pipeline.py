@@ -377,3 +377,52 @@ def test_rows_on_a_wrapped_grid_match_brute_force(half_list):
         assert got == want
     else:
         assert got == want | {(j, i) for i, j in want}
+
+
+def test_list_builds_keep_their_candidates_once_they_come_often():
+    # CUDA scans the 27 cells twice per list build (count, then fill) until the builds come at
+    # least KEEP_BUILDS times per 1000 steps; then the count keeps its candidates for the fill. The
+    # rows are the same bit for bit either way (each row is sorted), so the run must be bitwise the
+    # one that kept them from the start. Here on the CPU's full lists, started without keeping and
+    # with the CUDA rule switched on: spheres falling fast through a sparse column rebuild the
+    # lists every few tens of steps.
+    from wdem.simulation.lists import ListsMixin
+
+    rng = np.random.default_rng(3)
+    r = 0.002
+    pos = np.column_stack([rng.uniform(0, 0.05, 300), rng.uniform(0, 0.05, 300), rng.uniform(0.01, 0.3, 300)])
+    keep = pos[np.argsort(pos[:, 2])]
+    ok = [0]
+    for k in range(1, len(keep)):  # no initial overlaps
+        if np.min(np.linalg.norm(keep[ok] - keep[k], axis=1)) > 2.2 * r:
+            ok.append(k)
+    pos = keep[ok]
+
+    def scene():
+        s = wdem.Scene(gravity=(0, 0, -9.81), contact=wdem.ContactModel(ndamp=0.3, fric=0.4))
+        s.add_spheres(pos, r, material=wdem.Material(density=2500.0, youngs_modulus=1e7, poisson_ratio=0.3),
+                      velocities=np.tile([0.0, 0.0, -3.0], (len(pos), 1)))
+        s.add_plane((0, 0, 0), (0, 0, 1))
+        return s
+
+    ref = scene().build(device="cpu", half_list=False, dt=2e-5)
+    assert ref._keep > 0
+    sim = scene().build(device="cpu", half_list=False, dt=2e-5)
+    sim._make_list_kernels(0)
+    sim._keep_later = True
+    for s in (ref, sim):
+        s.step(3000)
+    assert sim._keep == ListsMixin.KEEP_CUDA, "the builds came often: the count keeps its candidates"
+    assert sim.stats().list_builds * 1000 >= ListsMixin.KEEP_BUILDS * 3000
+    np.testing.assert_array_equal(sim.positions(), ref.positions())
+    np.testing.assert_array_equal(sim.velocities(), ref.velocities())
+    # a bed at rest keeps scanning twice (no scratch)
+    rest = wdem.Scene(gravity=(0, 0, -9.81), contact=wdem.ContactModel(ndamp=0.3, fric=0.4))
+    rest.add_spheres([[0.0, 0.0, r * 0.999]], r, material=wdem.Material(density=2500.0, youngs_modulus=1e7,
+                                                                       poisson_ratio=0.3))
+    rest.add_plane((0, 0, 0), (0, 0, 1))
+    calm = rest.build(device="cpu", half_list=False)
+    calm._make_list_kernels(0)
+    calm._keep_later = True
+    calm.step(3000)
+    assert calm._keep == 0

@@ -202,8 +202,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     entries (``N + q``) join the rows of the free spheres near them (the ``plane_p``,
     ``plane_n`` arguments). ``keep``: the count kernel also keeps up to that many sphere
     candidates per sphere (``kept[i * keep :]``, in scan order), and the fill kernel copies a
-    row that fitted instead of scanning the 27 cells again (the CPU: half a build's scan); 0
-    (CUDA) scans twice, the ``kept`` argument then an unused placeholder."""
+    row that fitted instead of scanning the 27 cells again (the CPU always: half a build's scan;
+    CUDA once the builds come often, ``ListsMixin.KEEP_BUILDS``); 0 scans twice, the ``kept``
+    argument then an unused placeholder."""
     F = types.F
     V = types.V
     State = types.State

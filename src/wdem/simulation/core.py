@@ -15,7 +15,7 @@ import warp as wp
 from ..feature import StepContext
 from ..interactions.mechanics import folds, storage_type
 from ..interactions.tables import ContactTable
-from ..neighbors import BondRows, Status, make_neighbor_kernels
+from ..neighbors import BondRows, Status
 from ..particles import pack_particles, particle_types
 from .frames import FramesMixin
 from .lists import ListsMixin
@@ -193,9 +193,12 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
             self._v_cap = F(0.0)
 
-            # CPU: the list build's count keeps up to this many sphere candidates per sphere for the fill
-            # (wdem.neighbors; half rows hold about 7 in a packing); CUDA scans twice instead
+            # the list build's count keeps up to this many sphere candidates per sphere for the fill
+            # (wdem.neighbors; half rows hold about 7 in a packing): the CPU always; CUDA scans twice
+            # until the builds come often (ListsMixin.KEEP_BUILDS), then keeps KEEP_CUDA
             self._keep = (16 if self.half_list else 32) if self.device.is_cpu else 0
+            self._build_mark = (0, 0)  # (steps, list builds) at the last look at the build rate
+            self._keep_later = self.device.is_cuda and not self._keep  # keep once builds come often
             # bonds (wdem.bonds): device rows first, the pair-list kernels skip intact bonded pairs
             self.bonds = None
             if bond_plan is not None:
@@ -203,18 +206,12 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
 
                 self.bonds = BondSystem(self, bond_plan)
                 self._nk_extra = [self.bonds.rows]
-                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, bonded=True,
-                                                 pool=self.pooled, n_planes=self.n_planes, keep=self._keep)
             else:
                 empty = BondRows()
                 empty.off = empty.cnt = empty.j = empty.bond = empty.broken = wp.zeros(1, dtype=wp.int32)
                 self._nk_extra = [empty]  # unused: the kernels compile without the bond test
-                self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H, pool=self.pooled,
-                                                n_planes=self.n_planes, keep=self._keep)
+            self._make_list_kernels(self._keep)
             self.deg = wp.zeros(n, dtype=wp.int32)  # sphere candidates per sphere (planes not counted)
-            # the count pass's kept candidates, which the fill copies (wdem.neighbors; CPU only: on a GPU
-            # the scratch would cost more memory traffic than the second scan)
-            self._kept = wp.zeros(n * self._keep if self._keep else 1, dtype=wp.int32)
             # per-sphere force/torque accumulators: the half-list pair pass and the force providers
             # (walls, bonds) add into them; the step consumes them (cleared before the next step's adds)
             accumulate = self.half_list or bool(scene.meshes or scene.beams) or bond_plan is not None

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import warp as wp
 
-from ..neighbors import Status, cell_grid_type
+from ..neighbors import Status, cell_grid_type, make_neighbor_kernels
 from ..step import reaction_type
 
 log = logging.getLogger("wdem")
@@ -39,6 +39,42 @@ class ListsMixin:
             k = int(np.argmax(dims))
             dims[k] = max(4, dims[k] // 2)
         return int(dims[0]), int(dims[1]), int(dims[2])
+
+    # CUDA: list builds per 1000 steps from which the count keeps its candidates for the fill
+    # (KEEP_CUDA of them per sphere, 4 B each) instead of the fill scanning the 27 cells again. On
+    # an H100 a build of the 1M hopper took 2.68 instead of 3.96 ms with 16 kept (the fill 0.52
+    # instead of 1.86 ms); the scratch costs 64 B per sphere, which a settled bed (a build every few
+    # hundred steps) does not pay for (benchmarks/RESULTS.md)
+    KEEP_BUILDS = 20
+    KEEP_CUDA = 16
+
+    def _make_list_kernels(self, keep: int) -> None:
+        """The list-build kernels keeping up to ``keep`` candidates per sphere from the count for the
+        fill (0: the fill scans again), and their scratch."""
+        self._keep = int(keep)
+        self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H,
+                                         bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
+                                         keep=self._keep)
+        self._kept = wp.zeros(self.n * self._keep if self._keep else 1, dtype=wp.int32, device=self.device)
+
+    def _watch_build_rate(self, builds: int) -> None:
+        """After a look at the status words: on CUDA, once the lists are rebuilt at least
+        :attr:`KEEP_BUILDS` times per 1000 steps (a flowing scene), keep the count's candidates for
+        the fill from now on (same rows, bit for bit; the step graph is captured again)."""
+        if self._keep or not self._keep_later:
+            return
+        steps0, builds0 = self._build_mark
+        if self._steps < steps0 or builds < builds0:  # (a restored snapshot)
+            self._build_mark = (self._steps, builds)
+            return
+        if self._steps - steps0 < 1000:
+            return  # (a window of at least 1000 steps)
+        self._build_mark = (self._steps, builds)
+        if (builds - builds0) * 1000 >= self.KEEP_BUILDS * (self._steps - steps0):
+            log.info("wdem: %d list builds in %d steps: the count keeps %d candidates per sphere for the fill",
+                     builds - builds0, self._steps - steps0, self.KEEP_CUDA)
+            self._make_list_kernels(self.KEEP_CUDA)
+            self._graph = None
 
     def _allocate_lists(self, capacity: int, keep: bool = False) -> None:
         V = self.types.V

@@ -327,6 +327,7 @@ class PipelineMixin:
                 raise RuntimeError(f"wdem: internal error: device ran {done} steps, host expected {self._steps}")
             if self.health is not None and self._v_cap == 0.0 and self.health.due():
                 self.health.check()  # wdem.health: one survey kernel, then its small arrays are read
+            self._watch_build_rate(int(st[Status.BUILDS]))
             return 0
         # an overflow: the device halted at step ``done``; grow what filled and redo the steps since
         if self._history and st[Status.BACKUP_NEED] > self.backup_capacity:
