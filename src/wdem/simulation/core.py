@@ -307,7 +307,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
         self.use_graph = True if use_graph is None else bool(use_graph)
         self._graph = None
         self.graph_launches = 0  # captured step graphs replayed (a count, for tests and profiling)
-        self.steps_redone = 0  # steps computed again after a buffer filled and grew (stats())
+        self.steps_redone = 0  # steps launched again after a buffer filled and grew (stats())
         self.health = None
         self._check_status()
         # build-time and run-time health checks (wdem.health)

@@ -35,8 +35,9 @@ class SimStats:
         cell_capacity: slots per hash-grid bucket.
         graph_launches: captured CUDA step graphs replayed.
         pool_full: a source found no free slot (the pool capacity is too small).
-        steps_redone: steps computed again because a buffer (pair list, history backup, cell grid,
-            wall candidates) filled and grew; each growth also re-captures the CUDA step graph.
+        steps_redone: steps launched again because a buffer (pair list, history backup, cell grid,
+            wall candidates) filled at a list build: the device halted there and skipped the rest of
+            its chunk of steps; each growth also re-captures the CUDA step graph.
     """
 
     steps: int
@@ -87,6 +88,7 @@ class PipelineMixin:
     # against 3.02e9 on an H100 and 72 (plain Hertz) 3.48e9 against 3.56e9 on an H200, both better
     # at 256; 117 (resolved Hertz) alike at both on an H200
     SMALL_BLOCK_REGISTERS = 80
+    LIST_GROWTH = 1.5  # a pair list that filled grows to at least this many times its capacity
 
     def _choose_block_dim(self) -> int:
         """CUDA threads per block of the step kernel: the user's (``set_launch``), or by the
@@ -347,7 +349,9 @@ class PipelineMixin:
                 self._allocate_cells(int(st[Status.BIN_NEED] * 1.5) + 1)
                 st[Status.BIN_NEED] = 0
             # (a cell-bin overflow leaves ``needed`` short: the lists never shrink here)
-            grown = max(self.capacity, int(st[Status.NEEDED] * 1.15) + 64)
+            # at least LIST_GROWTH times the old capacity: a bed that compacts (a drum's fill falling
+            # in) would otherwise halt and re-capture its graph at every few % more entries
+            grown = max(int(self.capacity * self.LIST_GROWTH), int(st[Status.NEEDED] * 1.15) + 64)
             log.info("wdem: pair list from %d to %d entries", self.capacity, grown)
             self._allocate_lists(grown, keep=True)
         redo = self._steps - done
