@@ -279,6 +279,10 @@ def main(argv=None) -> list:
     ap.add_argument("--skin", type=float, nargs="+", default=[0.0],
                     help="neighbour-list skins to run, in median radii (0: wdem's default, 0.2)")
     ap.add_argument("--profile", action="store_true", help="time one rebuild's kernels after each run (CUDA)")
+    ap.add_argument("--warm-steps", type=int, default=0,
+                    help="steps of an untimed run of each case first, so that kernels the run switches to "
+                         "(e.g. the list build keeping its candidates once builds come often) are compiled "
+                         "beforehand, as the 200 warm-up steps do for the first ones (Warp caches them on disk)")
     ap.add_argument("--json", default=None, help="append each run as one JSON line to this file")
     args = ap.parse_args(argv)
     wp.config.quiet = True
@@ -290,6 +294,7 @@ def main(argv=None) -> list:
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
     results = []
     runs = [(case, sort_every, skin) for case in args.case for skin in args.skin for sort_every in args.sort_every]
+    warmed = set()
     for case, sort_every, skin in runs:
         if case == "hopper":
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
@@ -305,6 +310,12 @@ def main(argv=None) -> list:
             xd, rd, r_drum = drum_fill(len(x))
             o = wdem.spatial_order(xd, cell=2.0 * float(rd.max()))
             scene = drum_scene(xd[o], rd[o], r_drum, args.omega, args.fricr)
+        if args.warm_steps and case not in warmed:
+            warm = with_scheme(scene, args.scheme).build(device=args.device, dt=1e-5, checks="off")
+            warm.step(args.warm_steps)
+            wp.synchronize_device(warm.device)
+            del warm
+            warmed.add(case)
         res = timed_run(scene, args, sort_every, case, skin * float(np.median(rad)) if skin > 0 else None)
         res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
