@@ -381,7 +381,8 @@ def test_rows_on_a_wrapped_grid_match_brute_force(half_list):
 
 def test_list_builds_keep_their_candidates_once_they_come_often():
     # CUDA scans the 27 cells twice per list build (count, then fill) until the builds come at
-    # least KEEP_BUILDS times per 1000 steps; then the count keeps its candidates for the fill. The
+    # least KEEP_BUILDS times per 1000 steps; then the count keeps its candidates for the fill (the
+    # same kernels, the number kept given at launch). The
     # rows are the same bit for bit either way (each row is sorted), so the run must be bitwise the
     # one that kept them from the start. Here on the CPU's full lists, started without keeping and
     # with the CUDA rule switched on: spheres falling fast through a sparse column rebuild the
@@ -408,11 +409,13 @@ def test_list_builds_keep_their_candidates_once_they_come_often():
     ref = scene().build(device="cpu", half_list=False, dt=2e-5)
     assert ref._keep > 0
     sim = scene().build(device="cpu", half_list=False, dt=2e-5)
-    sim._make_list_kernels(0)
+    sim._make_list_kernels(0, at_launch=True)  # (CUDA's kernels: the number kept given at launch)
     sim._keep_later = True
+    kernels = sim._nk
     for s in (ref, sim):
         s.step(3000)
     assert sim._keep == ListsMixin.KEEP_CUDA, "the builds came often: the count keeps its candidates"
+    assert sim._nk is kernels, "the switch compiles nothing: the same kernels, another launch argument"
     assert sim.stats().list_builds * 1000 >= ListsMixin.KEEP_BUILDS * 3000
     np.testing.assert_array_equal(sim.positions(), ref.positions())
     np.testing.assert_array_equal(sim.velocities(), ref.velocities())
@@ -422,7 +425,7 @@ def test_list_builds_keep_their_candidates_once_they_come_often():
                                                                        poisson_ratio=0.3))
     rest.add_plane((0, 0, 0), (0, 0, 1))
     calm = rest.build(device="cpu", half_list=False)
-    calm._make_list_kernels(0)
+    calm._make_list_kernels(0, at_launch=True)
     calm._keep_later = True
     calm.step(3000)
     assert calm._keep == 0

@@ -62,7 +62,7 @@ import warp as wp
 
 from .particles import ParticleTypes, particle_functions, make_struct
 
-__all__ = ["BondRows", "LIVE_MARK", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
+__all__ = ["BondRows", "KEEP_AT_LAUNCH", "LIVE_MARK", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
 
 
 class Status:
@@ -82,6 +82,7 @@ class Status:
     SIZE = 16
 
 
+KEEP_AT_LAUNCH = -1  # make_neighbor_kernels: the count's kept candidates per sphere given at launch
 SHARE_SATURATED = 127  # per-entry rolling shares (the share byte's low 7 bits) at or above this are read from the degrees
 LIVE_MARK = 128  # the share byte's top bit: the entry's contact history may be non-zero (wdem.step)
 
@@ -202,9 +203,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     entries (``N + q``) join the rows of the free spheres near them (the ``plane_p``,
     ``plane_n`` arguments). ``keep``: the count kernel also keeps up to that many sphere
     candidates per sphere (``kept[i * keep :]``, in scan order), and the fill kernel copies a
-    row that fitted instead of scanning the 27 cells again (the CPU always: half a build's scan;
-    CUDA once the builds come often, ``ListsMixin.KEEP_BUILDS``); 0 scans twice, the ``kept``
-    argument then an unused placeholder."""
+    row that fitted instead of scanning the 27 cells again (the CPU always: half a build's scan);
+    0 scans twice, the ``kept`` argument then an unused placeholder. ``keep=KEEP_AT_LAUNCH``: how
+    many is the kernels' ``keep_n`` argument, 0 or more (CUDA: 0 until the builds come often,
+    ``ListsMixin.KEEP_BUILDS``; one compiled kernel serves both, so switching compiles nothing).
+    With a fixed ``keep`` the ``keep_n`` argument is unused."""
     F = types.F
     V = types.V
     State = types.State
@@ -217,6 +220,16 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     home = cells.home
     shift = cells.shift
     pfn = particle_functions(types)
+    at_launch = keep == KEEP_AT_LAUNCH
+    if keep < 0 and not at_launch:
+        raise ValueError(f"make_neighbor_kernels: keep must be >= 0 or KEEP_AT_LAUNCH, got {keep}")
+
+    @wp.func
+    def kept_slots(keep_n: int):
+        """Candidates the count keeps per sphere: the launch's ``keep_n``, or the fixed ``keep``."""
+        if wp.static(at_launch):
+            return keep_n
+        return wp.static(max(keep, 0))
 
     @wp.func
     def candidate(i: int, j: int, free_i: bool, ri: F, xi: V, props: wp.array(dtype=Props),
@@ -298,6 +311,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         plane_n: wp.array(dtype=V),
         status: wp.array(dtype=wp.int32),
         kept: wp.array(dtype=wp.int32),
+        keep_n: int,
         rows: BondRows,
         base: int,
     ):
@@ -313,8 +327,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
                     c += 1
             # the sphere candidates, the first ``keep`` of them kept for the fill
-            c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept,
-                          i * wp.static(keep), wp.static(keep))
+            kk = kept_slots(keep_n)
+            c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk)
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -364,6 +378,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         plane_n: wp.array(dtype=V),
         deg: wp.array(dtype=wp.int32),
         kept: wp.array(dtype=wp.int32),
+        keep_n: int,
         rows: BondRows,
         base: int,
     ):
@@ -381,16 +396,17 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         xi = xref[i]
         k = start
         scan = True
-        if wp.static(keep > 0):
+        if wp.static(keep != 0):
             # the count kept the row's sphere candidates, in this kernel's scan order, if they fitted
+            kk = kept_slots(keep_n)
             ks = cnt[i]
             for q in range(wp.static(n_planes)):
                 if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
                     ks -= 1
-            if ks <= wp.static(keep):
+            if ks <= kk:
                 scan = False
                 for a in range(ks):
-                    nbr[k] = kept[i * wp.static(keep) + a]
+                    nbr[k] = kept[i * kk + a]
                     k += 1
         if scan:
             # the row has room for exactly the candidates the count found

@@ -210,7 +210,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                 empty = BondRows()
                 empty.off = empty.cnt = empty.j = empty.bond = empty.broken = wp.zeros(1, dtype=wp.int32)
                 self._nk_extra = [empty]  # unused: the kernels compile without the bond test
-            self._make_list_kernels(self._keep)
+            self._make_list_kernels(self._keep, at_launch=self._keep_later)
             self.deg = wp.zeros(n, dtype=wp.int32)  # sphere candidates per sphere (planes not counted)
             # per-sphere force/torque accumulators: the half-list pair pass and the force providers
             # (walls, bonds) add into them; the step consumes them (cleared before the next step's adds)
@@ -257,8 +257,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                     break
                 self._allocate_cells(int(need * 1.5) + 1)
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
-                                                self.cnt, self.plane_p, self.plane_n, self.status, self._kept]
-                      + self._nk_extra + [0])
+                                                self.cnt, self.plane_p, self.plane_n, self.status, self._kept,
+                                                self._keep] + self._nk_extra + [0])
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import warp as wp
 
-from ..neighbors import Status, cell_grid_type, make_neighbor_kernels
+from ..neighbors import KEEP_AT_LAUNCH, Status, cell_grid_type, make_neighbor_kernels
 from ..step import reaction_type
 
 log = logging.getLogger("wdem")
@@ -48,19 +48,28 @@ class ListsMixin:
     KEEP_BUILDS = 20
     KEEP_CUDA = 16
 
-    def _make_list_kernels(self, keep: int) -> None:
+    def _make_list_kernels(self, keep: int, at_launch: bool = False) -> None:
         """The list-build kernels keeping up to ``keep`` candidates per sphere from the count for the
-        fill (0: the fill scans again), and their scratch."""
-        self._keep = int(keep)
+        fill (0: the fill scans again), and their scratch. ``at_launch``: the kernels take the
+        number at launch (``wdem.neighbors.KEEP_AT_LAUNCH``), so :meth:`_keep_candidates` can
+        change it without compiling anything."""
         self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H,
                                          bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
-                                         keep=self._keep)
+                                         keep=KEEP_AT_LAUNCH if at_launch else int(keep))
+        self._keep_candidates(keep)
+
+    def _keep_candidates(self, keep: int) -> None:
+        """Keep up to ``keep`` candidates per sphere from now on (the kernels' launch argument, or
+        their fixed number), with a scratch of that size; the step graph is captured again."""
+        self._keep = int(keep)
         self._kept = wp.zeros(self.n * self._keep if self._keep else 1, dtype=wp.int32, device=self.device)
+        self._graph = None
 
     def _watch_build_rate(self, builds: int) -> None:
         """After a look at the status words: on CUDA, once the lists are rebuilt at least
         :attr:`KEEP_BUILDS` times per 1000 steps (a flowing scene), keep the count's candidates for
-        the fill from now on (same rows, bit for bit; the step graph is captured again)."""
+        the fill from now on (same rows, bit for bit; the kernels take the number at launch, so
+        nothing compiles; the step graph is captured again)."""
         if self._keep or not self._keep_later:
             return
         steps0, builds0 = self._build_mark
@@ -73,8 +82,7 @@ class ListsMixin:
         if (builds - builds0) * 1000 >= self.KEEP_BUILDS * (self._steps - steps0):
             log.info("wdem: %d list builds in %d steps: the count keeps %d candidates per sphere for the fill",
                      builds - builds0, self._steps - steps0, self.KEEP_CUDA)
-            self._make_list_kernels(self.KEEP_CUDA)
-            self._graph = None
+            self._keep_candidates(self.KEEP_CUDA)
 
     def _allocate_lists(self, capacity: int, keep: bool = False) -> None:
         V = self.types.V
@@ -217,7 +225,7 @@ class ListsMixin:
             serial(nk.finalize_backup, 1, [self.status, self.backup_capacity])
         r_max, skin = F(self._r_max), F(self._list_skin)
         ops.append(("spheres", nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
-                                                self.plane_n, self.status, self._kept] + self._nk_extra))
+                                                self.plane_n, self.status, self._kept, self._keep] + self._nk_extra))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
         serial(nk.assign_rows, n, [self.cnt, self.status, self.off])
         serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap])
@@ -226,7 +234,8 @@ class ListsMixin:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
-        ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept] + self._nk_extra))
+        ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept, self._keep]
+                    + self._nk_extra))
         if self.half_list:
             ops.append(("serial", self.deg.zero_))
             serial(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg])
