@@ -21,26 +21,19 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   SIDES="" PACK=1 PACK_SHAPE=cylinder bash benchmarks/gpu_run.sh  # on an H100: the 1e5 cylinder's dense packing
-#                                                               # against 3d29fc4's (timed on an H200 only; the torus
-#                                                               # was timed on both); on a host without git, first here:
-#                                                               # python -c "import sys; sys.path.insert(0, 'benchmarks');
-#                                                               #   import packing; packing.load_baseline('3d29fc4', 'base')"
-#                                                               # and PACK_BASE=base there
-#   SIDES="" FLOWING=1 FLOW_SORT=0 FLOW_STEPS=10000 FLOW_CASES="idle-wall mesh-floor hopper" bash benchmarks/gpu_run.sh
-#                                                               # FIRST: where the 1M hopper's step kernel loses 1.6x
-#                                                               # against the settled bed's (0.47 against ~0.29 ms on
-#                                                               # an H100): the bed with an idle mesh far away (the
-#                                                               # wall path's own cost), the bed on a mesh floor (walls
-#                                                               # at work, no flow), the hopper; on the CPU the three
-#                                                               # run at 0.99, 0.95, 0.93 of the settled bed (with the
-#                                                               # GPU's full lists too; both step kernels have 96
-#                                                               # registers: not occupancy)
+#   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="drum hopper" bash benchmarks/gpu_run.sh
+#                                                               # FIRST, on an H100: the flowing 1M scenes at 1f49dba or
+#                                                               # later (kept candidates switched on at launch, no
+#                                                               # compile: the drum's 7-10 s stall of b951cc0 should be
+#                                                               # gone; H200 there: drum 0.81 re-sorted, hopper 0.64 of
+#                                                               # the settled rate), with the CUDA tests above (among
+#                                                               # them the keep switch, bitwise against keeping from
+#                                                               # the start: test_pipeline.py -k keep_their)
 #   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size; on an H200
 #    64 and 128 threads were 10-30% faster than the default 256 for the 1M drum and hopper, 0.03 against 0.04 ms)
-#   SIDES="" FLOWING=1 FLOW_SORT=0 FLOW_CASES=drum bash benchmarks/gpu_run.sh  # with a step-kernel change aimed at
-#                                                               # flowing beds (the drum's step kernel is 1.65x the
-#                                                               # settled bed's at t = 0.3 s, with either onset scheme)
+# (Measured on 2026-12-24 (evening) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (evening)": FLOWING
+# with the diagnostic cases idle-wall and mesh-floor, the step-kernel variants, the kept candidates, PACK (cylinder on
+# the H100).
 # (Measured on 2026-12-24 (later) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (later)": the CUDA tests with
 # the folded record, COST, the 1M rate of both schemes, OLD (the tree before the fold), FLOWING with both sort
 # settings and both onset schemes, PACK (torus on both cards, cylinder on the H200).

@@ -379,13 +379,14 @@ def test_rows_on_a_wrapped_grid_match_brute_force(half_list):
         assert got == want | {(j, i) for i, j in want}
 
 
-def test_list_builds_keep_their_candidates_once_they_come_often():
+@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda:0", marks=requires_cuda)])
+def test_list_builds_keep_their_candidates_once_they_come_often(device):
     # CUDA scans the 27 cells twice per list build (count, then fill) until the builds come at
     # least KEEP_BUILDS times per 1000 steps; then the count keeps its candidates for the fill (the
     # same kernels, the number kept given at launch). The
     # rows are the same bit for bit either way (each row is sorted), so the run must be bitwise the
-    # one that kept them from the start. Here on the CPU's full lists, started without keeping and
-    # with the CUDA rule switched on: spheres falling fast through a sparse column rebuild the
+    # one that kept them from the start. On the CPU: its full lists, started without keeping and
+    # with the CUDA rule switched on. Spheres falling fast through a sparse column rebuild the
     # lists every few tens of steps.
     from wdem.simulation.lists import ListsMixin
 
@@ -406,11 +407,16 @@ def test_list_builds_keep_their_candidates_once_they_come_often():
         s.add_plane((0, 0, 0), (0, 0, 1))
         return s
 
-    ref = scene().build(device="cpu", half_list=False, dt=2e-5)
-    assert ref._keep > 0
-    sim = scene().build(device="cpu", half_list=False, dt=2e-5)
-    sim._make_list_kernels(0, at_launch=True)  # (CUDA's kernels: the number kept given at launch)
-    sim._keep_later = True
+    ref = scene().build(device=device, half_list=False, dt=2e-5)
+    sim = scene().build(device=device, half_list=False, dt=2e-5)
+    if device == "cpu":
+        assert ref._keep > 0  # (the CPU keeps them always)
+        sim._make_list_kernels(0, at_launch=True)  # (CUDA's kernels: the number kept given at launch)
+        sim._keep_later = True
+    else:
+        ref._keep_candidates(ListsMixin.KEEP_CUDA)  # kept from the start
+        ref._keep_later = False
+    assert sim._keep == 0 and sim._keep_later
     kernels = sim._nk
     for s in (ref, sim):
         s.step(3000)
@@ -424,8 +430,9 @@ def test_list_builds_keep_their_candidates_once_they_come_often():
     rest.add_spheres([[0.0, 0.0, r * 0.999]], r, material=wdem.Material(density=2500.0, youngs_modulus=1e7,
                                                                        poisson_ratio=0.3))
     rest.add_plane((0, 0, 0), (0, 0, 1))
-    calm = rest.build(device="cpu", half_list=False)
-    calm._make_list_kernels(0, at_launch=True)
-    calm._keep_later = True
+    calm = rest.build(device=device, half_list=False)
+    if device == "cpu":
+        calm._make_list_kernels(0, at_launch=True)
+        calm._keep_later = True
     calm.step(3000)
     assert calm._keep == 0
