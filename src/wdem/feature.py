@@ -118,8 +118,11 @@ class StepContext:
     Attributes (device values of the simulation's precision ``F``):
         dt: the time step [time], a Warp scalar.
         status: the int32 status words (:class:`wdem.neighbors.Status`).
-        forces, torques: per-sphere accumulators [force], [force length] the step kernel adds
-            and clears (``torques`` has one entry in central-force scenes).
+        forces, torques: per-sphere accumulators [force], [force length] that features add into
+            in ``accumulate`` and the step kernel adds to the contact forces. They are zero when
+            the first feature's ``accumulate`` runs (cleared after use, or on the gather (CUDA's)
+            schedule by a memset just before): add only there (``torques`` has one entry in
+            central-force scenes).
         params: the contact parameters of a one-part scene (the scene's law otherwise).
         half_skin_sq: the safe-mode rebuild threshold ``(skin / 2)^2`` [length^2].
         r_max: the largest radius [length]; list_skin: the pair lists' reach beyond contact
