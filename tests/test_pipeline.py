@@ -109,8 +109,9 @@ def test_list_grows_on_overflow_without_losing_steps(device, half_list):
     sim.step(300)
     assert sim.capacity > 16
     assert sim.steps == 300
-    # the device halted at the full list and skipped the rest of its chunk: launched again (SimStats)
-    assert sim.stats().steps_redone > 0 and ref.stats().steps_redone == 0
+    # the device halted at the full list and skipped the rest of its chunk: launched again (SimStats;
+    # the agitated box's own lists also grow once or twice as it spreads, in both runs)
+    assert sim.stats().steps_redone > ref.stats().steps_redone
     np.testing.assert_array_equal(sim.positions(), ref.positions())
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
 
