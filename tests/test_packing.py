@@ -557,63 +557,67 @@ def test_wrong_mesh_type():
         packing.fill(np.zeros((3, 3)), radius=1.0)
 
 
-def test_dense_sweeps_on_threads_give_the_serial_packing(cylinder):
+@pytest.fixture(scope="module")
+def serial_dense(cylinder):
+    """The reference of the bitwise tests below: the dense fill of the cylinder on one CPU thread,
+    each sweep a per-sphere kernel with a host read after it."""
+    one = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
+    assert len(one[0]) > 1000
+    return one
+
+
+def fill_with_relaxer(cylinder, monkeypatch, **attrs):
+    """The dense fill of the cylinder on one CPU thread with the relaxer's schedule switches set to
+    ``attrs`` (wdem.packing.dense._Relaxer: batched, use_graphs, block_reduce)."""
+    from wdem.packing import dense
+
+    class Relaxer(dense._Relaxer):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            for name, value in attrs.items():
+                setattr(self, name, value)
+
+    monkeypatch.setattr(dense, "_Relaxer", Relaxer)
+    return packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
+
+
+def test_dense_sweeps_on_threads_give_the_serial_packing(cylinder, serial_dense):
     # the Jacobi sweeps move each sphere from the previous positions only, so splitting them over
     # CPU threads (DenseOptions.threads) must give bitwise the same packing as one thread
-    one = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
+    one = serial_dense
     two = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=2))
     three = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=3))
-    assert len(one[0]) > 1000
     for got in (two, three):
         assert np.array_equal(one[0], got[0]) and np.array_equal(one[1], got[1])
     with pytest.raises(ValueError, match="threads must be an integer >= 1"):
         packing.DenseOptions(threads=0)
 
 
-def test_dense_sweeps_in_device_batches_give_the_same_packing(cylinder, monkeypatch):
+def test_dense_sweeps_in_device_batches_give_the_same_packing(cylinder, serial_dense, monkeypatch):
     # on a GPU the sweeps run in batches that stop on the device (wdem.packing.kernels.sweep_end:
     # at a stale list, or at the sweep that meets the bounds) with one host read per batch; the
     # same sweeps and decisions as the loop with a read after each, so the same packing, bitwise
-    # (run here on the CPU, where the loop is the default)
+    # (run here on the CPU, where the loop is the default; CPU graphs stand for the captured
+    # batches of a GPU, replayed)
     from wdem.packing import dense
 
-    one = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
-
-    class Batched(dense._Relaxer):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            self.batched = True
-            self.use_graphs = True  # (CPU graphs: the captured batches of a GPU, replayed)
-
-    monkeypatch.setattr(dense, "_Relaxer", Batched)
     monkeypatch.setattr(dense, "_BATCH", 7)  # batches that end between the loop's checks too
-    got = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
-    assert len(one[0]) > 1000
-    assert np.array_equal(one[0], got[0]) and np.array_equal(one[1], got[1])
+    got = fill_with_relaxer(cylinder, monkeypatch, batched=True, use_graphs=True)
+    assert np.array_equal(serial_dense[0], got[0]) and np.array_equal(serial_dense[1], got[1])
 
 
-def test_dense_sweeps_reduced_per_block_give_the_same_packing(cylinder, monkeypatch):
+def test_dense_sweeps_reduced_per_block_give_the_same_packing(cylinder, serial_dense, monkeypatch):
     # on a GPU a sweep's four reductions (drift, overlap, protrusion: maxima; spheres over the
     # bounds: a count) are made over each block of threads with tile reductions before one atomic
     # per block (kernels.relax_step_blocks); maxima and whole-number counts do not depend on the
     # order, so the packing is bitwise the per-sphere kernel's. Run here on the CPU with real
     # blocks of 64 threads (Warp's CPU blocks), the last block partly past the spheres.
-    from wdem.packing import dense
-
-    one = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
-
-    class Blocks(dense._Relaxer):
-        def __init__(self, *args, **kwargs):
-            super().__init__(*args, **kwargs)
-            self.batched = True
-            self.use_graphs = False
-            self.block_reduce = True
-
-    monkeypatch.setattr(dense, "_Relaxer", Blocks)
-    monkeypatch.setattr(dense, "_BLOCK", 64)
     import warp as wp
 
+    from wdem.packing import dense
+
+    monkeypatch.setattr(dense, "_BLOCK", 64)
     monkeypatch.setattr(wp.config, "enable_cpu_blocks", True)
-    got = packing.fill(cylinder, radius=1.0, device="cpu", options=packing.DenseOptions(threads=1))
-    assert len(one[0]) % 64 != 0
-    assert np.array_equal(one[0], got[0]) and np.array_equal(one[1], got[1])
+    got = fill_with_relaxer(cylinder, monkeypatch, batched=True, use_graphs=False, block_reduce=True)
+    assert len(serial_dense[0]) % 64 != 0
+    assert np.array_equal(serial_dense[0], got[0]) and np.array_equal(serial_dense[1], got[1])
