@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 import wdem
-from conftest import requires_cuda
+from conftest import cpu_compiler_available, requires_cuda
 from helpers import spring_dashpot_impact
 
 DEVICES = ["cpu", pytest.param("cuda:0", marks=requires_cuda)]
@@ -524,6 +524,7 @@ def test_a_turning_drum_triggers_list_builds_by_its_own_motion():
     assert np.array_equal(sim.velocities(), np.zeros((2, 3)))
 
 
+@pytest.mark.skipif(not cpu_compiler_available(), reason="runs CUDA's launch shape on the CPU: needs Warp's CPU compiler")
 def test_the_cuda_launch_of_the_wall_kernel_matches_the_near_list_loop():
     # On CUDA a few threads per multiprocessor stride over the spheres near a wall (WallSystem.
     # cuda_threads); here that launch runs on the CPU with 3 threads over a near list of dozens, so
@@ -596,3 +597,44 @@ def test_wall_forces_are_consumed_once_per_step_in_the_gather_schedule():
     np.testing.assert_array_equal(gather, half)
     assert np.all(gather[:, 3:5, 2].max(axis=0) > 0.0)  # both free spheres have bounced (moving up)
     assert np.all(gather[:, 2] == gather[0, 2])  # the fixed sphere stays put
+
+
+@pytest.mark.filterwarnings("ignore::wdem.health.HealthWarning")  # (the probes overlap each other)
+@pytest.mark.parametrize("device", DEVICES)
+def test_the_wall_search_finds_every_triangle_within_reach_off_its_bounds(device):
+    # The candidate search skips a wall whose vertex bounds are out of a sphere's reach (r + skin)
+    # before its BVH query. Reference: the exact distance from each centre to a tilted triangle
+    # (the nearest point a vertex or an edge point, off each of the six sides of its bounds): a
+    # sphere at 0.999 of the reach has the triangle as its one candidate, one at 1.001 none. The
+    # 1e-3 margin is far above float32 rounding of these coordinates (1e-7 relative).
+    a, b, c = np.array([0.0, 0.0, 0.0]), np.array([0.04, 0.01, 0.02]), np.array([0.01, 0.05, 0.03])
+    mesh = (np.array([a, b, c]), np.array([[0, 1, 2]]))
+    r, skin = 0.002, 0.0004
+    reach = r + skin
+    lo, hi = np.minimum.reduce([a, b, c]), np.maximum.reduce([a, b, c])
+    pos, want = [], []
+    for k in range(3):
+        for side, corner in ((-1.0, lo), (1.0, hi)):
+            ext = [v[k] for v in (a, b, c)]
+            vert = [a, b, c][int(np.argmin(ext) if side < 0 else np.argmax(ext))]
+            for f, inside in ((0.999, 1), (1.001, 0)):
+                p = vert.copy()
+                p[k] = corner[k] + side * f * reach
+                pos.append(p)
+                want.append(inside)
+    pos = np.array(pos)
+    # the nearest point of the triangle to each centre is the extreme vertex on that axis (checked)
+    for p, w in zip(pos, want):
+        s = np.linspace(0.0, 1.0, 201)
+        u, v = np.meshgrid(s, s)
+        keep = u + v <= 1.0
+        tri = a + u[keep, None] * (b - a) + v[keep, None] * (c - a)
+        d_min = np.linalg.norm(tri - p, axis=1).min()
+        assert (d_min < reach) == bool(w), (p, d_min / reach)
+    # (the probes overlap each other: only their wall candidates are read, after one step)
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=CONTACT)
+    scene.add_spheres(pos, r, material=MAT)
+    scene.add_mesh(mesh, coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.5))
+    sim = scene.build(device=device, skin=skin)
+    sim.step(1)
+    np.testing.assert_array_equal(sim.walls.ncand.numpy(), np.array(want, dtype=np.int32))

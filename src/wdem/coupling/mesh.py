@@ -136,6 +136,8 @@ def make_wall_types(F):
         "deform": wp.int32,  # 1: wall velocity from the mesh's vertex velocities
         "voff": wp.int32,  # first vertex in the global vertex-force array
         "belt": V,  # current belt velocity [length/time]
+        "lo": V,  # the mesh's vertex bounds in its own frame [length] (lower and upper corner): the
+        "hi": V,  # candidate search skips a wall whose bounds are out of a sphere's reach
     })
     # wn: the resolved contact scheme's rate memory [length/time] (wdem.interactions.mechanics)
     t.WallHist = make_struct(f"WallHist_{tag}", {"xi": V, "nrm": V, "wall": wp.int32, "wet": wp.int32, "wn": F})
@@ -474,6 +476,20 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                 return push_item(s_idx, s_val, pos, -1 - w, ck)
         return pos
 
+    pad = F(1.0 + 1e-5)
+
+    @wp.func
+    def in_bounds(xl: V, lo: V, hi: V, reach: F):
+        """Is the wall-frame point xl within ``reach`` of the box [lo, hi] (padded by 1e-5 of the reach
+        and the corners, so that rounding never drops a triangle the search below would find)?
+        Most spheres are far from a given wall; the test spares them its BVH query."""
+        ok = True
+        for k in range(3):
+            r = reach * pad + F(1e-5) * (wp.abs(lo[k]) + wp.abs(hi[k]))
+            if xl[k] < lo[k] - r or xl[k] > hi[k] + r:
+                ok = False
+        return ok
+
     @wp.func
     def static_candidates(i: int, xi: V, reach: F, n_meshes: int, mesh_ids: wp.array(dtype=wp.uint64),
                           poses: wp.array(dtype=Pose), prms: wp.array(dtype=WallParams), write: bool, o: int,
@@ -488,19 +504,20 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
             if prms[w].always != 0:
                 bits = bits | (1 << wp.min(w, WALL_BIT_SHARED))  # deformed: searched every step
             else:
-                mid = mesh_ids[w]
                 xl = to_local(poses[w], xi)
-                xf = wp.vec3f(xl)
-                qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
-                face = int(0)
-                while wp.mesh_query_aabb_next(qa, face):
-                    i0, i1, i2, a, b, c = tri(mid, face)
-                    cl, bary = closest_on_triangle(xl, a, b, c)
-                    if wp.length(xl - cl) < reach:
-                        if write:
-                            cand[o + m] = (w << face_bits) | face
-                        m += 1
-                        bits = bits | (1 << wp.min(w, WALL_BIT_SHARED))
+                if in_bounds(xl, prms[w].lo, prms[w].hi, reach):
+                    mid = mesh_ids[w]
+                    xf = wp.vec3f(xl)
+                    qa = wp.mesh_query_aabb(mid, xf - ext, xf + ext)
+                    face = int(0)
+                    while wp.mesh_query_aabb_next(qa, face):
+                        i0, i1, i2, a, b, c = tri(mid, face)
+                        cl, bary = closest_on_triangle(xl, a, b, c)
+                        if wp.length(xl - cl) < reach:
+                            if write:
+                                cand[o + m] = (w << face_bits) | face
+                            m += 1
+                            bits = bits | (1 << wp.min(w, WALL_BIT_SHARED))
         return m, bits
 
     @wp.kernel(module="unique", enable_backward=False)

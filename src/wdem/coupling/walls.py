@@ -198,6 +198,9 @@ class WallSystem(Feature):
                 q.always = 1 if deformable else 0  # (rigid motion: cached candidates, wdem.coupling.mesh)
                 q.deform = 1 if deformable else 0
                 q.voff = voff[k]
+                if k < self.n_meshes:  # the vertex bounds as the BVH holds them (float32)
+                    v32 = w.vertices.astype(np.float32).astype(npf)
+                    q.lo, q.hi = V(*v32.min(axis=0)), V(*v32.max(axis=0))
                 belt = cp.belt_velocity
                 m = wt.Motion()
                 m.b_off, m.b_len = 0, 0
