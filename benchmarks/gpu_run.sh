@@ -22,15 +22,16 @@
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
 #   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="drum hopper" bash benchmarks/gpu_run.sh
-#                                                               # FIRST, on an H100: the flowing 1M scenes at 1f49dba or
-#                                                               # later (kept candidates switched on at launch, no
-#                                                               # compile: the drum's 7-10 s stall of b951cc0 should be
-#                                                               # gone; H200 there: drum 0.81 re-sorted, hopper 0.64 of
-#                                                               # the settled rate), with the CUDA tests above (among
-#                                                               # them the keep switch, bitwise against keeping from
-#                                                               # the start: test_pipeline.py -k keep_their)
+#                                                               # on an H100 (only H200s came since 1f49dba: drum 1.01
+#                                                               # never re-sorted, hopper 0.64 of the settled rate), at
+#                                                               # eabf800 or later: the wall search's bounds test before
+#                                                               # the BVH query (the hopper's near list took 0.35 ms of
+#                                                               # a 2.57 ms build on the H200 before it), with the CUDA
+#                                                               # tests above
 #   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size; on an H200
 #    64 and 128 threads were 10-30% faster than the default 256 for the 1M drum and hopper, 0.03 against 0.04 ms)
+# (Measured on 2026-12-24 (night) on an H200, RESULTS.md "GPU, 2026-12-24 (night)": FLOWING at b39a293, the CUDA
+# tests.)
 # (Measured on 2026-12-24 (evening) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (evening)": FLOWING
 # with the diagnostic cases idle-wall and mesh-floor, the step-kernel variants, the kept candidates, PACK (cylinder on
 # the H100).
