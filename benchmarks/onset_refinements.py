@@ -21,13 +21,13 @@ Variants:
   ``C' = m (1 - b) / h``. Written as ``F = k d + C' (u + (K''/k) beta/2 - (h/2) K'' d / m)`` with
   ``K'' = 2 (k - K') / (1 - b)`` it keeps the resting contact's force ``k d`` exactly (statics
   unchanged) and is the exact force in an isolated impact;
-- ``exact interior and release`` (plain law only): the release step also follows the exact
-  motion through the last two samples: the contact's end ``t_r`` and rate there ``u_r`` in closed
-  form (``d(t) = exp(-z w t)(P cos w_d t + Q sin w_d t)``), the step's force brings the leapfrog
-  rate to the secant of the true motion over the step, and the next step (overlap <= 0) applies
-  the remainder, ``u_r`` minus that secant, kept in ``wn`` (two kicks: positions and the rebound
-  speed both exact). In a kernel this needs a marker for the pending kick in the contact history,
-  and a pair or wall gate that still evaluates a contact one step after its overlap closed.
+- ``exact interior and release`` (plain law only; what the kernels do for that law since it was
+  measured here): the step before the overlap closes also follows the exact motion through the
+  last two samples, the contact's end ``t_r`` and the rate there ``u_r`` in closed form
+  (``d(t) = exp(-z w t)(P cos w_d t + Q sin w_d t)``), and one kick brings the leapfrog rate to
+  ``u_r``; the rate memory then marks the contact as ended (``RELEASED``), so that it feels
+  nothing while the bodies part, whatever the overlap of the positions (they are O(h^2) off
+  the true ones after the kick).
 
     python benchmarks/onset_refinements.py [--phases 16]
 
@@ -46,6 +46,7 @@ import numpy as np
 
 import wdem
 
+RELEASED = 1e15  # the rate memory of a contact the exact release ended (wdem.interactions.mechanics.RELEASED)
 H = math.pi / 15.7  # the default step for k = m = 1 (tests/test_onset.py: 15 to 16.5 steps per contact)
 
 
@@ -92,10 +93,13 @@ def resolved_force(d, un, wn, h, m, k, c, clamp, interior):
 
 
 def exact_release_force(d, un, wn, h, m, k, c):
-    """The exact interior and release (plain law, isolated contact; module notes)."""
-    if d <= 0.0 and un < 0.0:
-        return (-m * wn / h, 0.0) if wn > 0.0 else (0.0, 0.0)  # the pending second kick, if any
-    if d <= 0.0 or wn == 0.0:  # onset: as the resolved scheme
+    """The exact interior and release (plain law, isolated contact; module notes), as
+    ``exact_linear`` in ``wdem.interactions.mechanics``."""
+    if wn == RELEASED:  # ended by the release: nothing while parting, a new contact if approaching
+        if un <= 0.0:
+            return 0.0, RELEASED
+        wn = 0.0
+    if wn == 0.0 or (d <= 0.0 and un >= 0.0):  # onset: as the resolved scheme
         return resolved_force(d, un, wn, h, m, k, c, False, True)
     w = math.sqrt(k / m)
     z = c / (2.0 * math.sqrt(k * m))
@@ -103,14 +107,13 @@ def exact_release_force(d, un, wn, h, m, k, c):
     p = d  # d(t) = exp(-s t) (p cos wd t + q sin wd t), t from this step, through the last sample
     q = (p * math.cos(wd * h) - (d - h * un) * math.exp(-s * h)) / math.sin(wd * h)
     d_next = math.exp(-s * h) * (p * math.cos(wd * h) + q * math.sin(wd * h))
-    if d_next > 0.0:
+    if d > 0.0 and d_next > 0.0:
         u_next = (d_next - d) / h
         return m * (un - u_next) / h, u_next
-    th = math.atan2(p, -q)  # the contact's end, the first root in (0, pi)
+    th = math.atan2(p, -q)  # the contact's end: the root nearest this step
     t_r = th / wd
     u_r = math.exp(-s * t_r) * ((-s * p + wd * q) * math.cos(th) + (-s * q - wd * p) * math.sin(th))
-    u_next = (u_r * (h - t_r) - d) / h  # the secant of the true motion over this step
-    return m * (un - u_next) / h, u_r - u_next
+    return m * (un - u_r) / h, RELEASED  # one kick to the rate at the end of contact
 
 
 def restitution(ndamp: float, clamp: bool, phase: float, variant: str) -> float:

@@ -14,9 +14,9 @@ step (``dt=None``: 0.2 of the critical estimate, about 16 steps per contact). To
 scheme's accuracy targets): restitution within 1% on average over the phases and 2% in the worst
 phase, duration within 1% on average. The plain scheme misses these by 3-30x (first order:
 ``benchmarks/speed_vs_error.md``), so the tests fail if the resolution is lost. The plain
-(unclamped) linear law at NDAMP 0.9 rebounds at e = 1.5e-3; its error is given in absolute
-terms (2e-4 of the impact speed, 12% of e; the release's dashpot pull is resolved to first order
-within its step).
+(unclamped) linear law at NDAMP 0.9 rebounds at e = 1.5e-3, so its 1% is 1.5e-5 of the impact
+speed: the midpoint rate's O(h^2) error (2e-4) missed it by 12x, the exact motion that law now
+follows (``wdem.interactions.mechanics``) meets it.
 """
 
 import math
@@ -137,14 +137,11 @@ def impacts(law, target="pair", steps=80, dt=None):
     return e, np.array([crossings(overlap[:, q], dt) for q in range(PHASES)]), dt
 
 
-def check(e, dur, e_ref, t_ref, e_abs=0.0):
+def check(e, dur, e_ref, t_ref):
     err = e / e_ref - 1.0
     msg = f"e mean {err.mean():+.4f}, worst {np.abs(err).max():.4f}; duration {dur.mean() / t_ref - 1:+.4f}"
-    if e_abs > 0.0:
-        assert np.all(np.abs(e - e_ref) < e_abs), msg
-    else:
-        assert abs(err.mean()) < 0.01, msg
-        assert np.abs(err).max() < 0.02, msg
+    assert abs(err.mean()) < 0.01, msg
+    assert np.abs(err).max() < 0.02, msg
     assert abs(dur.mean() / t_ref - 1.0) < 0.01, msg
     return msg
 
@@ -162,34 +159,22 @@ def test_pair_linear(ndamp, clamp):
     assert 15 < math.pi * math.sqrt(MASS / 2 / kn) / dt < 16.5  # the default step: ~16 steps per contact
     # the closed form of the restitution agrees with the ODE
     assert e_ref == pytest.approx(wdem.ContactModel.restitution(ndamp, clamp), rel=1e-6, abs=1e-9)
-    # unclamped NDAMP 0.9 (e = 1.5e-3): measured within 2.0e-4 of e_ref in every phase; 3e-4 guards it
-    check(e, dur, e_ref, t_ref, e_abs=3e-4 if (ndamp == 0.9 and not clamp) else 0.0)
+    check(e, dur, e_ref, t_ref)
 
 
-@pytest.mark.xfail(strict=True, reason="known gap: the unclamped law at NDAMP 0.9 (e = 1.5e-3) rebounds 12% low "
-                   "on average, 1.8e-4 of the impact speed: the second-order scheme's error at the default step "
-                   "(2-6e-4 of the impact speed at NDAMP 0.3-0.9 too), which only a tiny e turns into 12%; 1% "
-                   "needs a quarter of the step (see the convergence test below) or a higher-order scheme")
-def test_pair_linear_unclamped_ndamp_09_meets_the_relative_target():
-    law = wdem.ContactModel(ndamp=0.9, clamp_normal=False)
-    e, dur, dt = impacts(law, "pair")
-    kn = law.normk * MAT.bulk_modulus * R / 2.0
-    e_ref, t_ref = ode_impact(linear_force(kn, MASS / 2, 0.9, False), MASS / 2, 2 * V0)
-    check(e, dur, e_ref, t_ref)  # 1% mean, 2% worst phase, as for every other case
-
-
-def test_pair_linear_unclamped_ndamp_09_converges_at_second_order():
-    # the gap above is the scheme's own O(h^2) error, not a first-order onset or release: the
-    # rebound's error against the ODE falls 4x per halving of the step (measured 3.95 and 3.96 from
-    # the default step down to a quarter of it: 1.80e-4, 4.55e-5, 1.15e-5 of the impact speed);
-    # 3.5-4.5 bounds a second-order ratio, 2 would be first order
+def test_pair_linear_unclamped_ndamp_09_converges_beyond_first_order():
+    # The plain law's exact motion leaves the onset step's error (its dashpot part is the resolved
+    # scheme's): the worst phase's rebound error against the ODE falls 3.1x per halving of the step
+    # (measured 1.39e-5, 4.5e-6 and 1.4e-6 of the impact speed from the default step down to a
+    # quarter of it; the phase means, 4e-6 and less, are at float32's rounding). A first-order
+    # error would fall 2x: 2.5 separates the two.
     law = wdem.ContactModel(ndamp=0.9, clamp_normal=False)
     kn = law.normk * MAT.bulk_modulus * R / 2.0
     e_ref, _ = ode_impact(linear_force(kn, MASS / 2, 0.9, False), MASS / 2, 2 * V0)
     e1, _, dt = impacts(law, "pair")
     e2, _, _ = impacts(law, "pair", steps=160, dt=0.5 * dt)
-    ratio = abs((e1 - e_ref).mean()) / abs((e2 - e_ref).mean())
-    assert 3.5 < ratio < 4.5, ratio
+    ratio = np.abs(e1 - e_ref).max() / np.abs(e2 - e_ref).max()
+    assert ratio > 2.5, ratio
 
 
 def slow_unless(keep):
@@ -199,7 +184,8 @@ def slow_unless(keep):
 
 @pytest.mark.parametrize("target", ["plane", "mesh"])
 @pytest.mark.parametrize("clamp", [True, False])
-@pytest.mark.parametrize("ndamp", list(map(slow_unless(0.7), [0.1, 0.5, 0.7])))
+@pytest.mark.parametrize("ndamp", [v if v in (0.7, 0.9) else pytest.param(v, marks=pytest.mark.slow)
+                                   for v in NDAMPS])  # (CI: 0.7 and 0.9)
 def test_wall_linear(ndamp, clamp, target):
     law = wdem.ContactModel(ndamp=ndamp, clamp_normal=clamp)
     e, dur, dt = impacts(law, target)
@@ -286,15 +272,16 @@ def test_oblique_plain_scheme_is_worse():
     assert np.abs(w - ref_w).max() > 5e-3
 
 
-@pytest.mark.parametrize("ndamp", [0.3, 0.7])
-def test_pair_impacts_with_the_folded_history_record(ndamp, monkeypatch):
+@pytest.mark.parametrize("ndamp,clamp", [(0.3, True), (0.7, True), (0.9, False)])
+def test_pair_impacts_with_the_folded_history_record(ndamp, clamp, monkeypatch):
     # CUDA's rows store the spring and the rate memory folded into one vector, read back with the
     # pair's normal one step back (wdem.interactions.mechanics.storage_type); run on the CPU
     # (FOLD_ON_CPU) the impacts rebound as with the struct the CPU keeps: restitution and duration
-    # per phase within 1e-6 of the impact speed and 1e-6 relative (the fold's float32 rounding)
+    # per phase within 1e-6 of the impact speed and 1e-6 relative (the fold's float32 rounding).
+    # Unclamped: the released contact's mark (RELEASED) is folded too.
     from wdem.interactions import mechanics
 
-    law = wdem.ContactModel(ndamp=ndamp, clamp_normal=True, fric=0.3)  # (friction: a rotational scene)
+    law = wdem.ContactModel(ndamp=ndamp, clamp_normal=clamp, fric=0.3)  # (friction: a rotational scene)
     e_struct, dur_struct, _ = impacts(law, "pair")
     monkeypatch.setattr(mechanics, "FOLD_ON_CPU", True)
     probe = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=law)
@@ -303,3 +290,18 @@ def test_pair_impacts_with_the_folded_history_record(ndamp, monkeypatch):
     e_fold, dur_fold, _ = impacts(law, "pair")
     assert np.abs(e_fold - e_struct).max() < 1e-6
     assert np.abs(dur_fold / dur_struct - 1.0).max() < 1e-6
+
+
+@pytest.mark.parametrize("scheme", ["resolved", "plain"])
+def test_a_pulling_dashpot_caps_friction_by_the_normal_force_magnitude(scheme):
+    # An unclamped law's dashpot pulls the bodies together late in a damped impact (F_n < 0). The
+    # Coulomb cap is FRIC |F_n| (LIGGGHTS' xmu |Fn|): with a negative cap the slip rescaling turned
+    # the rounding-level tangential rate of a head-on impact into a force of FRIC |F_n| (the rebound
+    # was off by -15% to +44% at NDAMP 0.9, FRIC 0.3). Reference: the same impacts without friction
+    # (the central-force path), head on, so no tangential force may act: rebound within 1e-6 of
+    # the impact speed (float32 rounding of two code paths), durations within 1e-5.
+    kw = dict(ndamp=0.9, clamp_normal=False, scheme=scheme)
+    e0, dur0, _ = impacts(wdem.ContactModel(fric=0.0, **kw), "pair")
+    e1, dur1, _ = impacts(wdem.ContactModel(fric=0.3, fricr=0.01, **kw), "pair")
+    assert np.abs(e1 - e0).max() < 1e-6
+    assert np.abs(dur1 / dur0 - 1.0).max() < 1e-5

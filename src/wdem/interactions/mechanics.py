@@ -31,19 +31,21 @@ bodies together and the contact ends when the force reaches zero.
 **Tangential force** (Cundall & Strack 1979, spring with history): the spring ``xi`` [length]
 is first rotated into the current tangent plane (projected and rescaled to its old length),
 then incremented by ``v_t dt``. The trial force ``F_t = -kt xi - dtd v_t`` (semi-implicit
-dashpot with the mobility ``inv_m_t``) is capped at ``FRIC F_n``; on slip the force is
+dashpot with the mobility ``inv_m_t``) is capped at ``FRIC |F_n|`` (the magnitude, as LIGGGHTS'
+``xmu |Fn|``: an unclamped law's dashpot may pull, and a negative cap would turn the slip rescaling
+into a force of ``FRIC |F_n|`` along whatever rounding leaves of ``v_t``); on slip the force is
 rescaled to the cap and the spring reset consistently, ``xi = -(F_t + dtd v_t) / kt``. The
 force acts at the contact point: the caller applies the torque ``(-r_i n) x F_t``.
 
 **Rolling resistance** (FRICR > 0), applied to ``w_rel`` (rolling and twisting):
 
-- constant torque (Ai et al. 2011, model A): ``|M| = FRICR F_n R*`` against ``w_rel``,
+- constant torque (Ai et al. 2011, model A): ``|M| = FRICR |F_n| R*`` against ``w_rel``,
   limited so that it cannot reverse ``w_rel`` within one step,
   ``|M| <= |w_rel| / (dt inv_i_sum)``;
 - EPSD (Ai et al. 2011, model C; LIGGGHTS' ``rolling_friction epsd`` with ``torsionTorque on``,
   not its ``epsd2``, which takes ``k_r = k_t R*^2`` with no dashpot and no twisting): a rolling
   spring torque kept per contact, ``M_r <- M_r - k_r w_rel dt`` with ``k_r = 2.25 kn (FRICR R*)^2``
-  [force length], capped at ``FRICR F_n R*``; below the cap a dashpot ``-C_r w_rel``,
+  [force length], capped at ``FRICR |F_n| R*``; below the cap a dashpot ``-C_r w_rel``,
   ``C_r = 2 ROLLING_DAMPING sqrt(I* k_r)``, ``I* = 1 / inv_i_sum``.
 
 **Contact onset and release resolved inside the step** (``scheme="resolved"``, the default of
@@ -89,6 +91,27 @@ contact, at the rate predicted at ``t_n``:
   (a damped resting contact stays stable to ``h = 2 / omega`` at NDAMP 0.5-0.9, against
   1.35-1.55 / omega).
 
+**The plain linear law's exact motion** (``scheme="resolved"``, linear law, ``clamp_normal=False``):
+a damped, underdamped contact follows the exact motion of ``m* d'' = -(K d + C d')`` instead of
+the midpoint rate. With ``sigma = C / (2 m*)``, ``w_d^2 = K / m* - sigma^2``, ``a = exp(-sigma h)
+cos(w_d h)`` and ``b = exp(-2 sigma h)``, samples of that motion obey ``d_{n+1} = 2 a d_n - b d_{n-1}``,
+which the leapfrog reproduces with ``F = K' d_n + C' u + (m* / h) beta (1 - K' / K)``,
+``K' = m* (1 + b - 2a) / h^2``, ``C' = m* (1 - b) / h`` (``u = u_{n-1/2}``; the ``beta`` term, the other
+forces as above, is the constant forcing's exact part, so a resting contact keeps ``F = K d``; the
+coefficients are evaluated in forms that do not cancel at small steps). When that motion's
+overlap at the next step is not positive, the contact ends inside the step: the forced motion
+through the last two overlaps, ``d(t) = d_eq + exp(-sigma t) (P cos w_d t + Q sin w_d t)``, gives the
+time ``t_r`` of its end (in closed form for ``d_eq = beta / (h w^2) = 0``, refined by two Newton
+steps otherwise) and the rate there ``u_r``, and the step's force is the kick that leaves the bodies
+parting at ``u_r``. The rate memory then holds :data:`RELEASED`: the contact feels nothing while
+the bodies part, whatever the overlap of the positions (O(h^2) off the true motion after the
+kick), and starts anew if they approach again. In an isolated impact the interior and the
+release are exact; what remains is the onset step's (the resolved scheme's). The plain law at
+NDAMP 0.9 (e = 1.5e-3) then rebounds within 0.24% of e on average and 0.9% in the worst onset
+phase at the default step, against -11.8% with the midpoint rate (``benchmarks/onset_refinements.py``,
+``tests/test_onset.py``). The clamped law keeps the midpoint rate: its contacts end at the clamp
+(the force, not the overlap, reaches zero), and as the default its cost is the settled bed's.
+
 Tangential part of the resolved scheme: the Coulomb cap takes the normal force while in contact
 (``F_n / frac``, ``frac`` the fraction of the interval with a normal force) and the friction force
 is scaled by ``frac`` (its mean over the interval); at an onset the spring is the tangential
@@ -121,7 +144,7 @@ import warp as wp
 
 from ..particles import ParticleTypes, make_struct
 
-__all__ = ["FOLD_ON_CPU", "FOLD_STEPS", "fold_host", "folds", "history_type", "make_fold_functions",
+__all__ = ["FOLD_ON_CPU", "FOLD_STEPS", "RELEASED", "fold_host", "folds", "history_type", "make_fold_functions",
            "make_mechanics", "storage_type", "unfold_host"]
 
 
@@ -149,6 +172,7 @@ def history_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: 
 
 
 FOLD_STEPS = 10  # the rate memory's lever in the folded record, in steps (see storage_type)
+RELEASED = 1e15  # the rate memory of a contact the plain linear law's exact release ended [length/time]
 FOLD_ON_CPU = False  # fold on the CPU too (the GPU's record; the tests run it on the CPU this way)
 
 
@@ -268,6 +292,10 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
     qe = F(q_exp)
     q1 = F(q_exp + 1.0)
     linear = p_exp == 1.0 and q_exp == 0.0
+    # the plain (unclamped) linear law follows the exact motion of its spring-dashpot (module notes)
+    exact = resolved and linear and not clamp
+    released = F(RELEASED)
+    released_half = F(0.5 * RELEASED)
 
     @wp.func
     def normal(n: V, d: F, v_rel: V, inv_m: F, kn: F, dn: F, dt: F):
@@ -288,6 +316,45 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         return r
 
     @wp.func
+    def exact_linear(d: F, un: F, beta: F, inv_m: F, kh: F, sig: F, w2: F, wd: F, dt: F):
+        # -> (F_n, wn_new, frac, ok): the plain linear law's contact that touched in the last step
+        # (module notes, "the plain linear law"); ok = False: leave it to the general branches
+        # a = exp(-sig h) cos(wd h), b = exp(-2 sig h); 1 + b - 2a and 1 - b in forms that do not
+        # cancel at small steps (float32 at 0.01 of the default step would lose 1% of K')
+        y = sig * dt
+        eh = wp.exp(-y)
+        sh = wp.sin(half * wd * dt)
+        one_m_cw = two * sh * sh  # 1 - cos(wd h)
+        one_m_eh = two * wp.exp(-half * y) * wp.sinh(half * y)  # 1 - exp(-sig h)
+        sw = two * sh * wp.cos(half * wd * dt)
+        k1 = (one_m_eh * one_m_eh + two * eh * one_m_cw) / (dt * dt * inv_m)  # K' [force/length]
+        c1 = two * eh * wp.sinh(y) / (dt * inv_m)  # C' [force time/length]
+        f_in = k1 * d + c1 * un + beta * ((kh - k1) / kh) / (dt * inv_m)
+        if d > zero and d + dt * (un + beta - dt * f_in * inv_m) > zero:
+            return f_in, un - dt * f_in * inv_m, one, True  # in touch at the next step too
+        # the contact ends before the next step: the forced motion through the last two overlaps,
+        # d(t) = d_eq + exp(-sig t) (P cos wd t + Q sin wd t), t from this step
+        d_eq = beta / (dt * w2)
+        pp = d - d_eq
+        qq = (pp * (one_m_eh - one_m_cw) + dt * un * eh) / sw  # (P cos(wd h) - d(-h) exp(-sig h)) / sin(wd h)
+        th = wp.atan2(pp, -qq)  # wd t_r: the first root of the free motion (exact for d_eq = 0)
+        for _it in range(2):  # Newton on the forced motion's root (no change for d_eq = 0)
+            ct = wp.cos(th)
+            st = wp.sin(th)
+            et = wp.exp(-sig * th / wd)
+            slope = et * ((wd * qq - sig * pp) * ct - (sig * qq + wd * pp) * st)
+            if slope != zero:
+                th = th - wd * (d_eq + et * (pp * ct + qq * st)) / slope
+        t_r = th / wd
+        ok = t_r > -dt and t_r <= dt
+        ct = wp.cos(th)
+        st = wp.sin(th)
+        u_r = wp.exp(-sig * t_r) * ((wd * qq - sig * pp) * ct - (sig * qq + wd * pp) * st)
+        # the kick that leaves the bodies parting at the rate of the end of contact
+        f_r = (un + beta - u_r) / (dt * inv_m)
+        return f_r, released, wp.clamp(half + t_r / dt, zero, one), ok
+
+    @wp.func
     def normal_resolved(n: V, d: F, v_rel: V, inv_m: F, kh: F, ch: F, wn: F, dt: F, late: int):
         # -> (F_n [force], wn_new [length/time], frac [-] the contact's time in this step's force over
         #     the step (1: in touch over the whole interval), L [time] the time in contact after an
@@ -295,7 +362,21 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         hh = half * dt
         un = -wp.dot(v_rel, n)  # approach rate at the half step n - 1/2 [length/time]
         au = wp.abs(un)
-        if wn != zero and d > au * dt:
+        if wp.static(exact):
+            if wn > released_half:
+                # released by the exact release below: nothing while the bodies part; a new contact
+                # if they approach again
+                if un <= zero:
+                    return zero, released, zero, -one
+                wn = zero
+            sig = half * ch * inv_m  # the dashpot's decay rate [1/time]
+            w2 = kh * inv_m
+            wd2 = w2 - sig * sig
+            if ch > zero and wd2 > zero and wn != zero and (d > zero or un < zero):
+                f_x, w_x, frac_x, ok = exact_linear(d, un, un - wn, inv_m, kh, sig, w2, wp.sqrt(wd2), dt)
+                if ok:
+                    return f_x, w_x, frac_x, -one
+        if wn != zero and d > au * dt and wp.static(not exact):
             # the common case, a contact deep enough to stay in touch over the whole interval: the
             # branches below reduce to the midpoint value (bit for bit), taken here directly
             sp = zero
@@ -453,7 +534,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             vt_full = vt * (one / (one + a_t * dtd))
             ft = -kt * hs - dtd * vt_full
         ft_len = wp.length(ft)
-        ft_max = fric * fn_c
+        ft_max = fric * wp.abs(fn_c)  # (|F_n|: an unclamped law's pulling dashpot, as LIGGGHTS' xmu |Fn|)
         if ft_len > ft_max:
             if ft_len > zero:
                 ft = ft * (ft_max / ft_len)
@@ -475,7 +556,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         h_out = H()
         if wp.static(epsd):
             # elastic-plastic spring-dashpot rolling resistance (Ai et al. 2011, model C)
-            m_max = fricr * fn * r_eff
+            m_max = fricr * wp.abs(fn) * r_eff
             kr = F(2.25) * kn * (fricr * r_eff) * (fricr * r_eff)
             mr = hist.mr - kr * w_rel * dt
             mr_len = wp.length(mr)
@@ -493,7 +574,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
                 wr = w_rel  # rolling and twisting (see the module notes)
                 wr_len = wp.length(wr)
                 if wr_len > zero:
-                    m = fricr * fn * r_eff
+                    m = fricr * wp.abs(fn) * r_eff
                     m_cap = wr_len / (dt * inv_i_sum)
                     m = wp.min(m, m_cap)
                     torque = wr * (-m / wr_len)
