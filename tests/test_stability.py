@@ -293,3 +293,57 @@ def test_epsd_rolling_pile_at_rest(fricr):
     sim, peak = resting_pile(fricr=fricr, rolling="epsd")
     check_pile_at_rest(sim, peak, 20000)
     assert np.max(np.abs(sim.angular_velocities())) < 1e-2
+
+
+def pour_pile(law, dt_scale, until=1.2):
+    """150 spheres (r = 4 mm) poured into a 40 x 40 mm box from up to 120 mm, run for ``until``
+    seconds at ``dt_scale`` times the default step. Stable: no sphere leaves the box or moves
+    faster than the free fall from the top (sqrt(2 g h), 1.5 m/s). Returns the simulation and the
+    starting heights of the sphere bottoms above the floor [m]."""
+    rng = np.random.default_rng(7)
+    r = 0.004
+    lo, hi = (0.0, 0.0, 0.0), (0.04, 0.04, 0.12)
+    pos = rsa(np.full(150, r), lo, hi, rng)
+    scene = wdem.Scene(gravity=(0.0, 0.0, -9.81), contact=law)
+    scene.add_spheres(pos, r, material=MAT)
+    boxed(scene, lo, hi)
+    sim = scene.build(dt=dt_scale * scene.build().dt)
+    v_cap = math.sqrt(2.0 * 9.81 * hi[2])
+    while sim.time < until:
+        sim.step(500)
+        x, v = sim.positions(), sim.velocities()
+        assert np.all(np.isfinite(x)) and np.abs(v).max() < v_cap
+        assert np.all(x >= np.array(lo) - r) and np.all(x <= np.array(hi) + r)
+    return sim, pos[:, 2] - r
+
+
+@pytest.mark.parametrize("ndamp", [0.5, 0.9])
+def test_unclamped_linear_pile_settles_and_holds_its_weight(ndamp):
+    """The plain (unclamped) linear law follows the exact motion of its spring-dashpot
+    (``wdem.interactions.mechanics``; friction 0.4, TDAMP 0.3): the poured pile comes to rest at the
+    default step (every speed below 1e-3 m/s after 1.2 s; measured 1e-4 and 6e-4 m/s) and, the
+    resting contact keeping F = K d, the floor and walls carry its weight: their normal and
+    friction forces summed against m g within 1e-3 (the residual speeds' share)."""
+    law = wdem.ContactModel(ndamp=ndamp, tdamp=0.3, fric=0.4, clamp_normal=False)
+    sim, _ = pour_pile(law, 1.0)
+    assert np.abs(sim.velocities()).max() < 1e-3
+    weight = 150 * MAT.density * 4.0 / 3.0 * math.pi * 0.004**3 * 9.81
+    net = sim.contacts()
+    on_planes = net.j < 0
+    support = (net.force_n[on_planes, 2] + net.force_t[on_planes, 2]).sum()
+    assert support == pytest.approx(weight, rel=1e-3)
+
+
+@pytest.mark.parametrize("scheme", ["plain", pytest.param("resolved", marks=pytest.mark.xfail(strict=True, reason=(
+    "known limit: the resolved scheme's rate prediction (the other forces' change over the last step, "
+    "wn) keeps a packing jittering at 2.5x the default step (0.5 of the critical estimate): the poured "
+    "pile moves at 6 cm/s rms (0.14 m/s at most) after 1.5 s, frictionless at 3 cm/s; at 1.5x it "
+    "settles; the plain scheme is at 4.6 mm/s rms at 2.5x")))])
+def test_default_law_pile_settles_at_two_and_a_half_default_steps(scheme):
+    """The default (clamped) law, NDAMP 0.5, friction 0.4, at 2.5x the default step: the poured
+    pile is at rest after 1.5 s, its rms speed below 2 cm/s (the plain scheme's rattlers keep
+    4.6 mm/s at this step)."""
+    law = wdem.ContactModel(ndamp=0.5, tdamp=0.3, fric=0.4, scheme=scheme)
+    sim, _ = pour_pile(law, 2.5, until=1.5)
+    v = sim.velocities()
+    assert math.sqrt((v**2).sum(axis=1).mean()) < 0.02
