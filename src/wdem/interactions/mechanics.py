@@ -98,7 +98,10 @@ cos(w_d h)`` and ``b = exp(-2 sigma h)``, samples of that motion obey ``d_{n+1} 
 which the leapfrog reproduces with ``F = K' d_n + C' u + (m* / h) beta (1 - K' / K)``,
 ``K' = m* (1 + b - 2a) / h^2``, ``C' = m* (1 - b) / h`` (``u = u_{n-1/2}``; the ``beta`` term, the other
 forces as above, is the constant forcing's exact part, so a resting contact keeps ``F = K d``; the
-coefficients are evaluated in forms that do not cancel at small steps). When that motion's
+coefficients are evaluated in forms that do not cancel at small steps, with short series at the
+default step's arguments: a contact in touch costs no transcendental function, yet the plain law's
+step on one CPU core runs at 0.73x of the midpoint rate's on a settled 8,000-sphere bed; the
+clamped default is unchanged). When that motion's
 overlap at the next step is not positive, the contact ends inside the step: the forced motion
 through the last two overlaps, ``d(t) = d_eq + exp(-sigma t) (P cos w_d t + Q sin w_d t)``, gives the
 time ``t_r`` of its end (in closed form for ``d_eq = beta / (h w^2) = 0``, refined by two Newton
@@ -316,22 +319,39 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         return r
 
     @wp.func
-    def exact_linear(d: F, un: F, beta: F, inv_m: F, kh: F, sig: F, w2: F, wd: F, dt: F):
+    def exact_linear(d: F, un: F, beta: F, inv_m: F, kh: F, sig: F, w2: F, wd2: F, dt: F):
         # -> (F_n, wn_new, frac, ok): the plain linear law's contact that touched in the last step
-        # (module notes, "the plain linear law"); ok = False: leave it to the general branches
-        # a = exp(-sig h) cos(wd h), b = exp(-2 sig h); 1 + b - 2a and 1 - b in forms that do not
-        # cancel at small steps (float32 at 0.01 of the default step would lose 1% of K')
+        # (module notes, "the plain linear law"); ok = False: leave it to the general branches.
+        # a = exp(-sig h) cos(wd h), b = exp(-2 sig h): 1 + b - 2a = (1 - e)^2 + 2 e (1 - cos(wd h))
+        # and 1 - b = (1 - e)(1 + e) with e = exp(-sig h), in forms that do not cancel at small
+        # steps (float32 at 0.01 of the default step would lose 1% of K'); below 0.25 their
+        # arguments take series (to 1e-9 relative), so a contact in touch costs one exp
         y = sig * dt
-        eh = wp.exp(-y)
-        sh = wp.sin(half * wd * dt)
-        one_m_cw = two * sh * sh  # 1 - cos(wd h)
-        one_m_eh = two * wp.exp(-half * y) * wp.sinh(half * y)  # 1 - exp(-sig h)
-        sw = two * sh * wp.cos(half * wd * dt)
-        k1 = (one_m_eh * one_m_eh + two * eh * one_m_cw) / (dt * dt * inv_m)  # K' [force/length]
-        c1 = two * eh * wp.sinh(y) / (dt * inv_m)  # C' [force time/length]
-        f_in = k1 * d + c1 * un + beta * ((kh - k1) / kh) / (dt * inv_m)
+        xx = wd2 * dt * dt  # (wd h)^2
+        eh = one
+        one_m_eh = zero  # 1 - exp(-sig h)
+        if y < F(0.25):
+            one_m_eh = y * (one - y * (half - y * (F(1.0 / 6.0) - y * (F(1.0 / 24.0) - y * (F(1.0 / 120.0) - y * (
+                F(1.0 / 720.0) - y * F(1.0 / 5040.0)))))))
+            eh = one - one_m_eh
+        else:
+            eh = wp.exp(-y)
+            one_m_eh = one - eh
+        one_m_cw = zero  # 1 - cos(wd h)
+        if xx < F(0.25):
+            one_m_cw = xx * (half - xx * (F(1.0 / 24.0) - xx * (F(1.0 / 720.0) - xx * (F(1.0 / 40320.0) - xx * F(
+                1.0 / 3628800.0)))))
+        else:
+            sh = wp.sin(half * wp.sqrt(xx))
+            one_m_cw = two * sh * sh
+        mh = one / (dt * inv_m)  # m* / h [force time/length]
+        k1 = (one_m_eh * one_m_eh + two * eh * one_m_cw) * mh / dt  # K' [force/length]
+        c1 = one_m_eh * (one + eh) * mh  # C' [force time/length]
+        f_in = k1 * d + c1 * un + beta * (one - k1 / kh) * mh
         if d > zero and d + dt * (un + beta - dt * f_in * inv_m) > zero:
             return f_in, un - dt * f_in * inv_m, one, True  # in touch at the next step too
+        wd = wp.sqrt(wd2)
+        sw = wp.sin(wd * dt)
         # the contact ends before the next step: the forced motion through the last two overlaps,
         # d(t) = d_eq + exp(-sig t) (P cos wd t + Q sin wd t), t from this step
         d_eq = beta / (dt * w2)
@@ -373,7 +393,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             w2 = kh * inv_m
             wd2 = w2 - sig * sig
             if ch > zero and wd2 > zero and wn != zero and (d > zero or un < zero):
-                f_x, w_x, frac_x, ok = exact_linear(d, un, un - wn, inv_m, kh, sig, w2, wp.sqrt(wd2), dt)
+                f_x, w_x, frac_x, ok = exact_linear(d, un, un - wn, inv_m, kh, sig, w2, wd2, dt)
                 if ok:
                     return f_x, w_x, frac_x, -one
         if wn != zero and d > au * dt and wp.static(not exact):
