@@ -116,8 +116,9 @@ def impacts(law, target="pair", steps=80, dt=None):
     elif target == "mesh":
         side = 3.0 * R * PHASES + 1.0
         verts = np.array([[-1, -1, 0], [side, -1, 0], [side, 1, 0], [-1, 1, 0]], dtype=float)
-        scene.add_mesh((verts, np.array([[0, 1, 2], [0, 2, 3]])), coupling=wdem.SurfaceCoupling(
-            damp=getattr(law, "ndamp", 0.0)))
+        # the wall's damping is the coupling's (the linear law's NDAMP, Hertz-Mindlin's damping ratio)
+        damp = law.ndamp if hasattr(law, "ndamp") else law.normal_damping_ratio
+        scene.add_mesh((verts, np.array([[0, 1, 2], [0, 2, 3]])), coupling=wdem.SurfaceCoupling(damp=damp))
     sim = scene.build(dt=dt)
     overlap = []
     for _ in range(steps):
@@ -196,7 +197,7 @@ def test_wall_linear(ndamp, clamp, target):
 
 @pytest.mark.parametrize("clamp", [False, True])
 @pytest.mark.parametrize("restitution", list(map(slow_unless(0.5), [0.9, 0.5, 0.2])))
-@pytest.mark.parametrize("target", ["pair", "plane"])
+@pytest.mark.parametrize("target", ["pair", "plane", "mesh"])
 def test_hertz(restitution, clamp, target):
     law = wdem.HertzMindlin(restitution=restitution, fric=0.0, clamp_normal=clamp)
     e, dur, dt = impacts(law, target, steps=120)
