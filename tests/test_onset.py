@@ -306,3 +306,50 @@ def test_a_pulling_dashpot_caps_friction_by_the_normal_force_magnitude(scheme):
     e1, dur1, _ = impacts(wdem.ContactModel(fric=0.3, fricr=0.01, **kw), "pair")
     assert np.abs(e1 - e0).max() < 1e-6
     assert np.abs(dur1 / dur0 - 1.0).max() < 1e-5
+
+
+def test_a_released_contact_that_touches_again_starts_anew():
+    # The plain law's exact release marks the ended contact in its rate memory
+    # (mechanics.RELEASED) while the bodies part; on CUDA the mark is folded into the one-vector
+    # record, whose spring part it drowns in rounding (1e15 m/s x 10 steps; read back, a spring
+    # of metres). A contact with the mark that approaches again must start as a new one.
+    # Reference: the same call with a fresh history (exactly equal outputs), here with a spring
+    # of 1 m beside the mark, approaching obliquely at the overlap of a touch inside the step.
+    import warp as wp
+
+    from wdem.interactions import mechanics
+
+    law = wdem.ContactModel(ndamp=0.9, clamp_normal=False, fric=0.3, tdamp=0.3)
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=law)
+    scene.add_spheres(np.zeros((1, 3)), R, material=MAT)
+    types = scene.build().types
+    mech = mechanics.make_mechanics(types, False, False, resolved=True)
+    kn = law.normk * MAT.bulk_modulus * R / 2.0
+    m_eff = MASS / 2.0
+    dn = 2.0 * 0.9 * math.sqrt(m_eff * kn)
+    kt = law.sheark * kn
+    dtd = 2.0 * 0.3 * math.sqrt(law.sheark * m_eff * kn)
+    dt = 1e-3
+
+    @wp.kernel
+    def touch(marked: int, out: wp.array(dtype=wp.vec3)):
+        h = mech.H()
+        if marked != 0:
+            h.xi = wp.vec3(1.0, 0.0, 0.0)
+            h.wn = float(mechanics.RELEASED)
+        # n along z, approaching at 0.2 m/s with 0.1 m/s along x, overlap of a touch 0.3 step ago
+        f, ft, torque, hn = mech.frictional(wp.vec3(0.0, 0.0, 1.0), 0.2 * 0.3 * dt, wp.vec3(0.1, 0.0, -0.2),
+                                            wp.vec3(0.0, 0.0, 0.0), 1.0 / m_eff, 3.5 / m_eff, kn, dn, kn, dn,
+                                            kt, dtd, 0.3, 0.0, 0.0, R / 2.0, 1.0, h, dt, 0)
+        out[0] = f
+        out[1] = ft
+        out[2] = hn.xi
+        out[3] = wp.vec3(hn.wn, 0.0, 0.0)
+
+    res = []
+    for marked in (1, 0):
+        out = wp.zeros(4, dtype=wp.vec3)
+        wp.launch(touch, 1, [marked, out])
+        res.append(out.numpy())
+    assert np.abs(res[1][0]).max() > 0.0  # (a force acts)
+    np.testing.assert_array_equal(res[0], res[1])

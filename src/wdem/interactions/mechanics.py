@@ -499,6 +499,9 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             xi = hist.xi
         elif wp.static(not struct_h):
             xi = hist
+        mr0 = V(zero, zero, zero)  # the EPSD rolling spring torque
+        if wp.static(epsd):
+            mr0 = hist.mr
         fn = zero
         w_new = zero
         frac = one  # the fraction of the interval in contact
@@ -506,6 +509,12 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         el = -one  # onset inside the interval: the time in contact L [time]
         if wp.static(resolved):
             fn, w_new, frac, el = normal_resolved(n, d, v_rel, inv_m, kh, ch, hist.wn, dt, late)
+            if wp.static(exact):
+                if hist.wn > released_half:
+                    # a contact the exact release ended starts anew: no spring (the folded record
+                    # keeps none worth reading beside the mark)
+                    xi = V(zero, zero, zero)
+                    mr0 = V(zero, zero, zero)
             fn_c = fn
             if frac > zero and frac != one:
                 fn_c = fn / frac
@@ -578,7 +587,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             # elastic-plastic spring-dashpot rolling resistance (Ai et al. 2011, model C)
             m_max = fricr * wp.abs(fn) * r_eff
             kr = F(2.25) * kn * (fricr * r_eff) * (fricr * r_eff)
-            mr = hist.mr - kr * w_rel * dt
+            mr = mr0 - kr * w_rel * dt
             mr_len = wp.length(mr)
             cr = two * rdamp * wp.sqrt(kr / inv_i_sum)
             if mr_len > m_max:
