@@ -55,18 +55,16 @@ def test_the_packing_kernels_compile_for_cuda(tmp_path):
     assert out and all(p.exists() for p in out)
 
 
-@pytest.mark.parametrize("cull", [False, True])
-def test_the_list_build_kernels_with_the_number_kept_at_launch_compile_for_cuda(tmp_path, cull):
+def test_the_list_build_kernels_with_the_number_kept_at_launch_compile_for_cuda(tmp_path):
     # CUDA's list builds take the number of candidates the count keeps at launch
-    # (wdem.neighbors.KEEP_AT_LAUNCH: 0 until the builds come often, then 16); only a GPU runs them;
-    # ``cull``: the scan skipping the cells out of reach (ListsMixin.CULL_DEVICES)
+    # (wdem.neighbors.KEEP_AT_LAUNCH: 0 until the builds come often, then 16); only a GPU runs them
     from wdem.neighbors import KEEP_AT_LAUNCH, make_neighbor_kernels
 
     scene = wdem.Scene(contact=wdem.ContactModel(fric=0.4, fricr=0.01))
     scene.add_spheres(np.array([[0.0, 0.0, 0.01], [0.0, 0.0, 0.03]]), 0.01, material=MAT)
     scene.add_plane()
     sim = scene.build(half_list=False)
-    nk = make_neighbor_kernels(sim.types, True, False, sim.history_type, n_planes=1, keep=KEEP_AT_LAUNCH, cull=cull)
+    nk = make_neighbor_kernels(sim.types, True, False, sim.history_type, n_planes=1, keep=KEEP_AT_LAUNCH)
     for k in (nk.count_pairs, nk.fill_pairs):
         out = compile_for_h100(k.module, str(tmp_path))
         assert out and all(p.exists() for p in out)

@@ -344,18 +344,14 @@ def test_cpu_steps_replay_as_graphs_by_default():
     assert np.array_equal(a.angular_velocities(), b.angular_velocities())
 
 
-@pytest.mark.parametrize("cull", [False, True])
 @pytest.mark.parametrize("half_list", [True, False])
-def test_rows_on_a_wrapped_grid_match_brute_force(half_list, cull, monkeypatch):
+def test_rows_on_a_wrapped_grid_match_brute_force(half_list):
     """The 27-bucket scan on a hash grid that wraps: spheres spread over 3 m (negative coordinates
     too) while the grid has far fewer cells along x, so each bucket holds several distant cells.
     Reference: every pair with |x_i - x_j| < r_i + r_j + skin by a KD-tree (the definition of a
     candidate); the rows must hold exactly these (both rows for full lists, the lower index's for
-    half lists). Exact: a set comparison. ``cull``: the scan skipping the cells out of reach."""
+    half lists). Exact: a set comparison."""
     from scipy.spatial import cKDTree
-    from wdem.simulation.lists import ListsMixin
-
-    monkeypatch.setattr(ListsMixin, "CULL_DEVICES", ("cpu",) if cull else ())
 
     rng = np.random.default_rng(3)
     r0 = 0.003

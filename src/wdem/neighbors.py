@@ -192,8 +192,7 @@ def make_cell_functions(F):
 
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
-                          bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
-                          cull: bool = False):
+                          bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -208,10 +207,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     0 scans twice, the ``kept`` argument then an unused placeholder. ``keep=KEEP_AT_LAUNCH``: how
     many is the kernels' ``keep_n`` argument, 0 or more (CUDA: 0 until the builds come often,
     ``ListsMixin.KEEP_BUILDS``; one compiled kernel serves both, so switching compiles nothing).
-    With a fixed ``keep`` the ``keep_n`` argument is unused. ``cull``: the scan skips a neighbour
-    cell whose nearest point is beyond any candidate's reach (``r_i + r_max + skin``; on average 6.4
-    of the 27 cells for a sphere placed at random in its cell): the same rows, bit for bit, for a
-    few operations per cell (slower on the CPU, where a nearby cell's scan is cheap in cache)."""
+    With a fixed ``keep`` the ``keep_n`` argument is unused."""
     F = types.F
     V = types.V
     State = types.State
@@ -274,19 +270,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             result = wp.dot(xi - plane_p[q], plane_n[q]) < ri + skin
         return result
 
-    cull_pad = F(1.0 + 1e-5)
-
-    @wp.func
-    def cell_gap(f: F, q: int):
-        """Distance in cell widths from a point at fraction f of its cell (per axis) to the
-        neighbour cell q - 1 (q in 0..2): 0 for its own cell."""
-        g = zero
-        if q == 0:
-            g = f
-        elif q == 2:
-            g = F(1.0) - f
-        return g
-
     @wp.func
     def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
@@ -296,40 +279,19 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         ``out[o:]``; returns how many there are."""
         c = int(0)
         hc = home(grid, xi)
-        # (cull) the gaps from xi to the lower and upper faces of its cell, in cell widths, and the
-        # reach of any candidate in cell widths squared (padded: rounding never skips a cell that
-        # holds a candidate)
-        lo = V(zero, zero, zero)
-        b2 = zero
-        if wp.static(cull):
-            u = xi * grid.inv_cell
-            lo = V(u[0] - wp.floor(u[0]), u[1] - wp.floor(u[1]), u[2] - wp.floor(u[2]))
-            b2 = (ri + r_max + skin) * grid.inv_cell * cull_pad
-            b2 = b2 * b2
         for qz in range(3):
             bz = shift(hc[2], qz, grid.dims[2])
-            gz = zero
-            if wp.static(cull):
-                gz = cell_gap(lo[2], qz)
             for qy in range(3):
                 row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
-                gy = zero
-                if wp.static(cull):
-                    gy = cell_gap(lo[1], qy)
                 for qx in range(3):
-                    scan = True
-                    if wp.static(cull):
-                        gx = cell_gap(lo[0], qx)
-                        scan = gx * gx + gy * gy + gz * gz < b2
-                    if scan:
-                        b = shift(hc[0], qx, grid.dims[0]) + row
-                        m = wp.min(grid.counts[b], grid.cap)
-                        for e in range(m):
-                            j = grid.bins[b * grid.cap + e]
-                            if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows):
-                                if c < cap:
-                                    out[o + c] = j
-                                c += 1
+                    b = shift(hc[0], qx, grid.dims[0]) + row
+                    m = wp.min(grid.counts[b], grid.cap)
+                    for e in range(m):
+                        j = grid.bins[b * grid.cap + e]
+                        if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows):
+                            if c < cap:
+                                out[o + c] = j
+                            c += 1
         return c
 
     @wp.kernel(module="unique", enable_backward=False)

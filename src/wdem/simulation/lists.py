@@ -47,10 +47,6 @@ class ListsMixin:
     # hundred steps) does not pay for (benchmarks/RESULTS.md)
     KEEP_BUILDS = 20
     KEEP_CUDA = 16
-    # the devices ("cpu", "cuda") whose list scans skip the neighbour cells out of any candidate's
-    # reach (the same rows, bit for bit); on the CPU the test per cell cost more than the scans it
-    # saved (0.95-0.97x on the small flows: benchmarks/RESULTS.md); on CUDA not measured yet
-    CULL_DEVICES: tuple = ()
 
     def _make_list_kernels(self, keep: int, at_launch: bool = False) -> None:
         """The list-build kernels keeping up to ``keep`` candidates per sphere from the count for the
@@ -59,8 +55,7 @@ class ListsMixin:
         change it without compiling anything."""
         self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H,
                                          bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
-                                         keep=KEEP_AT_LAUNCH if at_launch else int(keep),
-                                         cull=("cuda" if self.device.is_cuda else "cpu") in self.CULL_DEVICES)
+                                         keep=KEEP_AT_LAUNCH if at_launch else int(keep))
         self._keep_candidates(keep)
 
     def _keep_candidates(self, keep: int) -> None:
