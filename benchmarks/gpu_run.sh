@@ -28,6 +28,10 @@
 #                                                               # the BVH query (the hopper's near list took 0.35 ms of
 #                                                               # a 2.57 ms build on the H200 before it), with the CUDA
 #                                                               # tests above
+#   SIDES="" COST=1 OLD=.gpu_old bash benchmarks/gpu_run.sh  # with .gpu_old = b39a293 (git archive): the resolved
+#                                                               # scheme's averaged rate prediction (two multiplies per
+#                                                               # contact, BETA_LAG) and the |F_n| caps on the 1M bed;
+#                                                               # the CPU measured it (RESULTS.md), no GPU has
 #   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size; on an H200
 #    64 and 128 threads were 10-30% faster than the default 256 for the 1M drum and hopper, 0.03 against 0.04 ms)
 # (Measured on 2026-12-24 (night) on an H200, RESULTS.md "GPU, 2026-12-24 (night)": FLOWING at b39a293, the CUDA

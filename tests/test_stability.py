@@ -334,15 +334,14 @@ def test_unclamped_linear_pile_settles_and_holds_its_weight(ndamp):
     assert support == pytest.approx(weight, rel=1e-3)
 
 
-@pytest.mark.parametrize("scheme", ["plain", pytest.param("resolved", marks=pytest.mark.xfail(strict=True, reason=(
-    "known limit: the resolved scheme's rate prediction (the other forces' change over the last step, "
-    "wn) keeps a packing jittering at 2.5x the default step (0.5 of the critical estimate): the poured "
-    "pile moves at 6 cm/s rms (0.14 m/s at most) after 1.5 s, frictionless at 3 cm/s; at 1.5x it "
-    "settles; the plain scheme is at 4.6 mm/s rms at 2.5x")))])
+@pytest.mark.parametrize("scheme", ["plain", "resolved"])
 def test_default_law_pile_settles_at_two_and_a_half_default_steps(scheme):
-    """The default (clamped) law, NDAMP 0.5, friction 0.4, at 2.5x the default step: the poured
-    pile is at rest after 1.5 s, its rms speed below 2 cm/s (the plain scheme's rattlers keep
-    4.6 mm/s at this step)."""
+    """The default (clamped) law, NDAMP 0.5, friction 0.4, at 2.5x the default step (0.5 of the
+    critical estimate): the poured pile is at rest after 1.5 s, its rms speed below 2 cm/s
+    (measured: plain 4.6 mm/s, its rattlers; resolved 1.7 mm/s). The resolved scheme predicts a
+    contact's rate from what the other forces did to it over the last steps
+    (``wdem.interactions.mechanics``): taken from the last step alone, that prediction kept this
+    pile jittering at 6 cm/s rms (3 cm/s frictionless) at this step; filtered it settles."""
     law = wdem.ContactModel(ndamp=0.5, tdamp=0.3, fric=0.4, scheme=scheme)
     sim, _ = pour_pile(law, 2.5, until=1.5)
     v = sim.velocities()

@@ -80,16 +80,21 @@ contact, at the rate predicted at ``t_n``:
 - the rate at ``t_n``: ``u = (u_{n-1/2} + beta/2 - (h/2) K d_n^p / m*) /
   (1 + (h/2) C d^q phi / m*)``, the contact's own spring and dashpot deceleration over the
   half step (``phi`` the fraction of the interval in contact) plus ``beta``, the change of the
-  approach rate over the last step that this contact's own force did not cause (other
-  contacts, gravity, walls): ``beta = u_{n-1/2} - w`` with ``w = u_{n-3/2} - h F_{n-1} / m*``
-  kept in the contact history (``wn`` [length/time]; 0 marks a new contact, for which
-  ``beta = 0``). A resting contact has ``beta = h F / m*`` and the predicted rate is exactly
-  zero (no dashpot bias at rest: settled contacts see the plain force); in an isolated impact
-  ``beta = 0`` and the rate is the second-order midpoint rate. The dashpot's half-step lag,
-  which stiffens a damped contact by ``1 + NDAMP omega h`` in the plain scheme, is gone, and
-  damped impacts converge at second order. The scheme is also more stable than the plain one
-  (a damped resting contact stays stable to ``h = 2 / omega`` at NDAMP 0.5-0.9, against
-  1.35-1.55 / omega).
+  approach rate over a step that this contact's own force did not cause (other contacts,
+  gravity, walls), averaged over the last steps: ``beta = (1 - lambda) S`` with
+  ``S = u_{n-1/2} - w``, where the contact history keeps ``w = u_{n-1/2} - h F_n / m* - lambda S``
+  (``wn`` [length/time]; 0 marks a new contact, for which ``beta = 0``) and ``lambda =``
+  :data:`BETA_LAG` ``= 2/3``: ``S`` sums the other forces' changes of past steps with weights
+  ``lambda^k``, so ``beta`` is their exponentially weighted mean. A resting contact (a constant
+  change ``h F / m*``) gets it exactly, and its predicted rate is exactly zero (no dashpot bias at
+  rest: settled contacts see the plain force); in an isolated impact ``beta = 0`` and the rate is
+  the second-order midpoint rate. A change that alternates from step to step is passed at a fifth:
+  taken from the last step alone (``lambda = 0``), the prediction kept a poured pile jittering at
+  6 cm/s rms at 2.5x the default step, where the plain scheme settles; filtered it settles too
+  (1.7 mm/s, ``tests/test_stability.py``), and piles at 3x are beyond both schemes. The dashpot's
+  half-step lag, which stiffens a damped contact by ``1 + NDAMP omega h`` in the plain scheme, is
+  gone, and damped impacts converge at second order. A single damped resting contact stays stable
+  to ``h = 2 / omega`` at NDAMP 0.5-0.9, against 1.35-1.55 / omega in the plain scheme.
 
 **The plain linear law's exact motion** (``scheme="resolved"``, linear law, ``clamp_normal=False``):
 a damped, underdamped contact follows the exact motion of ``m* d'' = -(K d + C d')`` instead of
@@ -147,7 +152,7 @@ import warp as wp
 
 from ..particles import ParticleTypes, make_struct
 
-__all__ = ["FOLD_ON_CPU", "FOLD_STEPS", "RELEASED", "fold_host", "folds", "history_type", "make_fold_functions",
+__all__ = ["BETA_LAG", "FOLD_ON_CPU", "FOLD_STEPS", "RELEASED", "fold_host", "folds", "history_type", "make_fold_functions",
            "make_mechanics", "storage_type", "unfold_host"]
 
 
@@ -175,6 +180,7 @@ def history_type(types: ParticleTypes, epsd: bool, cap: bool = False, resolved: 
 
 
 FOLD_STEPS = 10  # the rate memory's lever in the folded record, in steps (see storage_type)
+BETA_LAG = 2.0 / 3.0  # the resolved scheme's filter of the other forces' change of a contact's rate (notes)
 RELEASED = 1e15  # the rate memory of a contact the plain linear law's exact release ended [length/time]
 FOLD_ON_CPU = False  # fold on the CPU too (the GPU's record; the tests run it on the CPU this way)
 
@@ -299,6 +305,8 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
     exact = resolved and linear and not clamp
     released = F(RELEASED)
     released_half = F(0.5 * RELEASED)
+    lag = F(BETA_LAG)
+    lag_keep = F(1.0 - BETA_LAG)
 
     @wp.func
     def normal(n: V, d: F, v_rel: V, inv_m: F, kn: F, dn: F, dt: F):
@@ -393,8 +401,11 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             w2 = kh * inv_m
             wd2 = w2 - sig * sig
             if ch > zero and wd2 > zero and wn != zero and (d > zero or un < zero):
-                f_x, w_x, frac_x, ok = exact_linear(d, un, un - wn, inv_m, kh, sig, w2, wd2, dt)
+                sx = un - wn
+                f_x, w_x, frac_x, ok = exact_linear(d, un, lag_keep * sx, inv_m, kh, sig, w2, wd2, dt)
                 if ok:
+                    if w_x < released_half:
+                        w_x = w_x - lag * sx
                     return f_x, w_x, frac_x, -one
         if wn != zero and d > au * dt and wp.static(not exact):
             # the common case, a contact deep enough to stay in touch over the whole interval: the
@@ -406,17 +417,20 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
             else:
                 sp = kh * wp.pow(d, pe)
                 cd = ch * wp.pow(d, qe)
-            uf = (un + half * (un - wn) - hh * inv_m * sp) / (one + hh * inv_m * cd)
+            sw = un - wn  # the other forces' change of the rate, filtered (see the notes)
+            uf = (un + (half * lag_keep) * sw - hh * inv_m * sp) / (one + hh * inv_m * cd)
             if d - wp.abs(uf) * hh >= zero:
                 ff = sp + cd * uf
                 if wp.static(clamp):
                     ff = wp.max(ff, zero)
-                return ff, un - dt * ff * inv_m, one, -one
+                return ff, un - dt * ff * inv_m - lag * sw, one, -one
         if d + au * hh <= zero:
             return zero, zero, zero, -one
         beta = zero
+        sw = zero
         if wn != zero:
-            beta = un - wn  # what the other forces did to the rate over the last step
+            sw = un - wn
+            beta = lag_keep * sw  # what the other forces did to the rate over the last steps
         dp = wp.max(d, zero)
         spring = zero  # the spring at the step's overlap: a potential force, as in the plain scheme
         cq = ch
@@ -476,7 +490,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
         fn = spring + damp
         if wp.static(clamp):
             fn = wp.max(fn, zero)
-        return fn, un - dt * fn * inv_m, frac, el
+        return fn, un - dt * fn * inv_m - lag * sw, frac, el
 
     @wp.func
     def central(n: V, d: F, v_rel: V, inv_m: F, kn: F, dn: F, kh: F, ch: F, hist: H, dt: F, late: int):
