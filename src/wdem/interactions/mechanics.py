@@ -152,8 +152,8 @@ import warp as wp
 
 from ..particles import ParticleTypes, make_struct
 
-__all__ = ["BETA_LAG", "FOLD_ON_CPU", "FOLD_STEPS", "RELEASED", "fold_host", "folds", "history_type", "make_fold_functions",
-           "make_mechanics", "storage_type", "unfold_host"]
+__all__ = ["BETA_LAG", "FOLD_ON_CPU", "FOLD_STEPS", "RELEASED", "fold_host", "folds", "history_type",
+           "make_fold_functions", "make_mechanics", "storage_type", "unfold_host"]
 
 
 @lru_cache(maxsize=None)
@@ -418,7 +418,7 @@ def make_mechanics(types: ParticleTypes, clamp: bool, rolling: bool, epsd: bool 
                 sp = kh * wp.pow(d, pe)
                 cd = ch * wp.pow(d, qe)
             sw = un - wn  # the other forces' change of the rate, filtered (see the notes)
-            uf = (un + (half * lag_keep) * sw - hh * inv_m * sp) / (one + hh * inv_m * cd)
+            uf = (un + half * (lag_keep * sw) - hh * inv_m * sp) / (one + hh * inv_m * cd)
             if d - wp.abs(uf) * hh >= zero:
                 ff = sp + cd * uf
                 if wp.static(clamp):
