@@ -57,10 +57,6 @@ class Feature:
     needs_host = False
     #: True: :meth:`reorder` moves this feature's per-sphere state (``Scene.build(sort_every=...)``)
     supports_reorder = False
-    #: True: the feature lets each sphere move its own margin between list builds (``ctx.margin_sq``,
-    #: :mod:`wdem.neighbors`, "Margins"), lowering it in ``after_rebuild`` where candidates it caches
-    #: need less; False (the default): every sphere keeps Verlet's half skin while it takes part
-    sphere_margins = False
     #: True: ``accumulate`` runs in shares on the CPU step's threads (head, parts, tail; see above)
     splits = False
 
@@ -128,10 +124,7 @@ class StepContext:
             schedule by a memset just before): add only there (``torques`` has one entry in
             central-force scenes).
         params: the contact parameters of a one-part scene (the scene's law otherwise).
-        half_skin_sq: Verlet's safe-mode rebuild threshold ``(skin / 2)^2`` [length^2], the least
-            margin of any sphere.
-        margin_sq: each sphere's squared margin [length^2] (:mod:`wdem.neighbors`, "Margins"): it
-            is ``half_skin_sq`` for every sphere unless every feature sets ``sphere_margins``.
+        half_skin_sq: the safe-mode rebuild threshold ``(skin / 2)^2`` [length^2].
         r_max: the largest radius [length]; list_skin: the pair lists' reach beyond contact
             [length] (the skin plus any capillary rupture gap).
         grid: the hash grid of the last rebuild (sources query it).
@@ -164,10 +157,6 @@ class StepContext:
     @property
     def half_skin_sq(self):
         return self._sim._half_skin_sq
-
-    @property
-    def margin_sq(self) -> wp.array:
-        return self._sim.margin_squares
 
     @property
     def r_max(self) -> float:

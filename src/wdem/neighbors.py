@@ -32,21 +32,9 @@ keep the force sums bitwise repeatable). When contact history is on, each new en
 the spring of the same pair in the previous list (merge of two sorted rows), so contact
 history survives a rebuild; new pairs start with a zero spring.
 
-Margins (safe mode). The list stays valid while no sphere has moved more than its margin
-``m_i`` since the build: the step kernel flags a rebuild as soon as one has (``margin_sq``,
-squared, per sphere). With the uniform margin ``skin / 2`` (Verlet's rule, as in LIGGGHTS and
-LAMMPS) two spheres close a gap of at most ``skin``. One fast sphere then rebuilds every list:
-in a discharging silo it is a sphere falling freely below the orifice, far from everything. So
-the count also measures each sphere's gap to what its row leaves out, ``g_i = min_j (|x_i - x_j|
-- r_i - r_j)`` over the spheres out of reach (at least ``skin``), and sets ``m_i = max(skin, min(g_i
-- s_c, 2 (h_i - s_c))) / 2``, with ``h_i`` the gap to the nearest plane the row does not hold and
-``s_c`` the capillary rupture reach (0 when dry). A pair out of the lists can then close at most
-``m_i + m_j < (g_i + g_j) / 2 - s_c <= gap_ij - s_c``, so no contact or bridge is missed: the rule
-is as safe as Verlet's, and a sphere with room around it moves farther between builds. The
-spheres beyond the 27 buckets are a cell width away at least; those beyond the largest reach
-are bounded with ``r_max`` (their radii are not loaded). Static mesh walls cap the margin in
-their own search (:mod:`wdem.coupling.walls`); scenes whose features move walls or spheres on
-their own terms (moving or deformed walls, beams, ties, sources) keep ``skin / 2`` for all.
+The list stays valid while no sphere has moved more than ``skin / 2`` since the
+build (two spheres then closed a gap of at most ``skin``): the step kernel flags a
+rebuild as soon as one has (safe mode).
 
 Bonded scenes (``bonded=True``): a pair joined by an intact bond (:mod:`wdem.bonds`) is not a
 contact candidate: the count and fill kernels scan sphere i's short bond row (:class:`BondRows`,
@@ -204,8 +192,7 @@ def make_cell_functions(F):
 
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
-                          bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
-                          margins: bool = False):
+                          bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -220,10 +207,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     0 scans twice, the ``kept`` argument then an unused placeholder. ``keep=KEEP_AT_LAUNCH``: how
     many is the kernels' ``keep_n`` argument, 0 or more (CUDA: 0 until the builds come often,
     ``ListsMixin.KEEP_BUILDS``; one compiled kernel serves both, so switching compiles nothing).
-    With a fixed ``keep`` the ``keep_n`` argument is unused. ``margins``: the count also measures
-    each sphere's gap to its nearest non-candidate and writes the sphere's margin (see the module
-    notes, "Margins") to ``margin_sq`` where its ``margins_on`` argument is non-zero; otherwise
-    ``margin_sq`` is left as it is (the uniform ``(skin / 2)^2``)."""
+    With a fixed ``keep`` the ``keep_n`` argument is unused."""
     F = types.F
     V = types.V
     State = types.State
@@ -237,9 +221,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     shift = cells.shift
     pfn = particle_functions(types)
     at_launch = keep == KEEP_AT_LAUNCH
-    big = F(3.0e38)  # no such sphere or plane (within float32's range)
-    margin_round = F(1.0e-4)  # margins are shrunk by this fraction (rounding of the gaps)
-    wide_below = 8  # spheres with fewer in their 27 buckets also scan the shell around them (margins)
     if keep < 0 and not at_launch:
         raise ValueError(f"make_neighbor_kernels: keep must be >= 0 or KEEP_AT_LAUNCH, got {keep}")
 
@@ -313,74 +294,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                             c += 1
         return c
 
-    @wp.func
-    def scan_row_gaps(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
-                      xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
-                      o: int, cap: int):
-        """:func:`scan_row` (the same candidates in the same order), and the least gap beyond
-        contact to a sphere of the 27 buckets that is out of reach: (count, least squared centre
-        distance among those beyond the largest reach ``r_i + r_max + skin``, least gap
-        ``|x_i - x_j| - r_i - r_j`` among the others; both ``big`` when there are none). Half
-        lists measure the lower-index spheres too: a margin bounds the sphere's approach to all."""
-        c = int(0)
-        seen = int(0)  # spheres of the 27 buckets (itself included)
-        far = big
-        gap = big
-        bound = ri + r_max + skin
-        hc = home(grid, xi)
-        for qz in range(3):
-            bz = shift(hc[2], qz, grid.dims[2])
-            for qy in range(3):
-                row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
-                for qx in range(3):
-                    b = shift(hc[0], qx, grid.dims[0]) + row
-                    m = wp.min(grid.counts[b], grid.cap)
-                    for e in range(m):
-                        j = grid.bins[b * grid.cap + e]
-                        if j != i:
-                            d = xi - xref[j]
-                            dd = wp.dot(d, d)
-                            if dd >= bound * bound:
-                                far = wp.min(far, dd)
-                            else:
-                                rj = props[j].radius
-                                reach = ri + rj + skin
-                                if dd >= reach * reach:
-                                    gap = wp.min(gap, wp.sqrt(dd) - ri - rj)
-                                elif candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows):
-                                    if c < cap:
-                                        out[o + c] = j
-                                    c += 1
-                            seen += 1
-        # every sphere within ``reach`` of xi's home cell's faces was seen: the block of 27 cells
-        # reaches one cell width, plus xi's distance to the nearest face of its own cell
-        inner = F(1.0) / grid.inv_cell
-        face = inner
-        for k in range(3):
-            u = xi[k] * grid.inv_cell
-            f = u - wp.floor(u)
-            face = wp.min(face, wp.min(f, F(1.0) - f) * inner)
-        reach_seen = inner + face
-        if seen <= wide_below and wp.min(grid.dims[0], wp.min(grid.dims[1], grid.dims[2])) >= 5:
-            # a sphere with few neighbours (falling freely, flying): the shell of 98 cells around the
-            # block too (all out of reach), so that its margin can exceed a cell width
-            for qz in range(5):
-                bz = ((hc[2] + qz - 2) % grid.dims[2] + grid.dims[2]) % grid.dims[2]
-                for qy in range(5):
-                    by = ((hc[1] + qy - 2) % grid.dims[1] + grid.dims[1]) % grid.dims[1]
-                    for qx in range(5):
-                        if qx == 0 or qx == 4 or qy == 0 or qy == 4 or qz == 0 or qz == 4:
-                            bx = ((hc[0] + qx - 2) % grid.dims[0] + grid.dims[0]) % grid.dims[0]
-                            b = bx + grid.dims[0] * (by + grid.dims[1] * bz)
-                            for e in range(wp.min(grid.counts[b], grid.cap)):
-                                d = xi - xref[grid.bins[b * grid.cap + e]]
-                                dd = wp.dot(d, d)
-                                if dd >= bound * bound:  # (the same cell again on a small wrapped grid: seen)
-                                    far = wp.min(far, dd)
-            reach_seen = F(2.0) * inner + face
-        far = wp.min(far, reach_seen * reach_seen)
-        return c, far, gap
-
     @wp.kernel(module="unique", enable_backward=False)
     def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
         i = wp.tid()
@@ -399,9 +312,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         status: wp.array(dtype=wp.int32),
         kept: wp.array(dtype=wp.int32),
         keep_n: int,
-        margin_sq: wp.array(dtype=F),
-        s_crit: F,
-        margins_on: int,
         rows: BondRows,
         base: int,
     ):
@@ -413,32 +323,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         free_i = pfn.moves(pi)
         if free_i or wp.static(half):
             xi = xref[i]
-            ri = pi.radius
-            plane_gap = big  # the least gap to a plane the row does not hold
             for q in range(wp.static(n_planes)):
-                if near_plane(q, free_i, ri, xi, plane_p, plane_n, skin):
+                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
                     c += 1
-                elif wp.static(margins):
-                    plane_gap = wp.min(plane_gap, wp.dot(xi - plane_p[q], plane_n[q]) - ri)
             # the sphere candidates, the first ``keep`` of them kept for the fill
             kk = kept_slots(keep_n)
-            if wp.static(margins):
-                cs, far, gap = scan_row_gaps(i, free_i, ri, xi, grid, props, xref, r_max, skin, rows, kept, i * kk,
-                                             kk)
-                c += cs
-                if margins_on != 0:
-                    # the sphere's margin (module notes, "Margins"): half the least gap a sphere or
-                    # plane out of its reach could close, less the capillary reach, never below half
-                    # the skin
-                    own = skin - s_crit
-                    g = wp.min(wp.sqrt(far) - ri - r_max, gap)
-                    g = wp.min(g - s_crit, F(2.0) * (plane_gap - s_crit))  # (a plane does not move)
-                    m = F(0.5) * own
-                    if free_i:
-                        m = wp.max(m, F(0.5) * (F(1.0) - margin_round) * g)
-                    margin_sq[i] = m * m
-            else:
-                c += scan_row(i, free_i, ri, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk)
+            c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk)
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)

@@ -50,7 +50,6 @@ class OrientationTracker(Feature):
     """Per-sphere orientation quaternions of a simulation (a feature that runs after each step)."""
 
     name = "orientations"
-    sphere_margins = True  # no candidates of its own (wdem.feature)
     supports_reorder = True
 
     def __init__(self, sim) -> None:

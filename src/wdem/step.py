@@ -35,10 +35,9 @@ scheme LS-DYNA uses, with the velocity living at half steps:
 Spheres are isotropic (``I`` scalar) so no orientation is needed for the dynamics.
 Fixed spheres (inverse mass 0) never move.
 
-The kernel also flags a list rebuild when a sphere has moved farther than its own margin
-since the last build (safe mode; ``margin_sq[i]``, squared, set by the list build:
-:mod:`wdem.neighbors`, "Margins") and records the smallest index of a sphere whose state
-became non-finite.
+The kernel also flags a list rebuild when a sphere has moved more than half the
+skin since the last build (safe mode) and records the smallest index of a sphere
+whose state became non-finite.
 
 A candidate entry out of contact gets a zero history (the spring is gone). On CUDA
 (``StepConfig.live_marks``) the kernel writes it only while the entry's ``LIVE_MARK``
@@ -261,7 +260,7 @@ def make_step_kernels(cfg: StepConfig):
     @wp.func
     def advance(
         i: int, s: State, p: Props, f: V, t: V, dst: wp.array(dtype=State), xref: wp.array(dtype=V),
-        gravity: V, dt: F, margin_sq: wp.array(dtype=F), status: wp.array(dtype=wp.int32), v_cap: F,
+        gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
     ):
         """Leapfrog update of sphere i from its total force and torque; flags and checks."""
         v = s.v + dt * (f * p.inv_mass + gravity)
@@ -284,7 +283,7 @@ def make_step_kernels(cfg: StepConfig):
             finite = finite and wp.isfinite(w)
         dst[i] = out
         moved = x - xref[i]
-        if wp.dot(moved, moved) > margin_sq[i]:
+        if wp.dot(moved, moved) > half_skin_sq:
             status[Status.REBUILD] = 1
         if not finite:
             wp.atomic_min(status, Status.NAN_INDEX, i)
@@ -434,14 +433,14 @@ def make_step_kernels(cfg: StepConfig):
     @wp.func
     def finish(
         i: int, s: State, p: Props, f: V, t: V, f_ext: wp.array(dtype=V), dst: wp.array(dtype=State),
-        xref: wp.array(dtype=V), gravity: V, dt: F, margin_sq: wp.array(dtype=F), status: wp.array(dtype=wp.int32), v_cap: F,
+        xref: wp.array(dtype=V), gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
     ):
         """Sphere i's new state from its total contact, wall and bond force f and torque t: the
         external force added and the leapfrog update, or unchanged if it does not move."""
         if pfn.moves(p):
             if wp.static(ext):
                 f += f_ext[i]
-            advance(i, s, p, f, t, dst, xref, gravity, dt, margin_sq, status, v_cap)
+            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
         else:  # fixed, frozen or a free pool slot
             dst[i] = s
 
@@ -449,11 +448,11 @@ def make_step_kernels(cfg: StepConfig):
     def integrate_sphere(
         i: int, src: wp.array(dtype=State), dst: wp.array(dtype=State), props: wp.array(dtype=Props),
         f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), f_ext: wp.array(dtype=V), xref: wp.array(dtype=V),
-        gravity: V, dt: F, margin_sq: wp.array(dtype=F), status: wp.array(dtype=wp.int32), v_cap: F,
+        gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
     ):
         """The half list's integration of sphere i from its accumulated force and torque."""
         f, t = take_accumulated(i, f_acc, t_acc)
-        finish(i, src[i], props[i], f, t, f_ext, dst, xref, gravity, dt, margin_sq, status, v_cap)
+        finish(i, src[i], props[i], f, t, f_ext, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=cfg.max_registers or None,
                module_options={"fast_math": True} if cfg.fast_math else None)
@@ -475,7 +474,7 @@ def make_step_kernels(cfg: StepConfig):
         table: wp.array(dtype=Params),
         gravity: V,
         dt: F,
-        margin_sq: wp.array(dtype=F),
+        half_skin_sq: F,
         status: wp.array(dtype=wp.int32),
         v_cap: F,
         f_acc: wp.array(dtype=V),
@@ -498,7 +497,7 @@ def make_step_kernels(cfg: StepConfig):
                 # sphere i's sum is complete: the rows before it have scattered onto it, the rows after
                 # it never name it (a pair is in its lower index's row). So it advances now, with the
                 # additions of a separate integration pass (the same bits), its data still in cache
-                integrate_sphere(i, src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, margin_sq, status,
+                integrate_sphere(i, src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
                                  v_cap)
             return
         i = wp.tid()
@@ -525,7 +524,7 @@ def make_step_kernels(cfg: StepConfig):
                 fa, ta = read_accumulated(i, f_acc, t_acc)
                 f += fa
                 t += ta
-            advance(i, s, p, f, t, dst, xref, gravity, dt, margin_sq, status, v_cap)
+            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
 
     if not half:
         return pre_step, step, None
@@ -584,7 +583,7 @@ def make_step_kernels(cfg: StepConfig):
             xref: wp.array(dtype=V),
             gravity: V,
             dt: F,
-            margin_sq: wp.array(dtype=F),
+            half_skin_sq: F,
             status: wp.array(dtype=wp.int32),
             v_cap: F,
             base: int,
@@ -613,7 +612,7 @@ def make_step_kernels(cfg: StepConfig):
                 f += f_own[i]
                 if wp.static(rot):
                     t += t_own[i]
-                finish(i, s, p, f, t, f_ext, dst, xref, gravity, dt, margin_sq, status, v_cap)
+                finish(i, s, p, f, t, f_ext, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
 
         return pre_step, pair_pass, gather_pass
 
@@ -628,13 +627,13 @@ def make_step_kernels(cfg: StepConfig):
         xref: wp.array(dtype=V),
         gravity: V,
         dt: F,
-        margin_sq: wp.array(dtype=F),
+        half_skin_sq: F,
         status: wp.array(dtype=wp.int32),
         v_cap: F,
     ):
         if status[Status.HALT] != 0:
             return
-        integrate_sphere(wp.tid(), src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, margin_sq, status,
+        integrate_sphere(wp.tid(), src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
                          v_cap)
 
     if loop:

@@ -267,7 +267,6 @@ class BondSystem(Feature):
 
     # ------------------------------------------------------------- pipeline
     name = "bonds"
-    sphere_margins = True  # no candidates of its own (wdem.feature)
 
     def after_rebuild(self, src) -> None:
         """Nothing to do: bonds are static; the pair-list kernels read :attr:`rows` themselves."""

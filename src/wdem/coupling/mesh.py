@@ -527,8 +527,7 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         beam_bvh: wp.uint64, beam_r_max: F, mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
         cand_off: wp.array(dtype=wp.int32), ncand: wp.array(dtype=wp.int32), cand_cap: int,
         status: wp.array(dtype=wp.int32), extra: F, near_list: wp.array(dtype=wp.int32),
-        near_count: wp.array(dtype=wp.int32), hist: wp.array(dtype=WallHist), margin_sq: wp.array(dtype=F),
-        margins_on: int,
+        near_count: wp.array(dtype=wp.int32), hist: wp.array(dtype=WallHist),
     ):
         # static walls: cache the triangles within r + skin of the sphere (safe mode rebuilds the
         # lists before a sphere moves skin / 2) in its row cand[cand_off[i] : cand_off[i] + ncand[i]],
@@ -547,21 +546,6 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
                 if o + m <= cand_cap:
                     static_candidates(i, xref[i], reach, n_meshes, mesh_ids, poses, prms, True, o, cand)
             cand_off[i] = o
-            if margins_on != 0 and pfn.moves(props[i]):
-                # static walls only (wdem.neighbors, "Margins"): the triangles left out are beyond the
-                # reach, so the sphere may move the skin; one far from every wall's vertex box farther
-                cap = skin
-                if m == 0:
-                    room = F(3.0e38)
-                    for w in range(n_meshes):
-                        xl = to_local(poses[w], xref[i])
-                        out = V(zero, zero, zero)
-                        for k in range(3):
-                            out[k] = wp.max(wp.max(prms[w].lo[k] - xl[k], xl[k] - prms[w].hi[k]), zero)
-                        room = wp.min(room, wp.length(out) - r - extra)
-                    cap = wp.max(cap, room)
-                cap = cap * F(1.0 - 1.0e-4)
-                margin_sq[i] = wp.min(margin_sq[i], cap * cap)
         ncand[i] = m
         if wp.static(has_beams):
             rb = wp.vec3f(wp.float32(reach + beam_r_max), wp.float32(reach + beam_r_max),

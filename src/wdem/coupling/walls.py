@@ -430,18 +430,9 @@ class WallSystem(Feature):
                   [sim.xref, sim.props, self.F(sim.skin + self.wall_margin), self.n_meshes, self.mesh_ids, self.poses,
                    self.prms,
                    self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.cand_off, self.ncand,
-                   self.cand_capacity, sim.status, self.F(self._extra), self.near_list, self.near_count, self.hist,
-                   sim.margin_squares, int(sim.margins_adaptive)],
+                   self.cand_capacity, sim.status, self.F(self._extra), self.near_list, self.near_count, self.hist],
                   device=sim.device)
         wp.launch(self.kernels.finalize_near, 1, [sim.status, self.cand_capacity], device=sim.device)
-
-    @property
-    def sphere_margins(self) -> bool:
-        """Per-sphere margins (wdem.neighbors, "Margins") hold with these walls when all are static
-        meshes: :meth:`after_rebuild`'s search caps them. Moving or deformed walls, beams and tied
-        spheres rely on Verlet's half skin."""
-        return not self._rigid_moving and not self.beams and not self.ties and not any(
-            getattr(w, "deformable", False) for w in self.meshes)
 
     def accumulate(self, src) -> None:
         self.accumulate_head(src)

@@ -129,12 +129,6 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
         stale_walls = "wall_built_poses" in arrays and "wall_built_poses" not in saved_names
         if stale_walls:
             arrays.pop("wall_built_poses")
-        # snapshots written before per-sphere margins (wdem.neighbors, "Margins") lack them: the
-        # uniform half skin is valid for any list, so that is what they restart with
-        old_margins = "margin_sq" in arrays and "margin_sq" not in saved_names
-        if old_margins:
-            arrays.pop("margin_sq")
-            sim.uniform_margins()
         missing, extra = sorted(set(arrays) - saved_names), sorted(saved_names - set(arrays))
         if missing or extra:
             raise ValueError(f"load_snapshot({str(path)!r}): arrays differ: the simulation has {missing} in addition, "

@@ -191,10 +191,6 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self._gravity = V(*scene.gravity)
             self._dt_w = F(dt)
             self._half_skin_sq = F((0.5 * skin) ** 2) if self.safe else F(np.finfo(self._np_float).max)
-            # each sphere's squared margin [length^2]: how far it may move before the lists are rebuilt
-            # (wdem.neighbors, "Margins"; the list build sets it where every feature allows)
-            self._margins = self.safe and not self.pooled and self.ADAPTIVE_MARGINS
-            self._margin_sq = wp.full(n, self._half_skin_sq, dtype=F)
             self._v_cap = F(0.0)
 
             # the list build's count keeps up to this many sphere candidates per sphere for the fill
@@ -262,8 +258,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                 self._allocate_cells(int(need * 1.5) + 1)
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
                                                 self.cnt, self.plane_p, self.plane_n, self.status, self._kept,
-                                                self._keep, self._margin_sq, F(self._s_crit), 0]
-                      + self._nk_extra + [0])
+                                                self._keep] + self._nk_extra + [0])
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)

@@ -40,30 +40,6 @@ class ListsMixin:
             dims[k] = max(4, dims[k] // 2)
         return int(dims[0]), int(dims[1]), int(dims[2])
 
-    #: per-sphere margins (wdem.neighbors, "Margins") where the scene allows them; False: every
-    #: sphere's margin is half the skin (Verlet's rule), e.g. to compare with another code's rebuilds
-    ADAPTIVE_MARGINS = True
-
-    @property
-    def margins_adaptive(self) -> bool:
-        """Do the list builds set each sphere's margin from the room around it (``wdem.neighbors``,
-        "Margins")? True in safe mode unless the scene has sources or a feature that keeps the uniform
-        half skin (moving or deformed walls, beams, ties, features without ``sphere_margins``)."""
-        return self._margins and all(getattr(f, "sphere_margins", False) for f in self.features)
-
-    @property
-    def margin_squares(self) -> wp.array:
-        """Each sphere's squared margin [length^2] (device array, slot order): how far it may move
-        from where the last list build saw it before the lists are rebuilt (``wdem.neighbors``,
-        "Margins"); a feature that caches candidates at list builds may lower it in
-        ``after_rebuild``, never raise it."""
-        return self._margin_sq
-
-    def uniform_margins(self) -> None:
-        """Set every sphere's margin to half the skin (Verlet's rule, valid for any list built with
-        this skin) until the next list build sets them again."""
-        self._margin_sq.fill_(self._half_skin_sq)
-
     # CUDA: list builds per 1000 steps from which the count keeps its candidates for the fill
     # (KEEP_CUDA of them per sphere, 4 B each) instead of the fill scanning the 27 cells again. On
     # an H100 a build of the 1M hopper took 2.68 instead of 3.96 ms with 16 kept (the fill 0.52
@@ -79,7 +55,7 @@ class ListsMixin:
         change it without compiling anything."""
         self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H,
                                          bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
-                                         keep=KEEP_AT_LAUNCH if at_launch else int(keep), margins=self._margins)
+                                         keep=KEEP_AT_LAUNCH if at_launch else int(keep))
         self._keep_candidates(keep)
 
     def _keep_candidates(self, keep: int) -> None:
@@ -249,8 +225,7 @@ class ListsMixin:
             serial(nk.finalize_backup, 1, [self.status, self.backup_capacity])
         r_max, skin = F(self._r_max), F(self._list_skin)
         ops.append(("spheres", nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
-                                                self.plane_n, self.status, self._kept, self._keep, self._margin_sq,
-                                                F(self._s_crit), int(self.margins_adaptive)] + self._nk_extra))
+                                                self.plane_n, self.status, self._kept, self._keep] + self._nk_extra))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
         serial(nk.assign_rows, n, [self.cnt, self.status, self.off])
         serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap])

@@ -154,7 +154,7 @@ class PipelineMixin:
             self._serial_dim,
             [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
              self.plane_n,
-             f_ext, self.xref, self._params, self._table, self._gravity, self._dt_w, self._margin_sq,
+             f_ext, self.xref, self._params, self._table, self._gravity, self._dt_w, self._half_skin_sq,
              self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
             block_dim=self._step_block,
@@ -164,7 +164,7 @@ class PipelineMixin:
                 self._integrate_kernel,
                 self._serial_dim,
                 [src, dst, self.props, self._f_acc, self._t_acc, f_ext, self.xref, self._gravity, self._dt_w,
-                 self._margin_sq, self.status, self._v_cap],
+                 self._half_skin_sq, self.status, self._v_cap],
                 device=self.device,
             )
         for feat in self.features:
@@ -203,7 +203,7 @@ class PipelineMixin:
                              self._tpos, self._rbuf, self._f_own, self._t_own, base, count]
                 gather_args = [src, dst, self.props, self._f_acc, self._t_acc, self._toff, self._tcnt, self._rbuf,
                                self._f_own, self._t_own, f_ext, self.xref, self._gravity, self._dt_w,
-                               self._margin_sq, self.status, self._v_cap, base, count]
+                               self._half_skin_sq, self.status, self._v_cap, base, count]
                 for out, kernel, args in ((pair, self._step_kernel, pair_args),
                                           (gather, self._integrate_kernel, gather_args)):
                     # one task per range (the kernels walk it): dim 1
@@ -401,8 +401,6 @@ class PipelineMixin:
             self._user_forces = True
             self._compile()
         self.features.append(feature)
-        if not self.margins_adaptive:
-            self.uniform_margins()  # the feature may rely on Verlet's rule from now on
         self._graph = None
 
     def capture_graph(self) -> None:
@@ -501,7 +499,6 @@ class PipelineMixin:
         build arguments.
         """
         arrays = {"state0": self._bufs[0], "state1": self._bufs[1], "status": self.status, "xref": self.xref,
-                  "margin_sq": self._margin_sq,
                   "off": self.off, "cnt": self.cnt, "deg": self.deg, "nbr": self.nbr, "share": self.share,
                   "f_acc": self._f_acc,
                   "t_acc": self._t_acc}

@@ -332,7 +332,7 @@ class ReorderMixin:
                 self._backup_history()
             # every per-sphere device array to its new slot
             for arr in (self._bufs[0], self._bufs[1], self.props, self._order, self._f_ext, self._f_acc,
-                        self._t_acc, self.xref, self._margin_sq):
+                        self._t_acc, self.xref):
                 permute(arr, perm)
             if self.health is not None:
                 self.health.reorder(perm, inv)
