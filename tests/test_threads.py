@@ -454,3 +454,49 @@ def test_threads_none_steps_bitwise_alike_whichever_way_the_team_runs(monkeypatc
     assert named._team.solo_runs == 0
     assert_bitwise(state_of(one), state_of(auto))
     assert_bitwise(state_of(one), state_of(named))
+
+
+def test_the_native_barrier_orders_the_phases_of_three_threads_and_gives_up_on_a_missing_one():
+    # NativeBarrier: no party passes the e-th wait before all three have made it (each party's
+    # count, written before its wait, is seen by the others after it); a wait whose partner never
+    # comes returns after its spin limit and check() raises
+    from wdem.simulation.threads import NativeBarrier
+
+    bar = NativeBarrier(3, "cpu")
+    counts = [0, 0, 0]
+    seen = []
+
+    def party(k):
+        for e in range(1, 101):
+            counts[k] = e
+            bar.waits[k]()
+            seen.append(min(counts) == e)
+            bar.waits[k]()  # (nobody writes the next count before every party has looked)
+
+    workers = [threading.Thread(target=party, args=(k,)) for k in (1, 2)]
+    for w in workers:
+        w.start()
+    party(0)
+    for w in workers:
+        w.join()
+    assert len(seen) == 300 and all(seen)
+    bar.check()
+    lone = NativeBarrier(2, "cpu", spins=100000)
+    lone.waits[0]()  # its partner never comes
+    with pytest.raises(RuntimeError, match="did not reach"):
+        lone.check()
+
+
+def test_the_pair_pass_bounds_move_to_balance_the_threads_and_change_no_bit():
+    # the pair pass's range bounds are read at each launch and moved by the measured times
+    # (PipelineMixin._balance_pair_pass): started lopsided (thread 0 with 10 of 1000 spheres,
+    # ten times faster), they move toward the middle within a few windows, and the run is
+    # bitwise the serial half list's
+    ref = shaken_box(threads=1, checks="off")
+    ref.step(400)
+    sim = shaken_box(threads=2, checks="off")
+    sim.BALANCE_STEPS = 10
+    sim._pair_view[1] = 10
+    sim.step(400)
+    assert sim._pair_view[1] > 100  # far from the lopsided start (the balanced bound is near 500)
+    assert_bitwise(state_of(ref), state_of(sim))

@@ -551,16 +551,17 @@ def make_step_kernels(cfg: StepConfig):
             rbuf: wp.array(dtype=RB),
             f_own: wp.array(dtype=V),
             t_own: wp.array(dtype=V),
-            base: int,
-            count: int,
+            bounds: wp.array(dtype=wp.int32),
+            part: int,
         ):
-            # split half list, first pass (one task, dim 1): the rows of spheres base .. base + count,
+            # split half list, first pass (one task, dim 1): the rows of spheres bounds[part] ..
+            # bounds[part + 1] (read at launch: the host moves them to balance the threads' work),
             # each entry's reaction on j into its slot of rbuf and each row's own sum into f_own,
             # t_own (no scatter). One task walks the range: Warp copies a CPU kernel's argument
             # block for every task, which costs about a tenth of a sphere's row here
             if status[Status.HALT] != 0:
                 return
-            for i in range(base, base + count):
+            for i in range(bounds[part], bounds[part + 1]):
                 f, t = row_sum(i, src[i], props[i], src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n,
                                prm, table, dt, f_own, f_own, tpos, rbuf)  # (f_acc, t_acc: unused)
                 f_own[i] = f

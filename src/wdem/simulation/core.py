@@ -22,7 +22,7 @@ from .lists import ListsMixin
 from .pipeline import PipelineMixin, SimStats
 from .reorder import ReorderMixin, check_sort_every
 from .runner import RunnerMixin
-from .threads import ThreadTeam, resolve_threads, split_ranges
+from .threads import NativeBarrier, ThreadTeam, resolve_threads, split_ranges
 
 __all__ = ["Simulation", "SimStats"]
 
@@ -225,9 +225,14 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                 self._f_own = wp.zeros(n, dtype=V)
                 self._t_own = wp.zeros(n if self.rotational else 1, dtype=V)
                 self._ranges = split_ranges(n, self.threads)
+                # the pair pass's range bounds, moved while stepping to balance the threads' work
+                self._pair_bounds = wp.array(np.array([b for b, _ in self._ranges] + [n], dtype=np.int32),
+                                             dtype=wp.int32)
+                self._pair_view = self._pair_bounds.numpy()  # (a view on the CPU)
                 # threads=None: the team may run the passes on one thread while that is faster (a host
                 # whose cores are busy with other work); a count the user names is kept
                 self._team = ThreadTeam(self.threads, adaptive=threads is None)
+                self._barrier = NativeBarrier(self.threads, self.device)
                 log.info("wdem: the CPU step runs on %d threads", self.threads)
             extent = estimate["position"]
             if self.pooled:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import logging
+import time
 
 import numpy as np
 import warp as wp
@@ -54,6 +55,14 @@ class SimStats:
 
 class PipelineMixin:
     """Compile, launch, capture and check the steps of a simulation."""
+
+    #: CPU threads: the team runs a step's two passes in one hand-over, a native barrier
+    #: (wdem.simulation.threads.NativeBarrier) between them; False: a Python hand-over for each
+    FUSED_PASSES = True
+    #: CPU threads: steps between two moves of the pair pass's range bounds (_balance_pair_pass), and
+    #: the ratio of the slowest to the fastest share below which they stay
+    BALANCE_STEPS = 50
+    BALANCE_SLACK = 1.05
 
     def _compile(self, speed_cap: bool = False) -> None:
         cfg = StepConfig(
@@ -179,6 +188,7 @@ class PipelineMixin:
         graphs = self.use_graph and not any(f.needs_host for f in self.features)
         f_ext = self._f_ext if self._external else self._dummy_v
         plan = ThreadPlan()
+        plan.pair_time = [0.0] * len(self._ranges)
         plan.split = split = self._split_feature()
         plan.status = self.status.numpy()  # on the CPU a view of the status words (no copy)
         for parity in (0, 1):
@@ -200,7 +210,7 @@ class PipelineMixin:
             for part, (base, count) in enumerate(self._ranges):
                 pair_args = [src, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist,
                              self.plane_p, self.plane_n, self._params, self._table, self._dt_w, self.status,
-                             self._tpos, self._rbuf, self._f_own, self._t_own, base, count]
+                             self._tpos, self._rbuf, self._f_own, self._t_own, self._pair_bounds, part]
                 gather_args = [src, dst, self.props, self._f_acc, self._t_acc, self._toff, self._tcnt, self._rbuf,
                                self._f_own, self._t_own, f_ext, self.xref, self._gravity, self._dt_w,
                                self._half_skin_sq, self.status, self._v_cap, base, count]
@@ -217,8 +227,15 @@ class PipelineMixin:
                         with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
                             launch()
                         launch = functools.partial(wp.capture_launch, cap.graph)
+                    if out is pair:
+                        launch = functools.partial(_timed, plan.pair_time, part, launch)  # (balance_pair_pass)
                     out.append(launch)
             plan.passes.append([pair, gather])
+            if self.use_graph and self.FUSED_PASSES:
+                # the team runs both passes in one hand-over, with the native barrier between them
+                bar = self._barrier.waits
+                plan.fused.append([[functools.partial(_in_turn, pair[k], bar[k], gather[k])
+                                    for k in range(len(self._ranges))]])
         self._graph = plan
         return plan
 
@@ -239,11 +256,50 @@ class PipelineMixin:
             wp.capture_launch(plan.forces[parity])
         else:
             self._launch_accumulate(src, plan.split)
-        self._team.run(plan.passes[parity], timed=True)
+        self._team.run(plan.passes[parity], timed=True, fused=plan.fused[parity] if plan.fused else None)
+        if plan.fused:
+            self._barrier.check()
+        plan.timed_steps += 1
+        if plan.timed_steps >= self.BALANCE_STEPS:
+            self._balance_pair_pass(plan)
         if plan.tail:
             wp.capture_launch(plan.tail[parity])
         else:
             self._launch_tail(src, dst, plan.split)
+
+    def _balance_pair_pass(self, plan: "ThreadPlan") -> None:
+        """Move the pair pass's range bounds so that the threads' shares take equal time: each
+        range's measured time over the last :attr:`BALANCE_STEPS` steps, spread evenly over its
+        spheres, gives the cost up to every index, and each bound goes half way to where that cost
+        is an equal share. The pair pass writes only its own spheres' rows and reactions, so the
+        results do not depend on the bounds (``tests/test_threads.py``); the kernels read them at
+        each launch, so nothing is recorded again. Rows differ in cost (a half list's lower-index
+        rows hold more entries, a dense region more contacts): on the 2,704-sphere column collapse
+        the upper half's share took 78 us against 140 us before."""
+        times = plan.pair_time
+        bounds = self._pair_view
+        parts = len(times)
+        total = float(sum(times))
+        plan.timed_steps = 0
+        if total <= 0.0 or max(times) < self.BALANCE_SLACK * min(times):
+            for k in range(parts):
+                times[k] = 0.0
+            return
+        edges = [int(b) for b in bounds]
+        cum = [0.0]
+        for k in range(parts):
+            cum.append(cum[-1] + times[k])
+            times[k] = 0.0
+        new = list(edges)
+        for j in range(1, parts):
+            goal = total * j / parts
+            k = max(i for i in range(parts) if cum[i] <= goal)  # the range in which the share ends
+            span = edges[k + 1] - edges[k]
+            at = edges[k] + (goal - cum[k]) / (cum[k + 1] - cum[k]) * span if cum[k + 1] > cum[k] else edges[k]
+            new[j] = int(round(edges[j] + 0.5 * (at - edges[j])))
+        for j in range(1, parts):  # each share keeps at least one sphere
+            new[j] = min(max(new[j], new[j - 1] + 1), edges[-1] - (parts - j))
+        bounds[:] = new
 
     def _capture(self) -> None:
         # Kernels load during the capture itself (CPU, and CUDA drivers from 12.3 on; older
@@ -263,6 +319,8 @@ class PipelineMixin:
         if self._team is not None:
             # the CPU on several threads: a step at a time (host-driven walls updated before each)
             plan = self._thread_plan()
+            if plan.fused:
+                self._barrier.reset()  # (no thread waits at it between two runs of the team)
             with self._team.stepping():
                 for k in range(nsteps):
                     for p in host:
@@ -545,6 +603,13 @@ class PipelineMixin:
         if not np.all(np.isfinite(arr)):
             raise ValueError(f"set_external_forces: row {int(np.argwhere(~np.isfinite(arr))[0][0])} is not finite")
         self.external_forces.assign(self.to_slot_order(arr))
+
+
+def _timed(acc: list, k: int, call) -> None:
+    """Call ``call`` and add its wall time [s] to ``acc[k]``."""
+    t = time.perf_counter()
+    call()
+    acc[k] += time.perf_counter() - t
 
 
 def _in_turn(*calls) -> None:

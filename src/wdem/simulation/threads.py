@@ -39,9 +39,16 @@ the book-keeping kernel, sources, the build's cell binning, row placement, histo
 degrees and transposed layout (atomic counters, or serial by nature), bonds (their kernels
 scatter bond forces with atomics), the wall reactions' sum and the orientation update.
 
-**Cost.** Per step, two hand-overs between the threads (:class:`ThreadTeam`: about 30 us each
-with two threads on a 2-core VM while they spin, 50-60 us when a woken thread must be scheduled)
-and three captured-graph replays. Each range's launch is its own captured
+**Cost.** Per step, one hand-over between the threads (:class:`ThreadTeam`: about 30 us with two
+threads on a 2-core VM while they spin, 50-60 us when a woken thread must be scheduled): the team
+runs both passes in one phase, with a :class:`NativeBarrier` between them, a spin on an atomic
+counter inside a one-thread Warp kernel (about 1 us). A thread whose share ends early waits there,
+so the pair pass's bounds are moved while stepping to even out the shares' times
+(``PipelineMixin._balance_pair_pass``: a half list's lower-index rows hold more entries, a dense
+region more contacts; the results do not depend on the bounds). On the small flows of
+``benchmarks/small_flows.py`` the one hand-over with balanced shares took 0.87-0.88 of the step
+time of two hand-overs with equal shares (``benchmarks/RESULTS.md``). Each step also replays three
+captured graphs. Each range's launch is its own captured
 CPU graph, one native call that releases the GIL (a recorded ``wp.Launch`` re-packs its ~20
 arguments in Python under the GIL, about 70 us), and walks its range in one task (Warp copies a
 CPU kernel's argument block for every task). Against the serial half list the two passes add
@@ -65,6 +72,7 @@ from __future__ import annotations
 
 import _thread
 import contextlib
+import functools
 import logging
 import math
 import os
@@ -75,8 +83,10 @@ import weakref
 
 log = logging.getLogger("wdem")
 
-__all__ = ["MIN_SPHERES_PER_THREAD", "THREADED_BUILD_MIN", "ThreadPlan", "ThreadTeam", "available_cores",
-           "resolve_threads", "split_ranges"]
+import warp as wp
+
+__all__ = ["MIN_SPHERES_PER_THREAD", "NativeBarrier", "THREADED_BUILD_MIN", "ThreadPlan", "ThreadTeam",
+           "available_cores", "resolve_threads", "split_ranges"]
 
 MIN_SPHERES_PER_THREAD = 1250  # threads=None: fewer spheres per thread gain too little to pay the hand-overs
 # below this many spheres a list build replays as one captured serial graph (on the threads each of its three
@@ -86,6 +96,74 @@ MIN_SPHERES_PER_THREAD = 1250  # threads=None: fewer spheres per thread gain too
 # 0.97 and 0.97 (20,000 steps, 520 builds: collapse 0.92 and 0.97, silo 1.03 and 0.93); so every threaded
 # scene (from 2 x MIN_SPHERES_PER_THREAD spheres) builds on the threads, now from recorded graphs
 THREADED_BUILD_MIN = 2 * MIN_SPHERES_PER_THREAD
+
+
+# A barrier inside CPU kernels: each party adds one to a shared counter with a real atomic (Warp's own CPU
+# atomics are plain read-modify-writes: CPU kernels of one launch run on one thread) and spins, with the
+# processor's pause hint, until every party of this epoch has arrived. About 1 us per phase with two
+# threads on a 2-core AMD EPYC VM, against 30-50 us for the Python hand-over (benchmarks/RESULTS.md).
+# A party that waits for BARRIER_SPINS pauses (tens of seconds) gives up and marks word 1: the caller raises
+_BARRIER_SNIPPET = """
+    int target = epoch * parties;
+    __atomic_fetch_add(&counter.data[0], 1, __ATOMIC_ACQ_REL);
+    long long spins = 0;
+    while (__atomic_load_n(&counter.data[0], __ATOMIC_ACQUIRE) < target) {
+        if (__atomic_load_n(&counter.data[1], __ATOMIC_RELAXED) != 0) return 1;
+        if (++spins > limit) { __atomic_store_n(&counter.data[1], 1, __ATOMIC_RELAXED); return 1; }
+#if defined(__x86_64__) || defined(__i386__)
+        __builtin_ia32_pause();
+#elif defined(__aarch64__)
+        __asm__ __volatile__("yield");
+#endif
+    }
+    return 0;
+"""
+BARRIER_SPINS = 2_000_000_000
+
+
+@wp.func_native(_BARRIER_SNIPPET)
+def _spin_barrier(counter: wp.array(dtype=wp.int32), epoch: int, parties: int, limit: wp.int64) -> int:
+    ...
+
+
+@wp.kernel(enable_backward=False)
+def _barrier_kernel(counter: wp.array(dtype=wp.int32), epochs: wp.array(dtype=wp.int32), parties: int, me: int,
+                    limit: wp.int64):
+    # launched with dim 1 by party ``me``: its next epoch, then wait for every party of it
+    e = epochs[me] + 1
+    epochs[me] = e
+    _spin_barrier(counter, e, parties, limit)
+
+
+class NativeBarrier:
+    """A barrier between ``parties`` CPU threads that runs inside Warp kernels: party ``k`` calls
+    ``waits[k]()`` (the replay of a captured one-kernel graph, which releases the GIL), and no party
+    returns before all have called it as often. A team phase can then hold several passes, the
+    barrier between them in native code instead of a Python hand-over. :meth:`reset` only while no
+    party waits; :meth:`check` raises if a wait gave up (a party never came within ``spins``
+    pauses: :data:`BARRIER_SPINS`, tens of seconds, by default)."""
+
+    def __init__(self, parties: int, device, spins: int = None) -> None:
+        spins = BARRIER_SPINS if spins is None else int(spins)
+        self.parties = int(parties)
+        self.device = device
+        self.counter = wp.zeros(2, dtype=wp.int32, device=device)  # arrivals, give-up mark
+        self.epochs = wp.zeros(self.parties, dtype=wp.int32, device=device)
+        self.waits = []
+        for k in range(self.parties):
+            with wp.ScopedCapture(device=device, force_module_load=None) as cap:
+                wp.launch(_barrier_kernel, 1, [self.counter, self.epochs, self.parties, k, wp.int64(spins)],
+                          device=device)
+            self.waits.append(functools.partial(wp.capture_launch, cap.graph))
+        self._view = self.counter.numpy()  # (a view of the words on the CPU)
+
+    def reset(self) -> None:
+        self.counter.zero_()
+        self.epochs.zero_()
+
+    def check(self) -> None:
+        if self._view[1] != 0:
+            raise RuntimeError("wdem: a CPU thread did not reach the step's barrier (a worker failed or stalled)")
 
 
 def available_cores() -> int:
@@ -149,6 +227,9 @@ class ThreadPlan:
         self.tail: list = []
         self.rebuild: list = []  # the list build, recorded (wdem.simulation.lists: _record_rebuild)
         self.passes: list = []
+        self.fused: list = []  # per parity: the passes as one phase of the team, a native barrier between them
+        self.pair_time: list = []  # per thread: its pair-pass share's wall time since the last balance [s]
+        self.timed_steps = 0  # steps since then
         self.split = None  # the feature whose accumulate runs in shares in the pair pass (wdem.feature)
         self.status = None  # the host's view of the status words (the list build is decided there)
 
@@ -271,8 +352,10 @@ class ThreadTeam:
             if state["caller_parked"]:
                 ThreadTeam._hint(wake)
 
-    def run(self, phases: list, timed: bool = False) -> None:
+    def run(self, phases: list, timed: bool = False, fused: list | None = None) -> None:
         """Run the phases on all threads (this thread is thread 0); returns when all are done.
+        ``fused``: what the team runs instead, the same shares with the hand-overs between the
+        phases inside them (a :class:`NativeBarrier`); the phases themselves when running alone.
 
         An ``adaptive`` team may run them on this thread alone instead, each phase's shares one
         after another in thread order (the same results: a phase's shares are independent). It
@@ -285,11 +368,12 @@ class ThreadTeam:
         On a host whose other work takes the cores, a thread that waits for a descheduled
         partner loses far more than the team gains (two busy processes on a 2-core VM slowed
         two threads' small flows 10-30-fold)."""
+        team_phases = phases if fused is None else fused
         if not (self.adaptive and timed):
             if self.solo:
                 self._run_solo(phases)
             else:
-                self._run_team(phases)
+                self._run_team(team_phases)
             return
         self._schedule()
         c = self._ctl
@@ -301,7 +385,7 @@ class ThreadTeam:
             self._run_solo(phases)
         else:
             self.team_runs += 1
-            self._run_team(phases)
+            self._run_team(team_phases)
         took = time.perf_counter() - t
         c["times"].append(took)
         c["total"] += took
