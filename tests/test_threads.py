@@ -481,7 +481,7 @@ def test_the_native_barrier_orders_the_phases_of_three_threads_and_gives_up_on_a
         w.join()
     assert len(seen) == 300 and all(seen)
     bar.check()
-    lone = NativeBarrier(2, "cpu", spins=100000)
+    lone = NativeBarrier(2, "cpu", spins=3000)  # (a few ms of looks)
     lone.waits[0]()  # its partner never comes
     with pytest.raises(RuntimeError, match="did not reach"):
         lone.check()

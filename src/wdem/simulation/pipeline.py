@@ -275,7 +275,7 @@ class PipelineMixin:
         results do not depend on the bounds (``tests/test_threads.py``); the kernels read them at
         each launch, so nothing is recorded again. Rows differ in cost (a half list's lower-index
         rows hold more entries, a dense region more contacts): on the 2,704-sphere column collapse
-        the upper half's share took 78 us against 140 us before."""
+        the upper half's share took 78 us against 140 us for the lower before."""
         times = plan.pair_time
         bounds = self._pair_view
         parts = len(times)

@@ -41,12 +41,14 @@ scatter bond forces with atomics), the wall reactions' sum and the orientation u
 
 **Cost.** Per step, one hand-over between the threads (:class:`ThreadTeam`: about 30 us with two
 threads on a 2-core VM while they spin, 50-60 us when a woken thread must be scheduled): the team
-runs both passes in one phase, with a :class:`NativeBarrier` between them, a spin on an atomic
-counter inside a one-thread Warp kernel (about 1 us). A thread whose share ends early waits there,
+runs both passes in one phase, with a :class:`NativeBarrier` between them, a wait on an atomic
+counter inside a one-thread Warp kernel (about 1 us; it spins a few microseconds, then yields the
+core at each look, then sleeps between looks, so that a partner a busy host keeps off the cores
+gets one). A thread whose share ends early waits there,
 so the pair pass's bounds are moved while stepping to even out the shares' times
 (``PipelineMixin._balance_pair_pass``: a half list's lower-index rows hold more entries, a dense
 region more contacts; the results do not depend on the bounds). On the small flows of
-``benchmarks/small_flows.py`` the one hand-over with balanced shares took 0.87-0.88 of the step
+``benchmarks/small_flows.py`` the one hand-over with balanced shares took 0.88-0.96 of the step
 time of two hand-overs with equal shares (``benchmarks/RESULTS.md``). Each step also replays three
 captured graphs. Each range's launch is its own captured
 CPU graph, one native call that releases the GIL (a recorded ``wp.Launch`` re-packs its ~20
@@ -102,7 +104,7 @@ THREADED_BUILD_MIN = 2 * MIN_SPHERES_PER_THREAD
 # atomics are plain read-modify-writes: CPU kernels of one launch run on one thread) and spins, with the
 # processor's pause hint, until every party of this epoch has arrived. About 1 us per phase with two
 # threads on a 2-core AMD EPYC VM, against 30-50 us for the Python hand-over (benchmarks/RESULTS.md).
-# A party that waits for BARRIER_SPINS pauses (tens of seconds) gives up and marks word 1: the caller raises
+# A party that has looked BARRIER_SPINS times (about a minute) gives up and marks word 1: the caller raises
 _BARRIER_SNIPPET = """
     int target = epoch * parties;
     __atomic_fetch_add(&counter.data[0], 1, __ATOMIC_ACQ_REL);
@@ -115,24 +117,53 @@ _BARRIER_SNIPPET = """
 #elif defined(__aarch64__)
         __asm__ __volatile__("yield");
 #endif
+        if (yield_fn != 0 && spins > yield_mask) {
+            // then give the core away at every look (the C library's sched_yield, passed in by
+            // address), and after that sleep between looks (usleep): a partner that another process
+            // keeps off the cores (a busy host) runs sooner
+            if (spins > yield_mask + sleep_after && sleep_fn != 0) {
+                typedef int sleep_call(unsigned int);
+                ((sleep_call*)sleep_fn)(50u);
+            } else {
+                typedef int yield_call(void);
+                ((yield_call*)yield_fn)();
+            }
+        }
     }
     return 0;
 """
-BARRIER_SPINS = 2_000_000_000
+BARRIER_SPINS = 1_200_000  # looks of a wait before it gives up: about a minute, nearly all of it asleep
 
 
 @wp.func_native(_BARRIER_SNIPPET)
-def _spin_barrier(counter: wp.array(dtype=wp.int32), epoch: int, parties: int, limit: wp.int64) -> int:
+def _spin_barrier(counter: wp.array(dtype=wp.int32), epoch: int, parties: int, limit: wp.int64,
+                  yield_fn: wp.uint64, yield_mask: wp.int64, sleep_fn: wp.uint64, sleep_after: wp.int64) -> int:
     ...
 
 
 @wp.kernel(enable_backward=False)
 def _barrier_kernel(counter: wp.array(dtype=wp.int32), epochs: wp.array(dtype=wp.int32), parties: int, me: int,
-                    limit: wp.int64):
+                    limit: wp.int64, yield_fn: wp.uint64, yield_mask: wp.int64, sleep_fn: wp.uint64,
+                    sleep_after: wp.int64):
     # launched with dim 1 by party ``me``: its next epoch, then wait for every party of it
     e = epochs[me] + 1
     epochs[me] = e
-    _spin_barrier(counter, e, parties, limit)
+    _spin_barrier(counter, e, parties, limit, yield_fn, yield_mask, sleep_fn, sleep_after)
+
+
+def _c_function(name: str) -> int:
+    """The address of the C library's function ``name`` (POSIX: ``sched_yield``, ``usleep``) for the
+    barrier's wait; 0 where it is not found (Windows: the wait then only spins)."""
+    import ctypes
+    import ctypes.util
+
+    if sys.platform == "win32":
+        return 0
+    try:
+        fn = getattr(ctypes.CDLL(ctypes.util.find_library("c") or None), name)
+        return int(ctypes.cast(fn, ctypes.c_void_p).value or 0)
+    except (OSError, AttributeError):
+        return 0
 
 
 class NativeBarrier:
@@ -141,7 +172,10 @@ class NativeBarrier:
     returns before all have called it as often. A team phase can then hold several passes, the
     barrier between them in native code instead of a Python hand-over. :meth:`reset` only while no
     party waits; :meth:`check` raises if a wait gave up (a party never came within ``spins``
-    pauses: :data:`BARRIER_SPINS`, tens of seconds, by default)."""
+    looks: :data:`BARRIER_SPINS`, about a minute, by default)."""
+
+    PAUSES = 256  # a wait first spins this many pauses of the processor (a few us),
+    YIELDS = 2000  # then yields the core at this many looks (about 1 us each), then sleeps 50 us a look
 
     def __init__(self, parties: int, device, spins: int = None) -> None:
         spins = BARRIER_SPINS if spins is None else int(spins)
@@ -152,7 +186,9 @@ class NativeBarrier:
         self.waits = []
         for k in range(self.parties):
             with wp.ScopedCapture(device=device, force_module_load=None) as cap:
-                wp.launch(_barrier_kernel, 1, [self.counter, self.epochs, self.parties, k, wp.int64(spins)],
+                wp.launch(_barrier_kernel, 1, [self.counter, self.epochs, self.parties, k, wp.int64(spins),
+                                               wp.uint64(_c_function("sched_yield")), wp.int64(self.PAUSES),
+                                               wp.uint64(_c_function("usleep")), wp.int64(self.YIELDS)],
                           device=device)
             self.waits.append(functools.partial(wp.capture_launch, cap.graph))
         self._view = self.counter.numpy()  # (a view of the words on the CPU)
