@@ -83,9 +83,9 @@ import threading
 import time
 import weakref
 
-log = logging.getLogger("wdem")
-
 import warp as wp
+
+log = logging.getLogger("wdem")
 
 __all__ = ["MIN_SPHERES_PER_THREAD", "NativeBarrier", "THREADED_BUILD_MIN", "ThreadPlan", "ThreadTeam",
            "available_cores", "resolve_threads", "split_ranges"]
@@ -101,8 +101,9 @@ THREADED_BUILD_MIN = 2 * MIN_SPHERES_PER_THREAD
 
 
 # A barrier inside CPU kernels: each party adds one to a shared counter with a real atomic (Warp's own CPU
-# atomics are plain read-modify-writes: CPU kernels of one launch run on one thread) and spins, with the
-# processor's pause hint, until every party of this epoch has arrived. About 1 us per phase with two
+# atomics are plain read-modify-writes: CPU kernels of one launch run on one thread) and waits (x86's pause
+# hint, then yields, then sleeps; Warp's CPU compiler takes no inline assembly) until every party of this
+# epoch has arrived. About 1 us per phase with two
 # threads on a 2-core AMD EPYC VM, against 30-50 us for the Python hand-over (benchmarks/RESULTS.md).
 # A party that has looked BARRIER_SPINS times (about a minute) gives up and marks word 1: the caller raises
 _BARRIER_SNIPPET = """
@@ -114,8 +115,6 @@ _BARRIER_SNIPPET = """
         if (++spins > limit) { __atomic_store_n(&counter.data[1], 1, __ATOMIC_RELAXED); return 1; }
 #if defined(__x86_64__) || defined(__i386__)
         __builtin_ia32_pause();
-#elif defined(__aarch64__)
-        __asm__ __volatile__("yield");
 #endif
         if (yield_fn != 0 && spins > yield_mask) {
             // then give the core away at every look (the C library's sched_yield, passed in by
