@@ -416,15 +416,17 @@ def test_an_adaptive_team_runs_alone_while_its_worker_is_held_up(monkeypatch):
 
 
 def test_an_adaptive_team_keeps_its_threads_while_they_pay(monkeypatch):
-    # Shares that each take 2 ms of waiting (time.sleep releases the GIL, as a Warp launch does)
-    # run side by side on the team (about 2 ms a phase) and one after another alone (about 4 ms):
-    # the team stays. Untimed runs (list builds) follow the choice without counting
+    # Shares that each take 5 ms of waiting (time.sleep releases the GIL, as a Warp launch does)
+    # run side by side on the team (about 5 ms a phase) and one after another alone (about 10 ms):
+    # the team stays. Untimed runs (list builds) follow the choice without counting. (With 2 ms
+    # shares a burst of a few ms of host noise in three of a window's six runs once made the team
+    # give way in a full CI run: the shares are long against that noise now)
     import time
 
     team = _adaptive_team(monkeypatch)
 
     def share():
-        time.sleep(2e-3)
+        time.sleep(5e-3)
 
     for _ in range(6 + 6 + 6):
         team.run([[share, share]], timed=True)
