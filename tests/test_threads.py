@@ -461,7 +461,7 @@ def test_threads_none_steps_bitwise_alike_whichever_way_the_team_runs(monkeypatc
 def test_the_native_barrier_orders_the_phases_of_three_threads_and_gives_up_on_a_missing_one():
     # NativeBarrier: no party passes the e-th wait before all three have made it (each party's
     # count, written before its wait, is seen by the others after it); a wait whose partner never
-    # comes returns after its spin limit and check() raises
+    # comes returns after its spin limit and check() raises; a party count or limit below 1 is refused
     from wdem.simulation.threads import NativeBarrier
 
     bar = NativeBarrier(3, "cpu")
@@ -483,6 +483,9 @@ def test_the_native_barrier_orders_the_phases_of_three_threads_and_gives_up_on_a
         w.join()
     assert len(seen) == 300 and all(seen)
     bar.check()
+    for bad in ({"parties": 0}, {"parties": 2.0}, {"parties": 2, "spins": 0}, {"parties": 2, "spins": True}):
+        with pytest.raises(ValueError, match="NativeBarrier"):
+            NativeBarrier(device="cpu", **bad)
     lone = NativeBarrier(2, "cpu", spins=3000)  # (a few ms of looks)
     lone.waits[0]()  # its partner never comes
     with pytest.raises(RuntimeError, match="did not reach"):

@@ -116,11 +116,11 @@ _BARRIER_SNIPPET = """
 #if defined(__x86_64__) || defined(__i386__)
         __builtin_ia32_pause();
 #endif
-        if (yield_fn != 0 && spins > yield_mask) {
+        if (yield_fn != 0 && spins > pauses) {
             // then give the core away at every look (the C library's sched_yield, passed in by
             // address), and after that sleep between looks (usleep): a partner that another process
             // keeps off the cores (a busy host) runs sooner
-            if (spins > yield_mask + sleep_after && sleep_fn != 0) {
+            if (spins > pauses + yields && sleep_fn != 0) {
                 typedef int sleep_call(unsigned int);
                 ((sleep_call*)sleep_fn)(50u);
             } else {
@@ -136,18 +136,18 @@ BARRIER_SPINS = 1_200_000  # looks of a wait before it gives up: about a minute,
 
 @wp.func_native(_BARRIER_SNIPPET)
 def _spin_barrier(counter: wp.array(dtype=wp.int32), epoch: int, parties: int, limit: wp.int64,
-                  yield_fn: wp.uint64, yield_mask: wp.int64, sleep_fn: wp.uint64, sleep_after: wp.int64) -> int:
+                  yield_fn: wp.uint64, pauses: wp.int64, sleep_fn: wp.uint64, yields: wp.int64) -> int:
     ...
 
 
 @wp.kernel(enable_backward=False)
 def _barrier_kernel(counter: wp.array(dtype=wp.int32), epochs: wp.array(dtype=wp.int32), parties: int, me: int,
-                    limit: wp.int64, yield_fn: wp.uint64, yield_mask: wp.int64, sleep_fn: wp.uint64,
-                    sleep_after: wp.int64):
+                    limit: wp.int64, yield_fn: wp.uint64, pauses: wp.int64, sleep_fn: wp.uint64,
+                    yields: wp.int64):
     # launched with dim 1 by party ``me``: its next epoch, then wait for every party of it
     e = epochs[me] + 1
     epochs[me] = e
-    _spin_barrier(counter, e, parties, limit, yield_fn, yield_mask, sleep_fn, sleep_after)
+    _spin_barrier(counter, e, parties, limit, yield_fn, pauses, sleep_fn, yields)
 
 
 def _c_function(name: str) -> int:
@@ -176,19 +176,24 @@ class NativeBarrier:
     PAUSES = 256  # a wait first spins this many pauses of the processor (a few us),
     YIELDS = 2000  # then yields the core at this many looks (about 1 us each), then sleeps 50 us a look
 
-    def __init__(self, parties: int, device, spins: int = None) -> None:
-        spins = BARRIER_SPINS if spins is None else int(spins)
+    def __init__(self, parties: int, device, spins: int | None = None) -> None:
+        spins = BARRIER_SPINS if spins is None else spins
+        if isinstance(parties, bool) or not isinstance(parties, int) or parties < 1:
+            raise ValueError(f"NativeBarrier: parties must be an integer >= 1, got {parties!r}")
+        if isinstance(spins, bool) or not isinstance(spins, int) or spins < 1:
+            raise ValueError(f"NativeBarrier: spins (looks before a wait gives up) must be an integer >= 1, "
+                             f"got {spins!r}")
         self.parties = int(parties)
         self.device = device
         self.counter = wp.zeros(2, dtype=wp.int32, device=device)  # arrivals, give-up mark
         self.epochs = wp.zeros(self.parties, dtype=wp.int32, device=device)
         self.waits = []
+        give_way = wp.uint64(_c_function("sched_yield"))
+        sleep = wp.uint64(_c_function("usleep"))
         for k in range(self.parties):
             with wp.ScopedCapture(device=device, force_module_load=None) as cap:
-                wp.launch(_barrier_kernel, 1, [self.counter, self.epochs, self.parties, k, wp.int64(spins),
-                                               wp.uint64(_c_function("sched_yield")), wp.int64(self.PAUSES),
-                                               wp.uint64(_c_function("usleep")), wp.int64(self.YIELDS)],
-                          device=device)
+                wp.launch(_barrier_kernel, 1, [self.counter, self.epochs, self.parties, k, wp.int64(spins), give_way,
+                                               wp.int64(self.PAUSES), sleep, wp.int64(self.YIELDS)], device=device)
             self.waits.append(functools.partial(wp.capture_launch, cap.graph))
         self._view = self.counter.numpy()  # (a view of the words on the CPU)
 
