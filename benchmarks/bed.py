@@ -46,12 +46,14 @@ def lattice(side: int, seed: int = 1) -> tuple[np.ndarray, np.ndarray, float]:
     return x, rad, side * a
 
 
-def bed_scene(positions: np.ndarray, radii: np.ndarray, box: float, velocities=None,
+def bed_scene(positions: np.ndarray, radii: np.ndarray, box, velocities=None,
               angular_velocities=None, fric: float = 0.5, fricr: float = 0.0, law: str = "hooke",
               scheme: str = "resolved") -> wdem.Scene:
     """The bed's scene: ``law="hooke"`` (the linear law with the peer deck's hooke stiffness and
     damping) or ``"hertz"`` (Hertz-Mindlin with the deck's E, nu, restitution 0.5 and friction);
-    ``scheme``: the laws' contact scheme (``"resolved"``, the default, or ``"plain"``)."""
+    ``scheme``: the laws' contact scheme (``"resolved"``, the default, or ``"plain"``). ``box``: the
+    column's side [m], or its two sides (x, y) [m] for a tiled bed."""
+    box_x, box_y = (float(box), float(box)) if np.ndim(box) == 0 else (float(box[0]), float(box[1]))
     mat = wdem.Material(density=RHO, youngs_modulus=E, poisson_ratio=NU)
     if law == "hertz":
         contact = wdem.HertzMindlin(restitution=0.5, fric=fric, fricr=fricr, scheme=scheme)
@@ -64,9 +66,9 @@ def bed_scene(positions: np.ndarray, radii: np.ndarray, box: float, velocities=N
     scene.add_spheres(positions, radii, material=mat, velocities=velocities, angular_velocities=angular_velocities)
     scene.add_plane((0, 0, 0), (0, 0, 1))
     scene.add_plane((0, 0, 0), (1, 0, 0))
-    scene.add_plane((box, 0, 0), (-1, 0, 0))
+    scene.add_plane((box_x, 0, 0), (-1, 0, 0))
     scene.add_plane((0, 0, 0), (0, 1, 0))
-    scene.add_plane((0, box, 0), (0, -1, 0))
+    scene.add_plane((0, box_y, 0), (0, -1, 0))
     return scene
 
 

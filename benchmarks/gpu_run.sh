@@ -5,7 +5,7 @@
 # PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1,
 # NEWTON=1 (the wdem-Newton coupling's cost, 1e5 spheres on a 1e4-vertex cloth), ANALYSIS=1
 # (sim.contacts() and coarse graining on a 1M bed), HEALTH=1 (the health checks' cost, 1M bed), COST=1
-# (the resolved contact scheme against the plain one on the 1M bed), FLOWING=1 (a discharging 1M hopper and a
+# (the resolved contact scheme against the plain one on the 1M bed), BIG=1 (1e7 spheres: the 1M bed tiled 5 x 2), FLOWING=1 (a discharging 1M hopper and a
 # turning 1M drum against the settled bed, with and without re-sorting: benchmarks/flowing.py).
 # Throughput on an H100 (each under 10 minutes):
 #   SIDES="100" ORDER="morton" bash benchmarks/gpu_run.sh             # the 3e9 target at 1M, RESULTS.md
@@ -91,6 +91,10 @@ fi
 if [ -n "${HEALTH:-}" ]; then  # the health checks' cost (wdem.health): on and off alternately, same bed
   timeout 300 python3 benchmarks/health_cost.py --device cuda:0 --side 100 --settle 1.3333 \
     --bed-cache "${BED:-/tmp/bed100.npz}" --json "$out/health.jsonl" 2>&1 | tail -1
+fi
+if [ -n "${BIG:-}" ]; then  # 1e7 spheres: the settled 1M bed copied 5 x 2 side by side (no 10M settling run)
+  timeout 400 python3 benchmarks/throughput.py --device cuda:0 --side 100 --settle 1.3333 --bed-cache "${BED:-/tmp/bed100.npz}" \
+    --tile 5 2 --order morton --steps 500 --repeat 2 --scheme resolved plain --json "$out/big.jsonl" 2>&1 | grep "N="
 fi
 if [ -n "${SILO:-}" ]; then
   (cd benchmarks && timeout 240 python3 silo.py --device cuda:0 --n 100000 --triangles 10000 --steps 1000 \

@@ -61,19 +61,20 @@ def main(argv=None) -> dict:
     ap.add_argument("--bed-cache", default=None,
                     help="an .npz to reuse the settled bed from (written on first use): A/B runs of two source "
                          "trees then time the identical bed")
-    ap.add_argument("--tile", type=int, default=1,
-                    help="T: the settled bed repeated T x T times side by side (T^2 x SIDE^3 spheres, e.g. 3 x 3 "
-                         "of the 1M bed for 9M): a large bed without a long settling run; every column keeps its load")
+    ap.add_argument("--tile", type=int, nargs="+", default=[1],
+                    help="T [U]: the settled bed repeated T x U times side by side (U = T if left out; T U x SIDE^3 "
+                         "spheres, e.g. 3 x 3 of the 1M bed for 9M, 5 x 2 for 1e7): a large bed without a long "
+                         "settling run; every column keeps its load")
     args = ap.parse_args(argv)
-    if args.tile < 1:
-        ap.error("--tile must be >= 1")
+    if len(args.tile) > 2 or min(args.tile) < 1:
+        ap.error("--tile takes one or two counts, each >= 1")
 
     wp.config.quiet = True
     t0 = time.perf_counter()
     settle = args.settle if args.settle is not None else 0.4 * max(1.0, args.side / 30.0)
     x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, args.fricr, args.bed_cache)
-    if args.tile > 1:
-        x, rad, v, w, box = tiled(x, rad, v, w, box, args.tile)
+    if max(args.tile) > 1:
+        x, rad, v, w, box = tiled(x, rad, v, w, box, *args.tile)
     t_settle = time.perf_counter() - t0
     results = []
     for order in args.order:
@@ -82,12 +83,15 @@ def main(argv=None) -> dict:
     return results
 
 
-def tiled(x, rad, v, w, box, t):
-    """The settled bed (in the square [0, box]^2 column) copied t x t times side by side: the copies
-    meet where the side planes were, which leave a bed-wide seam of wall-shaped gaps."""
-    shifts = [np.array([i * box, j * box, 0.0]) for i in range(t) for j in range(t)]
+def tiled(x, rad, v, w, box, t, u=None):
+    """The settled bed (in the square [0, box]^2 column) copied t x u times side by side (u = t if
+    None): the copies meet where the side planes were, which leave a bed-wide seam of wall-shaped
+    gaps. The box becomes t box by u box; returned as (x, rad, v, w, (t box, u box))."""
+    u = t if u is None else u
+    shifts = [np.array([i * box, j * box, 0.0]) for i in range(t) for j in range(u)]
     x = np.concatenate([x + s for s in shifts])
-    return x, np.tile(rad, t * t), np.tile(v, (t * t, 1)), np.tile(w, (t * t, 1)), box * t
+    k = t * u
+    return x, np.tile(rad, k), np.tile(v, (k, 1)), np.tile(w, (k, 1)), (box * t, box * u)
 
 
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
