@@ -183,6 +183,8 @@ def kernel_props(sim) -> dict:
 def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None) -> dict:
     scene = with_scheme(scene, args.scheme)
     sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off", skin=skin)
+    if args.wall_block_dim and sim.walls is not None:
+        sim.walls.block_dim = args.wall_block_dim  # CUDA threads per block of the wall contact kernel
     sim.step(200)  # compilation, first builds, graph capture
     wp.synchronize_device(sim.device)
     samples = []
@@ -227,6 +229,7 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
     entries = sim.stats().pair_list_entries / sim.n
     print(f"  row entries per sphere at the last build: {entries:.2f}", flush=True)
     return {"case": case, "sort_every": sort_every, "skin": sim.skin, "rebuild_ms": prof, "n": sim.n, "steps": done,
+            "wall_block_dim": sim.walls.block_dim if sim.walls is not None else None,
             "entries_per_sphere": entries,
             "step_kernel": kp,
             "wall_s": wall,
@@ -283,6 +286,8 @@ def main(argv=None) -> list:
                     help="steps of an untimed run of each case first, so that kernels the run switches to "
                          "(e.g. the list build keeping its candidates once builds come often) are compiled "
                          "beforehand, as the 200 warm-up steps do for the first ones (Warp caches them on disk)")
+    ap.add_argument("--wall-block-dim", type=int, default=None,
+                    help="CUDA threads per block of the mesh-wall contact kernel (default: wdem's, 256)")
     ap.add_argument("--json", default=None, help="append each run as one JSON line to this file")
     args = ap.parse_args(argv)
     wp.config.quiet = True
