@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The GPU runs recorded in benchmarks/RESULTS.md, in one go (about 5-8 minutes on an H100).
 # Run from the project root on a CUDA host with warp-lang importable (pytest optional);
-# results go to ${OUT:-out}/. Options (environment): SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N), PACK_SHAPE,
+# results go to ${OUT:-out}/. Options (environment): TESTS=0 (skip the CUDA tests and the CPU-CUDA agreement),
+# SIDES, STEPS, SILO=1, BONDS=1 (BONDS_N), PACK_SHAPE,
 # PACK=1 (needs trimesh), NAIVE=1 (the plain-Warp floor), PROFILE=1 (per-kernel GPU time), STUDY=1,
 # NEWTON=1 (the wdem-Newton coupling's cost, 1e5 spheres on a 1e4-vertex cloth), ANALYSIS=1
 # (sim.contacts() and coarse graining on a 1M bed), HEALTH=1 (the health checks' cost, 1M bed), COST=1
@@ -50,11 +51,11 @@ out=${OUT:-out}; mkdir -p "$out"
 export PYTHONPATH=$PWD/src:${PYTHONPATH:-}
 export PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/gpu.txt"
-if python3 -c "import pytest" 2>/dev/null; then
+if [ "${TESTS:-1}" != 0 ] && python3 -c "import pytest" 2>/dev/null; then
   (cd tests && timeout 240 python3 -m pytest -q test_pipeline.py test_walls.py test_io.py test_reorder.py -k cuda 2>&1 \
     | tail -8) | tee "$out/pytest_cuda.log"
 fi
-timeout 120 python3 benchmarks/cpu_vs_cuda.py --device cuda:0 --out "$out/cuda.npz" 2>&1 | grep -v '^Module' | tee "$out/cpu_vs_cuda.log"
+[ "${TESTS:-1}" != 0 ] && timeout 120 python3 benchmarks/cpu_vs_cuda.py --device cuda:0 --out "$out/cuda.npz" 2>&1 | grep -v '^Module' | tee "$out/cpu_vs_cuda.log"
 for side in ${SIDES-100 50 200}; do
   timeout 540 python3 benchmarks/throughput.py --device cuda:0 --side "$side" --steps ${STEPS:-1000} ${SETTLE:+--settle $SETTLE} \
     --order ${ORDER:-lattice} --block-dim 0 256 128 --scheme ${SCHEME:-resolved plain} --json "$out/throughput.jsonl" \
@@ -135,7 +136,8 @@ if [ -n "${BATCH:-}" ]; then  # wdem.Batch: 100 variants of a 1e4-sphere bed, on
     | grep -v '^Module' | tail -3
 fi
 if [ -n "${FLOWING:-}" ]; then  # flowing 1M scenes, rate against time, re-sorted every 1000 steps or never
-  (cd tests && timeout 150 python3 -m pytest -q test_reorder.py test_walls.py -k cuda 2>&1 | tail -2) | tee "$out/pytest_reorder.log"
+  [ "${TESTS:-1}" != 0 ] && (cd tests && timeout 150 python3 -m pytest -q test_reorder.py test_walls.py -k cuda 2>&1 \
+    | tail -2) | tee "$out/pytest_reorder.log"
   timeout 590 python3 benchmarks/flowing.py --device cuda:0 --side 100 --steps ${FLOW_STEPS:-60000} --chunk 5000 \
     --probe 4 --profile --bed-cache ${BED:-/tmp/bed100.npz} --case ${FLOW_CASES:-hopper drum} \
     --sort-every ${FLOW_SORT:-0 1000} --skin ${FLOW_SKIN:-0} ${FLOW_WALL_BLOCK:+--wall-block-dim $FLOW_WALL_BLOCK} \
