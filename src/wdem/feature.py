@@ -125,6 +125,9 @@ class StepContext:
             central-force scenes).
         params: the contact parameters of a one-part scene (the scene's law otherwise).
         half_skin_sq: the safe-mode rebuild threshold ``(skin / 2)^2`` [length^2].
+        margins: with fast lists (``Scene.build(fast_skin=...)``, :mod:`wdem.neighbors`) each sphere's
+            extra list margin [length] since the last build (its threshold is ``skin / 2`` plus it);
+            otherwise a one-element placeholder.
         r_max: the largest radius [length]; list_skin: the pair lists' reach beyond contact
             [length] (the skin plus any capillary rupture gap).
         grid: the hash grid of the last rebuild (sources query it).
@@ -157,6 +160,10 @@ class StepContext:
     @property
     def half_skin_sq(self):
         return self._sim._half_skin_sq
+
+    @property
+    def margins(self) -> wp.array:
+        return self._sim._margin
 
     @property
     def r_max(self) -> float:

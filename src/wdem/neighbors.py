@@ -36,6 +36,20 @@ The list stays valid while no sphere has moved more than ``skin / 2`` since the
 build (two spheres then closed a gap of at most ``skin``): the step kernel flags a
 rebuild as soon as one has (safe mode).
 
+Fast lists (``fast=True``, ``Scene.build(fast_skin=...)``): Verlet's rule rebuilds every list as
+soon as the fastest sphere has used its half skin, so a few fast spheres (a stream falling from a
+hopper's orifice, ejected spheres) rebuild all N rows every few steps. With fast lists each sphere
+has a margin of its own: at a build, a free sphere faster than ``v_fast`` gets ``m_i = skin / 2 +
+e`` (``margin[i] = e``, the extra margin), every other ``m_i = skin / 2`` (``margin[i] = 0``). A
+pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin + e_i + e_j`` and a sphere flags a
+rebuild once it has moved ``m_i``: a pair left out then still closes at most ``m_i + m_j < skin +
+e_i + e_j``, so the lists are as safe as with one skin (the half-skin argument of Verlet, L. Verlet,
+Phys. Rev. 159, 98 (1967), per sphere). The cell width stays ``2 r_max + skin``; a fast sphere scans
+the 125 buckets within two cells (which cover its reach for ``e <= r_max + skin / 2``), and the
+other spheres find the fast ones beyond their 27 buckets in a second grid (``fgrid``, cell ``2 r_max
++ skin + e``) that holds the fast spheres only. With no fast sphere at a build the rows are those
+of the plain rule, bit for bit.
+
 Bonded scenes (``bonded=True``): a pair joined by an intact bond (:mod:`wdem.bonds`) is not a
 contact candidate: the count and fill kernels scan sphere i's short bond row (:class:`BondRows`,
 sorted by partner) for j. When a bond breaks the bond kernel sets REBUILD, and the pair returns to
@@ -79,6 +93,8 @@ class Status:
     BIN_NEED = 8  # the fullest cell-grid bucket's count when it exceeded the bucket capacity
     BACKUP_NEED = 9  # entries with contact history at the last rebuild (the backup's size)
     WALL_NEED = 10  # static-wall candidate triangles cached at the last rebuild (wdem.coupling.walls)
+    FAST_COUNT = 11  # spheres given the wider list margin at the last build (fast lists, see the module notes)
+    FAST_BIN_NEED = 12  # the fast grid's fullest bucket when it exceeded the bucket capacity
     SIZE = 16
 
 
@@ -192,7 +208,8 @@ def make_cell_functions(F):
 
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
-                          bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0):
+                          bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
+                          fast: bool = False):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -207,7 +224,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     0 scans twice, the ``kept`` argument then an unused placeholder. ``keep=KEEP_AT_LAUNCH``: how
     many is the kernels' ``keep_n`` argument, 0 or more (CUDA: 0 until the builds come often,
     ``ListsMixin.KEEP_BUILDS``; one compiled kernel serves both, so switching compiles nothing).
-    With a fixed ``keep`` the ``keep_n`` argument is unused."""
+    With a fixed ``keep`` the ``keep_n`` argument is unused. ``fast``: fast lists (the module notes;
+    the ``margin``, ``fgrid`` and ``e_fast`` arguments of the count and the fill, the ``classify``
+    and ``bin_fast`` kernels); otherwise those arguments are unused placeholders."""
     F = types.F
     V = types.V
     State = types.State
@@ -233,10 +252,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     @wp.func
     def candidate(i: int, j: int, free_i: bool, ri: F, xi: V, props: wp.array(dtype=Props),
-                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows):
-        """Does the pair (i, j) belong in sphere i's row (within reach + skin, list kind)? The
-        distance is tested against the largest radius first: most of the 27 cells' spheres are
-        out of reach, and their properties are then never loaded."""
+                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, e_i: F, margin: wp.array(dtype=F),
+                  e_max: F):
+        """Does the pair (i, j) belong in sphere i's row (within reach + skin, list kind; fast lists:
+        plus the extra margins e_i + e_j)? The distance is tested against the largest radius (and
+        margin) first: most of the 27 cells' spheres are out of reach, and their properties are then
+        never loaded."""
         wanted = j != i
         if wp.static(half):
             wanted = j > i
@@ -245,6 +266,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             d = xi - xref[j]
             dd = wp.dot(d, d)
             bound = ri + r_max + skin
+            if wp.static(fast):
+                bound = bound + (e_i + e_max)
             if dd < bound * bound:
                 pj = props[j]
                 ok = True
@@ -255,6 +278,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     ok = ok and pfn.takes_part(props[i]) and pfn.takes_part(pj)
                 if ok:
                     reach = ri + pj.radius + skin
+                    if wp.static(fast):
+                        e_ij = e_i + margin[j]
+                        if e_ij > zero:
+                            reach = reach + e_ij
                     result = dd < reach * reach
         if wp.static(bonded):
             if result:
@@ -263,41 +290,136 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     @wp.func
     def near_plane(q: int, free_i: bool, ri: F, xi: V, plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V),
-                   skin: F):
-        """Does plane q belong in sphere i's row (within r_i + skin, or behind it)?"""
+                   skin: F, e_i: F):
+        """Does plane q belong in sphere i's row (within r_i + skin + e_i, or behind it)?"""
         result = False
         if free_i and ri > zero:
-            result = wp.dot(xi - plane_p[q], plane_n[q]) < ri + skin
+            result = wp.dot(xi - plane_p[q], plane_n[q]) < ri + skin + e_i
         return result
+
+    @wp.func
+    def wrap(c: int, n: int):
+        """Bucket coordinate c (within two of [0, n), n >= 5) wrapped into [0, n)."""
+        b = c
+        if b < 0:
+            b += n
+        elif b >= n:
+            b -= n
+        return b
+
+    @wp.func
+    def in_home_block(hc: wp.vec3i, hj: wp.vec3i, dims: wp.vec3i):
+        """Is the bucket hj one of the 27 around hc (wrapped coordinates)?"""
+        ok = True
+        for k in range(3):
+            d = hj[k] - hc[k]
+            if d < 0:
+                d += dims[k]
+            if d > 1 and d != dims[k] - 1:
+                ok = False
+        return ok
 
     @wp.func
     def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
-                 o: int, cap: int):
+                 o: int, cap: int, margin: wp.array(dtype=F), fgrid: Grid, e_fast: F, n_fast: int):
         """Sphere i's sphere candidates in the 27 buckets around xi (in the order of
         bucket(grid, xi, q), q = qx + 3 qy + 9 qz): the first ``cap`` of them written to
-        ``out[o:]``; returns how many there are."""
+        ``out[o:]``; returns how many there are. Fast lists: a fast sphere scans the 125 buckets
+        within two cells instead, the others then the fast grid's 27 buckets for fast spheres
+        outside their own 27 (see the module notes)."""
         c = int(0)
         hc = home(grid, xi)
-        for qz in range(3):
-            bz = shift(hc[2], qz, grid.dims[2])
-            for qy in range(3):
-                row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
-                for qx in range(3):
-                    b = shift(hc[0], qx, grid.dims[0]) + row
-                    m = wp.min(grid.counts[b], grid.cap)
-                    for e in range(m):
-                        j = grid.bins[b * grid.cap + e]
-                        if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows):
-                            if c < cap:
-                                out[o + c] = j
-                            c += 1
+        e_i = zero
+        e_max = zero
+        span = int(3)
+        if wp.static(fast):
+            if n_fast > 0:
+                e_i = margin[i]
+                e_max = e_fast
+                if e_i > zero:
+                    span = 5
+        if span == 3:
+            for qz in range(3):
+                bz = shift(hc[2], qz, grid.dims[2])
+                for qy in range(3):
+                    row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
+                    for qx in range(3):
+                        b = shift(hc[0], qx, grid.dims[0]) + row
+                        m = wp.min(grid.counts[b], grid.cap)
+                        for e in range(m):
+                            j = grid.bins[b * grid.cap + e]
+                            if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_max):
+                                if c < cap:
+                                    out[o + c] = j
+                                c += 1
+        if wp.static(fast):
+            if span == 5:
+                # a fast sphere: every bucket within two cells (the grid has at least 5 per axis)
+                for qz in range(5):
+                    bz = wrap(hc[2] + qz - 2, grid.dims[2])
+                    for qy in range(5):
+                        row = grid.dims[0] * (wrap(hc[1] + qy - 2, grid.dims[1]) + grid.dims[1] * bz)
+                        for qx in range(5):
+                            b = wrap(hc[0] + qx - 2, grid.dims[0]) + row
+                            m = wp.min(grid.counts[b], grid.cap)
+                            for e in range(m):
+                                j = grid.bins[b * grid.cap + e]
+                                if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin,
+                                             e_max):
+                                    if c < cap:
+                                        out[o + c] = j
+                                    c += 1
+            elif n_fast > 0:
+                # the fast spheres beyond the 27 buckets just scanned, from the fast grid
+                fc = home(fgrid, xi)
+                for qz in range(3):
+                    bz = shift(fc[2], qz, fgrid.dims[2])
+                    for qy in range(3):
+                        row = fgrid.dims[0] * (shift(fc[1], qy, fgrid.dims[1]) + fgrid.dims[1] * bz)
+                        for qx in range(3):
+                            b = shift(fc[0], qx, fgrid.dims[0]) + row
+                            m = wp.min(fgrid.counts[b], fgrid.cap)
+                            for e in range(m):
+                                j = fgrid.bins[b * fgrid.cap + e]
+                                if not in_home_block(hc, home(grid, xref[j]), grid.dims):
+                                    if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin,
+                                                 e_max):
+                                        if c < cap:
+                                            out[o + c] = j
+                                        c += 1
         return c
 
     @wp.kernel(module="unique", enable_backward=False)
     def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
         i = wp.tid()
         xref[i] = state[i].x
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def classify(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_fast_sq: F, e_fast: F,
+                 margin: wp.array(dtype=F), status: wp.array(dtype=wp.int32)):
+        # fast lists: a free sphere faster than v_fast at the build gets the extra margin e_fast
+        # (FAST_COUNT zeroed before); the others none
+        i = wp.tid()
+        e = zero
+        if pfn.moves(props[i]):
+            v = state[i].v
+            if wp.dot(v, v) > v_fast_sq:
+                e = e_fast
+                wp.atomic_add(status, Status.FAST_COUNT, 1)
+        margin[i] = e
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def bin_fast(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid, status: wp.array(dtype=wp.int32)):
+        # fast lists: the fast spheres into the fast grid (its counts zeroed before)
+        i = wp.tid()
+        if margin[i] > zero:
+            b = bucket(g, xref[i], 13)
+            k = wp.atomic_add(g.counts, b, 1)
+            if k < g.cap:
+                g.bins[b * g.cap + k] = i
+            else:
+                wp.atomic_max(status, Status.FAST_BIN_NEED, k + 1)
 
     @wp.kernel(module="unique", enable_backward=False)
     def count_pairs(
@@ -313,8 +435,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         kept: wp.array(dtype=wp.int32),
         keep_n: int,
         rows: BondRows,
+        margin: wp.array(dtype=F),
+        fgrid: Grid,
+        e_fast: F,
         base: int,
     ):
+        # (margin, fgrid, e_fast: fast lists, see the module notes; placeholders otherwise)
         i = wp.tid() + base  # (base: the first sphere of a range, CPU threads)
         if status[Status.OVERFLOW] != 0:
             return  # the history backup overflowed: keep the current lists
@@ -323,12 +449,18 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         free_i = pfn.moves(pi)
         if free_i or wp.static(half):
             xi = xref[i]
+            n_fast = int(0)
+            e_i = zero
+            if wp.static(fast):
+                n_fast = status[Status.FAST_COUNT]
+                e_i = margin[i]
             for q in range(wp.static(n_planes)):
-                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
+                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
                     c += 1
             # the sphere candidates, the first ``keep`` of them kept for the fill
             kk = kept_slots(keep_n)
-            c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk)
+            c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk, margin,
+                          fgrid, e_fast, n_fast)
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -349,11 +481,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique", enable_backward=False)
     def finalize_count(
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), n: int, capacity: int,
-        status: wp.array(dtype=wp.int32), bin_cap: int,
+        status: wp.array(dtype=wp.int32), bin_cap: int, fast_bin_cap: int,
     ):
         total = status[Status.NEEDED]
         status[Status.BUILDS] = status[Status.BUILDS] + 1
-        if total > capacity or status[Status.BIN_NEED] > bin_cap:
+        if total > capacity or status[Status.BIN_NEED] > bin_cap or status[Status.FAST_BIN_NEED] > fast_bin_cap:
             flag_overflow(status)
         # built (or, on overflow, no further rebuild until the host has grown the buffers)
         status[Status.REBUILD] = 0
@@ -380,6 +512,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         kept: wp.array(dtype=wp.int32),
         keep_n: int,
         rows: BondRows,
+        margin: wp.array(dtype=F),
+        fgrid: Grid,
+        e_fast: F,
         base: int,
     ):
         # without history the four old_* arrays and hist are unused placeholders; full lists write
@@ -396,12 +531,17 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         xi = xref[i]
         k = start
         scan = True
+        n_fast = int(0)
+        e_i = zero
+        if wp.static(fast):
+            n_fast = status[Status.FAST_COUNT]
+            e_i = margin[i]
         if wp.static(keep != 0):
             # the count kept the row's sphere candidates, in this kernel's scan order, if they fitted
             kk = kept_slots(keep_n)
             ks = cnt[i]
             for q in range(wp.static(n_planes)):
-                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
+                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
                     ks -= 1
             if ks <= kk:
                 scan = False
@@ -410,13 +550,14 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     k += 1
         if scan:
             # the row has room for exactly the candidates the count found
-            k += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i])
+            k += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i], margin, fgrid,
+                          e_fast, n_fast)
         if wp.static(not half):
             deg[i] = k - start
         n = xref.shape[0]
         for q in range(wp.static(n_planes)):
             # plane entries N + q: after every sphere, in plane order
-            if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin):
+            if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
                 nbr[k] = n + q
                 k += 1
         end = k
@@ -574,6 +715,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.transpose_rows = transpose_rows
     ks.pair_shares = pair_shares
     ks.gather_positions = gather_positions
+    ks.classify = classify
+    ks.bin_fast = bin_fast
     ks.bin_points = cells.bin_points
     ks.count_pairs = count_pairs
     ks.finalize_count = finalize_count

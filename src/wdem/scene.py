@@ -528,6 +528,7 @@ class Scene:
         checks: str = "warn",
         threads: int | None = None,
         sort_every: int = 0,
+        fast_skin: float | bool | None = None,
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -583,6 +584,15 @@ class Scene:
                 follow their spheres and host outputs keep the scene's order; the device arrays
                 are in slot order (``sim.slot_ids``). Not for scenes with sources, an active
                 region, bonds or a Newton coupling.
+            fast_skin: fast lists (:mod:`wdem.neighbors`): a sphere faster than ``skin / (2
+                FAST_STEPS dt)`` at a list build (``Simulation.FAST_STEPS``, 50: it would use its
+                half skin in fewer steps) gets this extra list margin [length] on top of its half
+                skin, so that a few fast spheres (a stream falling from an orifice, spheres thrown
+                off a mixer) no longer make every list be rebuilt every few steps. ``True``: the
+                largest radius; at most the largest radius plus half the skin. None or False
+                (default): one skin for all. The lists stay complete either way (safe mode); it
+                changes only how often they are rebuilt and how long the fast spheres' rows are.
+                Not with ``safe=False``, sources or an active region.
         """
         from .simulation import Simulation
 
@@ -590,6 +600,9 @@ class Scene:
                              dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
                              record_wall_forces=record_wall_forces, capacity=capacity, orientations=orientations,
                              fast_math=fast_math)
+        if fast_skin is not None and not isinstance(fast_skin, (bool, np.bool_)) and not (
+                isinstance(fast_skin, (int, float, np.integer, np.floating))):
+            raise TypeError(f"build: fast_skin must be a length, True, False or None, got {fast_skin!r}")
         return Simulation(
             self,
             device=device,
@@ -608,4 +621,5 @@ class Scene:
             checks=checks,
             threads=threads,
             sort_every=sort_every,
+            fast_skin=fast_skin,
         )

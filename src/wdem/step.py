@@ -96,6 +96,7 @@ class StepConfig:
     cpu_loop: bool = False  # half list on the CPU: one task walks every sphere, advancing each after its row
     live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
     fold_history: bool = False  # the rows store the spring and rate memory folded (mechanics.storage_type)
+    margins: bool = False  # fast lists (wdem.neighbors): a sphere's rebuild threshold has its own extra margin
 
 
 @lru_cache(maxsize=None)
@@ -257,10 +258,12 @@ def make_step_kernels(cfg: StepConfig):
         else:
             return f, t, hq
 
+    slack = F(1.0 - 1e-6)  # a fast sphere's threshold just inside its margin (rounding of the root)
+
     @wp.func
     def advance(
         i: int, s: State, p: Props, f: V, t: V, dst: wp.array(dtype=State), xref: wp.array(dtype=V),
-        gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
+        margin: wp.array(dtype=F), gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
     ):
         """Leapfrog update of sphere i from its total force and torque; flags and checks."""
         v = s.v + dt * (f * p.inv_mass + gravity)
@@ -283,7 +286,13 @@ def make_step_kernels(cfg: StepConfig):
             finite = finite and wp.isfinite(w)
         dst[i] = out
         moved = x - xref[i]
-        if wp.dot(moved, moved) > half_skin_sq:
+        limit_sq = half_skin_sq
+        if wp.static(cfg.margins):
+            e = margin[i]  # fast lists: half the skin plus this sphere's extra margin
+            if e > zero:
+                limit = (wp.sqrt(half_skin_sq) + e) * slack
+                limit_sq = limit * limit
+        if wp.dot(moved, moved) > limit_sq:
             status[Status.REBUILD] = 1
         if not finite:
             wp.atomic_min(status, Status.NAN_INDEX, i)
@@ -433,14 +442,15 @@ def make_step_kernels(cfg: StepConfig):
     @wp.func
     def finish(
         i: int, s: State, p: Props, f: V, t: V, f_ext: wp.array(dtype=V), dst: wp.array(dtype=State),
-        xref: wp.array(dtype=V), gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
+        xref: wp.array(dtype=V), margin: wp.array(dtype=F), gravity: V, dt: F, half_skin_sq: F,
+        status: wp.array(dtype=wp.int32), v_cap: F,
     ):
         """Sphere i's new state from its total contact, wall and bond force f and torque t: the
         external force added and the leapfrog update, or unchanged if it does not move."""
         if pfn.moves(p):
             if wp.static(ext):
                 f += f_ext[i]
-            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+            advance(i, s, p, f, t, dst, xref, margin, gravity, dt, half_skin_sq, status, v_cap)
         else:  # fixed, frozen or a free pool slot
             dst[i] = s
 
@@ -448,11 +458,11 @@ def make_step_kernels(cfg: StepConfig):
     def integrate_sphere(
         i: int, src: wp.array(dtype=State), dst: wp.array(dtype=State), props: wp.array(dtype=Props),
         f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V), f_ext: wp.array(dtype=V), xref: wp.array(dtype=V),
-        gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
+        margin: wp.array(dtype=F), gravity: V, dt: F, half_skin_sq: F, status: wp.array(dtype=wp.int32), v_cap: F,
     ):
         """The half list's integration of sphere i from its accumulated force and torque."""
         f, t = take_accumulated(i, f_acc, t_acc)
-        finish(i, src[i], props[i], f, t, f_ext, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+        finish(i, src[i], props[i], f, t, f_ext, dst, xref, margin, gravity, dt, half_skin_sq, status, v_cap)
 
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=cfg.max_registers or None,
                module_options={"fast_math": True} if cfg.fast_math else None)
@@ -470,6 +480,7 @@ def make_step_kernels(cfg: StepConfig):
         plane_n: wp.array(dtype=V),
         f_ext: wp.array(dtype=V),
         xref: wp.array(dtype=V),
+        margin: wp.array(dtype=F),
         prm: Params,
         table: wp.array(dtype=Params),
         gravity: V,
@@ -497,8 +508,8 @@ def make_step_kernels(cfg: StepConfig):
                 # sphere i's sum is complete: the rows before it have scattered onto it, the rows after
                 # it never name it (a pair is in its lower index's row). So it advances now, with the
                 # additions of a separate integration pass (the same bits), its data still in cache
-                integrate_sphere(i, src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
-                                 v_cap)
+                integrate_sphere(i, src, dst, props, f_acc, t_acc, f_ext, xref, margin, gravity, dt, half_skin_sq,
+                                 status, v_cap)
             return
         i = wp.tid()
         if status[Status.HALT] != 0:
@@ -524,7 +535,7 @@ def make_step_kernels(cfg: StepConfig):
                 fa, ta = read_accumulated(i, f_acc, t_acc)
                 f += fa
                 t += ta
-            advance(i, s, p, f, t, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+            advance(i, s, p, f, t, dst, xref, margin, gravity, dt, half_skin_sq, status, v_cap)
 
     if not half:
         return pre_step, step, None
@@ -582,6 +593,7 @@ def make_step_kernels(cfg: StepConfig):
             t_own: wp.array(dtype=V),
             f_ext: wp.array(dtype=V),
             xref: wp.array(dtype=V),
+            margin: wp.array(dtype=F),
             gravity: V,
             dt: F,
             half_skin_sq: F,
@@ -613,7 +625,7 @@ def make_step_kernels(cfg: StepConfig):
                 f += f_own[i]
                 if wp.static(rot):
                     t += t_own[i]
-                finish(i, s, p, f, t, f_ext, dst, xref, gravity, dt, half_skin_sq, status, v_cap)
+                finish(i, s, p, f, t, f_ext, dst, xref, margin, gravity, dt, half_skin_sq, status, v_cap)
 
         return pre_step, pair_pass, gather_pass
 
@@ -626,6 +638,7 @@ def make_step_kernels(cfg: StepConfig):
         t_acc: wp.array(dtype=V),
         f_ext: wp.array(dtype=V),
         xref: wp.array(dtype=V),
+        margin: wp.array(dtype=F),
         gravity: V,
         dt: F,
         half_skin_sq: F,
@@ -634,8 +647,8 @@ def make_step_kernels(cfg: StepConfig):
     ):
         if status[Status.HALT] != 0:
             return
-        integrate_sphere(wp.tid(), src, dst, props, f_acc, t_acc, f_ext, xref, gravity, dt, half_skin_sq, status,
-                         v_cap)
+        integrate_sphere(wp.tid(), src, dst, props, f_acc, t_acc, f_ext, xref, margin, gravity, dt, half_skin_sq,
+                         status, v_cap)
 
     if loop:
         return pre_step, step, None  # (the loop integrates each sphere after its row)

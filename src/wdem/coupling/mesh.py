@@ -147,9 +147,10 @@ def make_wall_types(F):
 @lru_cache(maxsize=None)
 def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_meshes: bool,
                       has_beams: bool, friction: bool, record: bool, cap: bool = False, fast_math: bool = False,
-                      face_bits: int = FACE_BITS, selective: int = 0):
+                      face_bits: int = FACE_BITS, selective: int = 0, margins: bool = False):
     """Kernels of one specialisation: ``update_motion``, ``near``, ``contacts`` (see module notes).
-    ``selective``: SLAVE sets compiled in, bit 1 by part, bit 2 by sphere id.
+    ``selective``: SLAVE sets compiled in, bit 1 by part, bit 2 by sphere id. ``margins``: fast lists
+    (:mod:`wdem.neighbors`): a sphere's wall candidates reach its own extra margin further.
     ``fast_math``: the CUDA contact kernel with approximate division and roots (the candidate
     search stays IEEE-rounded)."""
     F = types.F
@@ -527,15 +528,18 @@ def make_wall_kernels(types: ParticleTypes, law: LawKey, n_planes: int, has_mesh
         beam_bvh: wp.uint64, beam_r_max: F, mask: wp.array(dtype=wp.int32), cand: wp.array(dtype=wp.int32),
         cand_off: wp.array(dtype=wp.int32), ncand: wp.array(dtype=wp.int32), cand_cap: int,
         status: wp.array(dtype=wp.int32), extra: F, near_list: wp.array(dtype=wp.int32),
-        near_count: wp.array(dtype=wp.int32), hist: wp.array(dtype=WallHist),
+        near_count: wp.array(dtype=wp.int32), hist: wp.array(dtype=WallHist), margin: wp.array(dtype=F),
     ):
         # static walls: cache the triangles within r + skin of the sphere (safe mode rebuilds the
-        # lists before a sphere moves skin / 2) in its row cand[cand_off[i] : cand_off[i] + ncand[i]],
-        # placed by an atomic counter (WALL_NEED); a full buffer flags an overflow (the host grows
-        # it and redoes the steps). Beams: bit 31 of mask marks a sphere near a beam.
+        # lists before a sphere moves skin / 2; fast lists: skin / 2 plus its margin, which the reach
+        # then adds) in its row cand[cand_off[i] : cand_off[i] + ncand[i]], placed by an atomic counter
+        # (WALL_NEED); a full buffer flags an overflow (the host grows it and redoes the steps).
+        # Beams: bit 31 of mask marks a sphere near a beam.
         i = wp.tid()
         r = props[i].radius
         reach = r + skin + extra
+        if wp.static(margins):
+            reach = reach + margin[i]
         bits = int(0)
         m = int(0)
         if wp.static(has_meshes):

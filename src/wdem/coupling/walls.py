@@ -78,7 +78,7 @@ class WallSystem(Feature):
                                          sim.launch_options["fast_math"],
                                          face_bits_for(self.n_meshes, max([w.faces.shape[0] for w in self.meshes],
                                                                           default=1)),
-                                         self.selective)
+                                         self.selective, sim.fast_skin > 0.0)
         dev = sim.device
         n = sim.n
         # the CPU streams the wall reactions (wdem.coupling.mesh, stream mode) so that the threaded
@@ -430,8 +430,8 @@ class WallSystem(Feature):
                   [sim.xref, sim.props, self.F(sim.skin + self.wall_margin), self.n_meshes, self.mesh_ids, self.poses,
                    self.prms,
                    self.beam_bvh, self.F(self._r_beam_max), self.mask, self.cand, self.cand_off, self.ncand,
-                   self.cand_capacity, sim.status, self.F(self._extra), self.near_list, self.near_count, self.hist],
-                  device=sim.device)
+                   self.cand_capacity, sim.status, self.F(self._extra), self.near_list, self.near_count, self.hist,
+                   sim.context.margins], device=sim.device)
         wp.launch(self.kernels.finalize_near, 1, [sim.status, self.cand_capacity], device=sim.device)
 
     def accumulate(self, src) -> None:

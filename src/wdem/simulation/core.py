@@ -51,7 +51,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
 
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
                  dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None,
-                 orientations=False, fast_math=None, checks="warn", threads=None, sort_every=0) -> None:
+                 orientations=False, fast_math=None, checks="warn", threads=None, sort_every=0,
+                 fast_skin=None) -> None:
         wp.init()
         check_sort_every(sort_every)
         self.device = _get_device(device)
@@ -61,7 +62,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                                   dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
                                   record_wall_forces=record_wall_forces, capacity=capacity,
                                   orientations=orientations, fast_math=fast_math, checks=checks, threads=threads,
-                                  sort_every=sort_every)
+                                  sort_every=sort_every, fast_skin=fast_skin)
         n_spheres = scene.num_spheres
         # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
         self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
@@ -141,6 +142,9 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
         self.bsort = bsort
         self.safe = bool(safe)
         self._r_max = float(r.max())
+        # fast lists (wdem.neighbors): the extra list margin of spheres found fast at a build [length]
+        self.fast_skin = self._fast_skin_option(fast_skin)
+        self._fast_lists = self.fast_skin > 0.0
 
         # ---- device data
         F = self.types.F
@@ -242,6 +246,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             # cell width: the largest reach of a pair (sources query one half skin further)
             self._cell = 2.0 * self._r_max + self._list_skin * (1.5 if self.pooled else 1.0)
             self._allocate_cells(8)
+            self._allocate_fast(extent)  # fast lists' margins and grid (placeholders without them)
             if self.pooled:
                 # free slots wait beyond the domain, one grid cell each (wdem.emitters.kernels.park)
                 from ..emitters.pool import park_positions
@@ -263,7 +268,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                 self._allocate_cells(int(need * 1.5) + 1)
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
                                                 self.cnt, self.plane_p, self.plane_n, self.status, self._kept,
-                                                self._keep] + self._nk_extra + [0])
+                                                self._keep] + self._list_extra() + [0])
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)

@@ -151,6 +151,8 @@ class FramesMixin:
             arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]
         if self._f_ext is not None:
             arrays.append(self._f_ext)
+        if self._fast_lists:
+            arrays += [self._margin, self._fgrid.bins, self._fgrid.counts]
         extra = sum(f.device_bytes() for f in self.features)
         return int(sum(a.capacity for a in arrays)) + int(extra)
 

@@ -30,15 +30,75 @@ def row_entries(off: np.ndarray, cnt: np.ndarray) -> tuple[np.ndarray, np.ndarra
 class ListsMixin:
     """The pair lists of a simulation: grid, rows, history backup, their (re)allocation and rebuild."""
 
-    def _choose_grid_dims(self, pos: np.ndarray) -> tuple[int, int, int]:
-        cell = 2.0 * self._r_max + self._list_skin
+    def _choose_grid_dims(self, pos: np.ndarray, cell: float | None = None) -> tuple[int, int, int]:
+        """Buckets per axis of a hash grid of ``cell``-wide cells (default: the pair lists' 2 r_max +
+        skin) over the extent of ``pos``, wrapped to at most about 2 N buckets; at least 4 per axis,
+        5 with fast lists (a fast sphere scans two cells each way: no bucket twice)."""
+        cell = 2.0 * self._r_max + self._list_skin if cell is None else cell
+        low = 5 if self._fast_lists else 4
         ext = np.maximum(pos.max(axis=0) - pos.min(axis=0), cell)
-        dims = np.clip(np.ceil(ext / cell).astype(np.int64) + 2, 4, 2048)
+        dims = np.clip(np.ceil(ext / cell).astype(np.int64) + 2, low, 2048)
         limit = max(4096, 2 * self.n)
-        while int(np.prod(dims)) > limit and dims.max() > 4:
+        while int(np.prod(dims)) > limit and dims.max() > low:
             k = int(np.argmax(dims))
-            dims[k] = max(4, dims[k] // 2)
+            dims[k] = max(low, dims[k] // 2)
         return int(dims[0]), int(dims[1]), int(dims[2])
+
+    #: fast lists (Scene.build(fast_skin=...), wdem.neighbors): a sphere is fast at a build when it would
+    #: use its half skin in fewer than this many steps at its speed then
+    FAST_STEPS = 50
+
+    def _fast_skin_option(self, fast_skin) -> float:
+        """The extra list margin of fast spheres [length] from ``Scene.build(fast_skin=...)`` (0: off)."""
+        if fast_skin is None or fast_skin is False:
+            return 0.0
+        limit = self._r_max + 0.5 * self._list_skin  # what a fast sphere's two-cell scan covers
+        e = self._r_max if fast_skin is True else float(fast_skin)
+        if not math.isfinite(e) or e <= 0.0 or e > limit * (1.0 + 1e-12):
+            raise ValueError(f"fast_skin must be a length in (0, {limit:.6g}] (the largest radius plus half the "
+                             f"skin) or True (the largest radius), got {fast_skin!r}")
+        if not self.safe:
+            raise ValueError("fast_skin needs safe=True (each sphere's own margin decides the rebuilds)")
+        if self.pooled:
+            raise ValueError("fast_skin is not available with sources or an active region (their placement "
+                             "keeps one skin to every sphere); leave fast_skin=None")
+        return min(e, limit)
+
+    def _allocate_fast(self, extent: np.ndarray) -> None:
+        """Fast lists' per-sphere extra margins and the grid of the fast spheres (cells of 2 r_max +
+        skin + fast_skin); one-element placeholders (the main grid) without fast lists."""
+        F = self.types.F
+        if not self._fast_lists:
+            self._margin = wp.zeros(1, dtype=F, device=self.device)
+            self._fgrid = None
+            self._v_fast_sq = F(0.0)
+            return
+        self._margin = wp.zeros(self.n, dtype=F, device=self.device)
+        self._fcell = 2.0 * self._r_max + self._list_skin + self.fast_skin
+        self._fgrid_dims = self._choose_grid_dims(extent, self._fcell)
+        v_fast = 0.5 * self.skin / (self.FAST_STEPS * self.dt)
+        self._v_fast_sq = F(v_fast * v_fast)
+        self._allocate_fast_cells(8)
+        log.info("wdem: fast lists: spheres faster than %.4g [length/time] at a build get %.4g more list margin",
+                 v_fast, self.fast_skin)
+
+    def _allocate_fast_cells(self, cap: int) -> None:
+        """(Re)allocate the fast grid's buckets with ``cap`` slots each."""
+        g = cell_grid_type(self.types.F)()
+        with wp.ScopedDevice(self.device):
+            g.counts = wp.zeros(int(np.prod(self._fgrid_dims)), dtype=wp.int32)
+            g.bins = wp.zeros(int(np.prod(self._fgrid_dims)) * int(cap), dtype=wp.int32)
+        g.cap = int(cap)
+        g.dims = wp.vec3i(*self._fgrid_dims)
+        g.inv_cell = self.types.F(1.0 / self._fcell)
+        self._fgrid = g
+        self._graph = None
+
+    def _list_extra(self) -> list:
+        """The count's and the fill's trailing arguments before ``base``: bond rows, then the fast
+        lists' margins, grid and extra margin."""
+        fgrid = self._fgrid if self._fast_lists else self._grid  # (a placeholder without fast lists)
+        return self._nk_extra + [self._margin, fgrid, self.types.F(self.fast_skin)]
 
     # CUDA: list builds per 1000 steps from which the count keeps its candidates for the fill
     # (KEEP_CUDA of them per sphere, 4 B each) instead of the fill scanning the 27 cells again. On
@@ -55,7 +115,7 @@ class ListsMixin:
         change it without compiling anything."""
         self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H,
                                          bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
-                                         keep=KEEP_AT_LAUNCH if at_launch else int(keep))
+                                         keep=KEEP_AT_LAUNCH if at_launch else int(keep), fast=self._fast_lists)
         self._keep_candidates(keep)
 
     def _keep_candidates(self, keep: int) -> None:
@@ -143,6 +203,10 @@ class ListsMixin:
     def _bin(self) -> None:
         self._grid.counts.zero_()
         wp.launch(self._nk.bin_points, self.n, [self.xref, self._grid, self.status], device=self.device)
+        if self._fast_lists:
+            self._fgrid.counts.zero_()
+            wp.launch(self._nk.bin_fast, self.n, [self.xref, self._margin, self._fgrid, self.status],
+                      device=self.device)
 
     def _rebuild(self, src, team=None, backup: bool = True) -> None:
         """Rebuild the pair lists from the state ``src`` (inside the step graph when due). ``team``
@@ -216,6 +280,10 @@ class ListsMixin:
             # freed slots are recycled, the active region retires (wdem.emitters)
             ops.append(("serial", functools.partial(feat.before_rebuild, src)))
         serial(nk.gather_positions, n, [src, self.xref])
+        if self._fast_lists:
+            # each sphere's margin from its speed now (wdem.neighbors: fast lists)
+            serial(nk.reset_word, 1, [self.status, Status.FAST_COUNT])
+            serial(nk.classify, n, [src, self.props, self._v_fast_sq, F(self.fast_skin), self._margin, self.status])
         ops.append(("serial", self._bin))
         if self._history and backup:
             # the entries with contact history, compacted (wdem.neighbors: history backup)
@@ -224,18 +292,20 @@ class ListsMixin:
                                        self.old_off, self.old_cnt, self.old_nbr, self.old_hist])
             serial(nk.finalize_backup, 1, [self.status, self.backup_capacity])
         r_max, skin = F(self._r_max), F(self._list_skin)
+        extra = self._list_extra()
         ops.append(("spheres", nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
-                                                self.plane_n, self.status, self._kept, self._keep] + self._nk_extra))
+                                                self.plane_n, self.status, self._kept, self._keep] + extra))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
         serial(nk.assign_rows, n, [self.cnt, self.status, self.off])
-        serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap])
+        serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap,
+                                      self._fgrid.cap if self._fast_lists else 0])
         args = [self._grid, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
         if self._history:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
         ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept, self._keep]
-                    + self._nk_extra))
+                    + extra))
         if self.half_list:
             ops.append(("serial", self.deg.zero_))
             serial(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg])

@@ -80,6 +80,7 @@ class PipelineMixin:
             cpu_loop=self.device.is_cpu and self.half_list,
             fold_history=self.history_folded,
             live_marks=self._live_marks,
+            margins=self._fast_lists,
         )
         # the gather schedule's step kernel reads the walls' and bonds' accumulated forces without
         # clearing them (wdem.step.StepConfig.extra_forces): they are cleared before the providers add
@@ -163,7 +164,8 @@ class PipelineMixin:
             self._serial_dim,
             [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
              self.plane_n,
-             f_ext, self.xref, self._params, self._table, self._gravity, self._dt_w, self._half_skin_sq,
+             f_ext, self.xref, self._margin, self._params, self._table, self._gravity, self._dt_w,
+             self._half_skin_sq,
              self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
             block_dim=self._step_block,
@@ -172,8 +174,8 @@ class PipelineMixin:
             wp.launch(
                 self._integrate_kernel,
                 self._serial_dim,
-                [src, dst, self.props, self._f_acc, self._t_acc, f_ext, self.xref, self._gravity, self._dt_w,
-                 self._half_skin_sq, self.status, self._v_cap],
+                [src, dst, self.props, self._f_acc, self._t_acc, f_ext, self.xref, self._margin, self._gravity,
+                 self._dt_w, self._half_skin_sq, self.status, self._v_cap],
                 device=self.device,
             )
         for feat in self.features:
@@ -212,7 +214,7 @@ class PipelineMixin:
                              self.plane_p, self.plane_n, self._params, self._table, self._dt_w, self.status,
                              self._tpos, self._rbuf, self._f_own, self._t_own, self._pair_bounds, part]
                 gather_args = [src, dst, self.props, self._f_acc, self._t_acc, self._toff, self._tcnt, self._rbuf,
-                               self._f_own, self._t_own, f_ext, self.xref, self._gravity, self._dt_w,
+                               self._f_own, self._t_own, f_ext, self.xref, self._margin, self._gravity, self._dt_w,
                                self._half_skin_sq, self.status, self._v_cap, base, count]
                 for out, kernel, args in ((pair, self._step_kernel, pair_args),
                                           (gather, self._integrate_kernel, gather_args)):
@@ -406,6 +408,11 @@ class PipelineMixin:
                          int(st[Status.BIN_NEED] * 1.5) + 1)
                 self._allocate_cells(int(st[Status.BIN_NEED] * 1.5) + 1)
                 st[Status.BIN_NEED] = 0
+            if self._fast_lists and st[Status.FAST_BIN_NEED] > self._fgrid.cap:
+                log.info("wdem: fast-grid buckets grow from %d to %d slots", self._fgrid.cap,
+                         int(st[Status.FAST_BIN_NEED] * 1.5) + 1)
+                self._allocate_fast_cells(int(st[Status.FAST_BIN_NEED] * 1.5) + 1)
+                st[Status.FAST_BIN_NEED] = 0
             # (a cell-bin overflow leaves ``needed`` short: the lists never shrink here)
             # at least LIST_GROWTH times the old capacity: a bed that compacts (a drum's fill falling
             # in) would otherwise halt and re-capture its graph at every few % more entries
@@ -565,6 +572,8 @@ class PipelineMixin:
                           old_hist=self.old_hist)
         if self._f_ext is not None:
             arrays["f_ext"] = self._f_ext
+        if self._fast_lists:
+            arrays["margin"] = self._margin  # each sphere's extra list margin since the last build
         if self._order is not None:
             # a re-sorting simulation's slot-to-sphere table, and its properties in slot order
             arrays.update(slot_ids=self._order, props=self.props)
