@@ -180,9 +180,9 @@ def kernel_props(sim) -> dict:
     return {"registers": p.get("register_count"), "local_bytes": p.get("local_memory_size"), "block_dim": block}
 
 
-def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None) -> dict:
+def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None, fast_skin=None) -> dict:
     scene = with_scheme(scene, args.scheme)
-    sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off", skin=skin)
+    sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off", skin=skin, fast_skin=fast_skin)
     if args.wall_block_dim and sim.walls is not None:
         sim.walls.block_dim = args.wall_block_dim  # CUDA threads per block of the wall contact kernel
     sim.step(200)  # compilation, first builds, graph capture
@@ -228,7 +228,8 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
               flush=True)
     entries = sim.stats().pair_list_entries / sim.n
     print(f"  row entries per sphere at the last build: {entries:.2f}", flush=True)
-    return {"case": case, "sort_every": sort_every, "skin": sim.skin, "rebuild_ms": prof, "n": sim.n, "steps": done,
+    return {"case": case, "sort_every": sort_every, "skin": sim.skin, "fast_skin": sim.fast_skin, "rebuild_ms": prof,
+            "n": sim.n, "steps": done,
             "wall_block_dim": sim.walls.block_dim if sim.walls is not None else None,
             "entries_per_sphere": entries,
             "step_kernel": kp,
@@ -281,6 +282,12 @@ def main(argv=None) -> list:
     ap.add_argument("--bed-cache", default=None, help="an .npz for the settled bed (as throughput.py)")
     ap.add_argument("--skin", type=float, nargs="+", default=[0.0],
                     help="neighbour-list skins to run, in median radii (0: wdem's default, 0.2)")
+    ap.add_argument("--fast-skin", type=float, nargs="+", default=[0.0],
+                    help="fast lists' extra margin to run, in largest radii (Scene.build(fast_skin=...); 0: off, "
+                         "the default)")
+    ap.add_argument("--fast-steps", type=int, default=None,
+                    help="fast lists: a sphere is fast when it would use its half skin in fewer steps than this "
+                         "(wdem.Simulation.FAST_STEPS, default 50)")
     ap.add_argument("--profile", action="store_true", help="time one rebuild's kernels after each run (CUDA)")
     ap.add_argument("--warm-steps", type=int, default=0,
                     help="steps of an untimed run of each case first, so that kernels the run switches to "
@@ -291,6 +298,8 @@ def main(argv=None) -> list:
     ap.add_argument("--json", default=None, help="append each run as one JSON line to this file")
     args = ap.parse_args(argv)
     wp.config.quiet = True
+    if args.fast_steps:
+        wdem.Simulation.FAST_STEPS = args.fast_steps
     settle = 0.4 * max(1.0, args.side / 30.0)
     x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, args.fricr, args.bed_cache)
     idx = wdem.spatial_order(x, cell=2.0 * float(rad.max()))
@@ -298,9 +307,10 @@ def main(argv=None) -> list:
     ref = settled_rate(x, rad, box, v, w, args)
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
     results = []
-    runs = [(case, sort_every, skin) for case in args.case for skin in args.skin for sort_every in args.sort_every]
+    runs = [(case, sort_every, skin, fast) for case in args.case for skin in args.skin for fast in args.fast_skin
+            for sort_every in args.sort_every]
     warmed = set()
-    for case, sort_every, skin in runs:
+    for case, sort_every, skin, fast in runs:
         if case == "hopper":
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
         elif case == "mesh-floor":  # the settled bed on a mesh floor without a hole: walls at work, no flow
@@ -321,10 +331,11 @@ def main(argv=None) -> list:
             wp.synchronize_device(warm.device)
             del warm
             warmed.add(case)
-        res = timed_run(scene, args, sort_every, case, skin * float(np.median(rad)) if skin > 0 else None)
+        res = timed_run(scene, args, sort_every, case, skin * float(np.median(rad)) if skin > 0 else None,
+                        fast * float(rad.max()) if fast > 0 else None)
         res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
-        print(f"{case} N={res['n']} sort_every={sort_every} skin={res['skin']:.3g}: mean {res['mean_rate']:.3e} "
+        print(f"{case} N={res['n']} sort_every={sort_every} skin={res['skin']:.3g} fast_skin={res['fast_skin']:.3g}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
               f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
         results.append(res)

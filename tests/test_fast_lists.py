@@ -1,0 +1,132 @@
+"""Fast lists (``Scene.build(fast_skin=...)``, wdem.neighbors): a sphere found fast at a list build
+gets a list margin of its own, so that a few fast spheres do not rebuild every list.
+
+References:
+
+- **Verlet's half-skin argument, per sphere** (L. Verlet, Phys. Rev. 159, 98 (1967)): a pair is a
+  candidate when ``|x_i - x_j| < r_i + r_j + skin + e_i + e_j`` at the build, and a sphere flags a
+  rebuild once it has moved ``skin / 2 + e_i``. A pair left out then closes at most ``skin + e_i +
+  e_j`` before the next build, so no contact is missed and the forces are those of one skin **bit
+  for bit**: extra candidates out of contact add nothing, and each row sums its contacts in
+  neighbour order either way. Checked without rolling resistance, whose limiter is shared by a
+  sphere's candidates (``max(deg_i, deg_j)``) and so depends on the lists by design. No tolerance.
+- **The rows are exactly the rule's pairs**: after a build with fast spheres, each sphere's row
+  holds exactly the spheres within its cutoff, by brute force over all pairs (no tolerance: the
+  same float32 comparisons on the same reference positions, up to ties at the cutoff, which the
+  random scene does not have).
+- **Fewer builds**: in the falling scene below, spheres thrown down at 3 m/s cross the default
+  half skin (0.1 r = 0.5 mm) in 17 steps; with fast lists they are given one radius more and the
+  lists are rebuilt at most every 50 steps (``FAST_STEPS``) by the slow ones. The test asks for
+  at least 3 times fewer builds (measured: 250 against 33 over 4,000 steps).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import warp as wp
+
+import wdem
+
+MAT = wdem.Material(density=2500.0, youngs_modulus=1e7, poisson_ratio=0.3)
+R = 0.005
+
+
+def falling_scene(fricr: float = 0.0, mesh: bool = False) -> wdem.Scene:
+    """A 10 x 10 x 30 column of spheres (r = 5 mm) on a floor, its top third spread out and thrown
+    down at 3 m/s: fast spheres through open space onto a slow pile. ``mesh``: a mesh floor
+    (two triangles) under the plane's place instead of the plane."""
+    g = np.stack(np.meshgrid(np.arange(10), np.arange(10), np.arange(30), indexing="ij"), -1).reshape(-1, 3)
+    x = g * (2.2 * R) + R
+    top = g[:, 2] > 20
+    x[:, 2] += np.where(top, 0.1 * (g[:, 2] - 20), 0.0)
+    v = np.where(top[:, None], [0.0, 0.0, -3.0], [0.0, 0.0, 0.0])
+    scene = wdem.Scene(gravity=(0, 0, -9.81),
+                       contact=wdem.ContactModel(normk=-2000, ndamp=0.3, fric=0.5, fricr=fricr))
+    scene.add_spheres(x, np.full(len(x), R), material=MAT, velocities=v)
+    if mesh:
+        side = 10 * 2.2 * R
+        verts = np.array([(0, 0, 0), (side, 0, 0), (side, side, 0), (0, side, 0)], dtype=float)
+        scene.add_mesh((verts, np.array([(0, 1, 2), (0, 2, 3)])), coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.2))
+    else:
+        scene.add_plane((0, 0, 0), (0, 0, 1))
+    return scene
+
+
+@pytest.mark.parametrize("half_list,threads,mesh", [(True, 1, False), (True, 2, False), (False, 1, False),
+                                                    (True, 1, True), (False, 1, True)])
+def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mesh):
+    """Positions and velocities after 4,000 steps equal those of one skin bit for bit (the lists stay
+    complete), with at least 3 times fewer list builds (module notes)."""
+    runs = {}
+    for fast in (None, True):
+        sim = falling_scene(mesh=mesh).build(dt=1e-5, fast_skin=fast, half_list=half_list, threads=threads,
+                                             checks="off")
+        sim.step(4000)
+        runs[fast] = sim
+    plain, fast = runs[None], runs[True]
+    assert fast.fast_skin == pytest.approx(R)
+    assert np.array_equal(plain.positions(), fast.positions())
+    assert np.array_equal(plain.velocities(), fast.velocities())
+    assert np.array_equal(plain.angular_velocities(), fast.angular_velocities())
+    assert fast.stats().list_builds * 3 <= plain.stats().list_builds
+
+
+def test_fast_rows_are_exactly_the_rule_pairs():
+    """After a build with fast spheres every row holds exactly the pairs within r_i + r_j + skin + e_i +
+    e_j of the reference positions (full lists: both directions), by brute force."""
+    sim = falling_scene().build(dt=1e-5, fast_skin=True, half_list=False, checks="off")
+    sim.step(300)
+    sim.rebuild_lists()
+    e = sim._margin.numpy()
+    n_fast = int((e > 0).sum())
+    assert n_fast >= 100  # the thrown spheres (and what they hit) are fast at this build
+    xr = sim.xref.numpy()
+    rad = sim.props.numpy()["radius"]
+    F = np.float32
+    d = xr[:, None, :] - xr[None, :, :]
+    dd = np.einsum("ijk,ijk->ij", d, d, dtype=F)
+    reach = (rad[:, None] + rad[None, :] + F(sim._list_skin)).astype(F)
+    reach = np.where(e[:, None] + e[None, :] > 0, (reach + (e[:, None] + e[None, :])).astype(F), reach)
+    want = dd < reach * reach
+    np.fill_diagonal(want, False)
+    off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
+    for i in range(sim.n):
+        row = nbr[off[i]:off[i] + cnt[i]]
+        got = np.sort(row[row < sim.n])
+        assert np.array_equal(got, np.flatnonzero(want[i])), i
+
+
+def test_fast_spheres_keep_their_margin_through_a_snapshot(tmp_path):
+    """A snapshot saves each sphere's margin with the lists: the restored run continues bit for bit."""
+    from wdem.io import load_snapshot, save_snapshot
+
+    scene = falling_scene(fricr=0.05)
+    a = scene.build(dt=1e-5, fast_skin=True, checks="off")
+    a.step(700)
+    path = save_snapshot(a, tmp_path / "snap.npz")
+    a.step(700)
+    b = scene.build(dt=1e-5, fast_skin=True, checks="off")
+    load_snapshot(b, path)
+    b.step(700)
+    assert np.array_equal(a.positions(), b.positions())
+    assert a.stats().list_builds == b.stats().list_builds
+
+
+def test_fast_skin_is_checked():
+    scene = falling_scene()
+    with pytest.raises(ValueError, match="fast_skin must be a length"):
+        scene.build(fast_skin=-1.0)
+    with pytest.raises(ValueError, match="fast_skin must be a length"):
+        scene.build(fast_skin=2.0 * R + 0.001)  # beyond r_max + skin / 2: the two-cell scan would miss pairs
+    with pytest.raises(TypeError, match="fast_skin"):
+        scene.build(fast_skin="wide")
+    with pytest.raises(ValueError, match="safe=True"):
+        scene.build(fast_skin=True, safe=False, bsort=10)
+    src = falling_scene()
+    src.add_injection((0.05, 0.05, 0.5), (0.04, 0.04), mass_rate=0.1, rmin=R, rmax=R, material=MAT,
+                      velocity=(0.0, 0.0, -1.0), t_end=0.1)
+    with pytest.raises(ValueError, match="sources"):
+        src.build(fast_skin=True)
+    assert scene.build(fast_skin=False, checks="off").fast_skin == 0.0
+    assert scene.build(fast_skin=0.5 * R, checks="off").fast_skin == pytest.approx(0.5 * R)
