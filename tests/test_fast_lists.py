@@ -14,10 +14,12 @@ References:
   holds exactly the spheres within its cutoff, by brute force over all pairs (no tolerance: the
   same float32 comparisons on the same reference positions, up to ties at the cutoff, which the
   random scene does not have).
-- **Fewer builds**: in the falling scene below, spheres thrown down at 3 m/s cross the default
-  half skin (0.1 r = 0.5 mm) in 17 steps; with fast lists they are given one radius more and the
-  lists are rebuilt at most every 50 steps (``FAST_STEPS``) by the slow ones. The test asks for
-  at least 3 times fewer builds (measured: 250 against 33 over 4,000 steps).
+- **Fewer builds**: in the falling scene below, spheres thrown down at 3 m/s (and faster, under
+  gravity; they stay in flight the whole run) cross the default half skin (0.1 r = 0.475 mm) in
+  at most 15.8 steps, so one skin rebuilds at least 4000 / 15.8 = 252 times in 4,000 steps (the
+  test asks for 240, for rounding). Fast lists give each of them the margin for ``FAST_STEPS`` =
+  50 steps at its speed, so the lists last about 50 steps: at most 4000 / 50 = 80 builds, plus
+  10% for the builds the slow spheres' impacts bring (measured: 250 against 83).
 """
 
 from __future__ import annotations
@@ -57,7 +59,7 @@ def falling_scene(fricr: float = 0.0, mesh: bool = False) -> wdem.Scene:
                                                     (True, 1, True), (False, 1, True)])
 def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mesh):
     """Positions and velocities after 4,000 steps equal those of one skin bit for bit (the lists stay
-    complete), with at least 3 times fewer list builds (module notes)."""
+    complete), with about 50 steps between builds instead of 16 (module notes)."""
     runs = {}
     for fast in (None, True):
         sim = falling_scene(mesh=mesh).build(dt=1e-5, fast_skin=fast, half_list=half_list, threads=threads,
@@ -69,7 +71,8 @@ def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mes
     assert np.array_equal(plain.positions(), fast.positions())
     assert np.array_equal(plain.velocities(), fast.velocities())
     assert np.array_equal(plain.angular_velocities(), fast.angular_velocities())
-    assert fast.stats().list_builds * 3 <= plain.stats().list_builds
+    assert plain.stats().list_builds >= 240
+    assert fast.stats().list_builds <= 1.1 * 4000 / fast.FAST_STEPS
 
 
 def test_fast_rows_are_exactly_the_rule_pairs():
@@ -81,6 +84,7 @@ def test_fast_rows_are_exactly_the_rule_pairs():
     e = sim._margin.numpy()
     n_fast = int((e > 0).sum())
     assert n_fast >= 100  # the thrown spheres (and what they hit) are fast at this build
+    assert e.max() <= sim.fast_skin and e.max() > 0.5 * sim.skin  # |v| T - skin / 2 at 3 m/s: 1.0 mm
     xr = sim.xref.numpy()
     rad = sim.props.numpy()["radius"]
     F = np.float32

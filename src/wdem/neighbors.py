@@ -39,8 +39,10 @@ rebuild as soon as one has (safe mode).
 Fast lists (``fast=True``, ``Scene.build(fast_skin=...)``): Verlet's rule rebuilds every list as
 soon as the fastest sphere has used its half skin, so a few fast spheres (a stream falling from a
 hopper's orifice, ejected spheres) rebuild all N rows every few steps. With fast lists each sphere
-has a margin of its own: at a build, a free sphere faster than ``v_fast`` gets ``m_i = skin / 2 +
-e`` (``margin[i] = e``, the extra margin), every other ``m_i = skin / 2`` (``margin[i] = 0``). A
+has a margin of its own: at a build, a free sphere faster than ``v_fast = skin / (2 T)`` gets
+the margin it needs to travel for the time ``T`` at its speed, ``m_i = |v_i| T = skin / 2 + e_i``
+(``margin[i] = e_i``, the extra margin, at most ``e``), every other ``m_i = skin / 2``
+(``margin[i] = 0``). A
 pair is a candidate when ``|x_i - x_j| < r_i + r_j + skin + e_i + e_j`` and a sphere flags a
 rebuild once it has moved ``m_i``: a pair left out then still closes at most ``m_i + m_j < skin +
 e_i + e_j``, so the lists are as safe as with one skin (the half-skin argument of Verlet, L. Verlet,
@@ -396,17 +398,22 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         xref[i] = state[i].x
 
     @wp.kernel(module="unique", enable_backward=False)
-    def classify(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_fast_sq: F, e_fast: F,
-                 margin: wp.array(dtype=F), status: wp.array(dtype=wp.int32)):
-        # fast lists: a free sphere faster than v_fast at the build gets the extra margin e_fast
-        # (FAST_COUNT zeroed before); the others none
+    def classify(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_fast_sq: F, horizon: F,
+                 half_skin: F, e_fast: F, margin: wp.array(dtype=F), status: wp.array(dtype=wp.int32)):
+        # fast lists: a free sphere faster than v_fast = half_skin / horizon at the build gets the
+        # margin it needs to travel ``horizon`` [time] at that speed, |v| horizon - half_skin, at most
+        # e_fast (FAST_COUNT zeroed before); the others none
         i = wp.tid()
         e = zero
         if pfn.moves(props[i]):
             v = state[i].v
-            if wp.dot(v, v) > v_fast_sq:
-                e = e_fast
-                wp.atomic_add(status, Status.FAST_COUNT, 1)
+            v2 = wp.dot(v, v)
+            if v2 > v_fast_sq:
+                e = wp.min(e_fast, wp.sqrt(v2) * horizon - half_skin)
+                if e > zero:
+                    wp.atomic_add(status, Status.FAST_COUNT, 1)
+                else:
+                    e = zero
         margin[i] = e
 
     @wp.kernel(module="unique", enable_backward=False)

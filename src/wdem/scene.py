@@ -584,15 +584,17 @@ class Scene:
                 follow their spheres and host outputs keep the scene's order; the device arrays
                 are in slot order (``sim.slot_ids``). Not for scenes with sources, an active
                 region, bonds or a Newton coupling.
-            fast_skin: fast lists (:mod:`wdem.neighbors`): a sphere faster than ``skin / (2
-                FAST_STEPS dt)`` at a list build (``Simulation.FAST_STEPS``, 50: it would use its
-                half skin in fewer steps) gets this extra list margin [length] on top of its half
-                skin, so that a few fast spheres (a stream falling from an orifice, spheres thrown
-                off a mixer) no longer make every list be rebuilt every few steps. ``True``: the
-                largest radius; at most the largest radius plus half the skin. None or False
-                (default): one skin for all. The lists stay complete either way (safe mode); it
-                changes only how often they are rebuilt and how long the fast spheres' rows are.
-                Not with ``safe=False``, sources or an active region.
+            fast_skin: fast lists (:mod:`wdem.neighbors`): the largest extra list margin [length]
+                of a fast sphere. A sphere faster than ``skin / (2 FAST_STEPS dt)`` at a list build
+                (``Simulation.FAST_STEPS``, 50: it would use its half skin in fewer steps) gets
+                the margin it needs for FAST_STEPS steps at its speed, up to this much more than
+                the half skin, so that a few fast spheres (a stream falling from an orifice,
+                spheres thrown off a mixer) no longer make every list be rebuilt every few steps.
+                ``True``: the largest radius; at most the largest radius plus half the skin. None
+                or False (default): one skin for all. The lists stay complete either way (safe
+                mode); it changes only how often they are rebuilt and how long the fast spheres'
+                rows are (in dense fast flows, such as a turning drum, longer rows cost more than
+                the builds saved). Not with ``safe=False``, sources or an active region.
         """
         from .simulation import Simulation
 

@@ -45,7 +45,8 @@ class ListsMixin:
         return int(dims[0]), int(dims[1]), int(dims[2])
 
     #: fast lists (Scene.build(fast_skin=...), wdem.neighbors): a sphere is fast at a build when it would
-    #: use its half skin in fewer than this many steps at its speed then
+    #: use its half skin in fewer than this many steps at its speed then; it gets the margin for this
+    #: many steps at that speed (at most fast_skin more than the half skin)
     FAST_STEPS = 50
 
     def _fast_skin_option(self, fast_skin) -> float:
@@ -77,7 +78,7 @@ class ListsMixin:
         self._fcell = 2.0 * self._r_max + self._list_skin + self.fast_skin
         self._fgrid_dims = self._choose_grid_dims(extent, self._fcell)
         v_fast = 0.5 * self.skin / (self.FAST_STEPS * self.dt)
-        self._v_fast_sq = F(v_fast * v_fast)
+        self._v_fast_sq = F(v_fast * v_fast)  # (FAST_STEPS is read here and at each build: set it before)
         self._allocate_fast_cells(8)
         log.info("wdem: fast lists: spheres faster than %.4g [length/time] at a build get %.4g more list margin",
                  v_fast, self.fast_skin)
@@ -283,7 +284,8 @@ class ListsMixin:
         if self._fast_lists:
             # each sphere's margin from its speed now (wdem.neighbors: fast lists)
             serial(nk.reset_word, 1, [self.status, Status.FAST_COUNT])
-            serial(nk.classify, n, [src, self.props, self._v_fast_sq, F(self.fast_skin), self._margin, self.status])
+            serial(nk.classify, n, [src, self.props, self._v_fast_sq, F(self.FAST_STEPS * self.dt), F(0.5 * self.skin),
+                                    F(self.fast_skin), self._margin, self.status])
         ops.append(("serial", self._bin))
         if self._history and backup:
             # the entries with contact history, compacted (wdem.neighbors: history backup)
