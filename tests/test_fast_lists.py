@@ -29,6 +29,7 @@ import pytest
 import warp as wp
 
 import wdem
+from conftest import requires_cuda
 
 MAT = wdem.Material(density=2500.0, youngs_modulus=1e7, poisson_ratio=0.3)
 R = 0.005
@@ -134,3 +135,17 @@ def test_fast_skin_is_checked():
         src.build(fast_skin=True)
     assert scene.build(fast_skin=False, checks="off").fast_skin == 0.0
     assert scene.build(fast_skin=0.5 * R, checks="off").fast_skin == pytest.approx(0.5 * R)
+
+
+@requires_cuda
+def test_fast_lists_on_cuda_give_the_same_bits():
+    """On CUDA (full lists, CUDA graphs): the same bits as one skin, with fewer builds (module notes)."""
+    runs = {}
+    for fast in (None, True):
+        sim = falling_scene(mesh=True).build(device="cuda:0", dt=1e-5, fast_skin=fast, checks="off")
+        sim.step(4000)
+        runs[fast] = sim
+    assert np.array_equal(runs[None].positions(), runs[True].positions())
+    assert np.array_equal(runs[None].velocities(), runs[True].velocities())
+    assert runs[None].stats().list_builds >= 240
+    assert runs[True].stats().list_builds <= 1.1 * 4000 / runs[True].FAST_STEPS
