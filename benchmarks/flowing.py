@@ -288,6 +288,9 @@ def main(argv=None) -> list:
     ap.add_argument("--fast-steps", type=int, default=None,
                     help="fast lists: a sphere is fast when it would use its half skin in fewer steps than this "
                          "(wdem.Simulation.FAST_STEPS, default 50)")
+    ap.add_argument("--fast-degree", type=int, nargs="+", default=[-1],
+                    help="fast lists: runs with a sphere fast only with at most this many candidates at the last "
+                         "build (wdem.Simulation.FAST_DEGREE; -1: any)")
     ap.add_argument("--profile", action="store_true", help="time one rebuild's kernels after each run (CUDA)")
     ap.add_argument("--warm-steps", type=int, default=0,
                     help="steps of an untimed run of each case first, so that kernels the run switches to "
@@ -307,10 +310,11 @@ def main(argv=None) -> list:
     ref = settled_rate(x, rad, box, v, w, args)
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
     results = []
-    runs = [(case, sort_every, skin, fast) for case in args.case for skin in args.skin for fast in args.fast_skin
-            for sort_every in args.sort_every]
+    runs = [(case, sort_every, skin, fast, deg) for case in args.case for skin in args.skin for fast in args.fast_skin
+            for deg in (args.fast_degree if fast > 0 else [-1]) for sort_every in args.sort_every]
     warmed = set()
-    for case, sort_every, skin, fast in runs:
+    for case, sort_every, skin, fast, deg in runs:
+        wdem.Simulation.FAST_DEGREE = None if deg < 0 else deg
         if case == "hopper":
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
         elif case == "mesh-floor":  # the settled bed on a mesh floor without a hole: walls at work, no flow
@@ -335,7 +339,9 @@ def main(argv=None) -> list:
                         fast * float(rad.max()) if fast > 0 else None)
         res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
-        print(f"{case} N={res['n']} sort_every={sort_every} skin={res['skin']:.3g} fast_skin={res['fast_skin']:.3g}: mean {res['mean_rate']:.3e} "
+        res["fast_degree"] = wdem.Simulation.FAST_DEGREE
+        print(f"{case} N={res['n']} sort_every={sort_every} skin={res['skin']:.3g} fast_skin={res['fast_skin']:.3g} "
+              f"fast_degree={res['fast_degree']}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
               f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
         results.append(res)

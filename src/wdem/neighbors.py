@@ -281,9 +281,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 if ok:
                     reach = ri + pj.radius + skin
                     if wp.static(fast):
-                        e_ij = e_i + margin[j]
-                        if e_ij > zero:
-                            reach = reach + e_ij
+                        if e_max > zero:  # (some sphere is fast at this build)
+                            e_ij = e_i + margin[j]
+                            if e_ij > zero:
+                                reach = reach + e_ij
                     result = dd < reach * reach
         if wp.static(bonded):
             if result:
@@ -399,13 +400,15 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     @wp.kernel(module="unique", enable_backward=False)
     def classify(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_fast_sq: F, horizon: F,
-                 half_skin: F, e_fast: F, margin: wp.array(dtype=F), status: wp.array(dtype=wp.int32)):
-        # fast lists: a free sphere faster than v_fast = half_skin / horizon at the build gets the
-        # margin it needs to travel ``horizon`` [time] at that speed, |v| horizon - half_skin, at most
-        # e_fast (FAST_COUNT zeroed before); the others none
+                 half_skin: F, e_fast: F, margin: wp.array(dtype=F), status: wp.array(dtype=wp.int32),
+                 deg: wp.array(dtype=wp.int32), max_deg: int):
+        # fast lists: a free sphere faster than v_fast = half_skin / horizon at the build, with at most
+        # max_deg sphere candidates at the last build (a sparse one: its longer row costs little), gets
+        # the margin it needs to travel ``horizon`` [time] at that speed, |v| horizon - half_skin, at
+        # most e_fast (FAST_COUNT zeroed before); the others none
         i = wp.tid()
         e = zero
-        if pfn.moves(props[i]):
+        if pfn.moves(props[i]) and deg[i] <= max_deg:
             v = state[i].v
             v2 = wp.dot(v, v)
             if v2 > v_fast_sq:

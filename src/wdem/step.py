@@ -286,14 +286,17 @@ def make_step_kernels(cfg: StepConfig):
             finite = finite and wp.isfinite(w)
         dst[i] = out
         moved = x - xref[i]
-        limit_sq = half_skin_sq
-        if wp.static(cfg.margins):
-            e = margin[i]  # fast lists: half the skin plus this sphere's extra margin
-            if e > zero:
-                limit = (wp.sqrt(half_skin_sq) + e) * slack
-                limit_sq = limit * limit
-        if wp.dot(moved, moved) > limit_sq:
-            status[Status.REBUILD] = 1
+        moved_sq = wp.dot(moved, moved)
+        if moved_sq > half_skin_sq:
+            over = True
+            if wp.static(cfg.margins):
+                # fast lists: half the skin plus this sphere's extra margin (read only past the half skin)
+                e = margin[i]
+                if e > zero:
+                    limit = (wp.sqrt(half_skin_sq) + e) * slack
+                    over = moved_sq > limit * limit
+            if over:
+                status[Status.REBUILD] = 1
         if not finite:
             wp.atomic_min(status, Status.NAN_INDEX, i)
 

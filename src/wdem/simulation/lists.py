@@ -48,6 +48,10 @@ class ListsMixin:
     #: use its half skin in fewer than this many steps at its speed then; it gets the margin for this
     #: many steps at that speed (at most fast_skin more than the half skin)
     FAST_STEPS = 50
+    #: fast lists: only a sphere with at most this many sphere candidates at the last build may be fast
+    #: (a sparse one; None: any). In a dense fast flow (a drum's turning bed) wider rows and two-cell
+    #: scans for many spheres cost more than the builds they save
+    FAST_DEGREE = None
 
     def _fast_skin_option(self, fast_skin) -> float:
         """The extra list margin of fast spheres [length] from ``Scene.build(fast_skin=...)`` (0: off)."""
@@ -284,8 +288,9 @@ class ListsMixin:
         if self._fast_lists:
             # each sphere's margin from its speed now (wdem.neighbors: fast lists)
             serial(nk.reset_word, 1, [self.status, Status.FAST_COUNT])
+            max_deg = (1 << 30) if self.FAST_DEGREE is None else int(self.FAST_DEGREE)
             serial(nk.classify, n, [src, self.props, self._v_fast_sq, F(self.FAST_STEPS * self.dt), F(0.5 * self.skin),
-                                    F(self.fast_skin), self._margin, self.status])
+                                    F(self.fast_skin), self._margin, self.status, self.deg, max_deg])
         ops.append(("serial", self._bin))
         if self._history and backup:
             # the entries with contact history, compacted (wdem.neighbors: history backup)
