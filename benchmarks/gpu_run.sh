@@ -22,6 +22,12 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
+#   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="hopper drum" FLOW_SORT=0 FLOW_FAST="0 1" bash benchmarks/gpu_run.sh
+#                                                               # fast lists (Scene.build(fast_skin=...), RESULTS.md
+#                                                               # "fast lists"): the 1M hopper's builds, one every 13
+#                                                               # steps at t = 0.3 s, should come every ~50; with the
+#                                                               # tests of test_fast_lists.py on CUDA
+#   SIDES="" TESTS=0 BIG=1 bash benchmarks/gpu_run.sh        # the 1e7 figure (the 1M bed tiled 5 x 2)
 #   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="drum hopper" bash benchmarks/gpu_run.sh
 #                                                               # on an H100 (only H200s came since 1f49dba: drum 1.01
 #                                                               # never re-sorted, hopper 0.64 of the settled rate), at
@@ -136,7 +142,7 @@ if [ -n "${BATCH:-}" ]; then  # wdem.Batch: 100 variants of a 1e4-sphere bed, on
     | grep -v '^Module' | tail -3
 fi
 if [ -n "${FLOWING:-}" ]; then  # flowing 1M scenes, rate against time, re-sorted every 1000 steps or never
-  [ "${TESTS:-1}" != 0 ] && (cd tests && timeout 150 python3 -m pytest -q test_reorder.py test_walls.py -k cuda 2>&1 \
+  [ "${TESTS:-1}" != 0 ] && (cd tests && timeout 200 python3 -m pytest -q test_reorder.py test_walls.py test_fast_lists.py -k cuda 2>&1 \
     | tail -2) | tee "$out/pytest_reorder.log"
   timeout 590 python3 benchmarks/flowing.py --device cuda:0 --side 100 --steps ${FLOW_STEPS:-60000} --chunk 5000 \
     --probe 4 --profile --bed-cache ${BED:-/tmp/bed100.npz} --case ${FLOW_CASES:-hopper drum} \
