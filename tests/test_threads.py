@@ -416,21 +416,28 @@ def test_an_adaptive_team_runs_alone_while_its_worker_is_held_up(monkeypatch):
 
 
 def test_an_adaptive_team_keeps_its_threads_while_they_pay(monkeypatch):
-    # Shares that each take 5 ms of waiting (time.sleep releases the GIL, as a Warp launch does)
-    # run side by side on the team (about 5 ms a phase) and one after another alone (about 10 ms):
-    # the team stays. Untimed runs (list builds) follow the choice without counting. (With 2 ms
-    # shares a burst of a few ms of host noise in three of a window's six runs once made the team
-    # give way in a full CI run: the shares are long against that noise now)
+    # Shares that each take 20 ms of waiting (time.sleep releases the GIL, as a Warp launch does)
+    # run side by side on the team (about 20 ms a phase) and one after another alone (about 40 ms):
+    # the team stays (it would give way above ThreadTeam.GIVE_WAY = 1.5 times the run alone, 60 ms).
+    # Untimed runs (list builds) follow the choice without counting. (Shares of 2 ms and then 5 ms
+    # let host noise late in full CI runs, 10 ms or more in half of a window's runs, make the team
+    # give way twice; with 20 ms shares that takes 40 ms of noise per run, and the garbage collector,
+    # whose passes over a long test session's heap are one such source, is held off meanwhile)
+    import gc
     import time
 
     team = _adaptive_team(monkeypatch)
 
     def share():
-        time.sleep(5e-3)
+        time.sleep(20e-3)
 
-    for _ in range(6 + 6 + 6):
-        team.run([[share, share]], timed=True)
-        team.run([[share, share]])  # untimed
+    gc.disable()
+    try:
+        for _ in range(6 + 6 + 6):
+            team.run([[share, share]], timed=True)
+            team.run([[share, share]])  # untimed
+    finally:
+        gc.enable()
     assert not team.solo and team.solo_runs == 6  # alone only in the window that measured it
     team.close()
 
