@@ -323,6 +323,34 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         return ok
 
     @wp.func
+    def scan_block(i: int, free_i: bool, ri: F, xi: V, g: Grid, h: wp.vec3i, span: int, grid: Grid, hc: wp.vec3i,
+                   dedupe: bool, props: wp.array(dtype=Props), xref: wp.array(dtype=V), r_max: F, skin: F,
+                   rows: BondRows, e_i: F, margin: wp.array(dtype=F), e_max: F, out: wp.array(dtype=wp.int32),
+                   o: int, cap: int, c: int):
+        """Fast lists: the candidates in the span^3 buckets of grid ``g`` around its bucket ``h``
+        (``dedupe``: only spheres outside the pair grid's 27 buckets around ``hc``, which the row's
+        first scan has seen), appended after the ``c`` found so far; returns the new count."""
+        lo = span / 2
+        for qz in range(span):
+            bz = wrap(h[2] + qz - lo, g.dims[2])
+            for qy in range(span):
+                row = g.dims[0] * (wrap(h[1] + qy - lo, g.dims[1]) + g.dims[1] * bz)
+                for qx in range(span):
+                    b = wrap(h[0] + qx - lo, g.dims[0]) + row
+                    m = wp.min(g.counts[b], g.cap)
+                    for e in range(m):
+                        j = g.bins[b * g.cap + e]
+                        seen = False
+                        if dedupe:
+                            seen = in_home_block(hc, home(grid, xref[j]), grid.dims)
+                        if not seen:
+                            if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_max):
+                                if c < cap:
+                                    out[o + c] = j
+                                c += 1
+        return c
+
+    @wp.func
     def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
                  o: int, cap: int, margin: wp.array(dtype=F), fgrid: Grid, e_fast: F, n_fast: int):
@@ -359,38 +387,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         if wp.static(fast):
             if span == 5:
                 # a fast sphere: every bucket within two cells (the grid has at least 5 per axis)
-                for qz in range(5):
-                    bz = wrap(hc[2] + qz - 2, grid.dims[2])
-                    for qy in range(5):
-                        row = grid.dims[0] * (wrap(hc[1] + qy - 2, grid.dims[1]) + grid.dims[1] * bz)
-                        for qx in range(5):
-                            b = wrap(hc[0] + qx - 2, grid.dims[0]) + row
-                            m = wp.min(grid.counts[b], grid.cap)
-                            for e in range(m):
-                                j = grid.bins[b * grid.cap + e]
-                                if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin,
-                                             e_max):
-                                    if c < cap:
-                                        out[o + c] = j
-                                    c += 1
+                c = scan_block(i, free_i, ri, xi, grid, hc, 5, grid, hc, False, props, xref, r_max, skin, rows,
+                               e_i, margin, e_max, out, o, cap, c)
             elif n_fast > 0:
                 # the fast spheres beyond the 27 buckets just scanned, from the fast grid
-                fc = home(fgrid, xi)
-                for qz in range(3):
-                    bz = shift(fc[2], qz, fgrid.dims[2])
-                    for qy in range(3):
-                        row = fgrid.dims[0] * (shift(fc[1], qy, fgrid.dims[1]) + fgrid.dims[1] * bz)
-                        for qx in range(3):
-                            b = shift(fc[0], qx, fgrid.dims[0]) + row
-                            m = wp.min(fgrid.counts[b], fgrid.cap)
-                            for e in range(m):
-                                j = fgrid.bins[b * fgrid.cap + e]
-                                if not in_home_block(hc, home(grid, xref[j]), grid.dims):
-                                    if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin,
-                                                 e_max):
-                                        if c < cap:
-                                            out[o + c] = j
-                                        c += 1
+                c = scan_block(i, free_i, ri, xi, fgrid, home(fgrid, xi), 3, grid, hc, True, props, xref, r_max,
+                               skin, rows, e_i, margin, e_max, out, o, cap, c)
         return c
 
     @wp.kernel(module="unique", enable_backward=False)
