@@ -285,9 +285,9 @@ def main(argv=None) -> list:
     ap.add_argument("--fast-skin", type=float, nargs="+", default=[0.0],
                     help="fast lists' extra margin to run, in largest radii (Scene.build(fast_skin=...); 0: off, "
                          "the default)")
-    ap.add_argument("--fast-steps", type=int, default=None,
-                    help="fast lists: a sphere is fast when it would use its half skin in fewer steps than this "
-                         "(wdem.Simulation.FAST_STEPS, default 50)")
+    ap.add_argument("--fast-steps", type=int, nargs="+", default=[50],
+                    help="fast lists: runs with a sphere fast when it would use its half skin in fewer steps than "
+                         "this (wdem.Simulation.FAST_STEPS, default 50)")
     ap.add_argument("--fast-degree", type=int, nargs="+", default=[-1],
                     help="fast lists: runs with a sphere fast only with at most this many candidates at the last "
                          "build (wdem.Simulation.FAST_DEGREE; -1: any)")
@@ -301,8 +301,6 @@ def main(argv=None) -> list:
     ap.add_argument("--json", default=None, help="append each run as one JSON line to this file")
     args = ap.parse_args(argv)
     wp.config.quiet = True
-    if args.fast_steps:
-        wdem.Simulation.FAST_STEPS = args.fast_steps
     settle = 0.4 * max(1.0, args.side / 30.0)
     x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, args.fricr, args.bed_cache)
     idx = wdem.spatial_order(x, cell=2.0 * float(rad.max()))
@@ -310,11 +308,13 @@ def main(argv=None) -> list:
     ref = settled_rate(x, rad, box, v, w, args)
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
     results = []
-    runs = [(case, sort_every, skin, fast, deg) for case in args.case for skin in args.skin for fast in args.fast_skin
-            for deg in (args.fast_degree if fast > 0 else [-1]) for sort_every in args.sort_every]
+    runs = [(case, sort_every, skin, fast, deg, fs) for case in args.case for skin in args.skin
+            for fast in args.fast_skin for deg in (args.fast_degree if fast > 0 else [-1])
+            for fs in (args.fast_steps if fast > 0 else [50]) for sort_every in args.sort_every]
     warmed = set()
-    for case, sort_every, skin, fast, deg in runs:
+    for case, sort_every, skin, fast, deg, fs in runs:
         wdem.Simulation.FAST_DEGREE = None if deg < 0 else deg
+        wdem.Simulation.FAST_STEPS = fs
         if case == "hopper":
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
         elif case == "mesh-floor":  # the settled bed on a mesh floor without a hole: walls at work, no flow
@@ -340,8 +340,9 @@ def main(argv=None) -> list:
         res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
         res["fast_degree"] = wdem.Simulation.FAST_DEGREE
+        res["fast_steps"] = wdem.Simulation.FAST_STEPS
         print(f"{case} N={res['n']} sort_every={sort_every} skin={res['skin']:.3g} fast_skin={res['fast_skin']:.3g} "
-              f"fast_degree={res['fast_degree']}: mean {res['mean_rate']:.3e} "
+              f"fast_degree={res['fast_degree']} fast_steps={res['fast_steps']}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
               f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
         results.append(res)
