@@ -353,7 +353,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.func
     def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
-                 o: int, cap: int, margin: wp.array(dtype=F), fgrid: Grid, e_fast: F, n_fast: int):
+                 o: int, cap: int, margin: wp.array(dtype=F), fgrid: Grid, fnear: wp.array(dtype=wp.int32), e_fast: F,
+                 n_fast: int):
         """Sphere i's sphere candidates in the 27 buckets around xi (in the order of
         bucket(grid, xi, q), q = qx + 3 qy + 9 qz): the first ``cap`` of them written to
         ``out[o:]``; returns how many there are. Fast lists: a fast sphere scans the 125 buckets
@@ -390,9 +391,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 c = scan_block(i, free_i, ri, xi, grid, hc, 5, grid, hc, False, props, xref, r_max, skin, rows,
                                e_i, margin, e_max, out, o, cap, c)
             elif n_fast > 0:
-                # the fast spheres beyond the 27 buckets just scanned, from the fast grid
-                c = scan_block(i, free_i, ri, xi, fgrid, home(fgrid, xi), 3, grid, hc, True, props, xref, r_max,
-                               skin, rows, e_i, margin, e_max, out, o, cap, c)
+                # the fast spheres beyond the 27 buckets just scanned, from the fast grid, where its 27 buckets
+                # around this sphere's hold any (fnear, marked by mark_fast_near)
+                fc = home(fgrid, xi)
+                if fnear[fc[0] + fgrid.dims[0] * (fc[1] + fgrid.dims[1] * fc[2])] != 0:
+                    c = scan_block(i, free_i, ri, xi, fgrid, fc, 3, grid, hc, True, props, xref, r_max, skin, rows,
+                                   e_i, margin, e_max, out, o, cap, c)
         return c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -422,6 +426,20 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         margin[i] = e
 
     @wp.kernel(module="unique", enable_backward=False)
+    def mark_fast_near(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid, fnear: wp.array(dtype=wp.int32)):
+        # fast lists: mark the 27 fast-grid buckets around each fast sphere's (fnear zeroed before), so
+        # that the other spheres scan the fast grid only where a fast one may be near
+        i = wp.tid()
+        if margin[i] > zero:
+            h = home(g, xref[i])
+            for qz in range(3):
+                bz = shift(h[2], qz, g.dims[2])
+                for qy in range(3):
+                    row = g.dims[0] * (shift(h[1], qy, g.dims[1]) + g.dims[1] * bz)
+                    for qx in range(3):
+                        fnear[shift(h[0], qx, g.dims[0]) + row] = 1
+
+    @wp.kernel(module="unique", enable_backward=False)
     def bin_fast(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid, status: wp.array(dtype=wp.int32)):
         # fast lists: the fast spheres into the fast grid (its counts zeroed before)
         i = wp.tid()
@@ -449,10 +467,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         rows: BondRows,
         margin: wp.array(dtype=F),
         fgrid: Grid,
+        fnear: wp.array(dtype=wp.int32),
         e_fast: F,
         base: int,
     ):
-        # (margin, fgrid, e_fast: fast lists, see the module notes; placeholders otherwise)
+        # (margin, fgrid, fnear, e_fast: fast lists, see the module notes; placeholders otherwise)
         i = wp.tid() + base  # (base: the first sphere of a range, CPU threads)
         if status[Status.OVERFLOW] != 0:
             return  # the history backup overflowed: keep the current lists
@@ -472,7 +491,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             # the sphere candidates, the first ``keep`` of them kept for the fill
             kk = kept_slots(keep_n)
             c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk, margin,
-                          fgrid, e_fast, n_fast)
+                          fgrid, fnear, e_fast, n_fast)
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -526,6 +545,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         rows: BondRows,
         margin: wp.array(dtype=F),
         fgrid: Grid,
+        fnear: wp.array(dtype=wp.int32),
         e_fast: F,
         base: int,
     ):
@@ -563,7 +583,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         if scan:
             # the row has room for exactly the candidates the count found
             k += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i], margin, fgrid,
-                          e_fast, n_fast)
+                          fnear, e_fast, n_fast)
         if wp.static(not half):
             deg[i] = k - start
         n = xref.shape[0]
@@ -729,6 +749,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.gather_positions = gather_positions
     ks.classify = classify
     ks.bin_fast = bin_fast
+    ks.mark_fast_near = mark_fast_near
     ks.bin_points = cells.bin_points
     ks.count_pairs = count_pairs
     ks.finalize_count = finalize_count

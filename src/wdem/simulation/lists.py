@@ -75,6 +75,7 @@ class ListsMixin:
         F = self.types.F
         if not self._fast_lists:
             self._margin = wp.zeros(1, dtype=F, device=self.device)
+            self._fnear = wp.zeros(1, dtype=wp.int32, device=self.device)
             self._fgrid = None
             self._v_fast_sq = F(0.0)
             return
@@ -97,13 +98,15 @@ class ListsMixin:
         g.dims = wp.vec3i(*self._fgrid_dims)
         g.inv_cell = self.types.F(1.0 / self._fcell)
         self._fgrid = g
+        # per fast bucket: 1 where one of its 27 buckets holds a fast sphere (mark_fast_near)
+        self._fnear = wp.zeros(int(np.prod(self._fgrid_dims)), dtype=wp.int32, device=self.device)
         self._graph = None
 
     def _list_extra(self) -> list:
         """The count's and the fill's trailing arguments before ``base``: bond rows, then the fast
         lists' margins, grid and extra margin."""
         fgrid = self._fgrid if self._fast_lists else self._grid  # (a placeholder without fast lists)
-        return self._nk_extra + [self._margin, fgrid, self.types.F(self.fast_skin)]
+        return self._nk_extra + [self._margin, fgrid, self._fnear, self.types.F(self.fast_skin)]
 
     # CUDA: list builds per 1000 steps from which the count keeps its candidates for the fill
     # (KEEP_CUDA of them per sphere, 4 B each) instead of the fill scanning the 27 cells again. On
@@ -211,6 +214,9 @@ class ListsMixin:
         if self._fast_lists:
             self._fgrid.counts.zero_()
             wp.launch(self._nk.bin_fast, self.n, [self.xref, self._margin, self._fgrid, self.status],
+                      device=self.device)
+            self._fnear.zero_()
+            wp.launch(self._nk.mark_fast_near, self.n, [self.xref, self._margin, self._fgrid, self._fnear],
                       device=self.device)
 
     def _rebuild(self, src, team=None, backup: bool = True) -> None:
