@@ -115,6 +115,9 @@ class ListsMixin:
     # hundred steps) does not pay for (benchmarks/RESULTS.md)
     KEEP_BUILDS = 20
     KEEP_CUDA = 16
+    # with fast lists (their rows are longer: on an H100 a fill of the 1M hopper with 16 kept took
+    # 3.7 ms, the fast rows scanned again, with FAST_STEPS = 100; benchmarks/RESULTS.md)
+    KEEP_CUDA_FAST = 32
 
     def _make_list_kernels(self, keep: int, at_launch: bool = False) -> None:
         """The list-build kernels keeping up to ``keep`` candidates per sphere from the count for the
@@ -148,9 +151,10 @@ class ListsMixin:
             return  # (a window of at least 1000 steps)
         self._build_mark = (self._steps, builds)
         if (builds - builds0) * 1000 >= self.KEEP_BUILDS * (self._steps - steps0):
+            keep = self.KEEP_CUDA_FAST if self._fast_lists else self.KEEP_CUDA
             log.info("wdem: %d list builds in %d steps: the count keeps %d candidates per sphere for the fill",
-                     builds - builds0, self._steps - steps0, self.KEEP_CUDA)
-            self._keep_candidates(self.KEEP_CUDA)
+                     builds - builds0, self._steps - steps0, keep)
+            self._keep_candidates(keep)
 
     def _allocate_lists(self, capacity: int, keep: bool = False) -> None:
         V = self.types.V
