@@ -22,12 +22,13 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="hopper drum" FLOW_SORT=0 FLOW_FAST="0 1" bash benchmarks/gpu_run.sh
-#                                                               # fast lists (Scene.build(fast_skin=...), RESULTS.md
-#                                                               # "fast lists"): the 1M hopper's builds, one every 13
-#                                                               # steps at t = 0.3 s, should come every ~50; with the
-#                                                               # tests of test_fast_lists.py on CUDA
-#   SIDES="" TESTS=0 BIG=1 bash benchmarks/gpu_run.sh        # the 1e7 figure (the 1M bed tiled 5 x 2)
+#   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES=hopper FLOW_SORT=0 FLOW_FAST="0 1" FLOW_FAST_STEPS="50 100" \
+#     bash benchmarks/gpu_run.sh                               # fast lists at c21a3b6 or later: the block scan
+#                                                               # skipping buckets beyond reach and 32 kept
+#                                                               # candidates (KEEP_CUDA_FAST); at 8e46e49 the hopper's
+#                                                               # count took 2.9-3.3 ms and, with 100 steps, its fill
+#                                                               # 3.7 ms (RESULTS.md "fast lists on the 1M hopper");
+#                                                               # 0.8 needs builds <= ~0.045 ms per step
 #   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="drum hopper" bash benchmarks/gpu_run.sh
 #                                                               # on an H100 (only H200s came since 1f49dba: drum 1.01
 #                                                               # never re-sorted, hopper 0.64 of the settled rate), at
@@ -41,6 +42,8 @@
 #                                                               # the CPU measured it (RESULTS.md), no GPU has
 #   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size; on an H200
 #    64 and 128 threads were 10-30% faster than the default 256 for the 1M drum and hopper, 0.03 against 0.04 ms)
+# (Measured on 2026-12-24 (night) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (night): fast lists ...":
+# FLOWING with fast lists at b23c648 and 8e46e49, the drum on the H100, BIG (1e7: 3.149e9), test_fast_lists -k cuda.)
 # (Measured on 2026-12-24 (night) on an H200, RESULTS.md "GPU, 2026-12-24 (night)": FLOWING at b39a293, the CUDA
 # tests.)
 # (Measured on 2026-12-24 (evening) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (evening)": FLOWING
