@@ -35,24 +35,27 @@ MAT = wdem.Material(density=2500.0, youngs_modulus=1e7, poisson_ratio=0.3)
 R = 0.005
 
 
-def falling_scene(fricr: float = 0.0, mesh: bool = False) -> wdem.Scene:
+def falling_scene(fricr: float = 0.0, mesh: bool = False, offset=(0.0, 0.0, 0.0)) -> wdem.Scene:
     """A 10 x 10 x 30 column of spheres (r = 5 mm) on a floor, its top third spread out and thrown
     down at 3 m/s: fast spheres through open space onto a slow pile. ``mesh``: a mesh floor
-    (two triangles) under the plane's place instead of the plane."""
+    (two triangles) under the plane's place instead of the plane. ``offset``: the whole scene moved
+    by this vector [m]."""
     g = np.stack(np.meshgrid(np.arange(10), np.arange(10), np.arange(30), indexing="ij"), -1).reshape(-1, 3)
     x = g * (2.2 * R) + R
     top = g[:, 2] > 20
     x[:, 2] += np.where(top, 0.1 * (g[:, 2] - 20), 0.0)
     v = np.where(top[:, None], [0.0, 0.0, -3.0], [0.0, 0.0, 0.0])
+    x = x + np.asarray(offset)
     scene = wdem.Scene(gravity=(0, 0, -9.81),
                        contact=wdem.ContactModel(normk=-2000, ndamp=0.3, fric=0.5, fricr=fricr))
     scene.add_spheres(x, np.full(len(x), R), material=MAT, velocities=v)
     if mesh:
         side = 10 * 2.2 * R
         verts = np.array([(0, 0, 0), (side, 0, 0), (side, side, 0), (0, side, 0)], dtype=float)
-        scene.add_mesh((verts, np.array([(0, 1, 2), (0, 2, 3)])), coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.2))
+        scene.add_mesh((verts + np.asarray(offset), np.array([(0, 1, 2), (0, 2, 3)])),
+                       coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.2))
     else:
-        scene.add_plane((0, 0, 0), (0, 0, 1))
+        scene.add_plane(tuple(offset), (0, 0, 1))
     return scene
 
 
@@ -76,10 +79,12 @@ def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mes
     assert fast.stats().list_builds <= 1.1 * 4000 / fast.FAST_STEPS
 
 
-def test_fast_rows_are_exactly_the_rule_pairs():
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (300.0, -200.0, 100.0)])
+def test_fast_rows_are_exactly_the_rule_pairs(offset):
     """After a build with fast spheres every row holds exactly the pairs within r_i + r_j + skin + e_i +
-    e_j of the reference positions (full lists: both directions), by brute force."""
-    sim = falling_scene().build(dt=1e-5, fast_skin=True, half_list=False, checks="off")
+    e_j of the reference positions (full lists: both directions), by brute force; also far from the
+    origin, where float32 rounds the cell bounds that the fast spheres' block scan skips by."""
+    sim = falling_scene(offset=offset).build(dt=1e-5, fast_skin=True, half_list=False, checks="off")
     sim.step(300)
     sim.rebuild_lists()
     e = sim._margin.numpy()

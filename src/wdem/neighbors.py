@@ -234,6 +234,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     State = types.State
     Props = types.Props
     zero = F(0.0)
+    one = F(1.0)
     HistV = V if hist_type is None else hist_type
     cells = make_cell_functions(F)
     Grid = cells.Grid
@@ -344,7 +345,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         whose cell lies beyond the largest reach from xi (padded for rounding) is skipped: most of a
         5^3 block's outer buckets are."""
         lo = span / 2
-        reach = (ri + r_max + skin + e_i + e_max) * F(1.001)
+        # (padded by 0.1% of the reach and 1e-5 of the coordinates: the cell bounds below are rounded)
+        pad = F(1e-5) * (wp.abs(xi[0]) + wp.abs(xi[1]) + wp.abs(xi[2]) + one / g.inv_cell)
+        reach = (ri + r_max + skin + e_i + e_max) * F(1.001) + pad
         reach_sq = reach * reach
         for qz in range(span):
             bz = wrap(h[2] + qz - lo, g.dims[2])
