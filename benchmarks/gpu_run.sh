@@ -23,9 +23,8 @@
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
 #   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES=hopper FLOW_SORT=0 FLOW_FAST="0 1" FLOW_FAST_STEPS="50 100" \
-#     bash benchmarks/gpu_run.sh                               # fast lists at c21a3b6 or later: the block scan
-#                                                               # skipping buckets beyond reach and 32 kept
-#                                                               # candidates (KEEP_CUDA_FAST); at 8e46e49 the hopper's
+#     bash benchmarks/gpu_run.sh                               # fast lists with 32 kept candidates
+#                                                               # (KEEP_CUDA_FAST, c21a3b6); at 8e46e49 the hopper's
 #                                                               # count took 2.9-3.3 ms and, with 100 steps, its fill
 #                                                               # 3.7 ms (RESULTS.md "fast lists on the 1M hopper");
 #                                                               # 0.8 needs builds <= ~0.045 ms per step

@@ -234,7 +234,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     State = types.State
     Props = types.Props
     zero = F(0.0)
-    one = F(1.0)
     HistV = V if hist_type is None else hist_type
     cells = make_cell_functions(F)
     Grid = cells.Grid
@@ -324,43 +323,21 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         return ok
 
     @wp.func
-    def cell_gap(x: F, inv_cell: F, d: int):
-        """Distance along one axis from coordinate x to the cell d cells from x's own [length]."""
-        c0 = wp.floor(x * inv_cell)
-        gap = zero
-        if d > 0:
-            gap = (c0 + F(d)) / inv_cell - x
-        elif d < 0:
-            gap = x - (c0 + F(d + 1)) / inv_cell
-        return wp.max(gap, zero)
-
-    @wp.func
     def scan_block(i: int, free_i: bool, ri: F, xi: V, g: Grid, h: wp.vec3i, span: int, grid: Grid, hc: wp.vec3i,
                    dedupe: bool, props: wp.array(dtype=Props), xref: wp.array(dtype=V), r_max: F, skin: F,
                    rows: BondRows, e_i: F, margin: wp.array(dtype=F), e_max: F, out: wp.array(dtype=wp.int32),
                    o: int, cap: int, c: int):
         """Fast lists: the candidates in the span^3 buckets of grid ``g`` around its bucket ``h``
         (``dedupe``: only spheres outside the pair grid's 27 buckets around ``hc``, which the row's
-        first scan has seen), appended after the ``c`` found so far; returns the new count. A bucket
-        whose cell lies beyond the largest reach from xi (padded for rounding) is skipped: most of a
-        5^3 block's outer buckets are."""
+        first scan has seen), appended after the ``c`` found so far; returns the new count."""
         lo = span / 2
-        # (padded by 0.1% of the reach and 1e-5 of the coordinates: the cell bounds below are rounded)
-        pad = F(1e-5) * (wp.abs(xi[0]) + wp.abs(xi[1]) + wp.abs(xi[2]) + one / g.inv_cell)
-        reach = (ri + r_max + skin + e_i + e_max) * F(1.001) + pad
-        reach_sq = reach * reach
         for qz in range(span):
             bz = wrap(h[2] + qz - lo, g.dims[2])
-            gz = cell_gap(xi[2], g.inv_cell, qz - lo)
             for qy in range(span):
                 row = g.dims[0] * (wrap(h[1] + qy - lo, g.dims[1]) + g.dims[1] * bz)
-                gy = cell_gap(xi[1], g.inv_cell, qy - lo)
                 for qx in range(span):
                     b = wrap(h[0] + qx - lo, g.dims[0]) + row
-                    gx = cell_gap(xi[0], g.inv_cell, qx - lo)
-                    m = int(0)
-                    if gx * gx + gy * gy + gz * gz < reach_sq:
-                        m = wp.min(g.counts[b], g.cap)
+                    m = wp.min(g.counts[b], g.cap)
                     for e in range(m):
                         j = g.bins[b * g.cap + e]
                         seen = False
