@@ -82,8 +82,8 @@ def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mes
 @pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (300.0, -200.0, 100.0)])
 def test_fast_rows_are_exactly_the_rule_pairs(offset):
     """After a build with fast spheres every row holds exactly the pairs within r_i + r_j + skin + e_i +
-    e_j of the reference positions (full lists: both directions), by brute force; also far from the
-    origin, where float32 rounds the cell bounds that the fast spheres' block scan skips by."""
+    e_j of the reference positions (full lists: both directions), by brute force; also 300 m from the
+    origin, where float32 positions are 30 um apart and the hash grid wraps far from its first cells."""
     sim = falling_scene(offset=offset).build(dt=1e-5, fast_skin=True, half_list=False, checks="off")
     sim.step(300)
     sim.rebuild_lists()
