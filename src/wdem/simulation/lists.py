@@ -189,6 +189,39 @@ class ListsMixin:
         self._graph = None  # a captured step graph holds the old arrays
         log.debug("wdem: pair-list capacity %d", self.capacity)
 
+    #: after a look at the status words: a pair list that the last build filled beyond this share grows
+    #: then (``_grow_ahead``), before a build overflows it: an overflow halts the device and redoes every
+    #: step since the last look (a compacting drum fill on the CPU redid about half its steps so)
+    GROW_AHEAD = 0.9
+
+    def _grow_ahead(self, needed: int) -> None:
+        """Grow the pair list now, its rows kept, if the next look's build may need more than
+        :attr:`GROW_AHEAD` of it: the last build's need plus its growth since the previous look (as an
+        overflow would grow it, without the steps redone)."""
+        prev = getattr(self, "_need_prev", needed)
+        self._need_prev = needed
+        expected = needed + max(needed - prev, 0)
+        if expected <= self.GROW_AHEAD * self.capacity:
+            return
+        grown = max(int(self.capacity * self.LIST_GROWTH), int(expected * 1.15) + 64)
+        log.info("wdem: pair list from %d to %d entries (ahead of an overflow: %d needed, %d expected)",
+                 self.capacity, grown, needed, expected)
+        old = self.capacity
+        with wp.ScopedDevice(self.device):
+            for name in ("nbr", "share") + (("hist",) if self._history else ()) + (
+                    ("_tpos",) if self.threads > 1 else ()):
+                a = getattr(self, name)
+                b = wp.zeros(grown, dtype=a.dtype)
+                wp.copy(b, a, count=old)
+                setattr(self, name, b)
+            if self.threads > 1:
+                self._rbuf = wp.zeros(grown, dtype=reaction_type(self.types))  # (scratch, written every step)
+        self.capacity = grown
+        if self._history:
+            # the history backup at its share of the rows (its contents are dead between builds)
+            self._allocate_backup(max(self.backup_capacity, int(math.ceil(self.BACKUP_FRACTION * grown))))
+        self._graph = None  # a captured step graph holds the old arrays
+
     def _allocate_backup(self, capacity: int) -> None:
         """(Re)allocate the compact history backup (:mod:`wdem.neighbors`) with ``capacity`` entries."""
         self.backup_capacity = int(min(max(capacity, 64), self.capacity))

@@ -390,6 +390,7 @@ class PipelineMixin:
             if self.health is not None and self._v_cap == 0.0 and self.health.due():
                 self.health.check()  # wdem.health: one survey kernel, then its small arrays are read
             self._watch_build_rate(int(st[Status.BUILDS]))
+            self._grow_ahead(int(st[Status.NEEDED]))
             return 0
         # an overflow: the device halted at step ``done``; grow what filled and redo the steps since
         if self._history and st[Status.BACKUP_NEED] > self.backup_capacity:
