@@ -191,8 +191,9 @@ class ListsMixin:
 
     #: after a look at the status words: a pair list that the last build filled beyond this share grows
     #: then (``_grow_ahead``), before a build overflows it: an overflow halts the device and redoes every
-    #: step since the last look (a compacting drum fill on the CPU redid about half its steps so)
-    GROW_AHEAD = 0.9
+    #: step since the last look (a compacting drum fill on the CPU redid about half its steps so). Above
+    #: the 1/1.1 = 0.91 that a fresh list is filled to, so that a steady list (a settled bed) never grows
+    GROW_AHEAD = 0.95
 
     def _grow_ahead(self, needed: int) -> None:
         """Grow the pair list now, its rows kept, if the next look's build may need more than
