@@ -90,7 +90,7 @@ class Status:
     NEEDED = 3  # entries the last build needed
     STEPS = 4  # steps completed on the device
     NAN_INDEX = 5  # smallest index of a sphere with a non-finite state (N when none)
-    BUILDS = 6  # number of list builds
+    BUILDS = 6  # number of list builds that fitted their buffers (one that overflowed is redone, counted once)
     POOL = 7  # 1: a source found no free slot in the particle pool (capacity too small)
     BIN_NEED = 8  # the fullest cell-grid bucket's count when it exceeded the bucket capacity
     BACKUP_NEED = 9  # entries with contact history at the last rebuild (the backup's size)
@@ -515,9 +515,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         status: wp.array(dtype=wp.int32), bin_cap: int, fast_bin_cap: int,
     ):
         total = status[Status.NEEDED]
-        status[Status.BUILDS] = status[Status.BUILDS] + 1
         if total > capacity or status[Status.BIN_NEED] > bin_cap or status[Status.FAST_BIN_NEED] > fast_bin_cap:
             flag_overflow(status)
+        elif status[Status.OVERFLOW] == 0:
+            # a build that fitted (one that overflowed is redone after the host grows the buffer: the count
+            # does not depend on when the lists grew, e.g. ahead of an overflow at a host look)
+            status[Status.BUILDS] = status[Status.BUILDS] + 1
         # built (or, on overflow, no further rebuild until the host has grown the buffers)
         status[Status.REBUILD] = 0
 
