@@ -77,27 +77,18 @@ class ListsMixin:
             self._margin = wp.zeros(1, dtype=F, device=self.device)
             self._fnear = wp.zeros(1, dtype=wp.int32, device=self.device)
             self._fgrid = None
-            self._v_fast_sq = F(0.0)
             return
         self._margin = wp.zeros(self.n, dtype=F, device=self.device)
         self._fcell = 2.0 * self._r_max + self._list_skin + self.fast_skin
         self._fgrid_dims = self._choose_grid_dims(extent, self._fcell)
         v_fast = 0.5 * self.skin / (self.FAST_STEPS * self.dt)
-        self._v_fast_sq = F(v_fast * v_fast)  # (FAST_STEPS is read here and at each build: set it before)
         self._allocate_fast_cells(8)
         log.info("wdem: fast lists: spheres faster than %.4g [length/time] at a build get %.4g more list margin",
                  v_fast, self.fast_skin)
 
     def _allocate_fast_cells(self, cap: int) -> None:
         """(Re)allocate the fast grid's buckets with ``cap`` slots each."""
-        g = cell_grid_type(self.types.F)()
-        with wp.ScopedDevice(self.device):
-            g.counts = wp.zeros(int(np.prod(self._fgrid_dims)), dtype=wp.int32)
-            g.bins = wp.zeros(int(np.prod(self._fgrid_dims)) * int(cap), dtype=wp.int32)
-        g.cap = int(cap)
-        g.dims = wp.vec3i(*self._fgrid_dims)
-        g.inv_cell = self.types.F(1.0 / self._fcell)
-        self._fgrid = g
+        self._fgrid = self._new_grid(self._fgrid_dims, self._fcell, cap)
         # per fast bucket: 1 where one of its 27 buckets holds a fast sphere (mark_fast_near)
         self._fnear = wp.zeros(int(np.prod(self._fgrid_dims)), dtype=wp.int32, device=self.device)
         self._graph = None
@@ -234,17 +225,22 @@ class ListsMixin:
 
     def _allocate_cells(self, cap: int) -> None:
         """(Re)allocate the cell grid's buckets with ``cap`` slots each (see :mod:`wdem.neighbors`)."""
-        n_buckets = int(np.prod(self._grid_dims))
+        self._grid = self._new_grid(self._grid_dims, self._cell, cap)
+        self._graph = None
+        log.debug("wdem: cell grid %s buckets x %d slots", self._grid_dims, cap)
+
+    def _new_grid(self, dims: tuple, cell: float, cap: int):
+        """A cell grid (:func:`wdem.neighbors.cell_grid_type`) of ``dims`` buckets of ``cap`` slots each,
+        for cells ``cell`` wide [length], empty."""
+        n_buckets = int(np.prod(dims))
         g = cell_grid_type(self.types.F)()
         with wp.ScopedDevice(self.device):
             g.counts = wp.zeros(n_buckets, dtype=wp.int32)
             g.bins = wp.zeros(n_buckets * int(cap), dtype=wp.int32)
         g.cap = int(cap)
-        g.dims = wp.vec3i(*self._grid_dims)
-        g.inv_cell = self.types.F(1.0 / self._cell)
-        self._grid = g
-        self._graph = None
-        log.debug("wdem: cell grid %s buckets x %d slots", self._grid_dims, cap)
+        g.dims = wp.vec3i(*dims)
+        g.inv_cell = self.types.F(1.0 / cell)
+        return g
 
     def _bin(self) -> None:
         self._grid.counts.zero_()
@@ -333,7 +329,9 @@ class ListsMixin:
             # each sphere's margin from its speed now (wdem.neighbors: fast lists)
             serial(nk.reset_word, 1, [self.status, Status.FAST_COUNT])
             max_deg = (1 << 30) if self.FAST_DEGREE is None else int(self.FAST_DEGREE)
-            serial(nk.classify, n, [src, self.props, self._v_fast_sq, F(self.FAST_STEPS * self.dt), F(0.5 * self.skin),
+            horizon = self.FAST_STEPS * self.dt  # [time]; v_fast = half skin / horizon
+            v_fast = 0.5 * self.skin / horizon
+            serial(nk.classify, n, [src, self.props, F(v_fast * v_fast), F(horizon), F(0.5 * self.skin),
                                     F(self.fast_skin), self._margin, self.status, self.deg, max_deg])
         ops.append(("serial", self._bin))
         if self._history and backup:
