@@ -128,6 +128,8 @@ def test_fast_skin_is_checked():
     with pytest.raises(ValueError, match="fast_skin must be a length"):
         scene.build(fast_skin=-1.0)
     with pytest.raises(ValueError, match="fast_skin must be a length"):
+        scene.build(fast_skin=float("nan"))
+    with pytest.raises(ValueError, match="fast_skin must be a length"):
         scene.build(fast_skin=2.0 * R + 0.001)  # beyond r_max + skin / 2: the two-cell scan would miss pairs
     with pytest.raises(TypeError, match="fast_skin"):
         scene.build(fast_skin="wide")
