@@ -291,9 +291,6 @@ def main(argv=None) -> list:
     ap.add_argument("--fast-degree", type=int, nargs="+", default=[-1],
                     help="fast lists: runs with a sphere fast only with at most this many candidates at the last "
                          "build (wdem.Simulation.FAST_DEGREE; -1: any)")
-    ap.add_argument("--fast-apart", type=int, nargs="+", default=[-1],
-                    help="fast lists: runs with the fast spheres' rows built in a launch of their own (1) or among "
-                         "the others (0) (wdem.Simulation.FAST_APART; -1: wdem's default, apart on CUDA)")
     ap.add_argument("--profile", action="store_true", help="time one rebuild's kernels after each run (CUDA)")
     ap.add_argument("--warm-steps", type=int, default=0,
                     help="steps of an untimed run of each case first, so that kernels the run switches to "
@@ -311,15 +308,13 @@ def main(argv=None) -> list:
     ref = settled_rate(x, rad, box, v, w, args)
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
     results = []
-    runs = [(case, sort_every, skin, fast, deg, fs, apart) for case in args.case for skin in args.skin
+    runs = [(case, sort_every, skin, fast, deg, fs) for case in args.case for skin in args.skin
             for fast in args.fast_skin for deg in (args.fast_degree if fast > 0 else [-1])
-            for fs in (args.fast_steps if fast > 0 else [50]) for apart in (args.fast_apart if fast > 0 else [-1])
-            for sort_every in args.sort_every]
+            for fs in (args.fast_steps if fast > 0 else [50]) for sort_every in args.sort_every]
     warmed = set()
-    for case, sort_every, skin, fast, deg, fs, apart in runs:
+    for case, sort_every, skin, fast, deg, fs in runs:
         wdem.Simulation.FAST_DEGREE = None if deg < 0 else deg
         wdem.Simulation.FAST_STEPS = fs
-        wdem.Simulation.FAST_APART = None if apart < 0 else bool(apart)
         if case == "hopper":
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
         elif case == "mesh-floor":  # the settled bed on a mesh floor without a hole: walls at work, no flow
@@ -346,9 +341,8 @@ def main(argv=None) -> list:
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
         res["fast_degree"] = wdem.Simulation.FAST_DEGREE
         res["fast_steps"] = wdem.Simulation.FAST_STEPS
-        res["fast_apart"] = wdem.Simulation.FAST_APART
         print(f"{case} N={res['n']} sort_every={sort_every} skin={res['skin']:.3g} fast_skin={res['fast_skin']:.3g} "
-              f"fast_degree={res['fast_degree']} fast_steps={res['fast_steps']} fast_apart={res['fast_apart']}: mean {res['mean_rate']:.3e} "
+              f"fast_degree={res['fast_degree']} fast_steps={res['fast_steps']}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
               f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
         results.append(res)

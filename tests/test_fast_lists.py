@@ -30,7 +30,6 @@ import warp as wp
 
 import wdem
 from conftest import requires_cuda
-from wdem.neighbors import PART_ALL, PART_FAST, PART_SLOW, Status
 
 MAT = wdem.Material(density=2500.0, youngs_modulus=1e7, poisson_ratio=0.3)
 R = 0.005
@@ -60,14 +59,11 @@ def falling_scene(fricr: float = 0.0, mesh: bool = False, offset=(0.0, 0.0, 0.0)
     return scene
 
 
-@pytest.mark.parametrize("half_list,threads,mesh,apart", [
-    (True, 1, False, False), (True, 2, False, False), (False, 1, False, False), (True, 1, True, False),
-    (False, 1, True, False), (False, 1, True, True), (True, 1, False, True)])
-def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mesh, apart, monkeypatch):
+@pytest.mark.parametrize("half_list,threads,mesh", [(True, 1, False), (True, 2, False), (False, 1, False),
+                                                    (True, 1, True), (False, 1, True)])
+def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mesh):
     """Positions and velocities after 4,000 steps equal those of one skin bit for bit (the lists stay
-    complete), with about 50 steps between builds instead of 16 (module notes). ``apart``: the fast
-    spheres' rows built in a launch of their own, as on CUDA (``Simulation.FAST_APART``)."""
-    monkeypatch.setattr(wdem.Simulation, "FAST_APART", apart)
+    complete), with about 50 steps between builds instead of 16 (module notes)."""
     runs = {}
     for fast in (None, True):
         sim = falling_scene(mesh=mesh).build(dt=1e-5, fast_skin=fast, half_list=half_list, threads=threads,
@@ -83,24 +79,17 @@ def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mes
     assert fast.stats().list_builds <= 1.1 * 4000 / fast.FAST_STEPS
 
 
-@pytest.mark.parametrize("offset,apart", [((0.0, 0.0, 0.0), False), ((300.0, -200.0, 100.0), False),
-                                          ((0.0, 0.0, 0.0), True)])
-def test_fast_rows_are_exactly_the_rule_pairs(offset, apart, monkeypatch):
+@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (300.0, -200.0, 100.0)])
+def test_fast_rows_are_exactly_the_rule_pairs(offset):
     """After a build with fast spheres every row holds exactly the pairs within r_i + r_j + skin + e_i +
     e_j of the reference positions (full lists: both directions), by brute force; also 300 m from the
-    origin, where float32 positions are 30 um apart and the hash grid wraps far from its first cells.
-    ``apart``: the fast spheres' rows from a launch of their own (``Simulation.FAST_APART``, CUDA's way)."""
-    monkeypatch.setattr(wdem.Simulation, "FAST_APART", apart)
+    origin, where float32 positions are 30 um apart and the hash grid wraps far from its first cells."""
     sim = falling_scene(offset=offset).build(dt=1e-5, fast_skin=True, half_list=False, checks="off")
     sim.step(300)
     sim.rebuild_lists()
     e = sim._margin.numpy()
     n_fast = int((e > 0).sum())
     assert n_fast >= 100  # the thrown spheres (and what they hit) are fast at this build
-    assert sim._list_parts() == ((PART_SLOW, PART_FAST) if apart else (PART_ALL,))
-    # the fast spheres' list from the classify kernel: each once
-    assert int(sim.status.numpy()[Status.FAST_COUNT]) == n_fast
-    assert np.array_equal(np.sort(sim._fast_ids.numpy()[:n_fast]), np.flatnonzero(e > 0))
     assert e.max() <= sim.fast_skin and e.max() > 0.5 * sim.skin  # |v| T - skin / 2 at 3 m/s: 1.0 mm
     xr = sim.xref.numpy()
     rad = sim.props.numpy()["radius"]

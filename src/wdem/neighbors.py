@@ -78,7 +78,7 @@ import warp as wp
 
 from .particles import ParticleTypes, particle_functions, make_struct
 
-__all__ = ["BondRows", "KEEP_AT_LAUNCH", "LIVE_MARK", "PART_ALL", "PART_FAST", "PART_SLOW", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
+__all__ = ["BondRows", "KEEP_AT_LAUNCH", "LIVE_MARK", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
 
 
 class Status:
@@ -101,11 +101,6 @@ class Status:
 
 
 KEEP_AT_LAUNCH = -1  # make_neighbor_kernels: the count's kept candidates per sphere given at launch
-# the ``part`` argument of the count and the fill (fast lists): every sphere, the spheres without an extra
-# margin, or the fast spheres (thread t: sphere fast_ids[t], t < FAST_COUNT)
-PART_ALL = 0
-PART_SLOW = 1
-PART_FAST = 2
 SHARE_SATURATED = 127  # per-entry rolling shares (the share byte's low 7 bits) at or above this are read from the degrees
 LIVE_MARK = 128  # the share byte's top bit: the entry's contact history may be non-zero (wdem.step)
 
@@ -404,23 +399,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                                    e_i, margin, e_max, out, o, cap, c)
         return c
 
-    @wp.func
-    def part_sphere(t: int, base: int, part: int, margin: wp.array(dtype=F), fast_ids: wp.array(dtype=wp.int32),
-                    status: wp.array(dtype=wp.int32)):
-        """The sphere that thread ``t`` of a count or fill launch builds the row of, -1 for none: ``t + base``
-        (PART_ALL); the same unless it is fast (PART_SLOW); the t-th fast sphere (PART_FAST: their two-cell
-        scans in warps of their own, which on a GPU would otherwise hold up every warp holding one)."""
-        i = t + base
-        if wp.static(fast):
-            if part == PART_SLOW:
-                if margin[i] > zero:
-                    i = -1
-            elif part == PART_FAST:
-                i = -1
-                if t < status[Status.FAST_COUNT]:
-                    i = fast_ids[t]
-        return i
-
     @wp.kernel(module="unique", enable_backward=False)
     def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
         i = wp.tid()
@@ -429,12 +407,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique", enable_backward=False)
     def classify(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_fast_sq: F, horizon: F,
                  half_skin: F, e_fast: F, margin: wp.array(dtype=F), status: wp.array(dtype=wp.int32),
-                 deg: wp.array(dtype=wp.int32), max_deg: int, fast_ids: wp.array(dtype=wp.int32)):
+                 deg: wp.array(dtype=wp.int32), max_deg: int):
         # fast lists: a free sphere faster than v_fast = half_skin / horizon at the build, with at most
         # max_deg sphere candidates at the last build (a sparse one: its longer row costs little), gets
         # the margin it needs to travel ``horizon`` [time] at that speed, |v| horizon - half_skin, at
-        # most e_fast (FAST_COUNT zeroed before; fast_ids[:FAST_COUNT] lists them, in no fixed order: each
-        # sphere's row does not depend on which thread builds it); the others none
+        # most e_fast (FAST_COUNT zeroed before); the others none
         i = wp.tid()
         e = zero
         if pfn.moves(props[i]) and deg[i] <= max_deg:
@@ -443,7 +420,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             if v2 > v_fast_sq:
                 e = wp.min(e_fast, wp.sqrt(v2) * horizon - half_skin)
                 if e > zero:
-                    fast_ids[wp.atomic_add(status, Status.FAST_COUNT, 1)] = i
+                    wp.atomic_add(status, Status.FAST_COUNT, 1)
                 else:
                     e = zero
         margin[i] = e
@@ -492,15 +469,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         fgrid: Grid,
         fnear: wp.array(dtype=wp.int32),
         e_fast: F,
-        fast_ids: wp.array(dtype=wp.int32),
-        part: int,
         base: int,
     ):
-        # (margin, fgrid, fnear, e_fast, fast_ids, part: fast lists, see the module notes; placeholders and
-        # PART_ALL otherwise)
-        i = part_sphere(wp.tid(), base, part, margin, fast_ids, status)  # (base: a range's first sphere, CPU threads)
-        if i < 0:
-            return
+        # (margin, fgrid, fnear, e_fast: fast lists, see the module notes; placeholders otherwise)
+        i = wp.tid() + base  # (base: the first sphere of a range, CPU threads)
         if status[Status.OVERFLOW] != 0:
             return  # the history backup overflowed: keep the current lists
         pi = props[i]
@@ -578,15 +550,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         fgrid: Grid,
         fnear: wp.array(dtype=wp.int32),
         e_fast: F,
-        fast_ids: wp.array(dtype=wp.int32),
-        part: int,
         base: int,
     ):
         # without history the four old_* arrays and hist are unused placeholders; full lists write
         # deg (the row's sphere entries), half lists leave it to the degree kernel
-        i = part_sphere(wp.tid(), base, part, margin, fast_ids, status)
-        if i < 0:
-            return
+        i = wp.tid() + base
         if status[Status.OVERFLOW] != 0:
             return
         pi = props[i]

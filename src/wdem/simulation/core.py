@@ -15,7 +15,7 @@ import warp as wp
 from ..feature import StepContext
 from ..interactions.mechanics import folds, storage_type
 from ..interactions.tables import ContactTable
-from ..neighbors import PART_ALL, BondRows, Status
+from ..neighbors import BondRows, Status
 from ..particles import pack_particles, particle_types
 from .frames import FramesMixin
 from .lists import ListsMixin
@@ -268,7 +268,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                 self._allocate_cells(int(need * 1.5) + 1)
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
                                                 self.cnt, self.plane_p, self.plane_n, self.status, self._kept,
-                                                self._keep] + self._list_extra() + [PART_ALL, 0])
+                                                self._keep] + self._list_extra() + [0])
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)

@@ -152,7 +152,7 @@ class FramesMixin:
         if self._f_ext is not None:
             arrays.append(self._f_ext)
         if self._fast_lists:
-            arrays += [self._margin, self._fgrid.bins, self._fgrid.counts, self._fnear, self._fast_ids]
+            arrays += [self._margin, self._fgrid.bins, self._fgrid.counts, self._fnear]
         extra = sum(f.device_bytes() for f in self.features)
         return int(sum(a.capacity for a in arrays)) + int(extra)
 

@@ -11,7 +11,7 @@ import math
 import numpy as np
 import warp as wp
 
-from ..neighbors import KEEP_AT_LAUNCH, PART_ALL, PART_FAST, PART_SLOW, Status, cell_grid_type, make_neighbor_kernels
+from ..neighbors import KEEP_AT_LAUNCH, Status, cell_grid_type, make_neighbor_kernels
 from ..step import reaction_type
 
 log = logging.getLogger("wdem")
@@ -76,11 +76,9 @@ class ListsMixin:
         if not self._fast_lists:
             self._margin = wp.zeros(1, dtype=F, device=self.device)
             self._fnear = wp.zeros(1, dtype=wp.int32, device=self.device)
-            self._fast_ids = wp.zeros(1, dtype=wp.int32, device=self.device)
             self._fgrid = None
             return
         self._margin = wp.zeros(self.n, dtype=F, device=self.device)
-        self._fast_ids = wp.zeros(self.n, dtype=wp.int32, device=self.device)  # the fast spheres (classify)
         self._fcell = 2.0 * self._r_max + self._list_skin + self.fast_skin
         self._fgrid_dims = self._choose_grid_dims(extent, self._fcell)
         v_fast = 0.5 * self.skin / (self.FAST_STEPS * self.dt)
@@ -96,22 +94,10 @@ class ListsMixin:
         self._graph = None
 
     def _list_extra(self) -> list:
-        """The count's and the fill's trailing arguments before ``part`` and ``base``: bond rows, then the
-        fast lists' margins, grid, extra margin and fast spheres."""
+        """The count's and the fill's trailing arguments before ``base``: bond rows, then the fast
+        lists' margins, grid and extra margin."""
         fgrid = self._fgrid if self._fast_lists else self._grid  # (a placeholder without fast lists)
-        return self._nk_extra + [self._margin, fgrid, self._fnear, self.types.F(self.fast_skin), self._fast_ids]
-
-    #: fast lists: build the fast spheres' rows in a launch of their own (None: on CUDA, where a fast
-    #: sphere's 125-bucket scan would hold up the 31 others of its warp; a CPU thread has no warp). The
-    #: rows are the same either way; one thread per team only
-    FAST_APART = None
-
-    def _list_parts(self) -> tuple:
-        """The launches of the count and the fill (``part`` arguments, :mod:`wdem.neighbors`): with fast
-        lists apart (:attr:`FAST_APART`) the slow spheres, then the fast ones; otherwise one launch over
-        every sphere."""
-        apart = self.device.is_cuda if self.FAST_APART is None else bool(self.FAST_APART)
-        return (PART_SLOW, PART_FAST) if self._fast_lists and apart and self.threads == 1 else (PART_ALL,)
+        return self._nk_extra + [self._margin, fgrid, self._fnear, self.types.F(self.fast_skin)]
 
     # CUDA: list builds per 1000 steps from which the count keeps its candidates for the fill
     # (KEEP_CUDA of them per sphere, 4 B each) instead of the fill scanning the 27 cells again. On
@@ -346,8 +332,7 @@ class ListsMixin:
             horizon = self.FAST_STEPS * self.dt  # [time]; v_fast = half skin / horizon
             v_fast = 0.5 * self.skin / horizon
             serial(nk.classify, n, [src, self.props, F(v_fast * v_fast), F(horizon), F(0.5 * self.skin),
-                                    F(self.fast_skin), self._margin, self.status, self.deg, max_deg,
-                                    self._fast_ids])
+                                    F(self.fast_skin), self._margin, self.status, self.deg, max_deg])
         ops.append(("serial", self._bin))
         if self._history and backup:
             # the entries with contact history, compacted (wdem.neighbors: history backup)
@@ -357,10 +342,8 @@ class ListsMixin:
             serial(nk.finalize_backup, 1, [self.status, self.backup_capacity])
         r_max, skin = F(self._r_max), F(self._list_skin)
         extra = self._list_extra()
-        for part in self._list_parts():
-            ops.append(("spheres", nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt,
-                                                    self.plane_p, self.plane_n, self.status, self._kept, self._keep]
-                        + extra + [part]))
+        ops.append(("spheres", nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
+                                                self.plane_n, self.status, self._kept, self._keep] + extra))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
         serial(nk.assign_rows, n, [self.cnt, self.status, self.off])
         serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap,
@@ -370,9 +353,8 @@ class ListsMixin:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
-        for part in self._list_parts():
-            ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept,
-                                                          self._keep] + extra + [part]))
+        ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept, self._keep]
+                    + extra))
         if self.half_list:
             ops.append(("serial", self.deg.zero_))
             serial(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg])
