@@ -106,9 +106,12 @@ class ListsMixin:
     # hundred steps) does not pay for (benchmarks/RESULTS.md)
     KEEP_BUILDS = 20
     KEEP_CUDA = 16
-    # with fast lists (their rows are longer: on an H100 a fill of the 1M hopper with 16 kept took
-    # 3.7 ms, the fast rows scanned again, with FAST_STEPS = 100; benchmarks/RESULTS.md)
+    # with fast lists (their rows are longer), and from 5 builds per 1000 steps: fast lists build
+    # less often, and the fill that scans again costs more than the count (on an H100, at FAST_STEPS
+    # = 100 the 1M hopper built every 85 steps, under KEEP_BUILDS, and its fill took 3.7 ms against
+    # 0.5 ms with kept candidates; benchmarks/RESULTS.md)
     KEEP_CUDA_FAST = 32
+    KEEP_BUILDS_FAST = 5
 
     def _make_list_kernels(self, keep: int, at_launch: bool = False) -> None:
         """The list-build kernels keeping up to ``keep`` candidates per sphere from the count for the
@@ -129,7 +132,7 @@ class ListsMixin:
 
     def _watch_build_rate(self, builds: int) -> None:
         """After a look at the status words: on CUDA, once the lists are rebuilt at least
-        :attr:`KEEP_BUILDS` times per 1000 steps (a flowing scene), keep the count's candidates for
+        :attr:`KEEP_BUILDS` (fast lists: :attr:`KEEP_BUILDS_FAST`) times per 1000 steps (a flowing scene), keep the count's candidates for
         the fill from now on (same rows, bit for bit; the kernels take the number at launch, so
         nothing compiles; the step graph is captured again)."""
         if self._keep or not self._keep_later:
@@ -141,7 +144,8 @@ class ListsMixin:
         if self._steps - steps0 < 1000:
             return  # (a window of at least 1000 steps)
         self._build_mark = (self._steps, builds)
-        if (builds - builds0) * 1000 >= self.KEEP_BUILDS * (self._steps - steps0):
+        rate = self.KEEP_BUILDS_FAST if self._fast_lists else self.KEEP_BUILDS
+        if (builds - builds0) * 1000 >= rate * (self._steps - steps0):
             keep = self.KEEP_CUDA_FAST if self._fast_lists else self.KEEP_CUDA
             log.info("wdem: %d list builds in %d steps: the count keeps %d candidates per sphere for the fill",
                      builds - builds0, self._steps - steps0, keep)
