@@ -52,6 +52,22 @@ other spheres find the fast ones beyond their 27 buckets in a second grid (``fgr
 + skin + e``) that holds the fast spheres only. With no fast sphere at a build the rows are those
 of the plain rule, bit for bit.
 
+Partial builds (``partial=True``, ``Scene.build(partial_builds=True)``, full lists only): a build
+rebuilds the rows of the spheres that moved and of the spheres near them, and copies the others. Each
+sphere keeps the reference position ``xref[i]`` of the build that last moved it; a build takes a sphere
+as moved when it is ``PARTIAL_SHARE`` of its margin ``m_i`` (the half skin plus ``e_i``) or more from its
+reference, gives it its position now as the new reference (and, with fast lists, a new margin), and
+marks the spheres of its old row as near it. The moved spheres' rows are counted first, marking their new
+candidates as near too; then the rows of the near spheres are counted again, and every other row is
+copied with its history from the previous lists (a copy of them taken first). The rule is the one above
+with per-sphere references, ``|X_i - X_j| < r_i + r_j + skin + e_i + e_j``, and the step still flags a
+build once a sphere is ``m_i`` from ``X_i``: a pair left out closes at most ``m_i + m_j`` before the next
+build, as with full builds. A copied row's pairs are those the rule gives: neither sphere of such a pair
+has a new reference (a pair with a moved sphere lies in both rows, before or after, so its other sphere
+is near and rebuilt). In a hopper most of the bed is at rest while the flow near the orifice rebuilds
+the lists: only the flowing part's rows are rebuilt. ``Status.FULL_BUILD`` (at the start, after a
+re-sort, an overflow or a restore) takes every sphere as moved.
+
 Bonded scenes (``bonded=True``): a pair joined by an intact bond (:mod:`wdem.bonds`) is not a
 contact candidate: the count and fill kernels scan sphere i's short bond row (:class:`BondRows`,
 sorted by partner) for j. When a bond breaks the bond kernel sets REBUILD, and the pair returns to
@@ -78,7 +94,7 @@ import warp as wp
 
 from .particles import ParticleTypes, particle_functions, make_struct
 
-__all__ = ["BondRows", "KEEP_AT_LAUNCH", "LIVE_MARK", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
+__all__ = ["BondRows", "KEEP_AT_LAUNCH", "LIVE_MARK", "PART_ALL", "PART_MOVED", "PART_NEAR", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
 
 
 class Status:
@@ -97,10 +113,15 @@ class Status:
     WALL_NEED = 10  # static-wall candidate triangles cached at the last rebuild (wdem.coupling.walls)
     FAST_COUNT = 11  # spheres given the wider list margin at the last build (fast lists, see the module notes)
     FAST_BIN_NEED = 12  # the fast grid's fullest bucket when it exceeded the bucket capacity
+    FULL_BUILD = 13  # 1: the next build rebuilds every row (partial builds, see the module notes); 0 once one fitted
     SIZE = 16
 
 
 KEEP_AT_LAUNCH = -1  # make_neighbor_kernels: the count's kept candidates per sphere given at launch
+# the ``part`` argument of the count (partial builds): every sphere, the moved spheres, the others near them
+PART_ALL = 0
+PART_MOVED = 1
+PART_NEAR = 2
 SHARE_SATURATED = 127  # per-entry rolling shares (the share byte's low 7 bits) at or above this are read from the degrees
 LIVE_MARK = 128  # the share byte's top bit: the entry's contact history may be non-zero (wdem.step)
 
@@ -211,7 +232,7 @@ def make_cell_functions(F):
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
                           bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
-                          fast: bool = False):
+                          fast: bool = False, partial: bool = False):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -228,7 +249,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ``ListsMixin.KEEP_BUILDS``; one compiled kernel serves both, so switching compiles nothing).
     With a fixed ``keep`` the ``keep_n`` argument is unused. ``fast``: fast lists (the module notes;
     the ``margin``, ``fgrid`` and ``e_fast`` arguments of the count and the fill, the ``classify``
-    and ``bin_fast`` kernels); otherwise those arguments are unused placeholders."""
+    and ``bin_fast`` kernels); otherwise those arguments are unused placeholders. ``partial``: partial
+    builds (the module notes; the ``moved``, ``near`` and ``part`` arguments of the count and the fill,
+    the ``refresh`` kernel; full lists only); otherwise placeholders and PART_ALL."""
     F = types.F
     V = types.V
     State = types.State
@@ -244,6 +267,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     at_launch = keep == KEEP_AT_LAUNCH
     if keep < 0 and not at_launch:
         raise ValueError(f"make_neighbor_kernels: keep must be >= 0 or KEEP_AT_LAUNCH, got {keep}")
+    if partial and half:
+        raise ValueError("make_neighbor_kernels: partial builds need full lists (half=False)")
 
     @wp.func
     def kept_slots(keep_n: int):
@@ -326,10 +351,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     def scan_block(i: int, free_i: bool, ri: F, xi: V, g: Grid, h: wp.vec3i, span: int, grid: Grid, hc: wp.vec3i,
                    dedupe: bool, props: wp.array(dtype=Props), xref: wp.array(dtype=V), r_max: F, skin: F,
                    rows: BondRows, e_i: F, margin: wp.array(dtype=F), e_max: F, out: wp.array(dtype=wp.int32),
-                   o: int, cap: int, c: int):
+                   o: int, cap: int, c: int, near: wp.array(dtype=wp.int32), mark: bool):
         """Fast lists: the candidates in the span^3 buckets of grid ``g`` around its bucket ``h``
         (``dedupe``: only spheres outside the pair grid's 27 buckets around ``hc``, which the row's
-        first scan has seen), appended after the ``c`` found so far; returns the new count."""
+        first scan has seen), appended after the ``c`` found so far; returns the new count. ``mark``: each
+        candidate's ``near`` flag set (partial builds)."""
         lo = span / 2
         for qz in range(span):
             bz = wrap(h[2] + qz - lo, g.dims[2])
@@ -348,18 +374,22 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                                 if c < cap:
                                     out[o + c] = j
                                 c += 1
+                                if wp.static(partial):
+                                    if mark:
+                                        near[j] = 1
         return c
 
     @wp.func
     def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
                  o: int, cap: int, margin: wp.array(dtype=F), fgrid: Grid, fnear: wp.array(dtype=wp.int32), e_fast: F,
-                 n_fast: int):
+                 n_fast: int, near: wp.array(dtype=wp.int32), mark: bool):
         """Sphere i's sphere candidates in the 27 buckets around xi (in the order of
         bucket(grid, xi, q), q = qx + 3 qy + 9 qz): the first ``cap`` of them written to
         ``out[o:]``; returns how many there are. Fast lists: a fast sphere scans the 125 buckets
         within two cells instead, the others then the fast grid's 27 buckets for fast spheres
-        outside their own 27 (see the module notes)."""
+        outside their own 27 (see the module notes). ``mark``: each candidate's ``near`` flag set (partial
+        builds: the spheres near a moved one)."""
         c = int(0)
         hc = home(grid, xi)
         e_i = zero
@@ -385,18 +415,21 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                                 if c < cap:
                                     out[o + c] = j
                                 c += 1
+                                if wp.static(partial):
+                                    if mark:
+                                        near[j] = 1
         if wp.static(fast):
             if span == 5:
                 # a fast sphere: every bucket within two cells (the grid has at least 5 per axis)
                 c = scan_block(i, free_i, ri, xi, grid, hc, 5, grid, hc, False, props, xref, r_max, skin, rows,
-                               e_i, margin, e_max, out, o, cap, c)
+                               e_i, margin, e_max, out, o, cap, c, near, mark)
             elif n_fast > 0:
                 # the fast spheres beyond the 27 buckets just scanned, from the fast grid, where its 27 buckets
                 # around this sphere's hold any (fnear, marked by mark_fast_near)
                 fc = home(fgrid, xi)
                 if fnear[fc[0] + fgrid.dims[0] * (fc[1] + fgrid.dims[1] * fc[2])] != 0:
                     c = scan_block(i, free_i, ri, xi, fgrid, fc, 3, grid, hc, True, props, xref, r_max, skin, rows,
-                                   e_i, margin, e_max, out, o, cap, c)
+                                   e_i, margin, e_max, out, o, cap, c, near, mark)
         return c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -404,26 +437,56 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         i = wp.tid()
         xref[i] = state[i].x
 
-    @wp.kernel(module="unique", enable_backward=False)
-    def classify(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_fast_sq: F, horizon: F,
-                 half_skin: F, e_fast: F, margin: wp.array(dtype=F), status: wp.array(dtype=wp.int32),
-                 deg: wp.array(dtype=wp.int32), max_deg: int):
-        # fast lists: a free sphere faster than v_fast = half_skin / horizon at the build, with at most
-        # max_deg sphere candidates at the last build (a sparse one: its longer row costs little), gets
-        # the margin it needs to travel ``horizon`` [time] at that speed, |v| horizon - half_skin, at
-        # most e_fast (FAST_COUNT zeroed before); the others none
-        i = wp.tid()
+    @wp.func
+    def fast_margin(v: V, p: Props, deg_i: int, max_deg: int, v_fast_sq: F, horizon: F, half_skin: F, e_fast: F):
+        """Fast lists: a free sphere faster than v_fast = half_skin / horizon at the build, with at most
+        max_deg sphere candidates at the last build (a sparse one: its longer row costs little), gets the
+        margin it needs to travel ``horizon`` [time] at that speed, |v| horizon - half_skin, at most
+        e_fast; the others none."""
         e = zero
-        if pfn.moves(props[i]) and deg[i] <= max_deg:
-            v = state[i].v
+        if pfn.moves(p) and deg_i <= max_deg:
             v2 = wp.dot(v, v)
             if v2 > v_fast_sq:
-                e = wp.min(e_fast, wp.sqrt(v2) * horizon - half_skin)
-                if e > zero:
-                    wp.atomic_add(status, Status.FAST_COUNT, 1)
-                else:
-                    e = zero
-        margin[i] = e
+                e = wp.max(wp.min(e_fast, wp.sqrt(v2) * horizon - half_skin), zero)
+        return e
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def classify(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_fast_sq: F, horizon: F,
+                 half_skin: F, e_fast: F, margin: wp.array(dtype=F), deg: wp.array(dtype=wp.int32), max_deg: int):
+        # fast lists: each sphere's extra margin from its speed now (fast_margin)
+        i = wp.tid()
+        margin[i] = fast_margin(state[i].v, props[i], deg[i], max_deg, v_fast_sq, horizon, half_skin, e_fast)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def refresh(state: wp.array(dtype=State), props: wp.array(dtype=Props), xref: wp.array(dtype=V),
+                share: F, half_skin: F, off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32),
+                nbr: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), moved: wp.array(dtype=wp.int32),
+                near: wp.array(dtype=wp.int32), margin: wp.array(dtype=F), v_fast_sq: F, horizon: F, e_fast: F,
+                deg: wp.array(dtype=wp.int32), max_deg: int):
+        # partial builds (the module notes; near zeroed before): a sphere at least ``share`` of its margin
+        # from its reference (every sphere at a full build) is moved: its position becomes its reference
+        # (fast lists: its margin is renewed), and the spheres of its row (the lists before this build)
+        # are near it
+        i = wp.tid()
+        x = state[i].x
+        d = x - xref[i]
+        e = zero
+        if wp.static(fast):
+            e = margin[i]
+        reach = share * (half_skin + e)
+        if status[Status.FULL_BUILD] != 0 or wp.dot(d, d) >= reach * reach:
+            moved[i] = 1
+            xref[i] = x
+            if wp.static(fast):
+                margin[i] = fast_margin(state[i].v, props[i], deg[i], max_deg, v_fast_sq, horizon, half_skin, e_fast)
+            n = xref.shape[0]
+            start = off[i]
+            for k in range(start, start + cnt[i]):
+                j = nbr[k]
+                if j < n:
+                    near[j] = 1
+        else:
+            moved[i] = 0
 
     @wp.kernel(module="unique", enable_backward=False)
     def mark_fast_near(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid, fnear: wp.array(dtype=wp.int32)):
@@ -441,9 +504,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     @wp.kernel(module="unique", enable_backward=False)
     def bin_fast(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid, status: wp.array(dtype=wp.int32)):
-        # fast lists: the fast spheres into the fast grid (its counts zeroed before)
+        # fast lists: the fast spheres into the fast grid, counted in FAST_COUNT (both zeroed before)
         i = wp.tid()
         if margin[i] > zero:
+            wp.atomic_add(status, Status.FAST_COUNT, 1)
             b = bucket(g, xref[i], 13)
             k = wp.atomic_add(g.counts, b, 1)
             if k < g.cap:
@@ -469,10 +533,25 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         fgrid: Grid,
         fnear: wp.array(dtype=wp.int32),
         e_fast: F,
+        moved: wp.array(dtype=wp.int32),
+        near: wp.array(dtype=wp.int32),
+        part: int,
         base: int,
     ):
-        # (margin, fgrid, fnear, e_fast: fast lists, see the module notes; placeholders otherwise)
+        # (margin, fgrid, fnear, e_fast: fast lists; moved, near, part: partial builds, see the module notes;
+        # placeholders and PART_ALL otherwise)
         i = wp.tid() + base  # (base: the first sphere of a range, CPU threads)
+        mark = False
+        if wp.static(partial):
+            # PART_MOVED: the moved spheres' rows, their candidates marked near; PART_NEAR: the other
+            # spheres near one (a copied row keeps its count)
+            if part == PART_MOVED:
+                if moved[i] == 0:
+                    return
+                mark = True
+            elif part == PART_NEAR:
+                if moved[i] != 0 or near[i] == 0:
+                    return
         if status[Status.OVERFLOW] != 0:
             return  # the history backup overflowed: keep the current lists
         pi = props[i]
@@ -491,7 +570,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             # the sphere candidates, the first ``keep`` of them kept for the fill
             kk = kept_slots(keep_n)
             c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk, margin,
-                          fgrid, fnear, e_fast, n_fast)
+                          fgrid, fnear, e_fast, n_fast, near, mark)
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -521,6 +600,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             # a build that fitted (one that overflowed is redone after the host grows the buffer: the count
             # does not depend on when the lists grew, e.g. ahead of an overflow at a host look)
             status[Status.BUILDS] = status[Status.BUILDS] + 1
+            status[Status.FULL_BUILD] = 0
         # built (or, on overflow, no further rebuild until the host has grown the buffers)
         status[Status.REBUILD] = 0
 
@@ -550,10 +630,13 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         fgrid: Grid,
         fnear: wp.array(dtype=wp.int32),
         e_fast: F,
+        moved: wp.array(dtype=wp.int32),
+        near: wp.array(dtype=wp.int32),
+        part: int,
         base: int,
     ):
-        # without history the four old_* arrays and hist are unused placeholders; full lists write
-        # deg (the row's sphere entries), half lists leave it to the degree kernel
+        # without history (and partial builds) the four old_* arrays and hist are unused placeholders; full
+        # lists write deg (the row's sphere entries), half lists leave it to the degree kernel
         i = wp.tid() + base
         if status[Status.OVERFLOW] != 0:
             return
@@ -563,6 +646,23 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             deg[i] = 0
             return
         start = off[i]
+        if wp.static(partial):
+            if moved[i] == 0 and near[i] == 0:
+                # a copied row: its entries (sorted) and their history from the previous lists (old_*: a
+                # copy of them, not the compact backup)
+                o = old_off[i]
+                m = old_cnt[i]
+                n_all = xref.shape[0]
+                ds = int(0)
+                for a in range(m):
+                    j = old_nbr[o + a]
+                    nbr[start + a] = j
+                    if j < n_all:
+                        ds += 1
+                    if wp.static(history):
+                        hist[start + a] = old_hist[o + a]
+                deg[i] = ds
+                return
         xi = xref[i]
         k = start
         scan = True
@@ -586,7 +686,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         if scan:
             # the row has room for exactly the candidates the count found
             k += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i], margin, fgrid,
-                          fnear, e_fast, n_fast)
+                          fnear, e_fast, n_fast, near, False)
         if wp.static(not half):
             deg[i] = k - start
         n = xref.shape[0]
@@ -751,6 +851,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.pair_shares = pair_shares
     ks.gather_positions = gather_positions
     ks.classify = classify
+    ks.refresh = refresh
     ks.bin_fast = bin_fast
     ks.mark_fast_near = mark_fast_near
     ks.bin_points = cells.bin_points

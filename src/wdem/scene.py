@@ -529,6 +529,7 @@ class Scene:
         threads: int | None = None,
         sort_every: int = 0,
         fast_skin: float | bool | None = None,
+        partial_builds: bool | None = None,
     ):
         """Compile the scene into a :class:`~wdem.simulation.Simulation` on ``device``.
 
@@ -595,6 +596,16 @@ class Scene:
                 mode); it changes only how often they are rebuilt and how long the fast spheres'
                 rows are (in dense fast flows, such as a turning drum, longer rows cost more than
                 the builds saved). Not with ``safe=False``, sources or an active region.
+            partial_builds: partial list builds (:mod:`wdem.neighbors`): a build rebuilds only the
+                rows of the spheres that moved since they were last listed (a quarter of their
+                margin or more, ``Simulation.PARTIAL_SHARE``) and of the spheres near them, and
+                copies the other rows with their contact history. In a discharging hopper or a
+                heap fed from above, most of the bed is at rest while the flow rebuilds the lists.
+                The lists hold the same pairs rule as full builds, each sphere from its own
+                reference position, so no contact is missed. None or False (default): every build
+                rebuilds every row. Needs full lists (``half_list=False``, the default on CUDA) and
+                ``safe=True``; not with sources, an active region or bonds. Combines with
+                ``fast_skin``.
         """
         from .simulation import Simulation
 
@@ -605,6 +616,8 @@ class Scene:
         if fast_skin is not None and not isinstance(fast_skin, (bool, np.bool_)) and not (
                 isinstance(fast_skin, (int, float, np.integer, np.floating))):
             raise TypeError(f"build: fast_skin must be a length, True, False or None, got {fast_skin!r}")
+        if partial_builds is not None and not isinstance(partial_builds, (bool, np.bool_)):
+            raise TypeError(f"build: partial_builds must be True, False or None, got {partial_builds!r}")
         return Simulation(
             self,
             device=device,
@@ -624,4 +637,5 @@ class Scene:
             threads=threads,
             sort_every=sort_every,
             fast_skin=fast_skin,
+            partial_builds=None if partial_builds is None else bool(partial_builds),
         )

@@ -15,7 +15,7 @@ import warp as wp
 from ..feature import StepContext
 from ..interactions.mechanics import folds, storage_type
 from ..interactions.tables import ContactTable
-from ..neighbors import BondRows, Status
+from ..neighbors import PART_ALL, BondRows, Status
 from ..particles import pack_particles, particle_types
 from .frames import FramesMixin
 from .lists import ListsMixin
@@ -52,7 +52,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
     def __init__(self, scene, device="cpu", dt=None, bsort=None, precision="float32", skin=None, safe=True,
                  dt_safety=0.2, use_graph=None, half_list=None, record_wall_forces=False, capacity=None,
                  orientations=False, fast_math=None, checks="warn", threads=None, sort_every=0,
-                 fast_skin=None) -> None:
+                 fast_skin=None, partial_builds=None) -> None:
         wp.init()
         check_sort_every(sort_every)
         self.device = _get_device(device)
@@ -62,7 +62,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                                   dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
                                   record_wall_forces=record_wall_forces, capacity=capacity,
                                   orientations=orientations, fast_math=fast_math, checks=checks, threads=threads,
-                                  sort_every=sort_every, fast_skin=fast_skin)
+                                  sort_every=sort_every, fast_skin=fast_skin, partial_builds=partial_builds)
         n_spheres = scene.num_spheres
         # half lists pay off on the CPU from about a thousand spheres (one launch more per step)
         self.half_list = (self.device.is_cpu and n_spheres >= 1000) if half_list is None else bool(half_list)
@@ -145,6 +145,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
         # fast lists (wdem.neighbors): the extra list margin of spheres found fast at a build [length]
         self.fast_skin = self._fast_skin_option(fast_skin)
         self._fast_lists = self.fast_skin > 0.0
+        # partial builds (wdem.neighbors): only the rows of moved spheres and of the spheres near them
+        self._partial = self._partial_option(partial_builds)
 
         # ---- device data
         F = self.types.F
@@ -161,6 +163,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             st = np.zeros(Status.SIZE, dtype=np.int32)
             st[Status.NAN_INDEX] = n
             st[Status.REBUILD] = 1
+            st[Status.FULL_BUILD] = 1  # (partial builds: the first build lists every sphere)
             self.status.assign(st)
             self._rebuild_flag = self.status[Status.REBUILD:Status.REBUILD + 1]
             self.xref = wp.zeros(n, dtype=V)
@@ -204,6 +207,9 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self._build_mark = (0, 0)  # (steps, list builds) at the last look at the build rate
             self._keep_later = self.device.is_cuda and not self._keep  # keep once builds come often
             # bonds (wdem.bonds): device rows first, the pair-list kernels skip intact bonded pairs
+            if self._partial and bond_plan is not None:
+                raise ValueError("partial_builds is not available with bonds (a broken bond's pair must join "
+                                 "rows that a partial build may copy); leave partial_builds=None")
             self.bonds = None
             if bond_plan is not None:
                 from ..bonds.system import BondSystem
@@ -247,6 +253,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self._cell = 2.0 * self._r_max + self._list_skin * (1.5 if self.pooled else 1.0)
             self._allocate_cells(8)
             self._allocate_fast(extent)  # fast lists' margins and grid (placeholders without them)
+            self._allocate_partial()  # partial builds' flags (placeholders without them)
             if self.pooled:
                 # free slots wait beyond the domain, one grid cell each (wdem.emitters.kernels.park)
                 from ..emitters.pool import park_positions
@@ -268,7 +275,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                 self._allocate_cells(int(need * 1.5) + 1)
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
                                                 self.cnt, self.plane_p, self.plane_n, self.status, self._kept,
-                                                self._keep] + self._list_extra() + [0])
+                                                self._keep] + self._list_extra() + [PART_ALL, 0])
             needed = int(self.cnt.numpy().sum())
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)

@@ -149,10 +149,14 @@ class FramesMixin:
                   self._f_acc, self._t_acc, self._grid.bins, self._grid.counts, self._kept]
         if self._history:
             arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]
+        elif self._partial:
+            arrays += [self.old_nbr, self.old_off, self.old_cnt]
         if self._f_ext is not None:
             arrays.append(self._f_ext)
         if self._fast_lists:
             arrays += [self._margin, self._fgrid.bins, self._fgrid.counts, self._fnear]
+        if self._partial:
+            arrays += [self._moved, self._near]
         extra = sum(f.device_bytes() for f in self.features)
         return int(sum(a.capacity for a in arrays)) + int(extra)
 

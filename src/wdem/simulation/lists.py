@@ -11,7 +11,7 @@ import math
 import numpy as np
 import warp as wp
 
-from ..neighbors import KEEP_AT_LAUNCH, Status, cell_grid_type, make_neighbor_kernels
+from ..neighbors import KEEP_AT_LAUNCH, PART_ALL, PART_MOVED, PART_NEAR, Status, cell_grid_type, make_neighbor_kernels
 from ..step import reaction_type
 
 log = logging.getLogger("wdem")
@@ -94,10 +94,40 @@ class ListsMixin:
         self._graph = None
 
     def _list_extra(self) -> list:
-        """The count's and the fill's trailing arguments before ``base``: bond rows, then the fast
-        lists' margins, grid and extra margin."""
+        """The count's and the fill's trailing arguments before ``part`` and ``base``: bond rows, the fast
+        lists' margins, grid and extra margin, then the partial builds' moved and near flags."""
         fgrid = self._fgrid if self._fast_lists else self._grid  # (a placeholder without fast lists)
-        return self._nk_extra + [self._margin, fgrid, self._fnear, self.types.F(self.fast_skin)]
+        return self._nk_extra + [self._margin, fgrid, self._fnear, self.types.F(self.fast_skin), self._moved,
+                                 self._near]
+
+    #: partial builds (Scene.build(partial_builds=True), wdem.neighbors): a build rebuilds the row of a
+    #: sphere that has moved at least this share of its margin (half the skin, plus its fast margin) since
+    #: its reference position, and of the spheres near it; the other rows are copied. Smaller: more rows
+    #: rebuilt at each build, builds as rare as full ones; larger: fewer rows, builds sooner
+    PARTIAL_SHARE = 0.25
+
+    def _partial_option(self, partial_builds) -> bool:
+        """Whether this simulation builds its lists partially (``Scene.build(partial_builds=...)``)."""
+        if partial_builds is None or partial_builds is False:
+            return False
+        if partial_builds is not True:
+            raise TypeError(f"partial_builds must be True, False or None, got {partial_builds!r}")
+        if self.half_list:
+            raise ValueError("partial_builds needs full lists (half_list=False; the default on CUDA): a half "
+                             "list's pair lies in one row only, which a copied row could not follow")
+        if not self.safe:
+            raise ValueError("partial_builds needs safe=True (each sphere's distance from its reference decides "
+                             "the builds)")
+        if self.pooled:
+            raise ValueError("partial_builds is not available with sources or an active region; leave "
+                             "partial_builds=None")
+        return True
+
+    def _allocate_partial(self) -> None:
+        """Partial builds' per-sphere flags (moved, near); one-element placeholders without them."""
+        size = self.n if self._partial else 1
+        self._moved = wp.zeros(size, dtype=wp.int32, device=self.device)
+        self._near = wp.zeros(size, dtype=wp.int32, device=self.device)
 
     # CUDA: list builds per 1000 steps from which the count keeps its candidates for the fill
     # (KEEP_CUDA of them per sphere, 4 B each) instead of the fill scanning the 27 cells again. On
@@ -120,7 +150,8 @@ class ListsMixin:
         change it without compiling anything."""
         self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H,
                                          bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
-                                         keep=KEEP_AT_LAUNCH if at_launch else int(keep), fast=self._fast_lists)
+                                         keep=KEEP_AT_LAUNCH if at_launch else int(keep), fast=self._fast_lists,
+                                         partial=self._partial)
         self._keep_candidates(keep)
 
     def _keep_candidates(self, keep: int) -> None:
@@ -158,14 +189,16 @@ class ListsMixin:
         with wp.ScopedDevice(self.device):
             self.nbr = wp.zeros(self.capacity, dtype=wp.int32)
             self.share = wp.zeros(self.capacity, dtype=wp.uint8)  # rolling shares per entry (wdem.neighbors)
-            if self._history:
+            self.hist = wp.zeros(self.capacity, dtype=self._H) if self._history else self._dummy_v
+            if self._history or self._partial:
                 prev_nbr, prev_hist = getattr(self, "old_nbr", None), getattr(self, "old_hist", None)
-                self.hist = wp.zeros(self.capacity, dtype=self._H)
                 if keep and prev_nbr is not None:
                     # the backup taken at the start of the failed rebuild holds the last valid list's
-                    # springs (its entries without history are rebuilt by the rebuild that follows)
+                    # springs (its entries without history are rebuilt by the rebuild that follows;
+                    # partial builds: a copy of the whole lists)
                     wp.copy(self.nbr, prev_nbr, count=prev_nbr.shape[0])
-                    wp.copy(self.hist, prev_hist, count=prev_hist.shape[0])
+                    if self._history:
+                        wp.copy(self.hist, prev_hist, count=prev_hist.shape[0])
                     wp.copy(self.off, self.old_off)
                     wp.copy(self.cnt, self.old_cnt)
                 else:
@@ -174,8 +207,6 @@ class ListsMixin:
                     self.cnt.zero_()  # a fresh list: no rows (and no springs) until the next build
                 self._allocate_backup(max(getattr(self, "backup_capacity", 0),
                                           int(math.ceil(self.BACKUP_FRACTION * self.capacity))))
-            else:
-                self.hist = self._dummy_v
             if self.threads > 1:
                 # the split half list (wdem.step): transposed index and reactions, per entry
                 self._tpos = wp.zeros(self.capacity, dtype=wp.int32)
@@ -213,17 +244,18 @@ class ListsMixin:
             if self.threads > 1:
                 self._rbuf = wp.zeros(grown, dtype=reaction_type(self.types))  # (scratch, written every step)
         self.capacity = grown
-        if self._history:
+        if self._history or self._partial:
             # the history backup at its share of the rows (its contents are dead between builds)
             self._allocate_backup(max(self.backup_capacity, int(math.ceil(self.BACKUP_FRACTION * grown))))
         self._graph = None  # a captured step graph holds the old arrays
 
     def _allocate_backup(self, capacity: int) -> None:
-        """(Re)allocate the compact history backup (:mod:`wdem.neighbors`) with ``capacity`` entries."""
-        self.backup_capacity = int(min(max(capacity, 64), self.capacity))
+        """(Re)allocate the compact history backup (:mod:`wdem.neighbors`) with ``capacity`` entries
+        (partial builds: the lists' capacity, a copy of the whole lists)."""
+        self.backup_capacity = self.capacity if self._partial else int(min(max(capacity, 64), self.capacity))
         with wp.ScopedDevice(self.device):
             self.old_nbr = wp.zeros(self.backup_capacity, dtype=wp.int32)
-            self.old_hist = wp.zeros(self.backup_capacity, dtype=self._H)
+            self.old_hist = wp.zeros(self.backup_capacity, dtype=self._H) if self._history else self._dummy_v
         self._graph = None
         log.debug("wdem: history backup capacity %d", self.backup_capacity)
 
@@ -250,6 +282,7 @@ class ListsMixin:
         self._grid.counts.zero_()
         wp.launch(self._nk.bin_points, self.n, [self.xref, self._grid, self.status], device=self.device)
         if self._fast_lists:
+            wp.launch(self._nk.reset_word, 1, [self.status, Status.FAST_COUNT], device=self.device)
             self._fgrid.counts.zero_()
             wp.launch(self._nk.bin_fast, self.n, [self.xref, self._margin, self._fgrid, self.status],
                       device=self.device)
@@ -328,17 +361,28 @@ class ListsMixin:
         for feat in self.features:
             # freed slots are recycled, the active region retires (wdem.emitters)
             ops.append(("serial", functools.partial(feat.before_rebuild, src)))
-        serial(nk.gather_positions, n, [src, self.xref])
-        if self._fast_lists:
-            # each sphere's margin from its speed now (wdem.neighbors: fast lists)
-            serial(nk.reset_word, 1, [self.status, Status.FAST_COUNT])
-            max_deg = (1 << 30) if self.FAST_DEGREE is None else int(self.FAST_DEGREE)
-            horizon = self.FAST_STEPS * self.dt  # [time]; v_fast = half skin / horizon
-            v_fast = 0.5 * self.skin / horizon
-            serial(nk.classify, n, [src, self.props, F(v_fast * v_fast), F(horizon), F(0.5 * self.skin),
-                                    F(self.fast_skin), self._margin, self.status, self.deg, max_deg])
+        max_deg = (1 << 30) if self.FAST_DEGREE is None else int(self.FAST_DEGREE)
+        horizon = self.FAST_STEPS * self.dt  # [time] (fast lists: v_fast = half skin / horizon)
+        v_fast = 0.5 * self.skin / horizon
+        if self._partial:
+            # partial builds (wdem.neighbors): the lists as they are (the copied rows' source, and the
+            # backup: a re-sort took its own), then which spheres moved and which are near them
+            if backup:
+                for dst, a in ((self.old_off, self.off), (self.old_cnt, self.cnt), (self.old_nbr, self.nbr)) + (
+                        ((self.old_hist, self.hist),) if self._history else ()):
+                    ops.append(("serial", functools.partial(wp.copy, dst, a)))
+            ops.append(("serial", self._near.zero_))
+            serial(nk.refresh, n, [src, self.props, self.xref, F(self.PARTIAL_SHARE), F(0.5 * self.skin), self.off,
+                                   self.cnt, self.nbr, self.status, self._moved, self._near, self._margin,
+                                   F(v_fast * v_fast), F(horizon), F(self.fast_skin), self.deg, max_deg])
+        else:
+            serial(nk.gather_positions, n, [src, self.xref])
+            if self._fast_lists:
+                # each sphere's margin from its speed now (wdem.neighbors: fast lists)
+                serial(nk.classify, n, [src, self.props, F(v_fast * v_fast), F(horizon), F(0.5 * self.skin),
+                                        F(self.fast_skin), self._margin, self.deg, max_deg])
         ops.append(("serial", self._bin))
-        if self._history and backup:
+        if self._history and backup and not self._partial:
             # the entries with contact history, compacted (wdem.neighbors: history backup)
             serial(nk.reset_word, 1, [self.status, Status.BACKUP_NEED])
             serial(nk.backup_rows, n, [self.off, self.cnt, self.nbr, self.hist, self.status, self.backup_capacity,
@@ -346,19 +390,21 @@ class ListsMixin:
             serial(nk.finalize_backup, 1, [self.status, self.backup_capacity])
         r_max, skin = F(self._r_max), F(self._list_skin)
         extra = self._list_extra()
-        ops.append(("spheres", nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p,
-                                                self.plane_n, self.status, self._kept, self._keep] + extra))
+        for part in (PART_MOVED, PART_NEAR) if self._partial else (PART_ALL,):
+            ops.append(("spheres", nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt,
+                                                    self.plane_p, self.plane_n, self.status, self._kept, self._keep]
+                        + extra + [part]))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
         serial(nk.assign_rows, n, [self.cnt, self.status, self.off])
         serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap,
                                       self._fgrid.cap if self._fast_lists else 0])
         args = [self._grid, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
-        if self._history:
+        if self._history or self._partial:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
         ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept, self._keep]
-                    + extra))
+                    + extra + [PART_ALL]))
         if self.half_list:
             ops.append(("serial", self.deg.zero_))
             serial(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg])
@@ -388,7 +434,7 @@ class ListsMixin:
         ``backup``), empty: for restoring a snapshot (:mod:`wdem.io.snapshot`)."""
         if int(capacity) != self.capacity:
             self._allocate_lists(int(capacity))
-        if backup and self._history and int(backup) != self.backup_capacity:
+        if backup and self._history and not self._partial and int(backup) != self.backup_capacity:
             self._allocate_backup(int(backup))
 
     def pair_list_size(self) -> int:

@@ -426,6 +426,9 @@ class PipelineMixin:
         st[Status.OVERFLOW] = 0
         st[Status.HALT] = 0
         st[Status.REBUILD] = 1
+        # partial builds: the failed build gave its moved spheres new references; the restored lists are
+        # from before it, so the redone build lists every sphere
+        st[Status.FULL_BUILD] = 1
         self.status.assign(st)
         self._graph = None
         return redo

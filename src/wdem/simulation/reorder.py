@@ -340,6 +340,11 @@ class ReorderMixin:
                 feat.reorder(perm, inv)
             if self._history:
                 self._rename_backup(perm, inv)
+            if self._partial:
+                # every row: the slots moved (partial builds, wdem.neighbors)
+                st = self.status.numpy()
+                st[Status.FULL_BUILD] = 1
+                self.status.assign(st)
             self._rebuild(src, team=self._team, backup=False)
         self.sorts += 1
         log.debug("wdem: spheres re-sorted at step %d", self._steps)

@@ -1,0 +1,150 @@
+"""Partial list builds (``Scene.build(partial_builds=True)``, wdem.neighbors): a build rebuilds the rows
+of the spheres that moved since their reference position and of the spheres near them, and copies
+the others with their contact history.
+
+References:
+
+- **Verlet's half-skin argument with per-sphere references** (L. Verlet, Phys. Rev. 159, 98 (1967)):
+  a pair is listed when ``|X_i - X_j| < r_i + r_j + skin + e_i + e_j`` for the spheres' reference
+  positions ``X`` and a sphere flags a build once it is ``skin / 2 + e_i`` from ``X_i``, so a pair left
+  out closes at most ``skin + e_i + e_j``: no contact is missed, and the forces are those of full
+  builds **bit for bit** (extra candidates out of contact add nothing; each row sums its contacts in
+  neighbour order). Checked without rolling resistance, whose limiter is shared by a sphere's
+  candidates and so depends on the lists by design. No tolerance.
+- **The rows are exactly the rule's pairs**: after partial builds, each row holds exactly the spheres
+  within the cutoff of the reference positions, by brute force over all pairs (no tolerance: the
+  same float32 comparisons, up to ties at the cutoff, which the random scene does not have).
+- **Rows are copied**: in the falling scene of ``test_fast_lists`` only the thrown top third and what
+  it hits move, so most builds take at most half the spheres as moved or near (measured: 27-43% at
+  a build after the impacts, 80-93% in the few builds where the pile is struck).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import wdem
+from conftest import requires_cuda
+from test_fast_lists import MAT, R, falling_scene
+from wdem.neighbors import Status
+
+
+def brute_force_rows_match(sim) -> None:
+    """Every row holds exactly the spheres within r_i + r_j + skin + e_i + e_j of the reference positions."""
+    xr = sim.xref.numpy()
+    rad = sim.props.numpy()["radius"]
+    F = np.float32
+    e = sim._margin.numpy() if sim.fast_skin > 0 else np.zeros(sim.n, F)
+    d = xr[:, None, :] - xr[None, :, :]
+    dd = np.einsum("ijk,ijk->ij", d, d, dtype=F)
+    reach = (rad[:, None] + rad[None, :] + F(sim._list_skin)).astype(F)
+    reach = np.where(e[:, None] + e[None, :] > 0, (reach + (e[:, None] + e[None, :])).astype(F), reach)
+    want = dd < reach * reach
+    np.fill_diagonal(want, False)
+    off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
+    for i in range(sim.n):
+        row = nbr[off[i]:off[i] + cnt[i]]
+        assert np.all(np.diff(row) > 0), i  # sorted, each once
+        assert np.array_equal(row[row < sim.n], np.flatnonzero(want[i])), i
+
+
+@pytest.mark.parametrize("fast,mesh", [(None, False), (True, False), (None, True), (True, True)])
+def test_partial_builds_give_the_same_bits(fast, mesh):
+    """5,000 steps (the thrown spheres strike the pile after about 3,300): positions, velocities and
+    spins equal those of full builds bit for bit, with as many builds or fewer than 1.1 times as many
+    (a sphere not taken as moved keeps its older reference, so it may flag the next build sooner)."""
+    runs = {}
+    for partial in (None, True):
+        sim = falling_scene(mesh=mesh).build(dt=1e-5, fast_skin=fast, half_list=False, partial_builds=partial,
+                                             checks="off")
+        sim.step(5000)
+        runs[partial] = sim
+    full, part = runs[None], runs[True]
+    assert np.array_equal(full.positions(), part.positions())
+    assert np.array_equal(full.velocities(), part.velocities())
+    assert np.array_equal(full.angular_velocities(), part.angular_velocities())
+    assert part.stats().list_builds <= 1.1 * full.stats().list_builds
+
+
+@pytest.mark.parametrize("fast", [None, True])
+def test_partial_rows_are_exactly_the_rule_pairs(fast):
+    """After the impacts, at builds 40 steps apart: every row is the rule's (brute force), every sphere
+    is within its margin of its reference, and fewer than all rows were rebuilt."""
+    sim = falling_scene(fricr=0.05).build(dt=1e-5, fast_skin=fast, half_list=False, partial_builds=True,
+                                          checks="off")
+    sim.step(3800)
+    rebuilt = []
+    for _ in range(3):
+        sim.step(40)
+        sim.rebuild_lists()
+        brute_force_rows_match(sim)
+        moved, near = sim._moved.numpy(), sim._near.numpy()
+        rebuilt.append(np.mean((moved > 0) | (near > 0)))
+        e = sim._margin.numpy() if fast else 0.0
+        gap = np.linalg.norm(sim.positions() - sim.xref.numpy(), axis=1)  # (no re-sort: scene order = slots)
+        assert np.all(gap <= 0.5 * sim.skin + e)
+    assert min(rebuilt) < 0.5
+    assert int(sim.status.numpy()[Status.FULL_BUILD]) == 0
+
+
+def test_partial_builds_survive_a_snapshot_an_overflow_and_a_resort(tmp_path, monkeypatch):
+    """A snapshot restores the references (bit for bit after it); a list too small grows and the
+    build is redone in full; a re-sort lists every sphere again: each run equals full builds."""
+    from wdem.io import load_snapshot, save_snapshot
+
+    scene = falling_scene()
+    ref = scene.build(dt=1e-5, half_list=False, checks="off")
+    ref.step(4400)
+    a = scene.build(dt=1e-5, half_list=False, partial_builds=True, checks="off")
+    a.step(3700)
+    path = save_snapshot(a, tmp_path / "snap.npz")
+    b = scene.build(dt=1e-5, half_list=False, partial_builds=True, checks="off")
+    load_snapshot(b, path)
+    b.step(700)
+    assert np.array_equal(ref.positions(), b.positions())
+    # the lists grow as the thrown spheres land: on overflow (no growth ahead at the host's looks)
+    monkeypatch.setattr(wdem.Simulation, "GROW_AHEAD", 10.0)
+    c = scene.build(dt=1e-5, half_list=False, partial_builds=True, checks="off")
+    cap0 = c.capacity
+    c.step(4400)
+    assert c.capacity > cap0 and c.stats().steps_redone > 0
+    assert np.array_equal(ref.positions(), c.positions())
+    d = scene.build(dt=1e-5, half_list=False, partial_builds=True, sort_every=500, checks="off")
+    d.step(4400)
+    assert d.sorts > 0
+    assert np.array_equal(ref.positions(), d.positions())
+
+
+def test_partial_builds_are_checked():
+    scene = falling_scene()
+    with pytest.raises(ValueError, match="half_list=False"):
+        scene.build(partial_builds=True, half_list=True)
+    with pytest.raises(ValueError, match="safe=True"):
+        scene.build(partial_builds=True, half_list=False, safe=False, bsort=10)
+    with pytest.raises(TypeError, match="partial_builds"):
+        scene.build(partial_builds="yes", half_list=False)
+    src = falling_scene()
+    src.add_injection((0.05, 0.05, 0.5), (0.04, 0.04), mass_rate=0.1, rmin=R, rmax=R, material=MAT,
+                      velocity=(0.0, 0.0, -1.0), t_end=0.1)
+    with pytest.raises(ValueError, match="sources"):
+        src.build(partial_builds=True, half_list=False)
+    bonded = wdem.Scene(contact=wdem.ContactModel(normk=-2000))
+    ids = bonded.add_spheres(np.array([[0.0, 0.0, R], [2.0 * R, 0.0, R]]), R, material=MAT)
+    bonded.add_bonds(ids, wdem.ParallelBond(1e6, 1e6, 0, 0, 1.0, 0.0, 0.1))
+    with pytest.raises(ValueError, match="bonds"):
+        bonded.build(partial_builds=True, half_list=False)
+    assert scene.build(partial_builds=False, half_list=False, checks="off")._partial is False
+
+
+@requires_cuda
+def test_partial_builds_on_cuda_give_the_same_bits():
+    """On CUDA (CUDA graphs, fast lists, a mesh floor): the same bits as full builds."""
+    runs = {}
+    for partial in (None, True):
+        sim = falling_scene(mesh=True).build(device="cuda:0", dt=1e-5, fast_skin=True, partial_builds=partial,
+                                             checks="off")
+        sim.step(5000)
+        runs[partial] = sim
+    assert np.array_equal(runs[None].positions(), runs[True].positions())
+    assert np.array_equal(runs[None].velocities(), runs[True].velocities())
