@@ -180,9 +180,11 @@ def kernel_props(sim) -> dict:
     return {"registers": p.get("register_count"), "local_bytes": p.get("local_memory_size"), "block_dim": block}
 
 
-def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None, fast_skin=None) -> dict:
+def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None, fast_skin=None,
+              partial: bool = False) -> dict:
     scene = with_scheme(scene, args.scheme)
-    sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off", skin=skin, fast_skin=fast_skin)
+    sim = scene.build(device=args.device, dt=1e-5, sort_every=sort_every, checks="off", skin=skin, fast_skin=fast_skin,
+                      partial_builds=partial or None, half_list=False if partial else None)
     if args.wall_block_dim and sim.walls is not None:
         sim.walls.block_dim = args.wall_block_dim  # CUDA threads per block of the wall contact kernel
     sim.step(200)  # compilation, first builds, graph capture
@@ -216,7 +218,8 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
     if args.profile and sim.device.is_cuda:
         prof = profile_rebuild(sim)
         total = sum(prof.values())
-        print(f"  one rebuild at t = {sim.time:.3f} s: {total:.3f} ms GPU time: "
+        print(f"  one rebuild at t = {sim.time:.3f} s ({sim.rows_rebuilt() / sim.n:.3f} of the rows rebuilt): "
+              f"{total:.3f} ms GPU time: "
               + ", ".join(f"{k} {v:.3f}" for k, v in sorted(prof.items(), key=lambda kv: -kv[1])), flush=True)
         per_step = profile_steps(sim)
         prof = {"rebuild": prof, "per_step": per_step}
@@ -229,6 +232,7 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
     entries = sim.stats().pair_list_entries / sim.n
     print(f"  row entries per sphere at the last build: {entries:.2f}", flush=True)
     return {"case": case, "sort_every": sort_every, "skin": sim.skin, "fast_skin": sim.fast_skin, "rebuild_ms": prof,
+            "partial_builds": bool(partial), "rows_rebuilt_last": sim.rows_rebuilt() / sim.n,
             "n": sim.n, "steps": done,
             "wall_block_dim": sim.walls.block_dim if sim.walls is not None else None,
             "entries_per_sphere": entries,
@@ -291,6 +295,9 @@ def main(argv=None) -> list:
     ap.add_argument("--fast-degree", type=int, nargs="+", default=[-1],
                     help="fast lists: runs with a sphere fast only with at most this many candidates at the last "
                          "build (wdem.Simulation.FAST_DEGREE; -1: any)")
+    ap.add_argument("--partial", type=int, nargs="+", default=[0],
+                    help="runs with partial list builds (1) or full ones (0) (Scene.build(partial_builds=True), "
+                         "full lists)")
     ap.add_argument("--profile", action="store_true", help="time one rebuild's kernels after each run (CUDA)")
     ap.add_argument("--warm-steps", type=int, default=0,
                     help="steps of an untimed run of each case first, so that kernels the run switches to "
@@ -308,11 +315,11 @@ def main(argv=None) -> list:
     ref = settled_rate(x, rad, box, v, w, args)
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
     results = []
-    runs = [(case, sort_every, skin, fast, deg, fs) for case in args.case for skin in args.skin
+    runs = [(case, sort_every, skin, fast, deg, fs, part) for case in args.case for skin in args.skin
             for fast in args.fast_skin for deg in (args.fast_degree if fast > 0 else [-1])
-            for fs in (args.fast_steps if fast > 0 else [50]) for sort_every in args.sort_every]
+            for fs in (args.fast_steps if fast > 0 else [50]) for part in args.partial for sort_every in args.sort_every]
     warmed = set()
-    for case, sort_every, skin, fast, deg, fs in runs:
+    for case, sort_every, skin, fast, deg, fs, part in runs:
         wdem.Simulation.FAST_DEGREE = None if deg < 0 else deg
         wdem.Simulation.FAST_STEPS = fs
         if case == "hopper":
@@ -336,12 +343,13 @@ def main(argv=None) -> list:
             del warm
             warmed.add(case)
         res = timed_run(scene, args, sort_every, case, skin * float(np.median(rad)) if skin > 0 else None,
-                        fast * float(rad.max()) if fast > 0 else None)
+                        fast * float(rad.max()) if fast > 0 else None, bool(part))
         res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
         res["fast_degree"] = wdem.Simulation.FAST_DEGREE
         res["fast_steps"] = wdem.Simulation.FAST_STEPS
-        print(f"{case} N={res['n']} sort_every={sort_every} skin={res['skin']:.3g} fast_skin={res['fast_skin']:.3g} "
+        print(f"{case} N={res['n']} sort_every={sort_every} partial={int(bool(part))} skin={res['skin']:.3g} "
+              f"fast_skin={res['fast_skin']:.3g} "
               f"fast_degree={res['fast_degree']} fast_steps={res['fast_steps']}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
               f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)

@@ -437,6 +437,14 @@ class ListsMixin:
         if backup and self._history and not self._partial and int(backup) != self.backup_capacity:
             self._allocate_backup(int(backup))
 
+    def rows_rebuilt(self) -> int:
+        """Rows the last list build rebuilt (partial builds, ``Scene.build(partial_builds=True)``: those of
+        the moved spheres and of the spheres near them; the others were copied), or every sphere's
+        without partial builds. Two host copies of N flags: for diagnostics, not for a step loop."""
+        if not self._partial:
+            return self.n
+        return int(np.count_nonzero((self._moved.numpy() != 0) | (self._near.numpy() != 0)))
+
     def pair_list_size(self) -> int:
         """Entries in use in the candidate-pair list (directed pairs)."""
         return int(self.status.numpy()[Status.NEEDED])
