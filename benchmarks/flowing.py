@@ -149,7 +149,7 @@ def profile_rebuild(sim) -> dict:
     return out
 
 
-def profile_steps(sim, steps: int = 20) -> dict:
+def profile_steps(sim, steps: int = 200) -> dict:
     """GPU time [ms] per step of each kernel over ``steps`` steps launched without a graph."""
     graph = sim.use_graph
     sim.use_graph = False
@@ -203,7 +203,7 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
         done += args.chunk
         st = sim.stats()
         s = {"t": sim.time, "rate": sim.n * args.chunk / dt, "builds": st.list_builds - b0,
-             "sorts": sim.sorts, "redone": st.steps_redone}
+             "sorts": sim.sorts, "redone": st.steps_redone, "rows_rebuilt": sim.rows_rebuilt() / sim.n}
         if args.probe and k % args.probe == 0:
             s["locality_median"], s["locality_p90"] = locality(sim)
             if case == "hopper":
@@ -211,19 +211,19 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
         samples.append(s)
         k += 1
         print(f"  {case} sort_every={sort_every}: t = {s['t']:.3f} s  {s['rate']:.3e} particle-steps/s  "
-              f"builds {s['builds']}  redone {s['redone']}" + (f"  |i-j| median {s['locality_median']:.0f}" if "locality_median" in s else "")
+              f"builds {s['builds']}  redone {s['redone']}  rows rebuilt at the last {s['rows_rebuilt']:.3f}" + (f"  |i-j| median {s['locality_median']:.0f}" if "locality_median" in s else "")
               + (f"  discharged {s['discharged']:.3f}" if "discharged" in s else ""), flush=True)
     rates = np.array([s["rate"] for s in samples])
     prof = {}
     if args.profile and sim.device.is_cuda:
         prof = profile_rebuild(sim)
         total = sum(prof.values())
-        print(f"  one rebuild at t = {sim.time:.3f} s ({sim.rows_rebuilt() / sim.n:.3f} of the rows rebuilt): "
-              f"{total:.3f} ms GPU time: "
+        print(f"  one rebuild at t = {sim.time:.3f} s ({sim.rows_rebuilt() / sim.n:.3f} of the rows rebuilt: partial "
+              f"builds, a second build at once rebuilds few): {total:.3f} ms GPU time: "
               + ", ".join(f"{k} {v:.3f}" for k, v in sorted(prof.items(), key=lambda kv: -kv[1])), flush=True)
         per_step = profile_steps(sim)
         prof = {"rebuild": prof, "per_step": per_step}
-        print(f"  per step (20 steps, no graph): {sum(per_step.values()):.3f} ms: "
+        print(f"  per step (200 steps, no graph, the builds among them included): {sum(per_step.values()):.3f} ms: "
               + ", ".join(f"{k} {v:.3f}" for k, v in sorted(per_step.items(), key=lambda kv: -kv[1])[:8]), flush=True)
     kp = kernel_props(sim)
     if kp:
@@ -255,7 +255,7 @@ def settled_rate(x, rad, box, v, w, args) -> float:
           flush=True)
     if args.profile and sim.device.is_cuda:
         per_step = profile_steps(sim)
-        print(f"  settled bed per step (20 steps, no graph): {sum(per_step.values()):.3f} ms: "
+        print(f"  settled bed per step (200 steps, no graph): {sum(per_step.values()):.3f} ms: "
               + ", ".join(f"{k} {v:.3f}" for k, v in sorted(per_step.items(), key=lambda kv: -kv[1])[:8]), flush=True)
     kp = kernel_props(sim)
     if kp:

@@ -81,6 +81,7 @@ def test_partial_rows_are_exactly_the_rule_pairs(fast):
         brute_force_rows_match(sim)
         moved, near = sim._moved.numpy(), sim._near.numpy()
         rebuilt.append(np.mean((moved > 0) | (near > 0)))
+        assert sim.rows_rebuilt() == np.count_nonzero((moved > 0) | (near > 0))  # (the compact lists' lengths)
         e = sim._margin.numpy() if fast else 0.0
         gap = np.linalg.norm(sim.positions() - sim.xref.numpy(), axis=1)  # (no re-sort: scene order = slots)
         assert np.all(gap <= 0.5 * sim.skin + e)

@@ -59,7 +59,10 @@ as moved when it is ``PARTIAL_SHARE`` of its margin ``m_i`` (the half skin plus 
 reference, gives it its position now as the new reference (and, with fast lists, a new margin), and
 marks the spheres of its old row as near it. The moved spheres' rows are counted first, marking their new
 candidates as near too; then the rows of the near spheres are counted again, and every other row is
-copied with its history from the previous lists (a copy of them taken first). The rule is the one above
+copied with its history from the previous lists (a copy of them taken first). Both counts run over
+compact lists of their spheres (``moved_ids``, ``near_ids``, placed by atomic counters: a row does not
+depend on the thread that builds it), so that on a GPU a warp is not held up by one sphere to rebuild
+among 31 to copy. The rule is the one above
 with per-sphere references, ``|X_i - X_j| < r_i + r_j + skin + e_i + e_j``, and the step still flags a
 build once a sphere is ``m_i`` from ``X_i``: a pair left out closes at most ``m_i + m_j`` before the next
 build, as with full builds. A copied row's pairs are those the rule gives: neither sphere of such a pair
@@ -114,6 +117,8 @@ class Status:
     FAST_COUNT = 11  # spheres given the wider list margin at the last build (fast lists, see the module notes)
     FAST_BIN_NEED = 12  # the fast grid's fullest bucket when it exceeded the bucket capacity
     FULL_BUILD = 13  # 1: the next build rebuilds every row (partial builds, see the module notes); 0 once one fitted
+    MOVED_COUNT = 14  # partial builds: spheres taken as moved at the last build (listed in ``moved_ids``)
+    NEAR_COUNT = 15  # partial builds: the other spheres near one at the last build (listed in ``near_ids``)
     SIZE = 16
 
 
@@ -462,11 +467,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 share: F, half_skin: F, off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32),
                 nbr: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), moved: wp.array(dtype=wp.int32),
                 near: wp.array(dtype=wp.int32), margin: wp.array(dtype=F), v_fast_sq: F, horizon: F, e_fast: F,
-                deg: wp.array(dtype=wp.int32), max_deg: int):
-        # partial builds (the module notes; near zeroed before): a sphere at least ``share`` of its margin
-        # from its reference (every sphere at a full build) is moved: its position becomes its reference
-        # (fast lists: its margin is renewed), and the spheres of its row (the lists before this build)
-        # are near it
+                deg: wp.array(dtype=wp.int32), max_deg: int, moved_ids: wp.array(dtype=wp.int32)):
+        # partial builds (the module notes; near and MOVED_COUNT zeroed before): a sphere at least ``share``
+        # of its margin from its reference (every sphere at a full build) is moved (listed in moved_ids):
+        # its position becomes its reference (fast lists: its margin is renewed), and the spheres of its row
+        # (the lists before this build) are near it
         i = wp.tid()
         x = state[i].x
         d = x - xref[i]
@@ -476,6 +481,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         reach = share * (half_skin + e)
         if status[Status.FULL_BUILD] != 0 or wp.dot(d, d) >= reach * reach:
             moved[i] = 1
+            moved_ids[wp.atomic_add(status, Status.MOVED_COUNT, 1)] = i
             xref[i] = x
             if wp.static(fast):
                 margin[i] = fast_margin(state[i].v, props[i], deg[i], max_deg, v_fast_sq, horizon, half_skin, e_fast)
@@ -487,6 +493,15 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     near[j] = 1
         else:
             moved[i] = 0
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def collect_near(moved: wp.array(dtype=wp.int32), near: wp.array(dtype=wp.int32),
+                     status: wp.array(dtype=wp.int32), near_ids: wp.array(dtype=wp.int32)):
+        # partial builds: the spheres near a moved one, not moved themselves, into near_ids (NEAR_COUNT
+        # zeroed before)
+        i = wp.tid()
+        if near[i] != 0 and moved[i] == 0:
+            near_ids[wp.atomic_add(status, Status.NEAR_COUNT, 1)] = i
 
     @wp.kernel(module="unique", enable_backward=False)
     def mark_fast_near(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid, fnear: wp.array(dtype=wp.int32)):
@@ -535,23 +550,26 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         e_fast: F,
         moved: wp.array(dtype=wp.int32),
         near: wp.array(dtype=wp.int32),
+        ids: wp.array(dtype=wp.int32),
         part: int,
         base: int,
     ):
-        # (margin, fgrid, fnear, e_fast: fast lists; moved, near, part: partial builds, see the module notes;
-        # placeholders and PART_ALL otherwise)
+        # (margin, fgrid, fnear, e_fast: fast lists; moved, near, ids, part: partial builds, see the module
+        # notes; placeholders and PART_ALL otherwise)
         i = wp.tid() + base  # (base: the first sphere of a range, CPU threads)
         mark = False
         if wp.static(partial):
-            # PART_MOVED: the moved spheres' rows, their candidates marked near; PART_NEAR: the other
-            # spheres near one (a copied row keeps its count)
+            # PART_MOVED: the moved spheres' rows (ids: moved_ids), their candidates marked near; PART_NEAR:
+            # the other spheres near one (ids: near_ids); a copied row keeps its count
             if part == PART_MOVED:
-                if moved[i] == 0:
+                if i >= status[Status.MOVED_COUNT]:
                     return
+                i = ids[i]
                 mark = True
             elif part == PART_NEAR:
-                if moved[i] != 0 or near[i] == 0:
+                if i >= status[Status.NEAR_COUNT]:
                     return
+                i = ids[i]
         if status[Status.OVERFLOW] != 0:
             return  # the history backup overflowed: keep the current lists
         pi = props[i]
@@ -632,10 +650,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         e_fast: F,
         moved: wp.array(dtype=wp.int32),
         near: wp.array(dtype=wp.int32),
+        ids: wp.array(dtype=wp.int32),
         part: int,
         base: int,
     ):
-        # without history (and partial builds) the four old_* arrays and hist are unused placeholders; full
+        # (ids, part: unused, the count's arguments) without history (and partial builds) the four old_* arrays and hist are unused placeholders; full
         # lists write deg (the row's sphere entries), half lists leave it to the degree kernel
         i = wp.tid() + base
         if status[Status.OVERFLOW] != 0:
@@ -852,6 +871,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.gather_positions = gather_positions
     ks.classify = classify
     ks.refresh = refresh
+    ks.collect_near = collect_near
     ks.bin_fast = bin_fast
     ks.mark_fast_near = mark_fast_near
     ks.bin_points = cells.bin_points

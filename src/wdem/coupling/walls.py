@@ -282,6 +282,10 @@ class WallSystem(Feature):
             # atomic address; measured on the 1M hopper's 8-vertex floor: see benchmarks/RESULTS.md),
             # summed into vert_force and couples after it; the CPU adds into them directly
             self.spread = self._copies(sim.device)
+            # the copies are summed when read (load, vertex_forces, a snapshot), not after every step, until
+            # device views of the sums are handed out (device_reactions: a coupled solver reads them on the
+            # device after each step); on the 1M hopper the two sums took 0.02 ms of a 0.37 ms step (H200)
+            self._sum_each_step = False
             if self.spread > 1:
                 self._vf_copies = wp.zeros(self.spread * self.vert_force.shape[0], dtype=V)
                 self._cp_copies = wp.zeros(self.spread * self.n_walls, dtype=V)
@@ -485,7 +489,13 @@ class WallSystem(Feature):
             wp.launch(self.kernels.sum_stream, 1,
                       [sim.status, self.near_list, self.near_count, self.cand_off, self.s_idx, self.s_val, self.s_cnt,
                        self._vf_copies, self._cp_copies], device=sim.device)
+        if self._sum_each_step:
+            self._sum_copies()
+
+    def _sum_copies(self) -> None:
+        """The reactions' copies (CUDA) summed into ``vert_force`` and ``couples``."""
         if self.spread > 1:
+            sim = self.sim
             wp.launch(self.kernels.sum_copies, self.vert_force.shape[0], [self._vf_copies, self.vert_force],
                       device=sim.device)
             wp.launch(self.kernels.sum_copies, self.n_walls, [self._cp_copies, self.couples], device=sim.device)
@@ -544,6 +554,8 @@ class WallSystem(Feature):
 
     def checkpoint_arrays(self) -> dict:
         """Device arrays that determine the next steps (for snapshots) or take memory."""
+        if not self._sum_each_step:
+            self._sum_copies()  # (the last step's reactions, as a snapshot records them)
         return {"wall_mask": self.mask, "wall_near_list": self.near_list, "wall_near_count": self.near_count,
                 "wall_cand": self.cand, "wall_cand_off": self.cand_off, "wall_ncand": self.ncand, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
                 "wall_built_poses": self.built_poses,
@@ -565,6 +577,8 @@ class WallSystem(Feature):
     def vertex_forces(self, k: int) -> np.ndarray:
         """Per-vertex reaction forces on wall ``k`` during the last step, (n_vertices, 3) [force]."""
         k = self._check(k)
+        if not self._sum_each_step:
+            self._sum_copies()
         o = self._voff[k]
         return np.array(self.vert_force.numpy()[o:o + self._nverts(k)], dtype=np.float64)
 
@@ -584,6 +598,8 @@ class WallSystem(Feature):
     def load(self, k: int, point=None) -> WallLoad:
         """Total force and torque (about ``point``, default the origin) of the spheres on wall ``k``."""
         k = self._check(k)
+        if not self._sum_each_step:
+            self._sum_copies()
         fv = self.vertex_forces(k)
         pts = self.vertex_positions(k)
         o = np.zeros(3) if point is None else np.asarray(point, dtype=np.float64)
@@ -623,8 +639,13 @@ class WallSystem(Feature):
 
     def device_reactions(self, k: int) -> tuple[wp.array, wp.array]:
         """Device views of wall ``k``'s reactions during the last step: the per-vertex forces
-        (n_vertices, vec3 [force]) and the one-entry couple [force length] (world axes)."""
+        (n_vertices, vec3 [force]) and the one-entry couple [force length] (world axes). From the first call
+        on, the reactions are summed after every step (a captured step graph is captured again)."""
         k = self._check(k)
+        if not self._sum_each_step:
+            self._sum_each_step = True
+            self.sim._graph = None
+            self._sum_copies()
         o = self._voff[k]
         return self.vert_force[o:o + self._nverts(k)], self.couples[k:k + 1]
 

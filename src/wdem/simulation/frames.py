@@ -156,7 +156,7 @@ class FramesMixin:
         if self._fast_lists:
             arrays += [self._margin, self._fgrid.bins, self._fgrid.counts, self._fnear]
         if self._partial:
-            arrays += [self._moved, self._near]
+            arrays += [self._moved, self._near, self._moved_ids, self._near_ids]
         extra = sum(f.device_bytes() for f in self.features)
         return int(sum(a.capacity for a in arrays)) + int(extra)
 

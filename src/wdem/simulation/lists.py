@@ -124,10 +124,13 @@ class ListsMixin:
         return True
 
     def _allocate_partial(self) -> None:
-        """Partial builds' per-sphere flags (moved, near); one-element placeholders without them."""
+        """Partial builds' per-sphere flags (moved, near) and lists of those spheres; one-element
+        placeholders without them."""
         size = self.n if self._partial else 1
         self._moved = wp.zeros(size, dtype=wp.int32, device=self.device)
         self._near = wp.zeros(size, dtype=wp.int32, device=self.device)
+        self._moved_ids = wp.zeros(size, dtype=wp.int32, device=self.device)
+        self._near_ids = wp.zeros(size, dtype=wp.int32, device=self.device)
 
     # CUDA: list builds per 1000 steps from which the count keeps its candidates for the fill
     # (KEEP_CUDA of them per sphere, 4 B each) instead of the fill scanning the 27 cells again. On
@@ -372,9 +375,11 @@ class ListsMixin:
                         ((self.old_hist, self.hist),) if self._history else ()):
                     ops.append(("serial", functools.partial(wp.copy, dst, a)))
             ops.append(("serial", self._near.zero_))
+            serial(nk.reset_word, 1, [self.status, Status.MOVED_COUNT])
             serial(nk.refresh, n, [src, self.props, self.xref, F(self.PARTIAL_SHARE), F(0.5 * self.skin), self.off,
                                    self.cnt, self.nbr, self.status, self._moved, self._near, self._margin,
-                                   F(v_fast * v_fast), F(horizon), F(self.fast_skin), self.deg, max_deg])
+                                   F(v_fast * v_fast), F(horizon), F(self.fast_skin), self.deg, max_deg,
+                                   self._moved_ids])
         else:
             serial(nk.gather_positions, n, [src, self.xref])
             if self._fast_lists:
@@ -390,10 +395,16 @@ class ListsMixin:
             serial(nk.finalize_backup, 1, [self.status, self.backup_capacity])
         r_max, skin = F(self._r_max), F(self._list_skin)
         extra = self._list_extra()
-        for part in (PART_MOVED, PART_NEAR) if self._partial else (PART_ALL,):
-            ops.append(("spheres", nk.count_pairs, [self._grid, self.xref, self.props, r_max, skin, self.cnt,
-                                                    self.plane_p, self.plane_n, self.status, self._kept, self._keep]
-                        + extra + [part]))
+        count = [self._grid, self.xref, self.props, r_max, skin, self.cnt, self.plane_p, self.plane_n, self.status,
+                 self._kept, self._keep] + extra
+        if self._partial:
+            # the moved spheres' rows, then those of the spheres found near them (each over its list)
+            ops.append(("spheres", nk.count_pairs, count + [self._moved_ids, PART_MOVED]))
+            serial(nk.reset_word, 1, [self.status, Status.NEAR_COUNT])
+            serial(nk.collect_near, n, [self._moved, self._near, self.status, self._near_ids])
+            ops.append(("spheres", nk.count_pairs, count + [self._near_ids, PART_NEAR]))
+        else:
+            ops.append(("spheres", nk.count_pairs, count + [self._moved_ids, PART_ALL]))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
         serial(nk.assign_rows, n, [self.cnt, self.status, self.off])
         serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap,
@@ -404,7 +415,7 @@ class ListsMixin:
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
         ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept, self._keep]
-                    + extra + [PART_ALL]))
+                    + extra + [self._moved_ids, PART_ALL]))
         if self.half_list:
             ops.append(("serial", self.deg.zero_))
             serial(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg])
@@ -440,10 +451,11 @@ class ListsMixin:
     def rows_rebuilt(self) -> int:
         """Rows the last list build rebuilt (partial builds, ``Scene.build(partial_builds=True)``: those of
         the moved spheres and of the spheres near them; the others were copied), or every sphere's
-        without partial builds. Two host copies of N flags: for diagnostics, not for a step loop."""
+        without partial builds (one host read of the status words)."""
         if not self._partial:
             return self.n
-        return int(np.count_nonzero((self._moved.numpy() != 0) | (self._near.numpy() != 0)))
+        st = self.status.numpy()
+        return int(st[Status.MOVED_COUNT]) + int(st[Status.NEAR_COUNT])
 
     def pair_list_size(self) -> int:
         """Entries in use in the candidate-pair list (directed pairs)."""
