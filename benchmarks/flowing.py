@@ -304,7 +304,7 @@ def main(argv=None) -> list:
                          "(e.g. the list build keeping its candidates once builds come often) are compiled "
                          "beforehand, as the 200 warm-up steps do for the first ones (Warp caches them on disk)")
     ap.add_argument("--wall-block-dim", type=int, default=None,
-                    help="CUDA threads per block of the mesh-wall contact kernel (default: wdem's, 256)")
+                    help="CUDA threads per block of the mesh-wall contact kernel (default: wdem's, 128)")
     ap.add_argument("--json", default=None, help="append each run as one JSON line to this file")
     args = ap.parse_args(argv)
     wp.config.quiet = True

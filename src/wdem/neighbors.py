@@ -373,7 +373,13 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                         j = g.bins[b * g.cap + e]
                         seen = False
                         if dedupe:
-                            seen = in_home_block(hc, home(grid, xref[j]), grid.dims)
+                            # the largest reach first (most of the fast grid's 27 buckets lie beyond it), then
+                            # whether the pair grid's scan has seen j
+                            dj = xi - xref[j]
+                            bound = ri + r_max + skin + e_i + e_max
+                            seen = wp.dot(dj, dj) >= bound * bound
+                            if not seen:
+                                seen = in_home_block(hc, home(grid, xref[j]), grid.dims)
                         if not seen:
                             if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_max):
                                 if c < cap:

@@ -88,7 +88,10 @@ class WallSystem(Feature):
         self.streamed = (dev.is_cpu and not self.beams and not sim.pooled
                          and not any(getattr(w, "deformable", False) for w in self.meshes))
         self._host_motion = []  # walls with a Python callable: (index, motion)
-        self.block_dim = 256  # CUDA threads per block of the contact kernel (silo.py --wall-block-dim)
+        # CUDA threads per block of the contact kernel (silo.py, flowing.py --wall-block-dim): 128, a few
+        # blocks per multiprocessor for its few thousand threads (on the 1M hopper with fast lists, 128
+        # against 256 raised the whole run's rate 1.7% on an H100; the kernel 10-30% faster on an H200)
+        self.block_dim = 128
         # CUDA threads of the contact kernel, striding over the near list (a few per multiprocessor:
         # the spheres near a wall are a few % of a large scene)
         self.cuda_threads = min(n, self.CUDA_THREADS_PER_SM * max(1, getattr(dev, "sm_count", 1) or 1)) or 1
