@@ -139,11 +139,13 @@ class ListsMixin:
     # hundred steps) does not pay for (benchmarks/RESULTS.md)
     KEEP_BUILDS = 20
     KEEP_CUDA = 16
-    # with fast lists (their rows are longer), and from 5 builds per 1000 steps: fast lists build
+    # with fast lists (their rows are longer: a fast pair reaches r_i + r_j + skin + e_i + e_j, up to about
+    # 4.2 r, some 40 spheres in a packing; at FAST_STEPS = 150 the 1M hopper's fill with 32 kept took 1.05
+    # against 0.57 ms at 100, H100), and from 5 builds per 1000 steps: fast lists build
     # less often, and the fill that scans again costs more than the count (on an H100, at FAST_STEPS
     # = 100 the 1M hopper built every 85 steps, under KEEP_BUILDS, and its fill took 3.7 ms against
     # 0.5 ms with kept candidates; benchmarks/RESULTS.md)
-    KEEP_CUDA_FAST = 32
+    KEEP_CUDA_FAST = 64
     KEEP_BUILDS_FAST = 5
 
     def _make_list_kernels(self, keep: int, at_launch: bool = False) -> None:
