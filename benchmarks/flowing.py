@@ -295,6 +295,9 @@ def main(argv=None) -> list:
     ap.add_argument("--fast-degree", type=int, nargs="+", default=[-1],
                     help="fast lists: runs with a sphere fast only with at most this many candidates at the last "
                          "build (wdem.Simulation.FAST_DEGREE; -1: any)")
+    ap.add_argument("--keep-fast", type=int, nargs="+", default=[0],
+                    help="fast lists on CUDA: runs with this many candidates kept per sphere by the count for the fill "
+                         "(wdem.Simulation.KEEP_CUDA_FAST; 0: wdem's default)")
     ap.add_argument("--partial", type=int, nargs="+", default=[0],
                     help="runs with partial list builds (1) or full ones (0) (Scene.build(partial_builds=True), "
                          "full lists)")
@@ -315,11 +318,14 @@ def main(argv=None) -> list:
     ref = settled_rate(x, rad, box, v, w, args)
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
     results = []
-    runs = [(case, sort_every, skin, fast, deg, fs, part) for case in args.case for skin in args.skin
+    runs = [(case, sort_every, skin, fast, deg, fs, part, kf) for case in args.case for skin in args.skin
             for fast in args.fast_skin for deg in (args.fast_degree if fast > 0 else [-1])
-            for fs in (args.fast_steps if fast > 0 else [50]) for part in args.partial for sort_every in args.sort_every]
+            for fs in (args.fast_steps if fast > 0 else [50]) for kf in (args.keep_fast if fast > 0 else [0])
+            for part in args.partial for sort_every in args.sort_every]
     warmed = set()
-    for case, sort_every, skin, fast, deg, fs, part in runs:
+    keep_default = wdem.Simulation.KEEP_CUDA_FAST
+    for case, sort_every, skin, fast, deg, fs, part, kf in runs:
+        wdem.Simulation.KEEP_CUDA_FAST = kf if kf > 0 else keep_default
         wdem.Simulation.FAST_DEGREE = None if deg < 0 else deg
         wdem.Simulation.FAST_STEPS = fs
         if case == "hopper":
@@ -348,8 +354,9 @@ def main(argv=None) -> list:
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
         res["fast_degree"] = wdem.Simulation.FAST_DEGREE
         res["fast_steps"] = wdem.Simulation.FAST_STEPS
+        res["keep_cuda_fast"] = wdem.Simulation.KEEP_CUDA_FAST
         print(f"{case} N={res['n']} sort_every={sort_every} partial={int(bool(part))} skin={res['skin']:.3g} "
-              f"fast_skin={res['fast_skin']:.3g} "
+              f"fast_skin={res['fast_skin']:.3g} keep_fast={res['keep_cuda_fast']} "
               f"fast_degree={res['fast_degree']} fast_steps={res['fast_steps']}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
               f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
