@@ -137,6 +137,29 @@ def test_history_backup_grows_on_overflow_without_losing_steps(device, half_list
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
 
 
+def test_full_cell_bins_grow_at_a_host_look_without_a_redo():
+    """A bucket that a build fills exactly (no overflow yet) grows at the host's next look at the status
+    words, ahead of an overflow, which would halt the device and redo the steps since the look; the
+    pair list keeps its capacity (it did not fill). A resting lattice: the bucket counts never change."""
+    g = (np.arange(6) + 0.5) * 0.011
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=wdem.ContactModel(normk=0.1))
+    scene.add_spheres(x, 0.005, material=MAT)
+    scene.add_spheres(np.array([[0.3, 0.3, 0.3]]), 0.012, material=MAT)  # (far off: cells of about 2.3 spacings)
+    sim = scene.build(half_list=False, checks="off")
+    sim.step(1)
+    full = int(sim._grid.counts.numpy().max())
+    assert full >= 2
+    sim._allocate_cells(full)  # every bucket fits, the fullest exactly
+    capacity = sim.capacity
+    st = sim.status.numpy()
+    st[Status.REBUILD] = 1
+    sim.status.assign(st)
+    sim.step(sim.check_interval)
+    assert sim._grid.cap > full
+    assert sim.stats().steps_redone == 0 and sim.capacity == capacity
+
+
 @pytest.mark.parametrize("device, half_list", SCHEDULES)
 def test_cell_bins_grow_on_overflow_without_losing_steps(device, half_list):
     """Cell-grid buckets too small for the spheres in them grow at the next rebuild (the steps

@@ -111,11 +111,11 @@ class Status:
     NAN_INDEX = 5  # smallest index of a sphere with a non-finite state (N when none)
     BUILDS = 6  # number of list builds that fitted their buffers (one that overflowed is redone, counted once)
     POOL = 7  # 1: a source found no free slot in the particle pool (capacity too small)
-    BIN_NEED = 8  # the fullest cell-grid bucket's count when it exceeded the bucket capacity
+    BIN_NEED = 8  # the fullest cell-grid bucket's count when it reached the bucket capacity (above it: an overflow)
     BACKUP_NEED = 9  # entries with contact history at the last rebuild (the backup's size)
     WALL_NEED = 10  # static-wall candidate triangles cached at the last rebuild (wdem.coupling.walls)
     FAST_COUNT = 11  # spheres given the wider list margin at the last build (fast lists, see the module notes)
-    FAST_BIN_NEED = 12  # the fast grid's fullest bucket when it exceeded the bucket capacity
+    FAST_BIN_NEED = 12  # the fast grid's fullest bucket when it reached the bucket capacity (above it: an overflow)
     FULL_BUILD = 13  # 1: the next build rebuilds every row (partial builds, see the module notes); 0 once one fitted
     MOVED_COUNT = 14  # partial builds: spheres taken as moved at the last build (listed in ``moved_ids``)
     NEAR_COUNT = 15  # partial builds: the other spheres near one at the last build (listed in ``near_ids``)
@@ -222,7 +222,8 @@ def make_cell_functions(F):
         k = wp.atomic_add(g.counts, b, 1)
         if k < g.cap:
             g.bins[b * g.cap + k] = i
-        else:
+        if k + 1 >= g.cap:
+            # a full bucket (beyond cap: an overflow); the host grows the buckets at its next look
             wp.atomic_max(status, Status.BIN_NEED, k + 1)
 
     out = SimpleNamespace()
@@ -533,7 +534,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             k = wp.atomic_add(g.counts, b, 1)
             if k < g.cap:
                 g.bins[b * g.cap + k] = i
-            else:
+            if k + 1 >= g.cap:
                 wp.atomic_max(status, Status.FAST_BIN_NEED, k + 1)
 
     @wp.kernel(module="unique", enable_backward=False)

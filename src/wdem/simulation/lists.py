@@ -254,6 +254,26 @@ class ListsMixin:
             self._allocate_backup(max(self.backup_capacity, int(math.ceil(self.BACKUP_FRACTION * grown))))
         self._graph = None  # a captured step graph holds the old arrays
 
+    def _grow_bins(self, st: np.ndarray, full: bool) -> bool:
+        """Grow the cell grid's (and the fast grid's) buckets to 1.5 times their fullest count at the last
+        builds (``BIN_NEED``, ``FAST_BIN_NEED``, clearing the word in ``st``): those that overflowed, and with
+        ``full`` (at a host look, ahead of an overflow, which halts the device and redoes the steps since the
+        look) those that filled. Returns whether any grew."""
+        grew = False
+        for word, grid, allocate, name in (
+                (Status.BIN_NEED, self._grid, self._allocate_cells, "cell-grid"),
+                (Status.FAST_BIN_NEED, self._fgrid, self._allocate_fast_cells, "fast-grid")):
+            if grid is None:
+                continue
+            need = int(st[word])
+            if need > grid.cap or (full and need >= grid.cap):
+                log.info("wdem: %s buckets grow from %d to %d slots%s", name, grid.cap, int(need * 1.5) + 1,
+                         " (ahead of an overflow)" if need <= grid.cap else "")
+                allocate(int(need * 1.5) + 1)
+                st[word] = 0
+                grew = True
+        return grew
+
     def _allocate_backup(self, capacity: int) -> None:
         """(Re)allocate the compact history backup (:mod:`wdem.neighbors`) with ``capacity`` entries
         (partial builds: the lists' capacity, a copy of the whole lists)."""

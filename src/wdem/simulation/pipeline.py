@@ -391,6 +391,9 @@ class PipelineMixin:
                 self.health.check()  # wdem.health: one survey kernel, then its small arrays are read
             self._watch_build_rate(int(st[Status.BUILDS]))
             self._grow_ahead(int(st[Status.NEEDED]))
+            # (not with sources: they read the bins between builds, which new buckets would hold empty)
+            if not self.pooled and self._grow_bins(st, full=True):
+                self.status.assign(st)  # (the bucket words cleared: nothing else runs between looks)
             return 0
         # an overflow: the device halted at step ``done``; grow what filled and redo the steps since
         if self._history and st[Status.BACKUP_NEED] > self.backup_capacity:
@@ -404,22 +407,18 @@ class PipelineMixin:
         elif any(grown):
             pass  # a feature's buffer (static-wall candidates) filled at the rebuild and grew; it is redone
         else:
-            if st[Status.BIN_NEED] > self._grid.cap:
-                log.info("wdem: cell-grid buckets grow from %d to %d slots", self._grid.cap,
-                         int(st[Status.BIN_NEED] * 1.5) + 1)
-                self._allocate_cells(int(st[Status.BIN_NEED] * 1.5) + 1)
-                st[Status.BIN_NEED] = 0
-            if self._fast_lists and st[Status.FAST_BIN_NEED] > self._fgrid.cap:
-                log.info("wdem: fast-grid buckets grow from %d to %d slots", self._fgrid.cap,
-                         int(st[Status.FAST_BIN_NEED] * 1.5) + 1)
-                self._allocate_fast_cells(int(st[Status.FAST_BIN_NEED] * 1.5) + 1)
-                st[Status.FAST_BIN_NEED] = 0
-            # (a cell-bin overflow leaves ``needed`` short: the lists never shrink here)
-            # at least LIST_GROWTH times the old capacity: a bed that compacts (a drum's fill falling
-            # in) would otherwise halt and re-capture its graph at every few % more entries
-            grown = max(int(self.capacity * self.LIST_GROWTH), int(st[Status.NEEDED] * 1.15) + 64)
-            log.info("wdem: pair list from %d to %d entries", self.capacity, grown)
-            self._allocate_lists(grown, keep=True)
+            bins = self._grow_bins(st, full=False)
+            # the pair list grows when it filled, or, after a bucket overflow (the count missed the spheres
+            # beyond a full bucket, so ``needed`` is short), when it may have: at least LIST_GROWTH times the
+            # old capacity (a bed that compacts, a drum's fill falling in, would otherwise halt and re-capture
+            # its graph at every few % more entries). Either way the last valid rows are restored (the failed
+            # build placed its rows already)
+            need = int(st[Status.NEEDED])
+            capacity = self.capacity
+            if need > self.capacity or (bins and need * 1.15 > self.capacity):
+                capacity = max(int(self.capacity * self.LIST_GROWTH), int(need * 1.15) + 64)
+                log.info("wdem: pair list from %d to %d entries", self.capacity, capacity)
+            self._allocate_lists(capacity, keep=True)
         redo = self._steps - done
         self.steps_redone += redo
         self._steps = done
