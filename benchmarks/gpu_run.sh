@@ -22,12 +22,13 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES=hopper FLOW_SORT=0 FLOW_FAST="0 1" FLOW_FAST_STEPS="50 100" \
-#     bash benchmarks/gpu_run.sh                               # fast lists with 32 kept candidates
-#                                                               # (KEEP_CUDA_FAST, c21a3b6); at 8e46e49 the hopper's
-#                                                               # count took 2.9-3.3 ms and, with 100 steps, its fill
-#                                                               # 3.7 ms (RESULTS.md "fast lists on the 1M hopper");
-#                                                               # 0.8 needs builds <= ~0.045 ms per step
+#   SIDES="" TESTS=0 FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="hopper drum" FLOW_SORT=0 FLOW_FAST="0 0.5 1" \
+#     FLOW_FAST_STEPS="150" bash benchmarks/gpu_run.sh          # the hopper at 8686716 or later on an H100 (0.78-0.80
+#                                                               # of settled with fast lists, RESULTS.md "late night"),
+#                                                               # a smaller fast margin (fewer candidates per fast
+#                                                               # row), and the drum at the same tree
+#   (cd tests && python -m pytest -q test_pipeline.py test_partial_builds.py -k cuda)   # the buckets grown at a
+#                                                               # look (8686716) on CUDA
 #   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="drum hopper" bash benchmarks/gpu_run.sh
 #                                                               # on an H100 (only H200s came since 1f49dba: drum 1.01
 #                                                               # never re-sorted, hopper 0.64 of the settled rate), at
@@ -41,6 +42,9 @@
 #                                                               # the CPU measured it (RESULTS.md), no GPU has
 #   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size; on an H200
 #    64 and 128 threads were 10-30% faster than the default 256 for the 1M drum and hopper, 0.03 against 0.04 ms)
+# (Measured on 2026-12-24 (late night) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (late night)": FLOWING
+# with fast lists, kept candidates, partial builds (FLOW_PARTIAL, FLOW_KEEP_FAST), test_fast_lists and
+# test_partial_builds -k cuda.)
 # (Measured on 2026-12-24 (night) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (night): fast lists ...":
 # FLOWING with fast lists at b23c648 and 8e46e49, the drum on the H100, BIG (1e7: 3.149e9), test_fast_lists -k cuda.)
 # (Measured on 2026-12-24 (night) on an H200, RESULTS.md "GPU, 2026-12-24 (night)": FLOWING at b39a293, the CUDA
