@@ -292,9 +292,6 @@ def main(argv=None) -> list:
     ap.add_argument("--fast-steps", type=int, nargs="+", default=[50],
                     help="fast lists: runs with a sphere fast when it would use its half skin in fewer steps than "
                          "this (wdem.Simulation.FAST_STEPS, default 50)")
-    ap.add_argument("--fast-degree", type=int, nargs="+", default=[-1],
-                    help="fast lists: runs with a sphere fast only with at most this many candidates at the last "
-                         "build (wdem.Simulation.FAST_DEGREE; -1: any)")
     ap.add_argument("--keep-fast", type=int, nargs="+", default=[0],
                     help="fast lists on CUDA: runs with this many candidates kept per sphere by the count for the fill "
                          "(wdem.Simulation.KEEP_CUDA_FAST; 0: wdem's default)")
@@ -318,15 +315,14 @@ def main(argv=None) -> list:
     ref = settled_rate(x, rad, box, v, w, args)
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
     results = []
-    runs = [(case, sort_every, skin, fast, deg, fs, part, kf) for case in args.case for skin in args.skin
-            for fast in args.fast_skin for deg in (args.fast_degree if fast > 0 else [-1])
+    runs = [(case, sort_every, skin, fast, fs, part, kf) for case in args.case for skin in args.skin
+            for fast in args.fast_skin
             for fs in (args.fast_steps if fast > 0 else [50]) for kf in (args.keep_fast if fast > 0 else [0])
             for part in args.partial for sort_every in args.sort_every]
     warmed = set()
     keep_default = wdem.Simulation.KEEP_CUDA_FAST
-    for case, sort_every, skin, fast, deg, fs, part, kf in runs:
+    for case, sort_every, skin, fast, fs, part, kf in runs:
         wdem.Simulation.KEEP_CUDA_FAST = kf if kf > 0 else keep_default
-        wdem.Simulation.FAST_DEGREE = None if deg < 0 else deg
         wdem.Simulation.FAST_STEPS = fs
         if case == "hopper":
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
@@ -352,12 +348,11 @@ def main(argv=None) -> list:
                         fast * float(rad.max()) if fast > 0 else None, bool(part))
         res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
-        res["fast_degree"] = wdem.Simulation.FAST_DEGREE
         res["fast_steps"] = wdem.Simulation.FAST_STEPS
         res["keep_cuda_fast"] = wdem.Simulation.KEEP_CUDA_FAST
         print(f"{case} N={res['n']} sort_every={sort_every} partial={int(bool(part))} skin={res['skin']:.3g} "
               f"fast_skin={res['fast_skin']:.3g} keep_fast={res['keep_cuda_fast']} "
-              f"fast_degree={res['fast_degree']} fast_steps={res['fast_steps']}: mean {res['mean_rate']:.3e} "
+              f"fast_steps={res['fast_steps']}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
               f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
         results.append(res)

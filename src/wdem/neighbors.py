@@ -450,13 +450,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         xref[i] = state[i].x
 
     @wp.func
-    def fast_margin(v: V, p: Props, deg_i: int, max_deg: int, v_fast_sq: F, horizon: F, half_skin: F, e_fast: F):
-        """Fast lists: a free sphere faster than v_fast = half_skin / horizon at the build, with at most
-        max_deg sphere candidates at the last build (a sparse one: its longer row costs little), gets the
-        margin it needs to travel ``horizon`` [time] at that speed, |v| horizon - half_skin, at most
-        e_fast; the others none."""
+    def fast_margin(v: V, p: Props, v_fast_sq: F, horizon: F, half_skin: F, e_fast: F):
+        """Fast lists: a free sphere faster than v_fast = half_skin / horizon at the build gets the margin
+        it needs to travel ``horizon`` [time] at that speed, |v| horizon - half_skin, at most e_fast; the
+        others none."""
         e = zero
-        if pfn.moves(p) and deg_i <= max_deg:
+        if pfn.moves(p):
             v2 = wp.dot(v, v)
             if v2 > v_fast_sq:
                 e = wp.max(wp.min(e_fast, wp.sqrt(v2) * horizon - half_skin), zero)
@@ -464,17 +463,17 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     @wp.kernel(module="unique", enable_backward=False)
     def classify(state: wp.array(dtype=State), props: wp.array(dtype=Props), v_fast_sq: F, horizon: F,
-                 half_skin: F, e_fast: F, margin: wp.array(dtype=F), deg: wp.array(dtype=wp.int32), max_deg: int):
+                 half_skin: F, e_fast: F, margin: wp.array(dtype=F)):
         # fast lists: each sphere's extra margin from its speed now (fast_margin)
         i = wp.tid()
-        margin[i] = fast_margin(state[i].v, props[i], deg[i], max_deg, v_fast_sq, horizon, half_skin, e_fast)
+        margin[i] = fast_margin(state[i].v, props[i], v_fast_sq, horizon, half_skin, e_fast)
 
     @wp.kernel(module="unique", enable_backward=False)
     def refresh(state: wp.array(dtype=State), props: wp.array(dtype=Props), xref: wp.array(dtype=V),
                 share: F, half_skin: F, off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32),
                 nbr: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), moved: wp.array(dtype=wp.int32),
                 near: wp.array(dtype=wp.int32), margin: wp.array(dtype=F), v_fast_sq: F, horizon: F, e_fast: F,
-                deg: wp.array(dtype=wp.int32), max_deg: int, moved_ids: wp.array(dtype=wp.int32)):
+                moved_ids: wp.array(dtype=wp.int32)):
         # partial builds (the module notes; near and MOVED_COUNT zeroed before): a sphere at least ``share``
         # of its margin from its reference (every sphere at a full build) is moved (listed in moved_ids):
         # its position becomes its reference (fast lists: its margin is renewed), and the spheres of its row
@@ -491,7 +490,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             moved_ids[wp.atomic_add(status, Status.MOVED_COUNT, 1)] = i
             xref[i] = x
             if wp.static(fast):
-                margin[i] = fast_margin(state[i].v, props[i], deg[i], max_deg, v_fast_sq, horizon, half_skin, e_fast)
+                margin[i] = fast_margin(state[i].v, props[i], v_fast_sq, horizon, half_skin, e_fast)
             n = xref.shape[0]
             start = off[i]
             for k in range(start, start + cnt[i]):

@@ -48,10 +48,6 @@ class ListsMixin:
     #: use its half skin in fewer than this many steps at its speed then; it gets the margin for this
     #: many steps at that speed (at most fast_skin more than the half skin)
     FAST_STEPS = 50
-    #: fast lists: only a sphere with at most this many sphere candidates at the last build may be fast
-    #: (a sparse one; None: any). In a dense fast flow (a drum's turning bed) wider rows and two-cell
-    #: scans for many spheres cost more than the builds they save
-    FAST_DEGREE = None
 
     def _fast_skin_option(self, fast_skin) -> float:
         """The extra list margin of fast spheres [length] from ``Scene.build(fast_skin=...)`` (0: off)."""
@@ -386,7 +382,6 @@ class ListsMixin:
         for feat in self.features:
             # freed slots are recycled, the active region retires (wdem.emitters)
             ops.append(("serial", functools.partial(feat.before_rebuild, src)))
-        max_deg = (1 << 30) if self.FAST_DEGREE is None else int(self.FAST_DEGREE)
         horizon = self.FAST_STEPS * self.dt  # [time] (fast lists: v_fast = half skin / horizon)
         v_fast = 0.5 * self.skin / horizon
         if self._partial:
@@ -400,14 +395,13 @@ class ListsMixin:
             serial(nk.reset_word, 1, [self.status, Status.MOVED_COUNT])
             serial(nk.refresh, n, [src, self.props, self.xref, F(self.PARTIAL_SHARE), F(0.5 * self.skin), self.off,
                                    self.cnt, self.nbr, self.status, self._moved, self._near, self._margin,
-                                   F(v_fast * v_fast), F(horizon), F(self.fast_skin), self.deg, max_deg,
-                                   self._moved_ids])
+                                   F(v_fast * v_fast), F(horizon), F(self.fast_skin), self._moved_ids])
         else:
             serial(nk.gather_positions, n, [src, self.xref])
             if self._fast_lists:
                 # each sphere's margin from its speed now (wdem.neighbors: fast lists)
                 serial(nk.classify, n, [src, self.props, F(v_fast * v_fast), F(horizon), F(0.5 * self.skin),
-                                        F(self.fast_skin), self._margin, self.deg, max_deg])
+                                        F(self.fast_skin), self._margin])
         ops.append(("serial", self._bin))
         if self._history and backup and not self._partial:
             # the entries with contact history, compacted (wdem.neighbors: history backup)
