@@ -299,24 +299,32 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             d = xi - xref[j]
             dd = wp.dot(d, d)
             bound = ri + r_max + skin
+            outer = bound
             if wp.static(fast):
-                bound = bound + (e_i + e_max)
-            if dd < bound * bound:
-                pj = props[j]
+                outer = bound + (e_i + e_max)
+            if dd < outer * outer:
                 ok = True
-                if wp.static(half):
-                    ok = free_i or pfn.moves(pj)
-                if wp.static(pool):
-                    # free slots and frozen spheres are no candidates (ParticleFlags)
-                    ok = ok and pfn.takes_part(props[i]) and pfn.takes_part(pj)
+                e_ij = zero
+                if wp.static(fast):
+                    if e_max > zero:  # (some sphere is fast at this build)
+                        # the pair's own margins next (a float, beside the properties' struct): most of
+                        # the spheres within the widest reach are beyond this pair's
+                        e_ij = e_i + margin[j]
+                        reach_ij = bound + e_ij
+                        ok = dd < reach_ij * reach_ij
                 if ok:
-                    reach = ri + pj.radius + skin
-                    if wp.static(fast):
-                        if e_max > zero:  # (some sphere is fast at this build)
-                            e_ij = e_i + margin[j]
+                    pj = props[j]
+                    if wp.static(half):
+                        ok = free_i or pfn.moves(pj)
+                    if wp.static(pool):
+                        # free slots and frozen spheres are no candidates (ParticleFlags)
+                        ok = ok and pfn.takes_part(props[i]) and pfn.takes_part(pj)
+                    if ok:
+                        reach = ri + pj.radius + skin
+                        if wp.static(fast):
                             if e_ij > zero:
                                 reach = reach + e_ij
-                    result = dd < reach * reach
+                        result = dd < reach * reach
         if wp.static(bonded):
             if result:
                 result = not bond_intact(i, j, rows)
