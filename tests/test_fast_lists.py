@@ -91,9 +91,17 @@ def test_fast_rows_are_exactly_the_rule_pairs(offset):
     n_fast = int((e > 0).sum())
     assert n_fast >= 100  # the thrown spheres (and what they hit) are fast at this build
     assert e.max() <= sim.fast_skin and e.max() > 0.5 * sim.skin  # |v| T - skin / 2 at 3 m/s: 1.0 mm
+    assert_rows_are_the_rule(sim)
+
+
+def assert_rows_are_the_rule(sim) -> None:
+    """Every row holds exactly the spheres within r_i + r_j + skin + e_i + e_j of the reference positions
+    (``xref``; fast margins ``e``, zero without fast lists), sorted, each once: brute force over all pairs
+    in float32, as the kernels compare."""
     xr = sim.xref.numpy()
     rad = sim.props.numpy()["radius"]
     F = np.float32
+    e = sim._margin.numpy() if sim.fast_skin > 0 else np.zeros(sim.n, F)
     d = xr[:, None, :] - xr[None, :, :]
     dd = np.einsum("ijk,ijk->ij", d, d, dtype=F)
     reach = (rad[:, None] + rad[None, :] + F(sim._list_skin)).astype(F)
@@ -103,8 +111,8 @@ def test_fast_rows_are_exactly_the_rule_pairs(offset):
     off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
     for i in range(sim.n):
         row = nbr[off[i]:off[i] + cnt[i]]
-        got = np.sort(row[row < sim.n])
-        assert np.array_equal(got, np.flatnonzero(want[i])), i
+        assert np.all(np.diff(row) > 0), i
+        assert np.array_equal(row[row < sim.n], np.flatnonzero(want[i])), i
 
 
 def test_fast_spheres_keep_their_margin_through_a_snapshot(tmp_path):

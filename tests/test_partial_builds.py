@@ -26,27 +26,8 @@ import pytest
 
 import wdem
 from conftest import requires_cuda
-from test_fast_lists import MAT, R, falling_scene
+from test_fast_lists import MAT, R, assert_rows_are_the_rule, falling_scene
 from wdem.neighbors import Status
-
-
-def brute_force_rows_match(sim) -> None:
-    """Every row holds exactly the spheres within r_i + r_j + skin + e_i + e_j of the reference positions."""
-    xr = sim.xref.numpy()
-    rad = sim.props.numpy()["radius"]
-    F = np.float32
-    e = sim._margin.numpy() if sim.fast_skin > 0 else np.zeros(sim.n, F)
-    d = xr[:, None, :] - xr[None, :, :]
-    dd = np.einsum("ijk,ijk->ij", d, d, dtype=F)
-    reach = (rad[:, None] + rad[None, :] + F(sim._list_skin)).astype(F)
-    reach = np.where(e[:, None] + e[None, :] > 0, (reach + (e[:, None] + e[None, :])).astype(F), reach)
-    want = dd < reach * reach
-    np.fill_diagonal(want, False)
-    off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
-    for i in range(sim.n):
-        row = nbr[off[i]:off[i] + cnt[i]]
-        assert np.all(np.diff(row) > 0), i  # sorted, each once
-        assert np.array_equal(row[row < sim.n], np.flatnonzero(want[i])), i
 
 
 @pytest.mark.parametrize("fast,mesh", [(None, False), (True, False), (None, True), (True, True)])
@@ -78,7 +59,7 @@ def test_partial_rows_are_exactly_the_rule_pairs(fast):
     for _ in range(3):
         sim.step(40)
         sim.rebuild_lists()
-        brute_force_rows_match(sim)
+        assert_rows_are_the_rule(sim)
         moved, near = sim._moved.numpy(), sim._near.numpy()
         rebuilt.append(np.mean((moved > 0) | (near > 0)))
         assert sim.rows_rebuilt() == np.count_nonzero((moved > 0) | (near > 0))  # (the compact lists' lengths)
