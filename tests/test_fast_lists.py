@@ -59,22 +59,32 @@ def falling_scene(fricr: float = 0.0, mesh: bool = False, offset=(0.0, 0.0, 0.0)
     return scene
 
 
+def falling_runs(steps: int, option: str, values, mesh: bool = False, **build) -> list:
+    """The falling scene built with each of ``values`` for the build option ``option`` (other build
+    arguments ``build``), each run ``steps`` steps."""
+    runs = []
+    for value in values:
+        sim = falling_scene(mesh=mesh).build(dt=1e-5, checks="off", **{option: value}, **build)
+        sim.step(steps)
+        runs.append(sim)
+    return runs
+
+
+def assert_same_motion(a, b) -> None:
+    """Positions, velocities and spins of two simulations equal bit for bit."""
+    assert np.array_equal(a.positions(), b.positions())
+    assert np.array_equal(a.velocities(), b.velocities())
+    assert np.array_equal(a.angular_velocities(), b.angular_velocities())
+
+
 @pytest.mark.parametrize("half_list,threads,mesh", [(True, 1, False), (True, 2, False), (False, 1, False),
                                                     (True, 1, True), (False, 1, True)])
 def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mesh):
     """Positions and velocities after 4,000 steps equal those of one skin bit for bit (the lists stay
     complete), with about 50 steps between builds instead of 16 (module notes)."""
-    runs = {}
-    for fast in (None, True):
-        sim = falling_scene(mesh=mesh).build(dt=1e-5, fast_skin=fast, half_list=half_list, threads=threads,
-                                             checks="off")
-        sim.step(4000)
-        runs[fast] = sim
-    plain, fast = runs[None], runs[True]
+    plain, fast = falling_runs(4000, "fast_skin", (None, True), mesh=mesh, half_list=half_list, threads=threads)
     assert fast.fast_skin == pytest.approx(R)
-    assert np.array_equal(plain.positions(), fast.positions())
-    assert np.array_equal(plain.velocities(), fast.velocities())
-    assert np.array_equal(plain.angular_velocities(), fast.angular_velocities())
+    assert_same_motion(plain, fast)
     assert plain.stats().list_builds >= 240
     assert fast.stats().list_builds <= 1.1 * 4000 / fast.FAST_STEPS
 
@@ -155,12 +165,7 @@ def test_fast_skin_is_checked():
 @requires_cuda
 def test_fast_lists_on_cuda_give_the_same_bits():
     """On CUDA (full lists, CUDA graphs): the same bits as one skin, with fewer builds (module notes)."""
-    runs = {}
-    for fast in (None, True):
-        sim = falling_scene(mesh=True).build(device="cuda:0", dt=1e-5, fast_skin=fast, checks="off")
-        sim.step(4000)
-        runs[fast] = sim
-    assert np.array_equal(runs[None].positions(), runs[True].positions())
-    assert np.array_equal(runs[None].velocities(), runs[True].velocities())
-    assert runs[None].stats().list_builds >= 240
-    assert runs[True].stats().list_builds <= 1.1 * 4000 / runs[True].FAST_STEPS
+    plain, fast = falling_runs(4000, "fast_skin", (None, True), mesh=True, device="cuda:0")
+    assert_same_motion(plain, fast)
+    assert plain.stats().list_builds >= 240
+    assert fast.stats().list_builds <= 1.1 * 4000 / fast.FAST_STEPS

@@ -26,7 +26,7 @@ import pytest
 
 import wdem
 from conftest import requires_cuda
-from test_fast_lists import MAT, R, assert_rows_are_the_rule, falling_scene
+from test_fast_lists import MAT, R, assert_rows_are_the_rule, assert_same_motion, falling_runs, falling_scene
 from wdem.neighbors import Status
 
 
@@ -35,16 +35,8 @@ def test_partial_builds_give_the_same_bits(fast, mesh):
     """5,000 steps (the thrown spheres strike the pile after about 3,300): positions, velocities and
     spins equal those of full builds bit for bit, with as many builds or fewer than 1.1 times as many
     (a sphere not taken as moved keeps its older reference, so it may flag the next build sooner)."""
-    runs = {}
-    for partial in (None, True):
-        sim = falling_scene(mesh=mesh).build(dt=1e-5, fast_skin=fast, half_list=False, partial_builds=partial,
-                                             checks="off")
-        sim.step(5000)
-        runs[partial] = sim
-    full, part = runs[None], runs[True]
-    assert np.array_equal(full.positions(), part.positions())
-    assert np.array_equal(full.velocities(), part.velocities())
-    assert np.array_equal(full.angular_velocities(), part.angular_velocities())
+    full, part = falling_runs(5000, "partial_builds", (None, True), mesh=mesh, fast_skin=fast, half_list=False)
+    assert_same_motion(full, part)
     assert part.stats().list_builds <= 1.1 * full.stats().list_builds
 
 
@@ -122,11 +114,5 @@ def test_partial_builds_are_checked():
 @requires_cuda
 def test_partial_builds_on_cuda_give_the_same_bits():
     """On CUDA (CUDA graphs, fast lists, a mesh floor): the same bits as full builds."""
-    runs = {}
-    for partial in (None, True):
-        sim = falling_scene(mesh=True).build(device="cuda:0", dt=1e-5, fast_skin=True, partial_builds=partial,
-                                             checks="off")
-        sim.step(5000)
-        runs[partial] = sim
-    assert np.array_equal(runs[None].positions(), runs[True].positions())
-    assert np.array_equal(runs[None].velocities(), runs[True].velocities())
+    full, part = falling_runs(5000, "partial_builds", (None, True), mesh=True, device="cuda:0", fast_skin=True)
+    assert_same_motion(full, part)
