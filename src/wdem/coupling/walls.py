@@ -647,7 +647,7 @@ class WallSystem(Feature):
         k = self._check(k)
         if not self._sum_each_step:
             self._sum_each_step = True
-            self.sim._graph = None
+            self.sim.invalidate_graph()
             self._sum_copies()
         o = self._voff[k]
         return self.vert_force[o:o + self._nverts(k)], self.couples[k:k + 1]
