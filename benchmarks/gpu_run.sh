@@ -22,11 +22,13 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   SIDES="" TESTS=0 FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="hopper drum" FLOW_SORT=0 FLOW_FAST="0 0.5 1" \
-#     FLOW_FAST_STEPS="150" bash benchmarks/gpu_run.sh          # the hopper at 8686716 or later on an H100 (0.78-0.80
-#                                                               # of settled with fast lists, RESULTS.md "late night"),
-#                                                               # a smaller fast margin (fewer candidates per fast
-#                                                               # row), and the drum at the same tree
+#   SIDES="" TESTS=0 FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="hopper drum" FLOW_SORT=0 FLOW_FAST="0 1" \
+#     FLOW_FAST_STEPS="150 200" bash benchmarks/gpu_run.sh      # the hopper on an H100 at the tree after 8686716 (a
+#                                                               # candidate tests its pair's margins before loading
+#                                                               # its properties: the fast-list count took 3.2-3.4 ms
+#                                                               # against 1.22 with one skin; 0.78-0.80 of settled,
+#                                                               # RESULTS.md "late night"), and the drum with fast
+#                                                               # lists (only the CPU has run it: slower there)
 #   (cd tests && python -m pytest -q test_pipeline.py test_partial_builds.py -k cuda)   # the buckets grown at a
 #                                                               # look (8686716) on CUDA
 #   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="drum hopper" bash benchmarks/gpu_run.sh
