@@ -108,7 +108,8 @@ def test_partial_builds_are_checked():
     bonded.add_bonds(ids, wdem.ParallelBond(1e6, 1e6, 0, 0, 1.0, 0.0, 0.1))
     with pytest.raises(ValueError, match="bonds"):
         bonded.build(partial_builds=True, half_list=False)
-    assert scene.build(partial_builds=False, half_list=False, checks="off")._partial is False
+    off = scene.build(partial_builds=False, half_list=False, checks="off")
+    assert off._partial is False and off.rows_rebuilt() == off.n  # (every build rebuilds every row)
 
 
 @requires_cuda
