@@ -135,12 +135,11 @@ class ListsMixin:
     # hundred steps) does not pay for (benchmarks/RESULTS.md)
     KEEP_BUILDS = 20
     KEEP_CUDA = 16
-    # with fast lists (their rows are longer: a fast pair reaches r_i + r_j + skin + e_i + e_j, up to about
-    # 4.2 r, some 40 spheres in a packing; at FAST_STEPS = 150 the 1M hopper's fill with 32 kept took 1.05
-    # against 0.57 ms at 100, H100), and from 5 builds per 1000 steps: fast lists build
-    # less often, and the fill that scans again costs more than the count (on an H100, at FAST_STEPS
-    # = 100 the 1M hopper built every 85 steps, under KEEP_BUILDS, and its fill took 3.7 ms against
-    # 0.5 ms with kept candidates; benchmarks/RESULTS.md)
+    # With fast lists: more candidates kept, as their rows are longer (a fast pair reaches r_i + r_j + skin
+    # + e_i + e_j, up to about 4.2 r: some 40 spheres in a packing; on an H100 the 1M hopper's fill took
+    # 0.70 ms with 64 kept against 1.05 ms with 32, at FAST_STEPS = 150), and kept from fewer builds per
+    # 1000 steps, as fast lists build less often (at FAST_STEPS = 100 the hopper built every 85 steps, under
+    # KEEP_BUILDS, and its fill scanned again: 3.7 ms against 0.5 ms kept; benchmarks/RESULTS.md)
     KEEP_CUDA_FAST = 64
     KEEP_BUILDS_FAST = 5
 
@@ -164,8 +163,8 @@ class ListsMixin:
 
     def _watch_build_rate(self, builds: int) -> None:
         """After a look at the status words: on CUDA, once the lists are rebuilt at least
-        :attr:`KEEP_BUILDS` (fast lists: :attr:`KEEP_BUILDS_FAST`) times per 1000 steps (a flowing scene), keep the count's candidates for
-        the fill from now on (same rows, bit for bit; the kernels take the number at launch, so
+        :attr:`KEEP_BUILDS` (fast lists: :attr:`KEEP_BUILDS_FAST`) times per 1000 steps (a flowing scene),
+        keep the count's candidates for the fill from now on (same rows, bit for bit; the kernels take the number at launch, so
         nothing compiles; the step graph is captured again)."""
         if self._keep or not self._keep_later:
             return
