@@ -117,3 +117,31 @@ def test_partial_builds_on_cuda_give_the_same_bits():
     """On CUDA (CUDA graphs, fast lists, a mesh floor): the same bits as full builds."""
     full, part = falling_runs(5000, "partial_builds", (None, True), mesh=True, device="cuda:0", fast_skin=True)
     assert_same_motion(full, part)
+
+
+def test_a_fixed_sphere_moved_from_outside_rebuilds_its_neighbours():
+    """A fixed sphere's row is empty (full lists), so its neighbours cannot be found from it: a fixed
+    sphere moved from outside (``sim.state`` written, then ``rebuild_lists()``) makes the build a full one.
+    A fixed sphere far from a resting layer is moved onto one of its spheres, 0.2 of a radius into it:
+    the same bits as full builds, and that sphere is pushed away."""
+    g = np.stack(np.meshgrid(np.arange(6), np.arange(6), np.arange(2), indexing="ij"), -1).reshape(-1, 3)
+    x = np.vstack([g * (2.05 * R) + R, [[0.5, 0.5, 0.5]]])  # the last: fixed, far off
+    fixed = np.arange(len(x)) == len(x) - 1
+    scene = wdem.Scene(gravity=(0, 0, -9.81), contact=wdem.ContactModel(normk=-2000, ndamp=0.3, fric=0.5))
+    scene.add_spheres(x, np.full(len(x), R), material=MAT, fixed=fixed)
+    scene.add_plane()
+    top = len(g) - 1  # the corner sphere of the upper layer
+    runs = []
+    for partial in (None, True):
+        sim = scene.build(dt=1e-5, half_list=False, partial_builds=partial, checks="off")
+        sim.step(200)
+        st = sim.state.numpy()
+        st["x"][-1] = st["x"][top] + np.array([0.0, 0.0, 1.8 * R], dtype=np.float32)  # onto it, 0.2 R deep
+        sim.state.assign(st)
+        sim.rebuild_lists()
+        z0 = sim.positions()[top, 2]
+        sim.step(300)
+        runs.append((sim, z0))
+    (full, _), (part, z0) = runs
+    assert_same_motion(full, part)
+    assert part.positions()[top, 2] < z0 - 0.01 * R  # pushed down into the layer below

@@ -69,7 +69,8 @@ build, as with full builds. A copied row's pairs are those the rule gives: neith
 has a new reference (a pair with a moved sphere lies in both rows, before or after, so its other sphere
 is near and rebuilt). In a hopper most of the bed is at rest while the flow near the orifice rebuilds
 the lists: only the flowing part's rows are rebuilt. ``Status.FULL_BUILD`` (at the start, after a
-re-sort, an overflow or a restore) takes every sphere as moved.
+re-sort, an overflow or a restore) takes every sphere as moved, as does a fixed sphere moved from outside
+(``sim.state`` written): its row is empty, so the rows holding it cannot be found from it.
 
 Bonded scenes (``bonded=True``): a pair joined by an intact bond (:mod:`wdem.bonds`) is not a
 contact candidate: the count and fill kernels scan sphere i's short bond row (:class:`BondRows`,
@@ -509,6 +510,18 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             moved[i] = 0
 
     @wp.kernel(module="unique", enable_backward=False)
+    def fixed_moved(state: wp.array(dtype=State), props: wp.array(dtype=Props), xref: wp.array(dtype=V), share: F,
+                    half_skin: F, status: wp.array(dtype=wp.int32)):
+        # partial builds: a sphere that does not move by itself (fixed) but was moved from outside makes the
+        # build a full one: its row is empty (full lists), so the rows that hold it cannot be found from it
+        i = wp.tid()
+        if not pfn.moves(props[i]):
+            d = state[i].x - xref[i]
+            reach = share * half_skin
+            if wp.dot(d, d) >= reach * reach:
+                status[Status.FULL_BUILD] = 1
+
+    @wp.kernel(module="unique", enable_backward=False)
     def collect_near(moved: wp.array(dtype=wp.int32), near: wp.array(dtype=wp.int32),
                      status: wp.array(dtype=wp.int32), near_ids: wp.array(dtype=wp.int32)):
         # partial builds: the spheres near a moved one, not moved themselves, into near_ids (NEAR_COUNT
@@ -886,6 +899,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.classify = classify
     ks.refresh = refresh
     ks.collect_near = collect_near
+    ks.fixed_moved = fixed_moved
     ks.bin_fast = bin_fast
     ks.mark_fast_near = mark_fast_near
     ks.bin_points = cells.bin_points

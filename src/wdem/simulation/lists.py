@@ -127,6 +127,8 @@ class ListsMixin:
         self._near = wp.zeros(size, dtype=wp.int32, device=self.device)
         self._moved_ids = wp.zeros(size, dtype=wp.int32, device=self.device)
         self._near_ids = wp.zeros(size, dtype=wp.int32, device=self.device)
+        # spheres that do not move by themselves (fixed): moved from outside, they make a build a full one
+        self._partial_fixed = self._partial and bool(np.any(self.props.numpy()["inv_mass"] <= 0.0))
 
     # CUDA: list builds per 1000 steps from which the count keeps its candidates for the fill
     # (KEEP_CUDA of them per sphere, 4 B each) instead of the fill scanning the 27 cells again. On
@@ -391,6 +393,9 @@ class ListsMixin:
                         ((self.old_hist, self.hist),) if self._history else ()):
                     ops.append(("serial", functools.partial(wp.copy, dst, a)))
             ops.append(("serial", self._near.zero_))
+            if self._partial_fixed:
+                serial(nk.fixed_moved, n, [src, self.props, self.xref, F(self.PARTIAL_SHARE), F(0.5 * self.skin),
+                                           self.status])
             serial(nk.reset_word, 1, [self.status, Status.MOVED_COUNT])
             serial(nk.refresh, n, [src, self.props, self.xref, F(self.PARTIAL_SHARE), F(0.5 * self.skin), self.off,
                                    self.cnt, self.nbr, self.status, self._moved, self._near, self._margin,
