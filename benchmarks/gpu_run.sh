@@ -28,7 +28,14 @@
 #                                                               # its properties: the fast-list count took 3.2-3.4 ms
 #                                                               # against 1.22 with one skin; 0.78-0.80 of settled,
 #                                                               # RESULTS.md "late night"), and the drum with fast
-#                                                               # lists (only the CPU has run it: slower there)
+#                                                               # lists (only the CPU has run it: slower there).
+#                                                               # The tree also has the fast spheres' two-cell scans
+#                                                               # skipping buckets beyond their reach (the commit after
+#                                                               # 3bd2-era "fcells"): on the side-30 CPU hopper it cuts
+#                                                               # the count's candidate visits from 1.52 to 1.15 times
+#                                                               # one skin's, but the CPU's count time did not change
+#                                                               # (31-35 ms, noise); revert it if the H100's count
+#                                                               # (3.2-3.4 ms at 9e547b9) does not drop
 #   (cd tests && python -m pytest -q test_pipeline.py test_partial_builds.py -k cuda)   # the buckets grown at a
 #                                                               # look (8686716) on CUDA
 #   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="drum hopper" bash benchmarks/gpu_run.sh

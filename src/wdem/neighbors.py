@@ -363,21 +363,50 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         return ok
 
     @wp.func
+    def axis_gap(q: int, f: F, tol: F):
+        """Distance [cells] from a point at fraction f of its cell (one axis) to the cell q cells away, less
+        ``tol`` (rounding), at least 0."""
+        gap = zero
+        if q > 0:
+            gap = F(q) - f
+        elif q < 0:
+            gap = f - F(q) - F(1.0)
+        return wp.max(gap - tol, zero)
+
+    @wp.func
     def scan_block(i: int, free_i: bool, ri: F, xi: V, g: Grid, h: wp.vec3i, span: int, grid: Grid, hc: wp.vec3i,
                    dedupe: bool, props: wp.array(dtype=Props), xref: wp.array(dtype=V), r_max: F, skin: F,
                    rows: BondRows, e_i: F, margin: wp.array(dtype=F), e_max: F, out: wp.array(dtype=wp.int32),
-                   o: int, cap: int, c: int, near: wp.array(dtype=wp.int32), mark: bool):
+                   o: int, cap: int, c: int, near: wp.array(dtype=wp.int32), mark: bool,
+                   fcells: wp.array(dtype=wp.int32)):
         """Fast lists: the candidates in the span^3 buckets of grid ``g`` around its bucket ``h``
         (``dedupe``: only spheres outside the pair grid's 27 buckets around ``hc``, which the row's
         first scan has seen), appended after the ``c`` found so far; returns the new count. ``mark``: each
-        candidate's ``near`` flag set (partial builds)."""
+        candidate's ``near`` flag set (partial builds). A fast sphere's scan of the pair grid (no
+        ``dedupe``) skips the buckets whose cell lies beyond its reach to a slow sphere (r_i + r_max + skin
+        + e_i), unless the bucket holds a fast sphere (``fcells``) within reach of the widest margin: most of
+        the outer 98 buckets."""
         lo = span / 2
+        prune = not dedupe
+        t = xi * g.inv_cell
+        f = t - V(wp.floor(t[0]), wp.floor(t[1]), wp.floor(t[2]))
+        tol = F(0.01) + F(5e-7) * (wp.abs(t[0]) + wp.abs(t[1]) + wp.abs(t[2]))
+        r_slow = (ri + r_max + skin + e_i) * g.inv_cell
+        r_fast = r_slow + e_max * g.inv_cell
         for qz in range(span):
             bz = wrap(h[2] + qz - lo, g.dims[2])
+            gz = axis_gap(qz - lo, f[2], tol)
             for qy in range(span):
                 row = g.dims[0] * (wrap(h[1] + qy - lo, g.dims[1]) + g.dims[1] * bz)
+                gy = axis_gap(qy - lo, f[1], tol)
                 for qx in range(span):
                     b = wrap(h[0] + qx - lo, g.dims[0]) + row
+                    if prune:
+                        gx = axis_gap(qx - lo, f[0], tol)
+                        gap2 = gx * gx + gy * gy + gz * gz
+                        if gap2 >= r_slow * r_slow:
+                            if fcells[b] == 0 or gap2 >= r_fast * r_fast:
+                                continue
                     m = wp.min(g.counts[b], g.cap)
                     for e in range(m):
                         j = g.bins[b * g.cap + e]
@@ -404,7 +433,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
                  o: int, cap: int, margin: wp.array(dtype=F), fgrid: Grid, fnear: wp.array(dtype=wp.int32), e_fast: F,
-                 n_fast: int, near: wp.array(dtype=wp.int32), mark: bool):
+                 n_fast: int, near: wp.array(dtype=wp.int32), mark: bool, fcells: wp.array(dtype=wp.int32)):
         """Sphere i's sphere candidates in the 27 buckets around xi (in the order of
         bucket(grid, xi, q), q = qx + 3 qy + 9 qz): the first ``cap`` of them written to
         ``out[o:]``; returns how many there are. Fast lists: a fast sphere scans the 125 buckets
@@ -443,14 +472,14 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             if span == 5:
                 # a fast sphere: every bucket within two cells (the grid has at least 5 per axis)
                 c = scan_block(i, free_i, ri, xi, grid, hc, 5, grid, hc, False, props, xref, r_max, skin, rows,
-                               e_i, margin, e_max, out, o, cap, c, near, mark)
+                               e_i, margin, e_max, out, o, cap, c, near, mark, fcells)
             elif n_fast > 0:
                 # the fast spheres beyond the 27 buckets just scanned, from the fast grid, where its 27 buckets
                 # around this sphere's hold any (fnear, marked by mark_fast_near)
                 fc = home(fgrid, xi)
                 if fnear[fc[0] + fgrid.dims[0] * (fc[1] + fgrid.dims[1] * fc[2])] != 0:
                     c = scan_block(i, free_i, ri, xi, fgrid, fc, 3, grid, hc, True, props, xref, r_max, skin, rows,
-                                   e_i, margin, e_max, out, o, cap, c, near, mark)
+                                   e_i, margin, e_max, out, o, cap, c, near, mark, fcells)
         return c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -545,11 +574,14 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                         fnear[shift(h[0], qx, g.dims[0]) + row] = 1
 
     @wp.kernel(module="unique", enable_backward=False)
-    def bin_fast(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid, status: wp.array(dtype=wp.int32)):
-        # fast lists: the fast spheres into the fast grid, counted in FAST_COUNT (both zeroed before)
+    def bin_fast(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid, status: wp.array(dtype=wp.int32),
+                 grid: Grid, fcells: wp.array(dtype=wp.int32)):
+        # fast lists: the fast spheres into the fast grid, counted in FAST_COUNT, and their pair-grid
+        # buckets flagged in fcells (all zeroed before)
         i = wp.tid()
         if margin[i] > zero:
             wp.atomic_add(status, Status.FAST_COUNT, 1)
+            fcells[bucket(grid, xref[i], 13)] = 1
             b = bucket(g, xref[i], 13)
             k = wp.atomic_add(g.counts, b, 1)
             if k < g.cap:
@@ -575,6 +607,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         fgrid: Grid,
         fnear: wp.array(dtype=wp.int32),
         e_fast: F,
+        fcells: wp.array(dtype=wp.int32),
         moved: wp.array(dtype=wp.int32),
         near: wp.array(dtype=wp.int32),
         ids: wp.array(dtype=wp.int32),
@@ -615,7 +648,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             # the sphere candidates, the first ``keep`` of them kept for the fill
             kk = kept_slots(keep_n)
             c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk, margin,
-                          fgrid, fnear, e_fast, n_fast, near, mark)
+                          fgrid, fnear, e_fast, n_fast, near, mark, fcells)
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -675,6 +708,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         fgrid: Grid,
         fnear: wp.array(dtype=wp.int32),
         e_fast: F,
+        fcells: wp.array(dtype=wp.int32),
         moved: wp.array(dtype=wp.int32),
         near: wp.array(dtype=wp.int32),
         ids: wp.array(dtype=wp.int32),
@@ -732,7 +766,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         if scan:
             # the row has room for exactly the candidates the count found
             k += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i], margin, fgrid,
-                          fnear, e_fast, n_fast, near, False)
+                          fnear, e_fast, n_fast, near, False, fcells)
         if wp.static(not half):
             deg[i] = k - start
         n = xref.shape[0]

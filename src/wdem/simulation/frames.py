@@ -154,7 +154,7 @@ class FramesMixin:
         if self._f_ext is not None:
             arrays.append(self._f_ext)
         if self._fast_lists:
-            arrays += [self._margin, self._fgrid.bins, self._fgrid.counts, self._fnear]
+            arrays += [self._margin, self._fgrid.bins, self._fgrid.counts, self._fnear, self._fcells]
         if self._partial:
             arrays += [self._moved, self._near, self._moved_ids, self._near_ids]
         extra = sum(f.device_bytes() for f in self.features)

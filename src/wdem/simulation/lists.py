@@ -72,6 +72,7 @@ class ListsMixin:
         if not self._fast_lists:
             self._margin = wp.zeros(1, dtype=F, device=self.device)
             self._fnear = wp.zeros(1, dtype=wp.int32, device=self.device)
+            self._fcells = self._fnear
             self._fgrid = None
             return
         self._margin = wp.zeros(self.n, dtype=F, device=self.device)
@@ -93,8 +94,8 @@ class ListsMixin:
         """The count's and the fill's trailing arguments before ``part`` and ``base``: bond rows, the fast
         lists' margins, grid and extra margin, then the partial builds' moved and near flags."""
         fgrid = self._fgrid if self._fast_lists else self._grid  # (a placeholder without fast lists)
-        return self._nk_extra + [self._margin, fgrid, self._fnear, self.types.F(self.fast_skin), self._moved,
-                                 self._near]
+        return self._nk_extra + [self._margin, fgrid, self._fnear, self.types.F(self.fast_skin), self._fcells,
+                                 self._moved, self._near]
 
     #: partial builds (Scene.build(partial_builds=True), wdem.neighbors): a build rebuilds the row of a
     #: sphere that has moved at least this share of its margin (half the skin, plus its fast margin) since
@@ -282,8 +283,11 @@ class ListsMixin:
         log.debug("wdem: history backup capacity %d", self.backup_capacity)
 
     def _allocate_cells(self, cap: int) -> None:
-        """(Re)allocate the cell grid's buckets with ``cap`` slots each (see :mod:`wdem.neighbors`)."""
+        """(Re)allocate the cell grid's buckets with ``cap`` slots each (see :mod:`wdem.neighbors`), and with
+        fast lists the per-bucket flags of those holding a fast sphere."""
         self._grid = self._new_grid(self._grid_dims, self._cell, cap)
+        if self._fast_lists:
+            self._fcells = wp.zeros(int(np.prod(self._grid_dims)), dtype=wp.int32, device=self.device)
         self._graph = None
         log.debug("wdem: cell grid %s buckets x %d slots", self._grid_dims, cap)
 
@@ -306,8 +310,9 @@ class ListsMixin:
         if self._fast_lists:
             wp.launch(self._nk.reset_word, 1, [self.status, Status.FAST_COUNT], device=self.device)
             self._fgrid.counts.zero_()
-            wp.launch(self._nk.bin_fast, self.n, [self.xref, self._margin, self._fgrid, self.status],
-                      device=self.device)
+            self._fcells.zero_()
+            wp.launch(self._nk.bin_fast, self.n, [self.xref, self._margin, self._fgrid, self.status, self._grid,
+                                                  self._fcells], device=self.device)
             self._fnear.zero_()
             wp.launch(self._nk.mark_fast_near, self.n, [self.xref, self._margin, self._fgrid, self._fnear],
                       device=self.device)
