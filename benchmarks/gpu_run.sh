@@ -30,8 +30,8 @@
 #                                                               # RESULTS.md "late night"), and the drum with fast
 #                                                               # lists (only the CPU has run it: slower there).
 #                                                               # The tree also has the fast spheres' two-cell scans
-#                                                               # skipping buckets beyond their reach (the commit after
-#                                                               # 3bd2-era "fcells"): on the side-30 CPU hopper it cuts
+#                                                               # skipping buckets beyond their reach (ffc6124,
+#                                                               # "fcells"): on the side-30 CPU hopper it cuts
 #                                                               # the count's candidate visits from 1.52 to 1.15 times
 #                                                               # one skin's, but the CPU's count time did not change
 #                                                               # (31-35 ms, noise); revert it if the H100's count
