@@ -89,18 +89,43 @@ def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mes
     assert fast.stats().list_builds <= 1.1 * 4000 / fast.FAST_STEPS
 
 
-@pytest.mark.parametrize("offset", [(0.0, 0.0, 0.0), (300.0, -200.0, 100.0)])
-def test_fast_rows_are_exactly_the_rule_pairs(offset):
+@pytest.mark.parametrize("offset,steps", [((0.0, 0.0, 0.0), 300), ((300.0, -200.0, 100.0), 300)])
+def test_fast_rows_are_exactly_the_rule_pairs(offset, steps):
     """After a build with fast spheres every row holds exactly the pairs within r_i + r_j + skin + e_i +
     e_j of the reference positions (full lists: both directions), by brute force; also 300 m from the
     origin, where float32 positions are 30 um apart and the hash grid wraps far from its first cells."""
     sim = falling_scene(offset=offset).build(dt=1e-5, fast_skin=True, half_list=False, checks="off")
-    sim.step(300)
+    sim.step(steps)
     sim.rebuild_lists()
     e = sim._margin.numpy()
     n_fast = int((e > 0).sum())
     assert n_fast >= 100  # the thrown spheres (and what they hit) are fast at this build
     assert e.max() <= sim.fast_skin and e.max() > 0.5 * sim.skin  # |v| T - skin / 2 at 3 m/s: 1.0 mm
+    assert_rows_are_the_rule(sim)
+
+
+def test_a_fast_sphere_lists_the_slow_spheres_within_its_margin():
+    """Fast spheres skimming a resting lattice, beyond the reach of one skin: the lattice spheres within
+    r_i + r_j + skin + e_i lie in buckets that hold no fast sphere (whose margins the scans do not read),
+    one of them two cells away (the bucket skip of a fast sphere's two-cell scan must keep it), yet the
+    fast spheres' rows and theirs hold the pairs (brute force, both directions)."""
+    g = np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(2), indexing="ij"), -1).reshape(-1, 3)
+    lattice = g * (2.0 * R) + R
+    skin = 0.2 * R
+    top = lattice[:, 2].max()
+    # above the lattice, 0.5 r beyond one skin's reach of the sphere under it; and beside it, 3.1 r from the
+    # last column's centres: two cells away along x (a bucket of the outer shell of its two-cell scan)
+    fast = np.array([[7.3 * R, 7.1 * R, top + 2.0 * R + skin + 0.5 * R], [lattice[:, 0].max() + 3.1 * R, 7.0 * R, R]])
+    x = np.vstack([lattice, fast])
+    v = np.zeros_like(x)
+    v[-2:] = (20.0, 0.0, 0.0)  # fast: their margins are fast_skin = r (capped)
+    scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=wdem.ContactModel(normk=-2000, fric=0.5))
+    scene.add_spheres(x, np.full(len(x), R), material=MAT, velocities=v)
+    sim = scene.build(dt=1e-5, skin=skin, fast_skin=True, half_list=False, checks="off")
+    sim.rebuild_lists()
+    assert np.allclose(sim._margin.numpy()[-2:], R) and np.count_nonzero(sim._margin.numpy()) == 2
+    for k in (-2, -1):  # each has lattice spheres beyond one skin, within its margin
+        assert sim.cnt.numpy()[k] >= 1
     assert_rows_are_the_rule(sim)
 
 

@@ -291,7 +291,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         """Does the pair (i, j) belong in sphere i's row (within reach + skin, list kind; fast lists:
         plus the extra margins e_i + e_j)? The distance is tested against the largest radius (and
         margin) first: most of the 27 cells' spheres are out of reach, and their properties are then
-        never loaded."""
+        never loaded. ``e_max``: the largest margin j may have (0: j is not fast, its margin is not read)."""
         wanted = j != i
         if wp.static(half):
             wanted = j > i
@@ -307,7 +307,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 ok = True
                 e_ij = zero
                 if wp.static(fast):
-                    if e_max > zero:  # (some sphere is fast at this build)
+                    e_ij = e_i
+                    if e_max > zero:  # (j may be fast: a fast sphere in its bucket)
                         # the pair's own margins next (a float, beside the properties' struct): most of
                         # the spheres within the widest reach are beyond this pair's
                         e_ij = e_i + margin[j]
@@ -408,6 +409,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                             if fcells[b] == 0 or gap2 >= r_fast * r_fast:
                                 continue
                     m = wp.min(g.counts[b], g.cap)
+                    e_b = e_max
+                    if prune:
+                        if fcells[b] == 0:
+                            e_b = zero  # (no fast sphere in this bucket: no margin loads)
                     for e in range(m):
                         j = g.bins[b * g.cap + e]
                         seen = False
@@ -420,7 +425,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                             if not seen:
                                 seen = in_home_block(hc, home(grid, xref[j]), grid.dims)
                         if not seen:
-                            if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_max):
+                            if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_b):
                                 if c < cap:
                                     out[o + c] = j
                                 c += 1
@@ -459,9 +464,14 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     for qx in range(3):
                         b = shift(hc[0], qx, grid.dims[0]) + row
                         m = wp.min(grid.counts[b], grid.cap)
+                        e_b = e_max
+                        if wp.static(fast):
+                            if e_max > zero:
+                                if fcells[b] == 0:
+                                    e_b = zero  # (no fast sphere in this bucket: the plain reach, no margin loads)
                         for e in range(m):
                             j = grid.bins[b * grid.cap + e]
-                            if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_max):
+                            if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_b):
                                 if c < cap:
                                     out[o + c] = j
                                 c += 1
