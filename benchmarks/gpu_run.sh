@@ -35,7 +35,9 @@
 #                                                               # the count's candidate visits from 1.52 to 1.15 times
 #                                                               # one skin's, but the CPU's count time did not change
 #                                                               # (31-35 ms, noise); revert it if the H100's count
-#                                                               # (3.2-3.4 ms at 9e547b9) does not drop
+#                                                               # (3.2-3.4 ms at 9e547b9) does not drop; likewise
+#                                                               # eec96e0 (buckets without a fast sphere scanned
+#                                                               # without margin loads)
 #   (cd tests && python -m pytest -q test_pipeline.py test_partial_builds.py -k cuda)   # the buckets grown at a
 #                                                               # look (8686716) on CUDA
 #   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="drum hopper" bash benchmarks/gpu_run.sh
