@@ -49,8 +49,11 @@ e_i + e_j``, so the lists are as safe as with one skin (the half-skin argument o
 Phys. Rev. 159, 98 (1967), per sphere). The cell width stays ``2 r_max + skin``; a fast sphere scans
 the 125 buckets within two cells (which cover its reach for ``e <= r_max + skin / 2``), and the
 other spheres find the fast ones beyond their 27 buckets in a second grid (``fgrid``, cell ``2 r_max
-+ skin + e``) that holds the fast spheres only. With no fast sphere at a build the rows are those
-of the plain rule, bit for bit.
++ skin + e``) that holds the fast spheres only. The pair grid's buckets that hold a fast sphere are
+flagged at each build (``fcells``): a bucket without one is scanned at the plain reach, without reading
+margins, and a fast sphere's two-cell scan skips the buckets whose cell lies beyond its reach to a slow
+sphere (``r_i + r_max + skin + e_i``) unless they hold a fast sphere within the widest reach. With no
+fast sphere at a build the rows are those of the plain rule, bit for bit.
 
 Partial builds (``partial=True``, ``Scene.build(partial_builds=True)``, full lists only): a build
 rebuilds the rows of the spheres that moved and of the spheres near them, and copies the others. Each
