@@ -245,6 +245,15 @@ def test_drum_action_equals_reaction(device, copies, monkeypatch):
     # the drum lifts its charge: the bed's centre of mass moves with the rotation (about +y,
     # a point at -z moves towards -x... so the centre shifts to x < 0)
     assert sim.positions()[:, 0].mean() < -0.005
+    if copies is not None:
+        # the copies are summed when read (wall_load above); once device views are handed out
+        # (wall_device_reactions, a coupled solver reads them on the device), after every step: the view
+        # holds the last step's sum of the copies without any read in between (float32 sums, 1e-6)
+        vf, _ = sim.wall_device_reactions(0)
+        sim.step(25)
+        spread = sim.walls.spread
+        want = sim.walls._vf_copies.numpy().reshape(spread, -1, 3).sum(axis=0)[:vf.shape[0]]
+        np.testing.assert_allclose(vf.numpy(), want, rtol=1e-6, atol=1e-6 * np.abs(want).max())
 
 
 def test_deforming_mesh_pushes_spheres():
