@@ -185,14 +185,24 @@ class ListsMixin:
                      builds - builds0, self._steps - steps0, keep)
             self._keep_candidates(keep)
 
-    def _allocate_lists(self, capacity: int, keep: bool = False) -> None:
-        V = self.types.V
-        old = getattr(self, "nbr", None)
+    def _allocate_lists(self, capacity: int, keep: bool = False, rows: bool = False) -> None:
+        """(Re)allocate the pair lists with ``capacity`` entries: empty, or with ``keep`` (after a failed
+        build) the last valid rows restored from the history backup, or with ``rows`` (growing ahead of
+        an overflow) the current rows and their shares, history and transposed index copied."""
+        prev = {name: getattr(self, name, None) for name in ("nbr", "share", "hist", "_tpos")}
         self.capacity = int(capacity)
         with wp.ScopedDevice(self.device):
             self.nbr = wp.zeros(self.capacity, dtype=wp.int32)
             self.share = wp.zeros(self.capacity, dtype=wp.uint8)  # rolling shares per entry (wdem.neighbors)
             self.hist = wp.zeros(self.capacity, dtype=self._H) if self._history else self._dummy_v
+            if self.threads > 1:
+                # the split half list (wdem.step): transposed index and reactions, per entry
+                self._tpos = wp.zeros(self.capacity, dtype=wp.int32)
+                self._rbuf = wp.zeros(self.capacity, dtype=reaction_type(self.types))  # (scratch)
+            if rows:
+                for name in ("nbr", "share") + (("hist",) if self._history else ()) + (
+                        ("_tpos",) if self.threads > 1 else ()):
+                    wp.copy(getattr(self, name), prev[name], count=prev[name].shape[0])
             if self._history or self._partial:
                 prev_nbr, prev_hist = getattr(self, "old_nbr", None), getattr(self, "old_hist", None)
                 if keep and prev_nbr is not None:
@@ -204,17 +214,14 @@ class ListsMixin:
                         wp.copy(self.hist, prev_hist, count=prev_hist.shape[0])
                     wp.copy(self.off, self.old_off)
                     wp.copy(self.cnt, self.old_cnt)
-                else:
+                elif not rows:
                     self.old_off = wp.zeros(self.n, dtype=wp.int32)
                     self.old_cnt = wp.zeros(self.n, dtype=wp.int32)
                     self.cnt.zero_()  # a fresh list: no rows (and no springs) until the next build
+                # the history backup at its share of the rows (its contents are dead between builds)
                 self._allocate_backup(max(getattr(self, "backup_capacity", 0),
                                           int(math.ceil(self.BACKUP_FRACTION * self.capacity))))
-            if self.threads > 1:
-                # the split half list (wdem.step): transposed index and reactions, per entry
-                self._tpos = wp.zeros(self.capacity, dtype=wp.int32)
-                self._rbuf = wp.zeros(self.capacity, dtype=reaction_type(self.types))
-        del old
+        del prev
         self._graph = None  # a captured step graph holds the old arrays
         log.debug("wdem: pair-list capacity %d", self.capacity)
 
@@ -236,21 +243,7 @@ class ListsMixin:
         grown = max(int(self.capacity * self.LIST_GROWTH), int(expected * 1.15) + 64)
         log.info("wdem: pair list from %d to %d entries (ahead of an overflow: %d needed, %d expected)",
                  self.capacity, grown, needed, expected)
-        old = self.capacity
-        with wp.ScopedDevice(self.device):
-            for name in ("nbr", "share") + (("hist",) if self._history else ()) + (
-                    ("_tpos",) if self.threads > 1 else ()):
-                a = getattr(self, name)
-                b = wp.zeros(grown, dtype=a.dtype)
-                wp.copy(b, a, count=old)
-                setattr(self, name, b)
-            if self.threads > 1:
-                self._rbuf = wp.zeros(grown, dtype=reaction_type(self.types))  # (scratch, written every step)
-        self.capacity = grown
-        if self._history or self._partial:
-            # the history backup at its share of the rows (its contents are dead between builds)
-            self._allocate_backup(max(self.backup_capacity, int(math.ceil(self.BACKUP_FRACTION * grown))))
-        self._graph = None  # a captured step graph holds the old arrays
+        self._allocate_lists(grown, rows=True)
 
     def _grow_bins(self, st: np.ndarray, full: bool) -> bool:
         """Grow the cell grid's (and the fast grid's) buckets to 1.5 times their fullest count at the last
