@@ -600,8 +600,8 @@ class Scene:
                 rows of the spheres that moved since they were last listed (a quarter of their
                 margin or more, ``Simulation.PARTIAL_SHARE``) and of the spheres near them, and
                 copies the other rows with their contact history. In a discharging hopper or a
-                heap fed from above, most of the bed is at rest while the flow rebuilds the lists.
-                The lists hold the same pairs rule as full builds, each sphere from its own
+                collapsing column, much of the bed is at rest while the flow rebuilds the lists.
+                The lists follow the pair rule of full builds, each sphere from its own
                 reference position, so no contact is missed. None or False (default): every build
                 rebuilds every row. Needs full lists (``half_list=False``, the default on CUDA) and
                 ``safe=True``; not with sources, an active region or bonds. Combines with
