@@ -144,4 +144,6 @@ def test_a_fixed_sphere_moved_from_outside_rebuilds_its_neighbours():
         runs.append((sim, z0))
     (full, _), (part, z0) = runs
     assert_same_motion(full, part)
-    assert part.positions()[top, 2] < z0 - 0.01 * R  # pushed down into the layer below
+    # pushed down into the layer below: the 0.2 R overlap's force (2000 N/m x 1 mm = 2 N on 1.3 g) moves
+    # it mm in the 3 ms; 0.01 R only asks that the contact act at all
+    assert part.positions()[top, 2] < z0 - 0.01 * R

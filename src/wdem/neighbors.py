@@ -367,6 +367,18 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         return ok
 
     @wp.func
+    def take(j: int, out: wp.array(dtype=wp.int32), o: int, c: int, cap: int, near: wp.array(dtype=wp.int32),
+             mark: bool):
+        """Candidate j found: written to ``out[o + c]`` while the first ``cap`` fit (``mark``: its ``near``
+        flag set, partial builds); returns the new count."""
+        if c < cap:
+            out[o + c] = j
+        if wp.static(partial):
+            if mark:
+                near[j] = 1
+        return c + 1
+
+    @wp.func
     def axis_gap(q: int, f: F, tol: F):
         """Distance [cells] from a point at fraction f of its cell (one axis) to the cell q cells away, less
         ``tol`` (rounding), at least 0."""
@@ -397,6 +409,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         tol = F(0.01) + F(5e-7) * (wp.abs(t[0]) + wp.abs(t[1]) + wp.abs(t[2]))
         r_slow = (ri + r_max + skin + e_i) * g.inv_cell
         r_fast = r_slow + e_max * g.inv_cell
+        widest = ri + r_max + skin + e_i + e_max  # [length]
         for qz in range(span):
             bz = wrap(h[2] + qz - lo, g.dims[2])
             gz = axis_gap(qz - lo, f[2], tol)
@@ -423,18 +436,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                             # the largest reach first (most of the fast grid's 27 buckets lie beyond it), then
                             # whether the pair grid's scan has seen j
                             dj = xi - xref[j]
-                            bound = ri + r_max + skin + e_i + e_max
-                            seen = wp.dot(dj, dj) >= bound * bound
+                            seen = wp.dot(dj, dj) >= widest * widest
                             if not seen:
                                 seen = in_home_block(hc, home(grid, xref[j]), grid.dims)
                         if not seen:
                             if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_b):
-                                if c < cap:
-                                    out[o + c] = j
-                                c += 1
-                                if wp.static(partial):
-                                    if mark:
-                                        near[j] = 1
+                                c = take(j, out, o, c, cap, near, mark)
         return c
 
     @wp.func
@@ -475,12 +482,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                         for e in range(m):
                             j = grid.bins[b * grid.cap + e]
                             if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_b):
-                                if c < cap:
-                                    out[o + c] = j
-                                c += 1
-                                if wp.static(partial):
-                                    if mark:
-                                        near[j] = 1
+                                c = take(j, out, o, c, cap, near, mark)
         if wp.static(fast):
             if span == 5:
                 # a fast sphere: every bucket within two cells (the grid has at least 5 per axis)
@@ -728,8 +730,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         part: int,
         base: int,
     ):
-        # (ids, part: unused, the count's arguments) without history (and partial builds) the four old_* arrays and hist are unused placeholders; full
-        # lists write deg (the row's sphere entries), half lists leave it to the degree kernel
+        # (ids, part: unused, the count's arguments.) Without history and partial builds the four old_* arrays
+        # and hist are unused placeholders. Full lists write deg (the row's sphere entries), half lists leave it
+        # to the degree kernel
         i = wp.tid() + base
         if status[Status.OVERFLOW] != 0:
             return

@@ -559,6 +559,10 @@ class WallSystem(Feature):
         """Device arrays that determine the next steps (for snapshots) or take memory."""
         if not self._sum_each_step:
             self._sum_copies()  # (the last step's reactions, as a snapshot records them)
+        return self._arrays()
+
+    def _arrays(self) -> dict:
+        """The arrays of :meth:`checkpoint_arrays`, the reactions as last summed."""
         return {"wall_mask": self.mask, "wall_near_list": self.near_list, "wall_near_count": self.near_count,
                 "wall_cand": self.cand, "wall_cand_off": self.cand_off, "wall_ncand": self.ncand, "wall_hist": self.hist, "wall_poses": self.poses, "wall_prms": self.prms,
                 "wall_built_poses": self.built_poses,
@@ -653,7 +657,7 @@ class WallSystem(Feature):
         return self.vert_force[o:o + self._nverts(k)], self.couples[k:k + 1]
 
     def device_bytes(self) -> int:
-        arrays = list(self.checkpoint_arrays().values()) + [self.rec_f, self.rec_t]
+        arrays = list(self._arrays().values()) + [self.rec_f, self.rec_t]
         if self.spread > 1:
             arrays += [self._vf_copies, self._cp_copies]
         if self.streamed:

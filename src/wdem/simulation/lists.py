@@ -91,8 +91,9 @@ class ListsMixin:
         self._graph = None
 
     def _list_extra(self) -> list:
-        """The count's and the fill's trailing arguments before ``part`` and ``base``: bond rows, the fast
-        lists' margins, grid and extra margin, then the partial builds' moved and near flags."""
+        """The count's and the fill's trailing arguments before ``ids``, ``part`` and ``base``: bond rows, the
+        fast lists' margins, grid, its near flags, extra margin and fast-bucket flags, then the partial
+        builds' moved and near flags."""
         fgrid = self._fgrid if self._fast_lists else self._grid  # (a placeholder without fast lists)
         return self._nk_extra + [self._margin, fgrid, self._fnear, self.types.F(self.fast_skin), self._fcells,
                                  self._moved, self._near]
