@@ -298,6 +298,10 @@ def main(argv=None) -> list:
     ap.add_argument("--partial", type=int, nargs="+", default=[0],
                     help="runs with partial list builds (1) or full ones (0) (Scene.build(partial_builds=True), "
                          "full lists)")
+    ap.add_argument("--contacts-first", type=int, nargs="+", default=[1], choices=[0, 1],
+                    help="rows list the spheres in contact at the build first (1, wdem's default with full lists) "
+                         "or by id alone (0): wdem.Simulation.CONTACTS_FIRST; several values: the settled bed and "
+                         "every run again for each, in turn")
     ap.add_argument("--profile", action="store_true", help="time one rebuild's kernels after each run (CUDA)")
     ap.add_argument("--warm-steps", type=int, default=0,
                     help="steps of an untimed run of each case first, so that kernels the run switches to "
@@ -312,8 +316,19 @@ def main(argv=None) -> list:
     x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, args.fricr, args.bed_cache)
     idx = wdem.spatial_order(x, cell=2.0 * float(rad.max()))
     x, rad, v, w = x[idx], rad[idx], v[idx], w[idx]
+    results = []
+    for first in args.contacts_first:
+        wdem.Simulation.CONTACTS_FIRST = bool(first)
+        results += timed_runs(args, x, rad, box, v, w)
+    return results
+
+
+def timed_runs(args, x, rad, box, v, w) -> list:
+    """The settled bed's rate, then every flowing run asked for, each against it."""
     ref = settled_rate(x, rad, box, v, w, args)
-    print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s", flush=True)
+    print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s"
+          + (f" (contacts first {int(wdem.Simulation.CONTACTS_FIRST)})" if len(args.contacts_first) > 1 else ""),
+          flush=True)
     results = []
     runs = [(case, sort_every, skin, fast, fs, part, kf) for case in args.case for skin in args.skin
             for fast in args.fast_skin
@@ -350,6 +365,7 @@ def main(argv=None) -> list:
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
         res["fast_steps"] = wdem.Simulation.FAST_STEPS
         res["keep_cuda_fast"] = wdem.Simulation.KEEP_CUDA_FAST
+        res["contacts_first"] = bool(wdem.Simulation.CONTACTS_FIRST)
         print(f"{case} N={res['n']} sort_every={sort_every} partial={int(bool(part))} skin={res['skin']:.3g} "
               f"fast_skin={res['fast_skin']:.3g} keep_fast={res['keep_cuda_fast']} "
               f"fast_steps={res['fast_steps']}: mean {res['mean_rate']:.3e} "

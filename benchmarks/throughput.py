@@ -50,6 +50,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
                          "division and roots (0); several values: each is timed")
+    ap.add_argument("--contacts-first", type=int, nargs="+", default=[1], choices=[0, 1],
+                    help="rows list the spheres in contact at the build first (1, the default with full lists) or "
+                         "sorted by id alone (0): wdem.Simulation.CONTACTS_FIRST; several values: a fresh build each, "
+                         "in turn (e.g. 1 0 1 0)")
     ap.add_argument("--scheme", nargs="+", default=["resolved"], choices=["resolved", "plain"],
                     help="the contact scheme (several: each timed on the same bed, a fresh build each)")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
@@ -97,8 +101,10 @@ def tiled(x, rad, v, w, box, t, u=None):
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     """Time the bed listed in one order, for every scheme and launch configuration asked for."""
     results = []
-    for scheme in args.scheme:
-        results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme)
+    for first in args.contacts_first:
+        wdem.Simulation.CONTACTS_FIRST = bool(first)
+        for scheme in args.scheme:
+            results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme)
     return results
 
 
@@ -139,6 +145,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme) -> li
             "block_dim": block_dim,
             "max_registers": max_registers,
             "fast_math": bool(fast),
+            "contacts_first": bool(wdem.Simulation.CONTACTS_FIRST),
             "step_kernel_registers": kprops.get("register_count"),
             "step_kernel_local_bytes": kprops.get("local_memory_size"),
             "particle_steps_per_s": statistics.median(rates),
@@ -159,7 +166,8 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme) -> li
                  if max(len(args.block_dim), len(args.max_registers), len(args.fast_math)) > 1
                  else "")
               + (f", {order} order" if len(args.order) > 1 else "")
-              + (f", {scheme} scheme" if len(args.scheme) > 1 else ""))
+              + (f", {scheme} scheme" if len(args.scheme) > 1 else "")
+              + (f", contacts first {int(wdem.Simulation.CONTACTS_FIRST)}" if len(args.contacts_first) > 1 else ""))
         append_jsonl(args.json, res)
     return results
 

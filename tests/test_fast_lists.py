@@ -131,8 +131,9 @@ def test_a_fast_sphere_lists_the_slow_spheres_within_its_margin():
 
 def assert_rows_are_the_rule(sim) -> None:
     """Every row holds exactly the spheres within r_i + r_j + skin + e_i + e_j of the reference positions
-    (``xref``; fast margins ``e``, zero without fast lists), sorted, each once: brute force over all pairs
-    in float32, as the kernels compare."""
+    (``xref``; fast margins ``e``, zero without fast lists), each once, in the row order of wdem.neighbors
+    (full lists: contacts first), then its planes: brute force over all pairs in float32, as the kernels
+    compare."""
     xr = sim.xref.numpy()
     rad = sim.props.numpy()["radius"]
     F = np.float32
@@ -146,8 +147,16 @@ def assert_rows_are_the_rule(sim) -> None:
     off, cnt, nbr = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy()
     for i in range(sim.n):
         row = nbr[off[i]:off[i] + cnt[i]]
-        assert np.all(np.diff(row) > 0), i
-        assert np.array_equal(row[row < sim.n], np.flatnonzero(want[i])), i
+        sph = row[row < sim.n]
+        assert np.array_equal(np.sort(sph), np.flatnonzero(want[i])), i
+        if sim._contacts_first():
+            # full lists: the spheres in contact at the build first, then those apart, each by id
+            dx = (xr[i] - xr[sph]).astype(F)
+            apart = (dx * dx).sum(axis=1, dtype=F) >= ((rad[i] + rad[sph]).astype(F)) ** 2
+            assert np.array_equal(np.lexsort((sph, apart)), np.arange(len(sph))), i
+        else:
+            assert np.all(np.diff(sph) > 0), i
+        assert np.all(row[len(sph):] >= sim.n) and np.all(np.diff(row[len(sph):]) > 0), i
 
 
 def test_fast_spheres_keep_their_margin_through_a_snapshot(tmp_path):

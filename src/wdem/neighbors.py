@@ -32,6 +32,16 @@ keep the force sums bitwise repeatable). When contact history is on, each new en
 the spring of the same pair in the previous list (merge of two sorted rows), so contact
 history survives a rebuild; new pairs start with a zero spring.
 
+Row order (``contacts_first``, full lists without partial builds): a row lists first the spheres
+it touches at the build (``|x_i - x_j| < r_i + r_j`` at the reference positions), then the
+spheres apart, each part by ``j``, then its planes. A thread of the CUDA step walks its row in
+order and a warp runs the contact branch for entry ``k`` if any of its threads has a contact
+there: with sorted rows that is nearly every entry of the warp's longest row (about a third of a
+settled bed's entries are apart, spread over the row), with contacts first about the warp's
+largest contact count. The history merge then takes each of the new row's two ascending runs
+against both runs of the old row. The order is a function of the reference positions alone, so
+the sums stay bitwise repeatable.
+
 The list stays valid while no sphere has moved more than ``skin / 2`` since the
 build (two spheres then closed a gap of at most ``skin``): the step kernel flags a
 rebuild as soon as one has (safe mode).
@@ -242,7 +252,7 @@ def make_cell_functions(F):
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
                           bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
-                          fast: bool = False, partial: bool = False):
+                          fast: bool = False, partial: bool = False, contacts_first: bool = False):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -261,7 +271,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     the ``margin``, ``fgrid`` and ``e_fast`` arguments of the count and the fill, the ``classify``
     and ``bin_fast`` kernels); otherwise those arguments are unused placeholders. ``partial``: partial
     builds (the module notes; the ``moved``, ``near`` and ``part`` arguments of the count and the fill,
-    the ``refresh`` kernel; full lists only); otherwise placeholders and PART_ALL."""
+    the ``refresh`` kernel; full lists only); otherwise placeholders and PART_ALL. ``contacts_first``: full
+    lists order each row's sphere entries in contact at the build before those apart (the module notes;
+    not with half lists or partial builds)."""
     F = types.F
     V = types.V
     State = types.State
@@ -279,6 +291,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         raise ValueError(f"make_neighbor_kernels: keep must be >= 0 or KEEP_AT_LAUNCH, got {keep}")
     if partial and half:
         raise ValueError("make_neighbor_kernels: partial builds need full lists (half=False)")
+    if contacts_first and (half or partial):
+        raise ValueError("make_neighbor_kernels: contacts_first needs full lists without partial builds")
 
     @wp.func
     def kept_slots(keep_n: int):
@@ -792,6 +806,17 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 nbr[k] = n + q
                 k += 1
         end = k
+        if wp.static(contacts_first):
+            # sort keys: a sphere in contact at the build j, one apart N + j, plane q 2 N + q (as N + j)
+            for a in range(start, end):
+                j = nbr[a]
+                if j >= n:
+                    nbr[a] = j + n
+                else:
+                    dx = xi - xref[j]
+                    reach = pi.radius + props[j].radius
+                    if wp.dot(dx, dx) >= reach * reach:
+                        nbr[a] = j + n
         # insertion sort of the row by neighbour id (rows are short)
         for a in range(start + 1, end):
             key = nbr[a]
@@ -800,7 +825,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 nbr[c + 1] = nbr[c]
                 c -= 1
             nbr[c + 1] = key
-        if wp.static(history):
+        if wp.static(contacts_first):
+            for a in range(start, end):
+                key = nbr[a]
+                if key >= n:
+                    nbr[a] = key - n
+        if wp.static(history and not contacts_first):
             # carry the springs over from the previous (sorted) row
             o = old_off[i]
             o_end = o + old_cnt[i]
@@ -811,6 +841,38 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 h = HistV()
                 if o < o_end and old_nbr[o] == key:
                     h = old_hist[o]
+                hist[a] = h
+        if wp.static(history and contacts_first):
+            # carry the springs over from the previous row: it holds at most two ascending runs (its
+            # contacts, then the rest; its backup keeps that order), and so does the new row, so each
+            # run of the new row is merged with both runs of the old one
+            o0 = old_off[i]
+            o_end = o0 + old_cnt[i]
+            ob = o_end  # where the old row's second run begins (its first descent)
+            c = o0 + 1
+            while c < o_end:
+                if old_nbr[c] < old_nbr[c - 1]:
+                    ob = c
+                    c = o_end
+                c += 1
+            p1 = o0
+            p2 = ob
+            prev = int(-1)
+            for a in range(start, end):
+                key = nbr[a]
+                if key < prev:  # the new row's second run
+                    p1 = o0
+                    p2 = ob
+                prev = key
+                while p1 < ob and old_nbr[p1] < key:
+                    p1 += 1
+                while p2 < o_end and old_nbr[p2] < key:
+                    p2 += 1
+                h = HistV()
+                if p1 < ob and old_nbr[p1] == key:
+                    h = old_hist[p1]
+                elif p2 < o_end and old_nbr[p2] == key:
+                    h = old_hist[p2]
                 hist[a] = h
 
     fields = set(HistV.vars) if hasattr(HistV, "vars") else set()
