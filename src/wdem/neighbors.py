@@ -252,8 +252,7 @@ def make_cell_functions(F):
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
                           bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
-                          fast: bool = False, partial: bool = False, contacts_first: bool = False,
-                          max_registers: int = 0):
+                          fast: bool = False, partial: bool = False, contacts_first: bool = False):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -274,8 +273,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     builds (the module notes; the ``moved``, ``near`` and ``part`` arguments of the count and the fill,
     the ``refresh`` kernel; full lists only); otherwise placeholders and PART_ALL. ``contacts_first``: full
     lists order each row's sphere entries in contact at the build before those apart (the module notes;
-    not with half lists or partial builds). ``max_registers``: CUDA registers per thread of the count and
-    the fill (0: the compiler's choice)."""
+    not with half lists or partial builds)."""
     F = types.F
     V = types.V
     State = types.State
@@ -620,9 +618,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             if k + 1 >= g.cap:
                 wp.atomic_max(status, Status.FAST_BIN_NEED, k + 1)
 
-    regs = int(max_registers) or None
-
-    @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=regs)
+    @wp.kernel(module="unique", enable_backward=False)
     def count_pairs(
         grid: Grid,
         xref: wp.array(dtype=V),
@@ -715,7 +711,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         # built (or, on overflow, no further rebuild until the host has grown the buffers)
         status[Status.REBUILD] = 0
 
-    @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=regs)
+    @wp.kernel(module="unique", enable_backward=False)
     def fill_pairs(
         grid: Grid,
         xref: wp.array(dtype=V),

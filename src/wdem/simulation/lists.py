@@ -155,8 +155,7 @@ class ListsMixin:
         self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H,
                                          bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
                                          keep=KEEP_AT_LAUNCH if at_launch else int(keep), fast=self._fast_lists,
-                                         partial=self._partial, contacts_first=self._contacts_first(),
-                                         max_registers=self.LIST_REGISTERS)
+                                         partial=self._partial, contacts_first=self._contacts_first())
         self._keep_candidates(keep)
 
     #: full lists without partial builds: each row lists the spheres in contact at the build before those
@@ -164,9 +163,6 @@ class ListsMixin:
     #: about as many entries as its threads' largest contact count, not for nearly every entry of its
     #: longest row (benchmarks/RESULTS.md). False: rows sorted by neighbour id alone
     CONTACTS_FIRST = True
-
-    #: CUDA registers per thread of the list count and fill kernels (0: the compiler's choice)
-    LIST_REGISTERS = 0
 
     def _contacts_first(self) -> bool:
         return bool(self.CONTACTS_FIRST) and not self.half_list and not self._partial
