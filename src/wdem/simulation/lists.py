@@ -164,6 +164,18 @@ class ListsMixin:
     #: longest row (benchmarks/RESULTS.md). False: rows sorted by neighbour id alone
     CONTACTS_FIRST = True
 
+    #: fast lists: count and fill the slow and the fast spheres' rows in two launches each, of kernels compiled
+    #: for each (None: on CUDA, where the one count for both needs 255 registers, 8 warps per multiprocessor,
+    #: against 128 for a count without fast spheres; True / False: always / never). The same rows
+    SPLIT_FAST_COUNT = None
+
+    def _split_fast_count(self) -> bool:
+        if not self._fast_lists or self._partial:
+            return False
+        if self.SPLIT_FAST_COUNT is None:
+            return self.device.is_cuda
+        return bool(self.SPLIT_FAST_COUNT)
+
     def _contacts_first(self) -> bool:
         return bool(self.CONTACTS_FIRST) and not self.half_list and not self._partial
 
@@ -431,6 +443,11 @@ class ListsMixin:
             serial(nk.reset_word, 1, [self.status, Status.NEAR_COUNT])
             serial(nk.collect_near, n, [self._moved, self._near, self.status, self._near_ids])
             ops.append(("spheres", nk.count_pairs, count + [self._near_ids, PART_NEAR]))
+        elif self._split_fast_count():
+            # fast lists on CUDA: the slow spheres' rows, then the fast spheres' (wdem.neighbors: two kernels,
+            # each compiled for its own scan; the same rows)
+            ops.append(("spheres", nk.count_slow, count + [self._moved_ids, PART_ALL]))
+            ops.append(("spheres", nk.count_fast, count + [self._moved_ids, PART_ALL]))
         else:
             ops.append(("spheres", nk.count_pairs, count + [self._moved_ids, PART_ALL]))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
@@ -442,8 +459,12 @@ class ListsMixin:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
-        ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept, self._keep]
-                    + extra + [self._moved_ids, PART_ALL]))
+        fill = args + [self.plane_p, self.plane_n, self.deg, self._kept, self._keep] + extra + [self._moved_ids, PART_ALL]
+        if self._split_fast_count():
+            ops.append(("spheres", nk.fill_slow, fill))
+            ops.append(("spheres", nk.fill_fast, fill))
+        else:
+            ops.append(("spheres", nk.fill_pairs, fill))
         if self.half_list:
             ops.append(("serial", self.deg.zero_))
             serial(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg])
