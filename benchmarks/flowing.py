@@ -306,6 +306,9 @@ def main(argv=None) -> list:
                     help="fast lists: the slow and the fast spheres counted in two launches (1), in one (0), or "
                          "wdem's choice (-1: two on CUDA): wdem.Simulation.SPLIT_FAST_COUNT; several values: every "
                          "run again for each")
+    ap.add_argument("--list-unroll", type=int, nargs="+", default=[0],
+                    help="Warp's max_unroll for the list count and fill (wdem.Simulation.LIST_UNROLL; 0: wdem's "
+                         "choice, 1 on CUDA); several values: every run again for each")
     ap.add_argument("--profile", action="store_true", help="time one rebuild's kernels after each run (CUDA)")
     ap.add_argument("--warm-steps", type=int, default=0,
                     help="steps of an untimed run of each case first, so that kernels the run switches to "
@@ -334,14 +337,15 @@ def timed_runs(args, x, rad, box, v, w) -> list:
           + (f" (contacts first {int(wdem.Simulation.CONTACTS_FIRST)})" if len(args.contacts_first) > 1 else ""),
           flush=True)
     results = []
-    runs = [(case, sort_every, skin, fast, fs, part, kf, sc) for case in args.case for skin in args.skin
+    runs = [(case, sort_every, skin, fast, fs, part, kf, sc, lu) for case in args.case for skin in args.skin
             for fast in args.fast_skin
             for fs in (args.fast_steps if fast > 0 else [50]) for kf in (args.keep_fast if fast > 0 else [0])
             for part in args.partial for sort_every in args.sort_every
-            for sc in (args.split_count if fast > 0 else [-1])]
+            for sc in (args.split_count if fast > 0 else [-1]) for lu in args.list_unroll]
     warmed = set()
     keep_default = wdem.Simulation.KEEP_CUDA_FAST
-    for case, sort_every, skin, fast, fs, part, kf, sc in runs:
+    for case, sort_every, skin, fast, fs, part, kf, sc, lu in runs:
+        wdem.Simulation.LIST_UNROLL = lu or None
         wdem.Simulation.KEEP_CUDA_FAST = kf if kf > 0 else keep_default
         wdem.Simulation.SPLIT_FAST_COUNT = None if sc < 0 else bool(sc)
         wdem.Simulation.FAST_STEPS = fs
@@ -373,9 +377,10 @@ def timed_runs(args, x, rad, box, v, w) -> list:
         res["keep_cuda_fast"] = wdem.Simulation.KEEP_CUDA_FAST
         res["contacts_first"] = bool(wdem.Simulation.CONTACTS_FIRST)
         res["split_count"] = sc
+        res["list_unroll"] = lu
         print(f"{case} N={res['n']} sort_every={sort_every} partial={int(bool(part))} skin={res['skin']:.3g} "
               f"fast_skin={res['fast_skin']:.3g} keep_fast={res['keep_cuda_fast']} "
-              f"fast_steps={res['fast_steps']} split_count={sc}: mean {res['mean_rate']:.3e} "
+              f"fast_steps={res['fast_steps']} split_count={sc} list_unroll={lu}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
               f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
         results.append(res)

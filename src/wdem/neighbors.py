@@ -144,8 +144,10 @@ PART_NEAR = 2
 # which spheres a count kernel is compiled for (fast lists on CUDA: the slow spheres' count and the fast
 # spheres' count are two launches, each with the registers of its own scan; make_neighbor_kernels)
 SPHERES_ALL = 0
-SPHERES_SLOW = 1
-SPHERES_FAST = 2
+SPHERES_SLOW = 1  # the slow spheres' 27 buckets
+SPHERES_FAST = 2  # the fast spheres' two-cell block
+SPHERES_SLOW_FGRID = 3  # the slow spheres' scan of the fast grid, appended to their count
+
 SHARE_SATURATED = 127  # per-entry rolling shares (the share byte's low 7 bits) at or above this are read from the degrees
 LIVE_MARK = 128  # the share byte's top bit: the entry's contact history may be non-zero (wdem.step)
 
@@ -257,7 +259,8 @@ def make_cell_functions(F):
 @lru_cache(maxsize=None)
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
                           bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
-                          fast: bool = False, partial: bool = False, contacts_first: bool = False):
+                          fast: bool = False, partial: bool = False, contacts_first: bool = False,
+                          unroll: int = 16):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -278,7 +281,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     builds (the module notes; the ``moved``, ``near`` and ``part`` arguments of the count and the fill,
     the ``refresh`` kernel; full lists only); otherwise placeholders and PART_ALL. ``contacts_first``: full
     lists order each row's sphere entries in contact at the build before those apart (the module notes;
-    not with half lists or partial builds)."""
+    not with half lists or partial builds). ``unroll``: Warp's ``max_unroll`` for the count and the fill
+    (their 27-bucket loops; CUDA registers per thread 255 unrolled, 80 not)."""
     F = types.F
     V = types.V
     State = types.State
@@ -376,7 +380,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.func
     def in_home_block(hc: wp.vec3i, hj: wp.vec3i, dims: wp.vec3i):
         """Is the bucket hj one of the 27 around hc (wrapped coordinates)?"""
-        ok = True
+        ok = bool(True)
         for k in range(3):
             d = hj[k] - hc[k]
             if d < 0:
@@ -464,8 +468,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         return c
 
     def make_scan_row(which: int):
-        """``scan_row`` for every sphere (SPHERES_ALL), or compiled for the slow spheres' scan alone
-        (SPHERES_SLOW: no two-cell block) or the fast spheres' alone (SPHERES_FAST: the block only)."""
+        """``scan_row`` for every sphere (SPHERES_ALL), or compiled for one part of it alone: the slow
+        spheres' 27 buckets (SPHERES_SLOW: their fast-grid scan is ``count_slow_fgrid``'s) or the fast
+        spheres' two-cell block (SPHERES_FAST)."""
 
         @wp.func
         def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
@@ -512,7 +517,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     # a fast sphere: every bucket within two cells (the grid has at least 5 per axis)
                     c = scan_block(i, free_i, ri, xi, grid, hc, 5, grid, hc, False, props, xref, r_max, skin, rows,
                                    e_i, margin, e_max, out, o, cap, c, near, mark, fcells)
-            if wp.static(fast and which != SPHERES_FAST):
+            if wp.static(fast and which == SPHERES_ALL):
                 if span == 3 and n_fast > 0:
                     # the fast spheres beyond the 27 buckets just scanned, from the fast grid, where its 27 buckets
                     # around this sphere's hold any (fnear, marked by mark_fast_near)
@@ -639,7 +644,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         does not wait for a fast one's two-cell block)."""
         srow = make_scan_row(which)
 
-        @wp.kernel(module="unique", enable_backward=False)
+        @wp.kernel(module="unique", enable_backward=False, module_options={"max_unroll": unroll})
         def count_pairs(
             grid: Grid,
             xref: wp.array(dtype=V),
@@ -688,6 +693,28 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             if wp.static(which == SPHERES_FAST):
                 if margin[i] == zero:
                     return
+            if wp.static(which == SPHERES_SLOW_FGRID):
+                # a slow sphere's fast spheres beyond its 27 buckets, from the fast grid, appended to the
+                # count of its first pass (and to its kept candidates), as scan_row does for every sphere
+                if margin[i] > zero or status[Status.FAST_COUNT] == 0:
+                    return
+                pf = props[i]
+                free_f = pfn.moves(pf)
+                if not (free_f or wp.static(half)):
+                    return
+                xf = xref[i]
+                fc = home(fgrid, xf)
+                if fnear[fc[0] + fgrid.dims[0] * (fc[1] + fgrid.dims[1] * fc[2])] == 0:
+                    return
+                c_planes = int(0)
+                for q in range(wp.static(n_planes)):
+                    if near_plane(q, free_f, pf.radius, xf, plane_p, plane_n, skin, zero):
+                        c_planes += 1
+                kf = kept_slots(keep_n)
+                c_sph = scan_block(i, free_f, pf.radius, xf, fgrid, fc, 3, grid, home(grid, xf), True, props, xref, r_max,
+                                   skin, rows, zero, margin, e_fast, kept, i * kf, kf, cnt[i] - c_planes, near, mark, fcells)
+                cnt[i] = c_planes + c_sph
+                return
             pi = props[i]
             c = int(0)
             free_i = pfn.moves(pi)
@@ -711,6 +738,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     count_pairs = make_count(SPHERES_ALL)
     count_slow = make_count(SPHERES_SLOW) if fast else None
+    count_slow_fgrid = make_count(SPHERES_SLOW_FGRID) if fast else None
     count_fast = make_count(SPHERES_FAST) if fast else None
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -749,7 +777,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         (as ``make_count``)."""
         srow = make_scan_row(which)
 
-        @wp.kernel(module="unique", enable_backward=False)
+        @wp.kernel(module="unique", enable_backward=False, module_options={"max_unroll": unroll})
         def fill_pairs(
             grid: Grid,
             xref: wp.array(dtype=V),
@@ -922,8 +950,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         return fill_pairs
 
     fill_pairs = make_fill(SPHERES_ALL)
-    fill_slow = make_fill(SPHERES_SLOW) if fast else None
-    fill_fast = make_fill(SPHERES_FAST) if fast else None
 
     fields = set(HistV.vars) if hasattr(HistV, "vars") else set()
 
@@ -1057,8 +1083,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks = SimpleNamespace()
     ks.count_slow = count_slow
     ks.count_fast = count_fast
-    ks.fill_slow = fill_slow
-    ks.fill_fast = fill_fast
+    ks.count_slow_fgrid = count_slow_fgrid
     ks.transpose_rows = transpose_rows
     ks.pair_shares = pair_shares
     ks.gather_positions = gather_positions

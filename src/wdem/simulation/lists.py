@@ -155,7 +155,8 @@ class ListsMixin:
         self._nk = make_neighbor_kernels(self.types, self._history, self.half_list, self._H,
                                          bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
                                          keep=KEEP_AT_LAUNCH if at_launch else int(keep), fast=self._fast_lists,
-                                         partial=self._partial, contacts_first=self._contacts_first())
+                                         partial=self._partial, contacts_first=self._contacts_first(),
+                                         unroll=self._list_unroll())
         self._keep_candidates(keep)
 
     #: full lists without partial builds: each row lists the spheres in contact at the build before those
@@ -164,9 +165,10 @@ class ListsMixin:
     #: longest row (benchmarks/RESULTS.md). False: rows sorted by neighbour id alone
     CONTACTS_FIRST = True
 
-    #: fast lists: count and fill the slow and the fast spheres' rows in two launches each, of kernels compiled
-    #: for each (None: on CUDA, where the one count for both needs 255 registers, 8 warps per multiprocessor,
-    #: against 128 for a count without fast spheres; True / False: always / never). The same rows
+    #: fast lists: count the candidates in three launches of kernels compiled for each part (the slow spheres'
+    #: 27 buckets, their scan of the fast grid, the fast spheres' two-cell block) instead of one (None: on
+    #: CUDA, where the one count needs 255 registers, 8 warps per multiprocessor; True / False: always /
+    #: never). The same rows, bit for bit
     SPLIT_FAST_COUNT = None
 
     def _split_fast_count(self) -> bool:
@@ -175,6 +177,15 @@ class ListsMixin:
         if self.SPLIT_FAST_COUNT is None:
             return self.device.is_cuda
         return bool(self.SPLIT_FAST_COUNT)
+
+    #: Warp's ``max_unroll`` for the list count and fill kernels (None: 1 on CUDA, where the unrolled 27-bucket
+    #: loops take 255 registers per thread, 8 warps per multiprocessor; Warp's default on the CPU)
+    LIST_UNROLL = None
+
+    def _list_unroll(self) -> int:
+        if self.LIST_UNROLL is None:
+            return 1 if self.device.is_cuda else int(wp.config.max_unroll)
+        return int(self.LIST_UNROLL)
 
     def _contacts_first(self) -> bool:
         return bool(self.CONTACTS_FIRST) and not self.half_list and not self._partial
@@ -447,6 +458,7 @@ class ListsMixin:
             # fast lists on CUDA: the slow spheres' rows, then the fast spheres' (wdem.neighbors: two kernels,
             # each compiled for its own scan; the same rows)
             ops.append(("spheres", nk.count_slow, count + [self._moved_ids, PART_ALL]))
+            ops.append(("spheres", nk.count_slow_fgrid, count + [self._moved_ids, PART_ALL]))
             ops.append(("spheres", nk.count_fast, count + [self._moved_ids, PART_ALL]))
         else:
             ops.append(("spheres", nk.count_pairs, count + [self._moved_ids, PART_ALL]))
@@ -459,12 +471,8 @@ class ListsMixin:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]
         else:
             args += [self._dummy_v, self.off, self.cnt, self.nbr, self._dummy_v]  # unused placeholders
-        fill = args + [self.plane_p, self.plane_n, self.deg, self._kept, self._keep] + extra + [self._moved_ids, PART_ALL]
-        if self._split_fast_count():
-            ops.append(("spheres", nk.fill_slow, fill))
-            ops.append(("spheres", nk.fill_fast, fill))
-        else:
-            ops.append(("spheres", nk.fill_pairs, fill))
+        ops.append(("spheres", nk.fill_pairs, args + [self.plane_p, self.plane_n, self.deg, self._kept, self._keep]
+                    + extra + [self._moved_ids, PART_ALL]))
         if self.half_list:
             ops.append(("serial", self.deg.zero_))
             serial(nk.degree, n, [self.off, self.cnt, self.nbr, self.status, self.deg])
