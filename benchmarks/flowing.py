@@ -302,10 +302,6 @@ def main(argv=None) -> list:
                     help="rows list the spheres in contact at the build first (1, wdem's default with full lists) "
                          "or by id alone (0): wdem.Simulation.CONTACTS_FIRST; several values: the settled bed and "
                          "every run again for each, in turn")
-    ap.add_argument("--split-count", type=int, nargs="+", default=[-1], choices=[-1, 0, 1],
-                    help="fast lists: the slow and the fast spheres counted in two launches (1), in one (0), or "
-                         "wdem's choice (-1: two on CUDA): wdem.Simulation.SPLIT_FAST_COUNT; several values: every "
-                         "run again for each")
     ap.add_argument("--list-unroll", type=int, nargs="+", default=[0],
                     help="Warp's max_unroll for the list count and fill (wdem.Simulation.LIST_UNROLL; 0: wdem's "
                          "choice, 1 on CUDA); several values: every run again for each")
@@ -337,17 +333,16 @@ def timed_runs(args, x, rad, box, v, w) -> list:
           + (f" (contacts first {int(wdem.Simulation.CONTACTS_FIRST)})" if len(args.contacts_first) > 1 else ""),
           flush=True)
     results = []
-    runs = [(case, sort_every, skin, fast, fs, part, kf, sc, lu) for case in args.case for skin in args.skin
+    runs = [(case, sort_every, skin, fast, fs, part, kf, lu) for case in args.case for skin in args.skin
             for fast in args.fast_skin
             for fs in (args.fast_steps if fast > 0 else [50]) for kf in (args.keep_fast if fast > 0 else [0])
             for part in args.partial for sort_every in args.sort_every
-            for sc in (args.split_count if fast > 0 else [-1]) for lu in args.list_unroll]
+            for lu in args.list_unroll]
     warmed = set()
     keep_default = wdem.Simulation.KEEP_CUDA_FAST
-    for case, sort_every, skin, fast, fs, part, kf, sc, lu in runs:
+    for case, sort_every, skin, fast, fs, part, kf, lu in runs:
         wdem.Simulation.LIST_UNROLL = lu or None
         wdem.Simulation.KEEP_CUDA_FAST = kf if kf > 0 else keep_default
-        wdem.Simulation.SPLIT_FAST_COUNT = None if sc < 0 else bool(sc)
         wdem.Simulation.FAST_STEPS = fs
         if case == "hopper":
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
@@ -376,11 +371,10 @@ def timed_runs(args, x, rad, box, v, w) -> list:
         res["fast_steps"] = wdem.Simulation.FAST_STEPS
         res["keep_cuda_fast"] = wdem.Simulation.KEEP_CUDA_FAST
         res["contacts_first"] = bool(wdem.Simulation.CONTACTS_FIRST)
-        res["split_count"] = sc
         res["list_unroll"] = lu
         print(f"{case} N={res['n']} sort_every={sort_every} partial={int(bool(part))} skin={res['skin']:.3g} "
               f"fast_skin={res['fast_skin']:.3g} keep_fast={res['keep_cuda_fast']} "
-              f"fast_steps={res['fast_steps']} split_count={sc} list_unroll={lu}: mean {res['mean_rate']:.3e} "
+              f"fast_steps={res['fast_steps']} list_unroll={lu}: mean {res['mean_rate']:.3e} "
               f"({res['mean_vs_settled']:.3f} of settled), lowest chunk {res['min_rate']:.3e} "
               f"({res['min_vs_settled']:.3f}), {res['sorts']} sorts, {res['wall_s']:.1f} s", flush=True)
         results.append(res)

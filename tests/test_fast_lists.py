@@ -203,3 +203,19 @@ def test_fast_lists_on_cuda_give_the_same_bits():
     assert_same_motion(plain, fast)
     assert plain.stats().list_builds >= 240
     assert fast.stats().list_builds <= 1.1 * 4000 / fast.FAST_STEPS
+
+
+@pytest.mark.parametrize("fast", [None, True])
+def test_list_kernels_without_unrolled_loops_give_the_same_bits(fast, monkeypatch):
+    """The list count and fill compiled without unrolling their bucket loops (CUDA's form,
+    ``Simulation.LIST_UNROLL = 1``: fewer registers per thread) build the same rows as unrolled ones:
+    3,000 steps of the falling scene on full lists, the motion equal bit for bit, the rows the rule's
+    (brute force)."""
+    runs = []
+    for unroll in (16, 1):
+        monkeypatch.setattr(wdem.Simulation, "LIST_UNROLL", unroll)
+        runs.append(falling_runs(3000, "fast_skin", (fast,), half_list=False)[0])
+    assert runs[0]._nk.count_pairs is not runs[1]._nk.count_pairs  # (two compiled forms)
+    assert runs[0].stats().list_builds == runs[1].stats().list_builds > 10
+    assert_same_motion(*runs)
+    assert_rows_are_the_rule(runs[1])

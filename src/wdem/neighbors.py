@@ -141,13 +141,6 @@ KEEP_AT_LAUNCH = -1  # make_neighbor_kernels: the count's kept candidates per sp
 PART_ALL = 0
 PART_MOVED = 1
 PART_NEAR = 2
-# which spheres a count kernel is compiled for (fast lists on CUDA: the slow spheres' count and the fast
-# spheres' count are two launches, each with the registers of its own scan; make_neighbor_kernels)
-SPHERES_ALL = 0
-SPHERES_SLOW = 1  # the slow spheres' 27 buckets
-SPHERES_FAST = 2  # the fast spheres' two-cell block
-SPHERES_SLOW_FGRID = 3  # the slow spheres' scan of the fast grid, appended to their count
-
 SHARE_SATURATED = 127  # per-entry rolling shares (the share byte's low 7 bits) at or above this are read from the degrees
 LIVE_MARK = 128  # the share byte's top bit: the entry's contact history may be non-zero (wdem.step)
 
@@ -281,8 +274,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     builds (the module notes; the ``moved``, ``near`` and ``part`` arguments of the count and the fill,
     the ``refresh`` kernel; full lists only); otherwise placeholders and PART_ALL. ``contacts_first``: full
     lists order each row's sphere entries in contact at the build before those apart (the module notes;
-    not with half lists or partial builds). ``unroll``: Warp's ``max_unroll`` for the count and the fill
-    (their 27-bucket loops; CUDA registers per thread 255 unrolled, 80 not)."""
+    not with half lists or partial builds). ``unroll``: Warp's ``max_unroll`` for the count and the fill (their
+    bucket loops; unrolled, the CUDA kernels take 255 registers per thread with fast lists, 120 without)."""
     F = types.F
     V = types.V
     State = types.State
@@ -467,69 +460,58 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                                 c = take(j, out, o, c, cap, near, mark)
         return c
 
-    def make_scan_row(which: int):
-        """``scan_row`` for every sphere (SPHERES_ALL), or compiled for one part of it alone: the slow
-        spheres' 27 buckets (SPHERES_SLOW: their fast-grid scan is ``count_slow_fgrid``'s) or the fast
-        spheres' two-cell block (SPHERES_FAST)."""
-
-        @wp.func
-        def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
-                     xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
-                     o: int, cap: int, margin: wp.array(dtype=F), fgrid: Grid, fnear: wp.array(dtype=wp.int32), e_fast: F,
-                     n_fast: int, near: wp.array(dtype=wp.int32), mark: bool, fcells: wp.array(dtype=wp.int32)):
-            """Sphere i's sphere candidates in the 27 buckets around xi (in the order of
-            bucket(grid, xi, q), q = qx + 3 qy + 9 qz): the first ``cap`` of them written to
-            ``out[o:]``; returns how many there are. Fast lists: a fast sphere scans the 125 buckets
-            within two cells instead, the others then the fast grid's 27 buckets for fast spheres
-            outside their own 27 (see the module notes). ``mark``: each candidate's ``near`` flag set (partial
-            builds: the spheres near a moved one)."""
-            c = int(0)
-            hc = home(grid, xi)
-            e_i = zero
-            e_max = zero
-            span = int(3)
-            if wp.static(fast):
-                if n_fast > 0:
-                    e_i = margin[i]
-                    e_max = e_fast
-                    if e_i > zero:
-                        span = 5
-            if wp.static(which != SPHERES_FAST):
-                if span == 3:
-                    for qz in range(3):
-                        bz = shift(hc[2], qz, grid.dims[2])
-                        for qy in range(3):
-                            row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
-                            for qx in range(3):
-                                b = shift(hc[0], qx, grid.dims[0]) + row
-                                m = wp.min(grid.counts[b], grid.cap)
-                                e_b = e_max
-                                if wp.static(fast):
-                                    if e_max > zero:
-                                        if fcells[b] == 0:
-                                            e_b = zero  # (no fast sphere in this bucket: the plain reach, no margin loads)
-                                for e in range(m):
-                                    j = grid.bins[b * grid.cap + e]
-                                    if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_b):
-                                        c = take(j, out, o, c, cap, near, mark)
-            if wp.static(fast and which != SPHERES_SLOW):
-                if span == 5:
-                    # a fast sphere: every bucket within two cells (the grid has at least 5 per axis)
-                    c = scan_block(i, free_i, ri, xi, grid, hc, 5, grid, hc, False, props, xref, r_max, skin, rows,
+    @wp.func
+    def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
+                 xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
+                 o: int, cap: int, margin: wp.array(dtype=F), fgrid: Grid, fnear: wp.array(dtype=wp.int32), e_fast: F,
+                 n_fast: int, near: wp.array(dtype=wp.int32), mark: bool, fcells: wp.array(dtype=wp.int32)):
+        """Sphere i's sphere candidates in the 27 buckets around xi (in the order of
+        bucket(grid, xi, q), q = qx + 3 qy + 9 qz): the first ``cap`` of them written to
+        ``out[o:]``; returns how many there are. Fast lists: a fast sphere scans the 125 buckets
+        within two cells instead, the others then the fast grid's 27 buckets for fast spheres
+        outside their own 27 (see the module notes). ``mark``: each candidate's ``near`` flag set (partial
+        builds: the spheres near a moved one)."""
+        c = int(0)
+        hc = home(grid, xi)
+        e_i = zero
+        e_max = zero
+        span = int(3)
+        if wp.static(fast):
+            if n_fast > 0:
+                e_i = margin[i]
+                e_max = e_fast
+                if e_i > zero:
+                    span = 5
+        if span == 3:
+            for qz in range(3):
+                bz = shift(hc[2], qz, grid.dims[2])
+                for qy in range(3):
+                    row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
+                    for qx in range(3):
+                        b = shift(hc[0], qx, grid.dims[0]) + row
+                        m = wp.min(grid.counts[b], grid.cap)
+                        e_b = e_max
+                        if wp.static(fast):
+                            if e_max > zero:
+                                if fcells[b] == 0:
+                                    e_b = zero  # (no fast sphere in this bucket: the plain reach, no margin loads)
+                        for e in range(m):
+                            j = grid.bins[b * grid.cap + e]
+                            if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_b):
+                                c = take(j, out, o, c, cap, near, mark)
+        if wp.static(fast):
+            if span == 5:
+                # a fast sphere: every bucket within two cells (the grid has at least 5 per axis)
+                c = scan_block(i, free_i, ri, xi, grid, hc, 5, grid, hc, False, props, xref, r_max, skin, rows,
+                               e_i, margin, e_max, out, o, cap, c, near, mark, fcells)
+            elif n_fast > 0:
+                # the fast spheres beyond the 27 buckets just scanned, from the fast grid, where its 27 buckets
+                # around this sphere's hold any (fnear, marked by mark_fast_near)
+                fc = home(fgrid, xi)
+                if fnear[fc[0] + fgrid.dims[0] * (fc[1] + fgrid.dims[1] * fc[2])] != 0:
+                    c = scan_block(i, free_i, ri, xi, fgrid, fc, 3, grid, hc, True, props, xref, r_max, skin, rows,
                                    e_i, margin, e_max, out, o, cap, c, near, mark, fcells)
-            if wp.static(fast and which == SPHERES_ALL):
-                if span == 3 and n_fast > 0:
-                    # the fast spheres beyond the 27 buckets just scanned, from the fast grid, where its 27 buckets
-                    # around this sphere's hold any (fnear, marked by mark_fast_near)
-                    fc = home(fgrid, xi)
-                    if fnear[fc[0] + fgrid.dims[0] * (fc[1] + fgrid.dims[1] * fc[2])] != 0:
-                        c = scan_block(i, free_i, ri, xi, fgrid, fc, 3, grid, hc, True, props, xref, r_max, skin, rows,
-                                       e_i, margin, e_max, out, o, cap, c, near, mark, fcells)
-            return c
-
-        return scan_row
-
-    scan_row = make_scan_row(SPHERES_ALL)
+        return c
 
     @wp.kernel(module="unique", enable_backward=False)
     def gather_positions(state: wp.array(dtype=State), xref: wp.array(dtype=V)):
@@ -638,108 +620,67 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             if k + 1 >= g.cap:
                 wp.atomic_max(status, Status.FAST_BIN_NEED, k + 1)
 
-    def make_count(which: int):
-        """The count kernel for every sphere (SPHERES_ALL), or for the slow or the fast spheres alone
-        (fast lists: each launch then has the registers of its own scan, and a warp of slow spheres
-        does not wait for a fast one's two-cell block)."""
-        srow = make_scan_row(which)
-
-        @wp.kernel(module="unique", enable_backward=False, module_options={"max_unroll": unroll})
-        def count_pairs(
-            grid: Grid,
-            xref: wp.array(dtype=V),
-            props: wp.array(dtype=Props),
-            r_max: F,
-            skin: F,
-            cnt: wp.array(dtype=wp.int32),
-            plane_p: wp.array(dtype=V),
-            plane_n: wp.array(dtype=V),
-            status: wp.array(dtype=wp.int32),
-            kept: wp.array(dtype=wp.int32),
-            keep_n: int,
-            rows: BondRows,
-            margin: wp.array(dtype=F),
-            fgrid: Grid,
-            fnear: wp.array(dtype=wp.int32),
-            e_fast: F,
-            fcells: wp.array(dtype=wp.int32),
-            moved: wp.array(dtype=wp.int32),
-            near: wp.array(dtype=wp.int32),
-            ids: wp.array(dtype=wp.int32),
-            part: int,
-            base: int,
-        ):
-            # (margin, fgrid, fnear, e_fast: fast lists; moved, near, ids, part: partial builds, see the module
-            # notes; placeholders and PART_ALL otherwise)
-            i = wp.tid() + base  # (base: the first sphere of a range, CPU threads)
-            mark = False
-            if wp.static(partial):
-                # PART_MOVED: the moved spheres' rows (ids: moved_ids), their candidates marked near; PART_NEAR:
-                # the other spheres near one (ids: near_ids); a copied row keeps its count
-                if part == PART_MOVED:
-                    if i >= status[Status.MOVED_COUNT]:
-                        return
-                    i = ids[i]
-                    mark = True
-                elif part == PART_NEAR:
-                    if i >= status[Status.NEAR_COUNT]:
-                        return
-                    i = ids[i]
-            if status[Status.OVERFLOW] != 0:
-                return  # the history backup overflowed: keep the current lists
-            if wp.static(which == SPHERES_SLOW):
-                if margin[i] > zero:
-                    return  # (a fast sphere: the other launch)
-            if wp.static(which == SPHERES_FAST):
-                if margin[i] == zero:
+    @wp.kernel(module="unique", enable_backward=False, module_options={"max_unroll": unroll})
+    def count_pairs(
+        grid: Grid,
+        xref: wp.array(dtype=V),
+        props: wp.array(dtype=Props),
+        r_max: F,
+        skin: F,
+        cnt: wp.array(dtype=wp.int32),
+        plane_p: wp.array(dtype=V),
+        plane_n: wp.array(dtype=V),
+        status: wp.array(dtype=wp.int32),
+        kept: wp.array(dtype=wp.int32),
+        keep_n: int,
+        rows: BondRows,
+        margin: wp.array(dtype=F),
+        fgrid: Grid,
+        fnear: wp.array(dtype=wp.int32),
+        e_fast: F,
+        fcells: wp.array(dtype=wp.int32),
+        moved: wp.array(dtype=wp.int32),
+        near: wp.array(dtype=wp.int32),
+        ids: wp.array(dtype=wp.int32),
+        part: int,
+        base: int,
+    ):
+        # (margin, fgrid, fnear, e_fast: fast lists; moved, near, ids, part: partial builds, see the module
+        # notes; placeholders and PART_ALL otherwise)
+        i = wp.tid() + base  # (base: the first sphere of a range, CPU threads)
+        mark = False
+        if wp.static(partial):
+            # PART_MOVED: the moved spheres' rows (ids: moved_ids), their candidates marked near; PART_NEAR:
+            # the other spheres near one (ids: near_ids); a copied row keeps its count
+            if part == PART_MOVED:
+                if i >= status[Status.MOVED_COUNT]:
                     return
-            if wp.static(which == SPHERES_SLOW_FGRID):
-                # a slow sphere's fast spheres beyond its 27 buckets, from the fast grid, appended to the
-                # count of its first pass (and to its kept candidates), as scan_row does for every sphere
-                if margin[i] > zero or status[Status.FAST_COUNT] == 0:
+                i = ids[i]
+                mark = True
+            elif part == PART_NEAR:
+                if i >= status[Status.NEAR_COUNT]:
                     return
-                pf = props[i]
-                free_f = pfn.moves(pf)
-                if not (free_f or wp.static(half)):
-                    return
-                xf = xref[i]
-                fc = home(fgrid, xf)
-                if fnear[fc[0] + fgrid.dims[0] * (fc[1] + fgrid.dims[1] * fc[2])] == 0:
-                    return
-                c_planes = int(0)
-                for q in range(wp.static(n_planes)):
-                    if near_plane(q, free_f, pf.radius, xf, plane_p, plane_n, skin, zero):
-                        c_planes += 1
-                kf = kept_slots(keep_n)
-                c_sph = scan_block(i, free_f, pf.radius, xf, fgrid, fc, 3, grid, home(grid, xf), True, props, xref, r_max,
-                                   skin, rows, zero, margin, e_fast, kept, i * kf, kf, cnt[i] - c_planes, near, mark, fcells)
-                cnt[i] = c_planes + c_sph
-                return
-            pi = props[i]
-            c = int(0)
-            free_i = pfn.moves(pi)
-            if free_i or wp.static(half):
-                xi = xref[i]
-                n_fast = int(0)
-                e_i = zero
-                if wp.static(fast):
-                    n_fast = status[Status.FAST_COUNT]
-                    e_i = margin[i]
-                for q in range(wp.static(n_planes)):
-                    if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
-                        c += 1
-                # the sphere candidates, the first ``keep`` of them kept for the fill
-                kk = kept_slots(keep_n)
-                c += srow(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk, margin,
-                              fgrid, fnear, e_fast, n_fast, near, mark, fcells)
-            cnt[i] = c
-
-        return count_pairs
-
-    count_pairs = make_count(SPHERES_ALL)
-    count_slow = make_count(SPHERES_SLOW) if fast else None
-    count_slow_fgrid = make_count(SPHERES_SLOW_FGRID) if fast else None
-    count_fast = make_count(SPHERES_FAST) if fast else None
+                i = ids[i]
+        if status[Status.OVERFLOW] != 0:
+            return  # the history backup overflowed: keep the current lists
+        pi = props[i]
+        c = int(0)
+        free_i = pfn.moves(pi)
+        if free_i or wp.static(half):
+            xi = xref[i]
+            n_fast = int(0)
+            e_i = zero
+            if wp.static(fast):
+                n_fast = status[Status.FAST_COUNT]
+                e_i = margin[i]
+            for q in range(wp.static(n_planes)):
+                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
+                    c += 1
+            # the sphere candidates, the first ``keep`` of them kept for the fill
+            kk = kept_slots(keep_n)
+            c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk, margin,
+                          fgrid, fnear, e_fast, n_fast, near, mark, fcells)
+        cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
     def reset_word(status: wp.array(dtype=wp.int32), word: int):
@@ -772,184 +713,169 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         # built (or, on overflow, no further rebuild until the host has grown the buffers)
         status[Status.REBUILD] = 0
 
-    def make_fill(which: int):
-        """The fill kernel for every sphere (SPHERES_ALL), or for the slow or the fast spheres alone
-        (as ``make_count``)."""
-        srow = make_scan_row(which)
-
-        @wp.kernel(module="unique", enable_backward=False, module_options={"max_unroll": unroll})
-        def fill_pairs(
-            grid: Grid,
-            xref: wp.array(dtype=V),
-            props: wp.array(dtype=Props),
-            r_max: F,
-            skin: F,
-            off: wp.array(dtype=wp.int32),
-            cnt: wp.array(dtype=wp.int32),
-            status: wp.array(dtype=wp.int32),
-            nbr: wp.array(dtype=wp.int32),
-            hist: wp.array(dtype=HistV),
-            old_off: wp.array(dtype=wp.int32),
-            old_cnt: wp.array(dtype=wp.int32),
-            old_nbr: wp.array(dtype=wp.int32),
-            old_hist: wp.array(dtype=HistV),
-            plane_p: wp.array(dtype=V),
-            plane_n: wp.array(dtype=V),
-            deg: wp.array(dtype=wp.int32),
-            kept: wp.array(dtype=wp.int32),
-            keep_n: int,
-            rows: BondRows,
-            margin: wp.array(dtype=F),
-            fgrid: Grid,
-            fnear: wp.array(dtype=wp.int32),
-            e_fast: F,
-            fcells: wp.array(dtype=wp.int32),
-            moved: wp.array(dtype=wp.int32),
-            near: wp.array(dtype=wp.int32),
-            ids: wp.array(dtype=wp.int32),
-            part: int,
-            base: int,
-        ):
-            # (ids, part: unused, the count's arguments.) Without history and partial builds the four old_* arrays
-            # and hist are unused placeholders. Full lists write deg (the row's sphere entries), half lists leave it
-            # to the degree kernel
-            i = wp.tid() + base
-            if status[Status.OVERFLOW] != 0:
-                return
-            if wp.static(which == SPHERES_SLOW):
-                if margin[i] > zero:
-                    return  # (a fast sphere: the other launch)
-            if wp.static(which == SPHERES_FAST):
-                if margin[i] == zero:
-                    return
-            pi = props[i]
-            free_i = pfn.moves(pi)
-            if not (free_i or wp.static(half)):
-                deg[i] = 0
-                return
-            start = off[i]
-            if wp.static(partial):
-                if moved[i] == 0 and near[i] == 0:
-                    # a copied row: its entries (sorted) and their history from the previous lists (old_*: a
-                    # copy of them, not the compact backup)
-                    o = old_off[i]
-                    m = old_cnt[i]
-                    n_all = xref.shape[0]
-                    ds = int(0)
-                    for a in range(m):
-                        j = old_nbr[o + a]
-                        nbr[start + a] = j
-                        if j < n_all:
-                            ds += 1
-                        if wp.static(history):
-                            hist[start + a] = old_hist[o + a]
-                    deg[i] = ds
-                    return
-            xi = xref[i]
-            k = start
-            scan = True
-            n_fast = int(0)
-            e_i = zero
-            if wp.static(fast):
-                n_fast = status[Status.FAST_COUNT]
-                e_i = margin[i]
-            if wp.static(keep != 0):
-                # the count kept the row's sphere candidates, in this kernel's scan order, if they fitted
-                kk = kept_slots(keep_n)
-                ks = cnt[i]
-                for q in range(wp.static(n_planes)):
-                    if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
-                        ks -= 1
-                if ks <= kk:
-                    scan = False
-                    for a in range(ks):
-                        nbr[k] = kept[i * kk + a]
-                        k += 1
-            if scan:
-                # the row has room for exactly the candidates the count found
-                k += srow(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i], margin, fgrid,
-                              fnear, e_fast, n_fast, near, False, fcells)
-            if wp.static(not half):
-                deg[i] = k - start
-            n = xref.shape[0]
-            for q in range(wp.static(n_planes)):
-                # plane entries N + q: after every sphere, in plane order
-                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
-                    nbr[k] = n + q
-                    k += 1
-            end = k
-            if wp.static(contacts_first):
-                # sort keys: a sphere in contact at the build j, one apart N + j, plane q 2 N + q (as N + j)
-                for a in range(start, end):
-                    j = nbr[a]
-                    if j >= n:
-                        nbr[a] = j + n
-                    else:
-                        dx = xi - xref[j]
-                        reach = pi.radius + props[j].radius
-                        if wp.dot(dx, dx) >= reach * reach:
-                            nbr[a] = j + n
-            # insertion sort of the row by neighbour id (rows are short)
-            for a in range(start + 1, end):
-                key = nbr[a]
-                c = a - 1
-                while c >= start and nbr[c] > key:
-                    nbr[c + 1] = nbr[c]
-                    c -= 1
-                nbr[c + 1] = key
-            if wp.static(contacts_first):
-                for a in range(start, end):
-                    key = nbr[a]
-                    if key >= n:
-                        nbr[a] = key - n
-            if wp.static(history and not contacts_first):
-                # carry the springs over from the previous (sorted) row
+    @wp.kernel(module="unique", enable_backward=False, module_options={"max_unroll": unroll})
+    def fill_pairs(
+        grid: Grid,
+        xref: wp.array(dtype=V),
+        props: wp.array(dtype=Props),
+        r_max: F,
+        skin: F,
+        off: wp.array(dtype=wp.int32),
+        cnt: wp.array(dtype=wp.int32),
+        status: wp.array(dtype=wp.int32),
+        nbr: wp.array(dtype=wp.int32),
+        hist: wp.array(dtype=HistV),
+        old_off: wp.array(dtype=wp.int32),
+        old_cnt: wp.array(dtype=wp.int32),
+        old_nbr: wp.array(dtype=wp.int32),
+        old_hist: wp.array(dtype=HistV),
+        plane_p: wp.array(dtype=V),
+        plane_n: wp.array(dtype=V),
+        deg: wp.array(dtype=wp.int32),
+        kept: wp.array(dtype=wp.int32),
+        keep_n: int,
+        rows: BondRows,
+        margin: wp.array(dtype=F),
+        fgrid: Grid,
+        fnear: wp.array(dtype=wp.int32),
+        e_fast: F,
+        fcells: wp.array(dtype=wp.int32),
+        moved: wp.array(dtype=wp.int32),
+        near: wp.array(dtype=wp.int32),
+        ids: wp.array(dtype=wp.int32),
+        part: int,
+        base: int,
+    ):
+        # (ids, part: unused, the count's arguments.) Without history and partial builds the four old_* arrays
+        # and hist are unused placeholders. Full lists write deg (the row's sphere entries), half lists leave it
+        # to the degree kernel
+        i = wp.tid() + base
+        if status[Status.OVERFLOW] != 0:
+            return
+        pi = props[i]
+        free_i = pfn.moves(pi)
+        if not (free_i or wp.static(half)):
+            deg[i] = 0
+            return
+        start = off[i]
+        if wp.static(partial):
+            if moved[i] == 0 and near[i] == 0:
+                # a copied row: its entries (sorted) and their history from the previous lists (old_*: a
+                # copy of them, not the compact backup)
                 o = old_off[i]
-                o_end = o + old_cnt[i]
-                for a in range(start, end):
-                    key = nbr[a]
-                    while o < o_end and old_nbr[o] < key:
-                        o += 1
-                    h = HistV()
-                    if o < o_end and old_nbr[o] == key:
-                        h = old_hist[o]
-                    hist[a] = h
-            if wp.static(history and contacts_first):
-                # carry the springs over from the previous row: it holds at most two ascending runs (its
-                # contacts, then the rest; its backup keeps that order), and so does the new row, so each
-                # run of the new row is merged with both runs of the old one
-                o0 = old_off[i]
-                o_end = o0 + old_cnt[i]
-                ob = o_end  # where the old row's second run begins (its first descent)
-                c = o0 + 1
-                while c < o_end:
-                    if old_nbr[c] < old_nbr[c - 1]:
-                        ob = c
-                        c = o_end
-                    c += 1
-                p1 = o0
-                p2 = ob
-                prev = int(-1)
-                for a in range(start, end):
-                    key = nbr[a]
-                    if key < prev:  # the new row's second run
-                        p1 = o0
-                        p2 = ob
-                    prev = key
-                    while p1 < ob and old_nbr[p1] < key:
-                        p1 += 1
-                    while p2 < o_end and old_nbr[p2] < key:
-                        p2 += 1
-                    h = HistV()
-                    if p1 < ob and old_nbr[p1] == key:
-                        h = old_hist[p1]
-                    elif p2 < o_end and old_nbr[p2] == key:
-                        h = old_hist[p2]
-                    hist[a] = h
-
-        return fill_pairs
-
-    fill_pairs = make_fill(SPHERES_ALL)
+                m = old_cnt[i]
+                n_all = xref.shape[0]
+                ds = int(0)
+                for a in range(m):
+                    j = old_nbr[o + a]
+                    nbr[start + a] = j
+                    if j < n_all:
+                        ds += 1
+                    if wp.static(history):
+                        hist[start + a] = old_hist[o + a]
+                deg[i] = ds
+                return
+        xi = xref[i]
+        k = start
+        scan = True
+        n_fast = int(0)
+        e_i = zero
+        if wp.static(fast):
+            n_fast = status[Status.FAST_COUNT]
+            e_i = margin[i]
+        if wp.static(keep != 0):
+            # the count kept the row's sphere candidates, in this kernel's scan order, if they fitted
+            kk = kept_slots(keep_n)
+            ks = cnt[i]
+            for q in range(wp.static(n_planes)):
+                if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
+                    ks -= 1
+            if ks <= kk:
+                scan = False
+                for a in range(ks):
+                    nbr[k] = kept[i * kk + a]
+                    k += 1
+        if scan:
+            # the row has room for exactly the candidates the count found
+            k += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i], margin, fgrid,
+                          fnear, e_fast, n_fast, near, False, fcells)
+        if wp.static(not half):
+            deg[i] = k - start
+        n = xref.shape[0]
+        for q in range(wp.static(n_planes)):
+            # plane entries N + q: after every sphere, in plane order
+            if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
+                nbr[k] = n + q
+                k += 1
+        end = k
+        if wp.static(contacts_first):
+            # sort keys: a sphere in contact at the build j, one apart N + j, plane q 2 N + q (as N + j)
+            for a in range(start, end):
+                j = nbr[a]
+                if j >= n:
+                    nbr[a] = j + n
+                else:
+                    dx = xi - xref[j]
+                    reach = pi.radius + props[j].radius
+                    if wp.dot(dx, dx) >= reach * reach:
+                        nbr[a] = j + n
+        # insertion sort of the row by neighbour id (rows are short)
+        for a in range(start + 1, end):
+            key = nbr[a]
+            c = a - 1
+            while c >= start and nbr[c] > key:
+                nbr[c + 1] = nbr[c]
+                c -= 1
+            nbr[c + 1] = key
+        if wp.static(contacts_first):
+            for a in range(start, end):
+                key = nbr[a]
+                if key >= n:
+                    nbr[a] = key - n
+        if wp.static(history and not contacts_first):
+            # carry the springs over from the previous (sorted) row
+            o = old_off[i]
+            o_end = o + old_cnt[i]
+            for a in range(start, end):
+                key = nbr[a]
+                while o < o_end and old_nbr[o] < key:
+                    o += 1
+                h = HistV()
+                if o < o_end and old_nbr[o] == key:
+                    h = old_hist[o]
+                hist[a] = h
+        if wp.static(history and contacts_first):
+            # carry the springs over from the previous row: it holds at most two ascending runs (its
+            # contacts, then the rest; its backup keeps that order), and so does the new row, so each
+            # run of the new row is merged with both runs of the old one
+            o0 = old_off[i]
+            o_end = o0 + old_cnt[i]
+            ob = o_end  # where the old row's second run begins (its first descent)
+            c = o0 + 1
+            while c < o_end:
+                if old_nbr[c] < old_nbr[c - 1]:
+                    ob = c
+                    c = o_end
+                c += 1
+            p1 = o0
+            p2 = ob
+            prev = int(-1)
+            for a in range(start, end):
+                key = nbr[a]
+                if key < prev:  # the new row's second run
+                    p1 = o0
+                    p2 = ob
+                prev = key
+                while p1 < ob and old_nbr[p1] < key:
+                    p1 += 1
+                while p2 < o_end and old_nbr[p2] < key:
+                    p2 += 1
+                h = HistV()
+                if p1 < ob and old_nbr[p1] == key:
+                    h = old_hist[p1]
+                elif p2 < o_end and old_nbr[p2] == key:
+                    h = old_hist[p2]
+                hist[a] = h
 
     fields = set(HistV.vars) if hasattr(HistV, "vars") else set()
 
@@ -1081,9 +1007,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     tcnt[j] = tcnt[j] + 1
 
     ks = SimpleNamespace()
-    ks.count_slow = count_slow
-    ks.count_fast = count_fast
-    ks.count_slow_fgrid = count_slow_fgrid
     ks.transpose_rows = transpose_rows
     ks.pair_shares = pair_shares
     ks.gather_positions = gather_positions

@@ -165,21 +165,10 @@ class ListsMixin:
     #: longest row (benchmarks/RESULTS.md). False: rows sorted by neighbour id alone
     CONTACTS_FIRST = True
 
-    #: fast lists: count the candidates in three launches of kernels compiled for each part (the slow spheres'
-    #: 27 buckets, their scan of the fast grid, the fast spheres' two-cell block) instead of one (None: on
-    #: CUDA, where the one count needs 255 registers, 8 warps per multiprocessor; True / False: always /
-    #: never). The same rows, bit for bit
-    SPLIT_FAST_COUNT = None
-
-    def _split_fast_count(self) -> bool:
-        if not self._fast_lists or self._partial:
-            return False
-        if self.SPLIT_FAST_COUNT is None:
-            return self.device.is_cuda
-        return bool(self.SPLIT_FAST_COUNT)
-
-    #: Warp's ``max_unroll`` for the list count and fill kernels (None: 1 on CUDA, where the unrolled 27-bucket
-    #: loops take 255 registers per thread, 8 warps per multiprocessor; Warp's default on the CPU)
+    #: Warp's ``max_unroll`` for the list count and fill kernels (None: 1 on CUDA, Warp's default on the CPU).
+    #: Unrolled, their 27-bucket loops take 255 registers per CUDA thread with fast lists (8 warps per
+    #: multiprocessor) and 120 without; not unrolled 80 and 40, and the 1M hopper's build takes 3.3 ms
+    #: instead of 5.6 with fast lists, 2.1 instead of 2.9 without (an H100, benchmarks/RESULTS.md)
     LIST_UNROLL = None
 
     def _list_unroll(self) -> int:
@@ -454,12 +443,6 @@ class ListsMixin:
             serial(nk.reset_word, 1, [self.status, Status.NEAR_COUNT])
             serial(nk.collect_near, n, [self._moved, self._near, self.status, self._near_ids])
             ops.append(("spheres", nk.count_pairs, count + [self._near_ids, PART_NEAR]))
-        elif self._split_fast_count():
-            # fast lists on CUDA: the slow spheres' rows, then the fast spheres' (wdem.neighbors: two kernels,
-            # each compiled for its own scan; the same rows)
-            ops.append(("spheres", nk.count_slow, count + [self._moved_ids, PART_ALL]))
-            ops.append(("spheres", nk.count_slow_fgrid, count + [self._moved_ids, PART_ALL]))
-            ops.append(("spheres", nk.count_fast, count + [self._moved_ids, PART_ALL]))
         else:
             ops.append(("spheres", nk.count_pairs, count + [self._moved_ids, PART_ALL]))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
