@@ -22,37 +22,25 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   SIDES="" TESTS=0 FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="hopper drum" FLOW_SORT=0 FLOW_FAST="0 1" \
-#     FLOW_FAST_STEPS="150 200" bash benchmarks/gpu_run.sh      # the hopper on an H100 at the tree after 8686716 (a
-#                                                               # candidate tests its pair's margins before loading
-#                                                               # its properties: the fast-list count took 3.2-3.4 ms
-#                                                               # against 1.22 with one skin; 0.78-0.80 of settled,
-#                                                               # RESULTS.md "late night"), and the drum with fast
-#                                                               # lists (only the CPU has run it: slower there).
-#                                                               # The tree also has the fast spheres' two-cell scans
-#                                                               # skipping buckets beyond their reach (ffc6124,
-#                                                               # "fcells"): on the side-30 CPU hopper it cuts
-#                                                               # the count's candidate visits from 1.52 to 1.15 times
-#                                                               # one skin's, but the CPU's count time did not change
-#                                                               # (31-35 ms, noise); revert it if the H100's count
-#                                                               # (3.2-3.4 ms at 9e547b9) does not drop; likewise
-#                                                               # eec96e0 (buckets without a fast sphere scanned
-#                                                               # without margin loads)
-#   (cd tests && python -m pytest -q test_pipeline.py test_partial_builds.py -k cuda)   # the buckets grown at a
-#                                                               # look (8686716) on CUDA
-#   SIDES="" FLOWING=1 FLOW_STEPS=30000 FLOW_CASES="drum hopper" bash benchmarks/gpu_run.sh
-#                                                               # on an H100 (only H200s came since 1f49dba: drum 1.01
-#                                                               # never re-sorted, hopper 0.64 of the settled rate), at
-#                                                               # eabf800 or later: the wall search's bounds test before
-#                                                               # the BVH query (the hopper's near list took 0.35 ms of
-#                                                               # a 2.57 ms build on the H200 before it), with the CUDA
-#                                                               # tests above
+#   SIDES="100" ORDER="morton" BIG=1 bash benchmarks/gpu_run.sh   # the 1M settled bed and 1e7 at the tree after
+#                                                               # 4fcdb19 (rows with contacts first: 3.32e9 at 1M on
+#                                                               # an H100 with throughput.py --contacts-first 1 0;
+#                                                               # 1e7 was 3.149e9 with sorted rows)
+#   SIDES="" TESTS=0 FLOWING=1 FLOW_STEPS=30000 FLOW_CASES=hopper FLOW_SORT=0 FLOW_FAST=1 \
+#     FLOW_FAST_STEPS="150 200" FLOW_PARTIAL="0 1" bash benchmarks/gpu_run.sh   # fast lists' FAST_STEPS and
+#                                                               # partial builds again now that builds are cheaper
+#                                                               # (4fcdb19: 3.3 ms; the fcells commits ffc6124 and
+#                                                               # eec96e0 were never timed alone on a GPU)
 #   SIDES="" COST=1 OLD=.gpu_old bash benchmarks/gpu_run.sh  # with .gpu_old = b39a293 (git archive): the resolved
 #                                                               # scheme's averaged rate prediction (two multiplies per
 #                                                               # contact, BETA_LAG) and the |F_n| caps on the 1M bed;
 #                                                               # the CPU measured it (RESULTS.md), no GPU has
 #   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size; on an H200
 #    64 and 128 threads were 10-30% faster than the default 256 for the 1M drum and hopper, 0.03 against 0.04 ms)
+# (Measured on 2026-12-25 on an H100 (and an H200), RESULTS.md "GPU, 2026-12-25": the step kernel's profile,
+# row lanes (removed), contacts first (throughput.py --contacts-first), FLOWING at 835564b, 08d48c1 and 4fcdb19
+# (FLOW_FIRST, FLOW_UNROLL; hopper and drum, fast lists and one skin), the CUDA tests of test_fast_lists,
+# test_partial_builds, test_pipeline and test_reorder.)
 # (Measured on 2026-12-24 (late night) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (late night)": FLOWING
 # with fast lists, kept candidates, partial builds (FLOW_PARTIAL, FLOW_KEEP_FAST), test_fast_lists and
 # test_partial_builds -k cuda.)

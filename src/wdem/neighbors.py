@@ -690,8 +690,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique", enable_backward=False)
     def assign_rows(cnt: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), off: wp.array(dtype=wp.int32)):
         # rows are placed by an atomic counter (no temporary memory, so it runs inside a CUDA graph's
-        # conditional node); where a row lies does not change the physics: each row is sorted and
-        # its sphere sums its contacts in that order, so results stay bitwise deterministic
+        # conditional node); where a row lies does not change the physics: each row's order is fixed
+        # (by neighbour id; full lists: contacts first) and its sphere sums its contacts in that order,
+        # so results stay bitwise deterministic
         i = wp.tid()
         if status[Status.OVERFLOW] != 0:
             return

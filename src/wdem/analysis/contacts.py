@@ -20,7 +20,7 @@ asked for (measured in ``benchmarks/analysis_bench.py``).
 
 **Layout.** The kernel runs in two passes over the pair rows: one thread per sphere counts its
 contacts, an exclusive scan gives each sphere its place, and the second pass writes the records
-compacted, in sphere order (rows are sorted, so the order repeats bitwise). A pair appears once,
+compacted, in sphere order (each row's order is fixed at its build, so the order repeats bitwise). A pair appears once,
 evaluated from the row of its lower index (a free sphere's row when the other is fixed). The
 host reads the count and copies the compacted records once.
 
