@@ -22,10 +22,6 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   SIDES="100" ORDER="morton" BIG=1 bash benchmarks/gpu_run.sh   # the 1M settled bed and 1e7 at the tree after
-#                                                               # 4fcdb19 (rows with contacts first: 3.32e9 at 1M on
-#                                                               # an H100 with throughput.py --contacts-first 1 0;
-#                                                               # 1e7 was 3.149e9 with sorted rows)
 #   SIDES="" TESTS=0 FLOWING=1 FLOW_STEPS=30000 FLOW_CASES=hopper FLOW_SORT=0 FLOW_FAST=1 \
 #     FLOW_FAST_STEPS="150 200" FLOW_PARTIAL="0 1" bash benchmarks/gpu_run.sh   # fast lists' FAST_STEPS and
 #                                                               # partial builds again now that builds are cheaper
@@ -40,7 +36,7 @@
 # (Measured on 2026-12-25 on an H100 (and an H200), RESULTS.md "GPU, 2026-12-25": the step kernel's profile,
 # row lanes (removed), contacts first (throughput.py --contacts-first), FLOWING at 835564b, 08d48c1 and 4fcdb19
 # (FLOW_FIRST, FLOW_UNROLL; hopper and drum, fast lists and one skin), the CUDA tests of test_fast_lists,
-# test_partial_builds, test_pipeline and test_reorder.)
+# test_partial_builds, test_pipeline and test_reorder, and the 1M and 1e7 beds at 4fcdb19 (3.390e9, 3.556e9).)
 # (Measured on 2026-12-24 (late night) on an H100 and an H200, RESULTS.md "GPU, 2026-12-24 (late night)": FLOWING
 # with fast lists, kept candidates, partial builds (FLOW_PARTIAL, FLOW_KEEP_FAST), test_fast_lists and
 # test_partial_builds -k cuda.)
