@@ -219,3 +219,51 @@ def test_list_kernels_without_unrolled_loops_give_the_same_bits(fast, monkeypatc
     assert runs[0].stats().list_builds == runs[1].stats().list_builds > 10
     assert_same_motion(*runs)
     assert_rows_are_the_rule(runs[1])
+
+
+def _springs(sim) -> dict:
+    """Each row entry's contact history (as stored), keyed by (sphere, neighbour)."""
+    from wdem.simulation.lists import row_entries
+
+    off, cnt, nbr, hist = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy(), sim.hist.numpy()
+    own, pos = row_entries(off[:sim.n], cnt[:sim.n])
+    return {(int(i), int(j)): hist[k].tobytes() for i, j, k in zip(own, nbr[pos], pos)}
+
+
+def _late_contacts(sim) -> int:
+    """Entries in contact with history in a row's second ascending run whose neighbour id is below
+    one of the first run's: a merge that assumes one sorted run would miss their springs."""
+    off, cnt, nbr, hist = sim.off.numpy(), sim.cnt.numpy(), sim.nbr.numpy(), sim.hist.numpy()
+    late = 0
+    for i in range(sim.n):
+        row, h = nbr[off[i]:off[i] + cnt[i]], hist[off[i]:off[i] + cnt[i]]
+        down = np.flatnonzero(np.diff(row) < 0)
+        if len(down):
+            b = down[0] + 1
+            late += sum(1 for k in range(b, len(row)) if any(h[k].tobytes()) and row[:b].max() > row[k])
+    return late
+
+
+def test_springs_carry_over_between_row_orders(tmp_path, monkeypatch):
+    """Full lists carry every spring over at a build whichever order the old rows have (contacts first,
+    ``Simulation.CONTACTS_FIRST``, or by id alone). The agitated box with contacts first, after 83
+    steps, has springs of contacts made since its last build in its rows' second runs, below ids of the
+    first runs (checked); a snapshot of it is restored into a build with rows by id alone, whose lists
+    are rebuilt at once at the same positions. Reference: the snapshot's own rows. Exact: every pair
+    with a non-zero history holds the same bytes after the build."""
+    from test_pipeline import agitated_box
+    from wdem.io import load_snapshot, save_snapshot
+
+    monkeypatch.setattr(wdem.Simulation, "CONTACTS_FIRST", True)
+    a = agitated_box(seed=3, speed=1.0, half_list=False)
+    a.step(83)
+    assert _late_contacts(a) > 0
+    path = save_snapshot(a, tmp_path / "snap.npz")
+    before = {k: h for k, h in _springs(a).items() if any(h)}
+    monkeypatch.setattr(wdem.Simulation, "CONTACTS_FIRST", False)
+    b = agitated_box(seed=3, speed=1.0, half_list=False)
+    load_snapshot(b, path)
+    b.rebuild_lists()
+    after = _springs(b)
+    assert all(after.get(k) == h for k, h in before.items())
+    assert_rows_are_the_rule(b)

@@ -38,8 +38,9 @@ spheres apart, each part by ``j``, then its planes. A thread of the CUDA step wa
 order and a warp runs the contact branch for entry ``k`` if any of its threads has a contact
 there: with sorted rows that is nearly every entry of the warp's longest row (about a third of a
 settled bed's entries are apart, spread over the row), with contacts first about the warp's
-largest contact count. The history merge then takes each of the new row's two ascending runs
-against both runs of the old row. The order is a function of the reference positions alone, so
+largest contact count. The history merge of full lists takes each of the new row's (at most) two
+ascending runs against both runs of the old row, so rows of either order carry their springs
+over. The order is a function of the reference positions alone, so
 the sums stay bitwise repeatable.
 
 The list stays valid while no sphere has moved more than ``skin / 2`` since the
@@ -833,7 +834,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 key = nbr[a]
                 if key >= n:
                     nbr[a] = key - n
-        if wp.static(history and not contacts_first):
+        if wp.static(history and half):
             # carry the springs over from the previous (sorted) row
             o = old_off[i]
             o_end = o + old_cnt[i]
@@ -845,10 +846,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 if o < o_end and old_nbr[o] == key:
                     h = old_hist[o]
                 hist[a] = h
-        if wp.static(history and contacts_first):
-            # carry the springs over from the previous row: it holds at most two ascending runs (its
-            # contacts, then the rest; its backup keeps that order), and so does the new row, so each
-            # run of the new row is merged with both runs of the old one
+        if wp.static(history and not half):
+            # carry the springs over from the previous row: full lists hold at most two ascending runs
+            # (contacts first: the contacts, then the rest; the backup keeps that order; sorted rows are
+            # one run), and so does the new row, so each run of the new row is merged with both runs of
+            # the old one (rows of either order carry over, e.g. from a snapshot of the other setting)
             o0 = old_off[i]
             o_end = o0 + old_cnt[i]
             ob = o_end  # where the old row's second run begins (its first descent)

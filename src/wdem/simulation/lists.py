@@ -162,7 +162,8 @@ class ListsMixin:
     #: full lists without partial builds: each row lists the spheres in contact at the build before those
     #: apart (wdem.neighbors, "Row order"). A warp of the CUDA step then runs the contact branch for
     #: about as many entries as its threads' largest contact count, not for nearly every entry of its
-    #: longest row (benchmarks/RESULTS.md). False: rows sorted by neighbour id alone
+    #: longest row (benchmarks/RESULTS.md). False: rows sorted by neighbour id alone. Read when a
+    #: simulation is built; the history carries over between rows of either order
     CONTACTS_FIRST = True
 
     #: Warp's ``max_unroll`` for the list count and fill kernels (None: 1 on CUDA, Warp's default on the CPU).
