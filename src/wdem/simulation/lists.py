@@ -169,7 +169,8 @@ class ListsMixin:
     #: Warp's ``max_unroll`` for the list count and fill kernels (None: 1 on CUDA, Warp's default on the CPU).
     #: Unrolled, their 27-bucket loops take 255 registers per CUDA thread with fast lists (8 warps per
     #: multiprocessor) and 120 without; not unrolled 80 and 40, and the 1M hopper's build takes 3.3 ms
-    #: instead of 5.6 with fast lists, 2.1 instead of 2.9 without (an H100, benchmarks/RESULTS.md)
+    #: instead of 5.6 with fast lists, 2.1 instead of 2.9 without (an H100, benchmarks/RESULTS.md). On the
+    #: CPU the unrolled loops are faster (the small flows' steps took 1.6-1.7 times as long without)
     LIST_UNROLL = None
 
     def _list_unroll(self) -> int:
