@@ -29,7 +29,7 @@ joined the rows (pairs, then planes in order).
 
 Each row is sorted by ``j`` (bins fill in a nondeterministic order on the GPU; sorted rows
 keep the force sums bitwise repeatable). When contact history is on, each new entry takes
-the spring of the same pair in the previous list (merge of two sorted rows), so contact
+the spring of the same pair in the previous list (a merge of the two rows), so contact
 history survives a rebuild; new pairs start with a zero spring.
 
 Row order (``contacts_first``, full lists without partial builds): a row lists first the spheres
@@ -811,7 +811,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 k += 1
         end = k
         if wp.static(contacts_first):
-            # sort keys: a sphere in contact at the build j, one apart N + j, plane q 2 N + q (as N + j)
+            # sort keys: a sphere j in contact at the build keeps j, one apart becomes N + j, a plane entry
+            # N + q becomes 2 N + q (decoded after the sort)
             for a in range(start, end):
                 j = nbr[a]
                 if j >= n:
@@ -834,23 +835,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 key = nbr[a]
                 if key >= n:
                     nbr[a] = key - n
-        if wp.static(history and half):
-            # carry the springs over from the previous (sorted) row
-            o = old_off[i]
-            o_end = o + old_cnt[i]
-            for a in range(start, end):
-                key = nbr[a]
-                while o < o_end and old_nbr[o] < key:
-                    o += 1
-                h = HistV()
-                if o < o_end and old_nbr[o] == key:
-                    h = old_hist[o]
-                hist[a] = h
-        if wp.static(history and not half):
-            # carry the springs over from the previous row: full lists hold at most two ascending runs
-            # (contacts first: the contacts, then the rest; the backup keeps that order; sorted rows are
-            # one run), and so does the new row, so each run of the new row is merged with both runs of
-            # the old one (rows of either order carry over, e.g. from a snapshot of the other setting)
+        if wp.static(history):
+            # carry the springs over from the previous row: a row holds at most two ascending runs (contacts
+            # first: the contacts, then the rest; the backup keeps that order; sorted rows, half lists among
+            # them, are one run), and so does the new row, so each run of the new row is merged with both
+            # runs of the old one (rows of either order carry over, e.g. from a snapshot of the other setting)
             o0 = old_off[i]
             o_end = o0 + old_cnt[i]
             ob = o_end  # where the old row's second run begins (its first descent)
