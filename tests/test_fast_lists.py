@@ -221,6 +221,15 @@ def test_list_kernels_without_unrolled_loops_give_the_same_bits(fast, monkeypatc
     assert_rows_are_the_rule(runs[1])
 
 
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True, "1"])
+def test_list_unroll_is_checked(bad, monkeypatch):
+    """``Simulation.LIST_UNROLL`` must be None or an int >= 1: anything else is refused at the build,
+    with the attribute named (Warp would otherwise take it as its loop-unrolling limit)."""
+    monkeypatch.setattr(wdem.Simulation, "LIST_UNROLL", bad)
+    with pytest.raises(ValueError, match="LIST_UNROLL"):
+        falling_scene().build(dt=1e-5, half_list=False, checks="off")
+
+
 def _springs(sim) -> dict:
     """Each row entry's contact history (as stored), keyed by (sphere, neighbour)."""
     from wdem.simulation.lists import row_entries

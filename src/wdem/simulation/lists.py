@@ -176,7 +176,10 @@ class ListsMixin:
     def _list_unroll(self) -> int:
         if self.LIST_UNROLL is None:
             return 1 if self.device.is_cuda else int(wp.config.max_unroll)
-        return int(self.LIST_UNROLL)
+        u = self.LIST_UNROLL
+        if isinstance(u, bool) or not isinstance(u, (int, np.integer)) or u < 1:
+            raise ValueError(f"Simulation.LIST_UNROLL must be None or an int >= 1 (Warp's max_unroll), got {u!r}")
+        return int(u)
 
     def _contacts_first(self) -> bool:
         return bool(self.CONTACTS_FIRST) and not self.half_list and not self._partial
