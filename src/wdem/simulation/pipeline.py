@@ -59,6 +59,9 @@ class PipelineMixin:
     #: CPU threads: the team runs a step's two passes in one hand-over, a native barrier
     #: (wdem.simulation.threads.NativeBarrier) between them; False: a Python hand-over for each
     FUSED_PASSES = True
+    #: CPU threads: the other threads run this many steps per hand-over, each one native call, kept in step
+    #: with thread 0 by native barriers (``_run_batch``); 1: one Python hand-over per step
+    THREAD_BATCH = 32
     #: CPU threads: steps between two moves of the pair pass's range bounds (_balance_pair_pass), and
     #: the ratio of the slowest to the fastest share below which they stay
     BALANCE_STEPS = 50
@@ -193,6 +196,7 @@ class PipelineMixin:
         plan.pair_time = [0.0] * len(self._ranges)
         plan.split = split = self._split_feature()
         plan.status = self.status.numpy()  # on the CPU a view of the status words (no copy)
+        raw = []  # per parity: the pair and gather shares' launches, not captured
         for parity in (0, 1):
             src, dst = self._bufs[parity], self._bufs[1 - parity]
             if graphs:
@@ -209,6 +213,7 @@ class PipelineMixin:
                     self._launch_tail(src, dst, split)
                 plan.tail.append(cap.graph)
             pair, gather = [], []
+            raw.append(([], []))
             for part, (base, count) in enumerate(self._ranges):
                 pair_args = [src, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist,
                              self.plane_p, self.plane_n, self._params, self._table, self._dt_w, self.status,
@@ -223,6 +228,7 @@ class PipelineMixin:
                     if split is not None and out is pair:  # the split feature's share first
                         launch = functools.partial(_in_turn, functools.partial(split.accumulate_part, src, part,
                                                                                len(self._ranges)), launch)
+                    raw[parity][0 if out is pair else 1].append(launch)
                     if self.use_graph:
                         # each range's launch as its own captured CPU graph: a replay is one native call
                         # that releases the GIL (wp.launch packs its ~20 arguments in Python each time)
@@ -238,14 +244,48 @@ class PipelineMixin:
                 bar = self._barrier.waits
                 plan.fused.append([[functools.partial(_in_turn, pair[k], bar[k], gather[k])
                                     for k in range(len(self._ranges))]])
+        if graphs and self.FUSED_PASSES and self.THREAD_BATCH > 1:
+            self._record_batches(plan, raw)
         self._graph = plan
         return plan
 
-    def _launch_threaded(self, parity: int, plan: "ThreadPlan") -> None:
+    def _record_batches(self, plan: "ThreadPlan", raw: list) -> None:
+        """The batched threaded step (:meth:`_run_batch`): per parity, thread 0's share of one step and
+        every other thread's shares of :attr:`THREAD_BATCH` steps, each one captured CPU graph with the
+        native barriers inside (before the pair pass, between the passes, after the gather pass) and the
+        pair shares bracketed by a clock (their times balance the shares, ``_balance_pair_pass``)."""
+        bar = self._barrier
+        plan.clock = clock = _threads.RangeClock(len(self._ranges), self.device)
+
+        def one_step(k: int, parity: int) -> None:
+            bar.launch(k)
+            clock.launch(k, True)
+            raw[parity][0][k]()
+            clock.launch(k, False)
+            bar.launch(k)
+            raw[parity][1][k]()
+            bar.launch(k)
+
+        for parity in (0, 1):
+            with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                one_step(0, parity)
+            plan.step0.append(cap.graph)
+            batch = [None]
+            for k in range(1, len(self._ranges)):
+                with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
+                    for s in range(self.THREAD_BATCH):
+                        one_step(k, (parity + s) % 2)
+                batch.append(functools.partial(wp.capture_launch, cap.graph))
+            plan.batch.append(batch)
+
+    def _launch_threaded(self, parity: int, plan: "ThreadPlan", head: bool = True) -> None:
         """One step on several CPU threads: book-keeping and sources, the list build when due (its
-        per-sphere kernels over the threads), walls and bonds, the two range-parallel passes, the tail."""
+        per-sphere kernels over the threads), walls and bonds, the two range-parallel passes, the tail.
+        ``head=False``: the step's book-keeping has run already (a batch ended before its build)."""
         src, dst = self._bufs[parity], self._bufs[1 - parity]
-        if plan.head:
+        if not head:
+            pass
+        elif plan.head:
             wp.capture_launch(plan.head[parity])
         else:
             self._launch_book_keeping(src)
@@ -268,6 +308,86 @@ class PipelineMixin:
             wp.capture_launch(plan.tail[parity])
         else:
             self._launch_tail(src, dst, plan.split)
+
+    def _launch_batched(self, nsteps: int, plan: "ThreadPlan") -> None:
+        """``nsteps`` steps on the CPU threads in batches of :meth:`_run_batch`; a step with a list build
+        and a step that the adaptive team gives to the calling thread alone (``ThreadTeam.run``) go
+        through :meth:`_launch_threaded`."""
+        k = 0
+        while k < nsteps:
+            if self._team.team_due():
+                done, build = self._run_batch(self._steps + k, nsteps - k, plan)
+                k += done
+                if build:  # the step's book-keeping ran in the batch; its build and passes follow
+                    self._launch_threaded((self._steps + k) % 2, plan, head=False)
+                    k += 1
+            else:
+                self._launch_threaded((self._steps + k) % 2, plan)
+                k += 1
+
+    def _run_batch(self, step0: int, nsteps: int, plan: "ThreadPlan") -> tuple[int, bool]:
+        """Up to ``min(nsteps, THREAD_BATCH)`` steps from step ``step0`` with one hand-over: every other
+        thread replays its recorded batch of steps (one native call, which needs no GIL), and thread 0
+        steps alongside, each step the book-keeping (its rebuild flag read), walls and bonds, its share of
+        the passes (one graph, the three barriers inside) and the tail. The same kernels in the same
+        order on the same ranges as :meth:`_launch_threaded`, so the same bits. A step that needs a list
+        build ends the batch after its book-keeping (the build's kernels run in shares on the team,
+        which the recorded batches do not hold), as does the adaptive team's wish to run alone and the
+        last step asked for: thread 0 then passes the other threads' remaining barriers with the
+        device's halt word set, so that their remaining steps do nothing, and restores the word.
+        Returns the steps completed and whether the next one's build is due (its book-keeping done).
+
+        Python hand-overs cost 30-60 us a step on a 2-core VM (one per phase of the team, and every
+        barrier waited on from Python hands the GIL over); a native barrier about 1 us."""
+        team, bar, st = self._team, self._barrier, plan.status
+        waits0 = bar.waits[0]
+        batch = self.THREAD_BATCH
+        first = step0 % 2
+        result = [0, False]
+        halt = [None]  # the halt word saved while the remaining recorded steps are passed over
+
+        def skip_rest() -> None:
+            if halt[0] is None:
+                halt[0] = int(st[Status.HALT])
+                st[Status.HALT] = 1  # the remaining recorded steps do nothing (every step kernel checks it)
+
+        def main() -> None:
+            s = 0
+            try:
+                while s < batch and s < nsteps and (s == 0 or team.team_due()):
+                    parity = (first + s) % 2
+                    wp.capture_launch(plan.head[parity])
+                    if st[Status.REBUILD]:
+                        result[1] = True
+                        break
+                    wp.capture_launch(plan.forces[parity])
+                    t = time.perf_counter()
+                    wp.capture_launch(plan.step0[parity])
+                    team.account(time.perf_counter() - t)
+                    bar.check()
+                    plan.timed_steps += 1
+                    if plan.timed_steps >= self.BALANCE_STEPS:
+                        # (the other threads wait before their next pair share: the bounds may move)
+                        plan.pair_time[:] = plan.clock.take()
+                        self._balance_pair_pass(plan)
+                    wp.capture_launch(plan.tail[parity])
+                    s += 1
+                result[0] = s
+                if s < batch:
+                    skip_rest()
+                    for _ in range(3 * (batch - s)):
+                        waits0()
+            except BaseException:
+                skip_rest()
+                bar.abort()  # (the other threads' remaining waits return at once)
+                raise
+
+        try:
+            team.run_each([main] + plan.batch[first][1:])
+        finally:
+            if halt[0] is not None:
+                st[Status.HALT] = halt[0]
+        return result[0], result[1]
 
     def _balance_pair_pass(self, plan: "ThreadPlan") -> None:
         """Move the pair pass's range bounds so that the threads' shares take equal time: each
@@ -324,6 +444,9 @@ class PipelineMixin:
             if plan.fused:
                 self._barrier.reset()  # (no thread waits at it between two runs of the team)
             with self._team.stepping():
+                if plan.batch and not host:
+                    self._launch_batched(nsteps, plan)
+                    return
                 for k in range(nsteps):
                     for p in host:
                         p.host_step(self._steps + k)

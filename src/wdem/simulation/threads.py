@@ -87,7 +87,7 @@ import warp as wp
 
 log = logging.getLogger("wdem")
 
-__all__ = ["MIN_SPHERES_PER_THREAD", "NativeBarrier", "THREADED_BUILD_MIN", "ThreadPlan", "ThreadTeam",
+__all__ = ["MIN_SPHERES_PER_THREAD", "NativeBarrier", "RangeClock", "THREADED_BUILD_MIN", "ThreadPlan", "ThreadTeam",
            "available_cores", "resolve_threads", "split_ranges"]
 
 MIN_SPHERES_PER_THREAD = 1250  # threads=None: fewer spheres per thread gain too little to pay the hand-overs
@@ -150,6 +150,53 @@ def _barrier_kernel(counter: wp.array(dtype=wp.int32), epochs: wp.array(dtype=wp
     _spin_barrier(counter, e, parties, limit, yield_fn, pauses, sleep_fn, yields)
 
 
+_CLOCK_SNIPPET = """
+    struct { long long s; long long ns; } ts = {0, 0};
+    if (clock_fn != 0) {
+        typedef int clock_call(int, void*);
+        ((clock_call*)clock_fn)(1, &ts);  // CLOCK_MONOTONIC
+    }
+    return ts.s * 1000000000LL + ts.ns;
+"""
+
+
+@wp.func_native(_CLOCK_SNIPPET)
+def _clock_ns(clock_fn: wp.uint64) -> wp.int64:
+    ...
+
+
+@wp.kernel(enable_backward=False)
+def _stamp_kernel(times: wp.array(dtype=wp.int64), slot: int, begin: int, clock_fn: wp.uint64):
+    # launched with dim 1 around a range launch inside a captured graph: begin = 1 notes the time now in
+    # times[2 slot], begin = 0 adds the time since then to times[2 slot + 1] [ns] (0 without a clock)
+    now = _clock_ns(clock_fn)
+    if begin != 0:
+        times[2 * slot] = now
+    else:
+        times[2 * slot + 1] = times[2 * slot + 1] + now - times[2 * slot]
+
+
+class RangeClock:
+    """Wall time of range launches inside captured CPU graphs, per range (the threads' shares of a
+    pass), read by the host between runs: :meth:`launch` brackets a launch inside a capture,
+    :meth:`take` returns each range's total [s] since the last take and clears it. Linux's
+    ``clock_gettime`` (CLOCK_MONOTONIC), passed in by address; elsewhere the totals stay 0."""
+
+    def __init__(self, ranges: int, device) -> None:
+        self.device = device
+        self.times = wp.zeros(2 * ranges, dtype=wp.int64, device=device)
+        self._view = self.times.numpy()
+        self._fn = wp.uint64(_c_function("clock_gettime") if sys.platform.startswith("linux") else 0)
+
+    def launch(self, slot: int, begin: bool) -> None:
+        wp.launch(_stamp_kernel, 1, [self.times, slot, int(begin), self._fn], device=self.device)
+
+    def take(self) -> list:
+        out = [float(self._view[2 * k + 1]) * 1e-9 for k in range(len(self._view) // 2)]
+        self._view[1::2] = 0
+        return out
+
+
 def _c_function(name: str) -> int:
     """The address of the C library's function ``name`` (POSIX: ``sched_yield``, ``usleep``) for the
     barrier's wait; 0 where it is not found (Windows: the wait then only spins)."""
@@ -190,16 +237,29 @@ class NativeBarrier:
         self.waits = []
         give_way = wp.uint64(_c_function("sched_yield"))
         sleep = wp.uint64(_c_function("usleep"))
+        self._args = [wp.int64(spins), give_way, wp.int64(self.PAUSES), sleep, wp.int64(self.YIELDS)]
         for k in range(self.parties):
             with wp.ScopedCapture(device=device, force_module_load=None) as cap:
-                wp.launch(_barrier_kernel, 1, [self.counter, self.epochs, self.parties, k, wp.int64(spins), give_way,
-                                               wp.int64(self.PAUSES), sleep, wp.int64(self.YIELDS)], device=device)
+                self.launch(k)
             self.waits.append(functools.partial(wp.capture_launch, cap.graph))
         self._view = self.counter.numpy()  # (a view of the words on the CPU)
+
+    def launch(self, k: int) -> None:
+        """Party ``k``'s wait as a kernel launch (to be captured in a longer graph of that party's)."""
+        wp.launch(_barrier_kernel, 1, [self.counter, self.epochs, self.parties, k] + self._args, device=self.device)
 
     def reset(self) -> None:
         self.counter.zero_()
         self.epochs.zero_()
+
+    def gave_up(self) -> bool:
+        """Whether a wait gave up or the barrier was aborted (every wait then returns at once)."""
+        return bool(self._view[1] != 0)
+
+    def abort(self) -> None:
+        """Release every party now and for good (until :meth:`reset`): a thread that stops a run of
+        the team midway (an exception) lets the others, waiting at the barrier, find it out."""
+        self._view[1] = 1
 
     def check(self) -> None:
         if self._view[1] != 0:
@@ -268,6 +328,11 @@ class ThreadPlan:
         self.rebuild: list = []  # the list build, recorded (wdem.simulation.lists: _record_rebuild)
         self.passes: list = []
         self.fused: list = []  # per parity: the passes as one phase of the team, a native barrier between them
+        # batched steps (PipelineMixin.THREAD_BATCH): per parity, thread 0's step as one graph (barrier, pair
+        # share, barrier, gather share, barrier) and every other thread's THREAD_BATCH steps as one graph
+        self.step0: list = []
+        self.batch: list = []
+        self.clock = None  # the pair shares' clock in batched steps (RangeClock)
         self.pair_time: list = []  # per thread: its pair-pass share's wall time since the last balance [s]
         self.timed_steps = 0  # steps since then
         self.split = None  # the feature whose accumulate runs in shares in the pair pass (wdem.feature)
@@ -415,10 +480,7 @@ class ThreadTeam:
             else:
                 self._run_team(team_phases)
             return
-        self._schedule()
-        c = self._ctl
-        trial = c["trial"]  # None, "solo" or "team": the kind of window being timed
-        alone = trial == "solo" or (trial is None and self.solo)
+        alone = self._next_alone()
         t = time.perf_counter()
         if alone:
             self.solo_runs += 1
@@ -426,7 +488,41 @@ class ThreadTeam:
         else:
             self.team_runs += 1
             self._run_team(team_phases)
-        took = time.perf_counter() - t
+        self._record(time.perf_counter() - t, alone)
+
+    def _next_alone(self) -> bool:
+        """Whether an adaptive team's next timed run is made alone (a trial window started when due)."""
+        self._schedule()
+        c = self._ctl
+        trial = c["trial"]  # None, "solo" or "team": the kind of window being timed
+        return trial == "solo" or (trial is None and self.solo)
+
+    def team_due(self) -> bool:
+        """Whether the next timed run goes to the team (not alone): a caller that runs the team's shares
+        itself (:meth:`run_each`) asks before each run and reports its time with :meth:`account`."""
+        if not self.adaptive:
+            return not self.solo
+        return not self._next_alone()
+
+    def account(self, took: float) -> None:
+        """Report a timed run of the team [s] made outside :meth:`run` (see :meth:`team_due`)."""
+        if not self.adaptive:
+            return
+        self.team_runs += 1
+        self._record(took, False)
+
+    def run_each(self, calls: list) -> None:
+        """Run ``calls[t]`` on thread ``t`` (this thread is thread 0), all at once, and return when
+        all are done: one hand-over for whatever the calls do, e.g. many steps that the threads keep
+        in step among themselves with a :class:`NativeBarrier`."""
+        if len(calls) != self.threads:
+            raise ValueError(f"run_each needs {self.threads} calls, one per thread, got {len(calls)}")
+        self._run_team([list(calls)])
+
+    def _record(self, took: float, alone: bool) -> None:
+        """The adaptive controller's bookkeeping of one timed run of ``took`` seconds (see :meth:`run`)."""
+        c = self._ctl
+        trial = c["trial"]
         c["times"].append(took)
         c["total"] += took
         c["runs"] += 1
