@@ -512,3 +512,85 @@ def test_the_pair_pass_bounds_move_to_balance_the_threads_and_change_no_bit():
     sim.step(400)
     assert sim._pair_view[1] > 100  # far from the lopsided start (the balanced bound is near 500)
     assert_bitwise(state_of(ref), state_of(sim))
+
+
+def test_batched_steps_match_one_thread_and_a_hand_over_a_step(monkeypatch):
+    # Simulation.THREAD_BATCH: the other threads replay recorded batches of steps (one native call
+    # each, kept in step with thread 0 by native barriers). A batch ends early at a step with a list
+    # build, at the end of a run and when the adaptive team runs alone: the rest of the recorded
+    # steps is passed over with the halt word set. Runs of odd lengths end batches midway; the
+    # shaken box rebuilds its lists every few dozen steps. Reference: one thread, bit for bit, and
+    # the same threads with one hand-over a step (THREAD_BATCH = 1)
+    from wdem.simulation.core import Simulation
+    from wdem.simulation.pipeline import PipelineMixin
+
+    ends = []
+    real = PipelineMixin._run_batch
+
+    def counted(self, step0, nsteps, plan):
+        done, build = real(self, step0, nsteps, plan)
+        ends.append((done, build, nsteps))
+        return done, build
+
+    monkeypatch.setattr(PipelineMixin, "_run_batch", counted)
+    monkeypatch.setattr(Simulation, "THREAD_BATCH", 8)
+    ref = shaken_box(threads=1, checks="off")
+    sims = {t: shaken_box(threads=t, checks="off") for t in (2, 3)}
+    each = shaken_box(threads=2, checks="off")
+    each.THREAD_BATCH = 1  # (read when the steps are recorded, at the first step)
+    for n in (7, 50, 1, 33, 109, 200):
+        for sim in (ref, each, *sims.values()):
+            sim.step(n)
+    assert ref.stats().list_builds > 5
+    assert each._thread_plan().batch == [] and all(s._thread_plan().batch for s in sims.values())
+    assert any(build for _, build, _ in ends)  # batches ended at a build
+    assert all(build or done == min(8, left) for done, build, left in ends)  # (a named team never runs alone)
+    assert any(done == left < 8 for done, _, left in ends)  # and at the end of a run
+    assert any(done == 8 for done, _, _ in ends)  # full batches
+    for sim in (each, *sims.values()):
+        assert sim.status.numpy()[1] == 0  # (Status.HALT: restored after each batch)
+        assert_bitwise(state_of(ref), state_of(sim))
+
+
+def test_an_aborted_native_barrier_releases_its_waiting_party():
+    # NativeBarrier.abort (a thread that stops a batch midway): a party waiting for one that never comes
+    # returns at once, and every later wait too, until reset
+    import time
+
+    from wdem.simulation.threads import NativeBarrier
+
+    bar = NativeBarrier(2, "cpu")
+    back = []
+    waiter = threading.Thread(target=lambda: (bar.waits[1](), back.append(time.perf_counter())))
+    waiter.start()
+    time.sleep(0.05)
+    assert not back and not bar.gave_up()
+    t = time.perf_counter()
+    bar.abort()
+    waiter.join(timeout=5.0)
+    assert back and back[0] - t < 1.0 and bar.gave_up()
+    bar.waits[0]()  # returns at once: aborted
+    with pytest.raises(RuntimeError, match="did not reach"):
+        bar.check()
+    bar.reset()
+    assert not bar.gave_up()
+
+
+@pytest.mark.skipif(not os.sys.platform.startswith("linux"), reason="the range clock reads Linux's clock_gettime")
+def test_the_range_clock_times_a_bracketed_launch():
+    # RangeClock (the pair shares' times inside recorded batches): a 20 ms sleep between the two
+    # stamps of slot 1 reads as 20 ms (+ the launches' microseconds; a sleep overshoots, never
+    # undershoots), slot 0 as nothing; take() clears the totals
+    import time
+
+    import warp as wp
+
+    from wdem.simulation.threads import RangeClock
+
+    clock = RangeClock(2, wp.get_device("cpu"))
+    clock.launch(1, True)
+    time.sleep(0.02)
+    clock.launch(1, False)
+    t = clock.take()
+    assert t[0] == 0.0 and 0.02 <= t[1] < 0.2
+    assert clock.take() == [0.0, 0.0]

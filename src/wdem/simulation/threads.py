@@ -39,12 +39,23 @@ the book-keeping kernel, sources, the build's cell binning, row placement, histo
 degrees and transposed layout (atomic counters, or serial by nature), bonds (their kernels
 scatter bond forces with atomics), the wall reactions' sum and the orientation update.
 
-**Cost.** Per step, one hand-over between the threads (:class:`ThreadTeam`: about 30 us with two
-threads on a 2-core VM while they spin, 50-60 us when a woken thread must be scheduled): the team
-runs both passes in one phase, with a :class:`NativeBarrier` between them, a wait on an atomic
-counter inside a one-thread Warp kernel (about 1 us; it spins a few microseconds, then yields the
-core at each look, then sleeps between looks, so that a partner a busy host keeps off the cores
-gets one). A thread whose share ends early waits there,
+**Cost.** A Python hand-over between the threads (:class:`ThreadTeam`) costs about 30 us with two
+threads on a 2-core VM while they spin, 50-60 us when a woken thread must be scheduled, and so does
+every wait on a barrier made from Python by two threads at once (each hands the GIL over). A
+:class:`NativeBarrier` is a wait on an atomic counter inside a one-thread Warp kernel (about 1 us; it
+spins a few microseconds, then yields the core at each look, then sleeps between looks, so that a
+partner a busy host keeps off the cores gets one). So the steps run in batches
+(``PipelineMixin.THREAD_BATCH``, 32; ``_run_batch``): each other thread replays its recorded shares of
+32 steps in one native call, which needs no GIL, with the barriers inside (before its pair share,
+between the passes, after its gather share), while thread 0 steps alongside: the book-keeping (it reads
+the rebuild flag), walls and bonds, its own shares (one recorded graph with the same barriers), the
+tail. A step that needs a list build ends the batch after its book-keeping (the build runs on the team
+with hand-overs, as does that step), as do the last step asked for and the adaptive team's wish to run
+alone; thread 0 then passes the remaining barriers with the halt word set, so that the other threads'
+remaining recorded steps do nothing. On the 2,704-sphere column collapse of
+``benchmarks/small_flows.py`` batches took 0.85 of the step time of a hand-over a step, on the silo
+0.91 (``benchmarks/RESULTS.md``). The pair shares are timed inside the recorded graphs
+(:class:`RangeClock`). A thread whose share ends early waits at the barrier,
 so the pair pass's bounds are moved while stepping to even out the shares' times
 (``PipelineMixin._balance_pair_pass``: a half list's lower-index rows hold more entries, a dense
 region more contacts; the results do not depend on the bounds). On the small flows of
