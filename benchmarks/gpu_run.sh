@@ -22,17 +22,16 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   SIDES="" TESTS=0 FLOWING=1 FLOW_STEPS=30000 FLOW_CASES=hopper FLOW_SORT=0 FLOW_FAST=1 \
-#     FLOW_FAST_STEPS="150 200" FLOW_PARTIAL="0 1" bash benchmarks/gpu_run.sh   # fast lists' FAST_STEPS and
-#                                                               # partial builds again now that builds are cheaper
-#                                                               # (4fcdb19: 3.3 ms; the fcells commits ffc6124 and
-#                                                               # eec96e0 were never timed alone on a GPU)
 #   SIDES="" COST=1 OLD=.gpu_old bash benchmarks/gpu_run.sh  # with .gpu_old = b39a293 (git archive): the resolved
 #                                                               # scheme's averaged rate prediction (two multiplies per
 #                                                               # contact, BETA_LAG) and the |F_n| caps on the 1M bed;
 #                                                               # the CPU measured it (RESULTS.md), no GPU has
 #   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size; on an H200
 #    64 and 128 threads were 10-30% faster than the default 256 for the 1M drum and hopper, 0.03 against 0.04 ms)
+# (Measured on 2026-12-25 (later) on an H100 and an H200, RESULTS.md "GPU, 2026-12-25 (later)": FLOWING hopper with
+# FLOW_FAST_STEPS=150 FLOW_PARTIAL="0 1" (0.812, 0.779), throughput.py --max-registers 0 64 72, the CUDA tests of
+# test_fast_lists, test_partial_builds, test_pipeline and test_reorder at 722c3d1; sliced rows and contact-sorted
+# blocks in scratch scripts (not kept).)
 # (Measured on 2026-12-25 on an H100 (and an H200), RESULTS.md "GPU, 2026-12-25": the step kernel's profile,
 # row lanes (removed), contacts first (throughput.py --contacts-first), FLOWING at 835564b, 08d48c1 and 4fcdb19
 # (FLOW_FIRST, FLOW_UNROLL; hopper and drum, fast lists and one skin), the CUDA tests of test_fast_lists,
