@@ -56,6 +56,9 @@ def main(argv=None) -> dict:
                          "in turn (e.g. 1 0 1 0)")
     ap.add_argument("--scheme", nargs="+", default=["resolved"], choices=["resolved", "plain"],
                     help="the contact scheme (several: each timed on the same bed, a fresh build each)")
+    ap.add_argument("--skin", type=float, nargs="+", default=[0.0],
+                    help="the lists' skin as a fraction of the median radius (0: the library's default, 0.2); "
+                         "several: each timed in turn, a fresh build each")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
     ap.add_argument("--law", default="hooke", choices=["hooke", "hertz"],
                     help="contact law timed on the (hooke-settled) bed: the linear law or Hertz-Mindlin")
@@ -104,13 +107,15 @@ def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     for first in args.contacts_first:
         wdem.Simulation.CONTACTS_FIRST = bool(first)
         for scheme in args.scheme:
-            results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme)
+            for skin in args.skin:
+                results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme,
+                                        skin * float(np.median(rad)) if skin > 0 else None)
     return results
 
 
-def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme) -> list:
+def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=None) -> list:
     scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr, law=args.law, scheme=scheme)
-    sim = scene.build(device=args.device, dt=1e-5, precision=args.precision)
+    sim = scene.build(device=args.device, dt=1e-5, precision=args.precision, skin=skin)
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
     results = []
@@ -167,6 +172,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme) -> li
                  else "")
               + (f", {order} order" if len(args.order) > 1 else "")
               + (f", {scheme} scheme" if len(args.scheme) > 1 else "")
+              + (f", skin {sim.skin:.3g} m, {builds} builds" if len(args.skin) > 1 else "")
               + (f", contacts first {int(wdem.Simulation.CONTACTS_FIRST)}" if len(args.contacts_first) > 1 else ""))
         append_jsonl(args.json, res)
     return results
