@@ -161,6 +161,7 @@ def _barrier_kernel(counter: wp.array(dtype=wp.int32), epochs: wp.array(dtype=wp
     _spin_barrier(counter, e, parties, limit, yield_fn, pauses, sleep_fn, yields)
 
 
+# (the layout of a 64-bit Linux struct timespec: seconds, nanoseconds; RangeClock passes the function only there)
 _CLOCK_SNIPPET = """
     struct { long long s; long long ns; } ts = {0, 0};
     if (clock_fn != 0) {
@@ -191,13 +192,15 @@ class RangeClock:
     """Wall time of range launches inside captured CPU graphs, per range (the threads' shares of a
     pass), read by the host between runs: :meth:`launch` brackets a launch inside a capture,
     :meth:`take` returns each range's total [s] since the last take and clears it. Linux's
-    ``clock_gettime`` (CLOCK_MONOTONIC), passed in by address; elsewhere the totals stay 0."""
+    ``clock_gettime`` (CLOCK_MONOTONIC), passed in by address, on 64-bit Linux; elsewhere the totals
+    stay 0 (and the shares keep their bounds)."""
 
     def __init__(self, ranges: int, device) -> None:
         self.device = device
         self.times = wp.zeros(2 * ranges, dtype=wp.int64, device=device)
         self._view = self.times.numpy()
-        self._fn = wp.uint64(_c_function("clock_gettime") if sys.platform.startswith("linux") else 0)
+        linux64 = sys.platform.startswith("linux") and sys.maxsize > 2**32
+        self._fn = wp.uint64(_c_function("clock_gettime") if linux64 else 0)
 
     def launch(self, slot: int, begin: bool) -> None:
         wp.launch(_stamp_kernel, 1, [self.times, slot, int(begin), self._fn], device=self.device)
