@@ -22,14 +22,11 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   SIDES="" COST=1 OLD=.gpu_old bash benchmarks/gpu_run.sh  # with .gpu_old = b39a293 (git archive): the resolved
-#                                                               # scheme's averaged rate prediction (two multiplies per
-#                                                               # contact, BETA_LAG) and the |F_n| caps on the 1M bed;
-#                                                               # the CPU measured it (RESULTS.md), no GPU has
-#   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size; on an H200
-#    64 and 128 threads were 10-30% faster than the default 256 for the 1M drum and hopper, 0.03 against 0.04 ms)
-# (Measured on 2026-12-25 (later) on an H100 and an H200, RESULTS.md "GPU, 2026-12-25 (later)": FLOWING hopper with
-# FLOW_FAST_STEPS=150 FLOW_PARTIAL="0 1" (0.812, 0.779), throughput.py --max-registers 0 64 72, the CUDA tests of
+#   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size for the silo
+#    bench itself; the library's 128 comes from the 1M hopper on an H100, +1.7% against 256, and the H200's drum and
+#    hopper, 10-30% faster kernels at 64 and 128)
+# (Measured on 2026-12-25 (later) on an H100 and an H200, RESULTS.md "GPU, 2026-12-25 (later)": COST and OLD (b39a293),
+# FLOWING hopper with FLOW_FAST_STEPS=150 FLOW_PARTIAL="0 1" (0.812, 0.779), throughput.py --max-registers 0 64 72, the CUDA tests of
 # test_fast_lists, test_partial_builds, test_pipeline and test_reorder at 722c3d1; sliced rows and contact-sorted
 # blocks in scratch scripts (not kept).)
 # (Measured on 2026-12-25 on an H100 (and an H200), RESULTS.md "GPU, 2026-12-25": the step kernel's profile,
@@ -71,7 +68,7 @@ if [ -n "${OLD:-}" ]; then
   bed=${BED:-/tmp/bed100.npz}  # the settled 1M bed, shared by every run below
   for tree in "$OLD" "$PWD" "$OLD" "$PWD"; do
     tag=new; [ "$tree" = "$OLD" ] && tag=old
-    (cd "$tree" && PYTHONPATH=$tree/src timeout 300 python3 benchmarks/throughput.py --device cuda:0 --side 100 \
+    (cd "$tree" && PYTHONPATH=$tree/src:${PYTHONPATH:-} timeout 300 python3 benchmarks/throughput.py --device cuda:0 --side 100 \
       --steps 1000 --settle 1.3333 --bed-cache "$bed" --order morton --json "$out/ab_$tag.jsonl" 2>&1 | grep "N=" \
       | sed "s/^/$tag: /")
   done
