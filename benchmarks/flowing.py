@@ -289,9 +289,9 @@ def main(argv=None) -> list:
     ap.add_argument("--fast-skin", type=float, nargs="+", default=[0.0],
                     help="fast lists' extra margin to run, in largest radii (Scene.build(fast_skin=...); 0: off, "
                          "the default)")
-    ap.add_argument("--fast-steps", type=int, nargs="+", default=[50],
+    ap.add_argument("--fast-steps", type=int, nargs="+", default=[0],
                     help="fast lists: runs with a sphere fast when it would use its half skin in fewer steps than "
-                         "this (wdem.Simulation.FAST_STEPS, default 50)")
+                         "this (wdem.Simulation.FAST_STEPS; 0: wdem's default, 150 on CUDA, 50 on the CPU)")
     ap.add_argument("--keep-fast", type=int, nargs="+", default=[0],
                     help="fast lists on CUDA: runs with this many candidates kept per sphere by the count for the fill "
                          "(wdem.Simulation.KEEP_CUDA_FAST; 0: wdem's default)")
@@ -335,7 +335,7 @@ def timed_runs(args, x, rad, box, v, w) -> list:
     results = []
     runs = [(case, sort_every, skin, fast, fs, part, kf, lu) for case in args.case for skin in args.skin
             for fast in args.fast_skin
-            for fs in (args.fast_steps if fast > 0 else [50]) for kf in (args.keep_fast if fast > 0 else [0])
+            for fs in (args.fast_steps if fast > 0 else [0]) for kf in (args.keep_fast if fast > 0 else [0])
             for part in args.partial for sort_every in args.sort_every
             for lu in args.list_unroll]
     warmed = set()
@@ -343,7 +343,7 @@ def timed_runs(args, x, rad, box, v, w) -> list:
     for case, sort_every, skin, fast, fs, part, kf, lu in runs:
         wdem.Simulation.LIST_UNROLL = lu or None
         wdem.Simulation.KEEP_CUDA_FAST = kf if kf > 0 else keep_default
-        wdem.Simulation.FAST_STEPS = fs
+        wdem.Simulation.FAST_STEPS = fs or None
         if case == "hopper":
             scene = hopper_scene(x, rad, v, w, box, args.orifice, args.fricr)
         elif case == "mesh-floor":  # the settled bed on a mesh floor without a hole: walls at work, no flow
@@ -368,7 +368,7 @@ def timed_runs(args, x, rad, box, v, w) -> list:
                         fast * float(rad.max()) if fast > 0 else None, bool(part))
         res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
-        res["fast_steps"] = wdem.Simulation.FAST_STEPS
+        res["fast_steps"] = fs or (150 if wp.get_device(args.device).is_cuda else 50)  # (Simulation.fast_steps)
         res["keep_cuda_fast"] = wdem.Simulation.KEEP_CUDA_FAST
         res["contacts_first"] = bool(wdem.Simulation.CONTACTS_FIRST)
         res["list_unroll"] = lu

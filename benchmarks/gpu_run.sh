@@ -144,6 +144,6 @@ if [ -n "${FLOWING:-}" ]; then  # flowing 1M scenes, rate against time, re-sorte
   timeout 590 python3 benchmarks/flowing.py --device cuda:0 --side 100 --steps ${FLOW_STEPS:-60000} --chunk 5000 \
     --probe 4 --profile --bed-cache ${BED:-/tmp/bed100.npz} --case ${FLOW_CASES:-hopper drum} \
     --sort-every ${FLOW_SORT:-0 1000} --skin ${FLOW_SKIN:-0} ${FLOW_WALL_BLOCK:+--wall-block-dim $FLOW_WALL_BLOCK} \
-    --fast-skin ${FLOW_FAST:-0} --fast-steps ${FLOW_FAST_STEPS:-50} --partial ${FLOW_PARTIAL:-0} --keep-fast ${FLOW_KEEP_FAST:-0} \
+    --fast-skin ${FLOW_FAST:-0} --fast-steps ${FLOW_FAST_STEPS:-0} --partial ${FLOW_PARTIAL:-0} --keep-fast ${FLOW_KEEP_FAST:-0} \
     --contacts-first ${FLOW_FIRST:-1} --list-unroll ${FLOW_UNROLL:-0} --json "$out/flowing.jsonl" 2>&1 | grep -v "^Module"
 fi

@@ -86,7 +86,7 @@ def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mes
     assert fast.fast_skin == pytest.approx(R)
     assert_same_motion(plain, fast)
     assert plain.stats().list_builds >= 240
-    assert fast.stats().list_builds <= 1.1 * 4000 / fast.FAST_STEPS
+    assert fast.stats().list_builds <= 1.1 * 4000 / fast.fast_steps
 
 
 @pytest.mark.parametrize("offset,steps", [((0.0, 0.0, 0.0), 300), ((300.0, -200.0, 100.0), 300)])
@@ -202,7 +202,7 @@ def test_fast_lists_on_cuda_give_the_same_bits():
     plain, fast = falling_runs(4000, "fast_skin", (None, True), mesh=True, device="cuda:0")
     assert_same_motion(plain, fast)
     assert plain.stats().list_builds >= 240
-    assert fast.stats().list_builds <= 1.1 * 4000 / fast.FAST_STEPS
+    assert fast.stats().list_builds <= 1.1 * 4000 / fast.fast_steps
 
 
 @pytest.mark.parametrize("fast", [None, True])
@@ -276,3 +276,18 @@ def test_springs_carry_over_between_row_orders(tmp_path, monkeypatch):
     after = _springs(b)
     assert all(after.get(k) == h for k, h in before.items())
     assert_rows_are_the_rule(b)
+
+
+def test_fast_steps_default_by_device_and_checked(monkeypatch):
+    """Simulation.FAST_STEPS None: 50 on the CPU (150 on CUDA, where a build is dear next to a step);
+    a number is used as given; anything but None or an int >= 1 is refused, naming the constant."""
+    from wdem.simulation.core import Simulation
+
+    sim = falling_scene().build(dt=1e-5, fast_skin=True, checks="off")
+    assert Simulation.FAST_STEPS is None and sim.fast_steps == 50
+    monkeypatch.setattr(Simulation, "FAST_STEPS", 120)
+    assert sim.fast_steps == 120
+    for bad in (0, 2.5, True, "50"):
+        monkeypatch.setattr(Simulation, "FAST_STEPS", bad)
+        with pytest.raises(ValueError, match="FAST_STEPS"):
+            sim.fast_steps

@@ -587,7 +587,8 @@ class Scene:
                 region, bonds or a Newton coupling.
             fast_skin: fast lists (:mod:`wdem.neighbors`): the largest extra list margin [length]
                 of a fast sphere. A sphere faster than ``skin / (2 FAST_STEPS dt)`` at a list build
-                (``Simulation.FAST_STEPS``, 50: it would use its half skin in fewer steps) gets
+                (``Simulation.FAST_STEPS``: 150 on CUDA, 50 on the CPU; it would use its half skin
+                in fewer steps) gets
                 the margin it needs for FAST_STEPS steps at its speed, up to this much more than
                 the half skin, so that a few fast spheres (a stream falling from an orifice,
                 spheres thrown off a mixer) no longer make every list be rebuilt every few steps.

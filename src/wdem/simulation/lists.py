@@ -46,8 +46,20 @@ class ListsMixin:
 
     #: fast lists (Scene.build(fast_skin=...), wdem.neighbors): a sphere is fast at a build when it would
     #: use its half skin in fewer than this many steps at its speed then; it gets the margin for this
-    #: many steps at that speed (at most fast_skin more than the half skin)
-    FAST_STEPS = 50
+    #: many steps at that speed (at most fast_skin more than the half skin). None: 150 on CUDA, where a
+    #: build is dear next to a step (the 1M hopper on an H100 kept 0.80-0.83 of the settled bed's rate at
+    #: 150, 0.797 at 200, 0.781 at 100; benchmarks/RESULTS.md), 50 on the CPU
+    FAST_STEPS = None
+
+    @property
+    def fast_steps(self) -> int:
+        """The fast lists' horizon in steps in use (:attr:`FAST_STEPS`, resolved for the device)."""
+        t = self.FAST_STEPS
+        if t is None:
+            return 150 if self.device.is_cuda else 50
+        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or t < 1:
+            raise ValueError(f"Simulation.FAST_STEPS must be None or an int >= 1 (steps), got {t!r}")
+        return int(t)
 
     def _fast_skin_option(self, fast_skin) -> float:
         """The extra list margin of fast spheres [length] from ``Scene.build(fast_skin=...)`` (0: off)."""
@@ -78,7 +90,7 @@ class ListsMixin:
         self._margin = wp.zeros(self.n, dtype=F, device=self.device)
         self._fcell = 2.0 * self._r_max + self._list_skin + self.fast_skin
         self._fgrid_dims = self._choose_grid_dims(extent, self._fcell)
-        v_fast = 0.5 * self.skin / (self.FAST_STEPS * self.dt)
+        v_fast = 0.5 * self.skin / (self.fast_steps * self.dt)
         self._allocate_fast_cells(8)
         log.info("wdem: fast lists: spheres faster than %.4g [length/time] at a build get %.4g more list margin",
                  v_fast, self.fast_skin)
@@ -408,7 +420,7 @@ class ListsMixin:
         for feat in self.features:
             # freed slots are recycled, the active region retires (wdem.emitters)
             ops.append(("serial", functools.partial(feat.before_rebuild, src)))
-        horizon = self.FAST_STEPS * self.dt  # [time] (fast lists: v_fast = half skin / horizon)
+        horizon = self.fast_steps * self.dt  # [time] (fast lists: v_fast = half skin / horizon)
         v_fast = 0.5 * self.skin / horizon
         if self._partial:
             # partial builds (wdem.neighbors): the lists as they are (the copied rows' source, and the
