@@ -22,6 +22,9 @@
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
+#   (cd tests && python3 -m pytest -q test_fast_lists.py -k cuda)   # the CUDA fast-lists test with FAST_STEPS pinned
+#                                                               # to 50 (its build bound's horizon), after CUDA's
+#                                                               # default became 150 (273c6fe)
 #   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size for the silo
 #    bench itself; the library's 128 comes from the 1M hopper on an H100, +1.7% against 256, and the H200's drum and
 #    hopper, 10-30% faster kernels at 64 and 128)
