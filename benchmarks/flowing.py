@@ -231,7 +231,8 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
               flush=True)
     entries = sim.stats().pair_list_entries / sim.n
     print(f"  row entries per sphere at the last build: {entries:.2f}", flush=True)
-    return {"case": case, "sort_every": sort_every, "skin": sim.skin, "fast_skin": sim.fast_skin, "rebuild_ms": prof,
+    return {"case": case, "sort_every": sort_every, "skin": sim.skin, "fast_skin": sim.fast_skin,
+            "fast_steps": sim.fast_steps, "rebuild_ms": prof,
             "partial_builds": bool(partial), "rows_rebuilt_last": sim.rows_rebuilt() / sim.n,
             "n": sim.n, "steps": done,
             "wall_block_dim": sim.walls.block_dim if sim.walls is not None else None,
@@ -368,7 +369,6 @@ def timed_runs(args, x, rad, box, v, w) -> list:
                         fast * float(rad.max()) if fast > 0 else None, bool(part))
         res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
-        res["fast_steps"] = fs or (150 if wp.get_device(args.device).is_cuda else 50)  # (Simulation.fast_steps)
         res["keep_cuda_fast"] = wdem.Simulation.KEEP_CUDA_FAST
         res["contacts_first"] = bool(wdem.Simulation.CONTACTS_FIRST)
         res["list_unroll"] = lu

@@ -27,6 +27,16 @@ def row_entries(off: np.ndarray, cnt: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return owner, np.repeat(off, cnt) + (np.arange(total) - first)
 
 
+def _count_setting(name: str, value, default: int, what: str) -> int:
+    """A ``Simulation`` class setting that is None (``default``, chosen for the device) or an int >= 1;
+    anything else is refused with a ValueError naming it."""
+    if value is None:
+        return int(default)
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"Simulation.{name} must be None or an int >= 1 ({what}), got {value!r}")
+    return int(value)
+
+
 class ListsMixin:
     """The pair lists of a simulation: grid, rows, history backup, their (re)allocation and rebuild."""
 
@@ -54,12 +64,7 @@ class ListsMixin:
     @property
     def fast_steps(self) -> int:
         """The fast lists' horizon in steps in use (:attr:`FAST_STEPS`, resolved for the device)."""
-        t = self.FAST_STEPS
-        if t is None:
-            return 150 if self.device.is_cuda else 50
-        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or t < 1:
-            raise ValueError(f"Simulation.FAST_STEPS must be None or an int >= 1 (steps), got {t!r}")
-        return int(t)
+        return _count_setting("FAST_STEPS", self.FAST_STEPS, 150 if self.device.is_cuda else 50, "steps")
 
     def _fast_skin_option(self, fast_skin) -> float:
         """The extra list margin of fast spheres [length] from ``Scene.build(fast_skin=...)`` (0: off)."""
@@ -186,12 +191,8 @@ class ListsMixin:
     LIST_UNROLL = None
 
     def _list_unroll(self) -> int:
-        if self.LIST_UNROLL is None:
-            return 1 if self.device.is_cuda else int(wp.config.max_unroll)
-        u = self.LIST_UNROLL
-        if isinstance(u, bool) or not isinstance(u, (int, np.integer)) or u < 1:
-            raise ValueError(f"Simulation.LIST_UNROLL must be None or an int >= 1 (Warp's max_unroll), got {u!r}")
-        return int(u)
+        default = 1 if self.device.is_cuda else int(wp.config.max_unroll)
+        return _count_setting("LIST_UNROLL", self.LIST_UNROLL, default, "Warp's max_unroll")
 
     def _contacts_first(self) -> bool:
         return bool(self.CONTACTS_FIRST) and not self.half_list and not self._partial

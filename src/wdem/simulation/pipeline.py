@@ -283,12 +283,11 @@ class PipelineMixin:
         per-sphere kernels over the threads), walls and bonds, the two range-parallel passes, the tail.
         ``head=False``: the step's book-keeping has run already (a batch ended before its build)."""
         src, dst = self._bufs[parity], self._bufs[1 - parity]
-        if not head:
-            pass
-        elif plan.head:
-            wp.capture_launch(plan.head[parity])
-        else:
-            self._launch_book_keeping(src)
+        if head:
+            if plan.head:
+                wp.capture_launch(plan.head[parity])
+            else:
+                self._launch_book_keeping(src)
         if plan.status[Status.REBUILD]:
             if plan.rebuild:
                 self._replay_rebuild(plan.rebuild[parity])
