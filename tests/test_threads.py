@@ -594,3 +594,31 @@ def test_the_range_clock_times_a_bracketed_launch():
     t = clock.take()
     assert t[0] == 0.0 and 0.02 <= t[1] < 0.2
     assert clock.take() == [0.0, 0.0]
+
+
+def test_thread_batch_is_checked_and_kept_as_recorded(monkeypatch):
+    # Simulation.THREAD_BATCH: None or an int >= 1 (1: a hand-over a step); anything else is refused when
+    # the steps are recorded, naming it. A value changed after the recording does not reach the running
+    # batches (the other threads replay what was recorded, and thread 0 passes that many steps): the
+    # run stays bitwise the one-thread run. Reference: the serial half list
+    from wdem.simulation.core import Simulation
+
+    for bad in (0, 2.5, True):
+        sim = shaken_box(n_side=6, threads=2, checks="off")
+        monkeypatch.setattr(Simulation, "THREAD_BATCH", bad)
+        with pytest.raises(ValueError, match="THREAD_BATCH"):
+            sim.step(1)
+        monkeypatch.undo()
+    monkeypatch.setattr(Simulation, "THREAD_BATCH", None)
+    sim = shaken_box(n_side=6, threads=2, checks="off")
+    sim.step(1)
+    assert sim._thread_plan().batch_steps == 32
+    ref = shaken_box(threads=1, checks="off")
+    sim = shaken_box(threads=2, checks="off")
+    monkeypatch.setattr(Simulation, "THREAD_BATCH", 8)
+    sim.step(20)
+    assert sim._thread_plan().batch_steps == 8
+    monkeypatch.setattr(Simulation, "THREAD_BATCH", 5)  # (not recorded again: same arrays)
+    sim.step(180)
+    ref.step(200)
+    assert_bitwise(state_of(ref), state_of(sim))

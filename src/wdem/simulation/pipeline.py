@@ -18,6 +18,7 @@ from ..feature import Feature
 from ..neighbors import Status
 from ..step import StepConfig, make_step_kernels
 from . import threads as _threads
+from .lists import _count_setting
 from .threads import ThreadPlan
 
 log = logging.getLogger("wdem")
@@ -60,7 +61,8 @@ class PipelineMixin:
     #: (wdem.simulation.threads.NativeBarrier) between them; False: a Python hand-over for each
     FUSED_PASSES = True
     #: CPU threads: the other threads run this many steps per hand-over, each one native call, kept in step
-    #: with thread 0 by native barriers (``_run_batch``); 1: one Python hand-over per step
+    #: with thread 0 by native barriers (``_run_batch``); 1: one Python hand-over per step; None: 32. Read
+    #: when the steps are recorded (the first step, and after the arrays are re-allocated)
     THREAD_BATCH = 32
     #: CPU threads: steps between two moves of the pair pass's range bounds (_balance_pair_pass), and
     #: the ratio of the slowest to the fastest share below which they stay
@@ -244,17 +246,19 @@ class PipelineMixin:
                 bar = self._barrier.waits
                 plan.fused.append([[functools.partial(_in_turn, pair[k], bar[k], gather[k])
                                     for k in range(len(self._ranges))]])
-        if graphs and self.FUSED_PASSES and self.THREAD_BATCH > 1:
-            self._record_batches(plan, raw)
+        batch = _count_setting("THREAD_BATCH", self.THREAD_BATCH, 32, "steps") if graphs else 1
+        if self.FUSED_PASSES and batch > 1:
+            self._record_batches(plan, raw, batch)
         self._graph = plan
         return plan
 
-    def _record_batches(self, plan: "ThreadPlan", raw: list) -> None:
+    def _record_batches(self, plan: "ThreadPlan", raw: list, steps: int) -> None:
         """The batched threaded step (:meth:`_run_batch`): per parity, thread 0's share of one step and
-        every other thread's shares of :attr:`THREAD_BATCH` steps, each one captured CPU graph with the
+        every other thread's shares of ``steps`` (:attr:`THREAD_BATCH`) steps, each one captured CPU graph with the
         native barriers inside (before the pair pass, between the passes, after the gather pass) and the
         pair shares bracketed by a clock (their times balance the shares, ``_balance_pair_pass``)."""
         bar = self._barrier
+        plan.batch_steps = steps  # (what _run_batch passes over: the recorded length)
         plan.clock = clock = _threads.RangeClock(len(self._ranges), self.device)
 
         def one_step(k: int, parity: int) -> None:
@@ -273,7 +277,7 @@ class PipelineMixin:
             batch = [None]
             for k in range(1, len(self._ranges)):
                 with wp.ScopedCapture(device=self.device, force_module_load=None) as cap:
-                    for s in range(self.THREAD_BATCH):
+                    for s in range(plan.batch_steps):
                         one_step(k, (parity + s) % 2)
                 batch.append(functools.partial(wp.capture_launch, cap.graph))
             plan.batch.append(batch)
@@ -340,7 +344,7 @@ class PipelineMixin:
         barrier waited on from Python hands the GIL over); a native barrier about 1 us."""
         team, bar, st = self._team, self._barrier, plan.status
         waits0 = bar.waits[0]
-        batch = self.THREAD_BATCH
+        batch = plan.batch_steps  # (recorded: THREAD_BATCH when the plan was made)
         first = step0 % 2
         result = [0, False]
         halt = [None]  # the halt word saved while the remaining recorded steps are passed over

@@ -346,6 +346,7 @@ class ThreadPlan:
         # share, barrier, gather share, barrier) and every other thread's THREAD_BATCH steps as one graph
         self.step0: list = []
         self.batch: list = []
+        self.batch_steps = 0  # the steps in each recorded batch
         self.clock = None  # the pair shares' clock in batched steps (RangeClock)
         self.pair_time: list = []  # per thread: its pair-pass share's wall time since the last balance [s]
         self.timed_steps = 0  # steps since then
