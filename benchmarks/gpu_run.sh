@@ -21,6 +21,8 @@
 # Hertz-Mindlin); e.g. the resolved contact onset against a16bd41^ (the plain scheme's last tree):
 #   git archive a16bd41^ src benchmarks | (mkdir -p .gpu_old && tar -x -C .gpu_old)   # here, once
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
+# NCU=1: Nsight Compute on one step kernel of the 1M bed (ncu_details.txt, ncu_sass.csv: the source view).
+# FASTTEST=1, SILO_BLOCKS="64 128 256": the owed runs below.
 # Owed (not yet measured on a GPU), most valuable first, each a few minutes:
 #   (cd tests && python3 -m pytest -q test_fast_lists.py -k cuda)   # the CUDA fast-lists test with FAST_STEPS pinned
 #                                                               # to 50 (its build bound's horizon), after CUDA's
@@ -149,4 +151,29 @@ if [ -n "${FLOWING:-}" ]; then  # flowing 1M scenes, rate against time, re-sorte
     --sort-every ${FLOW_SORT:-0 1000} --skin ${FLOW_SKIN:-0} ${FLOW_WALL_BLOCK:+--wall-block-dim $FLOW_WALL_BLOCK} \
     --fast-skin ${FLOW_FAST:-0} --fast-steps ${FLOW_FAST_STEPS:-0} --partial ${FLOW_PARTIAL:-0} --keep-fast ${FLOW_KEEP_FAST:-0} \
     --contacts-first ${FLOW_FIRST:-1} --list-unroll ${FLOW_UNROLL:-0} --json "$out/flowing.jsonl" 2>&1 | grep -v "^Module"
+fi
+if [ -n "${NCU:-}" ]; then  # Nsight Compute on one step kernel of the settled 1M bed, Z-order, with its source view
+  ncu_bin=$(command -v ncu || ls /usr/local/cuda*/bin/ncu 2>/dev/null | head -1)
+  if [ -z "$ncu_bin" ]; then echo "NCU: no ncu on this host"; else
+    timeout 400 "$ncu_bin" --profile-from-start off --kernel-name regex:locals__step_ --launch-count 1 \
+      --section SpeedOfLight --section WarpStateStats --section SchedulerStats --section Occupancy \
+      --section LaunchStats --section MemoryWorkloadAnalysis --section MemoryWorkloadAnalysis_Tables \
+      --section InstructionStats --section SourceCounters --import-source yes -f -o "$out/step" \
+      python3 benchmarks/profile_step.py --case bed --side 100 --settle 1.3333 --order morton \
+      --bed-cache ${BED:-/tmp/bed100.npz} --steps 3 --lineinfo --profiler-range 2>&1 | grep -v "^Module" | tail -15
+    "$ncu_bin" -i "$out/step.ncu-rep" --page details > "$out/ncu_details.txt" 2>&1
+    "$ncu_bin" -i "$out/step.ncu-rep" --page source --csv --print-source sass > "$out/ncu_sass.csv" 2>&1 \
+      || "$ncu_bin" -i "$out/step.ncu-rep" --page source --csv > "$out/ncu_sass.csv" 2>&1
+    "$ncu_bin" -i "$out/step.ncu-rep" --page source --csv --print-source cuda > "$out/ncu_cuda.csv" 2>&1
+    ls -la "$out"/ncu_* ; head -c 600 "$out/ncu_sass.csv"
+  fi
+fi
+if [ -n "${FASTTEST:-}" ]; then  # owed: the CUDA fast-lists test with FAST_STEPS pinned to 50
+  (cd tests && timeout 300 python3 -m pytest -q test_fast_lists.py -k cuda 2>&1 | tail -3) | tee "$out/pytest_fast_cuda.log"
+fi
+if [ -n "${SILO_BLOCKS:-}" ]; then  # owed: the silo bench's mesh-wall kernel at several block sizes
+  for b in $SILO_BLOCKS; do
+    timeout 200 python3 benchmarks/silo.py --device cuda:0 --wall-block-dim "$b" --json "$out/silo_blocks.jsonl" 2>&1 \
+      | grep -v "^Module" | tail -2 | sed "s/^/block $b: /"
+  done
 fi

@@ -12,6 +12,14 @@ step rate). Reported per step: GPU time of each activity (summed over launches, 
 over the steps), its share, and the sum, next to the wall time per step of the same number
 of steps replayed in graphs. The difference between the sum and the graph wall time is
 what launch latency and gaps between kernels cost.
+
+One step kernel under Nsight Compute, with its source view (``--lineinfo``; ``--profiler-range``
+limits the profiler to the graph-less steps):
+
+    ncu --profile-from-start off --kernel-name regex:locals__step_ --launch-count 1 \
+        --section WarpStateStats --section SourceCounters --import-source yes -o step \
+        python benchmarks/profile_step.py --case bed --side 100 --order morton --steps 3 \
+        --lineinfo --profiler-range
 """
 
 from __future__ import annotations
@@ -25,12 +33,24 @@ import warp as wp
 from records import append_jsonl
 
 
+def _driver():
+    """The CUDA driver library (for cuProfilerStart/Stop on the current context, which Warp made)."""
+    import ctypes
+
+    return ctypes.CDLL("libcuda.so.1")
+
+
 def build(args):
     if args.case == "bed":
         from bed import bed_scene, settled_bed_cached
 
         settle = args.settle if args.settle is not None else 0.4 * max(1.0, args.side / 30.0)
         x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, 0.01, args.bed_cache)
+        if args.order == "morton":
+            import wdem
+
+            idx = wdem.spatial_order(x, cell=2.0 * float(rad.max()))
+            x, rad, v, w = x[idx], rad[idx], v[idx], w[idx]
         return bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=0.01,
                          scheme=args.scheme).build(device=args.device, dt=1e-5)
     from silo import silo_scene
@@ -54,9 +74,18 @@ def main(argv=None) -> dict:
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--bed-cache", default=None, help="bed: settle once, keep the bed in this .npz (bed.py)")
     ap.add_argument("--scheme", default="resolved", choices=["resolved", "plain"], help="bed: the contact scheme")
+    ap.add_argument("--order", default="lattice", choices=["lattice", "morton"],
+                    help="bed: the spheres listed as the lattice made them or in wdem.spatial_order's Z-order")
+    ap.add_argument("--lineinfo", action="store_true",
+                    help="compile the kernels with line information (wp.config.lineinfo), for a profiler's source view")
+    ap.add_argument("--profiler-range", action="store_true",
+                    help="mark the graph-less steps as the CUDA profiler's range (cuProfilerStart/Stop), for "
+                         "`ncu --profile-from-start off` or `nsys --capture-range=cudaProfilerApi`")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
     args = ap.parse_args(argv)
     wp.config.quiet = True
+    if args.lineinfo:
+        wp.config.lineinfo = True
     wp.init()
     if not wp.get_device(args.device).is_cuda:
         raise SystemExit("profile_step.py times CUDA activities: pass a CUDA --device")
@@ -73,9 +102,16 @@ def main(argv=None) -> dict:
     sim.use_graph = False
     sim.invalidate_graph()
     sim.step(2)
+    cuda = _driver() if args.profiler_range else None
+    if cuda is not None:
+        wp.synchronize_device(sim.device)
+        cuda.cuProfilerStart()
     wp.timing_begin(cuda_filter=wp.TIMING_KERNEL | wp.TIMING_MEMSET | wp.TIMING_MEMCPY)
     sim.step(args.steps)
     results = wp.timing_end()
+    if cuda is not None:
+        wp.synchronize_device(sim.device)
+        cuda.cuProfilerStop()
     per = collections.defaultdict(float)
     calls = collections.Counter()
     for r in results:

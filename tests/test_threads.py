@@ -20,6 +20,7 @@ import threading
 
 import numpy as np
 import pytest
+import warp as wp
 
 import wdem
 from helpers import add_closed_box
@@ -622,3 +623,17 @@ def test_thread_batch_is_checked_and_kept_as_recorded(monkeypatch):
     sim.step(180)
     ref.step(200)
     assert_bitwise(state_of(ref), state_of(sim))
+
+
+def test_cpu_only_kernels_compile_for_cuda():
+    """The barrier and clock kernels are for the CPU, but a CUDA graph capture with
+    ``force_module_load`` (Warp's default, e.g. ``wp.ScopedCapture``) builds every loaded module for
+    the device: their native snippets must compile with NVRTC too (there to a stub). Compiled ahead of
+    time for an sm_90 GPU, which needs Warp's NVRTC but no GPU."""
+    import tempfile
+
+    from wdem.simulation import threads
+
+    with tempfile.TemporaryDirectory() as d:
+        paths = wp.compile_aot_module(threads._barrier_kernel.module, arch=90, use_ptx=False, module_dir=d)
+        assert paths and all(os.path.getsize(p) > 0 for p in paths)

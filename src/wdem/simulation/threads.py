@@ -117,7 +117,12 @@ THREADED_BUILD_MIN = 2 * MIN_SPHERES_PER_THREAD
 # epoch has arrived. About 1 us per phase with two
 # threads on a 2-core AMD EPYC VM, against 30-50 us for the Python hand-over (benchmarks/RESULTS.md).
 # A party that has looked BARRIER_SPINS times (about a minute) gives up and marks word 1: the caller raises
+# The kernels are for the CPU only; on CUDA the snippets compile to a stub (a graph capture with
+# ``force_module_load`` builds every loaded module for the device, this one too).
 _BARRIER_SNIPPET = """
+#if defined(__CUDA_ARCH__)
+    return 1;
+#else
     int target = epoch * parties;
     __atomic_fetch_add(&counter.data[0], 1, __ATOMIC_ACQ_REL);
     long long spins = 0;
@@ -141,6 +146,7 @@ _BARRIER_SNIPPET = """
         }
     }
     return 0;
+#endif
 """
 BARRIER_SPINS = 1_200_000  # looks of a wait before it gives up: about a minute, nearly all of it asleep
 
@@ -164,10 +170,12 @@ def _barrier_kernel(counter: wp.array(dtype=wp.int32), epochs: wp.array(dtype=wp
 # (the layout of a 64-bit Linux struct timespec: seconds, nanoseconds; RangeClock passes the function only there)
 _CLOCK_SNIPPET = """
     struct { long long s; long long ns; } ts = {0, 0};
+#if !defined(__CUDA_ARCH__)
     if (clock_fn != 0) {
         typedef int clock_call(int, void*);
         ((clock_call*)clock_fn)(1, &ts);  // CLOCK_MONOTONIC
     }
+#endif
     return ts.s * 1000000000LL + ts.ns;
 """
 
