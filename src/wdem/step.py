@@ -96,6 +96,7 @@ class StepConfig:
     cpu_loop: bool = False  # half list on the CPU: one task walks every sphere, advancing each after its row
     live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
     fold_history: bool = False  # the rows store the spring and rate memory folded (mechanics.storage_type)
+    prefetch_ids: bool = False  # request each row entry's neighbour id one entry ahead (CUDA)
     margins: bool = False  # fast lists (wdem.neighbors): a sphere's rebuild threshold has its own extra margin
 
 
@@ -365,7 +366,7 @@ def make_step_kernels(cfg: StepConfig):
         if wp.static(history):
             hist[k] = h
             if wp.static(cfg.live_marks):
-                raw = share[k]  # (read again: keeping the first read live costs registers)
+                raw = share[k]  # (read again: keeping the first read live costs registers; measured 1% slower)
                 if (raw & wp.uint8(LIVE_MARK)) == wp.uint8(0):
                     share[k] = raw | wp.uint8(LIVE_MARK)  # (a contact begins: its history may now be non-zero)
         if wp.static(split):
@@ -398,8 +399,20 @@ def make_step_kernels(cfg: StepConfig):
         deg_i = deg[i]
         n = src.shape[0]
         end = start + cnt[i]
+        j_next = int(0)
+        if wp.static(cfg.prefetch_ids):
+            if end > start:
+                j_next = nbr[start]
         for k in range(start, end):
-            j = nbr[k]
+            j = int(0)
+            if wp.static(cfg.prefetch_ids):
+                # the next entry's id requested one entry ahead: its load overlaps this entry's work
+                # (the last entry requests itself again, which stays inside the row)
+                j = j_next
+                if k + 1 < end:
+                    j_next = nbr[k + 1]
+            else:
+                j = nbr[k]
             if wp.static(n_planes > 0) and j >= n:
                 # plane j - N (its entries come last in the row; only free spheres have them)
                 fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
