@@ -28,7 +28,6 @@ import wdem  # noqa: E402
 from wdem.interactions import mechanics  # noqa: E402
 from wdem.step import StepConfig, make_step_kernels  # noqa: E402
 
-PREFETCH = False  # (as the library builds it by default; Simulation.set_launch(prefetch_ids=True))
 EIATTR_REGCOUNT = 0x2F
 EIFMT_SVAL = 0x04
 
@@ -76,7 +75,7 @@ def step_kernel(law, n_planes: int, walls: bool):
     sim = scene.build(half_list=False)
     cfg = StepConfig(types=sim.types, law=sim.law_key, parts=0, n_planes=n_planes, external_force=False,
                      half_list=False, fast_math=True, fold_history=sim.history_folded, live_marks=True,
-                     extra_forces=walls, prefetch_ids=PREFETCH)
+                     extra_forces=walls)
     return make_step_kernels(cfg)[1]
 
 

@@ -50,12 +50,6 @@ def main(argv=None) -> dict:
     ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
                          "division and roots (0); several values: each is timed")
-    ap.add_argument("--prefetch-ids", type=int, nargs="+", default=[-1], choices=[-1, 0, 1],
-                    help="full lists: request each row entry's neighbour id one entry ahead (1) or not (0); -1: the "
-                         "library's default (off); several values: each is timed with each --block-dim")
-    ap.add_argument("--cooperative", type=int, nargs="+", default=[0], choices=[0, 1],
-                    help="CUDA, full lists: the 32 lanes of a warp share its spheres' contacts (1, wdem.lanes) or "
-                         "each thread walks its own row (0, the default); several values: each is timed")
     ap.add_argument("--contacts-first", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="rows list the spheres in contact at the build first (1, the default with full lists) or "
                          "sorted by id alone (0): wdem.Simulation.CONTACTS_FIRST; several values: a fresh build each, "
@@ -125,11 +119,9 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
     results = []
-    for coop, block_dim, max_registers, fast, ahead in itertools.product(
-            args.cooperative, args.block_dim, args.max_registers, args.fast_math, args.prefetch_ids):
+    for block_dim, max_registers, fast in itertools.product(args.block_dim, args.max_registers, args.fast_math):
         # the step kernel with this register cap and math (recompiled if needed), graph recaptured
-        sim.set_launch(block_dim=block_dim or None, max_registers=max_registers, fast_math=bool(fast),
-                       prefetch_ids=None if ahead < 0 else bool(ahead), cooperative=bool(coop))
+        sim.set_launch(block_dim=block_dim or None, max_registers=max_registers, fast_math=bool(fast))
         block_dim = sim.launch_options["block_dim"]
         sim.step(40)
         wp.synchronize_device(sim.device)
@@ -158,8 +150,6 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
             "block_dim": block_dim,
             "max_registers": max_registers,
             "fast_math": bool(fast),
-            "prefetch_ids": sim.launch_options["prefetch_ids"],
-            "cooperative": sim.launch_options["cooperative"],
             "contacts_first": bool(wdem.Simulation.CONTACTS_FIRST),
             "step_kernel_registers": kprops.get("register_count"),
             "step_kernel_local_bytes": kprops.get("local_memory_size"),
@@ -177,11 +167,8 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
         print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
               + (f", {kprops['register_count']} registers, block {block_dim}" if kprops else "")
-              + (f", block_dim {block_dim}, max_registers {max_registers}, fast_math {fast}, "
-                 f"prefetch_ids {int(sim.launch_options['prefetch_ids'])}, "
-                 f"cooperative {int(sim.launch_options['cooperative'])}"
-                 if max(len(args.block_dim), len(args.max_registers), len(args.fast_math), len(args.prefetch_ids),
-                        len(args.cooperative)) > 1
+              + (f", block_dim {block_dim}, max_registers {max_registers}, fast_math {fast}"
+                 if max(len(args.block_dim), len(args.max_registers), len(args.fast_math)) > 1
                  else "")
               + (f", {order} order" if len(args.order) > 1 else "")
               + (f", {scheme} scheme" if len(args.scheme) > 1 else "")

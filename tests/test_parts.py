@@ -282,8 +282,6 @@ def test_bad_input_to_the_new_api_gets_clear_errors():
         sim.set_launch(block_dim=0)
     with pytest.raises(TypeError, match="fast_math"):
         sim.set_launch(fast_math="no")
-    with pytest.raises(TypeError, match="prefetch_ids"):
-        sim.set_launch(prefetch_ids=1)
     with pytest.raises(ValueError, match="steps"):
         sim.restore_steps(-1)
 

@@ -491,20 +491,3 @@ def test_pair_list_grows_ahead_of_an_overflow_with_the_same_bits():
     assert np.array_equal(late.positions(), ahead.positions())
     assert late.stats().steps_redone > 0
     assert ahead.stats().steps_redone < late.stats().steps_redone
-
-
-@pytest.mark.parametrize("device", ["cpu", pytest.param("cuda:0", marks=requires_cuda)])
-def test_ids_requested_ahead_give_the_same_bits(device):
-    """``set_launch(prefetch_ids=True)`` only moves each row entry's id load one entry earlier: the
-    agitated frictional box (full lists, planes in the rows) gives bitwise the same states after
-    300 steps, across list builds."""
-    a = agitated_box(seed=9, half_list=False, device=device)
-    b = agitated_box(seed=9, half_list=False, device=device)
-    b.set_launch(prefetch_ids=True)
-    assert b.launch_options["prefetch_ids"] and not a.launch_options["prefetch_ids"]
-    a.step(300)
-    b.step(300)
-    assert b.stats().list_builds > 1
-    for fa, fb in ((a.positions, b.positions), (a.velocities, b.velocities),
-                   (a.angular_velocities, b.angular_velocities)):
-        assert np.array_equal(fa(), fb())

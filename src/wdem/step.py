@@ -52,7 +52,6 @@ from functools import lru_cache
 
 import warp as wp
 
-from . import lanes
 from .coupling.plane import make_plane_functions
 from .interactions.capillary import make_capillary_functions
 from .interactions.law import LawKey, law_functions
@@ -97,8 +96,6 @@ class StepConfig:
     cpu_loop: bool = False  # half list on the CPU: one task walks every sphere, advancing each after its row
     live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
     fold_history: bool = False  # the rows store the spring and rate memory folded (mechanics.storage_type)
-    prefetch_ids: bool = False  # request each row entry's neighbour id one entry ahead (CUDA)
-    cooperative: bool = False  # CUDA, full lists: a warp's lanes share its spheres' contacts (wdem.lanes)
     margins: bool = False  # fast lists (wdem.neighbors): a sphere's rebuild threshold has its own extra margin
 
 
@@ -368,7 +365,7 @@ def make_step_kernels(cfg: StepConfig):
         if wp.static(history):
             hist[k] = h
             if wp.static(cfg.live_marks):
-                raw = share[k]  # (read again: keeping the first read live costs registers; measured 1% slower)
+                raw = share[k]  # (read again: keeping the first read live costs registers)
                 if (raw & wp.uint8(LIVE_MARK)) == wp.uint8(0):
                     share[k] = raw | wp.uint8(LIVE_MARK)  # (a contact begins: its history may now be non-zero)
         if wp.static(split):
@@ -395,35 +392,14 @@ def make_step_kernels(cfg: StepConfig):
         """Force and torque on sphere i (state s, properties p) from the entries of its row, summed
         in row order; the history is updated (half list: reactions scattered onto the accumulators;
         split: stored in the transposed layout, slot tpos[k])."""
-        return row_part(i, s, p, off[i], off[i] + cnt[i], deg[i], V(zero, zero, zero), V(zero, zero, zero), src,
-                        props, deg, nbr, share, hist, plane_p, plane_n, prm, table, dt, f_acc, t_acc, tpos, rbuf)
-
-    @wp.func
-    def row_part(
-        i: int, s: State, p: Props, start: int, end: int, deg_i: int, f0: V, t0: V, src: wp.array(dtype=State),
-        props: wp.array(dtype=Props), deg: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
-        share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=HS), plane_p: wp.array(dtype=V),
-        plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F, f_acc: wp.array(dtype=V),
-        t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
-    ):
-        """Entries start .. end - 1 of sphere i's row added to f0, t0 in row order (see row_sum)."""
-        f = f0
-        t = t0
+        f = V(zero, zero, zero)
+        t = V(zero, zero, zero)
+        start = off[i]
+        deg_i = deg[i]
         n = src.shape[0]
-        j_next = int(0)
-        if wp.static(cfg.prefetch_ids):
-            if end > start:
-                j_next = nbr[start]
+        end = start + cnt[i]
         for k in range(start, end):
-            j = int(0)
-            if wp.static(cfg.prefetch_ids):
-                # the next entry's id requested one entry ahead: its load overlaps this entry's work
-                # (the last entry requests itself again, which stays inside the row)
-                j = j_next
-                if k + 1 < end:
-                    j_next = nbr[k + 1]
-            else:
-                j = nbr[k]
+            j = nbr[k]
             if wp.static(n_planes > 0) and j >= n:
                 # plane j - N (its entries come last in the row; only free spheres have them)
                 fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
@@ -464,113 +440,6 @@ def make_step_kernels(cfg: StepConfig):
                         if wp.static(rot):
                             r.t = wp.neg(V(zero, zero, zero))
                         rbuf[tpos[k]] = r
-        return f, t
-
-    coop = cfg.cooperative and not half and not cap
-    S = lanes.SLOTS_PER_LANE
-    shfl_F = lanes.shfl_f32 if F is wp.float32 else lanes.shfl_f64
-
-    @wp.func
-    def coop_row_sum(
-        i: int, s: State, p: Props, free: bool, src: wp.array(dtype=State), props: wp.array(dtype=Props),
-        off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32),
-        nbr: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=HS),
-        plane_p: wp.array(dtype=V), plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
-        f_acc: wp.array(dtype=V), t_acc: wp.array(dtype=V),
-    ):
-        """row_sum for the 32 spheres of a CUDA warp together (wdem.lanes): each lane lists its row's
-        touching entries (up to SLOTS_PER_LANE) in the warp's slots, the lanes evaluate the listed
-        contacts 32 at a time whoever owns them, and the forces and torques go back to their owners by
-        shuffles in row order; an owner then adds the rest of its row alone (entries past a full slot
-        list, and the planes, which come last). The same terms summed in the same order as row_sum."""
-        mask = lanes.active_mask()
-        lane = lanes.lane_id()
-        last = lanes.last_lane(mask)
-        width = last + 1
-        slots = lanes.warp_slots()
-        n = src.shape[0]
-        start = off[i]
-        end = start + cnt[i]
-        count = int(0)
-        rest = end  # where this lane goes on alone: past the listed entries (overflow or the planes)
-        if free:
-            k = start
-            while k < end:
-                j = nbr[k]
-                if wp.static(n_planes > 0):
-                    if j >= n:
-                        break  # the planes come last in a row
-                dxj = s.x - src[j].x
-                reach_j = p.radius + props[j].radius
-                d2 = wp.dot(dxj, dxj)
-                near = d2 < reach_j * reach_j
-                if wp.static(resolved and not cfg.law.clamp):
-                    if not near:
-                        reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
-                        near = d2 < reach_t * reach_t
-                if near:
-                    if count == wp.static(S):
-                        break  # the slot list is full: the owner evaluates the rest of its row itself
-                    lanes.slot_store(slots, lane * wp.static(S) + count, k)
-                    count += 1
-                else:
-                    if wp.static(history and cfg.live_marks):
-                        raw = share[k]
-                        if (raw & wp.uint8(LIVE_MARK)) != wp.uint8(0):
-                            hist[k] = HS()
-                            share[k] = raw & wp.uint8(SHARE_SATURATED)
-                    elif wp.static(history):
-                        hist[k] = HS()
-                k += 1
-            rest = k
-        incl = lanes.scan_add(mask, count)
-        excl = incl - count
-        total = lanes.shfl_i32(mask, incl, last)
-        lanes.warp_sync(mask)
-        f = V(zero, zero, zero)
-        t = V(zero, zero, zero)
-        base_i = i - lane
-        q0 = int(0)
-        while q0 < total:
-            item = q0 + lane
-            # the owner of item: the last lane o with excl[o] <= item (excl does not decrease)
-            o = int(0)
-            for b in range(5):
-                c = o + (16 >> b)
-                e = lanes.shfl_i32(mask, excl, wp.min(c, last))
-                if c <= last and e <= item:
-                    o = c
-            e_o = lanes.shfl_i32(mask, excl, o)
-            fij = V(zero, zero, zero)
-            tij = V(zero, zero, zero)
-            if item < total:
-                k = lanes.slot_load(slots, o * wp.static(S) + item - e_o)
-                io = base_i + o
-                so = src[io]
-                po = props[io]
-                j = nbr[k]
-                fij, tij = pair_entry(k, j, so, po, so.x - src[j].x, po.radius + props[j].radius, deg[io], src,
-                                      props, deg, share, hist, prm, table, dt, f_acc, t_acc, nbr, f_acc)
-            # this lane's items of this pass sit in lanes a .. b - 1: their terms, in item order
-            a = wp.max(excl, q0) - q0
-            b_end = wp.min(incl, q0 + width) - q0
-            r = int(0)
-            while lanes.any_lane(mask, int(a + r < b_end)) != 0:
-                from_lane = wp.min(a + r, last)
-                fx = shfl_F(mask, fij[0], from_lane)
-                fy = shfl_F(mask, fij[1], from_lane)
-                fz = shfl_F(mask, fij[2], from_lane)
-                tx = shfl_F(mask, tij[0], from_lane)
-                ty = shfl_F(mask, tij[1], from_lane)
-                tz = shfl_F(mask, tij[2], from_lane)
-                if a + r < b_end:
-                    f += V(fx, fy, fz)
-                    t += V(tx, ty, tz)
-                r += 1
-            q0 += width
-        if rest < end:
-            f, t = row_part(i, s, p, rest, end, deg[i], f, t, src, props, deg, nbr, share, hist, plane_p, plane_n,
-                            prm, table, dt, f_acc, t_acc, nbr, f_acc)
         return f, t
 
     @wp.func
@@ -651,22 +520,12 @@ def make_step_kernels(cfg: StepConfig):
         s = src[i]
         p = props[i]
         free = pfn.moves(p)  # not fixed, not a free pool slot, not frozen
-        f = V(zero, zero, zero)
-        t = V(zero, zero, zero)
-        if wp.static(coop):
-            # every lane of the warp takes part (a fixed sphere lists nothing but evaluates others' contacts)
-            f, t = coop_row_sum(i, s, p, free, src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm,
-                                table, dt, f_acc, t_acc)
+        if wp.static(not half):
             if not free:
-                dst[i] = s
+                dst[i] = s  # (its accumulated force, if any, is cleared before the next step's providers)
                 return
-        else:
-            if wp.static(not half):
-                if not free:
-                    dst[i] = s  # (its accumulated force, if any, is cleared before the next step's providers)
-                    return
-            f, t = row_sum(i, s, p, src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm, table, dt,
-                           f_acc, t_acc, nbr, f_acc)  # (tpos, rbuf: unused without the split)
+        f, t = row_sum(i, s, p, src, props, off, cnt, deg, nbr, share, hist, plane_p, plane_n, prm, table, dt,
+                       f_acc, t_acc, nbr, f_acc)  # (tpos, rbuf: unused without the split)
         if wp.static(half):
             wp.atomic_add(f_acc, i, f)
             if wp.static(rot):

@@ -288,8 +288,6 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self._block_dim = None  # CUDA threads per block of the step kernel (set_launch; None: by registers)
             self._step_block = 256  # the block size in use (chosen when the step kernel compiles)
             self._live_marks = self.device.is_cuda  # wdem.step: apart histories cleared under LIVE_MARK only
-            self._prefetch_ids = False  # wdem.step: each entry's id requested one entry ahead (set_launch)
-            self._cooperative = False  # wdem.step: a warp's lanes share its spheres' contacts (set_launch)
             self._max_registers = 0  # its register cap per thread, 0: the compiler's (set_launch)
             self.features = []
             self.context = StepContext(self)

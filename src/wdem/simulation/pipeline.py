@@ -14,7 +14,6 @@ import warp as wp
 
 from dataclasses import dataclass
 
-from .. import lanes
 from ..feature import Feature
 from ..neighbors import Status
 from ..step import StepConfig, make_step_kernels
@@ -86,8 +85,6 @@ class PipelineMixin:
             cpu_loop=self.device.is_cpu and self.half_list,
             fold_history=self.history_folded,
             live_marks=self._live_marks,
-            prefetch_ids=self._prefetch_ids and not self.half_list,
-            cooperative=self._cooperative and self.device.is_cuda and not self.half_list,
             margins=self._fast_lists,
         )
         # the gather schedule's step kernel reads the walls' and bonds' accumulated forces without
@@ -606,17 +603,12 @@ class PipelineMixin:
             self._capture()
 
     def set_launch(self, block_dim: int | None = None, max_registers: int | None = None,
-                   fast_math: bool | None = None, prefetch_ids: bool | None = None,
-                   cooperative: bool | None = None) -> None:
+                   fast_math: bool | None = None) -> None:
         """Launch options of the step kernel, for tuning and benchmarks (the defaults are tuned):
         CUDA threads per block (default: 128 when the compiled kernel needs more than 80 registers
         per thread, else 256),
-        a register cap per thread (0: the compiler's choice), fast math (see
-        :meth:`wdem.Scene.build`) and, for full lists, whether each row entry's neighbour id is
-        requested one entry ahead (default: off; on an H100 it needs 105 registers and
-        runs 2% slower, and under a cap of 96 registers 0-1% faster), and whether the 32 lanes of a
-        CUDA warp share its spheres' contacts (full lists on CUDA, without liquid bridges:
-        :mod:`wdem.lanes`; blocks of at most 256 threads). Recompiles as needed and drops the CUDA graph."""
+        a register cap per thread (0: the compiler's choice) and fast math (see
+        :meth:`wdem.Scene.build`). Recompiles as needed and drops the CUDA graph."""
         if block_dim is not None:
             if int(block_dim) < 1:
                 raise ValueError(f"set_launch: block_dim must be >= 1, got {block_dim!r}")
@@ -632,31 +624,15 @@ class PipelineMixin:
                 raise TypeError(f"set_launch: fast_math must be True or False, got {fast_math!r}")
             if bool(fast_math) != self._fast_math:
                 self._fast_math, recompile = bool(fast_math), True
-        if prefetch_ids is not None:
-            if not isinstance(prefetch_ids, (bool, np.bool_)):
-                raise TypeError(f"set_launch: prefetch_ids must be True or False, got {prefetch_ids!r}")
-            if bool(prefetch_ids) != self._prefetch_ids:
-                self._prefetch_ids, recompile = bool(prefetch_ids), True
-        if cooperative is not None:
-            if not isinstance(cooperative, (bool, np.bool_)):
-                raise TypeError(f"set_launch: cooperative must be True or False, got {cooperative!r}")
-            if bool(cooperative) != self._cooperative:
-                self._cooperative, recompile = bool(cooperative), True
         if recompile:
             self._compile()
-        if self._cooperative and self._step_block > 32 * lanes.WARPS_PER_BLOCK:
-            raise ValueError(f"set_launch: the cooperative step runs blocks of at most {32 * lanes.WARPS_PER_BLOCK} "
-                             f"threads, got block_dim {self._step_block}")
         self._graph = None
 
     @property
     def launch_options(self) -> dict:
         """The step kernel's launch options (``block_dim``, ``max_registers``, ``fast_math``)."""
         return {"block_dim": self._step_block, "max_registers": self._max_registers,
-                "fast_math": self._fast_math and self.device.is_cuda,
-                "prefetch_ids": self._prefetch_ids and not self.half_list,
-                "cooperative": self._cooperative and self.device.is_cuda and not self.half_list
-                and not self.law_key.cap}
+                "fast_math": self._fast_math and self.device.is_cuda}
 
     @property
     def step_kernel(self):
