@@ -203,16 +203,22 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
         done += args.chunk
         st = sim.stats()
         s = {"t": sim.time, "rate": sim.n * args.chunk / dt, "builds": st.list_builds - b0,
-             "sorts": sim.sorts, "redone": st.steps_redone, "rows_rebuilt": sim.rows_rebuilt() / sim.n}
+             "sorts": sim.sorts, "redone": st.steps_redone, "rows_rebuilt": sim.rows_rebuilt() / sim.n,
+             "fast_lists": sim.fast_lists}
         if args.probe and k % args.probe == 0:
             s["locality_median"], s["locality_p90"] = locality(sim)
+            # the share of the spheres faster than the fast lists' v_fast (wdem.Simulation.FAST_AUTO_SHARE)
+            v_fast = 0.5 * sim.skin / (sim.fast_steps * sim.dt)
+            s["fast_share"] = float(np.mean(np.linalg.norm(sim.velocities(), axis=1) > v_fast))
             if case == "hopper":
                 s["discharged"] = float(np.mean(sim.positions()[:, 2] < 0.0))
         samples.append(s)
         k += 1
         print(f"  {case} sort_every={sort_every}: t = {s['t']:.3f} s  {s['rate']:.3e} particle-steps/s  "
-              f"builds {s['builds']}  redone {s['redone']}  rows rebuilt at the last {s['rows_rebuilt']:.3f}" + (f"  |i-j| median {s['locality_median']:.0f}" if "locality_median" in s else "")
-              + (f"  discharged {s['discharged']:.3f}" if "discharged" in s else ""), flush=True)
+              f"builds {s['builds']}  redone {s['redone']}  rows rebuilt at the last {s['rows_rebuilt']:.3f}"
+              + ("  fast lists" if s["fast_lists"] else "") + (f"  |i-j| median {s['locality_median']:.0f}" if "locality_median" in s else "")
+              + (f"  discharged {s['discharged']:.3f}" if "discharged" in s else "")
+              + (f"  fast share {s['fast_share']:.3f}" if "fast_share" in s else ""), flush=True)
     rates = np.array([s["rate"] for s in samples])
     prof = {}
     if args.profile and sim.device.is_cuda:
@@ -231,7 +237,11 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
               flush=True)
     entries = sim.stats().pair_list_entries / sim.n
     print(f"  row entries per sphere at the last build: {entries:.2f}", flush=True)
+    on = [s["t"] for s in samples if s["fast_lists"]]
+    if on and not fast_skin:
+        print(f"  fast lists switched on by the simulation (fast_skin=None) before t = {on[0]:.3f} s", flush=True)
     return {"case": case, "sort_every": sort_every, "skin": sim.skin, "fast_skin": sim.fast_skin,
+            "fast_lists_from_t": on[0] if on else None,
             "fast_steps": sim.fast_steps, "rebuild_ms": prof,
             "partial_builds": bool(partial), "rows_rebuilt_last": sim.rows_rebuilt() / sim.n,
             "n": sim.n, "steps": done,
@@ -288,8 +298,9 @@ def main(argv=None) -> list:
     ap.add_argument("--skin", type=float, nargs="+", default=[0.0],
                     help="neighbour-list skins to run, in median radii (0: wdem's default, 0.2)")
     ap.add_argument("--fast-skin", type=float, nargs="+", default=[0.0],
-                    help="fast lists' extra margin to run, in largest radii (Scene.build(fast_skin=...); 0: off, "
-                         "the default)")
+                    help="fast lists' extra margin to run, in largest radii (Scene.build(fast_skin=...)); 0: wdem's "
+                         "default (None: on CUDA fast lists switch on by themselves when builds come often and few "
+                         "spheres are fast, Simulation.FAST_AUTO_BUILDS), -1: off (one skin, fast_skin=False)")
     ap.add_argument("--fast-steps", type=int, nargs="+", default=[0],
                     help="fast lists: runs with a sphere fast when it would use its half skin in fewer steps than "
                          "this (wdem.Simulation.FAST_STEPS; 0: wdem's default, 150 on CUDA, 50 on the CPU)")
@@ -336,7 +347,7 @@ def timed_runs(args, x, rad, box, v, w) -> list:
     results = []
     runs = [(case, sort_every, skin, fast, fs, part, kf, lu) for case in args.case for skin in args.skin
             for fast in args.fast_skin
-            for fs in (args.fast_steps if fast > 0 else [0]) for kf in (args.keep_fast if fast > 0 else [0])
+            for fs in (args.fast_steps if fast >= 0 else [0]) for kf in (args.keep_fast if fast >= 0 else [0])
             for part in args.partial for sort_every in args.sort_every
             for lu in args.list_unroll]
     warmed = set()
@@ -366,7 +377,7 @@ def timed_runs(args, x, rad, box, v, w) -> list:
             del warm
             warmed.add(case)
         res = timed_run(scene, args, sort_every, case, skin * float(np.median(rad)) if skin > 0 else None,
-                        fast * float(rad.max()) if fast > 0 else None, bool(part))
+                        fast * float(rad.max()) if fast > 0 else (False if fast < 0 else None), bool(part))
         res.update(settled_rate=ref, device_name=wp.get_device(args.device).name, scheme=args.scheme or "default",
                    mean_vs_settled=res["mean_rate"] / ref, min_vs_settled=res["min_rate"] / ref)
         res["keep_cuda_fast"] = wdem.Simulation.KEEP_CUDA_FAST

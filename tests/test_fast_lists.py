@@ -208,7 +208,8 @@ def test_fast_lists_on_cuda_give_the_same_bits(monkeypatch):
     from wdem.simulation.core import Simulation
 
     monkeypatch.setattr(Simulation, "FAST_STEPS", 50)
-    plain, fast = falling_runs(4000, "fast_skin", (None, True), mesh=True, device="cuda:0")
+    plain, fast = falling_runs(4000, "fast_skin", (False, True), mesh=True, device="cuda:0")
+    assert not plain.fast_lists
     assert_same_motion(plain, fast)
     assert plain.stats().list_builds >= 240
     assert fast.stats().list_builds <= 1.1 * 4000 / fast.fast_steps
@@ -300,3 +301,98 @@ def test_fast_steps_default_by_device_and_checked(monkeypatch):
         monkeypatch.setattr(Simulation, "FAST_STEPS", bad)
         with pytest.raises(ValueError, match="FAST_STEPS"):
             sim.fast_steps
+
+
+def stepped(sim, steps: int, chunk: int = 250):
+    """``steps`` steps in calls of ``chunk`` (a look at the status words after each)."""
+    for _ in range(steps // chunk):
+        sim.step(chunk)
+    return sim
+
+
+@pytest.mark.parametrize("half_list,mesh", [(True, False), (False, True)])
+def test_fast_lists_switched_on_while_running_give_the_same_bits(half_list, mesh, monkeypatch):
+    """``sim.enable_fast_lists()`` after 1,500 steps of one skin: the rows in place stay valid (every
+    margin 0 until the next build), so the next 2,500 steps give the bits of one skin throughout
+    (module notes), with fewer builds than one skin in the same steps. With a mesh floor the wall
+    kernels compile again with the margins."""
+    from wdem.simulation.core import Simulation
+
+    monkeypatch.setattr(Simulation, "FAST_STEPS", 50)
+    plain, switched = (falling_scene(mesh=mesh).build(dt=1e-5, checks="off", fast_skin=False, half_list=half_list)
+                       for _ in range(2))
+    stepped(plain, 1500)
+    stepped(switched, 1500)
+    assert not switched.fast_lists
+    b_plain, b_switched = plain.stats().list_builds, switched.stats().list_builds
+    switched.enable_fast_lists()
+    assert switched.fast_lists and switched.fast_skin == pytest.approx(R)
+    stepped(plain, 2500)
+    stepped(switched, 2500)
+    assert_same_motion(plain, switched)
+    assert switched.stats().list_builds - b_switched < 0.6 * (plain.stats().list_builds - b_plain)
+    switched.enable_fast_lists()  # (on already: nothing changes)
+    assert switched.fast_lists
+
+
+@pytest.mark.parametrize("share,expect", [(0.5, True), (0.05, False)])
+def test_fast_lists_switch_on_by_themselves_when_builds_come_often_and_few_spheres_are_fast(share, expect,
+                                                                                             monkeypatch):
+    """``fast_skin=None`` (on CUDA by default; here forced on the CPU): at a look at the status words,
+    with builds at least ``FAST_AUTO_BUILDS`` per 1000 steps (the falling scene: one every 16 steps or
+    sooner) and at most ``FAST_AUTO_SHARE`` of the moving spheres fast (a third of them are thrown
+    down at 3 m/s, three times the CPU's v_fast = skin / (2 x 50 dt) = 1 m/s, so the share is above
+    0.05 and below 0.5), the simulation switches fast lists on; the bits stay those of one skin."""
+    from wdem.simulation.core import Simulation
+
+    monkeypatch.setattr(Simulation, "FAST_STEPS", 50)
+    monkeypatch.setattr(Simulation, "FAST_AUTO_SHARE", share)
+    plain = falling_scene().build(dt=1e-5, checks="off", fast_skin=False)
+    auto = falling_scene().build(dt=1e-5, checks="off")
+    assert not plain._fast_auto and not auto._fast_auto  # (off on the CPU by default)
+    auto._fast_auto = True
+    stepped(plain, 4000)
+    stepped(auto, 4000)
+    assert auto.fast_lists is expect
+    assert_same_motion(plain, auto)
+    if expect:
+        assert auto.stats().list_builds < 0.75 * plain.stats().list_builds
+    else:
+        assert auto.stats().list_builds == plain.stats().list_builds
+
+
+def test_a_snapshot_carries_fast_lists_switched_on_while_running(tmp_path, monkeypatch):
+    """A snapshot of a run whose fast lists were switched on while running loads into a new build of
+    the same scene (one skin so far): fast lists come on there too, and the run continues bit for bit.
+    A snapshot of one skin loads into a run with fast lists (its margins 0 until the next build)."""
+    from wdem.io import load_snapshot, save_snapshot
+    from wdem.simulation.core import Simulation
+
+    monkeypatch.setattr(Simulation, "FAST_STEPS", 50)
+    a = falling_scene(fricr=0.05).build(dt=1e-5, checks="off", fast_skin=False)
+    stepped(a, 500)
+    one_skin = save_snapshot(a, tmp_path / "one.npz")
+    a.enable_fast_lists()
+    stepped(a, 500)
+    path = save_snapshot(a, tmp_path / "fast.npz")
+    stepped(a, 500)
+    b = falling_scene(fricr=0.05).build(dt=1e-5, checks="off", fast_skin=False)
+    load_snapshot(b, path)
+    assert b.fast_lists
+    stepped(b, 500)
+    assert_same_motion(a, b)
+    c = falling_scene(fricr=0.05).build(dt=1e-5, checks="off", fast_skin=True)
+    d = falling_scene(fricr=0.05).build(dt=1e-5, checks="off", fast_skin=False)
+    load_snapshot(c, one_skin)
+    load_snapshot(d, one_skin)
+    stepped(c, 500)
+    stepped(d, 500)
+    assert np.allclose(c.positions(), d.positions(), atol=1e-9)  # (rolling resistance: see the module notes)
+
+
+def test_enable_fast_lists_is_checked():
+    sim = falling_scene().build(dt=1e-5, checks="off", safe=False, bsort=10)
+    with pytest.raises(ValueError, match="safe=True"):
+        sim.enable_fast_lists()
+    with pytest.raises(ValueError, match="fast_skin must be a length"):
+        falling_scene().build(dt=1e-5, checks="off").enable_fast_lists(-1.0)

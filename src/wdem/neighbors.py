@@ -112,7 +112,7 @@ import warp as wp
 
 from .particles import ParticleTypes, particle_functions, make_struct
 
-__all__ = ["BondRows", "KEEP_AT_LAUNCH", "LIVE_MARK", "PART_ALL", "PART_MOVED", "PART_NEAR", "SHARE_SATURATED", "Status", "cell_grid_type", "make_cell_functions", "make_neighbor_kernels"]
+__all__ = ["BondRows", "KEEP_AT_LAUNCH", "LIVE_MARK", "PART_ALL", "PART_MOVED", "PART_NEAR", "SHARE_SATURATED", "Status", "cell_grid_type", "fast_share_kernel", "make_cell_functions", "make_neighbor_kernels"]
 
 
 class Status:
@@ -1018,3 +1018,23 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.backup_rows = backup_rows
     ks.finalize_backup = finalize_backup
     return ks
+
+
+@lru_cache(maxsize=None)
+def fast_share_kernel(types: ParticleTypes):
+    """``count_fast(src, props, v_sq, counts)``: counts[0] += the spheres that move, counts[1] += those of
+    them faster than sqrt(v_sq) [length/time] (the decision to switch fast lists on by themselves)."""
+    State, Props, F = types.State, types.Props, types.F
+    pfn = particle_functions(types)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def count_fast(src: wp.array(dtype=State), props: wp.array(dtype=Props), v_sq: F,
+                   counts: wp.array(dtype=wp.int32)):
+        i = wp.tid()
+        if pfn.moves(props[i]):
+            wp.atomic_add(counts, 0, 1)
+            v = src[i].v
+            if wp.dot(v, v) > v_sq:
+                wp.atomic_add(counts, 1, 1)
+
+    return count_fast

@@ -592,11 +592,14 @@ class Scene:
                 the margin it needs for FAST_STEPS steps at its speed, up to this much more than
                 the half skin, so that a few fast spheres (a stream falling from an orifice,
                 spheres thrown off a mixer) no longer make every list be rebuilt every few steps.
-                ``True``: the largest radius; at most the largest radius plus half the skin. None
-                or False (default): one skin for all. The lists stay complete either way (safe
-                mode); it changes only how often they are rebuilt and how long the fast spheres'
-                rows are (in dense fast flows, such as a turning drum, longer rows cost more than
-                the builds saved). Not with ``safe=False``, sources or an active region.
+                ``True``: the largest radius; at most the largest radius plus half the skin.
+                False: one skin for all. None (default): one skin, and on CUDA the simulation
+                switches fast lists on (the largest radius) once its lists are rebuilt often
+                while few spheres are fast (``Simulation.FAST_AUTO_BUILDS``, ``FAST_AUTO_SHARE``;
+                ``sim.fast_lists`` tells). The lists stay complete either way (safe mode); it
+                changes only how often they are rebuilt and how long the fast spheres' rows are
+                (in dense fast flows, such as a turning drum, longer rows cost more than the
+                builds saved). Not with ``safe=False``, sources or an active region.
             partial_builds: partial list builds (:mod:`wdem.neighbors`): a build rebuilds only the
                 rows of the spheres that moved since they were last listed (a quarter of their
                 margin or more, ``Simulation.PARTIAL_SHARE``) and of the spheres near them, and

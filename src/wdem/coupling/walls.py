@@ -73,12 +73,7 @@ class WallSystem(Feature):
         wt = make_wall_types(F)
         self._wt = wt
         self.types = wt  # the wall structs (Pose, Motion, WallParams, WallHist)
-        self.kernels = make_wall_kernels(types, sim.law_key, sim.n_planes, self.n_meshes > 0,
-                                         len(self.beams) > 0, self.friction, self.record, self.cap,
-                                         sim.launch_options["fast_math"],
-                                         face_bits_for(self.n_meshes, max([w.faces.shape[0] for w in self.meshes],
-                                                                          default=1)),
-                                         self.selective, sim.fast_skin > 0.0)
+        self._make_kernels()
         dev = sim.device
         n = sim.n
         # the CPU streams the wall reactions (wdem.coupling.mesh, stream mode) so that the threaded
@@ -426,6 +421,19 @@ class WallSystem(Feature):
                   [dst, self.tie_ids, self.tie_walls, self.tie_faces, self.tie_bary, self.tie_offset, self.mesh_ids,
                    self.poses_next if self._moving else self.poses, self.prms, sim.status, sim.xref,
                    sim.context.half_skin_sq], device=sim.device)
+
+    def _make_kernels(self) -> None:
+        sim = self.sim
+        self.kernels = make_wall_kernels(sim.types, sim.law_key, sim.n_planes, self.n_meshes > 0,
+                                         len(self.beams) > 0, self.friction, self.record, self.cap,
+                                         sim.launch_options["fast_math"],
+                                         face_bits_for(self.n_meshes, max([w.faces.shape[0] for w in self.meshes],
+                                                                          default=1)),
+                                         self.selective, sim.fast_lists)
+
+    def lists_changed(self) -> None:
+        # fast lists switched on: the near list reaches each sphere's margin further (wdem.coupling.mesh)
+        self._make_kernels()
 
     def after_rebuild(self, src) -> None:
         sim = self.sim

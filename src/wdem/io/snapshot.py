@@ -123,7 +123,14 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
             sim.walls.allocate_candidates(wall_cand)
         if "f_ext" in saved_names:
             sim.external_forces  # switches the feature on (allocates and recompiles)
+        if "margin" in saved_names and not sim.fast_lists:
+            # saved with fast lists (its own fast_skin, or switched on while it ran): on here too
+            sim.enable_fast_lists()
         arrays = sim.checkpoint_arrays()
+        if "margin" in arrays and "margin" not in saved_names:
+            # saved with one skin: every margin 0, the plain half skin, until the next build
+            arrays.pop("margin")
+            sim.context.margins.zero_()
         # snapshots written before moving walls cached their candidates lack their build poses:
         # the lists are rebuilt at the next step instead
         stale_walls = "wall_built_poses" in arrays and "wall_built_poses" not in saved_names

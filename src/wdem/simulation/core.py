@@ -145,6 +145,9 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
         # fast lists (wdem.neighbors): the extra list margin of spheres found fast at a build [length]
         self.fast_skin = self._fast_skin_option(fast_skin)
         self._fast_lists = self.fast_skin > 0.0
+        # fast_skin=None: on CUDA the simulation switches fast lists on by itself (ListsMixin.FAST_AUTO_BUILDS)
+        self._fast_auto = (fast_skin is None and self.device.is_cuda and self.safe and not self.pooled)
+        self._fast_mark = (0, 0)  # (steps, list builds) at the last look for fast lists
         # partial builds (wdem.neighbors): only the rows of moved spheres and of the spheres near them
         self._partial = self._partial_option(partial_builds)
 

@@ -11,7 +11,8 @@ import math
 import numpy as np
 import warp as wp
 
-from ..neighbors import KEEP_AT_LAUNCH, PART_ALL, PART_MOVED, PART_NEAR, Status, cell_grid_type, make_neighbor_kernels
+from ..neighbors import (KEEP_AT_LAUNCH, PART_ALL, PART_MOVED, PART_NEAR, Status, cell_grid_type, fast_share_kernel,
+                         make_neighbor_kernels)
 from ..step import reaction_type
 
 log = logging.getLogger("wdem")
@@ -65,6 +66,83 @@ class ListsMixin:
     def fast_steps(self) -> int:
         """The fast lists' horizon in steps in use (:attr:`FAST_STEPS`, resolved for the device)."""
         return _count_setting("FAST_STEPS", self.FAST_STEPS, 150 if self.device.is_cuda else 50, "steps")
+
+    #: fast lists by themselves (``Scene.build(fast_skin=None)`` on CUDA): at a look at the status words,
+    #: once the lists have been rebuilt at least this many times per 1000 steps (a window of at least 1000
+    #: steps) while at most :attr:`FAST_AUTO_SHARE` of the moving spheres are fast (faster than
+    #: ``skin / (2 fast_steps dt)``), the simulation switches fast lists on (:meth:`enable_fast_lists`).
+    #: Measured on an H100 (benchmarks/RESULTS.md): the discharging 1M hopper, whose builds come from the
+    #: few spheres falling free below the orifice (18% fast), keeps 0.80-0.83 of the settled bed's rate with
+    #: fast lists against 0.67 with one skin; the turning 1M drum, most of whose spheres are fast, 0.89
+    #: against 1.13, and the settled bed rebuilds 3 times per 1000 steps
+    FAST_AUTO_BUILDS = 10
+    FAST_AUTO_SHARE = 0.3
+
+    @property
+    def fast_lists(self) -> bool:
+        """Whether the lists are fast lists (:mod:`wdem.neighbors`): from the build
+        (``Scene.build(fast_skin=...)``), switched on by :meth:`enable_fast_lists`, or by the
+        simulation itself (``fast_skin=None`` on CUDA, :attr:`FAST_AUTO_BUILDS`)."""
+        return self._fast_lists
+
+    def enable_fast_lists(self, fast_skin: float | bool = True) -> None:
+        """Switch fast lists on now (:mod:`wdem.neighbors`, as ``Scene.build(fast_skin=...)``):
+        ``fast_skin`` is the largest extra list margin [length], or True for the largest radius.
+        The rows in place stay valid (each sphere's margin starts at 0, the plain half skin, until
+        the next build gives the fast spheres theirs); the kernels that depend on the margins
+        compile again and the step graph is captured again. Needs ``safe=True`` and no sources or
+        active region. A no-op if fast lists are on already."""
+        if self._fast_lists:
+            return
+        e = self._fast_skin_option(True if fast_skin is None else fast_skin)
+        if e <= 0.0:
+            raise ValueError(f"enable_fast_lists: fast_skin must be a length > 0 or True, got {fast_skin!r}")
+        self.fast_skin = e
+        self._fast_lists = True
+        self._fast_auto = False
+        wp.synchronize_device(self.device)
+        # a fast sphere scans two cells each way: at least 5 buckets per axis, none scanned twice
+        self._grid_dims = tuple(max(5, int(d)) for d in self._grid_dims)
+        self._allocate_cells(self._grid.cap)
+        xref = self.xref.numpy()
+        self._allocate_fast(np.vstack([xref.min(axis=0), xref.max(axis=0)]))
+        keep = self._keep
+        if keep and self.device.is_cuda:
+            keep = max(keep, self.KEEP_CUDA_FAST)
+        self._make_list_kernels(keep, at_launch=self._keep_later)
+        self._compile()
+        for feat in self.features:
+            feat.lists_changed()
+        self._graph = None
+
+    def _watch_fast(self, builds: int) -> None:
+        """After a look at the status words (``fast_skin=None`` on CUDA): switch fast lists on when the
+        builds come often and few spheres are fast (:attr:`FAST_AUTO_BUILDS`)."""
+        if not self._fast_auto:
+            return
+        steps0, builds0 = self._fast_mark
+        if self._steps < steps0 or builds < builds0:  # (a restored snapshot)
+            self._fast_mark = (self._steps, builds)
+            return
+        if self._steps - steps0 < 1000:
+            return
+        self._fast_mark = (self._steps, builds)
+        if (builds - builds0) * 1000 < self.FAST_AUTO_BUILDS * (self._steps - steps0):
+            return
+        v_fast = 0.5 * self.skin / (self.fast_steps * self.dt)
+        counts = wp.zeros(2, dtype=wp.int32, device=self.device)
+        wp.launch(fast_share_kernel(self.types), self.n, [self.state, self.props, self.types.F(v_fast * v_fast),
+                                                            counts], device=self.device)
+        moving, fast = (int(c) for c in counts.numpy())
+        share = fast / max(moving, 1)
+        if share > self.FAST_AUTO_SHARE:
+            log.debug("wdem: %d list builds in %d steps, but %.0f%% of the spheres are fast: one skin stays",
+                      builds - builds0, self._steps - steps0, 100.0 * share)
+            return
+        log.info("wdem: %d list builds in %d steps with %.1f%% of the moving spheres fast (faster than %.4g "
+                 "[length/time]): fast lists from now on", builds - builds0, self._steps - steps0, 100.0 * share,
+                 v_fast)
+        self.enable_fast_lists(True)
 
     def _fast_skin_option(self, fast_skin) -> float:
         """The extra list margin of fast spheres [length] from ``Scene.build(fast_skin=...)`` (0: off)."""

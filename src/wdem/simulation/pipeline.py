@@ -516,6 +516,7 @@ class PipelineMixin:
             if self.health is not None and self._v_cap == 0.0 and self.health.due():
                 self.health.check()  # wdem.health: one survey kernel, then its small arrays are read
             self._watch_build_rate(int(st[Status.BUILDS]))
+            self._watch_fast(int(st[Status.BUILDS]))
             self._grow_ahead(int(st[Status.NEEDED]))
             # (not with sources: they read the bins between builds, which new buckets would hold empty)
             if not self.pooled and self._grow_bins(st, full=True):
