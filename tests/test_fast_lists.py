@@ -396,3 +396,24 @@ def test_enable_fast_lists_is_checked():
         sim.enable_fast_lists()
     with pytest.raises(ValueError, match="fast_skin must be a length"):
         falling_scene().build(dt=1e-5, checks="off").enable_fast_lists(-1.0)
+
+
+def test_builds_a_moving_wall_brings_do_not_switch_fast_lists_on(monkeypatch):
+    """Builds that come from a turning wall (its points move half the skin between builds) while the
+    spheres rest are not the spheres' doing: the fastest sphere moves far less than a quarter of the
+    skin between two builds, so fast lists, which lengthen only fast spheres' margins, stay off (as in
+    a drum starting to turn, benchmarks/RESULTS.md)."""
+    from wdem.simulation.core import Simulation
+
+    monkeypatch.setattr(Simulation, "FAST_AUTO_SHARE", 1.0)
+    g = np.stack(np.meshgrid(np.arange(8), np.arange(8), np.arange(3), indexing="ij"), -1).reshape(-1, 3)
+    scene = wdem.Scene(gravity=(0, 0, 0), contact=wdem.ContactModel(normk=-2000, ndamp=0.3, fric=0.5))
+    scene.add_spheres(g * (2.2 * R) + R, np.full(len(g), R), material=MAT)
+    blade = np.array([(0.3, -0.01, -0.01), (0.3, 0.01, -0.01), (0.3, 0.0, 0.01)])
+    scene.add_mesh((blade, np.array([(0, 1, 2)])), coupling=wdem.SurfaceCoupling(fric_s=0.5, damp=0.2),
+                   motion=wdem.RigidMotion(angular_velocity=20.0, axis=(0.0, 0.0, 1.0), center=(0.0, 0.0, 0.0)))
+    sim = scene.build(dt=1e-5, checks="off")
+    sim._fast_auto = True
+    stepped(sim, 3000)
+    assert sim.stats().list_builds >= 30  # (10 per 1000 steps: the wall's trigger, 6 m/s at 0.3 m)
+    assert not sim.fast_lists

@@ -1022,19 +1022,22 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
 @lru_cache(maxsize=None)
 def fast_share_kernel(types: ParticleTypes):
-    """``count_fast(src, props, v_sq, counts)``: counts[0] += the spheres that move, counts[1] += those of
-    them faster than sqrt(v_sq) [length/time] (the decision to switch fast lists on by themselves)."""
+    """``count_fast(src, props, v_sq, counts, v_max_sq)``: counts[0] += the spheres that move, counts[1] +=
+    those of them faster than sqrt(v_sq) [length/time], v_max_sq[0] = the largest squared speed among them
+    (the decision to switch fast lists on by themselves)."""
     State, Props, F = types.State, types.Props, types.F
     pfn = particle_functions(types)
 
     @wp.kernel(module="unique", enable_backward=False)
     def count_fast(src: wp.array(dtype=State), props: wp.array(dtype=Props), v_sq: F,
-                   counts: wp.array(dtype=wp.int32)):
+                   counts: wp.array(dtype=wp.int32), v_max_sq: wp.array(dtype=F)):
         i = wp.tid()
         if pfn.moves(props[i]):
             wp.atomic_add(counts, 0, 1)
             v = src[i].v
-            if wp.dot(v, v) > v_sq:
+            s = wp.dot(v, v)
+            if s > v_sq:
                 wp.atomic_add(counts, 1, 1)
+            wp.atomic_max(v_max_sq, 0, s)
 
     return count_fast

@@ -70,7 +70,9 @@ class ListsMixin:
     #: fast lists by themselves (``Scene.build(fast_skin=None)`` on CUDA): at a look at the status words,
     #: once the lists have been rebuilt at least this many times per 1000 steps (a window of at least 1000
     #: steps) while at most :attr:`FAST_AUTO_SHARE` of the moving spheres are fast (faster than
-    #: ``skin / (2 fast_steps dt)``), the simulation switches fast lists on (:meth:`enable_fast_lists`).
+    #: ``skin / (2 fast_steps dt)``) and the fastest sphere explains the builds (it moves at least a
+    #: quarter of the skin between two of them: builds that a moving wall brings, in a drum starting to
+    #: turn, are not the spheres'), the simulation switches fast lists on (:meth:`enable_fast_lists`).
     #: Measured on an H100 (benchmarks/RESULTS.md): the discharging 1M hopper, whose builds come from the
     #: few spheres falling free below the orifice (18% fast), keeps 0.80-0.83 of the settled bed's rate with
     #: fast lists against 0.67 with one skin; the turning 1M drum, most of whose spheres are fast, 0.89
@@ -106,6 +108,8 @@ class ListsMixin:
         self._allocate_cells(self._grid.cap)
         xref = self.xref.numpy()
         self._allocate_fast(np.vstack([xref.min(axis=0), xref.max(axis=0)]))
+        # the fast grid's buckets as wide as the main grid's have grown (fewer overflows redone)
+        self._allocate_fast_cells(max(8, self._grid.cap))
         keep = self._keep
         if keep and self.device.is_cuda:
             keep = max(keep, self.KEEP_CUDA_FAST)
@@ -131,13 +135,17 @@ class ListsMixin:
             return
         v_fast = 0.5 * self.skin / (self.fast_steps * self.dt)
         counts = wp.zeros(2, dtype=wp.int32, device=self.device)
+        v_max_sq = wp.zeros(1, dtype=self.types.F, device=self.device)
         wp.launch(fast_share_kernel(self.types), self.n, [self.state, self.props, self.types.F(v_fast * v_fast),
-                                                            counts], device=self.device)
+                                                            counts, v_max_sq], device=self.device)
         moving, fast = (int(c) for c in counts.numpy())
         share = fast / max(moving, 1)
-        if share > self.FAST_AUTO_SHARE:
-            log.debug("wdem: %d list builds in %d steps, but %.0f%% of the spheres are fast: one skin stays",
-                      builds - builds0, self._steps - steps0, 100.0 * share)
+        interval = (self._steps - steps0) / (builds - builds0)  # steps between two builds
+        reach = math.sqrt(float(v_max_sq.numpy()[0])) * interval * self.dt  # the fastest sphere's way in one
+        if share > self.FAST_AUTO_SHARE or reach < 0.25 * self.skin:
+            log.debug("wdem: %d list builds in %d steps, with %.0f%% of the spheres fast and the fastest moving "
+                      "%.2f skins between builds: one skin stays", builds - builds0, self._steps - steps0,
+                      100.0 * share, reach / self.skin)
             return
         log.info("wdem: %d list builds in %d steps with %.1f%% of the moving spheres fast (faster than %.4g "
                  "[length/time]): fast lists from now on", builds - builds0, self._steps - steps0, 100.0 * share,
