@@ -23,13 +23,12 @@
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # NCU=1: Nsight Compute on one step kernel of the 1M bed (ncu_details.txt, ncu_sass.csv: the source view).
 # FASTTEST=1, SILO_BLOCKS="64 128 256": the owed runs below.
-# Owed (not yet measured on a GPU), most valuable first, each a few minutes:
-#   (cd tests && python3 -m pytest -q test_fast_lists.py -k cuda)   # the CUDA fast-lists test with FAST_STEPS pinned
-#                                                               # to 50 (its build bound's horizon), after CUDA's
-#                                                               # default became 150 (273c6fe)
-#   (python benchmarks/silo.py --wall-block-dim 64 / 128 / 256 on an H100: the wall kernel's block size for the silo
-#    bench itself; the library's 128 comes from the 1M hopper on an H100, +1.7% against 256, and the H200's drum and
-#    hopper, 10-30% faster kernels at 64 and 128)
+# Owed (not yet measured on a GPU): none. To check fast lists by themselves on a new tree (the defaults):
+#   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 1 --warm-steps 3000 \
+#     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --fast-skin 0
+# (Measured on 2026-12-25 (evening) on an H100 and an H200, RESULTS.md "GPU, 2026-12-25 (evening)": NCU (the step
+# kernel's source view), FASTTEST, SILO_BLOCKS, throughput.py --prefetch-ids / --max-registers 0 96 88 80, the
+# cooperative warp and direct reads (scratch variants, removed), the hopper and drum with fast lists by themselves.)
 # (Measured on 2026-12-25 (later) on an H100 and an H200, RESULTS.md "GPU, 2026-12-25 (later)": COST and OLD (b39a293),
 # FLOWING hopper with FLOW_FAST_STEPS=150 FLOW_PARTIAL="0 1" (0.812, 0.779), throughput.py --max-registers 0 64 72, the CUDA tests of
 # test_fast_lists, test_partial_builds, test_pipeline and test_reorder at 722c3d1; sliced rows and contact-sorted
