@@ -124,14 +124,11 @@ class ListsMixin:
         builds come often and few spheres are fast (:attr:`FAST_AUTO_BUILDS`)."""
         if not self._fast_auto:
             return
-        steps0, builds0 = self._fast_mark
-        if self._steps < steps0 or builds < builds0:  # (a restored snapshot)
-            self._fast_mark = (self._steps, builds)
+        window = self._build_window("_fast_mark", builds)
+        if window is None:
             return
-        if self._steps - steps0 < 1000:
-            return
-        self._fast_mark = (self._steps, builds)
-        if (builds - builds0) * 1000 < self.FAST_AUTO_BUILDS * (self._steps - steps0):
+        steps, built = window
+        if built * 1000 < self.FAST_AUTO_BUILDS * steps:
             return
         v_fast = 0.5 * self.skin / (self.fast_steps * self.dt)
         counts = wp.zeros(2, dtype=wp.int32, device=self.device)
@@ -140,16 +137,14 @@ class ListsMixin:
                                                             counts, v_max_sq], device=self.device)
         moving, fast = (int(c) for c in counts.numpy())
         share = fast / max(moving, 1)
-        interval = (self._steps - steps0) / (builds - builds0)  # steps between two builds
+        interval = steps / built  # steps between two builds
         reach = math.sqrt(float(v_max_sq.numpy()[0])) * interval * self.dt  # the fastest sphere's way in one
         if share > self.FAST_AUTO_SHARE or reach < 0.25 * self.skin:
             log.debug("wdem: %d list builds in %d steps, with %.0f%% of the spheres fast and the fastest moving "
-                      "%.2f skins between builds: one skin stays", builds - builds0, self._steps - steps0,
-                      100.0 * share, reach / self.skin)
+                      "%.2f skins between builds: one skin stays", built, steps, 100.0 * share, reach / self.skin)
             return
         log.info("wdem: %d list builds in %d steps with %.1f%% of the moving spheres fast (faster than %.4g "
-                 "[length/time]): fast lists from now on", builds - builds0, self._steps - steps0, 100.0 * share,
-                 v_fast)
+                 "[length/time]): fast lists from now on", built, steps, 100.0 * share, v_fast)
         self.enable_fast_lists(True)
 
     def _fast_skin_option(self, fast_skin) -> float:
@@ -297,19 +292,29 @@ class ListsMixin:
         nothing compiles; the step graph is captured again)."""
         if self._keep or not self._keep_later:
             return
-        steps0, builds0 = self._build_mark
-        if self._steps < steps0 or builds < builds0:  # (a restored snapshot)
-            self._build_mark = (self._steps, builds)
+        window = self._build_window("_build_mark", builds)
+        if window is None:
             return
-        if self._steps - steps0 < 1000:
-            return  # (a window of at least 1000 steps)
-        self._build_mark = (self._steps, builds)
+        steps, built = window
         rate = self.KEEP_BUILDS_FAST if self._fast_lists else self.KEEP_BUILDS
-        if (builds - builds0) * 1000 >= rate * (self._steps - steps0):
+        if built * 1000 >= rate * steps:
             keep = self.KEEP_CUDA_FAST if self._fast_lists else self.KEEP_CUDA
             log.info("wdem: %d list builds in %d steps: the count keeps %d candidates per sphere for the fill",
-                     builds - builds0, self._steps - steps0, keep)
+                     built, steps, keep)
             self._keep_candidates(keep)
+
+    def _build_window(self, mark: str, builds: int) -> tuple[int, int] | None:
+        """``(steps, list builds)`` since the mark named ``mark`` (``(steps, builds)`` at its last
+        window), once that is at least 1000 steps, the mark then moved to now; else None (and after a
+        restored snapshot, which moves the counts back, the mark restarts)."""
+        steps0, builds0 = getattr(self, mark)
+        if self._steps < steps0 or builds < builds0:  # (a restored snapshot)
+            setattr(self, mark, (self._steps, builds))
+            return None
+        if self._steps - steps0 < 1000:
+            return None
+        setattr(self, mark, (self._steps, builds))
+        return self._steps - steps0, builds - builds0
 
     def _allocate_lists(self, capacity: int, keep: bool = False, rows: bool = False) -> None:
         """(Re)allocate the pair lists with ``capacity`` entries: empty, or with ``keep`` (after a failed
