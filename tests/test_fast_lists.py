@@ -310,8 +310,8 @@ def stepped(sim, steps: int, chunk: int = 250):
     return sim
 
 
-@pytest.mark.parametrize("half_list,mesh", [(True, False), (False, True)])
-def test_fast_lists_switched_on_while_running_give_the_same_bits(half_list, mesh, monkeypatch):
+@pytest.mark.parametrize("half_list,mesh,threads", [(True, False, 1), (False, True, 1), (True, True, 2)])
+def test_fast_lists_switched_on_while_running_give_the_same_bits(half_list, mesh, threads, monkeypatch):
     """``sim.enable_fast_lists()`` after 1,500 steps of one skin: the rows in place stay valid (every
     margin 0 until the next build), so the next 2,500 steps give the bits of one skin throughout
     (module notes), with fewer builds than one skin in the same steps. With a mesh floor the wall
@@ -319,8 +319,8 @@ def test_fast_lists_switched_on_while_running_give_the_same_bits(half_list, mesh
     from wdem.simulation.core import Simulation
 
     monkeypatch.setattr(Simulation, "FAST_STEPS", 50)
-    plain, switched = (falling_scene(mesh=mesh).build(dt=1e-5, checks="off", fast_skin=False, half_list=half_list)
-                       for _ in range(2))
+    plain, switched = (falling_scene(mesh=mesh).build(dt=1e-5, checks="off", fast_skin=False, half_list=half_list,
+                                                      threads=threads) for _ in range(2))
     stepped(plain, 1500)
     stepped(switched, 1500)
     assert not switched.fast_lists
