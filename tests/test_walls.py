@@ -438,6 +438,52 @@ def test_wall_candidate_buffer_grows_without_losing_steps(device):
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
 
 
+@pytest.mark.parametrize("device", DEVICES)
+def test_wall_candidate_buffer_grows_ahead_with_its_candidates(device, monkeypatch):
+    """Spheres raining one after another onto a fine mesh floor need ever more cached wall candidates.
+    At a host look the buffer grows once the next builds may need more than half of it
+    (``WallSystem.GROW_AHEAD``), the cached candidates copied over: the run equals one whose buffer
+    was large from the start, bit for bit (reference: that run), and redoes fewer steps than
+    growing only at overflows (each overflow redoes the steps since the last look)."""
+    from wdem.coupling.walls import WallSystem
+
+    def build():
+        rng = np.random.default_rng(5)
+        # 300 spheres at random heights over the floor, falling at 1 m/s: they land one after another
+        pos = np.column_stack([rng.uniform(-0.055, 0.055, (300, 2)), rng.uniform(0.006, 0.06, 300)])
+        scene = wdem.Scene(gravity=(0, 0, -G), contact=CONTACT)
+        scene.add_spheres(pos, 0.005, material=MAT, velocities=np.tile([0.0, 0.0, -1.0], (len(pos), 1)))
+        scene.add_mesh(grid(24, 0.06), coupling=wdem.SurfaceCoupling(fric_s=0.4, damp=0.5))
+        return scene.build(device=device, checks="off", dt=1e-5)
+
+    def run(sim):
+        for _ in range(12):
+            sim.step(250)
+        return sim
+
+    kept = []
+    allocate = WallSystem.allocate_candidates
+
+    def counting(self, capacity, keep=False):
+        kept.append(keep)
+        allocate(self, capacity, keep)
+
+    ref = build()
+    ref.walls.allocate_candidates(100_000)
+    run(ref)
+    monkeypatch.setattr(WallSystem, "allocate_candidates", counting)
+    sim = run(build())
+    assert True in kept  # grown ahead at least once
+    np.testing.assert_array_equal(sim.positions(), ref.positions())
+    np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
+    monkeypatch.setattr(WallSystem, "GROW_AHEAD", 1e9)  # only at overflows
+    late = run(build())
+    np.testing.assert_array_equal(late.positions(), ref.positions())
+    assert sim.stats().steps_redone < late.stats().steps_redone
+    with pytest.raises(ValueError, match="at least"):
+        sim.walls.allocate_candidates(1, keep=True)
+
+
 def _records(sim):
     rec = sim.walls.contact_records(-1)
     order = np.lexsort((rec["j"], rec["i"]))

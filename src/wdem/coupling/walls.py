@@ -49,6 +49,7 @@ class WallSystem(Feature):
 
     def __init__(self, sim, meshes, beams, record: bool = False, ties=()) -> None:
         self.sim = sim
+        self._need_prev = None  # the candidates the last look's build needed (check_status)
         types = sim.types
         F, V = types.F, types.V
         self.F, self.V = F, V
@@ -329,12 +330,19 @@ class WallSystem(Feature):
             return 1
         return int(min(self.SPREAD, max(1, self.SPREAD_ENTRIES // self.vert_force.shape[0])))
 
-    def allocate_candidates(self, capacity: int) -> None:
+    def allocate_candidates(self, capacity: int, keep: bool = False) -> None:
         """(Re)allocate the buffer of cached static-wall candidates (``capacity`` entries, at least 1)
-        and, on the CPU, the reaction stream that their regions index."""
+        and, on the CPU, the reaction stream that their regions index. ``keep``: the cached
+        candidates are copied over (growing between list builds; capacity at least the current)."""
+        old = self.cand if keep else None
+        if old is not None and int(capacity) < self.cand_capacity:
+            raise ValueError(f"allocate_candidates: keeping the candidates needs a capacity of at least "
+                             f"{self.cand_capacity}, got {capacity}")
         self.cand_capacity = int(capacity)
         dev = self.sim.device
         self.cand = wp.zeros(max(1, self.cand_capacity), dtype=wp.int32, device=dev)
+        if old is not None:
+            wp.copy(self.cand, old, count=old.shape[0])
         items = STREAM_ITEMS * self.cand_capacity if self.streamed else 0
         self.s_idx = wp.zeros(max(1, items), dtype=wp.int32, device=dev)
         self.s_val = wp.zeros(max(1, items), dtype=self.V, device=dev)
@@ -343,20 +351,36 @@ class WallSystem(Feature):
         log.debug("wdem: wall candidate buffer %d entries", self.cand_capacity)
 
     def check_status(self, st: np.ndarray) -> bool:
-        """After an overflow: grow the candidate buffer if it was the one that filled."""
+        """At a host look: after an overflow, grow the candidate buffer if it was the one that filled
+        (the steps since are redone); otherwise grow it now, the cached candidates kept, if the next
+        look's builds may need more than :attr:`GROW_AHEAD` of it (the last build's need plus its
+        growth since the previous look: a fill settling onto a wall)."""
         need = int(st[Status.WALL_NEED])
-        if need <= self.cand_capacity:
-            return False
-        grown = max(int(need * 1.25) + 64, int(self.cand_capacity * 1.5))
-        log.info("wdem: wall candidate buffer from %d to %d entries", self.cand_capacity, grown)
-        self.allocate_candidates(grown)
-        return True
+        prev = self._need_prev if self._need_prev is not None else need
+        self._need_prev = need
+        if need > self.cand_capacity:
+            grown = max(2 * need + 64, 2 * self.cand_capacity)
+            log.info("wdem: wall candidate buffer from %d to %d entries", self.cand_capacity, grown)
+            self.allocate_candidates(grown)
+            return True
+        expected = need + max(need - prev, 0)
+        if expected > self.GROW_AHEAD * self.cand_capacity:
+            grown = max(2 * expected + 64, 2 * self.cand_capacity)
+            log.info("wdem: wall candidate buffer from %d to %d entries (ahead of an overflow: %d needed, %d "
+                     "expected)", self.cand_capacity, grown, need, expected)
+            self.allocate_candidates(grown, keep=True)
+        return False
 
     # ------------------------------------------------------------- pipeline
     supports_reorder = True
     SPREAD = 32  # copies of the wall reactions on CUDA (at most)
     SPREAD_ENTRIES = 1 << 20  # and at most this many vertex entries in all the copies
     WALL_MARGIN = 1.0  # a rigidly moving wall's extra candidate reach, in skins (see wall_margin)
+    # grow the candidate buffer (to twice the need) at a host look once the next builds may need more than
+    # this share of it: a turning drum's loose fill settling onto its wall overflowed the buffer, grown by
+    # 1.5 at each overflow, five times in its first 0.04 s, each overflow redoing up to 1000 steps (2,507 of
+    # the side-20 drum's first 6,000 steps on the CPU; the 1M drum's 7,860 of its first 5,000 on an H100)
+    GROW_AHEAD = 0.5
     CUDA_THREADS_PER_SM = 1024  # threads of the CUDA contact kernel per multiprocessor (cuda_threads)
 
     def reorder(self, perm, inv) -> None:
