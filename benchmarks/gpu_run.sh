@@ -23,7 +23,9 @@
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # NCU=1: Nsight Compute on one step kernel of the 1M bed (ncu_details.txt, ncu_sass.csv: the source view).
 # FASTTEST=1, SILO_BLOCKS="64 128 256": the owed runs below.
-# Owed (not yet measured on a GPU): none. To check fast lists by themselves on a new tree (the defaults):
+# Owed (not yet measured on a GPU): the 1M drum (and hopper) after the wall candidate buffer grows ahead
+# (RESULTS.md, "the wall candidate buffer grows ahead": steps_redone, the "redone" column, was 7,860 in the
+# drum's first 5,000 steps on an H100), with the command below. To check fast lists by themselves on a new tree:
 #   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 1 --warm-steps 3000 \
 #     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --fast-skin 0
 # (Measured on 2026-12-25 (evening) on an H100 and an H200, RESULTS.md "GPU, 2026-12-25 (evening)": NCU (the step
