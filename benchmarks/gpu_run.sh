@@ -25,7 +25,9 @@
 # FASTTEST=1, SILO_BLOCKS="64 128 256": the owed runs below.
 # Owed (not yet measured on a GPU): the 1M drum (and hopper) after the wall candidate buffer grows ahead
 # (RESULTS.md, "the wall candidate buffer grows ahead": steps_redone, the "redone" column, was 7,860 in the
-# drum's first 5,000 steps on an H100), with the command below. To check fast lists by themselves on a new tree:
+# drum's first 5,000 steps on an H100), with the command below, and its CUDA test:
+#   (cd tests && python3 -m pytest -q test_walls.py -k "grows_ahead and cuda")
+# To check fast lists by themselves on a new tree:
 #   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 1 --warm-steps 3000 \
 #     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --fast-skin 0
 # (Measured on 2026-12-25 (evening) on an H100 and an H200, RESULTS.md "GPU, 2026-12-25 (evening)": NCU (the step
