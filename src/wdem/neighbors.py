@@ -64,7 +64,11 @@ other spheres find the fast ones beyond their 27 buckets in a second grid (``fgr
 flagged at each build (``fcells``): a bucket without one is scanned at the plain reach, without reading
 margins, and a fast sphere's two-cell scan skips the buckets whose cell lies beyond its reach to a slow
 sphere (``r_i + r_max + skin + e_i``) unless they hold a fast sphere within the widest reach. With no
-fast sphere at a build the rows are those of the plain rule, bit for bit.
+fast sphere at a build the rows are those of the plain rule, bit for bit. Fast lists may also be
+switched on between two builds (``Simulation.enable_fast_lists``; on CUDA the simulation does it by
+itself when its builds come often from a few fast spheres, ``Simulation.FAST_AUTO_BUILDS``): the rows
+in place were built with every margin 0, which is the plain rule, so they stay valid until the next
+build gives the fast spheres their margins.
 
 Partial builds (``partial=True``, ``Scene.build(partial_builds=True)``, full lists only): a build
 rebuilds the rows of the spheres that moved and of the spheres near them, and copies the others. Each
