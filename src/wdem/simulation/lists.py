@@ -121,7 +121,9 @@ class ListsMixin:
 
     def _watch_fast(self, builds: int) -> None:
         """After a look at the status words (``fast_skin=None`` on CUDA): switch fast lists on when the
-        builds come often and few spheres are fast (:attr:`FAST_AUTO_BUILDS`)."""
+        builds come often, few spheres are fast and the fastest of them explains the builds
+        (:attr:`FAST_AUTO_BUILDS`). One small kernel and a read of three numbers, at most once per
+        1000 steps while the builds come often."""
         if not self._fast_auto:
             return
         window = self._build_window("_fast_mark", builds)
