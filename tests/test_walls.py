@@ -441,7 +441,7 @@ def test_wall_candidate_buffer_grows_without_losing_steps(device):
 @pytest.mark.parametrize("device", DEVICES)
 def test_wall_candidate_buffer_grows_ahead_with_its_candidates(device, monkeypatch):
     """Spheres raining one after another onto a fine mesh floor need ever more cached wall candidates.
-    At a host look the buffer grows once the next builds may need more than half of it
+    At a host look the buffer grows once the need grows toward 0.8 of it
     (``WallSystem.GROW_AHEAD``), the cached candidates copied over: the run equals one whose buffer
     was large from the start, bit for bit (reference: that run), and redoes fewer steps than
     growing only at overflows (each overflow redoes the steps since the last look)."""

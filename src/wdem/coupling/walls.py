@@ -352,9 +352,9 @@ class WallSystem(Feature):
 
     def check_status(self, st: np.ndarray) -> bool:
         """At a host look: after an overflow, grow the candidate buffer if it was the one that filled
-        (the steps since are redone); otherwise grow it now, the cached candidates kept, if the next
-        look's builds may need more than :attr:`GROW_AHEAD` of it (the last build's need plus its
-        growth since the previous look: a fill settling onto a wall)."""
+        (the steps since are redone); otherwise grow it now, the cached candidates kept, if the need
+        is growing and the next look's builds may need more than :attr:`GROW_AHEAD` of it (the last
+        build's need plus its growth since the previous look: a fill settling onto a wall)."""
         need = int(st[Status.WALL_NEED])
         prev = self._need_prev if self._need_prev is not None else need
         self._need_prev = need
@@ -364,7 +364,7 @@ class WallSystem(Feature):
             self.allocate_candidates(grown)
             return True
         expected = need + max(need - prev, 0)
-        if expected > self.GROW_AHEAD * self.cand_capacity:
+        if need > prev and expected > self.GROW_AHEAD * self.cand_capacity:
             grown = max(2 * expected + 64, 2 * self.cand_capacity)
             log.info("wdem: wall candidate buffer from %d to %d entries (ahead of an overflow: %d needed, %d "
                      "expected)", self.cand_capacity, grown, need, expected)
@@ -376,11 +376,13 @@ class WallSystem(Feature):
     SPREAD = 32  # copies of the wall reactions on CUDA (at most)
     SPREAD_ENTRIES = 1 << 20  # and at most this many vertex entries in all the copies
     WALL_MARGIN = 1.0  # a rigidly moving wall's extra candidate reach, in skins (see wall_margin)
-    # grow the candidate buffer (to twice the need) at a host look once the next builds may need more than
-    # this share of it: a turning drum's loose fill settling onto its wall overflowed the buffer, grown by
-    # 1.5 at each overflow, five times in its first 0.04 s, each overflow redoing up to 1000 steps (2,507 of
-    # the side-20 drum's first 6,000 steps on the CPU; the 1M drum's 7,860 of its first 5,000 on an H100)
-    GROW_AHEAD = 0.5
+    # grow the candidate buffer (to twice the expected need) at a host look once the need is growing and
+    # the next builds may need more than this share of it: a turning drum's loose fill settling onto its
+    # wall overflowed the buffer, grown by 1.5 at each overflow, five times in its first 0.04 s, each
+    # overflow redoing up to 1000 steps (2,507 of the side-20 drum's first 6,000 steps on the CPU, 9 now;
+    # the 1M drum's 7,860 of its first 5,000 on an H100). At 0.5 a hopper's buffer, sized at 1.25 times its
+    # first need, doubled at its first look for a need grown by 1%
+    GROW_AHEAD = 0.8
     CUDA_THREADS_PER_SM = 1024  # threads of the CUDA contact kernel per multiprocessor (cuda_threads)
 
     def reorder(self, perm, inv) -> None:
