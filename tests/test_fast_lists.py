@@ -394,8 +394,14 @@ def test_enable_fast_lists_is_checked():
     sim = falling_scene().build(dt=1e-5, checks="off", safe=False, bsort=10)
     with pytest.raises(ValueError, match="safe=True"):
         sim.enable_fast_lists()
+    sim = falling_scene().build(dt=1e-5, checks="off")
     with pytest.raises(ValueError, match="fast_skin must be a length"):
-        falling_scene().build(dt=1e-5, checks="off").enable_fast_lists(-1.0)
+        sim.enable_fast_lists(-1.0)
+    with pytest.raises(ValueError, match="fast_skin must be a length"):
+        sim.enable_fast_lists(False)
+    with pytest.raises(TypeError, match="fast_skin must be a length"):
+        sim.enable_fast_lists("wide")
+    assert not sim.fast_lists
 
 
 def test_builds_a_moving_wall_brings_do_not_switch_fast_lists_on(monkeypatch):

@@ -148,6 +148,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
         # fast_skin=None: on CUDA the simulation switches fast lists on by itself (ListsMixin.FAST_AUTO_BUILDS)
         self._fast_auto = (fast_skin is None and self.device.is_cuda and self.safe and not self.pooled)
         self._fast_mark = (0, 0)  # (steps, list builds) at the last look for fast lists
+        self._fast_counts = None  # the fast-share count's device words (allocated at its first use)
         # partial builds (wdem.neighbors): only the rows of moved spheres and of the spheres near them
         self._partial = self._partial_option(partial_builds)
 

@@ -96,6 +96,8 @@ class ListsMixin:
         active region. A no-op if fast lists are on already."""
         if self._fast_lists:
             return
+        if not isinstance(fast_skin, (bool, np.bool_, int, float, np.integer, np.floating)) and fast_skin is not None:
+            raise TypeError(f"enable_fast_lists: fast_skin must be a length [length] or True, got {fast_skin!r}")
         e = self._fast_skin_option(True if fast_skin is None else fast_skin)
         if e <= 0.0:
             raise ValueError(f"enable_fast_lists: fast_skin must be a length > 0 or True, got {fast_skin!r}")
@@ -133,8 +135,12 @@ class ListsMixin:
         if built * 1000 < self.FAST_AUTO_BUILDS * steps:
             return
         v_fast = 0.5 * self.skin / (self.fast_steps * self.dt)
-        counts = wp.zeros(2, dtype=wp.int32, device=self.device)
-        v_max_sq = wp.zeros(1, dtype=self.types.F, device=self.device)
+        if self._fast_counts is None:
+            self._fast_counts = (wp.zeros(2, dtype=wp.int32, device=self.device),
+                                 wp.zeros(1, dtype=self.types.F, device=self.device))
+        counts, v_max_sq = self._fast_counts
+        counts.zero_()
+        v_max_sq.zero_()
         wp.launch(fast_share_kernel(self.types), self.n, [self.state, self.props, self.types.F(v_fast * v_fast),
                                                             counts, v_max_sq], device=self.device)
         moving, fast = (int(c) for c in counts.numpy())

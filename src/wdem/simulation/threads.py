@@ -116,7 +116,7 @@ THREADED_BUILD_MIN = 2 * MIN_SPHERES_PER_THREAD
 # hint, then yields, then sleeps; Warp's CPU compiler takes no inline assembly) until every party of this
 # epoch has arrived. About 1 us per phase with two
 # threads on a 2-core AMD EPYC VM, against 30-50 us for the Python hand-over (benchmarks/RESULTS.md).
-# A party that has looked BARRIER_SPINS times (about a minute) gives up and marks word 1: the caller raises
+# A party that has looked BARRIER_SPINS times (about a minute) gives up and marks word 1: the caller raises.
 # The kernels are for the CPU only; on CUDA the snippets compile to a stub (a graph capture with
 # ``force_module_load`` builds every loaded module for the device, this one too).
 _BARRIER_SNIPPET = """
@@ -284,7 +284,7 @@ class NativeBarrier:
         self._view[1] = 1
 
     def check(self) -> None:
-        if self._view[1] != 0:
+        if self.gave_up():
             raise RuntimeError("wdem: a CPU thread did not reach the step's barrier (a worker failed or stalled)")
 
 
