@@ -314,8 +314,10 @@ def stepped(sim, steps: int, chunk: int = 250):
 def test_fast_lists_switched_on_while_running_give_the_same_bits(half_list, mesh, threads, monkeypatch):
     """``sim.enable_fast_lists()`` after 1,500 steps of one skin: the rows in place stay valid (every
     margin 0 until the next build), so the next 2,500 steps give the bits of one skin throughout
-    (module notes), with fewer builds than one skin in the same steps. With a mesh floor the wall
-    kernels compile again with the margins."""
+    (module notes), with fewer builds than one skin in the same steps: one skin rebuilds at least every
+    15.8 steps, fast lists about every 50 (module notes), so under 0.6 of one skin's builds leaves room
+    for the builds the slow spheres' impacts bring. With a mesh floor the wall kernels compile again
+    with the margins."""
     from wdem.simulation.core import Simulation
 
     monkeypatch.setattr(Simulation, "FAST_STEPS", 50)
@@ -342,7 +344,10 @@ def test_fast_lists_switch_on_by_themselves_when_builds_come_often_and_few_spher
     with builds at least ``FAST_AUTO_BUILDS`` per 1000 steps (the falling scene: one every 16 steps or
     sooner) and at most ``FAST_AUTO_SHARE`` of the moving spheres fast (a third of them are thrown
     down at 3 m/s, three times the CPU's v_fast = skin / (2 x 50 dt) = 1 m/s, so the share is above
-    0.05 and below 0.5), the simulation switches fast lists on; the bits stay those of one skin."""
+    0.05 and below 0.5), the simulation switches fast lists on; the bits stay those of one skin. After
+    the switch (at the first look, step 1000) the builds come about every 50 steps instead of every 16
+    or sooner, so the whole run has under 0.75 of one skin's builds (1000 / 16 + 3000 / 50 = 123
+    against 250 expected)."""
     from wdem.simulation.core import Simulation
 
     monkeypatch.setattr(Simulation, "FAST_STEPS", 50)
@@ -364,7 +369,10 @@ def test_fast_lists_switch_on_by_themselves_when_builds_come_often_and_few_spher
 def test_a_snapshot_carries_fast_lists_switched_on_while_running(tmp_path, monkeypatch):
     """A snapshot of a run whose fast lists were switched on while running loads into a new build of
     the same scene (one skin so far): fast lists come on there too, and the run continues bit for bit.
-    A snapshot of one skin loads into a run with fast lists (its margins 0 until the next build)."""
+    A snapshot of one skin loads into a run with fast lists (its margins 0 until the next build): that
+    run and one of one skin then agree to 1e-9 m after 500 steps (2e-7 of a radius: rounding only,
+    since rolling resistance, FRICR = 0.05 here, shares its limiter among a sphere's candidates and
+    the fast rows hold more of them; module notes)."""
     from wdem.io import load_snapshot, save_snapshot
     from wdem.simulation.core import Simulation
 
