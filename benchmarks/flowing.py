@@ -208,8 +208,7 @@ def timed_run(scene, args, sort_every: int, case: str, skin: float | None = None
         if args.probe and k % args.probe == 0:
             s["locality_median"], s["locality_p90"] = locality(sim)
             # the share of the spheres faster than the fast lists' v_fast (wdem.Simulation.FAST_AUTO_SHARE)
-            v_fast = 0.5 * sim.skin / (sim.fast_steps * sim.dt)
-            s["fast_share"] = float(np.mean(np.linalg.norm(sim.velocities(), axis=1) > v_fast))
+            s["fast_share"] = float(np.mean(np.linalg.norm(sim.velocities(), axis=1) > sim.fast_speed))
             if case == "hopper":
                 s["discharged"] = float(np.mean(sim.positions()[:, 2] < 0.0))
         samples.append(s)

@@ -297,6 +297,8 @@ def test_fast_steps_default_by_device_and_checked(monkeypatch):
     assert Simulation.FAST_STEPS is None and sim.fast_steps == 50
     monkeypatch.setattr(Simulation, "FAST_STEPS", 120)
     assert sim.fast_steps == 120
+    # a sphere is fast when it would use its half skin in fewer steps: skin / (2 T dt)
+    assert sim.fast_speed == pytest.approx(0.5 * sim.skin / (120 * 1e-5), rel=1e-12)
     for bad in (0, 2.5, True, "50"):
         monkeypatch.setattr(Simulation, "FAST_STEPS", bad)
         with pytest.raises(ValueError, match="FAST_STEPS"):

@@ -67,6 +67,12 @@ class ListsMixin:
         """The fast lists' horizon in steps in use (:attr:`FAST_STEPS`, resolved for the device)."""
         return _count_setting("FAST_STEPS", self.FAST_STEPS, 150 if self.device.is_cuda else 50, "steps")
 
+    @property
+    def fast_speed(self) -> float:
+        """The speed above which a sphere counts as fast [length/time]: it would use its half skin in
+        fewer than :attr:`fast_steps` steps, ``skin / (2 fast_steps dt)``."""
+        return 0.5 * self.skin / (self.fast_steps * self.dt)
+
     #: fast lists by themselves (``Scene.build(fast_skin=None)`` on CUDA): at a look at the status words,
     #: once the lists have been rebuilt at least this many times per 1000 steps (a window of at least 1000
     #: steps) while at most :attr:`FAST_AUTO_SHARE` of the moving spheres are fast (faster than
@@ -134,7 +140,7 @@ class ListsMixin:
         steps, built = window
         if built * 1000 < self.FAST_AUTO_BUILDS * steps:
             return
-        v_fast = 0.5 * self.skin / (self.fast_steps * self.dt)
+        v_fast = self.fast_speed
         if self._fast_counts is None:
             self._fast_counts = (wp.zeros(2, dtype=wp.int32, device=self.device),
                                  wp.zeros(1, dtype=self.types.F, device=self.device))
@@ -184,7 +190,7 @@ class ListsMixin:
         self._margin = wp.zeros(self.n, dtype=F, device=self.device)
         self._fcell = 2.0 * self._r_max + self._list_skin + self.fast_skin
         self._fgrid_dims = self._choose_grid_dims(extent, self._fcell)
-        v_fast = 0.5 * self.skin / (self.fast_steps * self.dt)
+        v_fast = self.fast_speed
         self._allocate_fast_cells(8)
         log.info("wdem: fast lists: spheres faster than %.4g [length/time] at a build get %.4g more list margin",
                  v_fast, self.fast_skin)
@@ -521,7 +527,7 @@ class ListsMixin:
             # freed slots are recycled, the active region retires (wdem.emitters)
             ops.append(("serial", functools.partial(feat.before_rebuild, src)))
         horizon = self.fast_steps * self.dt  # [time] (fast lists: v_fast = half skin / horizon)
-        v_fast = 0.5 * self.skin / horizon
+        v_fast = self.fast_speed
         if self._partial:
             # partial builds (wdem.neighbors): the lists as they are (the copied rows' source, and the
             # backup: a re-sort took its own), then which spheres moved and which are near them
