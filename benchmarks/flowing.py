@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import logging
 import math
 import os
 import sys
@@ -324,7 +325,10 @@ def main(argv=None) -> list:
     ap.add_argument("--wall-block-dim", type=int, default=None,
                     help="CUDA threads per block of the mesh-wall contact kernel (default: wdem's, 128)")
     ap.add_argument("--json", default=None, help="append each run as one JSON line to this file")
+    ap.add_argument("--log-level", default="warning", choices=["debug", "info", "warning"],
+                    help="wdem's log messages to print (info: list and buffer growth, the fast-list switch)")
     args = ap.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(message)s")
     wp.config.quiet = True
     settle = 0.4 * max(1.0, args.side / 30.0)
     x, rad, box, v, w = settled_bed_cached(args.side, args.device, settle, args.fricr, args.bed_cache)

@@ -54,6 +54,10 @@ def main(argv=None) -> dict:
                     help="rows list the spheres in contact at the build first (1, the default with full lists) or "
                          "sorted by id alone (0): wdem.Simulation.CONTACTS_FIRST; several values: a fresh build each, "
                          "in turn (e.g. 1 0 1 0)")
+    ap.add_argument("--half-list", type=int, nargs="+", default=[-1], choices=[-1, 0, 1],
+                    help="the schedule: -1 wdem's default for the device, 1 half lists (each contact once, its "
+                         "reaction scattered with atomic additions), 0 full lists (the gather); several: a fresh "
+                         "build each, in turn")
     ap.add_argument("--scheme", nargs="+", default=["resolved"], choices=["resolved", "plain"],
                     help="the contact scheme (several: each timed on the same bed, a fresh build each)")
     ap.add_argument("--skin", type=float, nargs="+", default=[0.0],
@@ -104,18 +108,19 @@ def tiled(x, rad, v, w, box, t, u=None):
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     """Time the bed listed in one order, for every scheme and launch configuration asked for."""
     results = []
-    for first in args.contacts_first:
+    for first, half in itertools.product(args.contacts_first, args.half_list):
         wdem.Simulation.CONTACTS_FIRST = bool(first)
         for scheme in args.scheme:
             for skin in args.skin:
                 results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme,
-                                        skin * float(np.median(rad)) if skin > 0 else None)
+                                        skin * float(np.median(rad)) if skin > 0 else None,
+                                        None if half < 0 else bool(half))
     return results
 
 
-def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=None) -> list:
+def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=None, half_list=None) -> list:
     scene = bed_scene(x, rad, box, velocities=v, angular_velocities=w, fricr=args.fricr, law=args.law, scheme=scheme)
-    sim = scene.build(device=args.device, dt=1e-5, precision=args.precision, skin=skin)
+    sim = scene.build(device=args.device, dt=1e-5, precision=args.precision, skin=skin, half_list=half_list)
     sim.step(200)  # warm-up: compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
     results = []
@@ -151,6 +156,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
             "max_registers": max_registers,
             "fast_math": bool(fast),
             "contacts_first": bool(wdem.Simulation.CONTACTS_FIRST),
+            "half_list": bool(sim.half_list),
             "step_kernel_registers": kprops.get("register_count"),
             "step_kernel_local_bytes": kprops.get("local_memory_size"),
             "particle_steps_per_s": statistics.median(rates),
@@ -173,7 +179,8 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
               + (f", {order} order" if len(args.order) > 1 else "")
               + (f", {scheme} scheme" if len(args.scheme) > 1 else "")
               + (f", skin {sim.skin:.3g} m, {builds} builds" if len(args.skin) > 1 else "")
-              + (f", contacts first {int(wdem.Simulation.CONTACTS_FIRST)}" if len(args.contacts_first) > 1 else ""))
+              + (f", contacts first {int(wdem.Simulation.CONTACTS_FIRST)}" if len(args.contacts_first) > 1 else "")
+              + (f", half list {int(sim.half_list)}" if len(args.half_list) > 1 else ""))
         append_jsonl(args.json, res)
     return results
 
