@@ -368,6 +368,64 @@ def test_fast_lists_switch_on_by_themselves_when_builds_come_often_and_few_spher
         assert auto.stats().list_builds == plain.stats().list_builds
 
 
+def test_fast_lists_switched_on_by_the_rule_go_off_when_most_spheres_are_fast(monkeypatch):
+    """The rule's fast lists go off again at a look where at least ``FAST_AUTO_OFF_SHARE`` of the moving
+    spheres are fast (a drum whose fill starts to tumble). In the falling scene a third of the spheres
+    stay fast (above the CPU's v_fast = 1 m/s) through the run: with ``FAST_AUTO_SHARE`` = 0.5 the rule
+    switches on at the first look (step 1000), and with the off share lowered to 0.2 it switches off at
+    the next (step 2000). The rows in place are a superset of one skin's, so the run keeps one skin's
+    bits throughout; after the off-switch it rebuilds as often as one skin does (within one build: the
+    build that the switch's step may add or spare)."""
+    from wdem.simulation.core import Simulation
+
+    monkeypatch.setattr(Simulation, "FAST_STEPS", 50)
+    monkeypatch.setattr(Simulation, "FAST_AUTO_SHARE", 0.5)
+    monkeypatch.setattr(Simulation, "FAST_AUTO_OFF_SHARE", 0.2)
+    plain = falling_scene().build(dt=1e-5, checks="off", fast_skin=False)
+    auto = falling_scene().build(dt=1e-5, checks="off")
+    auto._fast_auto = True  # (off on the CPU by default)
+    stepped(plain, 1250)
+    stepped(auto, 1250)
+    assert auto.fast_lists
+    stepped(plain, 1000)
+    stepped(auto, 1000)
+    assert not auto.fast_lists
+    assert_same_motion(plain, auto)
+    # (the on-rule's share back below the scene's 0.3, so that it stays off: the two shares of this test
+    # would switch it on and off at every look)
+    monkeypatch.setattr(Simulation, "FAST_AUTO_SHARE", 0.1)
+    b_plain, b_auto = plain.stats().list_builds, auto.stats().list_builds
+    stepped(plain, 1750)
+    stepped(auto, 1750)
+    assert not auto.fast_lists
+    assert_same_motion(plain, auto)
+    assert abs((auto.stats().list_builds - b_auto) - (plain.stats().list_builds - b_plain)) <= 1
+
+
+def test_fast_lists_switched_off_by_hand_give_the_same_bits(monkeypatch):
+    """``sim.disable_fast_lists()`` after 1,500 steps with fast lists: every threshold is the plain half
+    skin again and the rows in place (each sphere's candidates within its margin) stay valid, so the
+    next 2,000 steps give the bits of one skin throughout (fast lists change when the rows are built,
+    never the motion: module notes). After the switch the run rebuilds as often as one skin (within one
+    build: the build that the switch's step may add or spare); the simulation's own rule stays off."""
+    from wdem.simulation.core import Simulation
+
+    monkeypatch.setattr(Simulation, "FAST_STEPS", 50)
+    plain = falling_scene().build(dt=1e-5, checks="off", fast_skin=False)
+    fast = falling_scene().build(dt=1e-5, checks="off", fast_skin=True)
+    stepped(plain, 1500)
+    stepped(fast, 1500)
+    fast.disable_fast_lists()
+    assert not fast.fast_lists and fast.fast_skin == 0.0
+    b_plain, b_fast = plain.stats().list_builds, fast.stats().list_builds
+    stepped(plain, 2000)
+    stepped(fast, 2000)
+    assert_same_motion(plain, fast)
+    assert abs((fast.stats().list_builds - b_fast) - (plain.stats().list_builds - b_plain)) <= 1
+    fast.disable_fast_lists()  # (off already: nothing changes)
+    assert not fast.fast_lists and not fast._fast_auto
+
+
 def test_a_snapshot_carries_fast_lists_switched_on_while_running(tmp_path, monkeypatch):
     """A snapshot of a run whose fast lists were switched on while running loads into a new build of
     the same scene (one skin so far): fast lists come on there too, and the run continues bit for bit.

@@ -68,7 +68,9 @@ fast sphere at a build the rows are those of the plain rule, bit for bit. Fast l
 switched on between two builds (``Simulation.enable_fast_lists``; on CUDA the simulation does it by
 itself when its builds come often from a few fast spheres, ``Simulation.FAST_AUTO_BUILDS``): the rows
 in place were built with every margin 0, which is the plain rule, so they stay valid until the next
-build gives the fast spheres their margins.
+build gives the fast spheres their margins. Switched off (``Simulation.disable_fast_lists``, or by the
+simulation once most spheres are fast), the rows in place hold each sphere's candidates within its
+margin, a superset of the plain rule's, so they stay valid too.
 
 Partial builds (``partial=True``, ``Scene.build(partial_builds=True)``, full lists only): a build
 rebuilds the rows of the spheres that moved and of the spheres near them, and copies the others. Each

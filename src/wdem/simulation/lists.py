@@ -78,13 +78,18 @@ class ListsMixin:
     #: steps) while at most :attr:`FAST_AUTO_SHARE` of the moving spheres are fast (faster than
     #: ``skin / (2 fast_steps dt)``) and the fastest sphere explains the builds (it moves at least a
     #: quarter of the skin between two of them: builds that a moving wall brings, in a drum starting to
-    #: turn, are not the spheres'), the simulation switches fast lists on (:meth:`enable_fast_lists`).
+    #: turn, are not the spheres'), the simulation switches fast lists on (:meth:`enable_fast_lists`), and
+    #: off again once :attr:`FAST_AUTO_OFF_SHARE` of the moving spheres are fast.
     #: Measured on an H100 (benchmarks/RESULTS.md): the discharging 1M hopper, whose builds come from the
     #: few spheres falling free below the orifice (18% fast), keeps 0.80-0.83 of the settled bed's rate with
     #: fast lists against 0.67 with one skin; the turning 1M drum, most of whose spheres are fast, 0.89
     #: against 1.13, and the settled bed rebuilds 3 times per 1000 steps
     FAST_AUTO_BUILDS = 10
     FAST_AUTO_SHARE = 0.3
+    #: fast lists switched on by the rule above go off again at a look where at least this share of the
+    #: moving spheres is fast: a drum whose fill was at rest when its wall's builds switched them on, and
+    #: 91-99% of whose spheres are fast once it tumbles (benchmarks/RESULTS.md)
+    FAST_AUTO_OFF_SHARE = 0.6
 
     @property
     def fast_lists(self) -> bool:
@@ -99,17 +104,42 @@ class ListsMixin:
         The rows in place stay valid (each sphere's margin starts at 0, the plain half skin, until
         the next build gives the fast spheres theirs); the kernels that depend on the margins
         compile again and the step graph is captured again. Needs ``safe=True`` and no sources or
-        active region. A no-op if fast lists are on already."""
-        if self._fast_lists:
-            return
+        active region. If fast lists are on already, this only ends the simulation's own rule
+        (``fast_skin=None``), which would otherwise switch them off again once most spheres are fast."""
         if not isinstance(fast_skin, (bool, np.bool_, int, float, np.integer, np.floating)) and fast_skin is not None:
             raise TypeError(f"enable_fast_lists: fast_skin must be a length [length] or True, got {fast_skin!r}")
+        if self._fast_lists:
+            self._fast_auto = False  # (asked for by hand: the simulation's rule no longer switches them off)
+            return
         e = self._fast_skin_option(True if fast_skin is None else fast_skin)
         if e <= 0.0:
             raise ValueError(f"enable_fast_lists: fast_skin must be a length > 0 or True, got {fast_skin!r}")
+        self._fast_auto = False
+        self._switch_fast_on(e)
+
+    def disable_fast_lists(self) -> None:
+        """Switch fast lists off now: every sphere's rebuild threshold is the plain half skin again (the
+        rows in place stay valid: they hold each sphere's candidates within its margin, a superset of
+        one skin's); the kernels that depend on the margins compile again and the step graph is captured
+        again. Also ends the simulation's own rule (``fast_skin=None``). A no-op without fast lists."""
+        self._fast_auto = False
+        if self._fast_lists:
+            self._switch_fast_off()
+
+    def _switch_fast_off(self) -> None:
+        wp.synchronize_device(self.device)
+        self._fast_lists = False
+        self.fast_skin = 0.0
+        self._allocate_fast(None)  # (placeholders)
+        self._make_list_kernels(self._keep, at_launch=self._keep_later)
+        self._compile()
+        for feat in self.features:
+            feat.lists_changed()
+        self._graph = None
+
+    def _switch_fast_on(self, e: float) -> None:
         self.fast_skin = e
         self._fast_lists = True
-        self._fast_auto = False
         wp.synchronize_device(self.device)
         # a fast sphere scans two cells each way: at least 5 buckets per axis, none scanned twice
         self._grid_dims = tuple(max(5, int(d)) for d in self._grid_dims)
@@ -130,15 +160,16 @@ class ListsMixin:
     def _watch_fast(self, builds: int) -> None:
         """After a look at the status words (``fast_skin=None`` on CUDA): switch fast lists on when the
         builds come often, few spheres are fast and the fastest of them explains the builds
-        (:attr:`FAST_AUTO_BUILDS`). One small kernel and a read of three numbers, at most once per
-        1000 steps while the builds come often."""
+        (:attr:`FAST_AUTO_BUILDS`), and off again once most spheres are fast (:attr:`FAST_AUTO_OFF_SHARE`).
+        One small kernel and a read of three numbers, at most once per 1000 steps while the builds come
+        often or the rule's fast lists are on."""
         if not self._fast_auto:
             return
         window = self._build_window("_fast_mark", builds)
         if window is None:
             return
         steps, built = window
-        if built * 1000 < self.FAST_AUTO_BUILDS * steps:
+        if not self._fast_lists and built * 1000 < self.FAST_AUTO_BUILDS * steps:
             return
         v_fast = self.fast_speed
         if self._fast_counts is None:
@@ -151,7 +182,14 @@ class ListsMixin:
                                                             counts, v_max_sq], device=self.device)
         moving, fast = (int(c) for c in counts.numpy())
         share = fast / max(moving, 1)
-        interval = steps / built  # steps between two builds
+        if self._fast_lists:
+            # switched on by this rule: off again once most spheres are fast (then nearly every sphere has
+            # the margin, which lengthens the rows of all, as a wider skin would)
+            if share >= self.FAST_AUTO_OFF_SHARE:
+                log.info("wdem: %.1f%% of the moving spheres fast: one skin from now on", 100.0 * share)
+                self._switch_fast_off()
+            return
+        interval = steps / max(built, 1)  # steps between two builds
         reach = math.sqrt(float(v_max_sq.numpy()[0])) * interval * self.dt  # the fastest sphere's way in one
         if share > self.FAST_AUTO_SHARE or reach < 0.25 * self.skin:
             log.debug("wdem: %d list builds in %d steps, with %.0f%% of the spheres fast and the fastest moving "
@@ -159,7 +197,7 @@ class ListsMixin:
             return
         log.info("wdem: %d list builds in %d steps with %.1f%% of the moving spheres fast (faster than %.4g "
                  "[length/time]): fast lists from now on", built, steps, 100.0 * share, v_fast)
-        self.enable_fast_lists(True)
+        self._switch_fast_on(self._fast_skin_option(True))
 
     def _fast_skin_option(self, fast_skin) -> float:
         """The extra list margin of fast spheres [length] from ``Scene.build(fast_skin=...)`` (0: off)."""
