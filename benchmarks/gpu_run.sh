@@ -23,14 +23,14 @@
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # NCU=1: Nsight Compute on one step kernel of the 1M bed (ncu_details.txt, ncu_sass.csv: the source view).
 # FASTTEST=1: the CUDA fast-lists test; SILO_BLOCKS="64 128 256": the silo's wall kernel at those block sizes.
-# Owed (not yet measured on a GPU): the 1M hopper and drum with the defaults on an H100 at the tree that switches the
-# rule's fast lists off again (FAST_AUTO_OFF_SHARE; measured on an H200: hopper 0.798, drum 1.189), with the command below.
+# Owed (not yet measured on a GPU): nothing.
 # To check fast lists by themselves on a new tree (--log-level info prints the switch and every buffer that grows):
 #   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 1 --warm-steps 3000 \
 #     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --fast-skin 0 --log-level info
 # (Measured on 2026-12-25 (night) on an H100 and an H200, RESULTS.md "GPU, 2026-12-25 (night)": the packed state record and
 # half lists with float and fixed-point atomics (scratch variants, removed; throughput.py --half-list 0 1), the 1M hopper
-# and drum after the wall buffer grows ahead, with the log, the CUDA tests of test_fast_lists.py and test_walls.py.)
+# and drum after the wall buffer grows ahead and at the final tree (H100: 0.805, 1.182), with the log, the CUDA tests of
+# test_fast_lists.py and test_walls.py.)
 # (Measured on 2026-12-25 (evening) on an H100 and an H200, RESULTS.md "GPU, 2026-12-25 (evening)": NCU (the step
 # kernel's source view), FASTTEST, SILO_BLOCKS, throughput.py --prefetch-ids / --max-registers 0 96 88 80, the
 # cooperative warp and direct reads (scratch variants, removed), the hopper and drum with fast lists by themselves.)
