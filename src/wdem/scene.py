@@ -595,8 +595,9 @@ class Scene:
                 ``True``: the largest radius; at most the largest radius plus half the skin.
                 False: one skin for all. None (default): one skin, and on CUDA the simulation
                 switches fast lists on (the largest radius) once its lists are rebuilt often
-                while few spheres are fast, and off again once most are (``Simulation.FAST_AUTO_BUILDS``,
-                ``FAST_AUTO_SHARE``, ``FAST_AUTO_OFF_SHARE``; ``sim.fast_lists`` tells). The lists stay complete either way (safe mode); it
+                while few spheres are fast, and off again once most are
+                (``Simulation.FAST_AUTO_BUILDS``, ``FAST_AUTO_SHARE``, ``FAST_AUTO_OFF_SHARE``;
+                ``sim.fast_lists`` tells). The lists stay complete either way (safe mode); it
                 changes only how often they are rebuilt and how long the fast spheres' rows are
                 (in dense fast flows, such as a turning drum, longer rows cost more than the
                 builds saved). Not with ``safe=False``, sources or an active region.
