@@ -99,10 +99,10 @@ class Feature:
         raise NotImplementedError(f"feature {self.name!r} does not support re-sorting the spheres")
 
     def lists_changed(self) -> None:
-        """The pair lists changed kind while running (fast lists switched on,
-        :meth:`wdem.Simulation.enable_fast_lists`): from now on each sphere's rebuild threshold is
-        ``skin / 2`` plus its margin (``sim.context.margins``). Re-specialise kernels that assumed
-        the plain half skin."""
+        """The pair lists changed kind while running (fast lists switched on or off,
+        :meth:`wdem.Simulation.enable_fast_lists`, :meth:`~wdem.Simulation.disable_fast_lists`): from
+        now on each sphere's rebuild threshold is ``skin / 2`` plus its margin
+        (``sim.context.margins``), or ``skin / 2`` alone. Re-specialise kernels that depend on which."""
 
     def check_status(self, status: np.ndarray) -> bool:
         """After a host read of the status words: return True if this feature grew a buffer that

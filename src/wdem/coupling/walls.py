@@ -458,7 +458,8 @@ class WallSystem(Feature):
                                          self.selective, sim.fast_lists)
 
     def lists_changed(self) -> None:
-        # fast lists switched on: the near list reaches each sphere's margin further (wdem.coupling.mesh)
+        # fast lists switched on or off: the near list reaches each sphere's margin further, or not
+        # (wdem.coupling.mesh)
         self._make_kernels()
 
     def after_rebuild(self, src) -> None:

@@ -131,7 +131,12 @@ class ListsMixin:
         self._fast_lists = False
         self.fast_skin = 0.0
         self._allocate_fast(None)  # (placeholders)
-        self._make_list_kernels(self._keep, at_launch=self._keep_later)
+        self._lists_changed(self._keep)
+
+    def _lists_changed(self, keep: int) -> None:
+        """After fast lists were switched on or off: the list kernels (keeping ``keep`` candidates), the
+        step kernels and the features' kernels compiled for the new kind; the step graph captured again."""
+        self._make_list_kernels(keep, at_launch=self._keep_later)
         self._compile()
         for feat in self.features:
             feat.lists_changed()
@@ -145,17 +150,12 @@ class ListsMixin:
         self._grid_dims = tuple(max(5, int(d)) for d in self._grid_dims)
         self._allocate_cells(self._grid.cap)
         xref = self.xref.numpy()
-        self._allocate_fast(np.vstack([xref.min(axis=0), xref.max(axis=0)]))
         # the fast grid's buckets as wide as the main grid's have grown (fewer overflows redone)
-        self._allocate_fast_cells(max(8, self._grid.cap))
+        self._allocate_fast(np.vstack([xref.min(axis=0), xref.max(axis=0)]), cap=max(8, self._grid.cap))
         keep = self._keep
         if keep and self.device.is_cuda:
             keep = max(keep, self.KEEP_CUDA_FAST)
-        self._make_list_kernels(keep, at_launch=self._keep_later)
-        self._compile()
-        for feat in self.features:
-            feat.lists_changed()
-        self._graph = None
+        self._lists_changed(keep)
 
     def _watch_fast(self, builds: int) -> None:
         """After a look at the status words (``fast_skin=None`` on CUDA): switch fast lists on when the
@@ -215,9 +215,10 @@ class ListsMixin:
                              "keeps one skin to every sphere); leave fast_skin=None")
         return min(e, limit)
 
-    def _allocate_fast(self, extent: np.ndarray) -> None:
+    def _allocate_fast(self, extent: np.ndarray | None, cap: int = 8) -> None:
         """Fast lists' per-sphere extra margins and the grid of the fast spheres (cells of 2 r_max +
-        skin + fast_skin); one-element placeholders (the main grid) without fast lists."""
+        skin + fast_skin, buckets of ``cap`` slots); one-element placeholders (the main grid) without
+        fast lists."""
         F = self.types.F
         if not self._fast_lists:
             self._margin = wp.zeros(1, dtype=F, device=self.device)
@@ -229,7 +230,7 @@ class ListsMixin:
         self._fcell = 2.0 * self._r_max + self._list_skin + self.fast_skin
         self._fgrid_dims = self._choose_grid_dims(extent, self._fcell)
         v_fast = self.fast_speed
-        self._allocate_fast_cells(8)
+        self._allocate_fast_cells(cap)
         log.info("wdem: fast lists: spheres faster than %.4g [length/time] at a build get %.4g more list margin",
                  v_fast, self.fast_skin)
 
