@@ -63,14 +63,6 @@ def main(argv=None) -> dict:
     ap.add_argument("--skin", type=float, nargs="+", default=[0.0],
                     help="the lists' skin as a fraction of the median radius (0: the library's default, 0.2); "
                          "several: each timed in turn, a fresh build each")
-    ap.add_argument("--prefetch", type=int, nargs="+", default=[0], choices=[0, 1, 2],
-                    help="CUDA: prefetch each row's ids, shares and histories at the step's start "
-                         "(0: off, 1: into L1, 2: into L2; Simulation.PREFETCH_ROWS), several timed in turn")
-    ap.add_argument("--eager", type=int, nargs="+", default=[0], choices=[0, 1],
-                    help="CUDA: read the neighbour's whole state before the apart test (Simulation.EAGER_STATE)")
-    ap.add_argument("--evict", type=int, nargs="+", default=[0], choices=[0, 1, 2, 3],
-                    help="CUDA cache hints (Simulation.EVICT_ROWS), bits: 1 the rows' ids, shares and histories "
-                         "loaded L1::evict_first, 2 the neighbour's position and radius L1::evict_last")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
     ap.add_argument("--law", default="hooke", choices=["hooke", "hertz"],
                     help="contact law timed on the (hooke-settled) bed: the linear law or Hertz-Mindlin")
@@ -116,12 +108,8 @@ def tiled(x, rad, v, w, box, t, u=None):
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     """Time the bed listed in one order, for every scheme and launch configuration asked for."""
     results = []
-    for first, half, pre, eager, evict in itertools.product(args.contacts_first, args.half_list, args.prefetch,
-                                                            args.eager, args.evict):
-        wdem.Simulation.EVICT_ROWS = evict
+    for first, half in itertools.product(args.contacts_first, args.half_list):
         wdem.Simulation.CONTACTS_FIRST = bool(first)
-        wdem.Simulation.PREFETCH_ROWS = pre
-        wdem.Simulation.EAGER_STATE = bool(eager)
         for scheme in args.scheme:
             for skin in args.skin:
                 results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme,
@@ -169,9 +157,6 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
             "fast_math": bool(fast),
             "contacts_first": bool(wdem.Simulation.CONTACTS_FIRST),
             "half_list": bool(sim.half_list),
-            "prefetch_rows": int(wdem.Simulation.PREFETCH_ROWS),
-            "eager_state": bool(wdem.Simulation.EAGER_STATE),
-            "evict_rows": int(wdem.Simulation.EVICT_ROWS),
             "step_kernel_registers": kprops.get("register_count"),
             "step_kernel_local_bytes": kprops.get("local_memory_size"),
             "particle_steps_per_s": statistics.median(rates),
@@ -195,10 +180,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
               + (f", {scheme} scheme" if len(args.scheme) > 1 else "")
               + (f", skin {sim.skin:.3g} m, {builds} builds" if len(args.skin) > 1 else "")
               + (f", contacts first {int(wdem.Simulation.CONTACTS_FIRST)}" if len(args.contacts_first) > 1 else "")
-              + (f", half list {int(sim.half_list)}" if len(args.half_list) > 1 else "")
-              + (f", prefetch {wdem.Simulation.PREFETCH_ROWS}" if len(args.prefetch) > 1 else "")
-              + (f", eager {int(wdem.Simulation.EAGER_STATE)}" if len(args.eager) > 1 else "")
-              + (f", evict {int(wdem.Simulation.EVICT_ROWS)}" if len(args.evict) > 1 else ""))
+              + (f", half list {int(sim.half_list)}" if len(args.half_list) > 1 else ""))
         append_jsonl(args.json, res)
     return results
 

@@ -97,10 +97,6 @@ class StepConfig:
     live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
     fold_history: bool = False  # the rows store the spring and rate memory folded (mechanics.storage_type)
     margins: bool = False  # fast lists (wdem.neighbors): a sphere's rebuild threshold has its own extra margin
-    prefetch_rows: int = 0  # CUDA gather: prefetch the row's ids, shares and histories (1: into L1, 2: into L2)
-    eager_state: bool = False  # CUDA gather: read the neighbour's whole state before the apart test
-    evict_rows: int = 0  # CUDA gather, bits: 1 the rows' ids, shares and (folded) histories loaded L1::evict_first,
-    # 2 the neighbour's position and radius loaded L1::evict_last
 
 
 @lru_cache(maxsize=None)
@@ -262,130 +258,6 @@ def make_step_kernels(cfg: StepConfig):
         else:
             return f, t, hq
 
-    if cfg.prefetch_rows:
-        level = "L1" if cfg.prefetch_rows == 1 else "L2"
-        _snip = """
-#if defined(__CUDA_ARCH__)
-    if (end > start) {
-        size_t a, e;
-        a = ((size_t)(nbr.data + start)) & ~(size_t)127; e = (size_t)(nbr.data + end);
-        for (; a < e; a += 128) asm volatile("prefetch.global.LVL [%0];" :: "l"(a));
-        a = ((size_t)(share.data + start)) & ~(size_t)127; e = (size_t)(share.data + end);
-        for (; a < e; a += 128) asm volatile("prefetch.global.LVL [%0];" :: "l"(a));
-        a = ((size_t)(hist.data + start)) & ~(size_t)127; e = (size_t)(hist.data + end);
-        for (; a < e; a += 128) asm volatile("prefetch.global.LVL [%0];" :: "l"(a));
-    }
-    asm volatile("prefetch.global.LVL [%0];" :: "l"((size_t)(xref.data + i)));
-#endif
-""".replace("LVL", level)
-
-        @wp.func_native(_snip)
-        def prefetch_row(nbr: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=HS),
-                         xref: wp.array(dtype=V), i: int, start: int, end: int):
-            ...
-
-    evict = cfg.evict_rows & 1
-    keep_nbr = bool(cfg.evict_rows & 2) and F is wp.float32
-    if keep_nbr:
-        _snip_ld_pos = """
-#if defined(__CUDA_ARCH__)
-    float x, y, z; const float* p = (const float*)&(a.data[k].x);
-    asm("ld.global.L1::evict_last.f32 %0, [%1];" : "=f"(x) : "l"(p));
-    asm("ld.global.L1::evict_last.f32 %0, [%1];" : "=f"(y) : "l"(p + 1));
-    asm("ld.global.L1::evict_last.f32 %0, [%1];" : "=f"(z) : "l"(p + 2));
-    return wp::vec_t<3, float>(x, y, z);
-#else
-    return a.data[k].x;
-#endif
-"""
-
-        @wp.func_native(_snip_ld_pos)
-        def ld_pos(a: wp.array(dtype=State), k: int) -> V:
-            ...
-
-        _snip_ld_rad = """
-#if defined(__CUDA_ARCH__)
-    float r; asm("ld.global.L1::evict_last.f32 %0, [%1];" : "=f"(r) : "l"(&(a.data[k].radius))); return r;
-#else
-    return a.data[k].radius;
-#endif
-"""
-
-        @wp.func_native(_snip_ld_rad)
-        def ld_rad(a: wp.array(dtype=Props), k: int) -> F:
-            ...
-    else:
-
-        @wp.func
-        def ld_pos(a: wp.array(dtype=State), k: int) -> V:
-            return a[k].x
-
-        @wp.func
-        def ld_rad(a: wp.array(dtype=Props), k: int) -> F:
-            return a[k].radius
-
-    if evict:
-
-        _snip_ld_id = """
-#if defined(__CUDA_ARCH__)
-    int r; asm("ld.global.L1::evict_first.s32 %0, [%1];" : "=r"(r) : "l"(a.data + k)); return r;
-#else
-    return a.data[k];
-#endif
-"""
-
-        @wp.func_native(_snip_ld_id)
-        def ld_id(a: wp.array(dtype=wp.int32), k: int) -> int:
-            ...
-
-        _snip_ld_share = """
-#if defined(__CUDA_ARCH__)
-    unsigned short r; asm("ld.global.L1::evict_first.u8 %0, [%1];" : "=h"(r) : "l"(a.data + k)); return (wp::uint8)r;
-#else
-    return a.data[k];
-#endif
-"""
-
-        @wp.func_native(_snip_ld_share)
-        def ld_share(a: wp.array(dtype=wp.uint8), k: int) -> wp.uint8:
-            ...
-
-        if folded and F is wp.float32:
-
-            _snip_ld_hist = """
-#if defined(__CUDA_ARCH__)
-    float x, y, z; const float* p = (const float*)(a.data + k);
-    asm("ld.global.L1::evict_first.f32 %0, [%1];" : "=f"(x) : "l"(p));
-    asm("ld.global.L1::evict_first.f32 %0, [%1];" : "=f"(y) : "l"(p + 1));
-    asm("ld.global.L1::evict_first.f32 %0, [%1];" : "=f"(z) : "l"(p + 2));
-    return wp::vec_t<3, float>(x, y, z);
-#else
-    return a.data[k];
-#endif
-"""
-
-            @wp.func_native(_snip_ld_hist)
-            def ld_hist(a: wp.array(dtype=HS), k: int) -> HS:
-                ...
-        else:
-
-            @wp.func
-            def ld_hist(a: wp.array(dtype=HS), k: int) -> HS:
-                return a[k]
-    else:
-
-        @wp.func
-        def ld_id(a: wp.array(dtype=wp.int32), k: int) -> int:
-            return a[k]
-
-        @wp.func
-        def ld_share(a: wp.array(dtype=wp.uint8), k: int) -> wp.uint8:
-            return a[k]
-
-        @wp.func
-        def ld_hist(a: wp.array(dtype=HS), k: int) -> HS:
-            return a[k]
-
     slack = F(1.0 - 1e-6)  # a fast sphere's threshold just inside its margin (rounding of the root)
 
     @wp.func
@@ -465,14 +337,14 @@ def make_step_kernels(cfg: StepConfig):
         prm_q = prm
         if wp.static(parts > 0):
             prm_q = table[p.part * wp.static(parts + 1)]  # the sphere's own part against a wall
-        fq, tq, hq = plane(s, p, plane_p[q], plane_n[q], ld_hist(hist, k), F(deg_i + wp.static(n_planes)), prm_q, dt)
+        fq, tq, hq = plane(s, p, plane_p[q], plane_n[q], hist[k], F(deg_i + wp.static(n_planes)), prm_q, dt)
         if wp.static(history):
             hist[k] = hq
         return fq, tq
 
     @wp.func
     def pair_entry(
-        k: int, j: int, s: State, p: Props, sj: State, dxj: V, reach_j: F, deg_i: int, src: wp.array(dtype=State),
+        k: int, j: int, s: State, p: Props, dxj: V, reach_j: F, deg_i: int, src: wp.array(dtype=State),
         props: wp.array(dtype=Props), deg: wp.array(dtype=wp.int32), share: wp.array(dtype=wp.uint8),
         hist: wp.array(dtype=HS), prm: Params, table: wp.array(dtype=Params), dt: F, f_acc: wp.array(dtype=V),
         t_acc: wp.array(dtype=V), tpos: wp.array(dtype=wp.int32), rbuf: wp.array(dtype=RB),
@@ -481,7 +353,7 @@ def make_step_kernels(cfg: StepConfig):
         the history is updated (half list: the reaction is scattered onto j)."""
         # the rolling-torque limiter is shared among the contacts of either sphere (its sphere
         # candidates and every plane; max(deg_i, deg_j, 1) is stored with the entry)
-        sh = int(ld_share(share, k) & wp.uint8(SHARE_SATURATED))
+        sh = int(share[k] & wp.uint8(SHARE_SATURATED))
         if sh >= wp.static(SHARE_SATURATED):
             sh = wp.max(wp.max(deg_i, deg[j]), 1)
         n_share = F(sh + wp.static(n_planes))
@@ -489,16 +361,11 @@ def make_step_kernels(cfg: StepConfig):
         prm_ij = prm
         if wp.static(parts > 0):
             prm_ij = table[p.part * wp.static(parts) + pj.part]  # per-pair parameters (Scene.set_pair_contact)
-        sjv = State()
-        if wp.static(cfg.eager_state):
-            sjv = sj
-        else:
-            sjv = src[j]
-        fij, ti, tj, h = pair(s, p, sjv, pj, dxj, reach_j, ld_hist(hist, k), n_share, prm_ij, dt)
+        fij, ti, tj, h = pair(s, p, src[j], pj, dxj, reach_j, hist[k], n_share, prm_ij, dt)
         if wp.static(history):
             hist[k] = h
             if wp.static(cfg.live_marks):
-                raw = ld_share(share, k)  # (read again: keeping the first read live costs registers)
+                raw = share[k]  # (read again: keeping the first read live costs registers)
                 if (raw & wp.uint8(LIVE_MARK)) == wp.uint8(0):
                     share[k] = raw | wp.uint8(LIVE_MARK)  # (a contact begins: its history may now be non-zero)
         if wp.static(split):
@@ -532,7 +399,7 @@ def make_step_kernels(cfg: StepConfig):
         n = src.shape[0]
         end = start + cnt[i]
         for k in range(start, end):
-            j = ld_id(nbr, k)
+            j = nbr[k]
             if wp.static(n_planes > 0) and j >= n:
                 # plane j - N (its entries come last in the row; only free spheres have them)
                 fq, tq = plane_entry(k, j - n, s, p, deg_i, plane_p, plane_n, hist, prm, table, dt)
@@ -541,13 +408,8 @@ def make_step_kernels(cfg: StepConfig):
             else:
                 # a candidate that does not touch (about a third of a settled bed's entries) reads
                 # only the neighbour's position and radius, not its state, properties or history
-                sj = s  # (eager: the neighbour's whole state, read before the apart test)
-                if wp.static(cfg.eager_state):
-                    sj = src[j]
-                    dxj = s.x - sj.x
-                else:
-                    dxj = s.x - ld_pos(src, j)
-                reach_j = p.radius + ld_rad(props, j)
+                dxj = s.x - src[j].x
+                reach_j = p.radius + props[j].radius
                 d2 = wp.dot(dxj, dxj)
                 near = d2 < reach_j * reach_j
                 if wp.static(resolved and not cfg.law.clamp):
@@ -556,7 +418,7 @@ def make_step_kernels(cfg: StepConfig):
                         reach_t = reach_j + half_f * dt * wp.length(s.v - src[j].v)
                         near = d2 < reach_t * reach_t
                 if wp.static(cap) or near:
-                    fij, ti = pair_entry(k, j, s, p, sj, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
+                    fij, ti = pair_entry(k, j, s, p, dxj, reach_j, deg_i, src, props, deg, share, hist, prm, table, dt,
                                          f_acc, t_acc, tpos, rbuf)
                     f += fij
                     t += ti
@@ -565,7 +427,7 @@ def make_step_kernels(cfg: StepConfig):
                         # apart: the spring is gone; cleared only when it may be non-zero (LIVE_MARK),
                         # which spares the write of a third of a settled bed's entries every step
                         # (CUDA; on the CPU the plain write is cheaper than the test)
-                        raw = ld_share(share, k)
+                        raw = share[k]
                         if (raw & wp.uint8(LIVE_MARK)) != wp.uint8(0):
                             hist[k] = HS()
                             share[k] = raw & wp.uint8(SHARE_SATURATED)
@@ -655,9 +517,6 @@ def make_step_kernels(cfg: StepConfig):
         i = wp.tid()
         if status[Status.HALT] != 0:
             return
-        if wp.static(cfg.prefetch_rows > 0 and not half):
-            row0 = off[i]
-            prefetch_row(nbr, share, hist, xref, i, row0, row0 + cnt[i])
         s = src[i]
         p = props[i]
         free = pfn.moves(p)  # not fixed, not a free pool slot, not frozen

@@ -68,11 +68,6 @@ class PipelineMixin:
     #: the ratio of the slowest to the fastest share below which they stay
     BALANCE_STEPS = 50
     BALANCE_SLACK = 1.05
-    #: CUDA gather (experimental, for benchmarks): prefetch each row's ids, shares and histories at the
-    #: step's start (0: off, 1: into L1, 2: into L2); read the neighbour's whole state before the apart test
-    PREFETCH_ROWS = 0
-    EAGER_STATE = False
-    EVICT_ROWS = 0
 
     def _compile(self, speed_cap: bool = False) -> None:
         cfg = StepConfig(
@@ -91,9 +86,6 @@ class PipelineMixin:
             fold_history=self.history_folded,
             live_marks=self._live_marks,
             margins=self._fast_lists,
-            prefetch_rows=int(self.PREFETCH_ROWS) if self.device.is_cuda and not self.half_list else 0,
-            eager_state=bool(self.EAGER_STATE) and self.device.is_cuda and not self.half_list,
-            evict_rows=int(self.EVICT_ROWS) if self.device.is_cuda and not self.half_list else 0,
         )
         # the gather schedule's step kernel reads the walls' and bonds' accumulated forces without
         # clearing them (wdem.step.StepConfig.extra_forces): they are cleared before the providers add
