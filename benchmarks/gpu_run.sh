@@ -23,11 +23,11 @@
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # NCU=1: Nsight Compute on one step kernel of the 1M bed (ncu_details.txt, ncu_sass.csv: the source view).
 # FASTTEST=1: the CUDA fast-lists test; SILO_BLOCKS="64 128 256": the silo's wall kernel at those block sizes.
-# Owed (not yet measured on a GPU): benchmarks/l1_carveout.py as committed (its scratch predecessor gave the figures of
-# RESULTS.md "GPU, 2026-12-25 (morning)"), and those figures on an H100:
+# Owed (not yet measured on a GPU): nothing.
+# The step rate against the L1 / shared split (RESULTS.md "GPU, 2026-12-25 (morning)"):
 #   python benchmarks/l1_carveout.py --bed-cache /tmp/bed100.npz --carveout -1 0 5 13 20 30 50 -1
-# (Measured on 2026-12-25 (morning) on an H200, RESULTS.md "GPU, 2026-12-25 (morning)": throughput.py --prefetch,
-# --evict, --eager at 3f64611 (the variants, removed in f1aae2a), the L1 / shared carveout.)
+# (Measured on 2026-12-25 (morning) on an H200 and an H100, RESULTS.md "GPU, 2026-12-25 (morning)": throughput.py
+# --prefetch, --evict, --eager at 3f64611 (the variants, removed in f1aae2a), the L1 / shared carveout.)
 # To check fast lists by themselves on a new tree (--log-level info prints the switch and every buffer that grows):
 #   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 1 --warm-steps 3000 \
 #     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --fast-skin 0 --log-level info
