@@ -63,9 +63,6 @@ def main(argv=None) -> dict:
     ap.add_argument("--skin", type=float, nargs="+", default=[0.0],
                     help="the lists' skin as a fraction of the median radius (0: the library's default, 0.2); "
                          "several: each timed in turn, a fresh build each")
-    ap.add_argument("--sm-blocks", type=int, nargs="+", default=[0], choices=[0, 1],
-                    help="CUDA: blocks take their spheres from their multiprocessor's share of the bed "
-                         "(Simulation.SM_BLOCKS), several timed in turn")
     ap.add_argument("--json", default=None, help="append the result as one JSON line to this file")
     ap.add_argument("--law", default="hooke", choices=["hooke", "hertz"],
                     help="contact law timed on the (hooke-settled) bed: the linear law or Hertz-Mindlin")
@@ -111,9 +108,8 @@ def tiled(x, rad, v, w, box, t, u=None):
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     """Time the bed listed in one order, for every scheme and launch configuration asked for."""
     results = []
-    for first, half, smb in itertools.product(args.contacts_first, args.half_list, args.sm_blocks):
+    for first, half in itertools.product(args.contacts_first, args.half_list):
         wdem.Simulation.CONTACTS_FIRST = bool(first)
-        wdem.Simulation.SM_BLOCKS = bool(smb)
         for scheme in args.scheme:
             for skin in args.skin:
                 results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme,
@@ -161,7 +157,6 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
             "fast_math": bool(fast),
             "contacts_first": bool(wdem.Simulation.CONTACTS_FIRST),
             "half_list": bool(sim.half_list),
-            "sm_blocks": bool(wdem.Simulation.SM_BLOCKS),
             "step_kernel_registers": kprops.get("register_count"),
             "step_kernel_local_bytes": kprops.get("local_memory_size"),
             "particle_steps_per_s": statistics.median(rates),
@@ -185,8 +180,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
               + (f", {scheme} scheme" if len(args.scheme) > 1 else "")
               + (f", skin {sim.skin:.3g} m, {builds} builds" if len(args.skin) > 1 else "")
               + (f", contacts first {int(wdem.Simulation.CONTACTS_FIRST)}" if len(args.contacts_first) > 1 else "")
-              + (f", half list {int(sim.half_list)}" if len(args.half_list) > 1 else "")
-              + (f", sm blocks {int(wdem.Simulation.SM_BLOCKS)}" if len(args.sm_blocks) > 1 else ""))
+              + (f", half list {int(sim.half_list)}" if len(args.half_list) > 1 else ""))
         append_jsonl(args.json, res)
     return results
 

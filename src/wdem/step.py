@@ -97,7 +97,6 @@ class StepConfig:
     live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
     fold_history: bool = False  # the rows store the spring and rate memory folded (mechanics.storage_type)
     margins: bool = False  # fast lists (wdem.neighbors): a sphere's rebuild threshold has its own extra margin
-    sm_blocks: bool = False  # CUDA gather: blocks take their spheres from their multiprocessor's share of the bed
 
 
 @lru_cache(maxsize=None)
@@ -258,44 +257,6 @@ def make_step_kernels(cfg: StepConfig):
             return f, t, fold_f.fold(hq, pn, dt)
         else:
             return f, t, hq
-
-    if cfg.sm_blocks:
-        # a block's spheres from its multiprocessor's contiguous share of the blocks (one counter per
-        # share), so that the blocks resident on one multiprocessor work on neighbouring parts of the
-        # bed and share their neighbours' records in its L1; a share used up, the next share's blocks.
-        # The launch covers whole blocks (dim a multiple of the block size): every thread reaches the
-        # barrier, and each of the grid's blocks takes exactly one block of spheres
-        _snip_sm = """
-#if defined(__CUDA_ARCH__)
-    __shared__ int blk;
-    if (threadIdx.x == 0) {
-        unsigned int smid;
-        asm volatile("mov.u32 %0, %%smid;" : "=r"(smid));
-        const int shares = counters.shape[0];
-        const int blocks = gridDim.x;
-        const int home = (int)(smid % (unsigned int)shares);
-        int b = blocks;  // (none found: past the end; cannot happen, see above)
-        for (int q = 0; q < shares; ++q) {
-            int c = home + q;
-            if (c >= shares) c -= shares;
-            const int lo = (int)(((long long)c * blocks) / shares);
-            const int len = (int)(((long long)(c + 1) * blocks) / shares) - lo;
-            if (*((volatile int*)(counters.data + c)) >= len) continue;
-            const int t = atomicAdd(counters.data + c, 1);
-            if (t < len) { b = lo + t; break; }
-        }
-        blk = b;
-    }
-    __syncthreads();
-    return blk * (int)blockDim.x + (int)threadIdx.x;
-#else
-    return tid;
-#endif
-"""
-
-        @wp.func_native(_snip_sm)
-        def sm_local_index(counters: wp.array(dtype=wp.int32), tid: int) -> int:
-            ...
 
     slack = F(1.0 - 1e-6)  # a fast sphere's threshold just inside its margin (rounding of the root)
 
@@ -532,7 +493,6 @@ def make_step_kernels(cfg: StepConfig):
         v_cap: F,
         f_acc: wp.array(dtype=V),
         t_acc: wp.array(dtype=V),
-        sm_counters: wp.array(dtype=wp.int32),
     ):
         # gather: the whole step for sphere i; half list: pair forces into f_acc, t_acc (zero on
         # entry), integration in the next kernel
@@ -555,10 +515,6 @@ def make_step_kernels(cfg: StepConfig):
                                  status, v_cap)
             return
         i = wp.tid()
-        if wp.static(cfg.sm_blocks and not half):
-            i = sm_local_index(sm_counters, i)  # (a block barrier: before any return)
-            if i >= src.shape[0]:
-                return
         if status[Status.HALT] != 0:
             return
         s = src[i]

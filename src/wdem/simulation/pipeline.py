@@ -68,9 +68,6 @@ class PipelineMixin:
     #: the ratio of the slowest to the fastest share below which they stay
     BALANCE_STEPS = 50
     BALANCE_SLACK = 1.05
-    #: CUDA gather (experimental, for benchmarks): each block takes its spheres from its multiprocessor's
-    #: contiguous share of the bed (wdem.step.StepConfig.sm_blocks)
-    SM_BLOCKS = False
 
     def _compile(self, speed_cap: bool = False) -> None:
         cfg = StepConfig(
@@ -89,11 +86,7 @@ class PipelineMixin:
             fold_history=self.history_folded,
             live_marks=self._live_marks,
             margins=self._fast_lists,
-            sm_blocks=bool(self.SM_BLOCKS) and self.device.is_cuda and not self.half_list,
         )
-        self._sm_blocks = cfg.sm_blocks
-        if not hasattr(self, "_sm_counters") or self._sm_counters.shape[0] != max(1, self.device.sm_count):
-            self._sm_counters = wp.zeros(max(1, self.device.sm_count), dtype=wp.int32, device=self.device)
         # the gather schedule's step kernel reads the walls' and bonds' accumulated forces without
         # clearing them (wdem.step.StepConfig.extra_forces): they are cleared before the providers add
         self._clear_accumulators = cfg.extra_forces and not cfg.half_list
@@ -171,18 +164,14 @@ class PipelineMixin:
             return
         self._launch_serial_head(src)
         f_ext = self._f_ext if self._external else self._dummy_v
-        dim = self._serial_dim
-        if self._sm_blocks:
-            self._sm_counters.zero_()
-            dim = -(-self.n // self._step_block) * self._step_block  # whole blocks (the kernel's barrier)
         wp.launch(
             self._step_kernel,
-            dim,
+            self._serial_dim,
             [src, dst, self.props, self.off, self.cnt, self.deg, self.nbr, self.share, self.hist, self.plane_p,
              self.plane_n,
              f_ext, self.xref, self._margin, self._params, self._table, self._gravity, self._dt_w,
              self._half_skin_sq,
-             self.status, self._v_cap, self._f_acc, self._t_acc, self._sm_counters],
+             self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
             block_dim=self._step_block,
         )
