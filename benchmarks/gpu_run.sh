@@ -27,7 +27,8 @@
 # The step rate against the L1 / shared split (RESULTS.md "GPU, 2026-12-25 (morning)"):
 #   python benchmarks/l1_carveout.py --bed-cache /tmp/bed100.npz --carveout -1 0 5 13 20 30 50 -1
 # (Measured on 2026-12-25 (morning) on an H200 and an H100, RESULTS.md "GPU, 2026-12-25 (morning)": throughput.py
-# --prefetch, --evict, --eager at 3f64611 (the variants, removed in f1aae2a), the L1 / shared carveout.)
+# --prefetch, --evict, --eager at 3f64611 (the variants, removed in f1aae2a), the L1 / shared carveout; on the H100
+# throughput.py --sm-blocks at f391aa9 (removed in the next commit).)
 # To check fast lists by themselves on a new tree (--log-level info prints the switch and every buffer that grows):
 #   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 1 --warm-steps 3000 \
 #     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --fast-skin 0 --log-level info
