@@ -107,3 +107,19 @@ def contacts_per_sphere(positions: np.ndarray, radii: np.ndarray) -> float:
     d = np.linalg.norm(positions[pairs[:, 0]] - positions[pairs[:, 1]], axis=1)
     touching = d < radii[pairs[:, 0]] + radii[pairs[:, 1]]
     return 2.0 * float(touching.sum()) / len(positions)
+
+
+def timed_rates(sim, steps: int, repeat: int) -> list[float]:
+    """Particle-steps per second of ``repeat`` runs of ``steps`` steps each (wall time, the device
+    synchronised after each run)."""
+    import time
+
+    import warp as wp
+
+    rates = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        sim.step(steps)
+        wp.synchronize_device(sim.device)
+        rates.append(sim.n * steps / (time.perf_counter() - t))
+    return rates

@@ -32,6 +32,7 @@ import numpy as np
 import warp as wp
 
 import wdem
+from bed import timed_rates
 from records import append_jsonl
 
 
@@ -78,12 +79,7 @@ def main(argv=None) -> dict:
     sim.step(args.warmup)  # compilation, first rebuilds, graph capture
     wp.synchronize_device(sim.device)
     t_warm = time.perf_counter() - t0
-    rates = []
-    for _ in range(args.repeat):
-        t = time.perf_counter()
-        sim.step(args.steps)
-        wp.synchronize_device(sim.device)
-        rates.append(sim.n * args.steps / (time.perf_counter() - t))
+    rates = timed_rates(sim, args.steps, args.repeat)
     try:
         rev = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                              check=False).stdout.strip()

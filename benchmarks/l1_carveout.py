@@ -21,7 +21,6 @@ import ctypes
 import os
 import statistics
 import sys
-import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -29,7 +28,7 @@ sys.path.insert(0, HERE)
 import warp as wp  # noqa: E402
 
 import wdem  # noqa: E402
-from bed import bed_scene, settled_bed_cached  # noqa: E402
+from bed import bed_scene, settled_bed_cached, timed_rates  # noqa: E402
 
 CU_FUNC_ATTRIBUTE_PREFERRED_SHARED_MEMORY_CARVEOUT = 9
 
@@ -73,12 +72,7 @@ def main() -> None:
             sim.set_launch(block_dim=block)  # (drops the graph: recaptured with the attribute)
             sim.step(40)
             wp.synchronize_device(sim.device)
-            rates = []
-            for _ in range(args.repeat):
-                t = time.perf_counter()
-                sim.step(args.steps)
-                wp.synchronize_device(sim.device)
-                rates.append(sim.n * args.steps / (time.perf_counter() - t))
+            rates = timed_rates(sim, args.steps, args.repeat)
             print(f"{sim.device.name} N={sim.n}: carveout {carve:>3}%: {statistics.median(rates):.4e} particle-steps/s "
                   f"({', '.join(f'{r:.4e}' for r in rates)})", flush=True)
     finally:
