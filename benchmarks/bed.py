@@ -14,8 +14,10 @@ codes run the same physics with dt = 1e-5 s.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
+import warp as wp
 
 import wdem
 
@@ -112,10 +114,6 @@ def contacts_per_sphere(positions: np.ndarray, radii: np.ndarray) -> float:
 def timed_rates(sim, steps: int, repeat: int) -> list[float]:
     """Particle-steps per second of ``repeat`` runs of ``steps`` steps each (wall time, the device
     synchronised after each run)."""
-    import time
-
-    import warp as wp
-
     rates = []
     for _ in range(repeat):
         t = time.perf_counter()

@@ -613,13 +613,13 @@ class Scene:
                 ``fast_skin``.
         """
         from .simulation import Simulation
+        from .simulation.lists import fast_skin_kind_ok
 
         _check_build_options(device=device, dt=dt, bsort=bsort, precision=precision, skin=skin, safe=safe,
                              dt_safety=dt_safety, use_graph=use_graph, half_list=half_list,
                              record_wall_forces=record_wall_forces, capacity=capacity, orientations=orientations,
                              fast_math=fast_math)
-        if fast_skin is not None and not isinstance(fast_skin, (bool, np.bool_)) and not (
-                isinstance(fast_skin, (int, float, np.integer, np.floating))):
+        if not fast_skin_kind_ok(fast_skin):
             raise TypeError(f"build: fast_skin must be a length, True, False or None, got {fast_skin!r}")
         if partial_builds is not None and not isinstance(partial_builds, (bool, np.bool_)):
             raise TypeError(f"build: partial_builds must be True, False or None, got {partial_builds!r}")

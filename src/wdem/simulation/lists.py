@@ -28,6 +28,12 @@ def row_entries(off: np.ndarray, cnt: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return owner, np.repeat(off, cnt) + (np.arange(total) - first)
 
 
+def fast_skin_kind_ok(fast_skin) -> bool:
+    """Whether ``fast_skin`` is of a kind the fast lists take: None, a bool or a number (its value is
+    checked where the lists are built, ``ListsMixin._fast_skin_option``)."""
+    return fast_skin is None or isinstance(fast_skin, (bool, np.bool_, int, float, np.integer, np.floating))
+
+
 def _count_setting(name: str, value, default: int, what: str) -> int:
     """A ``Simulation`` class setting that is None (``default``, chosen for the device) or an int >= 1;
     anything else is refused with a ValueError naming it."""
@@ -106,7 +112,7 @@ class ListsMixin:
         compile again and the step graph is captured again. Needs ``safe=True`` and no sources or
         active region. If fast lists are on already, this only ends the simulation's own rule
         (``fast_skin=None``), which would otherwise switch them off again once most spheres are fast."""
-        if not isinstance(fast_skin, (bool, np.bool_, int, float, np.integer, np.floating)) and fast_skin is not None:
+        if not fast_skin_kind_ok(fast_skin):
             raise TypeError(f"enable_fast_lists: fast_skin must be a length [length] or True, got {fast_skin!r}")
         if self._fast_lists:
             self._fast_auto = False  # (asked for by hand: the simulation's rule no longer switches them off)
