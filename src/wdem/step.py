@@ -97,6 +97,7 @@ class StepConfig:
     live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
     fold_history: bool = False  # the rows store the spring and rate memory folded (mechanics.storage_type)
     margins: bool = False  # fast lists (wdem.neighbors): a sphere's rebuild threshold has its own extra margin
+    row_stride: int = 1  # (scratch measurement) entry e of a row at off[i] + e * row_stride: sliced rows
 
 
 @lru_cache(maxsize=None)
@@ -397,8 +398,8 @@ def make_step_kernels(cfg: StepConfig):
         start = off[i]
         deg_i = deg[i]
         n = src.shape[0]
-        end = start + cnt[i]
-        for k in range(start, end):
+        end = start + cnt[i] * wp.static(cfg.row_stride)
+        for k in range(start, end, wp.static(cfg.row_stride)):
             j = nbr[k]
             if wp.static(n_planes > 0) and j >= n:
                 # plane j - N (its entries come last in the row; only free spheres have them)

@@ -92,6 +92,7 @@ class PipelineMixin:
         self._clear_accumulators = cfg.extra_forces and not cfg.half_list
         # the CPU's serial half list walks every sphere in one task (wdem.step): launched with dim 1
         self._serial_dim = 1 if (self.device.is_cpu and self.half_list and self.threads == 1) else self.n
+        self._step_cfg = cfg  # (scratch measurement: sliced rows)
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
         self._step_block = self._choose_block_dim()
         self._graph = None  # a captured graph (or thread plan) holds the old kernels
