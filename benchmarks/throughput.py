@@ -44,9 +44,12 @@ def main(argv=None) -> dict:
     ap.add_argument("--block-dim", type=int, nargs="+", default=[0],
                     help="CUDA threads per block of the step kernel (0: wdem's choice by registers); several "
                          "values: each is timed in turn")
-    ap.add_argument("--max-registers", type=int, nargs="+", default=[0],
-                    help="CUDA register cap per thread of the step kernel (0: the compiler's choice); several "
-                         "values: each is timed with each --block-dim")
+    ap.add_argument("--max-registers", type=int, nargs="+", default=[-1],
+                    help="CUDA register cap per thread of the step kernel (0: the compiler's choice, -1: wdem's, "
+                         "which caps it with sliced rows); several values: each is timed with each --block-dim")
+    ap.add_argument("--row-slice", type=int, nargs="+", default=[0],
+                    help="sliced pair rows, wdem.Simulation.ROW_SLICE (0: wdem's choice, 8 on CUDA with full lists; "
+                         "1: each row in consecutive slots); several values: a fresh build each, in turn")
     ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
                          "division and roots (0); several values: each is timed")
@@ -108,8 +111,9 @@ def tiled(x, rad, v, w, box, t, u=None):
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     """Time the bed listed in one order, for every scheme and launch configuration asked for."""
     results = []
-    for first, half in itertools.product(args.contacts_first, args.half_list):
+    for first, half, sliced in itertools.product(args.contacts_first, args.half_list, args.row_slice):
         wdem.Simulation.CONTACTS_FIRST = bool(first)
+        wdem.Simulation.ROW_SLICE = sliced or None
         for scheme in args.scheme:
             for skin in args.skin:
                 results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme,
@@ -126,7 +130,8 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
     results = []
     for block_dim, max_registers, fast in itertools.product(args.block_dim, args.max_registers, args.fast_math):
         # the step kernel with this register cap and math (recompiled if needed), graph recaptured
-        sim.set_launch(block_dim=block_dim or None, max_registers=max_registers, fast_math=bool(fast))
+        sim.set_launch(block_dim=block_dim or None, max_registers=None if max_registers < 0 else max_registers,
+                       fast_math=bool(fast))
         block_dim = sim.launch_options["block_dim"]
         sim.step(40)
         wp.synchronize_device(sim.device)
@@ -153,7 +158,8 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
             "law": args.law,
             "scheme": scheme,
             "block_dim": block_dim,
-            "max_registers": max_registers,
+            "max_registers": sim.launch_options["max_registers"],
+            "row_slice": sim.row_stride,
             "fast_math": bool(fast),
             "contacts_first": bool(wdem.Simulation.CONTACTS_FIRST),
             "half_list": bool(sim.half_list),
@@ -173,6 +179,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
         print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
               + (f", {kprops['register_count']} registers, block {block_dim}" if kprops else "")
+              + f", rows sliced by {sim.row_stride}"
               + (f", block_dim {block_dim}, max_registers {max_registers}, fast_math {fast}"
                  if max(len(args.block_dim), len(args.max_registers), len(args.fast_math)) > 1
                  else "")

@@ -260,7 +260,7 @@ def make_cell_functions(F):
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
                           bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
                           fast: bool = False, partial: bool = False, contacts_first: bool = False,
-                          unroll: int = 16):
+                          unroll: int = 16, row_stride: int = 1):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -282,7 +282,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     the ``refresh`` kernel; full lists only); otherwise placeholders and PART_ALL. ``contacts_first``: full
     lists order each row's sphere entries in contact at the build before those apart (the module notes;
     not with half lists or partial builds). ``unroll``: Warp's ``max_unroll`` for the count and the fill (their
-    bucket loops; unrolled, the CUDA kernels take 255 registers per thread with fast lists, 120 without)."""
+    bucket loops; unrolled, the CUDA kernels take 255 registers per thread with fast lists, 120 without).
+    ``row_stride``: sliced rows (the module notes), entry ``e`` of sphere i's row at ``off[i] + e * row_stride``
+    (full lists without partial builds); 1: each row in consecutive slots."""
     F = types.F
     V = types.V
     State = types.State
@@ -302,6 +304,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         raise ValueError("make_neighbor_kernels: partial builds need full lists (half=False)")
     if contacts_first and (half or partial):
         raise ValueError("make_neighbor_kernels: contacts_first needs full lists without partial builds")
+    S = int(row_stride)
+    if S < 1 or (S > 1 and (half or partial)):
+        raise ValueError(f"make_neighbor_kernels: row_stride must be 1, or > 1 with full lists without partial builds, "
+                         f"got {row_stride}")
 
     @wp.func
     def kept_slots(keep_n: int):
@@ -391,11 +397,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
 
     @wp.func
     def take(j: int, out: wp.array(dtype=wp.int32), o: int, c: int, cap: int, near: wp.array(dtype=wp.int32),
-             mark: bool):
-        """Candidate j found: written to ``out[o + c]`` while the first ``cap`` fit (``mark``: its ``near``
-        flag set, partial builds); returns the new count."""
+             mark: bool, stride: int):
+        """Candidate j found: written to ``out[o + c stride]`` while the first ``cap`` fit (``mark``: its
+        ``near`` flag set, partial builds); returns the new count."""
         if c < cap:
-            out[o + c] = j
+            out[o + c * stride] = j
         if wp.static(partial):
             if mark:
                 near[j] = 1
@@ -417,7 +423,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                    dedupe: bool, props: wp.array(dtype=Props), xref: wp.array(dtype=V), r_max: F, skin: F,
                    rows: BondRows, e_i: F, margin: wp.array(dtype=F), e_max: F, out: wp.array(dtype=wp.int32),
                    o: int, cap: int, c: int, near: wp.array(dtype=wp.int32), mark: bool,
-                   fcells: wp.array(dtype=wp.int32)):
+                   fcells: wp.array(dtype=wp.int32), stride: int):
         """Fast lists: the candidates in the span^3 buckets of grid ``g`` around its bucket ``h``
         (``dedupe``: only spheres outside the pair grid's 27 buckets around ``hc``, which the row's
         first scan has seen), appended after the ``c`` found so far; returns the new count. ``mark``: each
@@ -464,17 +470,18 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                                 seen = in_home_block(hc, home(grid, xref[j]), grid.dims)
                         if not seen:
                             if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_b):
-                                c = take(j, out, o, c, cap, near, mark)
+                                c = take(j, out, o, c, cap, near, mark, stride)
         return c
 
     @wp.func
     def scan_row(i: int, free_i: bool, ri: F, xi: V, grid: Grid, props: wp.array(dtype=Props),
                  xref: wp.array(dtype=V), r_max: F, skin: F, rows: BondRows, out: wp.array(dtype=wp.int32),
                  o: int, cap: int, margin: wp.array(dtype=F), fgrid: Grid, fnear: wp.array(dtype=wp.int32), e_fast: F,
-                 n_fast: int, near: wp.array(dtype=wp.int32), mark: bool, fcells: wp.array(dtype=wp.int32)):
+                 n_fast: int, near: wp.array(dtype=wp.int32), mark: bool, fcells: wp.array(dtype=wp.int32),
+                 stride: int):
         """Sphere i's sphere candidates in the 27 buckets around xi (in the order of
         bucket(grid, xi, q), q = qx + 3 qy + 9 qz): the first ``cap`` of them written to
-        ``out[o:]``; returns how many there are. Fast lists: a fast sphere scans the 125 buckets
+        ``out[o + c stride]`` (c = 0, 1, ...); returns how many there are. Fast lists: a fast sphere scans the 125 buckets
         within two cells instead, the others then the fast grid's 27 buckets for fast spheres
         outside their own 27 (see the module notes). ``mark``: each candidate's ``near`` flag set (partial
         builds: the spheres near a moved one)."""
@@ -505,19 +512,19 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                         for e in range(m):
                             j = grid.bins[b * grid.cap + e]
                             if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_b):
-                                c = take(j, out, o, c, cap, near, mark)
+                                c = take(j, out, o, c, cap, near, mark, stride)
         if wp.static(fast):
             if span == 5:
                 # a fast sphere: every bucket within two cells (the grid has at least 5 per axis)
                 c = scan_block(i, free_i, ri, xi, grid, hc, 5, grid, hc, False, props, xref, r_max, skin, rows,
-                               e_i, margin, e_max, out, o, cap, c, near, mark, fcells)
+                               e_i, margin, e_max, out, o, cap, c, near, mark, fcells, stride)
             elif n_fast > 0:
                 # the fast spheres beyond the 27 buckets just scanned, from the fast grid, where its 27 buckets
                 # around this sphere's hold any (fnear, marked by mark_fast_near)
                 fc = home(fgrid, xi)
                 if fnear[fc[0] + fgrid.dims[0] * (fc[1] + fgrid.dims[1] * fc[2])] != 0:
                     c = scan_block(i, free_i, ri, xi, fgrid, fc, 3, grid, hc, True, props, xref, r_max, skin, rows,
-                                   e_i, margin, e_max, out, o, cap, c, near, mark, fcells)
+                                   e_i, margin, e_max, out, o, cap, c, near, mark, fcells, stride)
         return c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -686,7 +693,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             # the sphere candidates, the first ``keep`` of them kept for the fill
             kk = kept_slots(keep_n)
             c += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, kept, i * kk, kk, margin,
-                          fgrid, fnear, e_fast, n_fast, near, mark, fcells)
+                          fgrid, fnear, e_fast, n_fast, near, mark, fcells, 1)
         cnt[i] = c
 
     @wp.kernel(module="unique", enable_backward=False)
@@ -700,10 +707,25 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         # conditional node); where a row lies does not change the physics: each row's order is fixed
         # (by neighbour id; full lists: contacts first) and its sphere sums its contacts in that order,
         # so results stay bitwise deterministic
-        i = wp.tid()
-        if status[Status.OVERFLOW] != 0:
-            return
-        off[i] = wp.atomic_add(status, Status.NEEDED, cnt[i])
+        if wp.static(S == 1):
+            i = wp.tid()
+            if status[Status.OVERFLOW] != 0:
+                return
+            off[i] = wp.atomic_add(status, Status.NEEDED, cnt[i])
+        else:
+            # sliced rows (launched over the slices): S consecutive spheres take S times their longest row's
+            # count, sphere i0 + a the slots base + a + e S
+            i0 = wp.tid() * wp.static(S)
+            if status[Status.OVERFLOW] != 0:
+                return
+            n = cnt.shape[0]
+            i1 = wp.min(i0 + wp.static(S), n)
+            w = int(0)
+            for i in range(i0, i1):
+                w = wp.max(w, cnt[i])
+            base = wp.atomic_add(status, Status.NEEDED, w * wp.static(S))
+            for i in range(i0, i1):
+                off[i] = base + (i - i0)
 
     @wp.kernel(module="unique", enable_backward=False)
     def finalize_count(
@@ -802,24 +824,24 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 scan = False
                 for a in range(ks):
                     nbr[k] = kept[i * kk + a]
-                    k += 1
+                    k += wp.static(S)
         if scan:
             # the row has room for exactly the candidates the count found
-            k += scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i], margin, fgrid,
-                          fnear, e_fast, n_fast, near, False, fcells)
+            k += wp.static(S) * scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i], margin,
+                              fgrid, fnear, e_fast, n_fast, near, False, fcells, wp.static(S))
         if wp.static(not half):
-            deg[i] = k - start
+            deg[i] = (k - start) // wp.static(S)
         n = xref.shape[0]
         for q in range(wp.static(n_planes)):
             # plane entries N + q: after every sphere, in plane order
             if near_plane(q, free_i, pi.radius, xi, plane_p, plane_n, skin, e_i):
                 nbr[k] = n + q
-                k += 1
-        end = k
+                k += wp.static(S)
+        end = k  # (sliced rows: one stride past the last entry)
         if wp.static(contacts_first):
             # sort keys: a sphere j in contact at the build keeps j, one apart becomes N + j, a plane entry
             # N + q becomes 2 N + q (decoded after the sort)
-            for a in range(start, end):
+            for a in range(start, end, wp.static(S)):
                 j = nbr[a]
                 if j >= n:
                     nbr[a] = j + n
@@ -829,15 +851,15 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     if wp.dot(dx, dx) >= reach * reach:
                         nbr[a] = j + n
         # insertion sort of the row by neighbour id (rows are short)
-        for a in range(start + 1, end):
+        for a in range(start + wp.static(S), end, wp.static(S)):
             key = nbr[a]
-            c = a - 1
+            c = a - wp.static(S)
             while c >= start and nbr[c] > key:
-                nbr[c + 1] = nbr[c]
-                c -= 1
-            nbr[c + 1] = key
+                nbr[c + wp.static(S)] = nbr[c]
+                c -= wp.static(S)
+            nbr[c + wp.static(S)] = key
         if wp.static(contacts_first):
-            for a in range(start, end):
+            for a in range(start, end, wp.static(S)):
                 key = nbr[a]
                 if key >= n:
                     nbr[a] = key - n
@@ -845,7 +867,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             # carry the springs over from the previous row: a row holds at most two ascending runs (contacts
             # first: the contacts, then the rest; the backup keeps that order; sorted rows, half lists among
             # them, are one run), and so does the new row, so each run of the new row is merged with both
-            # runs of the old one (rows of either order carry over, e.g. from a snapshot of the other setting)
+            # runs of the old one (rows of either order carry over, e.g. from a snapshot of the other setting).
+            # The old rows are the compact backup (one slot after another, also with sliced rows)
             o0 = old_off[i]
             o_end = o0 + old_cnt[i]
             ob = o_end  # where the old row's second run begins (its first descent)
@@ -858,7 +881,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
             p1 = o0
             p2 = ob
             prev = int(-1)
-            for a in range(start, end):
+            for a in range(start, end, wp.static(S)):
                 key = nbr[a]
                 if key < prev:  # the new row's second run
                     p1 = o0
@@ -907,19 +930,20 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         old_off: wp.array(dtype=wp.int32), old_cnt: wp.array(dtype=wp.int32), old_nbr: wp.array(dtype=wp.int32),
         old_hist: wp.array(dtype=HistV),
     ):
-        # the entries of row i that carry history, in row order, at an atomically placed offset
+        # the entries of row i that carry history, in row order, at an atomically placed offset (compact: one
+        # slot after another, also from sliced rows)
         i = wp.tid()
         start = off[i]
-        end = start + cnt[i]
+        end = start + cnt[i] * wp.static(S)
         c = int(0)
-        for k in range(start, end):
+        for k in range(start, end, wp.static(S)):
             if has_history(hist[k]):
                 c += 1
         o = wp.atomic_add(status, Status.BACKUP_NEED, c)
         old_off[i] = o
         old_cnt[i] = c
         if o + c <= capacity:
-            for k in range(start, end):
+            for k in range(start, end, wp.static(S)):
                 h = hist[k]
                 if has_history(h):
                     old_nbr[o] = nbr[k]
@@ -962,7 +986,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         start = off[i]
         n = deg.shape[0]
         deg_i = deg[i]
-        for k in range(start, start + cnt[i]):
+        for k in range(start, start + cnt[i] * wp.static(S), wp.static(S)):
             j = nbr[k]
             live = int(0)  # LIVE_MARK on the entries whose history was carried over (exactly those)
             if wp.static(history):

@@ -47,14 +47,16 @@ def make_relax_kernels(types: ParticleTypes, n_planes: int):
         plane_p: wp.array(dtype=V),
         plane_n: wp.array(dtype=V),
         out: wp.array(dtype=F),
+        stride: int,
     ):
-        # deepest overlap of sphere i as a fraction of the smaller radius of the pair
+        # deepest overlap of sphere i as a fraction of the smaller radius of the pair (stride: the rows' entry
+        # stride, wdem.neighbors "Sliced rows")
         i = wp.tid()
         xi = state[i].x
         ri = props[i].radius
         worst = zero
         start = off[i]
-        for k in range(start, start + cnt[i]):
+        for k in range(start, start + cnt[i] * stride, stride):
             j = nbr[k]
             if j < state.shape[0]:  # plane entries (j >= N) are measured below
                 rj = props[j].radius

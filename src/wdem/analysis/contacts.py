@@ -402,7 +402,7 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool, fold
     def count(src: wp.array(dtype=State), props: wp.array(dtype=Props), off: wp.array(dtype=wp.int32),
               cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
               share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=HS), plane_p: wp.array(dtype=V),
-              plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
+              plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F, stride: int,
               counts: wp.array(dtype=wp.int32)):
         i = wp.tid()
         s = src[i]
@@ -410,7 +410,7 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool, fold
         n = src.shape[0]
         c = int(0)
         start = off[i]
-        for k in range(start, start + cnt[i]):
+        for k in range(start, start + cnt[i] * stride, stride):  # (stride: sliced rows, wdem.neighbors)
             emit, rec = entry(i, k, nbr[k], n, s, p, deg[i], src, props, deg, share, hist, plane_p, plane_n, prm,
                               table, dt)
             if emit:
@@ -426,7 +426,7 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool, fold
     def fill(src: wp.array(dtype=State), props: wp.array(dtype=Props), off: wp.array(dtype=wp.int32),
              cnt: wp.array(dtype=wp.int32), deg: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32),
              share: wp.array(dtype=wp.uint8), hist: wp.array(dtype=HS), plane_p: wp.array(dtype=V),
-             plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F,
+             plane_n: wp.array(dtype=V), prm: Params, table: wp.array(dtype=Params), dt: F, stride: int,
              first: wp.array(dtype=wp.int32), records: wp.array(dtype=Rec)):
         i = wp.tid()
         s = src[i]
@@ -434,7 +434,7 @@ def make_contact_kernels(types, law, parts: int, n_planes: int, half: bool, fold
         n = src.shape[0]
         c = first[i]
         start = off[i]
-        for k in range(start, start + cnt[i]):
+        for k in range(start, start + cnt[i] * stride, stride):  # (stride: sliced rows, wdem.neighbors)
             emit, rec = entry(i, k, nbr[k], n, s, p, deg[i], src, props, deg, share, hist, plane_p, plane_n, prm,
                               table, dt)
             if emit:
@@ -488,7 +488,7 @@ def gather_contacts(sim, table, bonds: bool = True) -> ContactNetwork:
     ctx = sim.context
     hist = sim.hist
     args = [src, sim.props, sim.off, sim.cnt, sim.deg, sim.nbr, sim.share, hist, sim.plane_p, sim.plane_n,
-            ctx.params, table, ctx.dt]
+            ctx.params, table, ctx.dt, sim.row_stride]
     wp.launch(count, n, args + [buf.counts], device=dev)
     wp.utils.array_scan(buf.counts, buf.first, inclusive=False)
     wp.launch(total, 1, [buf.counts, buf.first, buf.total], device=dev)

@@ -265,7 +265,7 @@ class HealthMonitor:
         wp.launch(self._kernel, sim.n, [sim.state, sim.props, sim.off, sim.cnt, sim.nbr, sim.plane_p, sim.plane_n,
                                         self._mesh_ids, self._poses, self.side_known, self.side_pos,
                                         V(*[F(x) for x in lo]), V(*[F(x) for x in hi]), V(*[F(x) for x in sim.scene.gravity]),
-                                        self.ratio, self.partner, self.touch, self.sums, self.flags],
+                                        self.ratio, self.partner, self.touch, self.sums, self.flags, sim.row_stride],
                   device=sim.device)
 
     def due(self) -> bool:

@@ -87,7 +87,9 @@ def make_health_kernels(types: ParticleTypes, n_planes: int, n_meshes: int, pose
         touch: wp.array(dtype=wp.int32),
         sums: wp.array(dtype=wp.float64),
         flags: wp.array(dtype=wp.int32),
+        stride: int,
     ):
+        # (stride: the pair rows' entry stride, wdem.neighbors "Sliced rows")
         i = wp.tid()
         p = props[i]
         ratio[i] = zero
@@ -103,7 +105,7 @@ def make_health_kernels(types: ParticleTypes, n_planes: int, n_meshes: int, pose
         n_touch = int(0)
         n = state.shape[0]
         start = off[i]
-        for k in range(start, start + cnt[i]):
+        for k in range(start, start + cnt[i] * stride, stride):
             j = nbr[k]
             if j < n:  # plane entries (j >= N) are measured below
                 rj = props[j].radius

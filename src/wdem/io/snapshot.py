@@ -74,6 +74,8 @@ def save_snapshot(sim, path: str | os.PathLike, compressed: bool = False) -> Pat
         "meta__steps": np.int64(sim.steps),
         "meta__capacity": np.int64(sim.capacity),
         "meta__backup_capacity": np.int64(getattr(sim, "backup_capacity", 0)),
+        # sliced rows (wdem.neighbors): a simulation with another slice width re-lays them on loading
+        "meta__row_stride": np.int64(sim.row_stride),
         "meta__wall_cand_capacity": np.int64(sim.walls.cand_capacity if sim.walls is not None else 0),
     }
     entries.update({f"meta__{k}": v for k, v in _build_meta(sim).items()})
@@ -117,6 +119,7 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
         capacity = int(z["meta__capacity"])
         saved_names = {k[len("array__"):] for k in keys if k.startswith("array__")}
         backup = int(z["meta__backup_capacity"]) if "meta__backup_capacity" in keys else 0
+        z_stride = z["meta__row_stride"][()] if "meta__row_stride" in keys else None
         sim.resize_lists(capacity, backup)
         wall_cand = int(z["meta__wall_cand_capacity"]) if "meta__wall_cand_capacity" in keys else 0
         if wall_cand and sim.walls is not None and wall_cand != sim.walls.cand_capacity:
@@ -159,12 +162,14 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
             st[Status.REBUILD] = 1
             sim.status.assign(st)
     sim.restore_steps(steps)
+    saved_stride = int(z_stride) if z_stride is not None else 1
     if legacy:
-        _convert_history(sim, legacy)
+        _convert_history(sim, legacy, saved_stride)
+    sim.adopt_rows(saved_stride)
     log.info("wdem: snapshot %s loaded (step %d)", path, steps)
 
 
-def _convert_history(sim, saved: dict) -> None:
+def _convert_history(sim, saved: dict, stride: int = 1) -> None:
     """Histories saved in the other form (:func:`wdem.interactions.mechanics.storage_type`): the
     law's struct (``xi``, ``wn``) folded into ``xi + FOLD_STEPS dt wn n``, or the reverse, with the
     normal the next step reads them with: a plane's, or the pair's centres one step back."""
@@ -180,7 +185,7 @@ def _convert_history(sim, saved: dict) -> None:
     for name, data in saved.items():
         dst = getattr(sim, name)
         off_a, cnt_a, nbr_a = (getattr(sim, a).numpy() for a in rows[name])
-        owner, pos = row_entries(off_a[:n], cnt_a[:n])
+        owner, pos = row_entries(off_a[:n], cnt_a[:n], stride if name == "hist" else 1)  # (the backup: compact)
         j = nbr_a[pos]
         normal = np.zeros((len(pos), 3))
         wall = j >= n

@@ -18,7 +18,7 @@ from ..interactions.tables import ContactTable
 from ..neighbors import PART_ALL, BondRows, Status
 from ..particles import pack_particles, particle_types
 from .frames import FramesMixin
-from .lists import ListsMixin
+from .lists import ListsMixin, sliced_offsets
 from .pipeline import PipelineMixin, SimStats
 from .reorder import ReorderMixin, check_sort_every
 from .runner import RunnerMixin
@@ -151,6 +151,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
         self._fast_counts = None  # the fast-share count's device words (allocated at its first use)
         # partial builds (wdem.neighbors): only the rows of moved spheres and of the spheres near them
         self._partial = self._partial_option(partial_builds)
+        # sliced rows (wdem.neighbors, "Sliced rows"): the stride of a row's entries
+        self.row_stride = self._row_stride_option()
 
         # ---- device data
         F = self.types.F
@@ -280,7 +282,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
                                                 self.cnt, self.plane_p, self.plane_n, self.status, self._kept,
                                                 self._keep] + self._list_extra() + [self._moved_ids, PART_ALL, 0])
-            needed = int(self.cnt.numpy().sum())
+            needed = sliced_offsets(self.cnt.numpy(), self.row_stride)[1]  # (slots: sliced rows pad each slice)
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)
             if fast_math is not None and not isinstance(fast_math, (bool, np.bool_)):
@@ -292,7 +294,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self._block_dim = None  # CUDA threads per block of the step kernel (set_launch; None: by registers)
             self._step_block = 256  # the block size in use (chosen when the step kernel compiles)
             self._live_marks = self.device.is_cuda  # wdem.step: apart histories cleared under LIVE_MARK only
-            self._max_registers = 0  # its register cap per thread, 0: the compiler's (set_launch)
+            # its register cap per thread, 0: the compiler's (set_launch); sliced rows: SLICED_REGISTERS
+            self._max_registers = self.SLICED_REGISTERS if (self.device.is_cuda and self.row_stride > 1) else 0
             self.features = []
             self.context = StepContext(self)
             self.walls = None

@@ -18,14 +18,29 @@ from ..step import reaction_type
 log = logging.getLogger("wdem")
 
 
-def row_entries(off: np.ndarray, cnt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(owner sphere, list position) of every entry of pair rows ``nbr[off[i] : off[i] + cnt[i]]``
-    (host arrays, one row per sphere), in row order."""
+def row_entries(off: np.ndarray, cnt: np.ndarray, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """(owner sphere, list position) of every entry of pair rows: entry ``e < cnt[i]`` of sphere i's row
+    at ``off[i] + e * stride`` (host arrays, one row per sphere; ``stride`` > 1: sliced rows,
+    :mod:`wdem.neighbors`), in row order."""
     cnt = np.maximum(cnt, 0)
     total = int(cnt.sum())
     owner = np.repeat(np.arange(len(cnt)), cnt)
     first = np.repeat(np.cumsum(cnt) - cnt, cnt)
-    return owner, np.repeat(off, cnt) + (np.arange(total) - first)
+    return owner, np.repeat(off, cnt) + (np.arange(total) - first) * int(stride)
+
+
+def sliced_offsets(cnt: np.ndarray, stride: int) -> tuple[np.ndarray, int]:
+    """Row offsets of sliced rows (:mod:`wdem.neighbors`) in sphere order, and the slots they take:
+    each slice of ``stride`` consecutive spheres takes ``stride`` times its longest row's count."""
+    S = int(stride)
+    n = len(cnt)
+    ns = -(-n // S)
+    padded = np.zeros(ns * S, dtype=np.int64)
+    padded[:n] = np.maximum(cnt, 0)
+    width = padded.reshape(ns, S).max(axis=1) * S
+    base = np.concatenate([[0], np.cumsum(width)])[:-1]
+    i = np.arange(n)
+    return (base[i // S] + i % S).astype(np.int32), int(width.sum())
 
 
 def fast_skin_kind_ok(fast_skin) -> bool:
@@ -313,7 +328,7 @@ class ListsMixin:
                                          bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
                                          keep=KEEP_AT_LAUNCH if at_launch else int(keep), fast=self._fast_lists,
                                          partial=self._partial, contacts_first=self._contacts_first(),
-                                         unroll=self._list_unroll())
+                                         unroll=self._list_unroll(), row_stride=self.row_stride)
         self._keep_candidates(keep)
 
     #: full lists without partial builds: each row lists the spheres in contact at the build before those
@@ -333,6 +348,30 @@ class ListsMixin:
     def _list_unroll(self) -> int:
         default = 1 if self.device.is_cuda else int(wp.config.max_unroll)
         return _count_setting("LIST_UNROLL", self.LIST_UNROLL, default, "Warp's max_unroll")
+
+    #: sliced rows (wdem.neighbors, "Sliced rows"): the rows of this many consecutive spheres share slots,
+    #: entry e of each at ``off[i] + e * ROW_SLICE``, so that a warp of the CUDA step loads the e-th entries
+    #: of its spheres from a few whole 32 B sectors. None: 8 on CUDA with full lists without partial builds
+    #: (the step kernel then capped at ``SLICED_REGISTERS``), 1 (each row in consecutive slots) otherwise;
+    #: an int >= 1 forces it (full lists without partial builds). On an H100 the 1M settled bed's step
+    #: kernel ran 15% faster with slices of 8 and 64 registers (benchmarks/RESULTS.md). Read when a
+    #: simulation is built
+    ROW_SLICE = None
+    #: the CUDA step kernel's register cap with sliced rows (more resident warps, which the rows, no longer
+    #: held in L1 between a thread's loads, leave room for); ``set_launch(max_registers=...)`` overrides it
+    SLICED_REGISTERS = 64
+    #: entries per slot of sliced rows, for sizing the history backup: 7.98 / 9.56 with slices of 8 on the
+    #: 1M settled bed (benchmarks/RESULTS.md); a backup that fills grows at the next build
+    SLICED_ENTRY_SHARE = 0.83
+
+    def _row_stride_option(self) -> int:
+        sliceable = not self.half_list and not self._partial
+        stride = _count_setting("ROW_SLICE", self.ROW_SLICE, 8 if (self.device.is_cuda and sliceable) else 1,
+                                "the slice width of the pair rows")
+        if stride > 1 and not sliceable:
+            raise ValueError(f"Simulation.ROW_SLICE = {stride} needs full lists without partial builds "
+                             f"(half_list=False, partial_builds=False); set it to None or 1")
+        return stride
 
     def _contacts_first(self) -> bool:
         return bool(self.CONTACTS_FIRST) and not self.half_list and not self._partial
@@ -380,6 +419,7 @@ class ListsMixin:
         build) the last valid rows restored from the history backup, or with ``rows`` (growing ahead of
         an overflow) the current rows and their shares, history and transposed index copied."""
         prev = {name: getattr(self, name, None) for name in ("nbr", "share", "hist", "_tpos")}
+        restored = False
         self.capacity = int(capacity)
         with wp.ScopedDevice(self.device):
             self.nbr = wp.zeros(self.capacity, dtype=wp.int32)
@@ -404,14 +444,18 @@ class ListsMixin:
                         wp.copy(self.hist, prev_hist, count=prev_hist.shape[0])
                     wp.copy(self.off, self.old_off)
                     wp.copy(self.cnt, self.old_cnt)
+                    restored = True  # (compact, as the backup is: re-laid below for sliced rows)
                 elif not rows:
                     self.old_off = wp.zeros(self.n, dtype=wp.int32)
                     self.old_cnt = wp.zeros(self.n, dtype=wp.int32)
                     self.cnt.zero_()  # a fresh list: no rows (and no springs) until the next build
                 # the history backup at its share of the rows (its contents are dead between builds)
-                self._allocate_backup(max(getattr(self, "backup_capacity", 0),
-                                          int(math.ceil(self.BACKUP_FRACTION * self.capacity))))
+                # (sliced rows: of the entries, not of the slots, which pad each slice)
+                share = self.BACKUP_FRACTION * (self.SLICED_ENTRY_SHARE if self.row_stride > 1 else 1.0)
+                self._allocate_backup(max(getattr(self, "backup_capacity", 0), int(math.ceil(share * self.capacity))))
         del prev
+        if restored and self.row_stride > 1:
+            self.adopt_rows(1)
         self._graph = None  # a captured step graph holds the old arrays
         log.debug("wdem: pair-list capacity %d", self.capacity)
 
@@ -614,7 +658,7 @@ class ListsMixin:
         else:
             ops.append(("spheres", nk.count_pairs, count + [self._moved_ids, PART_ALL]))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
-        serial(nk.assign_rows, n, [self.cnt, self.status, self.off])
+        serial(nk.assign_rows, -(-n // self.row_stride), [self.cnt, self.status, self.off])  # (sliced: per slice)
         serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap,
                                       self._fgrid.cap if self._fast_lists else 0])
         args = [self._grid, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
@@ -648,6 +692,36 @@ class ListsMixin:
         wp.launch(self._nk.transpose_rows, 1, [self.off, self.cnt, self.nbr, self.status, self._toff, self._tcnt,
                                                self._tpos], device=self.device)
 
+    def adopt_rows(self, stride: int) -> None:
+        """Re-lay the pair rows now in place, written with entry stride ``stride`` (a snapshot of a
+        simulation with other sliced rows, :mod:`wdem.io.snapshot`), in this simulation's layout
+        (``row_stride``), in sphere order; the lists grow if they must. Call between steps."""
+        stride = int(stride)
+        if stride < 1:
+            raise ValueError(f"adopt_rows: stride must be >= 1, got {stride}")
+        if stride == self.row_stride:
+            return
+        off, cnt = self.off.numpy(), self.cnt.numpy()
+        owner, pos = row_entries(off, cnt, stride)
+        names = ["nbr", "share"] + (["hist"] if self._history else [])
+        data = {a: getattr(self, a).numpy()[pos] for a in names}
+        new_off, need = sliced_offsets(cnt, self.row_stride)
+        first = np.repeat(np.cumsum(np.maximum(cnt, 0)) - np.maximum(cnt, 0), np.maximum(cnt, 0))
+        new_pos = new_off[owner].astype(np.int64) + (np.arange(len(owner)) - first) * self.row_stride
+        if need > self.capacity:
+            self._allocate_lists(int(need * 1.1) + 64, rows=True)
+        for a in names:
+            arr = getattr(self, a)
+            out = np.zeros(arr.shape[0], dtype=data[a].dtype) if data[a].ndim == 1 else \
+                np.zeros((arr.shape[0],) + data[a].shape[1:], dtype=data[a].dtype)
+            out[new_pos] = data[a]
+            wp.copy(arr, wp.array(out, dtype=arr.dtype, device=arr.device))
+        self.off.assign(new_off)
+        st = self.status.numpy()
+        st[Status.NEEDED] = need
+        self.status.assign(st)
+        self._graph = None
+
     def resize_lists(self, capacity: int, backup: int | None = None) -> None:
         """Re-allocate the pair lists with ``capacity`` entries (and the history backup with
         ``backup``), empty: for restoring a snapshot (:mod:`wdem.io.snapshot`)."""
@@ -671,7 +745,7 @@ class ListsMixin:
 
     def _row_entries(self) -> tuple[np.ndarray, np.ndarray]:
         """(owner sphere, list position) of every entry in the pair rows (host copies)."""
-        return row_entries(self.off.numpy(), self.cnt.numpy())
+        return row_entries(self.off.numpy(), self.cnt.numpy(), self.row_stride)
 
     def plane_history(self) -> np.ndarray | None:
         """Contact history of every (sphere, plane) pair (rows in the scene's sphere order), an (N, n_planes) numpy structured array

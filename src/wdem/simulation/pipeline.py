@@ -86,13 +86,13 @@ class PipelineMixin:
             fold_history=self.history_folded,
             live_marks=self._live_marks,
             margins=self._fast_lists,
+            row_stride=self.row_stride,
         )
         # the gather schedule's step kernel reads the walls' and bonds' accumulated forces without
         # clearing them (wdem.step.StepConfig.extra_forces): they are cleared before the providers add
         self._clear_accumulators = cfg.extra_forces and not cfg.half_list
         # the CPU's serial half list walks every sphere in one task (wdem.step): launched with dim 1
         self._serial_dim = 1 if (self.device.is_cpu and self.half_list and self.threads == 1) else self.n
-        self._step_cfg = cfg  # (scratch measurement: sliced rows)
         self._pre_step, self._step_kernel, self._integrate_kernel = make_step_kernels(cfg)
         self._step_block = self._choose_block_dim()
         self._graph = None  # a captured graph (or thread plan) holds the old kernels
@@ -112,6 +112,8 @@ class PipelineMixin:
         :attr:`SMALL_BLOCK_REGISTERS`, else 256. 256 on the CPU (unused there)."""
         if self._block_dim is not None:
             return self._block_dim
+        if self.device.is_cuda and self.row_stride > 1:
+            return 128  # sliced rows (an H100, 64 registers: 4.18e9 particle-steps/s against 4.13e9 at 256)
         if not self.device.is_cuda or not hasattr(wp, "get_cuda_kernel_properties"):
             return 256
         try:

@@ -142,7 +142,7 @@ class RunnerMixin:
         _, kernel = make_relax_kernels(self.types, self.n_planes)
         out = wp.zeros(self.n, dtype=self.types.F, device=self.device)
         wp.launch(kernel, self.n, [self.state, self.props, self.off, self.cnt, self.nbr, self.plane_p, self.plane_n,
-                                   out], device=self.device)
+                                   out, self.row_stride], device=self.device)
         return float(out.numpy().max())
 
     def resolve_overlaps(self, tolerance: float = 0.01, max_speed: float | None = None, max_steps: int = 200000,

@@ -1,0 +1,106 @@
+"""Sliced pair rows (:mod:`wdem.neighbors`, "Sliced rows"): the rows of ``Simulation.ROW_SLICE``
+consecutive spheres share slots, entry e of sphere i at ``off[i] + e S``. Where a row lies does not
+change the physics: every row keeps its order and its sphere sums its entries in that order. So the
+reference is the same simulation with each row in consecutive slots (S = 1), on the CPU with full lists
+(the kernels CUDA compiles): states, histories and every row's entries must be bitwise equal
+(``np.array_equal``, no tolerance) over runs with list builds, for contact laws with and without history
+and wet contacts; the outputs that read the rows (``contacts()``, ``plane_history()``, ``max_overlap()``,
+the health checks) must agree exactly, and a snapshot must load across slice widths."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import wdem
+from helpers import add_closed_box
+
+MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
+LAWS = {
+    "linear": wdem.ContactModel(ndamp=0.3, tdamp=0.2, fric=0.4, fricr=0.01, normk=0.1),
+    "hertz": wdem.HertzMindlin(restitution=0.5, fric=0.4, fricr=0.01),
+    "wet": wdem.ContactModel(ndamp=0.3, tdamp=0.2, fric=0.4, normk=0.1, cap=1, gamma=0.07, capvol=0.02),
+    "central": wdem.ContactModel(ndamp=0.3, normk=0.1),
+}
+
+
+def shaken_box(contact, stride, monkeypatch, n_side=8):
+    monkeypatch.setattr(wdem.Simulation, "ROW_SLICE", stride)
+    rng = np.random.default_rng(0)
+    pitch = 0.0102
+    g = (np.arange(n_side) + 0.5) * pitch
+    x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    scene = wdem.Scene(contact=contact)
+    scene.add_spheres(x, rng.uniform(0.0035, 0.0052, len(x)), material=MAT, velocities=rng.normal(0, 0.3, x.shape))
+    add_closed_box(scene, n_side * pitch)
+    return scene.build(half_list=False, checks="off")
+
+
+def rows(sim):
+    """Every row's entries and histories, in row order, with their owners."""
+    owner, pos = sim._row_entries()
+    return owner, sim.nbr.numpy()[pos], sim.hist.numpy()[pos], sim.share.numpy()[pos]
+
+
+@pytest.mark.parametrize("law", list(LAWS))
+def test_sliced_rows_are_bitwise_the_consecutive_rows(law, monkeypatch):
+    ref = shaken_box(LAWS[law], 1, monkeypatch)
+    run = shaken_box(LAWS[law], 8, monkeypatch)
+    assert ref.row_stride == 1 and run.row_stride == 8
+    for _ in range(6):
+        ref.step(50)
+        run.step(50)
+        for a, b in zip(rows(ref), rows(run)):
+            assert np.array_equal(a, b)
+        assert np.array_equal(ref.state.numpy(), run.state.numpy())
+    assert ref.stats().list_builds == run.stats().list_builds > 2  # the builds were exercised
+    assert ref.max_overlap() == run.max_overlap()
+    cr, cs = ref.contacts(), run.contacts()
+    assert len(cr) > 0
+    for k in ("i", "j", "point", "overlap", "force_n", "force_t", "sliding", "wet"):
+        assert np.array_equal(getattr(cr, k), getattr(cs, k)), k
+    if LAWS[law].fric > 0:
+        assert np.array_equal(ref.plane_history(), run.plane_history())
+
+
+def test_slices_pad_the_rows(monkeypatch):
+    """A slice takes S times its longest row: the slots in use are those of sliced_offsets."""
+    from wdem.simulation.lists import sliced_offsets
+
+    sim = shaken_box(LAWS["linear"], 8, monkeypatch)
+    sim.step(20)
+    cnt = sim.cnt.numpy()
+    off, need = sliced_offsets(cnt, 8)
+    assert sim.pair_list_size() == need > int(cnt.sum())
+    # every slice's spheres start at consecutive slots (the slice's base is placed by an atomic counter)
+    got = sim.off.numpy()
+    base = got[::8]
+    for s, b in enumerate(base):
+        i = np.arange(8 * s, min(8 * s + 8, sim.n))
+        assert np.array_equal(got[i], b + (i - 8 * s))
+
+
+@pytest.mark.parametrize("saved, loaded", [(8, 1), (1, 8)])
+def test_snapshot_loads_across_slice_widths(saved, loaded, tmp_path, monkeypatch):
+    """A snapshot of rows sliced one way, loaded into a simulation sliced another (a CUDA run's snapshot
+    on the CPU): the next steps are bitwise those of the saved simulation."""
+    a = shaken_box(LAWS["linear"], saved, monkeypatch)
+    a.step(120)
+    path = wdem.io.save_snapshot(a, tmp_path / "snap")
+    b = shaken_box(LAWS["linear"], loaded, monkeypatch)
+    wdem.io.load_snapshot(b, path)
+    assert b.row_stride == loaded
+    a.step(150)
+    b.step(150)
+    assert np.array_equal(a.state.numpy(), b.state.numpy())
+
+
+def test_row_slice_is_checked(monkeypatch):
+    monkeypatch.setattr(wdem.Simulation, "ROW_SLICE", 4)
+    scene = wdem.Scene(contact=LAWS["linear"])
+    scene.add_spheres(np.array([[0.0, 0.0, 0.01], [0.0, 0.0, 0.03]]), 0.01, material=MAT)
+    with pytest.raises(ValueError, match="ROW_SLICE"):
+        scene.build(half_list=True)
+    monkeypatch.setattr(wdem.Simulation, "ROW_SLICE", 0)
+    with pytest.raises(ValueError, match="ROW_SLICE"):
+        scene.build(half_list=False)
