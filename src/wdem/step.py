@@ -97,7 +97,7 @@ class StepConfig:
     live_marks: bool = False  # clear an apart entry's history only under LIVE_MARK (CUDA: +10-13% on an H100)
     fold_history: bool = False  # the rows store the spring and rate memory folded (mechanics.storage_type)
     margins: bool = False  # fast lists (wdem.neighbors): a sphere's rebuild threshold has its own extra margin
-    row_stride: int = 1  # (scratch measurement) entry e of a row at off[i] + e * row_stride: sliced rows
+    row_stride: int = 1  # sliced rows (wdem.neighbors): entry e of sphere i's row at off[i] + e * row_stride
 
 
 @lru_cache(maxsize=None)
