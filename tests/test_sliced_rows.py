@@ -14,14 +14,8 @@ import pytest
 
 import wdem
 from helpers import add_closed_box
+from test_history_marks import LAWS, MAT  # the same four laws (with and without history, wet)
 
-MAT = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
-LAWS = {
-    "linear": wdem.ContactModel(ndamp=0.3, tdamp=0.2, fric=0.4, fricr=0.01, normk=0.1),
-    "hertz": wdem.HertzMindlin(restitution=0.5, fric=0.4, fricr=0.01),
-    "wet": wdem.ContactModel(ndamp=0.3, tdamp=0.2, fric=0.4, normk=0.1, cap=1, gamma=0.07, capvol=0.02),
-    "central": wdem.ContactModel(ndamp=0.3, normk=0.1),
-}
 
 
 def shaken_box(contact, stride, monkeypatch, n_side=8):
