@@ -72,6 +72,8 @@ def test_slices_pad_the_rows(monkeypatch):
     for s, b in enumerate(base):
         i = np.arange(8 * s, min(8 * s + 8, sim.n))
         assert np.array_equal(got[i], b + (i - 8 * s))
+    with pytest.raises(ValueError, match="adopt_rows"):
+        sim.adopt_rows(0)  # a stride is a positive slice width
 
 
 @pytest.mark.parametrize("saved, loaded", [(8, 1), (1, 8)])

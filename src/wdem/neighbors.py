@@ -494,8 +494,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                  stride: int):
         """Sphere i's sphere candidates in the 27 buckets around xi (in the order of
         bucket(grid, xi, q), q = qx + 3 qy + 9 qz): the first ``cap`` of them written to
-        ``out[o + c stride]`` (c = 0, 1, ...); returns how many there are. Fast lists: a fast sphere scans the 125 buckets
-        within two cells instead, the others then the fast grid's 27 buckets for fast spheres
+        ``out[o + c stride]`` (c = 0, 1, ...); returns how many there are. Fast lists: a fast sphere scans
+        the 125 buckets within two cells instead, the others then the fast grid's 27 buckets for fast spheres
         outside their own 27 (see the module notes). ``mark``: each candidate's ``near`` flag set (partial
         builds: the spheres near a moved one)."""
         c = int(0)
@@ -840,8 +840,9 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     k += wp.static(S)
         if scan:
             # the row has room for exactly the candidates the count found
-            k += wp.static(S) * scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k, cnt[i], margin,
-                              fgrid, fnear, e_fast, n_fast, near, False, fcells, wp.static(S))
+            k += wp.static(S) * scan_row(i, free_i, pi.radius, xi, grid, props, xref, r_max, skin, rows, nbr, k,
+                                         cnt[i], margin, fgrid, fnear, e_fast, n_fast, near, False, fcells,
+                                         wp.static(S))
         if wp.static(not half):
             deg[i] = (k - start) // wp.static(S)
         n = xref.shape[0]

@@ -119,7 +119,7 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
         capacity = int(z["meta__capacity"])
         saved_names = {k[len("array__"):] for k in keys if k.startswith("array__")}
         backup = int(z["meta__backup_capacity"]) if "meta__backup_capacity" in keys else 0
-        z_stride = z["meta__row_stride"][()] if "meta__row_stride" in keys else None
+        saved_stride = int(z["meta__row_stride"]) if "meta__row_stride" in keys else 1  # (older snapshots: 1)
         sim.resize_lists(capacity, backup)
         wall_cand = int(z["meta__wall_cand_capacity"]) if "meta__wall_cand_capacity" in keys else 0
         if wall_cand and sim.walls is not None and wall_cand != sim.walls.cand_capacity:
@@ -162,7 +162,6 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
             st[Status.REBUILD] = 1
             sim.status.assign(st)
     sim.restore_steps(steps)
-    saved_stride = int(z_stride) if z_stride is not None else 1
     if legacy:
         _convert_history(sim, legacy, saved_stride)
     sim.adopt_rows(saved_stride)

@@ -354,8 +354,9 @@ class ListsMixin:
     #: of its spheres from a few whole 32 B sectors. None: 8 on CUDA with full lists without partial builds
     #: (the step kernel then capped at ``SLICED_REGISTERS``), 1 (each row in consecutive slots) otherwise;
     #: an int >= 1 forces it (full lists without partial builds). On an H100 the 1M settled bed's step
-    #: kernel ran 15% faster with slices of 8 and 64 registers (benchmarks/RESULTS.md). Read when a
-    #: simulation is built
+    #: kernel ran 15% faster with slices of 8 and 64 registers, the whole step 12% (3.83e9 particle-steps/s),
+    #: for 29 B per sphere of padding (425 B against 396; slices of 2: 3.50e9 at 397 B; benchmarks/RESULTS.md).
+    #: Read when a simulation is built
     ROW_SLICE = None
     #: the CUDA step kernel's register cap with sliced rows (more resident warps, which the rows, no longer
     #: held in L1 between a thread's loads, leave room for); ``set_launch(max_registers=...)`` overrides it
@@ -452,7 +453,8 @@ class ListsMixin:
                 # the history backup at its share of the rows (its contents are dead between builds)
                 # (sliced rows: of the entries, not of the slots, which pad each slice)
                 share = self.BACKUP_FRACTION * (self.SLICED_ENTRY_SHARE if self.row_stride > 1 else 1.0)
-                self._allocate_backup(max(getattr(self, "backup_capacity", 0), int(math.ceil(share * self.capacity))))
+                self._allocate_backup(max(getattr(self, "backup_capacity", 0),
+                                          int(math.ceil(share * self.capacity))))
         del prev
         if restored and self.row_stride > 1:
             self.adopt_rows(1)
@@ -701,19 +703,17 @@ class ListsMixin:
             raise ValueError(f"adopt_rows: stride must be >= 1, got {stride}")
         if stride == self.row_stride:
             return
-        off, cnt = self.off.numpy(), self.cnt.numpy()
-        owner, pos = row_entries(off, cnt, stride)
+        cnt = self.cnt.numpy()
+        pos = row_entries(self.off.numpy(), cnt, stride)[1]
         names = ["nbr", "share"] + (["hist"] if self._history else [])
         data = {a: getattr(self, a).numpy()[pos] for a in names}
         new_off, need = sliced_offsets(cnt, self.row_stride)
-        first = np.repeat(np.cumsum(np.maximum(cnt, 0)) - np.maximum(cnt, 0), np.maximum(cnt, 0))
-        new_pos = new_off[owner].astype(np.int64) + (np.arange(len(owner)) - first) * self.row_stride
+        new_pos = row_entries(new_off, cnt, self.row_stride)[1]  # (the same entries, in the same order)
         if need > self.capacity:
             self._allocate_lists(int(need * 1.1) + 64, rows=True)
         for a in names:
             arr = getattr(self, a)
-            out = np.zeros(arr.shape[0], dtype=data[a].dtype) if data[a].ndim == 1 else \
-                np.zeros((arr.shape[0],) + data[a].shape[1:], dtype=data[a].dtype)
+            out = np.zeros((arr.shape[0],) + data[a].shape[1:], dtype=data[a].dtype)
             out[new_pos] = data[a]
             wp.copy(arr, wp.array(out, dtype=arr.dtype, device=arr.device))
         self.off.assign(new_off)

@@ -107,8 +107,8 @@ class PipelineMixin:
     LIST_GROWTH = 1.5  # a pair list that filled grows to at least this many times its capacity
 
     def _choose_block_dim(self) -> int:
-        """CUDA threads per block of the step kernel: the user's (``set_launch``), or by the
-        compiled kernel's registers per thread (loads its module): 128 above
+        """CUDA threads per block of the step kernel: the user's (``set_launch``), 128 with sliced
+        rows, or by the compiled kernel's registers per thread (loads its module): 128 above
         :attr:`SMALL_BLOCK_REGISTERS`, else 256. 256 on the CPU (unused there)."""
         if self._block_dim is not None:
             return self._block_dim
@@ -609,9 +609,10 @@ class PipelineMixin:
     def set_launch(self, block_dim: int | None = None, max_registers: int | None = None,
                    fast_math: bool | None = None) -> None:
         """Launch options of the step kernel, for tuning and benchmarks (the defaults are tuned):
-        CUDA threads per block (default: 128 when the compiled kernel needs more than 80 registers
-        per thread, else 256),
-        a register cap per thread (0: the compiler's choice) and fast math (see
+        CUDA threads per block (default: 128 with sliced rows or when the compiled kernel needs more
+        than 80 registers per thread, else 256),
+        a register cap per thread (0: the compiler's choice; the default with sliced rows is
+        ``SLICED_REGISTERS``, 64, else 0) and fast math (see
         :meth:`wdem.Scene.build`). Recompiles as needed and drops the CUDA graph."""
         if block_dim is not None:
             if int(block_dim) < 1:
