@@ -23,9 +23,10 @@
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # NCU=1: Nsight Compute on one step kernel of the 1M bed (ncu_details.txt, ncu_sass.csv: the source view).
 # FASTTEST=1: the CUDA fast-lists test; SILO_BLOCKS="64 128 256": the silo's wall kernel at those block sizes.
-# Owed (not yet measured on a GPU): with the sliced rows of 08fe80d (the CUDA default since), the 1M hopper
-# and drum against the settled bed (acceptance of the flowing scenes: FLOWING=1 FLOW_CASES="hopper drum"
-# FLOW_STEPS=30000 FLOW_SORT=0), the 1e7 figure (BIG=1), and l1_carveout.py on the sliced kernel.
+# Owed (not yet measured on a GPU): the 1M hopper and drum at the final tree, where sliced rows are opt-in
+# again (acceptance of the flowing scenes, expected as at 0b32bea: FLOWING=1 FLOW_CASES="hopper drum"
+# FLOW_STEPS=30000 FLOW_SORT=0), the 1e7 figure with ROW_SLICE = 8 (throughput.py --tile 5 2 --row-slice 1 8),
+# and l1_carveout.py on the sliced kernel.
 # The step rate against the L1 / shared split (RESULTS.md "GPU, 2026-12-25 (morning)"):
 #   python benchmarks/l1_carveout.py --bed-cache /tmp/bed100.npz --carveout -1 0 5 13 20 30 50 -1
 # (Measured on 2026-12-25 (morning) on an H200 and an H100, RESULTS.md "GPU, 2026-12-25 (morning)": throughput.py

@@ -48,8 +48,8 @@ def main(argv=None) -> dict:
                     help="CUDA register cap per thread of the step kernel (0: the compiler's choice, -1: wdem's, "
                          "which caps it with sliced rows); several values: each is timed with each --block-dim")
     ap.add_argument("--row-slice", type=int, nargs="+", default=[0],
-                    help="sliced pair rows, wdem.Simulation.ROW_SLICE (0: wdem's choice, 8 on CUDA with full lists; "
-                         "1: each row in consecutive slots); several values: a fresh build each, in turn")
+                    help="sliced pair rows, wdem.Simulation.ROW_SLICE (0: wdem's default, 1: each row in consecutive "
+                         "slots; e.g. 8 on CUDA with full lists); several values: a fresh build each, in turn")
     ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
                          "division and roots (0); several values: each is timed")

@@ -97,8 +97,8 @@ contact candidate: the count and fill kernels scan sphere i's short bond row (:c
 sorted by partner) for j. When a bond breaks the bond kernel sets REBUILD, and the pair returns to
 the lists at the next build. Other scenes pass empty rows and compile without the test.
 
-Sliced rows (``row_stride`` S > 1, ``Simulation.ROW_SLICE``; full lists without partial builds, the
-CUDA default with S = 8): the rows of S consecutive spheres share one block of slots, S times as wide as
+Sliced rows (``row_stride`` S > 1, ``Simulation.ROW_SLICE``, opt-in; full lists without partial
+builds): the rows of S consecutive spheres share one block of slots, S times as wide as
 their longest row, and entry e of sphere i lies at ``off[i] + e S`` (``off[i]`` = the block's base +
 ``i mod S``; blocks placed by an atomic counter, one per slice). A thread of the CUDA step walks its own
 row, so with rows in consecutive slots a warp's load of its threads' e-th entries touches 32 scattered
@@ -106,7 +106,9 @@ sectors, each of which must stay in L1 until the thread has read its other entri
 load reads whole sectors that are done with at once. The L1 the rows no longer hold then takes more
 resident warps (the step kernel is capped at 64 registers with sliced rows): on an H100 the 1M settled
 bed steps 12% faster (3.83e9 against 3.40e9 particle-steps/s), for 29 B per sphere of padding (425
-against 396 B; slices of 2: 3.50e9 at 397 B; benchmarks/RESULTS.md). Every kernel that walks a row steps
+against 396 B; slices of 2: 3.50e9 at 397 B). The 1M discharging hopper with fast lists, whose rows are
+longer and more uneven, ran 3% slower with them (2.62e9 against 2.70e9), so they are not the default
+(benchmarks/RESULTS.md). Every kernel that walks a row steps
 by S; the history backup stays compact. Where a row lies does not change the sums, so the results are
 bitwise those of consecutive rows (``tests/test_sliced_rows.py``).
 

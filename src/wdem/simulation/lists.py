@@ -351,9 +351,11 @@ class ListsMixin:
 
     #: sliced rows (wdem.neighbors, "Sliced rows"): the rows of this many consecutive spheres share slots,
     #: entry e of each at ``off[i] + e * ROW_SLICE``, so that a warp of the CUDA step loads the e-th entries
-    #: of its spheres from a few whole 32 B sectors. None: 8 on CUDA with full lists without partial builds
-    #: (the step kernel then capped at ``SLICED_REGISTERS``), 1 (each row in consecutive slots) otherwise;
-    #: an int >= 1 forces it (full lists without partial builds). On an H100 the 1M settled bed's step
+    #: of its spheres from a few whole 32 B sectors, and (CUDA) the step kernel is capped at
+    #: ``SLICED_REGISTERS``. 1 or None (the default): each row in consecutive slots; an int > 1 needs full
+    #: lists without partial builds. Opt-in (e.g. 8 for a settled or slowly moving bed on CUDA): on an
+    #: H100 the 1M discharging hopper with fast lists ran 3% slower with slices of 8 (2.62e9 against
+    #: 2.70e9 particle-steps/s), its rows being longer and more uneven. On an H100 the 1M settled bed's step
     #: kernel ran 15% faster with slices of 8 and 64 registers, the whole step 12% (3.83e9 particle-steps/s),
     #: for 29 B per sphere of padding (425 B against 396; slices of 2: 3.50e9 at 397 B; benchmarks/RESULTS.md).
     #: Read when a simulation is built
@@ -367,8 +369,7 @@ class ListsMixin:
 
     def _row_stride_option(self) -> int:
         sliceable = not self.half_list and not self._partial
-        stride = _count_setting("ROW_SLICE", self.ROW_SLICE, 8 if (self.device.is_cuda and sliceable) else 1,
-                                "the slice width of the pair rows")
+        stride = _count_setting("ROW_SLICE", self.ROW_SLICE, 1, "the slice width of the pair rows")
         if stride > 1 and not sliceable:
             raise ValueError(f"Simulation.ROW_SLICE = {stride} needs full lists without partial builds "
                              f"(half_list=False, partial_builds=False); set it to None or 1")
