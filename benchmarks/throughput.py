@@ -50,6 +50,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--row-slice", type=int, nargs="+", default=[0],
                     help="sliced pair rows, wdem.Simulation.ROW_SLICE (0: wdem's default, 1: each row in consecutive "
                          "slots; e.g. 8 on CUDA with full lists); several values: a fresh build each, in turn")
+    ap.add_argument("--slice-window", type=int, nargs="+", default=[0],
+                    help="with sliced rows: windows of this many spheres in which slices are formed by decreasing "
+                         "row count, wdem.Simulation.SLICE_WINDOW (0: wdem's default, 128; 1: slices of consecutive "
+                         "spheres); several values: a fresh build each, in turn")
     ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
                          "division and roots (0); several values: each is timed")
@@ -111,9 +115,11 @@ def tiled(x, rad, v, w, box, t, u=None):
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     """Time the bed listed in one order, for every scheme and launch configuration asked for."""
     results = []
-    for first, half, sliced in itertools.product(args.contacts_first, args.half_list, args.row_slice):
+    for first, half, sliced, window in itertools.product(args.contacts_first, args.half_list, args.row_slice,
+                                                         args.slice_window):
         wdem.Simulation.CONTACTS_FIRST = bool(first)
         wdem.Simulation.ROW_SLICE = sliced or None
+        wdem.Simulation.SLICE_WINDOW = window or None
         for scheme in args.scheme:
             for skin in args.skin:
                 results += timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme,
@@ -160,6 +166,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
             "block_dim": block_dim,
             "max_registers": sim.launch_options["max_registers"],
             "row_slice": sim.row_stride,
+            "slice_window": sim.slice_window,
             "fast_math": bool(fast),
             "contacts_first": bool(wdem.Simulation.CONTACTS_FIRST),
             "half_list": bool(sim.half_list),
@@ -179,7 +186,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
         print(f"{res['device']} N={sim.n}: {res['particle_steps_per_s']:.3e} particle-steps/s, "
               f"{res['contacts_per_sphere']:.2f} contacts/sphere, {res['device_bytes_per_sphere']:.0f} B/sphere"
               + (f", {kprops['register_count']} registers, block {block_dim}" if kprops else "")
-              + f", rows sliced by {sim.row_stride}"
+              + f", rows sliced by {sim.row_stride}" + (f" in windows of {sim.slice_window}" if sim.slice_window else "")
               + (f", block_dim {block_dim}, max_registers {max_registers}, fast_math {fast}"
                  if max(len(args.block_dim), len(args.max_registers), len(args.fast_math)) > 1
                  else "")

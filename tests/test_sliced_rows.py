@@ -57,26 +57,40 @@ def test_sliced_rows_are_bitwise_the_consecutive_rows(law, monkeypatch):
         assert np.array_equal(ref.plane_history(), run.plane_history())
 
 
-def test_slices_pad_the_rows(monkeypatch):
-    """A slice takes S times its longest row: the slots in use are those of sliced_offsets."""
-    from wdem.simulation.lists import sliced_offsets
+@pytest.mark.parametrize("window", [1, 128])
+def test_slices_pad_the_rows(window, monkeypatch):
+    """A slice takes S times its longest row: the slots in use are those of sliced_offsets. Without
+    windows (SLICE_WINDOW = 1) a slice is S consecutive spheres; with windows of 128 the spheres of each
+    window are taken by decreasing row count (ties by index), which pads less."""
+    from wdem.simulation.lists import slice_order, sliced_offsets
 
+    monkeypatch.setattr(wdem.Simulation, "SLICE_WINDOW", window)
     sim = shaken_box(LAWS["linear"], 8, monkeypatch)
+    assert sim.slice_window == (128 if window == 128 else 0)
     sim.step(20)
     cnt = sim.cnt.numpy()
-    off, need = sliced_offsets(cnt, 8)
+    off, need = sliced_offsets(cnt, 8, sim.slice_window)
     assert sim.pair_list_size() == need > int(cnt.sum())
+    order = slice_order(cnt, 8, sim.slice_window)
+    assert np.array_equal(np.sort(order), np.arange(sim.n))  # a permutation
+    if window == 128:
+        assert np.array_equal(sim.slice_order.numpy(), order)  # the device's order is the host's
+        for b in range(0, sim.n, 128):
+            c = cnt[order[b:b + 128]]
+            assert np.all(c[:-1] >= c[1:])  # by decreasing count within the window
+        assert need < sliced_offsets(cnt, 8)[1]  # less padding than slices of consecutive spheres
+    else:
+        assert np.array_equal(order, np.arange(sim.n))
     # every slice's spheres start at consecutive slots (the slice's base is placed by an atomic counter)
     got = sim.off.numpy()
-    base = got[::8]
-    for s, b in enumerate(base):
-        i = np.arange(8 * s, min(8 * s + 8, sim.n))
-        assert np.array_equal(got[i], b + (i - 8 * s))
+    for s in range(-(-sim.n // 8)):
+        i = order[8 * s:8 * s + 8]
+        assert np.array_equal(got[i], got[i[0]] + np.arange(len(i)))
     with pytest.raises(ValueError, match="adopt_rows"):
         sim.adopt_rows(0)  # a stride is a positive slice width
 
 
-@pytest.mark.parametrize("saved, loaded", [(8, 1), (1, 8)])
+@pytest.mark.parametrize("saved, loaded", [(8, 1), (1, 8), (8, 8)])
 def test_snapshot_loads_across_slice_widths(saved, loaded, tmp_path, monkeypatch):
     """A snapshot of rows sliced one way, loaded into a simulation sliced another (a CUDA run's snapshot
     on the CPU): the next steps are bitwise those of the saved simulation."""
@@ -89,6 +103,15 @@ def test_snapshot_loads_across_slice_widths(saved, loaded, tmp_path, monkeypatch
     a.step(150)
     b.step(150)
     assert np.array_equal(a.state.numpy(), b.state.numpy())
+
+
+def test_slice_window_is_checked(monkeypatch):
+    monkeypatch.setattr(wdem.Simulation, "SLICE_WINDOW", 12)  # not a multiple of the slice width
+    with pytest.raises(ValueError, match="SLICE_WINDOW"):
+        shaken_box(LAWS["linear"], 8, monkeypatch)
+    monkeypatch.setattr(wdem.Simulation, "SLICE_WINDOW", 0)
+    with pytest.raises(ValueError, match="SLICE_WINDOW"):
+        shaken_box(LAWS["linear"], 8, monkeypatch)
 
 
 def test_row_slice_is_checked(monkeypatch):

@@ -275,7 +275,7 @@ def make_cell_functions(F):
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
                           bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
                           fast: bool = False, partial: bool = False, contacts_first: bool = False,
-                          unroll: int = 16, row_stride: int = 1):
+                          unroll: int = 16, row_stride: int = 1, slice_window: int = 0):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -299,7 +299,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     not with half lists or partial builds). ``unroll``: Warp's ``max_unroll`` for the count and the fill (their
     bucket loops; unrolled, the CUDA kernels take 255 registers per thread with fast lists, 120 without).
     ``row_stride``: sliced rows (the module notes), entry ``e`` of sphere i's row at ``off[i] + e * row_stride``
-    (full lists without partial builds); 1: each row in consecutive slots."""
+    (full lists without partial builds); 1: each row in consecutive slots. ``slice_window``: with sliced rows,
+    the slices are formed in windows of this many consecutive spheres (a multiple of ``row_stride``), each
+    window's spheres taken by decreasing row count (the ``order_slices`` kernel, its ``order`` the
+    ``assign_rows`` argument); 0: slices of consecutive spheres."""
     F = types.F
     V = types.V
     State = types.State
@@ -323,6 +326,11 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     if S < 1 or (S > 1 and (half or partial)):
         raise ValueError(f"make_neighbor_kernels: row_stride must be 1, or > 1 with full lists without partial builds, "
                          f"got {row_stride}")
+    W = int(slice_window)
+    if W < 0 or (W > 1 and (S == 1 or W % S != 0)):
+        raise ValueError(f"make_neighbor_kernels: slice_window must be 0, or a multiple of row_stride > 1, got "
+                         f"{slice_window} (row_stride {row_stride})")
+    W = W if W > S else 0  # (a window of one slice sorts nothing)
 
     @wp.func
     def kept_slots(keep_n: int):
@@ -717,7 +725,27 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
         status[word] = 0
 
     @wp.kernel(module="unique", enable_backward=False)
-    def assign_rows(cnt: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), off: wp.array(dtype=wp.int32)):
+    def order_slices(cnt: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32)):
+        # sliced rows in windows (slice_window W): sphere i's place in the slice order, its rank in its window
+        # of W consecutive spheres by decreasing row count (ties by index), so that the S spheres of a slice
+        # have rows of about one length (little padding) and so have a CUDA warp's 32 (fewer idle lanes)
+        i = wp.tid()
+        if status[Status.OVERFLOW] != 0:
+            return
+        n = cnt.shape[0]
+        b = (i // wp.static(max(W, 1))) * wp.static(max(W, 1))
+        e = wp.min(b + wp.static(max(W, 1)), n)
+        c = cnt[i]
+        rank = int(0)
+        for u in range(b, e):
+            cu = cnt[u]
+            if cu > c or (cu == c and u < i):
+                rank += 1
+        order[b + rank] = i
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def assign_rows(cnt: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), off: wp.array(dtype=wp.int32),
+                    order: wp.array(dtype=wp.int32)):
         # rows are placed by an atomic counter (no temporary memory, so it runs inside a CUDA graph's
         # conditional node); where a row lies does not change the physics: each row's order is fixed
         # (by neighbour id; full lists: contacts first) and its sphere sums its contacts in that order,
@@ -728,19 +756,26 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 return
             off[i] = wp.atomic_add(status, Status.NEEDED, cnt[i])
         else:
-            # sliced rows (launched over the slices): S consecutive spheres take S times their longest row's
-            # count, sphere i0 + a the slots base + a + e S
+            # sliced rows (launched over the slices): S spheres take S times their longest row's count,
+            # the a-th of them the slots base + a + e S. The slice's spheres: consecutive ones, or with
+            # windows the next S of the slice order (order_slices)
             i0 = wp.tid() * wp.static(S)
             if status[Status.OVERFLOW] != 0:
                 return
             n = cnt.shape[0]
             i1 = wp.min(i0 + wp.static(S), n)
             w = int(0)
-            for i in range(i0, i1):
+            for a in range(i0, i1):
+                i = a
+                if wp.static(W > 0):
+                    i = order[a]
                 w = wp.max(w, cnt[i])
             base = wp.atomic_add(status, Status.NEEDED, w * wp.static(S))
-            for i in range(i0, i1):
-                off[i] = base + (i - i0)
+            for a in range(i0, i1):
+                i = a
+                if wp.static(W > 0):
+                    i = order[a]
+                off[i] = base + (a - i0)
 
     @wp.kernel(module="unique", enable_backward=False)
     def finalize_count(
@@ -1060,6 +1095,8 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.reset_word = reset_word
     ks.degree = degree
     ks.assign_rows = assign_rows
+    ks.order_slices = order_slices
+    ks.slice_window = W
     ks.fill_pairs = fill_pairs
     ks.backup_rows = backup_rows
     ks.finalize_backup = finalize_backup

@@ -153,6 +153,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
         self._partial = self._partial_option(partial_builds)
         # sliced rows (wdem.neighbors, "Sliced rows"): the stride of a row's entries
         self.row_stride = self._row_stride_option()
+        self.slice_window = self._slice_window_option()  # (0: slices of consecutive spheres)
 
         # ---- device data
         F = self.types.F
@@ -175,6 +176,9 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self.xref = wp.zeros(n, dtype=V)
             self.off = wp.zeros(n, dtype=wp.int32)
             self.cnt = wp.zeros(n, dtype=wp.int32)
+            # sliced rows in windows: the spheres in slice order, the step's threads' spheres (a placeholder
+            # without windows)
+            self.slice_order = wp.array(np.arange(n if self.slice_window else 1, dtype=np.int32), dtype=wp.int32)
             # the resolved contact scheme keeps a rate per contact, central-force scenes too
             resolved = dict(self.law_key.options).get("scheme") == "resolved"
             self._history = self.rotational or self.capillary or resolved
@@ -282,7 +286,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
                                                 self.cnt, self.plane_p, self.plane_n, self.status, self._kept,
                                                 self._keep] + self._list_extra() + [self._moved_ids, PART_ALL, 0])
-            needed = sliced_offsets(self.cnt.numpy(), self.row_stride)[1]  # (slots: sliced rows pad each slice)
+            # (slots: sliced rows pad each slice)
+            needed = sliced_offsets(self.cnt.numpy(), self.row_stride, self.slice_window)[1]
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)
             if fast_math is not None and not isinstance(fast_math, (bool, np.bool_)):

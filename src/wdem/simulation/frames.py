@@ -146,7 +146,7 @@ class FramesMixin:
     def device_bytes(self) -> int:
         """Bytes of device memory held by the simulation's arrays (cell grid included)."""
         arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.deg, self.nbr, self.share, self.status,
-                  self._f_acc, self._t_acc, self._grid.bins, self._grid.counts, self._kept]
+                  self._f_acc, self._t_acc, self._grid.bins, self._grid.counts, self._kept, self.slice_order]
         if self._history:
             arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]
         elif self._partial:

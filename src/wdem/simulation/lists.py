@@ -29,18 +29,37 @@ def row_entries(off: np.ndarray, cnt: np.ndarray, stride: int = 1) -> tuple[np.n
     return owner, np.repeat(off, cnt) + (np.arange(total) - first) * int(stride)
 
 
-def sliced_offsets(cnt: np.ndarray, stride: int) -> tuple[np.ndarray, int]:
-    """Row offsets of sliced rows (:mod:`wdem.neighbors`) in sphere order, and the slots they take:
-    each slice of ``stride`` consecutive spheres takes ``stride`` times its longest row's count."""
+def slice_order(cnt: np.ndarray, stride: int, window: int = 0) -> np.ndarray:
+    """The spheres in the order their sliced rows are formed (:mod:`wdem.neighbors`, "Sliced rows"): the
+    ``a``-th slice holds spheres ``order[a S : (a + 1) S]``. ``window`` > ``stride``: each window of that
+    many consecutive spheres by decreasing row count, ties by index (the ``order_slices`` kernel);
+    otherwise the identity (slices of consecutive spheres)."""
+    n = len(cnt)
+    order = np.arange(n, dtype=np.int64)
+    W = int(window)
+    if int(stride) > 1 and W > int(stride):
+        c = np.asarray(cnt, dtype=np.int64)
+        for b in range(0, n, W):
+            order[b:b + W] = b + np.argsort(-c[b:b + W], kind="stable")
+    return order.astype(np.int32)
+
+
+def sliced_offsets(cnt: np.ndarray, stride: int, window: int = 0) -> tuple[np.ndarray, int]:
+    """Row offsets of sliced rows (:mod:`wdem.neighbors`), slices placed in the order of
+    :func:`slice_order`, and the slots they take: each slice of ``stride`` spheres takes ``stride``
+    times its longest row's count."""
     S = int(stride)
     n = len(cnt)
     ns = -(-n // S)
+    order = slice_order(cnt, S, window)
     padded = np.zeros(ns * S, dtype=np.int64)
-    padded[:n] = np.maximum(cnt, 0)
+    padded[:n] = np.maximum(np.asarray(cnt)[order], 0)
     width = padded.reshape(ns, S).max(axis=1) * S
     base = np.concatenate([[0], np.cumsum(width)])[:-1]
-    i = np.arange(n)
-    return (base[i // S] + i % S).astype(np.int32), int(width.sum())
+    a = np.arange(n)
+    off = np.empty(n, dtype=np.int32)
+    off[order] = base[a // S] + a % S
+    return off, int(width.sum())
 
 
 def fast_skin_kind_ok(fast_skin) -> bool:
@@ -328,7 +347,8 @@ class ListsMixin:
                                          bonded=self.bonds is not None, pool=self.pooled, n_planes=self.n_planes,
                                          keep=KEEP_AT_LAUNCH if at_launch else int(keep), fast=self._fast_lists,
                                          partial=self._partial, contacts_first=self._contacts_first(),
-                                         unroll=self._list_unroll(), row_stride=self.row_stride)
+                                         unroll=self._list_unroll(), row_stride=self.row_stride,
+                                         slice_window=self.slice_window)
         self._keep_candidates(keep)
 
     #: full lists without partial builds: each row lists the spheres in contact at the build before those
@@ -366,6 +386,12 @@ class ListsMixin:
     #: entries per slot of sliced rows, for sizing the history backup: 7.98 / 9.56 with slices of 8 on the
     #: 1M settled bed (benchmarks/RESULTS.md); a backup that fills grows at the next build
     SLICED_ENTRY_SHARE = 0.83
+    #: sliced rows: the slices are formed in windows of this many consecutive spheres (a multiple of
+    #: ``ROW_SLICE``), each window's spheres taken by decreasing row count, so that a slice's rows are of
+    #: about one length and pad little, and a CUDA warp's 32 rows too (fewer idle lanes); the step kernel
+    #: then walks the spheres in that order (``slice_order``). None: 128; 1: slices of consecutive spheres.
+    #: Read when a simulation is built
+    SLICE_WINDOW = None
 
     def _row_stride_option(self) -> int:
         sliceable = not self.half_list and not self._partial
@@ -374,6 +400,16 @@ class ListsMixin:
             raise ValueError(f"Simulation.ROW_SLICE = {stride} needs full lists without partial builds "
                              f"(half_list=False, partial_builds=False); set it to None or 1")
         return stride
+
+    def _slice_window_option(self) -> int:
+        """Spheres per window of the slice order (:attr:`SLICE_WINDOW`), 0 without windows."""
+        window = _count_setting("SLICE_WINDOW", self.SLICE_WINDOW, 128, "spheres per window of the slice order")
+        if self.row_stride == 1 or window <= self.row_stride:
+            return 0
+        if window % self.row_stride:
+            raise ValueError(f"Simulation.SLICE_WINDOW = {window} must be a multiple of ROW_SLICE = "
+                             f"{self.row_stride}")
+        return window
 
     def _contacts_first(self) -> bool:
         return bool(self.CONTACTS_FIRST) and not self.half_list and not self._partial
@@ -661,7 +697,10 @@ class ListsMixin:
         else:
             ops.append(("spheres", nk.count_pairs, count + [self._moved_ids, PART_ALL]))
         serial(nk.reset_word, 1, [self.status, Status.NEEDED])
-        serial(nk.assign_rows, -(-n // self.row_stride), [self.cnt, self.status, self.off])  # (sliced: per slice)
+        if self.slice_window:
+            serial(nk.order_slices, n, [self.cnt, self.status, self.slice_order])
+        serial(nk.assign_rows, -(-n // self.row_stride), [self.cnt, self.status, self.off, self.slice_order])
+        # (sliced: per slice)
         serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap,
                                       self._fgrid.cap if self._fast_lists else 0])
         args = [self._grid, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
@@ -703,12 +742,16 @@ class ListsMixin:
         if stride < 1:
             raise ValueError(f"adopt_rows: stride must be >= 1, got {stride}")
         if stride == self.row_stride:
+            if self.slice_window:
+                # (a snapshot of this layout: the slice order that placed its rows, from their offsets)
+                self.slice_order.assign(np.argsort(self.off.numpy(), kind="stable").astype(np.int32))
+                self._graph = None
             return
         cnt = self.cnt.numpy()
         pos = row_entries(self.off.numpy(), cnt, stride)[1]
         names = ["nbr", "share"] + (["hist"] if self._history else [])
         data = {a: getattr(self, a).numpy()[pos] for a in names}
-        new_off, need = sliced_offsets(cnt, self.row_stride)
+        new_off, need = sliced_offsets(cnt, self.row_stride, self.slice_window)
         new_pos = row_entries(new_off, cnt, self.row_stride)[1]  # (the same entries, in the same order)
         if need > self.capacity:
             self._allocate_lists(int(need * 1.1) + 64, rows=True)
@@ -718,6 +761,8 @@ class ListsMixin:
             out[new_pos] = data[a]
             wp.copy(arr, wp.array(out, dtype=arr.dtype, device=arr.device))
         self.off.assign(new_off)
+        if self.slice_window:
+            self.slice_order.assign(slice_order(cnt, self.row_stride, self.slice_window))
         st = self.status.numpy()
         st[Status.NEEDED] = need
         self.status.assign(st)
