@@ -137,6 +137,25 @@ def test_history_backup_grows_on_overflow_without_losing_steps(device, half_list
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
 
 
+def test_full_history_backup_grows_at_a_host_look_without_a_redo():
+    """A history backup that the last build filled beyond GROW_AHEAD (here exactly) grows at the host's
+    next look, ahead of an overflow at a later build, which would halt the device and redo the steps
+    since the look; the run is bitwise the one whose backup never filled."""
+    ref = agitated_box(seed=5, half_list=False)
+    ref.step(300)
+    sim = agitated_box(seed=5, half_list=False)
+    sim.step(100)
+    need = int(sim.status.numpy()[Status.BACKUP_NEED])
+    assert need > 64  # springs were backed up at the last build (more than the smallest backup)
+    sim._allocate_backup(need)  # the last build's springs fill it exactly
+    redone = sim.stats().steps_redone
+    sim.step(1)  # a look at the status words
+    assert sim.backup_capacity > need and sim.stats().steps_redone == redone  # grown, not by an overflow
+    sim.step(199)
+    np.testing.assert_array_equal(sim.positions(), ref.positions())
+    np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
+
+
 def test_full_cell_bins_grow_at_a_host_look_without_a_redo():
     """A bucket that a build fills exactly (no overflow yet) grows at the host's next look at the status
     words, ahead of an overflow, which would halt the device and redo the steps since the look; the

@@ -383,15 +383,13 @@ class ListsMixin:
     #: the CUDA step kernel's register cap with sliced rows (more resident warps, which the rows, no longer
     #: held in L1 between a thread's loads, leave room for); ``set_launch(max_registers=...)`` overrides it
     SLICED_REGISTERS = 64
-    #: entries per slot of sliced rows, for sizing the history backup: 7.98 / 9.56 with slices of 8 on the
-    #: 1M settled bed (benchmarks/RESULTS.md); a backup that fills grows at the next build
-    SLICED_ENTRY_SHARE = 0.83
     #: sliced rows: the slices are formed in windows of this many consecutive spheres (a multiple of
     #: ``ROW_SLICE``), each window's spheres taken by decreasing row count, so that a slice's rows are of
     #: about one length and pad little, and a CUDA warp's 32 rows too (fewer idle lanes); the step kernel
     #: then walks the spheres in that order (``slice_order``). None: 128; 1: slices of consecutive spheres.
     #: Read when a simulation is built
     SLICE_WINDOW = None
+    _entry_share = 1.0  # pair entries per slot at the first build (sliced rows pad; set when built)
 
     def _row_stride_option(self) -> int:
         sliceable = not self.half_list and not self._partial
@@ -488,8 +486,9 @@ class ListsMixin:
                     self.old_cnt = wp.zeros(self.n, dtype=wp.int32)
                     self.cnt.zero_()  # a fresh list: no rows (and no springs) until the next build
                 # the history backup at its share of the rows (its contents are dead between builds)
-                # (sliced rows: of the entries, not of the slots, which pad each slice)
-                share = self.BACKUP_FRACTION * (self.SLICED_ENTRY_SHARE if self.row_stride > 1 else 1.0)
+                # (sliced rows: of the entries, not of the slots, which pad each slice: the entries per slot
+                # of the first build)
+                share = self.BACKUP_FRACTION * self._entry_share
                 self._allocate_backup(max(getattr(self, "backup_capacity", 0),
                                           int(math.ceil(share * self.capacity))))
         del prev
@@ -517,6 +516,23 @@ class ListsMixin:
         log.info("wdem: pair list from %d to %d entries (ahead of an overflow: %d needed, %d expected)",
                  self.capacity, grown, needed, expected)
         self._allocate_lists(grown, rows=True)
+
+    def _grow_backup_ahead(self, need: int) -> None:
+        """Grow the history backup now if the next look's build may back up more springs than
+        :attr:`GROW_AHEAD` of it: the last build's ``need`` plus its growth since the previous look (a
+        bed that compacts gains contacts). Its contents are dead between builds, so nothing is copied;
+        without this a backup that fills halts the device and redoes the steps since the last look."""
+        if not self._history or self._partial:
+            return
+        prev = getattr(self, "_backup_need_prev", need)
+        self._backup_need_prev = need
+        expected = need + max(need - prev, 0)
+        if expected <= self.GROW_AHEAD * self.backup_capacity or self.backup_capacity >= self.capacity:
+            return
+        grown = min(max(int(expected * 1.25) + 64, int(self.backup_capacity * 1.25)), self.capacity)
+        log.info("wdem: history backup from %d to %d entries (ahead of an overflow: %d springs backed up, %d "
+                 "expected)", self.backup_capacity, grown, need, expected)
+        self._allocate_backup(grown)
 
     def _grow_bins(self, st: np.ndarray, full: bool) -> bool:
         """Grow the cell grid's (and the fast grid's) buckets to 1.5 times their fullest count at the last

@@ -522,6 +522,7 @@ class PipelineMixin:
             self._watch_build_rate(int(st[Status.BUILDS]))
             self._watch_fast(int(st[Status.BUILDS]))
             self._grow_ahead(int(st[Status.NEEDED]))
+            self._grow_backup_ahead(int(st[Status.BACKUP_NEED]))
             # (not with sources: they read the bins between builds, which new buckets would hold empty)
             if not self.pooled and self._grow_bins(st, full=True):
                 self.status.assign(st)  # (the bucket words cleared: nothing else runs between looks)
