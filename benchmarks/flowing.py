@@ -314,6 +314,9 @@ def main(argv=None) -> list:
                     help="rows list the spheres in contact at the build first (1, wdem's default with full lists) "
                          "or by id alone (0): wdem.Simulation.CONTACTS_FIRST; several values: the settled bed and "
                          "every run again for each, in turn")
+    ap.add_argument("--row-slice", type=int, nargs="+", default=[0],
+                    help="sliced pair rows, wdem.Simulation.ROW_SLICE (0: wdem's default, 1: consecutive slots; e.g. "
+                         "8); several values: the settled bed and every run again for each, in turn")
     ap.add_argument("--list-unroll", type=int, nargs="+", default=[0],
                     help="Warp's max_unroll for the list count and fill (wdem.Simulation.LIST_UNROLL; 0: wdem's "
                          "choice, 1 on CUDA); several values: every run again for each")
@@ -337,7 +340,9 @@ def main(argv=None) -> list:
     results = []
     for first in args.contacts_first:
         wdem.Simulation.CONTACTS_FIRST = bool(first)
-        results += timed_runs(args, x, rad, box, v, w)
+        for sliced in args.row_slice:
+            wdem.Simulation.ROW_SLICE = sliced or None
+            results += timed_runs(args, x, rad, box, v, w)
     return results
 
 
@@ -345,7 +350,8 @@ def timed_runs(args, x, rad, box, v, w) -> list:
     """The settled bed's rate, then every flowing run asked for, each against it."""
     ref = settled_rate(x, rad, box, v, w, args)
     print(f"settled bed N={len(x)}: {ref:.3e} particle-steps/s"
-          + (f" (contacts first {int(wdem.Simulation.CONTACTS_FIRST)})" if len(args.contacts_first) > 1 else ""),
+          + (f" (contacts first {int(wdem.Simulation.CONTACTS_FIRST)})" if len(args.contacts_first) > 1 else "")
+          + (f" (ROW_SLICE {wdem.Simulation.ROW_SLICE or 'default'})" if len(args.row_slice) > 1 else ""),
           flush=True)
     results = []
     runs = [(case, sort_every, skin, fast, fs, part, kf, lu) for case in args.case for skin in args.skin
