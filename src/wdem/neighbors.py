@@ -112,6 +112,17 @@ longer and more uneven, ran 3% slower with them (2.62e9 against 2.70e9), so they
 by S; the history backup stays compact. Where a row lies does not change the sums, so the results are
 bitwise those of consecutive rows (``tests/test_sliced_rows.py``).
 
+Slices in windows (``slice_window`` W, ``Simulation.SLICE_WINDOW``, 128 by default with sliced rows): a
+slice of S consecutive spheres is as wide as its longest row, and rows differ in length (a settled bed's
+from 1 to 12 entries, 7.3 on average), so about a fifth of the slots were padding. The ``order_slices``
+kernel ranks the spheres of each window of W consecutive ones by decreasing row count (ties by index),
+and the slices are formed from that order: S spheres of about one row length. The CUDA step's threads
+take the spheres in the same order (thread t steps sphere ``order[t]``), so a warp's 32 rows are of about
+one length too and fewer of its lanes idle at the end of its loop. On the side-30 settled bed, slices of 8
+take 7.49 slots per sphere for 7.30 entries in windows of 128, against 8.97 without, and a warp's loop
+runs 8.07 instead of 9.73 turns per sphere. The spheres stay within their window of W, so the loads of
+their own data stay local.
+
 History backup: a rebuild first copies the entries that carry contact history (a
 non-zero spring, rolling spring or liquid bridge: the touching pairs and live bridges,
 about 70% of a settled bed's candidates) into a compact backup, rows sorted as before;

@@ -524,9 +524,10 @@ class ListsMixin:
         without this a backup that fills halts the device and redoes the steps since the last look."""
         if not self._history or self._partial:
             return
-        prev = getattr(self, "_backup_need_prev", need)
+        prev = getattr(self, "_backup_need_prev", 0)
         self._backup_need_prev = need
-        expected = need + max(need - prev, 0)
+        # (the growth since a build that backed up springs: the first builds find none, the next all)
+        expected = need + (max(need - prev, 0) if prev > 0 else 0)
         if expected <= self.GROW_AHEAD * self.backup_capacity or self.backup_capacity >= self.capacity:
             return
         grown = min(max(int(expected * 1.25) + 64, int(self.backup_capacity * 1.25)), self.capacity)
