@@ -51,8 +51,8 @@ def main(argv=None) -> dict:
                     help="sliced pair rows, wdem.Simulation.ROW_SLICE (0: wdem's default, 1: each row in consecutive "
                          "slots; e.g. 8 on CUDA with full lists); several values: a fresh build each, in turn")
     ap.add_argument("--slice-window", type=int, nargs="+", default=[0],
-                    help="with sliced rows: windows of this many spheres in which slices are formed by decreasing "
-                         "row count, wdem.Simulation.SLICE_WINDOW (0: wdem's default, 128; 1: slices of consecutive "
+                    help="with sliced rows: windows of this many spheres (dividing 32) in which slices are formed by decreasing "
+                         "row count, wdem.Simulation.SLICE_WINDOW (0: wdem's default, 32; 1: slices of consecutive "
                          "spheres); several values: a fresh build each, in turn")
     ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "

@@ -57,26 +57,26 @@ def test_sliced_rows_are_bitwise_the_consecutive_rows(law, monkeypatch):
         assert np.array_equal(ref.plane_history(), run.plane_history())
 
 
-@pytest.mark.parametrize("window", [1, 128])
+@pytest.mark.parametrize("window", [1, 32, 16])
 def test_slices_pad_the_rows(window, monkeypatch):
     """A slice takes S times its longest row: the slots in use are those of sliced_offsets. Without
-    windows (SLICE_WINDOW = 1) a slice is S consecutive spheres; with windows of 128 the spheres of each
-    window are taken by decreasing row count (ties by index), which pads less."""
+    windows (SLICE_WINDOW = 1) a slice is S consecutive spheres; with windows (32, the default, or 16)
+    the spheres of each window are taken by decreasing row count (ties by index), which pads less."""
     from wdem.simulation.lists import slice_order, sliced_offsets
 
     monkeypatch.setattr(wdem.Simulation, "SLICE_WINDOW", window)
     sim = shaken_box(LAWS["linear"], 8, monkeypatch)
-    assert sim.slice_window == (128 if window == 128 else 0)
+    assert sim.slice_window == (window if window > 1 else 0)
     sim.step(20)
     cnt = sim.cnt.numpy()
     off, need = sliced_offsets(cnt, 8, sim.slice_window)
     assert sim.pair_list_size() == need > int(cnt.sum())
     order = slice_order(cnt, 8, sim.slice_window)
     assert np.array_equal(np.sort(order), np.arange(sim.n))  # a permutation
-    if window == 128:
+    if window > 1:
         assert np.array_equal(sim.slice_order.numpy(), order)  # the device's order is the host's
-        for b in range(0, sim.n, 128):
-            c = cnt[order[b:b + 128]]
+        for b in range(0, sim.n, window):
+            c = cnt[order[b:b + window]]
             assert np.all(c[:-1] >= c[1:])  # by decreasing count within the window
         assert need < sliced_offsets(cnt, 8)[1]  # less padding than slices of consecutive spheres
     else:
@@ -112,6 +112,11 @@ def test_slice_window_is_checked(monkeypatch):
     monkeypatch.setattr(wdem.Simulation, "SLICE_WINDOW", 0)
     with pytest.raises(ValueError, match="SLICE_WINDOW"):
         shaken_box(LAWS["linear"], 8, monkeypatch)
+    monkeypatch.setattr(wdem.Simulation, "SLICE_WINDOW", 64)  # wider than a CUDA warp
+    with pytest.raises(ValueError, match="SLICE_WINDOW"):
+        shaken_box(LAWS["linear"], 8, monkeypatch)
+    monkeypatch.setattr(wdem.Simulation, "SLICE_WINDOW", None)
+    assert shaken_box(LAWS["linear"], 3, monkeypatch).slice_window == 0  # (the default: slices of 3 do not tile 32)
 
 
 def test_row_slice_is_checked(monkeypatch):

@@ -112,16 +112,17 @@ longer and more uneven, ran 3% slower with them (2.62e9 against 2.70e9), so they
 by S; the history backup stays compact. Where a row lies does not change the sums, so the results are
 bitwise those of consecutive rows (``tests/test_sliced_rows.py``).
 
-Slices in windows (``slice_window`` W, ``Simulation.SLICE_WINDOW``, 128 by default with sliced rows): a
+Slices in windows (``slice_window`` W, ``Simulation.SLICE_WINDOW``, 32 by default with sliced rows): a
 slice of S consecutive spheres is as wide as its longest row, and rows differ in length (a settled bed's
 from 1 to 12 entries, 7.3 on average), so about a fifth of the slots were padding. The ``order_slices``
 kernel ranks the spheres of each window of W consecutive ones by decreasing row count (ties by index),
-and the slices are formed from that order: S spheres of about one row length. The CUDA step's threads
-take the spheres in the same order (thread t steps sphere ``order[t]``), so a warp's 32 rows are of about
-one length too and fewer of its lanes idle at the end of its loop. On the side-30 settled bed, slices of 8
-take 7.49 slots per sphere for 7.30 entries in windows of 128, against 8.97 without, and a warp's loop
-runs 8.07 instead of 9.73 turns per sphere. The spheres stay within their window of W, so the loads of
-their own data stay local.
+and the slices are formed from that order: S spheres of about one row length. A window is at most a
+CUDA warp (32 threads, 32 consecutive spheres), so a warp's load of its threads' e-th entries still
+touches only the sectors of its own slices, fewer of them once its short rows have ended. On the side-30
+settled bed slices of 8 take 7.89 slots per sphere for 7.30 entries in windows of 32, against 8.97
+without. Wider windows would need the step's threads to take the spheres in slice order; with windows of
+128 that ran 4% slower on an H200 (a warp's spheres, and their neighbours, spread over four times the
+room), though it padded less (7.49 slots) and evened the warps' loop lengths.
 
 History backup: a rebuild first copies the entries that carry contact history (a
 non-zero spring, rolling spring or liquid bridge: the touching pairs and live bridges,

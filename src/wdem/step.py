@@ -98,7 +98,6 @@ class StepConfig:
     fold_history: bool = False  # the rows store the spring and rate memory folded (mechanics.storage_type)
     margins: bool = False  # fast lists (wdem.neighbors): a sphere's rebuild threshold has its own extra margin
     row_stride: int = 1  # sliced rows (wdem.neighbors): entry e of sphere i's row at off[i] + e * row_stride
-    slice_order: bool = False  # sliced rows in windows: thread t steps sphere order[t] (the slice order)
 
 
 @lru_cache(maxsize=None)
@@ -495,11 +494,9 @@ def make_step_kernels(cfg: StepConfig):
         v_cap: F,
         f_acc: wp.array(dtype=V),
         t_acc: wp.array(dtype=V),
-        order: wp.array(dtype=wp.int32),
     ):
         # gather: the whole step for sphere i; half list: pair forces into f_acc, t_acc (zero on
-        # entry), integration in the next kernel. Sliced rows in windows: thread t steps sphere order[t],
-        # so a warp's threads walk the rows of whole slices (wdem.neighbors, "Sliced rows")
+        # entry), integration in the next kernel
         if wp.static(loop):
             # the CPU's half list (launched with dim 1): one task walks every sphere in index order,
             # as the tasks of a launch over N would (the same sums); Warp copies a CPU kernel's
@@ -519,8 +516,6 @@ def make_step_kernels(cfg: StepConfig):
                                  status, v_cap)
             return
         i = wp.tid()
-        if wp.static(cfg.slice_order):
-            i = order[i]
         if status[Status.HALT] != 0:
             return
         s = src[i]

@@ -384,10 +384,11 @@ class ListsMixin:
     #: held in L1 between a thread's loads, leave room for); ``set_launch(max_registers=...)`` overrides it
     SLICED_REGISTERS = 64
     #: sliced rows: the slices are formed in windows of this many consecutive spheres (a multiple of
-    #: ``ROW_SLICE``), each window's spheres taken by decreasing row count, so that a slice's rows are of
-    #: about one length and pad little, and a CUDA warp's 32 rows too (fewer idle lanes); the step kernel
-    #: then walks the spheres in that order (``slice_order``). None: 128; 1: slices of consecutive spheres.
-    #: Read when a simulation is built
+    #: ``ROW_SLICE`` that divides 32, a CUDA warp), each window's spheres taken by decreasing row count, so
+    #: that a slice's rows are of about one length and pad little. A warp's threads step 32 consecutive
+    #: spheres, whole windows, so its loads of an entry still touch the sectors of its own slices (wider
+    #: windows, with the step's threads taking the spheres in slice order, ran 4-9% slower on an H200:
+    #: benchmarks/RESULTS.md). None: 32; 1: slices of consecutive spheres. Read when a simulation is built
     SLICE_WINDOW = None
     _entry_share = 1.0  # pair entries per slot at the first build (sliced rows pad; set when built)
 
@@ -401,13 +402,13 @@ class ListsMixin:
 
     def _slice_window_option(self) -> int:
         """Spheres per window of the slice order (:attr:`SLICE_WINDOW`), 0 without windows."""
-        window = _count_setting("SLICE_WINDOW", self.SLICE_WINDOW, 128, "spheres per window of the slice order")
-        if self.row_stride == 1 or window <= self.row_stride:
-            return 0
-        if window % self.row_stride:
-            raise ValueError(f"Simulation.SLICE_WINDOW = {window} must be a multiple of ROW_SLICE = "
-                             f"{self.row_stride}")
-        return window
+        window = _count_setting("SLICE_WINDOW", self.SLICE_WINDOW, 32, "spheres per window of the slice order")
+        if self.SLICE_WINDOW is None and window % self.row_stride:
+            return 0  # (the default with slices that do not tile a warp: consecutive spheres)
+        if window > 1 and (32 % window or window % min(self.row_stride, 32)):
+            raise ValueError(f"Simulation.SLICE_WINDOW = {window} must be 1, or divide 32 (a CUDA warp, whose threads "
+                             f"step consecutive spheres) and be a multiple of ROW_SLICE = {self.row_stride}")
+        return window if 1 < self.row_stride < window else 0
 
     def _contacts_first(self) -> bool:
         return bool(self.CONTACTS_FIRST) and not self.half_list and not self._partial

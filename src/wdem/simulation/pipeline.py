@@ -87,7 +87,6 @@ class PipelineMixin:
             live_marks=self._live_marks,
             margins=self._fast_lists,
             row_stride=self.row_stride,
-            slice_order=self.slice_window > 0,
         )
         # the gather schedule's step kernel reads the walls' and bonds' accumulated forces without
         # clearing them (wdem.step.StepConfig.extra_forces): they are cleared before the providers add
@@ -175,7 +174,7 @@ class PipelineMixin:
              self.plane_n,
              f_ext, self.xref, self._margin, self._params, self._table, self._gravity, self._dt_w,
              self._half_skin_sq,
-             self.status, self._v_cap, self._f_acc, self._t_acc, self.slice_order],
+             self.status, self._v_cap, self._f_acc, self._t_acc],
             device=self.device,
             block_dim=self._step_block,
         )
