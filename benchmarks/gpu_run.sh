@@ -24,9 +24,14 @@
 # NCU=1: Nsight Compute on one step kernel of the 1M bed (ncu_details.txt, ncu_sass.csv: the source view).
 # FASTTEST=1: the CUDA fast-lists test; SILO_BLOCKS="64 128 256": the silo's wall kernel at those block sizes.
 # Owed (not yet measured on a GPU): the 1M hopper and drum at the final tree, where sliced rows are opt-in
-# again (acceptance of the flowing scenes, expected as at 0b32bea: FLOWING=1 FLOW_CASES="hopper drum"
-# FLOW_STEPS=30000 FLOW_SORT=0), the 1e7 figure with ROW_SLICE = 8 (throughput.py --tile 5 2 --row-slice 1 8),
-# and l1_carveout.py on the sliced kernel.
+# again (acceptance of the flowing scenes, expected as at 0b32bea), with and without slices:
+#   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 0 \
+#     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --warm-steps 3000 --row-slice 1 8
+# the 1M settled bed with slices in warp windows (SLICE_WINDOW 32, the default) against none and consecutive rows:
+#   python benchmarks/throughput.py --device cuda:0 --side 100 --steps 1000 --settle 1.3333 --order morton \
+#     --bed-cache /tmp/bed100.npz --row-slice 8 --slice-window 0 1   (then --row-slice 1)
+# the 1e7 figure with ROW_SLICE = 8 (throughput.py --tile 5 2 --row-slice 1 8), and l1_carveout.py on the
+# sliced kernel.
 # The step rate against the L1 / shared split (RESULTS.md "GPU, 2026-12-25 (morning)"):
 #   python benchmarks/l1_carveout.py --bed-cache /tmp/bed100.npz --carveout -1 0 5 13 20 30 50 -1
 # (Measured on 2026-12-25 (morning) on an H200 and an H100, RESULTS.md "GPU, 2026-12-25 (morning)": throughput.py
