@@ -176,8 +176,8 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self.xref = wp.zeros(n, dtype=V)
             self.off = wp.zeros(n, dtype=wp.int32)
             self.cnt = wp.zeros(n, dtype=wp.int32)
-            # sliced rows in windows: the spheres in slice order (written by each build; a placeholder
-            # without windows)
+            # sliced rows in windows: the spheres in slice order, a build's scratch (a placeholder without
+            # windows)
             self.slice_order = wp.array(np.arange(n if self.slice_window else 1, dtype=np.int32), dtype=wp.int32)
             # the resolved contact scheme keeps a rate per contact, central-force scenes too
             resolved = dict(self.law_key.options).get("scheme") == "resolved"

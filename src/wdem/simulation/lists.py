@@ -760,10 +760,6 @@ class ListsMixin:
         if stride < 1:
             raise ValueError(f"adopt_rows: stride must be >= 1, got {stride}")
         if stride == self.row_stride:
-            if self.slice_window:
-                # (a snapshot of this layout: the slice order that placed its rows, from their offsets)
-                self.slice_order.assign(np.argsort(self.off.numpy(), kind="stable").astype(np.int32))
-                self._graph = None
             return
         cnt = self.cnt.numpy()
         pos = row_entries(self.off.numpy(), cnt, stride)[1]
@@ -779,8 +775,6 @@ class ListsMixin:
             out[new_pos] = data[a]
             wp.copy(arr, wp.array(out, dtype=arr.dtype, device=arr.device))
         self.off.assign(new_off)
-        if self.slice_window:
-            self.slice_order.assign(slice_order(cnt, self.row_stride, self.slice_window))
         st = self.status.numpy()
         st[Status.NEEDED] = need
         self.status.assign(st)
