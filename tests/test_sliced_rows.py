@@ -48,6 +48,10 @@ def test_sliced_rows_are_bitwise_the_consecutive_rows(law, monkeypatch):
             assert np.array_equal(a, b)
         assert np.array_equal(ref.state.numpy(), run.state.numpy())
     assert ref.stats().list_builds == run.stats().list_builds > 2  # the builds were exercised
+    if law == "linear":
+        # and an overflow (this box's cell buckets fill once): the last valid rows restored from the
+        # compact history backup into slices, on the device
+        assert run.stats().steps_redone > 0
     assert ref.max_overlap() == run.max_overlap()
     cr, cs = ref.contacts(), run.contacts()
     assert len(cr) > 0

@@ -790,6 +790,23 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 off[i] = base + (a - i0)
 
     @wp.kernel(module="unique", enable_backward=False)
+    def relay_rows(src_off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32),
+                   src_nbr: wp.array(dtype=wp.int32), src_hist: wp.array(dtype=HistV),
+                   off: wp.array(dtype=wp.int32), nbr: wp.array(dtype=wp.int32), hist: wp.array(dtype=HistV)):
+        # rows in consecutive slots at src_off (the compact history backup) copied into the rows laid out at
+        # off with this stride (sliced rows: restoring the last valid lists after an overflow, on the device)
+        i = wp.tid()
+        a = src_off[i]
+        b = off[i]
+        cap = nbr.shape[0]
+        for e in range(cnt[i]):
+            k = b + e * wp.static(S)
+            if k < cap:
+                nbr[k] = src_nbr[a + e]
+                if wp.static(history):
+                    hist[k] = src_hist[a + e]
+
+    @wp.kernel(module="unique", enable_backward=False)
     def finalize_count(
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), n: int, capacity: int,
         status: wp.array(dtype=wp.int32), bin_cap: int, fast_bin_cap: int,
@@ -1108,6 +1125,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.degree = degree
     ks.assign_rows = assign_rows
     ks.order_slices = order_slices
+    ks.relay_rows = relay_rows
     ks.slice_window = W
     ks.fill_pairs = fill_pairs
     ks.backup_rows = backup_rows

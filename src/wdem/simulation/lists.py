@@ -38,9 +38,8 @@ def slice_order(cnt: np.ndarray, stride: int, window: int = 0) -> np.ndarray:
     order = np.arange(n, dtype=np.int64)
     W = int(window)
     if int(stride) > 1 and W > int(stride):
-        c = np.asarray(cnt, dtype=np.int64)
-        for b in range(0, n, W):
-            order[b:b + W] = b + np.argsort(-c[b:b + W], kind="stable")
+        # by window, then decreasing count, then index (lexsort's last key is its first)
+        order = np.lexsort((order, -np.asarray(cnt, dtype=np.int64), order // W))
     return order.astype(np.int32)
 
 
@@ -456,7 +455,6 @@ class ListsMixin:
         build) the last valid rows restored from the history backup, or with ``rows`` (growing ahead of
         an overflow) the current rows and their shares, history and transposed index copied."""
         prev = {name: getattr(self, name, None) for name in ("nbr", "share", "hist", "_tpos")}
-        restored = False
         self.capacity = int(capacity)
         with wp.ScopedDevice(self.device):
             self.nbr = wp.zeros(self.capacity, dtype=wp.int32)
@@ -476,12 +474,14 @@ class ListsMixin:
                     # the backup taken at the start of the failed rebuild holds the last valid list's
                     # springs (its entries without history are rebuilt by the rebuild that follows;
                     # partial builds: a copy of the whole lists)
-                    wp.copy(self.nbr, prev_nbr, count=prev_nbr.shape[0])
-                    if self._history:
-                        wp.copy(self.hist, prev_hist, count=prev_hist.shape[0])
-                    wp.copy(self.off, self.old_off)
-                    wp.copy(self.cnt, self.old_cnt)
-                    restored = True  # (compact, as the backup is: re-laid below for sliced rows)
+                    if self.row_stride > 1:
+                        self._restore_sliced(prev_nbr, prev_hist)  # (the backup is compact)
+                    else:
+                        wp.copy(self.nbr, prev_nbr, count=prev_nbr.shape[0])
+                        if self._history:
+                            wp.copy(self.hist, prev_hist, count=prev_hist.shape[0])
+                        wp.copy(self.off, self.old_off)
+                        wp.copy(self.cnt, self.old_cnt)
                 elif not rows:
                     self.old_off = wp.zeros(self.n, dtype=wp.int32)
                     self.old_cnt = wp.zeros(self.n, dtype=wp.int32)
@@ -493,10 +493,25 @@ class ListsMixin:
                 self._allocate_backup(max(getattr(self, "backup_capacity", 0),
                                           int(math.ceil(share * self.capacity))))
         del prev
-        if restored and self.row_stride > 1:
-            self.adopt_rows(1)
         self._graph = None  # a captured step graph holds the old arrays
         log.debug("wdem: pair-list capacity %d", self.capacity)
+
+    def _restore_sliced(self, old_nbr: wp.array, old_hist: wp.array) -> None:
+        """Sliced rows after an overflow: the compact history backup's rows (the last valid lists' springs)
+        laid out in slices again, on the device (placed as a build places them, its words in a scratch
+        status array: the simulation's hold the overflow until the host clears it)."""
+        nk, n = self._nk, self.n
+        wp.copy(self.cnt, self.old_cnt)
+        words = wp.zeros(Status.SIZE, dtype=wp.int32, device=self.device)
+        if self.slice_window:
+            wp.launch(nk.order_slices, n, [self.cnt, words, self.slice_order], device=self.device)
+        wp.launch(nk.assign_rows, -(-n // self.row_stride), [self.cnt, words, self.off, self.slice_order],
+                  device=self.device)
+        wp.launch(nk.relay_rows, n, [self.old_off, self.cnt, old_nbr, old_hist, self.off, self.nbr, self.hist],
+                  device=self.device)
+        need = int(words.numpy()[Status.NEEDED])
+        if need > self.capacity:  # (the springs are a subset of the rows that fitted before the build)
+            raise RuntimeError(f"wdem: internal error: {need} slots to restore into a list of {self.capacity}")
 
     #: after a look at the status words: a pair list that the last build filled beyond this share grows
     #: then (``_grow_ahead``), before a build overflows it: an overflow halts the device and redoes every
