@@ -23,15 +23,21 @@
 #   OLD=.gpu_old SIDES="" HEALTH=1 ANALYSIS=1 bash benchmarks/gpu_run.sh
 # NCU=1: Nsight Compute on one step kernel of the 1M bed (ncu_details.txt, ncu_sass.csv: the source view).
 # FASTTEST=1: the CUDA fast-lists test; SILO_BLOCKS="64 128 256": the silo's wall kernel at those block sizes.
-# Owed (not yet measured on a GPU): the 1M hopper and drum at the final tree, where sliced rows are opt-in
-# again (acceptance of the flowing scenes, expected as at 0b32bea), with and without slices:
+# Owed (not yet measured on an H100): the 1M hopper and drum at the final tree with the defaults (acceptance of
+# the flowing scenes; on an H200 at 2b273d6 the hopper was 0.794, the drum 1.161), and the hopper with sliced rows
+# now that an overflow restores them on the device (25d0585; on the H200 its first chunk lost 1.3 s to the host
+# re-lay before):
 #   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 0 \
 #     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --warm-steps 3000 --row-slice 1 8
-# the 1M settled bed with slices in warp windows (SLICE_WINDOW 32, the default) against none and consecutive rows:
+# the 1M settled bed with slices in warp windows (SLICE_WINDOW 32, the default) against none and consecutive rows
+# (on the H200: 4.169e9 at 411 B, 4.102e9 at 426 B, 3.588e9 at 396 B):
 #   python benchmarks/throughput.py --device cuda:0 --side 100 --steps 1000 --settle 1.3333 --order morton \
 #     --bed-cache /tmp/bed100.npz --row-slice 8 --slice-window 0 1   (then --row-slice 1)
 # the 1e7 figure with ROW_SLICE = 8 (throughput.py --tile 5 2 --row-slice 1 8), and l1_carveout.py on the
 # sliced kernel.
+# (Measured on 2026-12-25 (afternoon) on two H200s, RESULTS.md "GPU, 2026-12-25 (afternoon)": the slice windows of
+# 128 and 256 with the threads in slice order (removed), warp windows, the whole step's parts (a scratch script), the
+# hopper and drum with the defaults and the hopper with slices of 8.)
 # The step rate against the L1 / shared split (RESULTS.md "GPU, 2026-12-25 (morning)"):
 #   python benchmarks/l1_carveout.py --bed-cache /tmp/bed100.npz --carveout -1 0 5 13 20 30 50 -1
 # (Measured on 2026-12-25 (morning) on an H200 and an H100, RESULTS.md "GPU, 2026-12-25 (morning)": throughput.py

@@ -120,7 +120,8 @@ and the slices are formed from that order: S spheres of about one row length. A 
 CUDA warp (32 threads, 32 consecutive spheres), so a warp's load of its threads' e-th entries still
 touches only the sectors of its own slices, fewer of them once its short rows have ended. On the side-30
 settled bed slices of 8 take 7.89 slots per sphere for 7.30 entries in windows of 32, against 8.97
-without. Wider windows would need the step's threads to take the spheres in slice order; with windows of
+without; on an H200 the 1M bed stepped at 4.17e9 particle-steps/s in 411 B per sphere, against 4.10e9 in
+426 B without windows. Wider windows would need the step's threads to take the spheres in slice order; with windows of
 128 that ran 4% slower on an H200 (a warp's spheres, and their neighbours, spread over four times the
 room), though it padded less (7.49 slots) and evened the warps' loop lengths.
 

@@ -376,8 +376,9 @@ class ListsMixin:
     #: H100 the 1M discharging hopper with fast lists ran 3% slower with slices of 8 (2.62e9 against
     #: 2.70e9 particle-steps/s), its rows being longer and more uneven. On an H100 the 1M settled bed's step
     #: kernel ran 15% faster with slices of 8 and 64 registers, the whole step 12% (3.83e9 particle-steps/s),
-    #: for 29 B per sphere of padding (425 B against 396; slices of 2: 3.50e9 at 397 B; benchmarks/RESULTS.md).
-    #: Read when a simulation is built
+    #: for 29 B per sphere of padding (425 B against 396; slices of 2: 3.50e9 at 397 B; benchmarks/RESULTS.md);
+    #: slices formed by row length within warp windows (:attr:`SLICE_WINDOW`) pad less (an H200: 411 B
+    #: against 426). Read when a simulation is built
     ROW_SLICE = None
     #: the CUDA step kernel's register cap with sliced rows (more resident warps, which the rows, no longer
     #: held in L1 between a thread's loads, leave room for); ``set_launch(max_registers=...)`` overrides it
