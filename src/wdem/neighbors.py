@@ -741,7 +741,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     def order_slices(cnt: wp.array(dtype=wp.int32), status: wp.array(dtype=wp.int32), order: wp.array(dtype=wp.int32)):
         # sliced rows in windows (slice_window W): sphere i's place in the slice order, its rank in its window
         # of W consecutive spheres by decreasing row count (ties by index), so that the S spheres of a slice
-        # have rows of about one length (little padding) and so have a CUDA warp's 32 (fewer idle lanes)
+        # have rows of about one length (little padding)
         i = wp.tid()
         if status[Status.OVERFLOW] != 0:
             return
@@ -1127,7 +1127,6 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.assign_rows = assign_rows
     ks.order_slices = order_slices
     ks.relay_rows = relay_rows
-    ks.slice_window = W
     ks.fill_pairs = fill_pairs
     ks.backup_rows = backup_rows
     ks.finalize_backup = finalize_backup

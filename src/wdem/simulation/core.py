@@ -286,10 +286,10 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
                                                 self.cnt, self.plane_p, self.plane_n, self.status, self._kept,
                                                 self._keep] + self._list_extra() + [self._moved_ids, PART_ALL, 0])
-            # (slots: sliced rows pad each slice)
+            # the slots the rows take (sliced rows pad each slice), and the entries per slot, for the
+            # history backup's size
             cnt0 = self.cnt.numpy()
             needed = sliced_offsets(cnt0, self.row_stride, self.slice_window)[1]
-            # entries per slot (sliced rows pad their slices), for the history backup's size
             self._entry_share = float(np.maximum(cnt0, 0).sum()) / needed if needed > 0 else 1.0
             self._allocate_lists(max(64, int(needed * 1.1) + 32))  # 10% margin: an overflow only redoes steps
             # CUDA fast math for the contact kernels (Scene.build(fast_math=...), throughput.py --fast-math)
