@@ -115,6 +115,26 @@ def test_heavy_soft_sphere_is_caught_and_the_hint_works():
     assert 0.0 < overlap <= 0.0101
 
 
+def test_deep_overlap_during_a_run_names_the_deepest_sphere():
+    # two spheres of E = 5e6 Pa on a floor, default NORMK: the static overlap m g / K_n grows with r^2
+    # (m ~ r^3, K_n ~ r): 2.5 r for r = 1 m (sinks), 0.025 r for r = 0.1 m (rests). The survey counts the
+    # spheres beyond overlap_limit (30% of the radius) on the device and only then reads the per-sphere
+    # overlaps: the finding names the large sphere (index 1) and the floor, with a count of 1
+    sc = wdem.Scene(contact=wdem.ContactModel(ndamp=0.3, fric=0.3))
+    mat = wdem.Material(density=2500.0, youngs_modulus=5e6, poisson_ratio=0.3)
+    sc.add_spheres(np.array([[5.0, 0.0, 0.1], [0.0, 0.0, 1.0]]), np.array([0.1, 1.0]), mat)
+    sc.add_plane((0, 0, 0), (0, 0, 1))
+    sim = build_quiet(sc)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        sim.run(0.4)
+    deep = [f for f in sim.health.findings if f.kind == "overlap"]
+    assert deep, [f.kind for f in sim.health.findings]
+    f = deep[0]
+    assert f.spheres == (1,) and f.value > sim.health.overlap_limit
+    assert "sphere 1 overlaps plane 0" in f.message and "(1 spheres beyond" in f.message
+
+
 def test_sphere_through_a_mesh_floor_is_caught():
     trimesh = pytest.importorskip("trimesh")
     floor = trimesh.Trimesh(vertices=[[-2, -2, 0], [2, -2, 0], [2, 2, 0], [-2, 2, 0]], faces=[[0, 1, 2], [0, 2, 3]])

@@ -156,42 +156,44 @@ def test_full_history_backup_grows_at_a_host_look_without_a_redo():
     np.testing.assert_array_equal(sim.angular_velocities(), ref.angular_velocities())
 
 
-def test_full_cell_bins_grow_at_a_host_look_without_a_redo():
-    """A bucket that a build fills exactly (no overflow yet) grows at the host's next look at the status
-    words, ahead of an overflow, which would halt the device and redo the steps since the look; the
-    pair list keeps its capacity (it did not fill). A resting lattice: the bucket counts never change."""
-    g = (np.arange(6) + 0.5) * 0.011
+def test_crowded_buckets_list_every_candidate_without_a_redo():
+    """The compact cell bins hold any number of spheres per bucket (wdem.neighbors): a 6 x 6 x 6 lattice
+    binned with cells as wide as a large sphere's reach puts dozens of spheres in a bucket. Reference:
+    the directed candidate pairs counted by brute force, |x_i - x_j| < r_i + r_j + skin (full lists list
+    each pair twice); exact (integer counts), and no step is redone."""
+    g = (np.arange(6) + 0.5) * 0.0108  # (at rest: gaps of 0.8 mm, within the 1 mm skin)
     x = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
     scene = wdem.Scene(gravity=(0.0, 0.0, 0.0), contact=wdem.ContactModel(normk=0.1))
     scene.add_spheres(x, 0.005, material=MAT)
-    scene.add_spheres(np.array([[0.3, 0.3, 0.3]]), 0.012, material=MAT)  # (far off: cells of about 2.3 spacings)
+    scene.add_spheres(np.array([[0.5, 0.5, 0.5]]), 0.04, material=MAT)  # (far off: cells of about 8 spacings)
     sim = scene.build(half_list=False, checks="off")
-    sim.step(1)
-    full = int(sim._grid.counts.numpy().max())
-    assert full >= 2
-    sim._allocate_cells(full)  # every bucket fits, the fullest exactly
-    capacity = sim.capacity
-    st = sim.status.numpy()
-    st[Status.REBUILD] = 1
-    sim.status.assign(st)
-    sim.step(sim.check_interval)
-    assert sim._grid.cap > full
-    assert sim.stats().steps_redone == 0 and sim.capacity == capacity
+    sim.step(10)
+    counts = sim._grid.counts.numpy()[:-1]
+    assert counts.max() >= 27 and counts.sum() == sim.n
+    pos, rad = sim.positions(), sim.radii()
+    d = np.linalg.norm(pos[:, None] - pos[None], axis=2)
+    reach = rad[:, None] + rad[None] + sim.skin
+    expected = int(np.sum((d < reach) & ~np.eye(sim.n, dtype=bool)))
+    assert sim.pair_list_size() == expected
+    assert sim.stats().steps_redone == 0 and sim.stats().cell_capacity == sim.n
 
 
 @pytest.mark.parametrize("device, half_list", SCHEDULES)
-def test_cell_bins_grow_on_overflow_without_losing_steps(device, half_list):
-    """Cell-grid buckets too small for the spheres in them grow at the next rebuild (the steps
-    are redone); the result equals a run whose buckets were large enough."""
+def test_results_do_not_depend_on_the_hash_grid_buckets(device, half_list):
+    """A grid wrapped onto the fewest buckets (4 per axis: distant cells share buckets, which then hold
+    many spheres each) lists the same candidates as the grid the build chooses; rows are sorted, so the
+    trajectories agree bit for bit."""
     ref = agitated_box(seed=4, half_list=half_list, device=device)
     ref.step(300)
     sim = agitated_box(seed=4, half_list=half_list, device=device)
-    sim._allocate_cells(1)  # at most one sphere per bucket: overflows at once
+    assert np.prod(sim._grid_dims) > 64
+    sim._grid_dims = (4, 4, 4)
+    sim._allocate_cells()
     st = sim.status.numpy()
     st[Status.REBUILD] = 1
     sim.status.assign(st)
     sim.step(300)
-    assert sim._grid.cap > 1 and sim.steps == 300
+    assert sim._grid.counts.numpy()[:-1].max() > 8
     np.testing.assert_array_equal(sim.positions(), ref.positions())
     np.testing.assert_array_equal(sim.velocities(), ref.velocities())
 

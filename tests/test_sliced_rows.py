@@ -12,7 +12,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import warp as wp
+
 import wdem
+from wdem.neighbors import Status
 from helpers import add_closed_box
 from test_history_marks import LAWS, MAT  # the same four laws (with and without history, wet)
 
@@ -78,7 +81,12 @@ def test_slices_pad_the_rows(window, monkeypatch):
     order = slice_order(cnt, 8, sim.slice_window)
     assert np.array_equal(np.sort(order), np.arange(sim.n))  # a permutation
     if window > 1:
-        assert np.array_equal(sim.slice_order.numpy(), order)  # the device's order is the host's
+        # the device's order is the host's (the build's own lies in the sharing bytes' memory, rewritten
+        # since: ordered again here, into an array of the test's)
+        assert sim._order_own == (sim.share.capacity < 4 * sim.n)
+        dev_order = wp.zeros(sim.n, dtype=wp.int32, device=sim.device)
+        wp.launch(sim._nk.order_slices, sim.n, [sim.cnt, wp.zeros(Status.SIZE, dtype=wp.int32), dev_order])
+        assert np.array_equal(dev_order.numpy(), order)
         for b in range(0, sim.n, window):
             c = cnt[order[b:b + window]]
             assert np.all(c[:-1] >= c[1:])  # by decreasing count within the window

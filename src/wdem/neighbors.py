@@ -1,11 +1,17 @@
 """Candidate-pair lists from a binned cell grid, with contact history carried across rebuilds.
 
 Cell grid (:func:`cell_grid_type`): space is cut into cubic cells of width ``2 r_max +
-skin``, hashed (wrapped) onto ``dims`` buckets; each bucket holds up to ``cap`` sphere
-indices (fixed-capacity bins, JAX-MD style, so the build is one kernel of atomic
-increments: no sort and no temporary memory, which lets it run inside a CUDA graph's
-conditional node). A sphere's candidates lie in the 27 buckets around its cell. A full
-bucket flags an overflow; the host grows ``cap`` and redoes the steps.
+skin``, hashed (wrapped) onto ``dims`` buckets. The bins are compact, bucket by bucket: bucket b's
+spheres are ``bins[start[b] : start[b] + counts[b]]``, so the bins take one slot per sphere and
+no bucket can overflow. Binning is three kernels of atomic increments, with no sort and no
+temporary memory, which lets them run inside a CUDA graph's conditional node: the spheres are
+counted per bucket (``bin_count``), each run of ``BIN_CHUNK`` buckets takes its share of the
+bins from a running total (``bin_starts``; the runs' order, like the order of a bucket's spheres,
+is not deterministic on the GPU: only which spheres a bucket holds matters, as the rows are sorted
+below), and each sphere writes itself into its bucket's share (``bin_scatter``). Against
+fixed-capacity buckets (up to ``cap`` spheres each, JAX-MD style) this saves ``(cap - 1) 4 B``
+per bucket, about 20 B per sphere for a settled bed (0.8 buckets per sphere, cap 8), and the
+overflow and redo of a full bucket. A sphere's candidates lie in the 27 buckets around its cell.
 
 Layout (rows in one fixed-capacity buffer, JAX-MD style, with an overflow flag): sphere i's row of
 candidate neighbours ``j`` is ``nbr[off[i] : off[i] + cnt[i]]``. Full lists (CUDA): every
@@ -160,11 +166,11 @@ class Status:
     NAN_INDEX = 5  # smallest index of a sphere with a non-finite state (N when none)
     BUILDS = 6  # number of list builds that fitted their buffers (one that overflowed is redone, counted once)
     POOL = 7  # 1: a source found no free slot in the particle pool (capacity too small)
-    BIN_NEED = 8  # the fullest cell-grid bucket's count when it reached the bucket capacity (above it: an overflow)
+    # (8: unused; it held the fullest bucket of the fixed-capacity cell grid)
     BACKUP_NEED = 9  # entries with contact history at the last rebuild (the backup's size)
     WALL_NEED = 10  # static-wall candidate triangles cached at the last rebuild (wdem.coupling.walls)
     FAST_COUNT = 11  # spheres given the wider list margin at the last build (fast lists, see the module notes)
-    FAST_BIN_NEED = 12  # the fast grid's fullest bucket when it reached the bucket capacity (above it: an overflow)
+    # (12: unused; it held the fast grid's fullest bucket)
     FULL_BUILD = 13  # 1: the next build rebuilds every row (partial builds, see the module notes); 0 once one fitted
     MOVED_COUNT = 14  # partial builds: spheres taken as moved at the last build (listed in ``moved_ids``)
     NEAR_COUNT = 15  # partial builds: the other spheres near one at the last build (listed in ``near_ids``)
@@ -216,14 +222,17 @@ def flag_overflow(status: wp.array(dtype=wp.int32)):
     status[Status.HALT] = 1
 
 
+BIN_CHUNK = 8  # buckets per thread of bin_starts (one atomic on the running total per run)
+
+
 @lru_cache(maxsize=None)
 def cell_grid_type(F):
     """The cell-grid struct of one precision (see the module notes)."""
     name = f"CellGrid_{'f32' if F is wp.float32 else 'f64'}"
     return make_struct(name, {
-        "bins": wp.array(dtype=wp.int32),  # bucket b's spheres: bins[b * cap : b * cap + min(counts[b], cap)]
-        "counts": wp.array(dtype=wp.int32),
-        "cap": wp.int32,
+        "bins": wp.array(dtype=wp.int32),  # bucket b's spheres: bins[start[b] : start[b] + counts[b]]
+        "start": wp.array(dtype=wp.int32),  # per bucket
+        "counts": wp.array(dtype=wp.int32),  # per bucket, then the bins' running total (bin_starts)
         "dims": wp.vec3i,
         "inv_cell": F,  # 1 / cell width [1/length]
     }, __name__)
@@ -231,7 +240,8 @@ def cell_grid_type(F):
 
 @lru_cache(maxsize=None)
 def make_cell_functions(F):
-    """``bucket(grid, x, k)``: the k-th (0..26) bucket around position x; ``bin_points`` kernel."""
+    """``bucket(grid, x, k)``: the k-th (0..26) bucket around position x; the binning kernels
+    ``bin_count``, ``bin_starts`` and ``bin_scatter`` (see the module notes)."""
     V = wp.types.vector(3, F)
     Grid = cell_grid_type(F)
 
@@ -265,22 +275,46 @@ def make_cell_functions(F):
         return b
 
     @wp.kernel(module="unique", enable_backward=False)
-    def bin_points(xref: wp.array(dtype=V), g: Grid, status: wp.array(dtype=wp.int32)):
+    def bin_count(xref: wp.array(dtype=V), g: Grid):
+        # the spheres per bucket (counts zeroed before)
         i = wp.tid()
-        b = bucket(g, xref[i], 13)  # the sphere's own cell
-        k = wp.atomic_add(g.counts, b, 1)
-        if k < g.cap:
-            g.bins[b * g.cap + k] = i
-        if k + 1 >= g.cap:
-            # a full bucket (beyond cap: an overflow); the host grows the buckets at its next look
-            wp.atomic_max(status, Status.BIN_NEED, k + 1)
+        wp.atomic_add(g.counts, bucket(g, xref[i], 13), 1)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def bin_starts(g: Grid):
+        # each run of BIN_CHUNK buckets takes its share of the bins from the running total (the counts'
+        # last word), its buckets their starts in it in order; their counts restart from 0 for bin_scatter
+        t = wp.tid()
+        nb = g.counts.shape[0] - 1
+        b0 = t * wp.static(BIN_CHUNK)
+        b1 = wp.min(b0 + wp.static(BIN_CHUNK), nb)
+        total = int(0)
+        for b in range(b0, b1):
+            total += g.counts[b]
+        if total == 0:
+            return  # (empty buckets' starts are never read)
+        base = wp.atomic_add(g.counts, nb, total)
+        for b in range(b0, b1):
+            c = g.counts[b]
+            g.start[b] = base
+            g.counts[b] = 0
+            base += c
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def bin_scatter(xref: wp.array(dtype=V), g: Grid):
+        # each sphere into its bucket's share of the bins (the counts count up to their values again)
+        i = wp.tid()
+        b = bucket(g, xref[i], 13)
+        g.bins[g.start[b] + wp.atomic_add(g.counts, b, 1)] = i
 
     out = SimpleNamespace()
     out.Grid = Grid
     out.bucket = bucket
     out.home = home
     out.shift = shift
-    out.bin_points = bin_points
+    out.bin_count = bin_count
+    out.bin_starts = bin_starts
+    out.bin_scatter = bin_scatter
     return out
 
 
@@ -489,13 +523,14 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                         if gap2 >= r_slow * r_slow:
                             if fcells[b] == 0 or gap2 >= r_fast * r_fast:
                                 continue
-                    m = wp.min(g.counts[b], g.cap)
+                    m = g.counts[b]
+                    b0 = g.start[b]
                     e_b = e_max
                     if prune:
                         if fcells[b] == 0:
                             e_b = zero  # (no fast sphere in this bucket: no margin loads)
                     for e in range(m):
-                        j = g.bins[b * g.cap + e]
+                        j = g.bins[b0 + e]
                         seen = False
                         if dedupe:
                             # the largest reach first (most of the fast grid's 27 buckets lie beyond it), then
@@ -539,14 +574,15 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                     row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
                     for qx in range(3):
                         b = shift(hc[0], qx, grid.dims[0]) + row
-                        m = wp.min(grid.counts[b], grid.cap)
+                        m = grid.counts[b]
+                        b0 = grid.start[b]
                         e_b = e_max
                         if wp.static(fast):
                             if e_max > zero:
                                 if fcells[b] == 0:
                                     e_b = zero  # (no fast sphere in this bucket: the plain reach, no margin loads)
                         for e in range(m):
-                            j = grid.bins[b * grid.cap + e]
+                            j = grid.bins[b0 + e]
                             if candidate(i, j, free_i, ri, xi, props, xref, r_max, skin, rows, e_i, margin, e_b):
                                 c = take(j, out, o, c, cap, near, mark, stride)
         if wp.static(fast):
@@ -657,18 +693,21 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique", enable_backward=False)
     def bin_fast(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid, status: wp.array(dtype=wp.int32),
                  grid: Grid, fcells: wp.array(dtype=wp.int32)):
-        # fast lists: the fast spheres into the fast grid, counted in FAST_COUNT, and their pair-grid
-        # buckets flagged in fcells (all zeroed before)
+        # fast lists: the fast spheres counted in FAST_COUNT and per fast-grid bucket, their pair-grid
+        # buckets flagged in fcells (all zeroed before); bin_starts and scatter_fast bin them
         i = wp.tid()
         if margin[i] > zero:
             wp.atomic_add(status, Status.FAST_COUNT, 1)
             fcells[bucket(grid, xref[i], 13)] = 1
+            wp.atomic_add(g.counts, bucket(g, xref[i], 13), 1)
+
+    @wp.kernel(module="unique", enable_backward=False)
+    def scatter_fast(xref: wp.array(dtype=V), margin: wp.array(dtype=F), g: Grid):
+        # fast lists: each fast sphere into its fast-grid bucket's share of the bins
+        i = wp.tid()
+        if margin[i] > zero:
             b = bucket(g, xref[i], 13)
-            k = wp.atomic_add(g.counts, b, 1)
-            if k < g.cap:
-                g.bins[b * g.cap + k] = i
-            if k + 1 >= g.cap:
-                wp.atomic_max(status, Status.FAST_BIN_NEED, k + 1)
+            g.bins[g.start[b] + wp.atomic_add(g.counts, b, 1)] = i
 
     @wp.kernel(module="unique", enable_backward=False, module_options={"max_unroll": unroll})
     def count_pairs(
@@ -810,10 +849,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     @wp.kernel(module="unique", enable_backward=False)
     def finalize_count(
         off: wp.array(dtype=wp.int32), cnt: wp.array(dtype=wp.int32), n: int, capacity: int,
-        status: wp.array(dtype=wp.int32), bin_cap: int, fast_bin_cap: int,
+        status: wp.array(dtype=wp.int32),
     ):
         total = status[Status.NEEDED]
-        if total > capacity or status[Status.BIN_NEED] > bin_cap or status[Status.FAST_BIN_NEED] > fast_bin_cap:
+        if total > capacity:
             flag_overflow(status)
         elif status[Status.OVERFLOW] == 0:
             # a build that fitted (one that overflowed is redone after the host grows the buffer: the count
@@ -1119,7 +1158,10 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     ks.fixed_moved = fixed_moved
     ks.bin_fast = bin_fast
     ks.mark_fast_near = mark_fast_near
-    ks.bin_points = cells.bin_points
+    ks.scatter_fast = scatter_fast
+    ks.bin_count = cells.bin_count
+    ks.bin_starts = cells.bin_starts
+    ks.bin_scatter = cells.bin_scatter
     ks.count_pairs = count_pairs
     ks.finalize_count = finalize_count
     ks.reset_word = reset_word

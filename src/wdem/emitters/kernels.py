@@ -155,8 +155,9 @@ def make_pool_kernels(types: ParticleTypes, hist_type, n_planes: int, wall_hist_
                     for qb in range(27):
                         if not blocked:
                             b = cells.bucket(grid, pos, qb)
-                            for e in range(wp.min(grid.counts[b], grid.cap)):
-                                j = grid.bins[b * grid.cap + e]
+                            b0 = grid.start[b]
+                            for e in range(grid.counts[b]):
+                                j = grid.bins[b0 + e]
                                 rj = props[j].radius  # free slots 0; frozen spheres are obstacles too
                                 if rj > zero:
                                     dd = pos - state[j].x

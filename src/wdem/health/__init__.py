@@ -154,7 +154,7 @@ class HealthMonitor:
         self._e_el = 0.0
         if policy == "off":
             return
-        from .kernels import FLAG_WORDS, make_health_kernels
+        from .kernels import FLAG_WORDS, SUM_SLOTS, make_health_kernels
 
         types = sim.types
         walls = sim.walls
@@ -169,7 +169,7 @@ class HealthMonitor:
             self.ratio = wp.zeros(n, dtype=types.F)
             self.partner = wp.zeros(n, dtype=wp.int32)
             self.touch = wp.zeros(n, dtype=wp.int32)
-            self.sums = wp.zeros(2, dtype=wp.float64)
+            self.sums = wp.zeros(2 * SUM_SLOTS, dtype=wp.float64)  # (partial sums, see .kernels)
             self.flags = wp.zeros(FLAG_WORDS, dtype=wp.int32)
             m = self._n_meshes > 0
             self.side_known = wp.zeros(n if m else 1, dtype=wp.int32)
@@ -240,7 +240,7 @@ class HealthMonitor:
         sim = self.sim
         if survey:
             self._survey()
-        ke, pe = (float(x) for x in self.sums.numpy())
+        ke, pe = self._energies()
         self._e0 = ke + pe
         moving = ~sim.fixed()
         m = sim.masses()[moving] if moving.any() else np.zeros(0)
@@ -265,8 +265,14 @@ class HealthMonitor:
         wp.launch(self._kernel, sim.n, [sim.state, sim.props, sim.off, sim.cnt, sim.nbr, sim.plane_p, sim.plane_n,
                                         self._mesh_ids, self._poses, self.side_known, self.side_pos,
                                         V(*[F(x) for x in lo]), V(*[F(x) for x in hi]), V(*[F(x) for x in sim.scene.gravity]),
-                                        self.ratio, self.partner, self.touch, self.sums, self.flags, sim.row_stride],
+                                        self.ratio, self.partner, self.touch, self.sums, self.flags, sim.row_stride,
+                                        F(self.overlap_limit)],
                   device=sim.device)
+
+    def _energies(self) -> tuple[float, float]:
+        """The last survey's kinetic and potential energy [energy] (its partial sums added in float64)."""
+        ke, pe = self.sums.numpy().reshape(-1, 2).sum(axis=0)
+        return float(ke), float(pe)
 
     def due(self) -> bool:
         """Is a survey due at this step?"""
@@ -293,7 +299,7 @@ class HealthMonitor:
         new = []
         dt_ratio = sim.dt / sim.dt_critical if math.isfinite(sim.dt_critical) else 0.0
         if not self.energy_sources and self._e0 is not None:
-            ke, pe = (float(x) for x in self.sums.numpy())
+            ke, pe = self._energies()
             rise = ke + pe - self._e0
             allowed = self.energy_tolerance * self._scale + self._e_el
             if rise > allowed:
@@ -304,12 +310,15 @@ class HealthMonitor:
                     f"Likely cause: dt too large for the contact stiffness (dt = {dt_ratio:.3g} x the critical "
                     "estimate): use dt=None or a smaller dt.",
                 ))
-        ratio = self.ratio.numpy()
-        i = int(np.argmax(ratio)) if ratio.size else 0
-        worst = float(ratio[i]) if ratio.size else 0.0
-        if worst > self.overlap_limit:
+        fl = self.flags.numpy()
+        from .kernels import FLAG_BEHIND, FLAG_CROSSED, FLAG_DEEP, FLAG_OUTSIDE
+
+        if fl[FLAG_DEEP] > 0:  # (else nothing per sphere is read)
+            ratio = self.ratio.numpy()
+            i = int(np.argmax(ratio))
+            worst = float(ratio[i])
             j = int(self.partner.numpy()[i])
-            n_deep = int((ratio > self.overlap_limit).sum())
+            n_deep = int(fl[FLAG_DEEP])
             new.append(Finding(
                 "overlap", step, (i, j) if j >= 0 else (i,), worst,
                 f"wdem health: at step {step} (t = {step * sim.dt:.6g}) sphere {_ids(sim, [i])} overlaps "
@@ -318,9 +327,6 @@ class HealthMonitor:
                 "a stiffness too low for the load (raise NORMK / the Young's modulus), or spheres pressed by a wall. "
                 "Cures: a smaller dt (dt=None), a stiffer law, sim.resolve_overlaps() for initial overlaps.",
             ))
-        fl = self.flags.numpy()
-        from .kernels import FLAG_BEHIND, FLAG_CROSSED, FLAG_OUTSIDE
-
         if fl[FLAG_BEHIND] > 0:
             k = int(fl[FLAG_BEHIND + 1])
             x = sim.state.numpy()["x"][k]  # (k: a device slot)

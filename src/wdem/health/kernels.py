@@ -10,12 +10,16 @@ One thread per sphere reads the state of the current step and writes:
   ``q``, or ``-1 - n_planes - k`` for mesh wall ``k`` (the wall code of
   :func:`wdem.analysis.wall_code`); ``-(1 << 30)`` when sphere i touches nothing;
 - ``touch[i]``: its number of contacts (pairs counted in its own row only);
-- ``sums``: ``[KE, PE]`` over the moving spheres, float64 atomic adds [energy]:
-  ``KE = 1/2 m v^2 + 1/2 I w^2``, ``PE = -m g . x``;
+- ``sums``: ``[KE, PE]`` over the moving spheres [energy], ``KE = 1/2 m v^2 + 1/2 I w^2``,
+  ``PE = -m g . x``, as float64 atomic adds into ``SUM_SLOTS`` pairs of partial sums (sphere i into
+  pair ``i mod SUM_SLOTS``; the host adds the pairs): a million spheres adding into one pair of
+  words queue up at it, about 2 ms of a 1M bed's survey on an H100;
 - ``flags``: counts and the lowest sphere index of each fault (``FLAG_*``): a centre behind a
   plane (the sphere went through it: planes push from their front side only); a centre that
   crossed a mesh wall while in contact with it (the side of the closest face, recorded at the
-  previous survey, changed); a centre outside the monitored box.
+  previous survey, changed); a centre outside the monitored box; an overlap deeper than ``limit``
+  (``FLAG_DEEP``: the host then reads ``ratio`` and ``partner`` for the deepest, and otherwise
+  nothing per sphere).
 
 Mesh-wall sides: bit ``k`` of ``side_known[i]`` says sphere i was in contact with mesh wall ``k``
 at the last survey, with its centre on the face normal's side given by bit ``k`` of
@@ -30,7 +34,8 @@ import warp as wp
 
 from ..particles import ParticleTypes, particle_functions
 
-__all__ = ["make_health_kernels", "NONE", "FLAG_BEHIND", "FLAG_CROSSED", "FLAG_OUTSIDE", "FLAG_WORDS"]
+__all__ = ["make_health_kernels", "NONE", "FLAG_BEHIND", "FLAG_CROSSED", "FLAG_OUTSIDE", "FLAG_DEEP", "FLAG_WORDS",
+           "SUM_SLOTS"]
 
 NONE = -(1 << 30)  # partner code of a sphere touching nothing
 BIG = 2147483647
@@ -38,7 +43,9 @@ BIG = 2147483647
 FLAG_BEHIND = 0  # centre behind a plane
 FLAG_CROSSED = 3  # centre passed through a mesh wall while touching it
 FLAG_OUTSIDE = 6  # centre outside the monitored box
-FLAG_WORDS = 9
+FLAG_DEEP = 9  # an overlap deeper than the survey's limit
+FLAG_WORDS = 12
+SUM_SLOTS = 1024  # pairs of partial energy sums (a power of two)
 
 
 @lru_cache(maxsize=None)
@@ -88,6 +95,7 @@ def make_health_kernels(types: ParticleTypes, n_planes: int, n_meshes: int, pose
         sums: wp.array(dtype=wp.float64),
         flags: wp.array(dtype=wp.int32),
         stride: int,
+        limit: F,
     ):
         # (stride: the pair rows' entry stride, wdem.neighbors "Sliced rows")
         i = wp.tid()
@@ -160,6 +168,8 @@ def make_health_kernels(types: ParticleTypes, n_planes: int, n_meshes: int, pose
         ratio[i] = worst
         partner[i] = who
         touch[i] = n_touch
+        if worst > limit:
+            flag(flags, FLAG_DEEP, i, 0)
         outside = False
         for a in range(3):
             if xi[a] < lo[a] or xi[a] > hi[a]:
@@ -171,7 +181,8 @@ def make_health_kernels(types: ParticleTypes, n_planes: int, n_meshes: int, pose
         if wp.static(rot):
             if p.inv_inertia > zero:
                 ke += F(0.5) * wp.dot(s.w, s.w) / p.inv_inertia
-        wp.atomic_add(sums, 0, wp.float64(ke))
-        wp.atomic_add(sums, 1, wp.float64(-m_i * wp.dot(gravity, xi)))
+        k = 2 * (i & wp.static(SUM_SLOTS - 1))
+        wp.atomic_add(sums, k, wp.float64(ke))
+        wp.atomic_add(sums, k + 1, wp.float64(-m_i * wp.dot(gravity, xi)))
 
     return survey

@@ -140,6 +140,10 @@ def load_snapshot(sim, path: str | os.PathLike) -> None:
         if stale_walls:
             arrays.pop("wall_built_poses")
         missing, extra = sorted(set(arrays) - saved_names), sorted(saved_names - set(arrays))
+        if "cell_start" in missing and "cell_bins" in saved_names:
+            raise ValueError(f"load_snapshot({str(path)!r}): the snapshot of a scene with sources was written by an "
+                             "earlier wdem, whose cell grid had buckets of fixed capacity; this version's bins are "
+                             "compact (wdem.neighbors), and it cannot restore the old ones: restart the run from its scene")
         if missing or extra:
             raise ValueError(f"load_snapshot({str(path)!r}): arrays differ: the simulation has {missing} in addition, "
                              f"the snapshot {extra} (features switched on in only one of them)")

@@ -176,9 +176,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self.xref = wp.zeros(n, dtype=V)
             self.off = wp.zeros(n, dtype=wp.int32)
             self.cnt = wp.zeros(n, dtype=wp.int32)
-            # sliced rows in windows: the spheres in slice order, a build's scratch (a placeholder without
-            # windows)
-            self.slice_order = wp.array(np.arange(n if self.slice_window else 1, dtype=np.int32), dtype=wp.int32)
+            self.slice_order = None  # sliced rows in windows: a build's scratch (ListsMixin._place_slice_order)
             # the resolved contact scheme keeps a rate per contact, central-force scenes too
             resolved = dict(self.law_key.options).get("scheme") == "resolved"
             self._history = self.rotational or self.capillary or resolved
@@ -261,7 +259,7 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
             self._grid_dims = self._choose_grid_dims(extent)
             # cell width: the largest reach of a pair (sources query one half skin further)
             self._cell = 2.0 * self._r_max + self._list_skin * (1.5 if self.pooled else 1.0)
-            self._allocate_cells(8)
+            self._allocate_cells()
             self._allocate_fast(extent)  # fast lists' margins and grid (placeholders without them)
             self._allocate_partial()  # partial builds' flags (placeholders without them)
             if self.pooled:
@@ -275,14 +273,9 @@ class Simulation(ListsMixin, PipelineMixin, RunnerMixin, FramesMixin, ReorderMix
                 s0.assign(st0)
                 wp.copy(self._bufs[1], s0)
 
-            # size the cell bins and the pair list from a first count
+            # size the pair list from a first count
             wp.launch(self._nk.gather_positions, n, [s0, self.xref])
-            while True:
-                self._bin()
-                need = int(self.status.numpy()[Status.BIN_NEED])
-                if need <= self._grid.cap:
-                    break
-                self._allocate_cells(int(need * 1.5) + 1)
+            self._bin()
             wp.launch(self._nk.count_pairs, n, [self._grid, self.xref, self.props, F(self._r_max), F(self._list_skin),
                                                 self.cnt, self.plane_p, self.plane_n, self.status, self._kept,
                                                 self._keep] + self._list_extra() + [self._moved_ids, PART_ALL, 0])

@@ -146,7 +146,9 @@ class FramesMixin:
     def device_bytes(self) -> int:
         """Bytes of device memory held by the simulation's arrays (cell grid included)."""
         arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.deg, self.nbr, self.share, self.status,
-                  self._f_acc, self._t_acc, self._grid.bins, self._grid.counts, self._kept, self.slice_order]
+                  self._f_acc, self._t_acc, self._grid.bins, self._grid.counts, self._grid.start, self._kept]
+        if self._order_own:  # (else it lies in the sharing bytes' memory)
+            arrays.append(self.slice_order)
         if self._history:
             arrays += [self.hist, self.old_nbr, self.old_hist, self.old_off, self.old_cnt]
         elif self._partial:
@@ -154,7 +156,7 @@ class FramesMixin:
         if self._f_ext is not None:
             arrays.append(self._f_ext)
         if self._fast_lists:
-            arrays += [self._margin, self._fgrid.bins, self._fgrid.counts, self._fnear, self._fcells]
+            arrays += [self._margin, self._fgrid.bins, self._fgrid.counts, self._fgrid.start, self._fnear, self._fcells]
         if self._partial:
             arrays += [self._moved, self._near, self._moved_ids, self._near_ids]
         extra = sum(f.device_bytes() for f in self.features)

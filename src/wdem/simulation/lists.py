@@ -11,7 +11,7 @@ import math
 import numpy as np
 import warp as wp
 
-from ..neighbors import (KEEP_AT_LAUNCH, PART_ALL, PART_MOVED, PART_NEAR, Status, cell_grid_type, fast_share_kernel,
+from ..neighbors import (BIN_CHUNK, KEEP_AT_LAUNCH, PART_ALL, PART_MOVED, PART_NEAR, Status, cell_grid_type, fast_share_kernel,
                          make_neighbor_kernels)
 from ..step import reaction_type
 
@@ -187,10 +187,9 @@ class ListsMixin:
         wp.synchronize_device(self.device)
         # a fast sphere scans two cells each way: at least 5 buckets per axis, none scanned twice
         self._grid_dims = tuple(max(5, int(d)) for d in self._grid_dims)
-        self._allocate_cells(self._grid.cap)
+        self._allocate_cells()
         xref = self.xref.numpy()
-        # the fast grid's buckets as wide as the main grid's have grown (fewer overflows redone)
-        self._allocate_fast(np.vstack([xref.min(axis=0), xref.max(axis=0)]), cap=max(8, self._grid.cap))
+        self._allocate_fast(np.vstack([xref.min(axis=0), xref.max(axis=0)]))
         keep = self._keep
         if keep and self.device.is_cuda:
             keep = max(keep, self.KEEP_CUDA_FAST)
@@ -254,10 +253,9 @@ class ListsMixin:
                              "keeps one skin to every sphere); leave fast_skin=None")
         return min(e, limit)
 
-    def _allocate_fast(self, extent: np.ndarray | None, cap: int = 8) -> None:
+    def _allocate_fast(self, extent: np.ndarray | None) -> None:
         """Fast lists' per-sphere extra margins and the grid of the fast spheres (cells of 2 r_max +
-        skin + fast_skin, buckets of ``cap`` slots); one-element placeholders (the main grid) without
-        fast lists."""
+        skin + fast_skin); one-element placeholders (the main grid) without fast lists."""
         F = self.types.F
         if not self._fast_lists:
             self._margin = wp.zeros(1, dtype=F, device=self.device)
@@ -269,13 +267,13 @@ class ListsMixin:
         self._fcell = 2.0 * self._r_max + self._list_skin + self.fast_skin
         self._fgrid_dims = self._choose_grid_dims(extent, self._fcell)
         v_fast = self.fast_speed
-        self._allocate_fast_cells(cap)
+        self._allocate_fast_cells()
         log.info("wdem: fast lists: spheres faster than %.4g [length/time] at a build get %.4g more list margin",
                  v_fast, self.fast_skin)
 
-    def _allocate_fast_cells(self, cap: int) -> None:
-        """(Re)allocate the fast grid's buckets with ``cap`` slots each."""
-        self._fgrid = self._new_grid(self._fgrid_dims, self._fcell, cap)
+    def _allocate_fast_cells(self) -> None:
+        """(Re)allocate the fast grid (compact bins: a slot per sphere)."""
+        self._fgrid = self._new_grid(self._fgrid_dims, self._fcell)
         # per fast bucket: 1 where one of its 27 buckets holds a fast sphere (mark_fast_near)
         self._fnear = wp.zeros(int(np.prod(self._fgrid_dims)), dtype=wp.int32, device=self.device)
         self._graph = None
@@ -460,6 +458,7 @@ class ListsMixin:
         with wp.ScopedDevice(self.device):
             self.nbr = wp.zeros(self.capacity, dtype=wp.int32)
             self.share = wp.zeros(self.capacity, dtype=wp.uint8)  # rolling shares per entry (wdem.neighbors)
+            self._place_slice_order()
             self.hist = wp.zeros(self.capacity, dtype=self._H) if self._history else self._dummy_v
             if self.threads > 1:
                 # the split half list (wdem.step): transposed index and reactions, per entry
@@ -496,6 +495,24 @@ class ListsMixin:
         del prev
         self._graph = None  # a captured step graph holds the old arrays
         log.debug("wdem: pair-list capacity %d", self.capacity)
+
+    def _place_slice_order(self) -> None:
+        """Sliced rows in windows: the build's slice order (``order_slices``, read by ``assign_rows``) in the
+        sharing bytes' memory, which a build rewrites only after the rows are filled (``pair_shares``), so
+        that the order costs no memory of its own; its own array where the bytes are fewer than 4 per sphere.
+        Without windows a one-element placeholder."""
+        n = self.n
+        if not self.slice_window:
+            if getattr(self, "slice_order", None) is None:
+                self.slice_order = wp.zeros(1, dtype=wp.int32, device=self.device)
+            self._order_own = True
+            return
+        if self.share.capacity >= 4 * n:
+            view = wp.array(ptr=self.share.ptr, dtype=wp.int32, shape=(n,), device=self.device)
+            view._ref = self.share  # (keeps the bytes alive)
+            self.slice_order, self._order_own = view, False
+        else:
+            self.slice_order, self._order_own = wp.zeros(n, dtype=wp.int32, device=self.device), True
 
     def _restore_sliced(self, old_nbr: wp.array, old_hist: wp.array) -> None:
         """Sliced rows after an overflow: the compact history backup's rows (the last valid lists' springs)
@@ -552,26 +569,6 @@ class ListsMixin:
                  "expected)", self.backup_capacity, grown, need, expected)
         self._allocate_backup(grown)
 
-    def _grow_bins(self, st: np.ndarray, full: bool) -> bool:
-        """Grow the cell grid's (and the fast grid's) buckets to 1.5 times their fullest count at the last
-        builds (``BIN_NEED``, ``FAST_BIN_NEED``, clearing the word in ``st``): those that overflowed, and with
-        ``full`` (at a host look, ahead of an overflow, which halts the device and redoes the steps since the
-        look) those that filled. Returns whether any grew."""
-        grew = False
-        for word, grid, allocate, name in (
-                (Status.BIN_NEED, self._grid, self._allocate_cells, "cell-grid"),
-                (Status.FAST_BIN_NEED, self._fgrid, self._allocate_fast_cells, "fast-grid")):
-            if grid is None:
-                continue
-            need = int(st[word])
-            if need > grid.cap or (full and need >= grid.cap):
-                log.info("wdem: %s buckets grow from %d to %d slots%s", name, grid.cap, int(need * 1.5) + 1,
-                         " (ahead of an overflow)" if need <= grid.cap else "")
-                allocate(int(need * 1.5) + 1)
-                st[word] = 0
-                grew = True
-        return grew
-
     def _allocate_backup(self, capacity: int) -> None:
         """(Re)allocate the compact history backup (:mod:`wdem.neighbors`) with ``capacity`` entries
         (partial builds: the lists' capacity, a copy of the whole lists)."""
@@ -582,40 +579,46 @@ class ListsMixin:
         self._graph = None
         log.debug("wdem: history backup capacity %d", self.backup_capacity)
 
-    def _allocate_cells(self, cap: int) -> None:
-        """(Re)allocate the cell grid's buckets with ``cap`` slots each (see :mod:`wdem.neighbors`), and with
-        fast lists the per-bucket flags of those holding a fast sphere."""
-        self._grid = self._new_grid(self._grid_dims, self._cell, cap)
+    def _allocate_cells(self) -> None:
+        """(Re)allocate the cell grid (compact bins: a slot per sphere, see :mod:`wdem.neighbors`), and
+        with fast lists the per-bucket flags of those holding a fast sphere."""
+        self._grid = self._new_grid(self._grid_dims, self._cell)
         if self._fast_lists:
             self._fcells = wp.zeros(int(np.prod(self._grid_dims)), dtype=wp.int32, device=self.device)
         self._graph = None
-        log.debug("wdem: cell grid %s buckets x %d slots", self._grid_dims, cap)
+        log.debug("wdem: cell grid %s buckets", self._grid_dims)
 
-    def _new_grid(self, dims: tuple, cell: float, cap: int):
-        """A cell grid (:func:`wdem.neighbors.cell_grid_type`) of ``dims`` buckets of ``cap`` slots each,
-        for cells ``cell`` wide [length], empty."""
+    def _new_grid(self, dims: tuple, cell: float):
+        """A cell grid (:func:`wdem.neighbors.cell_grid_type`) of ``dims`` buckets for cells ``cell`` wide
+        [length], with a slot in its bins for each sphere, empty."""
         n_buckets = int(np.prod(dims))
         g = cell_grid_type(self.types.F)()
         with wp.ScopedDevice(self.device):
-            g.counts = wp.zeros(n_buckets, dtype=wp.int32)
-            g.bins = wp.zeros(n_buckets * int(cap), dtype=wp.int32)
-        g.cap = int(cap)
+            g.counts = wp.zeros(n_buckets + 1, dtype=wp.int32)  # (the last word: bin_starts' running total)
+            g.start = wp.zeros(n_buckets, dtype=wp.int32)
+            g.bins = wp.zeros(max(self.n, 1), dtype=wp.int32)
         g.dims = wp.vec3i(*dims)
         g.inv_cell = self.types.F(1.0 / cell)
         return g
 
     def _bin(self) -> None:
+        """Bin the spheres' reference positions into the cell grid (and the fast ones into the fast grid)."""
+        nk, dev = self._nk, self.device
+        runs = -(-(self._grid.counts.shape[0] - 1) // BIN_CHUNK)
         self._grid.counts.zero_()
-        wp.launch(self._nk.bin_points, self.n, [self.xref, self._grid, self.status], device=self.device)
+        wp.launch(nk.bin_count, self.n, [self.xref, self._grid], device=dev)
+        wp.launch(nk.bin_starts, runs, [self._grid], device=dev)
+        wp.launch(nk.bin_scatter, self.n, [self.xref, self._grid], device=dev)
         if self._fast_lists:
-            wp.launch(self._nk.reset_word, 1, [self.status, Status.FAST_COUNT], device=self.device)
+            wp.launch(nk.reset_word, 1, [self.status, Status.FAST_COUNT], device=dev)
             self._fgrid.counts.zero_()
             self._fcells.zero_()
-            wp.launch(self._nk.bin_fast, self.n, [self.xref, self._margin, self._fgrid, self.status, self._grid,
-                                                  self._fcells], device=self.device)
+            wp.launch(nk.bin_fast, self.n, [self.xref, self._margin, self._fgrid, self.status, self._grid,
+                                            self._fcells], device=dev)
+            wp.launch(nk.bin_starts, -(-(self._fgrid.counts.shape[0] - 1) // BIN_CHUNK), [self._fgrid], device=dev)
+            wp.launch(nk.scatter_fast, self.n, [self.xref, self._margin, self._fgrid], device=dev)
             self._fnear.zero_()
-            wp.launch(self._nk.mark_fast_near, self.n, [self.xref, self._margin, self._fgrid, self._fnear],
-                      device=self.device)
+            wp.launch(nk.mark_fast_near, self.n, [self.xref, self._margin, self._fgrid, self._fnear], device=dev)
 
     def _rebuild(self, src, team=None, backup: bool = True) -> None:
         """Rebuild the pair lists from the state ``src`` (inside the step graph when due). ``team``
@@ -735,8 +738,7 @@ class ListsMixin:
             serial(nk.order_slices, n, [self.cnt, self.status, self.slice_order])
         serial(nk.assign_rows, -(-n // self.row_stride), [self.cnt, self.status, self.off, self.slice_order])
         # (sliced: per slice)
-        serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status, self._grid.cap,
-                                      self._fgrid.cap if self._fast_lists else 0])
+        serial(nk.finalize_count, 1, [self.off, self.cnt, n, self.capacity, self.status])
         args = [self._grid, self.xref, self.props, r_max, skin, self.off, self.cnt, self.status, self.nbr]
         if self._history or self._partial:
             args += [self.hist, self.old_off, self.old_cnt, self.old_nbr, self.old_hist]

@@ -34,7 +34,8 @@ class SimStats:
         pair_list_entries: entries (directed candidate pairs and plane entries) of the last build.
         pair_list_capacity: entries the pair list holds before it grows.
         history_backup_capacity: entries of the compact contact-history backup.
-        cell_capacity: slots per hash-grid bucket.
+        cell_capacity: spheres one hash-grid bucket can hold: every sphere (the bins are compact,
+            bucket by bucket, :mod:`wdem.neighbors`).
         graph_launches: captured CUDA step graphs replayed.
         pool_full: a source found no free slot (the pool capacity is too small).
         steps_redone: steps launched again because a buffer (pair list, history backup, cell grid,
@@ -522,9 +523,6 @@ class PipelineMixin:
             self._watch_fast(int(st[Status.BUILDS]))
             self._grow_ahead(int(st[Status.NEEDED]))
             self._grow_backup_ahead(int(st[Status.BACKUP_NEED]))
-            # (not with sources: they read the bins between builds, which new buckets would hold empty)
-            if not self.pooled and self._grow_bins(st, full=True):
-                self.status.assign(st)  # (the bucket words cleared: nothing else runs between looks)
             return 0
         # an overflow: the device halted at step ``done``; grow what filled and redo the steps since
         if self._history and st[Status.BACKUP_NEED] > self.backup_capacity:
@@ -538,15 +536,12 @@ class PipelineMixin:
         elif any(grown):
             pass  # a feature's buffer (static-wall candidates) filled at the rebuild and grew; it is redone
         else:
-            bins = self._grow_bins(st, full=False)
-            # the pair list grows when it filled, or, after a bucket overflow (the count missed the spheres
-            # beyond a full bucket, so ``needed`` is short), when it may have: at least LIST_GROWTH times the
-            # old capacity (a bed that compacts, a drum's fill falling in, would otherwise halt and re-capture
-            # its graph at every few % more entries). Either way the last valid rows are restored (the failed
-            # build placed its rows already)
+            # the pair list filled: it grows to at least LIST_GROWTH times its capacity (a bed that compacts, a
+            # drum's fill falling in, would otherwise halt and re-capture its graph at every few % more
+            # entries), and the last valid rows are restored (the failed build placed its rows already)
             need = int(st[Status.NEEDED])
             capacity = self.capacity
-            if need > self.capacity or (bins and need * 1.15 > self.capacity):
+            if need > self.capacity:
                 capacity = max(int(self.capacity * self.LIST_GROWTH), int(need * 1.15) + 64)
                 log.info("wdem: pair list from %d to %d entries", self.capacity, capacity)
             self._allocate_lists(capacity, keep=True)
@@ -654,7 +649,7 @@ class PipelineMixin:
             pair_list_entries=int(st[Status.NEEDED]),
             pair_list_capacity=int(self.capacity),
             history_backup_capacity=int(getattr(self, "backup_capacity", 0)),
-            cell_capacity=int(self._grid.cap),
+            cell_capacity=int(self._grid.bins.shape[0]),
             graph_launches=int(self.graph_launches),
             pool_full=bool(st[Status.POOL]),
             steps_redone=int(self.steps_redone),
@@ -714,7 +709,8 @@ class PipelineMixin:
             arrays.update(slot_ids=self._order, props=self.props)
         if self.pooled:
             # sources write sphere properties and read the cell bins between rebuilds
-            arrays.update(props=self.props, cell_counts=self._grid.counts, cell_bins=self._grid.bins)
+            arrays.update(props=self.props, cell_counts=self._grid.counts, cell_bins=self._grid.bins,
+                          cell_start=self._grid.start)
         for feat in self.features:  # walls, bonds: their own state, by unique names
             for name, arr in feat.checkpoint_arrays().items():
                 if name in arrays:
