@@ -166,9 +166,10 @@ class HealthMonitor:
         n = sim.n
         dev = sim.device
         with wp.ScopedDevice(dev):
-            self.ratio = wp.zeros(n, dtype=types.F)
-            self.partner = wp.zeros(n, dtype=wp.int32)
-            self.touch = wp.zeros(n, dtype=wp.int32)
+            # the per-sphere results of a detailed survey (.kernels): placeholders between them
+            self._no_f = wp.zeros(1, dtype=types.F)
+            self._no_i = wp.zeros(1, dtype=wp.int32)
+            self.ratio, self.partner, self.touch = self._no_f, self._no_i, self._no_i
             self.sums = wp.zeros(2 * SUM_SLOTS, dtype=wp.float64)  # (partial sums, see .kernels)
             self.flags = wp.zeros(FLAG_WORDS, dtype=wp.int32)
             m = self._n_meshes > 0
@@ -256,8 +257,25 @@ class HealthMonitor:
         self._last = sim.steps
 
     # ------------------------------------------------------------------ run time
-    def _survey(self) -> None:
+    def device_bytes(self) -> int:
+        """Bytes of device memory the monitor holds between surveys (the mesh-wall sides, the sums and
+        flags; the per-sphere results of a detailed survey only while it is read)."""
+        if self.policy == "off":
+            return 0
+        return int(sum(a.capacity for a in (self.sums, self.flags, self.side_known, self.side_pos, self._no_f,
+                                            self._no_i)))
+
+    def _survey(self, detail: bool = False) -> None:
+        """Survey the current state (.kernels); ``detail``: with the per-sphere ``ratio``, ``partner`` and
+        ``touch``, allocated for it (:meth:`_drop_detail` frees them)."""
         sim = self.sim
+        if detail and self.ratio is self._no_f:
+            with wp.ScopedDevice(sim.device):
+                self.ratio = wp.zeros(sim.n, dtype=sim.types.F)
+                self.partner = wp.zeros(sim.n, dtype=wp.int32)
+                self.touch = wp.zeros(sim.n, dtype=wp.int32)
+        elif not detail:
+            self._drop_detail()
         self.sums.zero_()
         self.flags.assign(self._flag_init)
         F, V = sim.types.F, sim.types.V
@@ -266,8 +284,11 @@ class HealthMonitor:
                                         self._mesh_ids, self._poses, self.side_known, self.side_pos,
                                         V(*[F(x) for x in lo]), V(*[F(x) for x in hi]), V(*[F(x) for x in sim.scene.gravity]),
                                         self.ratio, self.partner, self.touch, self.sums, self.flags, sim.row_stride,
-                                        F(self.overlap_limit)],
+                                        F(self.overlap_limit), int(detail)],
                   device=sim.device)
+
+    def _drop_detail(self) -> None:
+        self.ratio, self.partner, self.touch = self._no_f, self._no_i, self._no_i
 
     def _energies(self) -> tuple[float, float]:
         """The last survey's kinetic and potential energy [energy] (its partial sums added in float64)."""
@@ -313,11 +334,13 @@ class HealthMonitor:
         fl = self.flags.numpy()
         from .kernels import FLAG_BEHIND, FLAG_CROSSED, FLAG_DEEP, FLAG_OUTSIDE
 
-        if fl[FLAG_DEEP] > 0:  # (else nothing per sphere is read)
+        if fl[FLAG_DEEP] > 0:  # (else nothing per sphere is written or read)
+            self._survey(detail=True)  # (the same state: its sums and flags as above)
             ratio = self.ratio.numpy()
             i = int(np.argmax(ratio))
             worst = float(ratio[i])
             j = int(self.partner.numpy()[i])
+            self._drop_detail()
             n_deep = int(fl[FLAG_DEEP])
             new.append(Finding(
                 "overlap", step, (i, j) if j >= 0 else (i,), worst,
@@ -383,10 +406,11 @@ def check_setup(sim, monitor: HealthMonitor) -> None:
     _coincident(sim)
     if monitor.policy == "off":
         return
-    monitor._survey()
+    monitor._survey(detail=True)
     ratio = monitor.ratio.numpy()
     partner = monitor.partner.numpy()
     touch = monitor.touch.numpy()
+    monitor._drop_detail()
     pos = sim.state.numpy()["x"].astype(np.float64)
     radius, mass, moving, mats = _slot_arrays(sim)
     step = sim.steps

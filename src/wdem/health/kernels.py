@@ -1,6 +1,7 @@
 """Device survey of a state for the health monitor (:mod:`wdem.health`).
 
-One thread per sphere reads the state of the current step and writes:
+One thread per sphere reads the state of the current step. With ``detail`` (the build-time
+checks, and a run-time survey that found an overlap beyond ``limit``) it writes per sphere:
 
 - ``ratio[i]``: the deepest overlap of sphere i, as a fraction of the smaller radius [-]:
   ``(r_i + r_j - |x_i - x_j|) / min(r_i, r_j)`` over the candidates of its neighbour row,
@@ -10,16 +11,19 @@ One thread per sphere reads the state of the current step and writes:
   ``q``, or ``-1 - n_planes - k`` for mesh wall ``k`` (the wall code of
   :func:`wdem.analysis.wall_code`); ``-(1 << 30)`` when sphere i touches nothing;
 - ``touch[i]``: its number of contacts (pairs counted in its own row only);
+
+and always:
+
 - ``sums``: ``[KE, PE]`` over the moving spheres [energy], ``KE = 1/2 m v^2 + 1/2 I w^2``,
   ``PE = -m g . x``, as float64 atomic adds into ``SUM_SLOTS`` pairs of partial sums (sphere i into
-  pair ``i mod SUM_SLOTS``; the host adds the pairs): a million spheres adding into one pair of
-  words queue up at it, about 2 ms of a 1M bed's survey on an H100;
+  pair ``i mod SUM_SLOTS``; the host adds the pairs), as a million spheres adding into one pair of
+  words queue up at it;
 - ``flags``: counts and the lowest sphere index of each fault (``FLAG_*``): a centre behind a
   plane (the sphere went through it: planes push from their front side only); a centre that
   crossed a mesh wall while in contact with it (the side of the closest face, recorded at the
   previous survey, changed); a centre outside the monitored box; an overlap deeper than ``limit``
-  (``FLAG_DEEP``: the host then reads ``ratio`` and ``partner`` for the deepest, and otherwise
-  nothing per sphere).
+  (``FLAG_DEEP``: the host then surveys again with ``detail`` to name the deepest; otherwise a
+  run-time survey writes and reads nothing per sphere).
 
 Mesh-wall sides: bit ``k`` of ``side_known[i]`` says sphere i was in contact with mesh wall ``k``
 at the last survey, with its centre on the face normal's side given by bit ``k`` of
@@ -96,13 +100,16 @@ def make_health_kernels(types: ParticleTypes, n_planes: int, n_meshes: int, pose
         flags: wp.array(dtype=wp.int32),
         stride: int,
         limit: F,
+        detail: int,
     ):
-        # (stride: the pair rows' entry stride, wdem.neighbors "Sliced rows")
+        # (stride: the pair rows' entry stride, wdem.neighbors "Sliced rows"; detail: write the per-sphere
+        # ratio, partner and touch, else they are one-element placeholders)
         i = wp.tid()
         p = props[i]
-        ratio[i] = zero
-        partner[i] = NONE
-        touch[i] = 0
+        if detail != 0:
+            ratio[i] = zero
+            partner[i] = NONE
+            touch[i] = 0
         if not pfn.moves(p):
             return  # fixed spheres and free pool slots
         s = state[i]
@@ -165,9 +172,10 @@ def make_health_kernels(types: ParticleTypes, n_planes: int, n_meshes: int, pose
                                 flag(flags, FLAG_CROSSED, i, m)
             side_known[i] = new_known
             side_pos[i] = new_pos
-        ratio[i] = worst
-        partner[i] = who
-        touch[i] = n_touch
+        if detail != 0:
+            ratio[i] = worst
+            partner[i] = who
+            touch[i] = n_touch
         if worst > limit:
             flag(flags, FLAG_DEEP, i, 0)
         outside = False

@@ -144,7 +144,8 @@ class FramesMixin:
         return e
 
     def device_bytes(self) -> int:
-        """Bytes of device memory held by the simulation's arrays (cell grid included)."""
+        """Bytes of device memory held by the simulation's arrays (cell grid, features and health monitor
+        included)."""
         arrays = [*self._bufs, self.props, self.xref, self.off, self.cnt, self.deg, self.nbr, self.share, self.status,
                   self._f_acc, self._t_acc, self._grid.bins, self._grid.counts, self._grid.start, self._kept]
         if self._order_own:  # (else it lies in the sharing bytes' memory)
@@ -160,6 +161,8 @@ class FramesMixin:
         if self._partial:
             arrays += [self._moved, self._near, self._moved_ids, self._near_ids]
         extra = sum(f.device_bytes() for f in self.features)
+        if self.health is not None:
+            extra += self.health.device_bytes()
         return int(sum(a.capacity for a in arrays)) + int(extra)
 
     def _walls(self):
