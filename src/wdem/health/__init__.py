@@ -22,8 +22,9 @@ of every chunk of :meth:`wdem.Simulation.step`, at most every ``Simulation.check
 steps) and at least ``every`` steps after the previous survey, and at the end of a ``sim.run``
 (:meth:`HealthMonitor.due_at_run_end`), one kernel
 (:mod:`wdem.health.kernels`) surveys the state. No host synchronisation is added per step; the
-survey costs about one pass over the neighbour rows per ``every`` steps (well under 1% of the
-stepping). It checks:
+survey costs about one pass over the neighbour rows per ``every`` steps, and the host reads a few
+words of it (per-sphere results only when an overlap beyond the limit is to be named: copying a 1M
+bed's overlap array to the host at each look cost 2% of its steps on an H100). It checks:
 
 - **overlap**: the deepest overlap over pairs, planes and mesh walls above ``overlap_limit``
   (30% of the smaller radius: far outside the validity of any contact law; a sound set-up stays
