@@ -29,10 +29,15 @@
 # re-lay before):
 #   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 0 \
 #     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --warm-steps 3000 --row-slice 1 8
-# the 1M settled bed with slices in warp windows (SLICE_WINDOW 32, the default) against none and consecutive rows
-# (on the H200: 4.169e9 at 411 B, 4.102e9 at 426 B, 3.588e9 at 396 B):
+# the 1M settled bed after the health survey stopped reading per-sphere arrays (38c234d; on an H100 the survey
+# took 5.2 ms per look, 2.2% with checks on), with and without the pruned bucket scan (Simulation.LIST_PRUNE),
+# and at smaller skins (at 14177d9 on an H100: 3.888e9 at 411 B sliced, 3.392e9 at 396 B consecutive; compact
+# bins 3.880e9 at 393 B, 3.388e9 at 383 B):
 #   python benchmarks/throughput.py --device cuda:0 --side 100 --steps 1000 --settle 1.3333 --order morton \
-#     --bed-cache /tmp/bed100.npz --row-slice 8 --slice-window 0 1   (then --row-slice 1)
+#     --bed-cache /tmp/bed100.npz --row-slice 8 --list-prune 0 1   (then --row-slice 1, then --row-slice 8
+#     --skin 0.1 0.15 0.2)
+#   python benchmarks/health_cost.py --device cuda:0 --side 100 --settle 1.3333 --bed-cache /tmp/bed100.npz \
+#     --order morton --row-slice 8 --steps 2000 --repeat 3
 # the 1e7 figure with ROW_SLICE = 8 (throughput.py --tile 5 2 --row-slice 1 8), and l1_carveout.py on the
 # sliced kernel.
 # (Measured on 2026-12-25 (afternoon) on two H200s, RESULTS.md "GPU, 2026-12-25 (afternoon)": the slice windows of
