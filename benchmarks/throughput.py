@@ -57,9 +57,6 @@ def main(argv=None) -> dict:
     ap.add_argument("--fast-math", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="CUDA step kernel with fast math (1, the library's default on CUDA) or IEEE-rounded "
                          "division and roots (0); several values: each is timed")
-    ap.add_argument("--list-prune", type=int, nargs="+", default=[0], choices=[0, 1],
-                    help="wdem.Simulation.LIST_PRUNE: the list build skips the buckets beyond a sphere's reach "
-                         "(several: each timed)")
     ap.add_argument("--contacts-first", type=int, nargs="+", default=[1], choices=[0, 1],
                     help="rows list the spheres in contact at the build first (1, the default with full lists) or "
                          "sorted by id alone (0): wdem.Simulation.CONTACTS_FIRST; several values: a fresh build each, "
@@ -118,9 +115,8 @@ def tiled(x, rad, v, w, box, t, u=None):
 def timed(args, x, rad, box, v, w, settle, t_settle, order) -> list:
     """Time the bed listed in one order, for every scheme and launch configuration asked for."""
     results = []
-    for first, half, sliced, window, prune in itertools.product(args.contacts_first, args.half_list, args.row_slice,
-                                                                args.slice_window, args.list_prune):
-        wdem.Simulation.LIST_PRUNE = bool(prune)
+    for first, half, sliced, window in itertools.product(args.contacts_first, args.half_list, args.row_slice,
+                                                         args.slice_window):
         wdem.Simulation.CONTACTS_FIRST = bool(first)
         wdem.Simulation.ROW_SLICE = sliced or None
         wdem.Simulation.SLICE_WINDOW = window or None
@@ -198,8 +194,7 @@ def timed_scheme(args, x, rad, box, v, w, settle, t_settle, order, scheme, skin=
               + (f", {scheme} scheme" if len(args.scheme) > 1 else "")
               + (f", skin {sim.skin:.3g} m, {builds} builds" if len(args.skin) > 1 else "")
               + (f", contacts first {int(wdem.Simulation.CONTACTS_FIRST)}" if len(args.contacts_first) > 1 else "")
-              + (f", half list {int(sim.half_list)}" if len(args.half_list) > 1 else "")
-              + (f", list prune {int(wdem.Simulation.LIST_PRUNE)}, {builds} builds" if len(args.list_prune) > 1 else ""))
+              + (f", half list {int(sim.half_list)}" if len(args.half_list) > 1 else ""))
         append_jsonl(args.json, res)
     return results
 

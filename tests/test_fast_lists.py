@@ -93,14 +93,11 @@ def test_fast_lists_give_the_same_bits_with_fewer_builds(half_list, threads, mes
     assert fast.stats().list_builds <= 1.1 * 4000 / fast.fast_steps
 
 
-@pytest.mark.parametrize("prune", [False, True])
 @pytest.mark.parametrize("offset,steps", [((0.0, 0.0, 0.0), 300), ((300.0, -200.0, 100.0), 300)])
-def test_fast_rows_are_exactly_the_rule_pairs(offset, steps, prune, monkeypatch):
+def test_fast_rows_are_exactly_the_rule_pairs(offset, steps):
     """After a build with fast spheres every row holds exactly the pairs within r_i + r_j + skin + e_i +
     e_j of the reference positions (full lists: both directions), by brute force; also 300 m from the
-    origin, where float32 positions are 30 um apart and the hash grid wraps far from its first cells.
-    ``prune``: the build skips the buckets beyond a sphere's reach (Simulation.LIST_PRUNE), the same rows."""
-    monkeypatch.setattr(wdem.Simulation, "LIST_PRUNE", prune)
+    origin, where float32 positions are 30 um apart and the hash grid wraps far from its first cells."""
     sim = falling_scene(offset=offset).build(dt=1e-5, fast_skin=True, half_list=False, checks="off")
     sim.step(steps)
     sim.rebuild_lists()

@@ -198,20 +198,6 @@ def test_results_do_not_depend_on_the_hash_grid_buckets(device, half_list):
     np.testing.assert_array_equal(sim.velocities(), ref.velocities())
 
 
-@pytest.mark.parametrize("device, half_list", SCHEDULES)
-def test_pruned_bucket_scan_lists_the_same_rows(device, half_list, monkeypatch):
-    """Simulation.LIST_PRUNE: the list build skips the buckets whose cell lies beyond a sphere's reach;
-    the candidates are those within reach either way, so the trajectories agree bit for bit."""
-    ref = agitated_box(seed=3, half_list=half_list, device=device)
-    ref.step(300)
-    monkeypatch.setattr(wdem.Simulation, "LIST_PRUNE", True)
-    sim = agitated_box(seed=3, half_list=half_list, device=device)
-    sim.step(300)
-    assert sim.stats().list_builds == ref.stats().list_builds > 5
-    np.testing.assert_array_equal(sim.positions(), ref.positions())
-    np.testing.assert_array_equal(sim.velocities(), ref.velocities())
-
-
 def test_history_survives_rebuild():
     """A sphere resting on another under a sideways load keeps its tangential spring across
     rebuilds: with BSORT = 1 (rebuild every step) the result equals BSORT = None."""

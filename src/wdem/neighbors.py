@@ -322,7 +322,7 @@ def make_cell_functions(F):
 def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = False, hist_type=None,
                           bonded: bool = False, pool: bool = False, n_planes: int = 0, keep: int = 0,
                           fast: bool = False, partial: bool = False, contacts_first: bool = False,
-                          unroll: int = 16, row_stride: int = 1, slice_window: int = 0, prune: bool = False):
+                          unroll: int = 16, row_stride: int = 1, slice_window: int = 0):
     """Kernels that build the candidate-pair lists for one specialisation.
 
     ``half``: each pair only in the row of its lower index (both fixed: in none);
@@ -349,10 +349,7 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
     (full lists without partial builds); 1: each row in consecutive slots. ``slice_window``: with sliced rows,
     the slices are formed in windows of this many consecutive spheres (a multiple of ``row_stride``), each
     window's spheres taken by decreasing row count (the ``order_slices`` kernel, its ``order`` the
-    ``assign_rows`` argument); 0: slices of consecutive spheres. ``prune``: the count and the fill skip
-    those of a sphere's 27 buckets whose cell's nearest point is beyond its reach (``r_i + r_max + skin``,
-    plus its fast margin and, where the bucket holds a fast sphere, the largest; less 0.01 cell for
-    rounding): on average 6.4 of the 27 for a sphere placed at random in its cell. The same rows."""
+    ``assign_rows`` argument); 0: slices of consecutive spheres."""
     F = types.F
     V = types.V
     State = types.State
@@ -571,38 +568,12 @@ def make_neighbor_kernels(types: ParticleTypes, history: bool, half: bool = Fals
                 if e_i > zero:
                     span = 5
         if span == 3:
-            f = V(zero, zero, zero)
-            tol = zero
-            r_slow = zero
-            r_fast = zero
-            if wp.static(prune):
-                t = xi * grid.inv_cell
-                f = t - V(wp.floor(t[0]), wp.floor(t[1]), wp.floor(t[2]))
-                tol = F(0.01) + F(5e-7) * (wp.abs(t[0]) + wp.abs(t[1]) + wp.abs(t[2]))
-                r_slow = (ri + r_max + skin + e_i) * grid.inv_cell
-                r_fast = r_slow + e_max * grid.inv_cell
             for qz in range(3):
                 bz = shift(hc[2], qz, grid.dims[2])
-                gz = zero
-                if wp.static(prune):
-                    gz = axis_gap(qz - 1, f[2], tol)
                 for qy in range(3):
                     row = grid.dims[0] * (shift(hc[1], qy, grid.dims[1]) + grid.dims[1] * bz)
-                    gy = zero
-                    if wp.static(prune):
-                        gy = axis_gap(qy - 1, f[1], tol)
                     for qx in range(3):
                         b = shift(hc[0], qx, grid.dims[0]) + row
-                        if wp.static(prune):
-                            gx = axis_gap(qx - 1, f[0], tol)
-                            gap2 = gx * gx + gy * gy + gz * gz
-                            if gap2 >= r_slow * r_slow:
-                                far = True
-                                if wp.static(fast):
-                                    if e_max > zero and fcells[b] != 0 and gap2 < r_fast * r_fast:
-                                        far = False
-                                if far:
-                                    continue
                         m = grid.counts[b]
                         b0 = grid.start[b]
                         e_b = e_max

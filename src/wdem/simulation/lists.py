@@ -345,7 +345,7 @@ class ListsMixin:
                                          keep=KEEP_AT_LAUNCH if at_launch else int(keep), fast=self._fast_lists,
                                          partial=self._partial, contacts_first=self._contacts_first(),
                                          unroll=self._list_unroll(), row_stride=self.row_stride,
-                                         slice_window=self.slice_window, prune=bool(self.LIST_PRUNE))
+                                         slice_window=self.slice_window)
         self._keep_candidates(keep)
 
     #: full lists without partial builds: each row lists the spheres in contact at the build before those
@@ -361,11 +361,6 @@ class ListsMixin:
     #: instead of 5.6 with fast lists, 2.1 instead of 2.9 without (an H100, benchmarks/RESULTS.md). On the
     #: CPU the unrolled loops are faster (the small flows' steps took 1.6-1.7 times as long without)
     LIST_UNROLL = None
-
-    #: the list count and fill skip the buckets whose cell lies beyond a sphere's reach (wdem.neighbors,
-    #: ``make_neighbor_kernels(prune=...)``; the same rows). On the CPU it was slower (the small flows
-    #: 0.95-0.97x: a nearby cell's scan is cheap in cache, the test per cell is not; benchmarks/RESULTS.md)
-    LIST_PRUNE = False
 
     def _list_unroll(self) -> int:
         default = 1 if self.device.is_cuda else int(wp.config.max_unroll)
