@@ -24,22 +24,20 @@
 # NCU=1: Nsight Compute on one step kernel of the 1M bed (ncu_details.txt, ncu_sass.csv: the source view).
 # FASTTEST=1: the CUDA fast-lists test; SILO_BLOCKS="64 128 256": the silo's wall kernel at those block sizes.
 # Owed (not yet measured on an H100): the 1M hopper and drum at the final tree with the defaults (acceptance of
-# the flowing scenes; on an H200 at 2b273d6 the hopper was 0.794, the drum 1.161), and the hopper with sliced rows
-# now that an overflow restores them on the device (25d0585; on the H200 its first chunk lost 1.3 s to the host
-# re-lay before):
+# the flowing scenes; on an H200 at 4986a04 the hopper was 0.797, the drum 1.140), and the hopper with sliced rows
+# (on the H200 at 4986a04 its first chunk, with the device's restore after the fast-list switch, ran at 3.05e9,
+# against 1.81e9 with the host re-lay at 2b273d6):
 #   python benchmarks/flowing.py --device cuda:0 --side 100 --steps 30000 --chunk 5000 --probe 0 \
 #     --bed-cache /tmp/bed100.npz --case hopper drum --sort-every 0 --warm-steps 3000 --row-slice 1 8
-# the 1M settled bed after the health survey stopped reading per-sphere arrays (38c234d; on an H100 the survey
-# took 5.2 ms per look, 2.2% with checks on), with and without the pruned bucket scan (Simulation.LIST_PRUNE),
-# and at smaller skins (at 14177d9 on an H100: 3.888e9 at 411 B sliced, 3.392e9 at 396 B consecutive; compact
-# bins 3.880e9 at 393 B, 3.388e9 at 383 B):
+# the 1M settled bed on an H100 at the final tree (the health survey's fix, 38c234d: on an H100 the survey took
+# 5.2 ms per look before, 2.2% with checks on; on an H200 the checks now cost 0.3%), at the default skin and at
+# 0.15 of the median radius (on an H200: 4.262e9 at 393 B and 4.325e9 at 380 B with sliced rows):
 #   python benchmarks/throughput.py --device cuda:0 --side 100 --steps 1000 --settle 1.3333 --order morton \
-#     --bed-cache /tmp/bed100.npz --row-slice 8 --list-prune 0 1   (then --row-slice 1, then --row-slice 8
-#     --skin 0.1 0.15 0.2)
+#     --bed-cache /tmp/bed100.npz --row-slice 8 --skin 0.15 0.2   (then --row-slice 1)
 #   python benchmarks/health_cost.py --device cuda:0 --side 100 --settle 1.3333 --bed-cache /tmp/bed100.npz \
 #     --order morton --row-slice 8 --steps 2000 --repeat 3
-# the 1e7 figure with ROW_SLICE = 8 (throughput.py --tile 5 2 --row-slice 1 8), and l1_carveout.py on the
-# sliced kernel.
+# the 1e7 figure with ROW_SLICE = 8 (throughput.py --tile 5 2 --row-slice 1 8; on an H200 at 4986a04 3.366e9 at
+# 406 B/sphere with slices), and l1_carveout.py on the sliced kernel.
 # (Measured on 2026-12-25 (afternoon) on two H200s, RESULTS.md "GPU, 2026-12-25 (afternoon)": the slice windows of
 # 128 and 256 with the threads in slice order (removed), warp windows, the whole step's parts (a scratch script), the
 # hopper and drum with the defaults and the hopper with slices of 8.)
