@@ -9,9 +9,10 @@ counted per bucket (``bin_count``), each run of ``BIN_CHUNK`` buckets takes its 
 bins from a running total (``bin_starts``; the runs' order, like the order of a bucket's spheres,
 is not deterministic on the GPU: only which spheres a bucket holds matters, as the rows are sorted
 below), and each sphere writes itself into its bucket's share (``bin_scatter``). Against
-fixed-capacity buckets (up to ``cap`` spheres each, JAX-MD style) this saves ``(cap - 1) 4 B``
-per bucket, about 20 B per sphere for a settled bed (0.8 buckets per sphere, cap 8), and the
-overflow and redo of a full bucket. A sphere's candidates lie in the 27 buckets around its cell.
+fixed-capacity buckets (up to ``cap`` spheres each, JAX-MD style) the grid takes 4 B per sphere and
+8 B per bucket instead of ``4 (cap + 1)`` B per bucket: 8.9 B per sphere instead of 22 for the 1M
+settled bed of ``benchmarks/throughput.py`` (0.61 buckets per sphere, cap 8), and no full bucket
+halts a build to be grown and redone. A sphere's candidates lie in the 27 buckets around its cell.
 
 Layout (rows in one fixed-capacity buffer, JAX-MD style, with an overflow flag): sphere i's row of
 candidate neighbours ``j`` is ``nbr[off[i] : off[i] + cnt[i]]``. Full lists (CUDA): every
