@@ -206,3 +206,20 @@ def test_count_means_the_same_with_and_without_sources():
     injected = pooled.pool.injected_count(0)
     assert injected > 0
     assert pooled.count == 3 + injected and len(pooled.ids()) == 7 + injected
+
+
+def test_snapshot_of_a_source_scene_with_the_old_cell_grid_is_refused(tmp_path):
+    """A snapshot of a scene with sources carries its cell bins (the sources read them between builds).
+    One written before the bins were compact lacks the buckets' starts, and its bins cannot be read: the
+    load says so and what to do, instead of the generic "arrays differ"."""
+    from wdem.io import load_snapshot, save_snapshot
+
+    sim = stream_scene().build(device="cpu")
+    sim.step(50)
+    path = save_snapshot(sim, tmp_path / "s")
+    with np.load(path) as z:
+        old = {k: z[k] for k in z.files if k != "array__cell_start"}
+    np.savez(tmp_path / "old.npz", **old)
+    load_snapshot(stream_scene().build(device="cpu"), path)  # (the new layout loads)
+    with pytest.raises(ValueError, match="fixed capacity.*restart the run from its scene"):
+        load_snapshot(stream_scene().build(device="cpu"), tmp_path / "old.npz")

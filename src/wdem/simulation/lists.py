@@ -604,10 +604,13 @@ class ListsMixin:
     def _bin(self) -> None:
         """Bin the spheres' reference positions into the cell grid (and the fast ones into the fast grid)."""
         nk, dev = self._nk, self.device
-        runs = -(-(self._grid.counts.shape[0] - 1) // BIN_CHUNK)
+
+        def starts(g) -> None:  # (one thread per run of BIN_CHUNK buckets)
+            wp.launch(nk.bin_starts, -(-(g.counts.shape[0] - 1) // BIN_CHUNK), [g], device=dev)
+
         self._grid.counts.zero_()
         wp.launch(nk.bin_count, self.n, [self.xref, self._grid], device=dev)
-        wp.launch(nk.bin_starts, runs, [self._grid], device=dev)
+        starts(self._grid)
         wp.launch(nk.bin_scatter, self.n, [self.xref, self._grid], device=dev)
         if self._fast_lists:
             wp.launch(nk.reset_word, 1, [self.status, Status.FAST_COUNT], device=dev)
@@ -615,7 +618,7 @@ class ListsMixin:
             self._fcells.zero_()
             wp.launch(nk.bin_fast, self.n, [self.xref, self._margin, self._fgrid, self.status, self._grid,
                                             self._fcells], device=dev)
-            wp.launch(nk.bin_starts, -(-(self._fgrid.counts.shape[0] - 1) // BIN_CHUNK), [self._fgrid], device=dev)
+            starts(self._fgrid)
             wp.launch(nk.scatter_fast, self.n, [self.xref, self._margin, self._fgrid], device=dev)
             self._fnear.zero_()
             wp.launch(nk.mark_fast_near, self.n, [self.xref, self._margin, self._fgrid, self._fnear], device=dev)
